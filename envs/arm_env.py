@@ -1,0 +1,294 @@
+"""``DeadZoneArmEnv``: the two-link arm with unknown actuator dead-zones as a Gymnasium env."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.dynamics import tip_position
+from envs.batch import OBS_DIM, PlantBatch, RewardParams, observe_kernel, step_kernel
+from envs.params import FloatArray, TimeParams, Truth
+from envs.rendering import render_arm
+from envs.scenarios import EpisodeSpec, Scenario, get_scenario
+
+
+class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
+    """Joint-space tracking with a planar two-link arm whose actuators have dead-zones.
+
+    ## Description
+
+    The arm of Shen-Tamura-style adaptive H-infinity control papers: two revolute links moving
+    in the horizontal plane (no gravity), driven through per-joint dead-zones (eq. 10) with
+    unknown break points and slopes, optional external torque disturbances and sensor noise.
+    The task is to track the reference theta_d(t) = (0.9 sin 4t, -1.8 sin 4t) rad (eq. 49),
+    along which the tip moves on the line y = 0. Plant and reference: SPEC.md sections 1-2.
+
+    ## Action Space
+
+    ``Box(-tau_max, tau_max, (2,), float64)``: the commanded joint torques.
+
+    | Num | Action                     | Min      | Max     | Unit |
+    |-----|----------------------------|----------|---------|------|
+    | 0   | commanded torque, joint 1  | -tau_max | tau_max | N m  |
+    | 1   | commanded torque, joint 2  | -tau_max | tau_max | N m  |
+
+    An out-of-range action saturates at +-tau_max, as a real amplifier would; the dead-zone
+    then acts on the saturated torque. A NaN or infinite action, or one of the wrong shape,
+    raises ``ValueError``. tau_max is the scenario's ``torque_limit`` (100 N m by default,
+    which the paper's controllers do not reach on ``paper``).
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (10,), float64)``: what a tracking controller needs, no true parameter.
+
+    | Num | Observation                       | Typical range     | Unit    |
+    |-----|-----------------------------------|-------------------|---------|
+    | 0   | theta1, measured                  | [-2pi, 2pi]       | rad     |
+    | 1   | theta2, measured (rel. to link 1) | [-2pi, 2pi]       | rad     |
+    | 2   | dtheta1, measured                 | [-50, 50]         | rad/s   |
+    | 3   | dtheta2, measured                 | [-50, 50]         | rad/s   |
+    | 4   | theta_d1                          | [-0.9, 0.9]       | rad     |
+    | 5   | theta_d2                          | [-1.8, 1.8]       | rad     |
+    | 6   | dtheta_d1                         | [-3.6, 3.6]       | rad/s   |
+    | 7   | dtheta_d2                         | [-7.2, 7.2]       | rad/s   |
+    | 8   | ddtheta_d1                        | [-14.4, 14.4]     | rad/s^2 |
+    | 9   | ddtheta_d2                        | [-28.8, 28.8]     | rad/s^2 |
+
+    Sensor noise, when the scenario has it, is added to entries 0-3 only.
+
+    ## Rewards
+
+    ``r = -dt * (|e|^2 / e0^2 + w |tau / tau0|^2)`` with e = theta - theta_d (true state),
+    e0 = 1 mrad, tau0 = 10 N m, w = 0.01 (:class:`envs.batch.RewardParams`). Summed over a
+    second, a controller with about 1 mrad RMS error earns about -1. Compare controllers with
+    the harness metrics (``eval``), not with the reward.
+
+    ## Starting State
+
+    Set by the scenario's :class:`envs.scenarios.InitialState`: on the reference by default
+    (theta = theta_d(0), dtheta = dtheta_d(0)); ``paper-rest`` starts with dtheta = 0.
+
+    ## Episode End
+
+    - Termination: the true state diverges, i.e. is non-finite or has |theta_i| > 2 pi rad or
+      |dtheta_i| > 50 rad/s; ``info["diverged"]`` is then True.
+    - Truncation: by the ``TimeLimit`` wrapper at the scenario's length (``gym.make`` applies
+      it; ``DeadZoneArm-v0`` uses 10 s, ``DeadZoneArm-<scenario>-v0`` that scenario's length).
+
+    ## Info
+
+    ``time`` [s], ``commanded_torque`` (after saturation) and ``applied_torque`` (after the
+    dead-zone) [N m], ``tip`` and ``reference_tip`` [m], ``diverged`` (bool) and ``truth``:
+    the episode's true plant (:class:`envs.params.Truth`), a diagnostic for analysis that a
+    controller must not read.
+
+    ## Arguments
+
+    - ``scenario``: a name from :data:`envs.scenarios.SCENARIOS` or a ``Scenario``
+      (default ``"paper"``).
+    - ``control_period``: overrides the scenario's control period [s] (default 0.5 ms; SPEC
+      section 4: the paper's controllers diverge at 1 ms under zero-order hold).
+    - ``substeps``: RK4 steps per control period (default 1).
+    - ``reward``: :class:`envs.batch.RewardParams`.
+    - ``render_mode``: ``None`` or ``"rgb_array"``.
+
+    ``reset(seed=, options=)`` accepts ``options={"scenario": name, "initial_state": x0}``;
+    a replacement scenario must keep the torque limit and control period. Seed s on scenario X
+    draws from ``SeedSequence(s, spawn_key=(crc32(X),))``, so the same integer seed gives
+    independent episodes on different scenarios (and the held-out set never repeats training).
+
+    ## Version History
+
+    - v0: initial release.
+
+    ## References
+
+    Adaptive H-infinity control for robotic manipulators with compensation of input torque
+    uncertainty (dead-zone), the paper in ``shared/paper``; SPEC.md.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper",
+        control_period: float | None = None,
+        substeps: int | None = None,
+        reward: RewardParams | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        base = get_scenario(scenario)
+        time = base.time
+        if control_period is not None or substeps is not None:
+            time = TimeParams(
+                control_period=time.control_period if control_period is None else control_period,
+                substeps=time.substeps if substeps is None else substeps,
+            )
+            base = replace(base, time=time)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.scenario = base
+        self.reward_params = reward or RewardParams()
+        self.render_mode = render_mode
+        self.dt = time.control_period
+        limit = np.asarray(base.torque_limit, dtype=np.float64)
+        self.action_space = spaces.Box(-limit, limit, dtype=np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float64)
+
+        self._plant = PlantBatch.empty(1)
+        self._state = np.zeros((1, 4))
+        self._t = np.zeros(1)
+        self._noise = np.zeros((1, 4))
+        self._obs = np.zeros((1, OBS_DIM))
+        self._commanded = np.zeros((1, 2))
+        self._applied = np.zeros((1, 2))
+        self._tip = np.zeros((1, 2))
+        self._ref_tip = np.zeros((1, 2))
+        self._reward = np.zeros(1)
+        self._diverged = np.zeros(1, dtype=np.bool_)
+        self._episode: EpisodeSpec | None = None
+        self._trail: list[tuple[float, float]] = []
+
+    # --- Gymnasium API ---------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Draw a new episode from the scenario (see the class docstring for ``options``)."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "scenario" in options:
+            self._switch_scenario(options.pop("scenario"))
+        x0 = options.pop("initial_state", None)
+        if options:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(options)}; valid: 'scenario', 'initial_state'"
+            )
+        if seed is not None:
+            sequence = np.random.SeedSequence(seed, spawn_key=(self.scenario.seed_salt,))
+            self._np_random = np.random.Generator(np.random.PCG64(sequence))
+        episode = self.scenario.sample(self.np_random)
+        if x0 is not None:
+            episode = replace(episode, initial_state=_initial_state(x0))
+        self._episode = episode
+        noise = episode.noise
+        self._plant.set(
+            0, episode.truth, self.scenario.reference, self.scenario.torque_limit,
+            (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std),
+        )  # fmt: skip
+        self._state[0] = episode.initial_state
+        self._t[0] = 0.0
+        self._commanded[:] = 0.0
+        self._applied[:] = 0.0
+        self._diverged[:] = False
+        self._draw_noise()
+        observe_kernel(
+            self._state, self._t, self._plant.reference, self._noise, self._obs, self._ref_tip,
+            self._plant.lengths,
+        )  # fmt: skip
+        self._tip[0] = self._tip_of_state()
+        self._trail = [tuple(self._tip[0])]
+        return self._obs[0].copy(), self._info()
+
+    def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        """Apply one commanded torque for one control period (see the class docstring)."""
+        if self._episode is None:
+            raise RuntimeError("call reset() before step()")
+        tau = np.asarray(action, dtype=np.float64)
+        if tau.shape != (2,):
+            raise ValueError(f"action must have shape (2,) [N m], got shape {tau.shape}")
+        if not np.isfinite(tau).all():
+            raise ValueError(f"action must be finite [N m], got {tau.tolist()}")
+        self._draw_noise()
+        p = self._plant
+        step_kernel(
+            self._state, self._t, tau.reshape(1, 2), p.beta, p.lengths, p.deadzone,
+            p.disturbance, p.reference, p.torque_limit, self._noise,
+            self.dt, self.scenario.time.substeps, self.reward_params.error_scale,
+            self.reward_params.torque_scale, self.reward_params.torque_weight,
+            self._commanded, self._applied, self._obs, self._tip, self._ref_tip,
+            self._reward, self._diverged,
+        )  # fmt: skip
+        if self.render_mode is not None:
+            self._trail.append((float(self._tip[0, 0]), float(self._tip[0, 1])))
+        terminated = bool(self._diverged[0])
+        return self._obs[0].copy(), float(self._reward[0]), terminated, False, self._info()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """Return an RGB image of the arm, its tip trail and the reference tip."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        if self._episode is None:
+            raise RuntimeError("call reset() before render()")
+        return render_arm(
+            self._state[0, :2], self._plant.lengths[0], self._ref_tip[0], self._trail[-400:]
+        )
+
+    # --- helpers ---------------------------------------------------------------------------
+
+    @property
+    def truth(self) -> Truth:
+        """The current episode's true plant (diagnostic only)."""
+        if self._episode is None:
+            raise RuntimeError("call reset() first")
+        return self._episode.truth
+
+    @property
+    def state(self) -> FloatArray:
+        """The true (noise-free) state [theta1, theta2, dtheta1, dtheta2] (diagnostic only)."""
+        return self._state[0].copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset [s]."""
+        return float(self._t[0])
+
+    def _switch_scenario(self, scenario: str | Scenario) -> None:
+        new = get_scenario(scenario)
+        if new.name == self.scenario.name and isinstance(scenario, str):
+            return
+        new = replace(new, time=self.scenario.time)
+        if new.torque_limit != self.scenario.torque_limit:
+            raise ValueError(
+                f"options['scenario']={new.name!r} has torque limit {new.torque_limit}, but this "
+                f"env's action space uses {self.scenario.torque_limit}; make a new env instead"
+            )
+        self.scenario = new
+
+    def _draw_noise(self) -> None:
+        std = self._plant.noise_std
+        if std.any():
+            self._noise[:] = std * self.np_random.standard_normal((1, 4))
+
+    def _tip_of_state(self) -> FloatArray:
+        return tip_position(self._state[0, :2], self._plant.lengths[0])
+
+    def _info(self) -> dict[str, Any]:
+        assert self._episode is not None
+        return {
+            "time": float(self._t[0]),
+            "commanded_torque": self._commanded[0].copy(),
+            "applied_torque": self._applied[0].copy(),
+            "tip": self._tip[0].copy(),
+            "reference_tip": self._ref_tip[0].copy(),
+            "diverged": bool(self._diverged[0]),
+            "truth": self._episode.truth,
+        }
+
+
+def _initial_state(x0: Any) -> tuple[float, float, float, float]:
+    x = np.asarray(x0, dtype=np.float64)
+    if x.shape != (4,) or not np.isfinite(x).all():
+        raise ValueError(
+            "options['initial_state'] must be 4 finite values [theta1, theta2, dtheta1, dtheta2], "
+            f"got {x0!r}"
+        )
+    return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))

@@ -1,0 +1,172 @@
+"""The fused, batched control step shared by the single env and (later) the vector env.
+
+``step_kernel`` advances N independent arms by one control period: saturation, dead-zone
+(eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49), the observation,
+the reward and the divergence test. It is compiled once with numba and calls the element-wise
+formulas of :mod:`envs.dynamics`, so there is a single implementation of the physics.
+
+:class:`PlantBatch` packs the per-arm episode constants into contiguous arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from envs.dynamics import dead_zone_terms, disturbance_terms, reference_terms, rk4_terms, tip_terms
+from envs.params import Reference, Truth
+
+FloatArray = NDArray[np.float64]
+
+THETA_BOUND = 2.0 * np.pi
+"""|theta_i| above this [rad] counts as divergence (the reference stays within 1.8 rad)."""
+DTHETA_BOUND = 50.0
+"""|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
+
+COST_CAP = 1e8
+"""Cap on the per-second cost, reached only far from the reference (and for NaN states)."""
+
+OBS_DIM = 10
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Per-step reward ``-dt * (|e|^2 / error_scale^2 + torque_weight |tau / torque_scale|^2)``.
+
+    With the defaults a controller holding ~1 mrad RMS error earns about -1 per second.
+
+    Attributes:
+        error_scale: Joint error that costs 1 per second [rad], > 0.
+        torque_scale: Torque normaliser [N m], > 0.
+        torque_weight: Weight of the torque penalty, >= 0.
+    """
+
+    error_scale: float = 1e-3
+    torque_scale: float = 10.0
+    torque_weight: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("error_scale", "torque_scale"):
+            if not float(getattr(self, name)) > 0.0:
+                raise ValueError(f"RewardParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.torque_weight >= 0.0:
+            raise ValueError(f"RewardParams.torque_weight must be >= 0, got {self.torque_weight!r}")
+
+
+@dataclass
+class PlantBatch:
+    """Per-arm constants of N episodes, as contiguous float64 arrays with a leading N axis.
+
+    Attributes:
+        beta: True base parameters, (N, 3) [kg m^2].
+        lengths: Link lengths, (N, 2) [m].
+        deadzone: Packed dead-zones (rows b_r, b_l, mu_r, mu_l), (N, 4, 2).
+        disturbance: Packed disturbances (see ``Disturbance.as_array``), (N, 4, 3).
+        reference: Reference amplitude and frequency, (N, 3): [A1, A2, w].
+        torque_limit: Saturation per joint, (N, 2) [N m].
+        noise_std: Measurement noise std, (N, 4): [theta1, theta2, dtheta1, dtheta2].
+    """
+
+    beta: FloatArray
+    lengths: FloatArray
+    deadzone: FloatArray
+    disturbance: FloatArray
+    reference: FloatArray
+    torque_limit: FloatArray
+    noise_std: FloatArray
+
+    @classmethod
+    def empty(cls, n: int) -> PlantBatch:
+        """Allocate a batch of ``n`` arms (values to be set with :meth:`set`)."""
+        return cls(
+            beta=np.zeros((n, 3)), lengths=np.zeros((n, 2)), deadzone=np.zeros((n, 4, 2)),
+            disturbance=np.zeros((n, 4, 3)), reference=np.zeros((n, 3)),
+            torque_limit=np.zeros((n, 2)), noise_std=np.zeros((n, 4)),
+        )  # fmt: skip
+
+    def set(
+        self,
+        i: int,
+        truth: Truth,
+        reference: Reference,
+        torque_limit: Sequence[float],
+        noise_std: Sequence[float],
+    ) -> None:
+        """Write arm ``i``'s episode constants in place."""
+        self.beta[i] = truth.beta
+        self.lengths[i] = truth.arm.lengths
+        self.deadzone[i] = truth.deadzone.as_array()
+        self.disturbance[i] = truth.disturbance.as_array()
+        self.reference[i] = (*reference.amplitude, reference.frequency)
+        self.torque_limit[i] = torque_limit
+        self.noise_std[i] = noise_std
+
+
+@numba.njit(cache=True)
+def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):  # type: ignore[no-untyped-def]
+    """Fill obs = [theta + noise, dtheta + noise, theta_d, dtheta_d, ddtheta_d] at times t."""
+    for i in range(state.shape[0]):
+        for j in range(2):
+            qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
+            obs[i, j] = state[i, j] + noise[i, j]
+            obs[i, 2 + j] = state[i, 2 + j] + noise[i, 2 + j]
+            obs[i, 4 + j], obs[i, 6 + j], obs[i, 8 + j] = qd, dqd, ddqd
+        ref_tip[i, 0], ref_tip[i, 1] = tip_terms(obs[i, 4], obs[i, 5], lengths[i, 0], lengths[i, 1])
+
+
+@numba.njit(cache=True)
+def step_kernel(  # type: ignore[no-untyped-def]
+    state, t, action, beta, lengths, deadzone, disturbance, reference, torque_limit, noise,
+    dt, substeps, error_scale, torque_scale, torque_weight,
+    commanded, applied, obs, tip, ref_tip, reward, diverged,
+):  # fmt: skip
+    """Advance every arm by one control period ``dt``; all arrays have a leading N axis.
+
+    Inputs ``state`` (N, 4) and ``t`` (N,) are updated in place. ``action`` (N, 2) is the
+    commanded torque; ``noise`` (N, 4) the measurement noise to add to the new state. Outputs:
+    ``commanded`` (saturated torque), ``applied`` (after the dead-zone), ``obs`` (N, 10),
+    ``tip`` and ``ref_tip`` (N, 2) [m], ``reward`` (N,), ``diverged`` (N,) bool.
+    """
+    h = dt / substeps
+    for i in range(state.shape[0]):
+        u = np.empty(2)
+        for j in range(2):
+            tau = min(max(action[i, j], -torque_limit[i, j]), torque_limit[i, j])
+            commanded[i, j] = tau
+            applied[i, j] = dead_zone_terms(
+                tau, deadzone[i, 0, j], deadzone[i, 1, j], deadzone[i, 2, j], deadzone[i, 3, j]
+            )
+            d = disturbance[i]
+            u[j] = applied[i, j] + disturbance_terms(
+                t[i], d[0, j], d[1, j], d[0, 2], d[1, 2], d[2, j], d[3, j], d[2, 2]
+            )
+        q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
+        for _ in range(substeps):
+            q1, q2, dq1, dq2 = rk4_terms(
+                q1, q2, dq1, dq2, u[0], u[1], beta[i, 0], beta[i, 1], beta[i, 2], h
+            )
+        state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
+        t[i] += dt
+        tip[i, 0], tip[i, 1] = tip_terms(q1, q2, lengths[i, 0], lengths[i, 1])
+        cost = 0.0
+        for j in range(2):
+            qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
+            obs[i, j] = state[i, j] + noise[i, j]
+            obs[i, 2 + j] = state[i, 2 + j] + noise[i, 2 + j]
+            obs[i, 4 + j], obs[i, 6 + j], obs[i, 8 + j] = qd, dqd, ddqd
+            e = (state[i, j] - qd) / error_scale
+            tn = commanded[i, j] / torque_scale
+            cost += e * e + torque_weight * tn * tn
+        ref_tip[i, 0], ref_tip[i, 1] = tip_terms(obs[i, 4], obs[i, 5], lengths[i, 0], lengths[i, 1])
+        bad = False
+        for j in range(4):
+            x = state[i, j]
+            bound = THETA_BOUND if j < 2 else DTHETA_BOUND
+            if not (abs(x) <= bound):  # also catches NaN
+                bad = True
+        diverged[i] = bad
+        reward[i] = -dt * (cost if cost < COST_CAP else COST_CAP)  # NaN -> cap

@@ -1,0 +1,294 @@
+"""Pure dynamics of the planar two-link arm with actuator dead-zones (SPEC.md section 1).
+
+One implementation serves everything. The formulas are written once, element-wise, as
+``*_terms`` functions marked ``register_jitable``: called from Python they broadcast over numpy
+arrays; called from a numba kernel they compile to scalar code. The public functions below
+(`inertia`, `coriolis`, `regressor`, `dead_zone`, `forward_dynamics`, `rk4_step`,
+`tip_position`, `kinetic_energy`) take arrays with any leading batch shape. The compiled
+kernels (`rk4_step` and the env's fused step in :mod:`envs.batch`) loop over a batch axis and
+call the same ``*_terms`` functions.
+
+State layout: ``x = [theta1, theta2, dtheta1, dtheta2]`` (rad, rad/s). Base parameters
+``beta = (a1, a2, a3)`` [kg m^2]. Torques in N m.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numba
+import numpy as np
+from numba.extending import register_jitable
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@runtime_checkable
+class _Packable(Protocol):
+    def as_array(self) -> FloatArray: ...
+
+
+__all__ = [
+    "coriolis",
+    "dead_zone",
+    "forward_dynamics",
+    "inertia",
+    "kinetic_energy",
+    "regressor",
+    "rk4_step",
+    "tip_position",
+]
+
+
+# --- element-wise formulas (one source for numpy and numba) --------------------------------
+
+
+@register_jitable
+def inertia_terms(a1, a2, a3, cos2):  # type: ignore[no-untyped-def]
+    """Entries (M11, M12, M22) of the inertia matrix M(theta); M21 = M12."""
+    return a1 + 2.0 * a3 * cos2, a2 + a3 * cos2, a2 + 0.0 * cos2
+
+
+@register_jitable
+def coriolis_terms(a3, sin2, dq1, dq2):  # type: ignore[no-untyped-def]
+    """Entries (C11, C12, C21, C22) of C = a3 sin(theta2) [[-dq2, -(dq1 + dq2)], [dq1, 0]]."""
+    h = a3 * sin2
+    return -h * dq2, -h * (dq1 + dq2), h * dq1, 0.0 * h
+
+
+@register_jitable
+def regressor_terms(cos2, sin2, dq1, dq2, xi1, xi2, dxi1, dxi2):  # type: ignore[no-untyped-def]
+    """Nonzero entries (Y11, Y12, Y13, Y22, Y23) of Y with M dxi + C xi = Y beta; Y21 = 0."""
+    y13 = cos2 * (2.0 * dxi1 + dxi2) - sin2 * (dq2 * xi1 + (dq1 + dq2) * xi2)
+    y23 = cos2 * dxi1 + sin2 * dq1 * xi1
+    return dxi1, dxi2, y13, dxi1 + dxi2, y23
+
+
+@register_jitable
+def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):  # type: ignore[no-untyped-def]
+    """Eq. 10: mu_r (tau - b_r) above b_r, 0 inside (b_l, b_r), mu_l (tau - b_l) below b_l."""
+    return mu_r * np.maximum(tau - b_r, 0.0) + mu_l * np.minimum(tau - b_l, 0.0)
+
+
+@register_jitable
+def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
+    """Joint accelerations solving M(theta) ddtheta = u - C(theta, dtheta) dtheta (g = 0)."""
+    cos2, sin2 = np.cos(q2), np.sin(q2)
+    m11, m12, m22 = inertia_terms(a1, a2, a3, cos2)
+    c11, c12, c21, c22 = coriolis_terms(a3, sin2, dq1, dq2)
+    r1 = u1 - (c11 * dq1 + c12 * dq2)
+    r2 = u2 - (c21 * dq1 + c22 * dq2)
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@register_jitable
+def rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h):  # type: ignore[no-untyped-def]
+    """One classical RK4 step of length ``h`` with the torque ``u`` held constant (ZOH)."""
+    k1a, k1b = acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2)
+    p1, p2, v1, v2 = q1 + 0.5 * h * dq1, q2 + 0.5 * h * dq2, dq1 + 0.5 * h * k1a, dq2 + 0.5 * h * k1b
+    k2a, k2b = acceleration_terms(a1, a2, a3, p2, v1, v2, u1, u2)
+    r1, r2, w1, w2 = q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, dq1 + 0.5 * h * k2a, dq2 + 0.5 * h * k2b
+    k3a, k3b = acceleration_terms(a1, a2, a3, r2, w1, w2, u1, u2)
+    s1, s2, z1, z2 = q1 + h * w1, q2 + h * w2, dq1 + h * k3a, dq2 + h * k3b
+    k4a, k4b = acceleration_terms(a1, a2, a3, s2, z1, z2, u1, u2)
+    return (
+        q1 + h / 6.0 * (dq1 + 2.0 * v1 + 2.0 * w1 + z1),
+        q2 + h / 6.0 * (dq2 + 2.0 * v2 + 2.0 * w2 + z2),
+        dq1 + h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a),
+        dq2 + h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b),
+    )
+
+
+@register_jitable
+def reference_terms(t, amplitude, frequency):  # type: ignore[no-untyped-def]
+    """Eq. 49 reference: theta_d = A sin(w t) and its first two time derivatives."""
+    sin, cos = np.sin(frequency * t), np.cos(frequency * t)
+    return amplitude * sin, amplitude * frequency * cos, -amplitude * frequency * frequency * sin
+
+
+@register_jitable
+def disturbance_terms(t, a_l2, phase_l2, w_l2, decay, a_p, phase_p, w_p):  # type: ignore[no-untyped-def]
+    """External torque d(t): a decaying (L2) sinusoid plus a persistent one [N m]."""
+    return a_l2 * np.exp(-t / decay) * np.sin(w_l2 * t + phase_l2) + a_p * np.sin(w_p * t + phase_p)
+
+
+@register_jitable
+def tip_terms(q1, q2, l1, l2):  # type: ignore[no-untyped-def]
+    """Cartesian tip position (x, y) [m] of the planar arm."""
+    return l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
+
+
+# --- public, broadcasting API ----------------------------------------------------------------
+
+
+def _f64(x: ArrayLike) -> FloatArray:
+    return np.asarray(x, dtype=np.float64)
+
+
+def _beta(beta: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    b = _f64(beta)
+    if b.shape[-1:] != (3,):
+        raise ValueError(f"beta must have a last axis of 3 (a1, a2, a3), got shape {b.shape}")
+    return b[..., 0], b[..., 1], b[..., 2]
+
+
+def _pair(x: ArrayLike, name: str) -> FloatArray:
+    a = _f64(x)
+    if a.shape[-1:] != (2,):
+        raise ValueError(f"{name} must have a last axis of 2 (one per joint), got shape {a.shape}")
+    return a
+
+
+def _state(x: ArrayLike) -> FloatArray:
+    a = _f64(x)
+    if a.shape[-1:] != (4,):
+        raise ValueError(
+            f"state must have a last axis of 4 (theta1, theta2, dtheta1, dtheta2), got {a.shape}"
+        )
+    return a
+
+
+def _matrix(m11: FloatArray, m12: FloatArray, m21: FloatArray, m22: FloatArray) -> FloatArray:
+    m11, m12, m21, m22 = np.broadcast_arrays(m11, m12, m21, m22)
+    return np.stack([np.stack([m11, m12], -1), np.stack([m21, m22], -1)], -2)
+
+
+def inertia(theta: ArrayLike, beta: ArrayLike) -> FloatArray:
+    """Inertia matrix M(theta) [kg m^2], shape ``(..., 2, 2)``.
+
+    Args:
+        theta: Joint angles [rad], shape ``(..., 2)``.
+        beta: Base parameters (a1, a2, a3) [kg m^2], shape ``(..., 3)``.
+    """
+    a1, a2, a3 = _beta(beta)
+    m11, m12, m22 = inertia_terms(a1, a2, a3, np.cos(_pair(theta, "theta")[..., 1]))
+    return _matrix(m11, m12, m12, m22)
+
+
+def coriolis(theta: ArrayLike, dtheta: ArrayLike, beta: ArrayLike) -> FloatArray:
+    """Centrifugal and Coriolis matrix C(theta, dtheta) [kg m^2/s], shape ``(..., 2, 2)``.
+
+    Args:
+        theta: Joint angles [rad], shape ``(..., 2)``.
+        dtheta: Joint rates [rad/s], shape ``(..., 2)``.
+        beta: Base parameters (a1, a2, a3) [kg m^2], shape ``(..., 3)``.
+    """
+    _, _, a3 = _beta(beta)
+    dq = _pair(dtheta, "dtheta")
+    sin2 = np.sin(_pair(theta, "theta")[..., 1])
+    return _matrix(*coriolis_terms(a3, sin2, dq[..., 0], dq[..., 1]))
+
+
+def regressor(theta: ArrayLike, dtheta: ArrayLike, xi: ArrayLike, dxi: ArrayLike) -> FloatArray:
+    """Regressor Y(theta, dtheta, xi, dxi) with M dxi + C xi = Y beta (C-3), shape ``(..., 2, 3)``.
+
+    Args:
+        theta: Joint angles [rad], shape ``(..., 2)``.
+        dtheta: Joint rates [rad/s], shape ``(..., 2)``.
+        xi: Any joint-rate vector [rad/s], shape ``(..., 2)``.
+        dxi: Any joint-acceleration vector [rad/s^2], shape ``(..., 2)``.
+    """
+    q, dq = _pair(theta, "theta"), _pair(dtheta, "dtheta")
+    x, dx = _pair(xi, "xi"), _pair(dxi, "dxi")
+    y11, y12, y13, y22, y23 = regressor_terms(
+        np.cos(q[..., 1]), np.sin(q[..., 1]), dq[..., 0], dq[..., 1],
+        x[..., 0], x[..., 1], dx[..., 0], dx[..., 1],
+    )  # fmt: skip
+    y11, y12, y13, y22, y23 = np.broadcast_arrays(y11, y12, y13, y22, y23)
+    zero = np.zeros_like(y11)
+    return np.stack([np.stack([y11, y12, y13], -1), np.stack([zero, y22, y23], -1)], -2)
+
+
+def dead_zone(tau: ArrayLike, deadzone: ArrayLike | _Packable) -> FloatArray:
+    """Actuator dead-zone of eq. 10, applied per joint: the torque that reaches the link [N m].
+
+    Args:
+        tau: Commanded torque [N m], shape ``(..., 2)``.
+        deadzone: A :class:`envs.params.DeadZoneParams`, or its packed array (rows b_r, b_l,
+            mu_r, mu_l), shape ``(..., 4, 2)``.
+    """
+    packed = deadzone.as_array() if isinstance(deadzone, _Packable) else _f64(deadzone)
+    if packed.shape[-2:] != (4, 2):
+        raise ValueError(f"packed dead-zone must have shape (..., 4, 2), got {packed.shape}")
+    t = _pair(tau, "tau")
+    return np.asarray(
+        dead_zone_terms(t, packed[..., 0, :], packed[..., 1, :], packed[..., 2, :],
+                        packed[..., 3, :])
+    )  # fmt: skip
+
+
+def forward_dynamics(state: ArrayLike, torque: ArrayLike, beta: ArrayLike) -> FloatArray:
+    """State derivative of M ddtheta + C dtheta = u, shape ``(..., 4)``.
+
+    Args:
+        state: ``[theta1, theta2, dtheta1, dtheta2]``, shape ``(..., 4)``.
+        torque: Torque reaching the links, u = D(tau) + d [N m], shape ``(..., 2)``.
+        beta: Base parameters (a1, a2, a3) [kg m^2], shape ``(..., 3)``.
+    """
+    x, u = _state(state), _pair(torque, "torque")
+    a1, a2, a3 = _beta(beta)
+    dd1, dd2 = acceleration_terms(a1, a2, a3, x[..., 1], x[..., 2], x[..., 3], u[..., 0], u[..., 1])
+    return np.stack(np.broadcast_arrays(x[..., 2], x[..., 3], dd1, dd2), -1)
+
+
+@numba.njit(cache=True)
+def _rk4_kernel(state, torque, beta, dt, substeps, out):  # type: ignore[no-untyped-def]
+    h = dt / substeps
+    for i in range(state.shape[0]):
+        q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
+        for _ in range(substeps):
+            q1, q2, dq1, dq2 = rk4_terms(
+                q1, q2, dq1, dq2, torque[i, 0], torque[i, 1], beta[i, 0], beta[i, 1], beta[i, 2], h
+            )
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = q1, q2, dq1, dq2
+
+
+def rk4_step(
+    state: ArrayLike, torque: ArrayLike, beta: ArrayLike, dt: float, substeps: int = 1
+) -> FloatArray:
+    """Advance the arm by ``dt`` with the torque held constant (zero-order hold), RK4.
+
+    Args:
+        state: ``[theta1, theta2, dtheta1, dtheta2]``, shape ``(..., 4)``.
+        torque: Torque reaching the links, held over the step [N m], shape ``(..., 2)``.
+        beta: Base parameters (a1, a2, a3) [kg m^2], shape ``(..., 3)``.
+        dt: Step length [s], > 0.
+        substeps: Number of RK4 steps of length ``dt / substeps``, >= 1.
+
+    Returns:
+        The state after ``dt``, with the broadcast batch shape.
+    """
+    if not dt > 0.0:
+        raise ValueError(f"dt must be > 0, got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    x, u, b = _state(state), _pair(torque, "torque"), _f64(beta)
+    _beta(b)
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], b.shape[:-1])
+    flat = [np.ascontiguousarray(np.broadcast_to(a, (*batch, a.shape[-1])).reshape(-1, a.shape[-1]))
+            for a in (x, u, b)]  # fmt: skip
+    out = np.empty_like(flat[0])
+    _rk4_kernel(flat[0], flat[1], flat[2], float(dt), int(substeps), out)
+    return out.reshape(*batch, 4)
+
+
+def tip_position(theta: ArrayLike, lengths: ArrayLike = (0.2, 0.2)) -> FloatArray:
+    """Cartesian tip position (x, y) [m], shape ``(..., 2)``.
+
+    Args:
+        theta: Joint angles [rad], shape ``(..., 2)``.
+        lengths: Link lengths (l1, l2) [m], shape ``(..., 2)``.
+    """
+    q, ln = _pair(theta, "theta"), _pair(lengths, "lengths")
+    x, y = tip_terms(q[..., 0], q[..., 1], ln[..., 0], ln[..., 1])
+    return np.stack(np.broadcast_arrays(x, y), -1)
+
+
+def kinetic_energy(state: ArrayLike, beta: ArrayLike) -> FloatArray:
+    """Kinetic energy 0.5 dtheta^T M(theta) dtheta [J], shape ``(...)``."""
+    x = _state(state)
+    m = inertia(x[..., :2], beta)
+    dq = x[..., 2:]
+    return np.asarray(0.5 * np.einsum("...i,...ij,...j->...", dq, m, dq))
