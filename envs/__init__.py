@@ -54,7 +54,9 @@ def scenario_env_id(name: str) -> str:
 def _register() -> None:
     entry = "envs.arm_env:DeadZoneArmEnv"
     if ENV_ID not in registry:
-        register(id=ENV_ID, entry_point=entry, max_episode_steps=SCENARIOS["paper"].max_episode_steps)
+        register(
+            id=ENV_ID, entry_point=entry, max_episode_steps=SCENARIOS["paper"].max_episode_steps
+        )
     for name, scenario in SCENARIOS.items():
         env_id = scenario_env_id(name)
         if env_id not in registry:

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.dynamics import tip_position
 from envs.batch import OBS_DIM, PlantBatch, RewardParams, observe_kernel, step_kernel
+from envs.dynamics import tip_position
 from envs.params import FloatArray, TimeParams, Truth
 from envs.rendering import render_arm
 from envs.scenarios import EpisodeSpec, Scenario, get_scenario
@@ -38,8 +38,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     An out-of-range action saturates at +-tau_max, as a real amplifier would; the dead-zone
     then acts on the saturated torque. A NaN or infinite action, or one of the wrong shape,
-    raises ``ValueError``. tau_max is the scenario's ``torque_limit`` (100 N m by default,
-    which the paper's controllers do not reach on ``paper``).
+    raises ``ValueError``. tau_max is the scenario's ``torque_limit`` (1000 N m by default:
+    it only bounds the space; the paper's controllers command about 5 N m on ``paper``).
 
     ## Observation Space
 
@@ -111,7 +111,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     uncertainty (dead-zone), the paper in ``shared/paper``; SPEC.md.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
 
     def __init__(
         self,
@@ -221,7 +221,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         terminated = bool(self._diverged[0])
         return self._obs[0].copy(), float(self._reward[0]), terminated, False, self._info()
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
@@ -267,6 +267,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         std = self._plant.noise_std
         if std.any():
             self._noise[:] = std * self.np_random.standard_normal((1, 4))
+        else:  # a noise-free episode after a noisy one (reset(options={"scenario": ...}))
+            self._noise[:] = 0.0
 
     def _tip_of_state(self) -> FloatArray:
         return tip_position(self._state[0, :2], self._plant.lengths[0])

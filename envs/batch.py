@@ -107,7 +107,7 @@ class PlantBatch:
 
 
 @numba.njit(cache=True)
-def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):  # type: ignore[no-untyped-def]
+def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):
     """Fill obs = [theta + noise, dtheta + noise, theta_d, dtheta_d, ddtheta_d] at times t."""
     for i in range(state.shape[0]):
         for j in range(2):
@@ -119,7 +119,7 @@ def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):  # type: 
 
 
 @numba.njit(cache=True)
-def step_kernel(  # type: ignore[no-untyped-def]
+def step_kernel(
     state, t, action, beta, lengths, deadzone, disturbance, reference, torque_limit, noise,
     dt, substeps, error_scale, torque_scale, torque_weight,
     commanded, applied, obs, tip, ref_tip, reward, diverged,

@@ -45,20 +45,20 @@ __all__ = [
 
 
 @register_jitable
-def inertia_terms(a1, a2, a3, cos2):  # type: ignore[no-untyped-def]
+def inertia_terms(a1, a2, a3, cos2):
     """Entries (M11, M12, M22) of the inertia matrix M(theta); M21 = M12."""
     return a1 + 2.0 * a3 * cos2, a2 + a3 * cos2, a2 + 0.0 * cos2
 
 
 @register_jitable
-def coriolis_terms(a3, sin2, dq1, dq2):  # type: ignore[no-untyped-def]
+def coriolis_terms(a3, sin2, dq1, dq2):
     """Entries (C11, C12, C21, C22) of C = a3 sin(theta2) [[-dq2, -(dq1 + dq2)], [dq1, 0]]."""
     h = a3 * sin2
     return -h * dq2, -h * (dq1 + dq2), h * dq1, 0.0 * h
 
 
 @register_jitable
-def regressor_terms(cos2, sin2, dq1, dq2, xi1, xi2, dxi1, dxi2):  # type: ignore[no-untyped-def]
+def regressor_terms(cos2, sin2, dq1, dq2, xi1, xi2, dxi1, dxi2):
     """Nonzero entries (Y11, Y12, Y13, Y22, Y23) of Y with M dxi + C xi = Y beta; Y21 = 0."""
     y13 = cos2 * (2.0 * dxi1 + dxi2) - sin2 * (dq2 * xi1 + (dq1 + dq2) * xi2)
     y23 = cos2 * dxi1 + sin2 * dq1 * xi1
@@ -66,13 +66,13 @@ def regressor_terms(cos2, sin2, dq1, dq2, xi1, xi2, dxi1, dxi2):  # type: ignore
 
 
 @register_jitable
-def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):  # type: ignore[no-untyped-def]
+def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):
     """Eq. 10: mu_r (tau - b_r) above b_r, 0 inside (b_l, b_r), mu_l (tau - b_l) below b_l."""
     return mu_r * np.maximum(tau - b_r, 0.0) + mu_l * np.minimum(tau - b_l, 0.0)
 
 
 @register_jitable
-def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
+def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):
     """Joint accelerations solving M(theta) ddtheta = u - C(theta, dtheta) dtheta (g = 0)."""
     cos2, sin2 = np.cos(q2), np.sin(q2)
     m11, m12, m22 = inertia_terms(a1, a2, a3, cos2)
@@ -84,14 +84,15 @@ def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):  # type: ignore[no-unt
 
 
 @register_jitable
-def rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h):  # type: ignore[no-untyped-def]
+def rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h):
     """One classical RK4 step of length ``h`` with the torque ``u`` held constant (ZOH)."""
     k1a, k1b = acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2)
-    p1, p2, v1, v2 = q1 + 0.5 * h * dq1, q2 + 0.5 * h * dq2, dq1 + 0.5 * h * k1a, dq2 + 0.5 * h * k1b
+    # No gravity: the accelerations depend on theta2 only, so theta1's stages are not needed.
+    p2, v1, v2 = q2 + 0.5 * h * dq2, dq1 + 0.5 * h * k1a, dq2 + 0.5 * h * k1b
     k2a, k2b = acceleration_terms(a1, a2, a3, p2, v1, v2, u1, u2)
-    r1, r2, w1, w2 = q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, dq1 + 0.5 * h * k2a, dq2 + 0.5 * h * k2b
+    r2, w1, w2 = q2 + 0.5 * h * v2, dq1 + 0.5 * h * k2a, dq2 + 0.5 * h * k2b
     k3a, k3b = acceleration_terms(a1, a2, a3, r2, w1, w2, u1, u2)
-    s1, s2, z1, z2 = q1 + h * w1, q2 + h * w2, dq1 + h * k3a, dq2 + h * k3b
+    s2, z1, z2 = q2 + h * w2, dq1 + h * k3a, dq2 + h * k3b
     k4a, k4b = acceleration_terms(a1, a2, a3, s2, z1, z2, u1, u2)
     return (
         q1 + h / 6.0 * (dq1 + 2.0 * v1 + 2.0 * w1 + z1),
@@ -102,20 +103,20 @@ def rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h):  # type: ignore[no-untyp
 
 
 @register_jitable
-def reference_terms(t, amplitude, frequency):  # type: ignore[no-untyped-def]
+def reference_terms(t, amplitude, frequency):
     """Eq. 49 reference: theta_d = A sin(w t) and its first two time derivatives."""
     sin, cos = np.sin(frequency * t), np.cos(frequency * t)
     return amplitude * sin, amplitude * frequency * cos, -amplitude * frequency * frequency * sin
 
 
 @register_jitable
-def disturbance_terms(t, a_l2, phase_l2, w_l2, decay, a_p, phase_p, w_p):  # type: ignore[no-untyped-def]
+def disturbance_terms(t, a_l2, phase_l2, w_l2, decay, a_p, phase_p, w_p):
     """External torque d(t): a decaying (L2) sinusoid plus a persistent one [N m]."""
     return a_l2 * np.exp(-t / decay) * np.sin(w_l2 * t + phase_l2) + a_p * np.sin(w_p * t + phase_p)
 
 
 @register_jitable
-def tip_terms(q1, q2, l1, l2):  # type: ignore[no-untyped-def]
+def tip_terms(q1, q2, l1, l2):
     """Cartesian tip position (x, y) [m] of the planar arm."""
     return l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
 
@@ -234,7 +235,7 @@ def forward_dynamics(state: ArrayLike, torque: ArrayLike, beta: ArrayLike) -> Fl
 
 
 @numba.njit(cache=True)
-def _rk4_kernel(state, torque, beta, dt, substeps, out):  # type: ignore[no-untyped-def]
+def _rk4_kernel(state, torque, beta, dt, substeps, out):
     h = dt / substeps
     for i in range(state.shape[0]):
         q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]

@@ -160,11 +160,16 @@ class DeadZoneParams:
             if self.b_l[i] >= 0.0:
                 raise ValueError(f"DeadZoneParams.b_l[{i}] must be < 0 (A3), got {self.b_l[i]!r}")
             _check_positive(self, f"mu_r[{i}]", self.mu_r[i])
-            _check_positive(self, f"mu_l[{i}]", self.mu_l[i])  # type: ignore[index]
+            _check_positive(self, f"mu_l[{i}]", self.left_slopes[i])
+
+    @property
+    def left_slopes(self) -> Pair:
+        """The left slopes mu_l (equal to mu_r under A2)."""
+        return self.mu_r if self.mu_l is None else self.mu_l
 
     def as_array(self) -> FloatArray:
         """Pack as a (4, 2) array: rows b_r, b_l, mu_r, mu_l; the layout the kernels use."""
-        return np.array([self.b_r, self.b_l, self.mu_r, self.mu_l], dtype=np.float64)
+        return np.array([self.b_r, self.b_l, self.mu_r, self.left_slopes], dtype=np.float64)
 
 
 PAPER_DEADZONE = DeadZoneParams()

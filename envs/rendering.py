@@ -22,7 +22,9 @@ def _to_px(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack([(xy[..., 0] + EXTENT) * scale, (EXTENT - xy[..., 1]) * scale], -1)
 
 
-def _disk(img: NDArray[np.uint8], center: NDArray[np.float64], radius: float, color: tuple[int, int, int]) -> None:
+def _disk(
+    img: NDArray[np.uint8], center: NDArray[np.float64], radius: float, color: tuple[int, int, int]
+) -> None:
     c, r = center
     r0, r1 = int(max(r - radius, 0)), int(min(r + radius + 1, SIZE))
     c0, c1 = int(max(c - radius, 0)), int(min(c + radius + 1, SIZE))
@@ -33,8 +35,13 @@ def _disk(img: NDArray[np.uint8], center: NDArray[np.float64], radius: float, co
     img[r0:r1, c0:c1][mask] = color
 
 
-def _segment(img: NDArray[np.uint8], a: NDArray[np.float64], b: NDArray[np.float64], width: float,
-             color: tuple[int, int, int]) -> None:
+def _segment(
+    img: NDArray[np.uint8],
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    width: float,
+    color: tuple[int, int, int],
+) -> None:
     n = int(np.hypot(*(b - a)) / max(width / 2, 1.0)) + 2
     for p in np.linspace(a, b, n):
         _disk(img, p, width / 2, color)

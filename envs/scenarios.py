@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -153,7 +153,7 @@ class Scenario:
     noise_scale: Range = ONE
     initial: InitialState = field(default_factory=InitialState)
     reference: Reference = field(default_factory=Reference)
-    torque_limit: Pair = (100.0, 100.0)
+    torque_limit: Pair = (1000.0, 1000.0)
     episode_seconds: float = 10.0
     time: TimeParams = field(default_factory=TimeParams)
 
@@ -176,7 +176,7 @@ class Scenario:
     @property
     def max_episode_steps(self) -> int:
         """Control steps in one episode (the ``TimeLimit``)."""
-        return int(round(self.episode_seconds / self.time.control_period))
+        return round(self.episode_seconds / self.time.control_period)
 
     @property
     def seed_salt(self) -> int:
@@ -191,34 +191,37 @@ class Scenario:
         mu_scale = self.slope_scale.sample(rng, 2)
         dz = self.deadzone
         deadzone = DeadZoneParams(
-            b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]),  # type: ignore[arg-type]
-            b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),  # type: ignore[arg-type]
-            mu_r=tuple(np.asarray(dz.mu_r) * mu_scale),  # type: ignore[arg-type]
-            mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),  # type: ignore[arg-type]
+            b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]),
+            b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),
+            mu_r=tuple(np.asarray(dz.mu_r) * mu_scale),
+            mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),
         )
         d = self.disturbance
         k = float(self.disturbance_scale.sample(rng))
         disturbance = replace(
             d,
-            l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),  # type: ignore[arg-type]
-            persistent_amplitude=tuple(k * np.asarray(d.persistent_amplitude)),  # type: ignore[arg-type]
+            l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),
+            persistent_amplitude=tuple(k * np.asarray(d.persistent_amplitude)),
         )
         if self.random_phase and d.active:
             phases = rng.uniform(0.0, 2.0 * np.pi, 4)
             disturbance = replace(
                 disturbance, l2_phase=tuple(phases[:2]), persistent_phase=tuple(phases[2:])
-            )  # type: ignore[arg-type]
+            )
         n = float(self.noise_scale.sample(rng))
         noise = SensorNoise(self.noise.theta_std * n, self.noise.dtheta_std * n)
         qd, dqd, _ = self.reference(0.0)
         dq0 = dqd if self.initial.rule == "reference" else np.zeros(2)
         x0 = np.concatenate(
-            [qd + self.initial.theta_offset.sample(rng, 2), dq0 + self.initial.dtheta_offset.sample(rng, 2)]
+            [
+                qd + self.initial.theta_offset.sample(rng, 2),
+                dq0 + self.initial.dtheta_offset.sample(rng, 2),
+            ]
         )
         return EpisodeSpec(
             truth=Truth(arm=arm, deadzone=deadzone, disturbance=disturbance, payload=payload),
             noise=noise,
-            initial_state=tuple(float(v) for v in x0),  # type: ignore[arg-type]
+            initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
         )
 
 
@@ -226,7 +229,7 @@ class Scenario:
 
 _PAPER = Scenario(
     name="paper",
-    description="SPEC section 4: true plant = nominal, paper dead-zone, starts on the reference, 10 s",
+    description="SPEC section 4: true plant = nominal, paper dead-zone, starts on the reference",
 )
 _DISTURBANCE = Disturbance(
     l2_amplitude=(2.0, 0.5), l2_decay=2.0, l2_frequency=3.0,
@@ -235,8 +238,8 @@ _DISTURBANCE = Disturbance(
 _NOISE = SensorNoise(theta_std=2e-4, dtheta_std=5e-3)
 
 
-def _variant(name: str, description: str, **changes: object) -> Scenario:
-    return replace(_PAPER, name=name, description=description, **changes)  # type: ignore[arg-type]
+def _variant(name: str, description: str, **changes: Any) -> Scenario:
+    return replace(_PAPER, name=name, description=description, **changes)
 
 
 _ALL = [
@@ -247,9 +250,17 @@ _ALL = [
         initial=InitialState(rule="rest"),
         torque_limit=(50.0, 50.0),
     ),
-    _variant("payload", "A 1 kg point payload at the tip (true beta != nominal)", payload=Range.fixed(1.0)),
-    _variant("weak-actuator", "Actuator slopes mu = 0.7 on both joints", slope_scale=Range.fixed(0.7)),
-    _variant("wide-deadzone", "Dead-zone break points 1.5x the paper's", deadzone_scale=Range.fixed(1.5)),
+    _variant(
+        "payload",
+        "A 1 kg point payload at the tip (true beta != nominal)",
+        payload=Range.fixed(1.0),
+    ),
+    _variant(
+        "weak-actuator", "Actuator slopes mu = 0.7 on both joints", slope_scale=Range.fixed(0.7)
+    ),
+    _variant(
+        "wide-deadzone", "Dead-zone break points 1.5x the paper's", deadzone_scale=Range.fixed(1.5)
+    ),
     _variant(
         "disturbance",
         "Decaying (L2) torque disturbance plus a persistent sinusoid",
@@ -274,7 +285,9 @@ _ALL = [
     # Held-out set: ranges distinct from `randomized`, seeds salted by name (Scenario.seed_salt).
     _variant("test-payload", "Held-out: payload U(0.8, 1.3) kg", payload=Range(0.8, 1.3)),
     _variant("test-weak-actuator", "Held-out: slopes U(0.65, 0.85)", slope_scale=Range(0.65, 0.85)),
-    _variant("test-wide-deadzone", "Held-out: break points U(1.2, 1.7)x", deadzone_scale=Range(1.2, 1.7)),
+    _variant(
+        "test-wide-deadzone", "Held-out: break points U(1.2, 1.7)x", deadzone_scale=Range(1.2, 1.7)
+    ),
     _variant(
         "test-disturbance",
         "Held-out: disturbance amplitude U(0.6, 1.2)x, random phases",
@@ -282,7 +295,12 @@ _ALL = [
         disturbance_scale=Range(0.6, 1.2),
         random_phase=True,
     ),
-    _variant("test-sensor-noise", "Held-out: noise std U(0.8, 1.5)x", noise=_NOISE, noise_scale=Range(0.8, 1.5)),
+    _variant(
+        "test-sensor-noise",
+        "Held-out: noise std U(0.8, 1.5)x",
+        noise=_NOISE,
+        noise_scale=Range(0.8, 1.5),
+    ),
     _variant(
         "test-mixed",
         "Held-out: everything at once, at ranges distinct from randomized",
@@ -306,6 +324,33 @@ TEST_SET: tuple[str, ...] = tuple(name for name in SCENARIOS if name.startswith(
 """The held-out comparison set (``--scenarios test``)."""
 
 
+def scenario_table() -> str:
+    """The scenario registry as a markdown table (README.md embeds this output)."""
+    lines = [
+        "| name | what it is | payload [kg] | mass scale | slope scale | dead-zone scale "
+        "| disturbance | noise | start | torque limit [N m] | length [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in SCENARIOS.values():
+        dist = f"{s.disturbance_scale}x" if s.disturbance.active else "—"
+        if s.disturbance.active and s.random_phase:
+            dist += ", random phase"
+        noise = f"{s.noise_scale}x" if s.noise.active else "—"
+        limit = "/".join(f"{v:g}" for v in s.torque_limit)
+        start: str = s.initial.rule
+        if s.initial.theta_offset != ZERO or s.initial.dtheta_offset != ZERO:
+            start += f" + {s.initial.theta_offset} rad, {s.initial.dtheta_offset} rad/s"
+        lines.append(
+            f"| `{s.name}` | {s.description} | {s.payload} | {s.mass_scale} | {s.slope_scale} | "
+            f"{s.deadzone_scale} | {dist} | {noise} | {start} | {limit} | "
+            f"{s.episode_seconds:g} |"
+        )
+    lines.append(
+        f"| `test` | The held-out set: {', '.join(f'`{n}`' for n in TEST_SET)} | | | | | | | | | |"
+    )
+    return "\n".join(lines)
+
+
 def get_scenario(scenario: str | Scenario) -> Scenario:
     """Look a scenario up by name (or pass one through), with a clear error for a bad name."""
     if isinstance(scenario, Scenario):
@@ -313,6 +358,4 @@ def get_scenario(scenario: str | Scenario) -> Scenario:
     try:
         return SCENARIOS[scenario]
     except (KeyError, TypeError):
-        raise ValueError(
-            f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}"
-        ) from None
+        raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}") from None

@@ -1,0 +1,561 @@
+"""DeadZoneArmEnv: API checkers, registration, determinism, observation, actions, divergence."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs
+from envs import SCENARIOS, DeadZoneArmEnv, Reference, RewardParams, Truth, scenario_env_id
+from envs.batch import COST_CAP
+from envs.dynamics import dead_zone, tip_position
+
+INFO_KEYS = {
+    "time",
+    "commanded_torque",
+    "applied_torque",
+    "tip",
+    "reference_tip",
+    "diverged",
+    "truth",
+}
+
+# Warnings the checkers raise about deliberate design choices: the action is a physical torque
+# in N m (not normalised to [-1, 1], float64), and the observation space is unbounded.
+EXPECTED_CHECKER_WARNINGS = [
+    r".*symmetric and normalized",
+    r".*minimum value is -infinity",
+    r".*maximum value is infinity",
+    r".*action space has dtype float64",
+]
+
+
+@contextmanager
+def only_expected_warnings() -> Iterator[None]:
+    """Turn every warning into an error except the known design-choice ones."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for message in EXPECTED_CHECKER_WARNINGS:
+            warnings.filterwarnings("ignore", message=message)
+        yield
+
+
+def rollout(
+    env: gym.Env[Any, Any], seed: int, steps: int = 300, options: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Run a fixed, seeded open-loop torque sequence; return obs, rewards and infos."""
+    obs, info = env.reset(seed=seed, options=options)
+    actions = np.random.default_rng(1234).uniform(-4.0, 4.0, (steps, 2))
+    all_obs, rewards, infos = [obs], [], [info]
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert not terminated and not truncated
+        all_obs.append(obs)
+        rewards.append(reward)
+        infos.append(info)
+    return np.array(all_obs), np.array(rewards), infos
+
+
+def assert_infos_equal(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> None:
+    assert len(a) == len(b)
+    for ia, ib in zip(a, b, strict=True):
+        assert ia.keys() == ib.keys()
+        for key in ia:
+            if isinstance(ia[key], np.ndarray):
+                assert np.array_equal(ia[key], ib[key]), key
+            else:
+                assert ia[key] == ib[key], key
+
+
+# --- API checkers ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_gymnasium_env_checker(name: str) -> None:
+    env = gym.make(scenario_env_id(name))
+    with only_expected_warnings():
+        # Unwrapped, but with its spec: the checker also re-makes it in every render mode.
+        gym_check_env(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_sb3_env_checker(name: str) -> None:
+    with only_expected_warnings():
+        sb3_check_env(DeadZoneArmEnv(name), warn=True, skip_render_check=False)
+
+
+def test_gymnasium_checker_on_wrapped_make() -> None:
+    env = gym.make("DeadZoneArm-v0", render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the "wrapped env" advice; the checks still run
+        gym_check_env(env)
+    env.close()
+
+
+# --- registration and the time limit ---------------------------------------------------------
+
+
+def test_make_with_module_prefix_in_fresh_process(tmp_path: Any) -> None:
+    code = (
+        "import sys, gymnasium as gym\n"
+        "assert 'envs' not in sys.modules\n"
+        "env = gym.make('envs:DeadZoneArm-v0')\n"
+        "obs, info = env.reset(seed=0)\n"
+        "assert obs.shape == (10,), obs.shape\n"
+        "assert env.unwrapped.scenario.name == 'paper'\n"
+        "print(env.spec.max_episode_steps)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert int(result.stdout.strip().splitlines()[-1]) == SCENARIOS["paper"].max_episode_steps
+
+
+def test_make_default_id_with_scenario_kwarg() -> None:
+    env = gym.make("DeadZoneArm-v0", scenario="payload")
+    _, info = env.reset(seed=0)
+    assert env.unwrapped.scenario.name == "payload"  # type: ignore[attr-defined]
+    assert info["truth"].payload == 1.0
+    assert env.spec is not None
+    assert env.spec.max_episode_steps == SCENARIOS["paper"].max_episode_steps == 20_000
+    env.close()
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_scenario_ids_have_matching_time_limit(name: str) -> None:
+    spec = gym.spec(scenario_env_id(name))
+    assert spec.id == f"DeadZoneArm-{name}-v0"
+    assert spec.max_episode_steps == SCENARIOS[name].max_episode_steps
+    assert spec.kwargs["scenario"] == name
+    env = gym.make(spec.id)
+    assert env.unwrapped.scenario.name == name  # type: ignore[attr-defined]
+    env.close()
+
+
+def test_long_scenario_time_limit() -> None:
+    assert gym.spec(scenario_env_id("long")).max_episode_steps == 120_000
+
+
+def _run_to_truncation(env: gym.Env[Any, Any], limit: int) -> None:
+    env.reset(seed=0)
+    for k in range(1, limit + 1):
+        _, reward, terminated, truncated, info = env.step(np.zeros(2))
+        assert np.isfinite(reward)
+        assert terminated is False
+        assert truncated is (k == limit), k
+    assert info["time"] == pytest.approx(limit * env.unwrapped.dt)  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("env_id", ["DeadZoneArm-v0", "DeadZoneArm-paper-v0"])
+def test_time_limit_truncates_exactly(env_id: str) -> None:
+    env = gym.make(env_id, max_episode_steps=50)
+    _run_to_truncation(env, 50)
+    env.close()
+
+
+def test_time_limit_of_short_custom_scenario() -> None:
+    short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.0125)
+    assert short.max_episode_steps == 25
+    env = gym.make("DeadZoneArm-v0", scenario=short, max_episode_steps=short.max_episode_steps)
+    _run_to_truncation(env, 25)
+    env.close()
+
+
+# --- determinism and seeding -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["paper", "randomized", "sensor-noise", "test-mixed"])
+def test_same_seed_gives_identical_rollouts(name: str) -> None:
+    obs_a, rew_a, info_a = rollout(DeadZoneArmEnv(name), seed=7)
+    obs_b, rew_b, info_b = rollout(DeadZoneArmEnv(name), seed=7)
+    assert np.array_equal(obs_a, obs_b)
+    assert np.array_equal(rew_a, rew_b)
+    assert_infos_equal(info_a, info_b)
+    # Re-seeding the same env instance reproduces it too.
+    env = DeadZoneArmEnv(name)
+    rollout(env, seed=3, steps=20)
+    obs_c, rew_c, info_c = rollout(env, seed=7)
+    assert np.array_equal(obs_a, obs_c)
+    assert np.array_equal(rew_a, rew_c)
+    assert_infos_equal(info_a, info_c)
+
+
+def test_different_seeds_differ_for_randomized() -> None:
+    obs_a, rew_a, info_a = rollout(DeadZoneArmEnv("randomized"), seed=1, steps=50)
+    obs_b, rew_b, info_b = rollout(DeadZoneArmEnv("randomized"), seed=2, steps=50)
+    assert info_a[0]["truth"] != info_b[0]["truth"]
+    assert not np.array_equal(obs_a[0], obs_b[0])  # the initial offsets differ
+    assert not np.array_equal(rew_a, rew_b)
+
+
+def test_unseeded_reset_continues_the_stream() -> None:
+    env = DeadZoneArmEnv("randomized")
+    _, first = env.reset(seed=5)
+    _, second = env.reset()
+    assert first["truth"] != second["truth"]
+    _, again = env.reset(seed=5)
+    assert again["truth"] == first["truth"]
+
+
+def test_same_seed_on_different_scenarios_draws_different_episodes() -> None:
+    """The seed is salted by the scenario name, so identical families still differ."""
+    randomized = SCENARIOS["randomized"]
+    twin = replace(randomized, name="randomized-twin")
+    _, info_a = DeadZoneArmEnv(randomized).reset(seed=11)
+    _, info_b = DeadZoneArmEnv(twin).reset(seed=11)
+    assert info_a["truth"] != info_b["truth"]
+    assert randomized.seed_salt != twin.seed_salt
+    # The documented stream: SeedSequence(seed, spawn_key=(crc32(name),)).
+    for scenario, info in ((randomized, info_a), (twin, info_b)):
+        sequence = np.random.SeedSequence(11, spawn_key=(scenario.seed_salt,))
+        spec = scenario.sample(np.random.Generator(np.random.PCG64(sequence)))
+        assert spec.truth == info["truth"]
+
+
+def test_held_out_and_training_draws_differ_for_same_seed() -> None:
+    _, train = DeadZoneArmEnv("randomized").reset(seed=0)
+    _, test = DeadZoneArmEnv("test-mixed").reset(seed=0)
+    assert train["truth"].payload != test["truth"].payload
+
+
+# --- observation -----------------------------------------------------------------------------
+
+
+def _check_reference_entries(obs: np.ndarray, t: float) -> None:
+    qd, dqd, ddqd = Reference()(t)
+    np.testing.assert_allclose(obs[4:6], qd, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(obs[6:8], dqd, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(obs[8:10], ddqd, rtol=1e-14, atol=1e-13)
+
+
+def test_observation_layout_without_noise() -> None:
+    env = DeadZoneArmEnv("paper")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (10,) and obs.dtype == np.float64
+    assert env.observation_space.contains(obs)
+    assert info["time"] == 0.0
+    assert np.array_equal(obs[:4], env.state)
+    _check_reference_entries(obs, 0.0)
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        obs, _, _, _, info = env.step(rng.uniform(-3, 3, 2))
+        assert np.array_equal(obs[:4], env.state)
+        assert info["time"] == env.time
+        _check_reference_entries(obs, info["time"])
+    assert info["time"] == pytest.approx(400 * 5e-4)
+
+
+def test_observation_with_sensor_noise() -> None:
+    env = DeadZoneArmEnv("sensor-noise")
+    obs, info = env.reset(seed=0)
+    _check_reference_entries(obs, 0.0)
+    assert not np.array_equal(obs[:4], env.state)
+    errors = [obs[:4] - env.state]
+    for _ in range(2000):
+        obs, _, _, _, info = env.step(np.zeros(2))
+        _check_reference_entries(obs, info["time"])
+        errors.append(obs[:4] - env.state)
+    err = np.array(errors)
+    std = err.std(axis=0)
+    noise = SCENARIOS["sensor-noise"].noise
+    np.testing.assert_allclose(std[:2], noise.theta_std, rtol=0.1)
+    np.testing.assert_allclose(std[2:], noise.dtheta_std, rtol=0.1)
+    assert np.abs(err.mean(axis=0)).max() < 4 * std.max() / np.sqrt(len(err))
+    # The tip in info is the true one, not the measured one.
+    np.testing.assert_allclose(info["tip"], tip_position(env.state[:2]), atol=1e-15)
+
+
+def test_noise_free_episode_after_a_noisy_one_has_exact_obs() -> None:
+    env = DeadZoneArmEnv("sensor-noise")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    obs, _ = env.reset(seed=0, options={"scenario": "paper"})
+    assert np.array_equal(obs[:4], env.state)
+    obs, *_ = env.step(np.zeros(2))
+    assert np.array_equal(obs[:4], env.state)
+
+
+def test_observation_hides_the_true_plant() -> None:
+    obs_paper, info_paper = DeadZoneArmEnv("paper").reset(seed=0)
+    env = DeadZoneArmEnv("payload")
+    obs_payload, info_payload = env.reset(seed=0)
+    assert np.array_equal(obs_paper, obs_payload)
+    assert info_paper["truth"] != info_payload["truth"]
+    assert not np.allclose(info_paper["truth"].beta, info_payload["truth"].beta)
+    assert info_payload["truth"] == env.truth
+    # The plants do differ: the same torque moves them differently.
+    a = DeadZoneArmEnv("paper")
+    a.reset(seed=0)
+    after_paper, *_ = a.step(np.array([8.0, 3.0]))
+    after_payload, *_ = env.step(np.array([8.0, 3.0]))
+    assert not np.array_equal(after_paper[:4], after_payload[:4])
+
+
+def test_initial_state_rules() -> None:
+    qd, dqd, _ = Reference()(0.0)
+    obs, _ = DeadZoneArmEnv("paper").reset(seed=0)
+    np.testing.assert_array_equal(obs[:4], np.concatenate([qd, dqd]))
+    obs, _ = DeadZoneArmEnv("paper-rest").reset(seed=0)
+    np.testing.assert_array_equal(obs[:4], np.concatenate([qd, [0.0, 0.0]]))
+
+
+# --- actions ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-rest", "wide-deadzone", "weak-actuator"])
+def test_out_of_range_action_saturates(name: str) -> None:
+    env = DeadZoneArmEnv(name)
+    _, info = env.reset(seed=0)
+    high = env.action_space.high
+    np.testing.assert_array_equal(high, SCENARIOS[name].torque_limit)
+    _, reward, _, _, info = env.step(np.array([3.0, -3.0]) * high)
+    expected = np.array([high[0], -high[1]])
+    np.testing.assert_array_equal(info["commanded_torque"], expected)
+    np.testing.assert_array_equal(
+        info["applied_torque"], dead_zone(expected, info["truth"].deadzone)
+    )
+    assert np.isfinite(reward)
+
+
+@pytest.mark.parametrize("name", ["paper", "wide-deadzone", "weak-actuator"])
+def test_in_range_action_goes_through_the_dead_zone(name: str) -> None:
+    env = DeadZoneArmEnv(name)
+    _, info = env.reset(seed=0)
+    dz = info["truth"].deadzone
+    for tau in ([0.5, 0.2], [2.5, -0.7], [-3.0, 0.9], [1.0, -0.1]):
+        _, _, _, _, info = env.step(tau)  # a plain list is accepted
+        np.testing.assert_array_equal(info["commanded_torque"], tau)
+        np.testing.assert_array_equal(info["applied_torque"], dead_zone(np.array(tau), dz))
+    # Inside the paper's dead-zone nothing reaches the links.
+    _, _, _, _, info = env.step([0.5, 0.2])
+    if name == "paper":
+        np.testing.assert_array_equal(info["applied_torque"], [0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        (np.array([np.nan, 0.0]), r"action must be finite"),
+        (np.array([0.0, np.inf]), r"action must be finite"),
+        (np.array([-np.inf, 1.0]), r"action must be finite"),
+        (np.zeros(3), r"action must have shape \(2,\)"),
+        (np.zeros((1, 2)), r"action must have shape \(2,\)"),
+        (1.0, r"action must have shape \(2,\)"),
+    ],
+)
+def test_invalid_action_raises(action: Any, match: str) -> None:
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0)
+    state = env.state
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    assert np.array_equal(env.state, state)  # nothing was applied
+    assert env.time == 0.0
+
+
+def test_step_before_reset_raises() -> None:
+    with pytest.raises(RuntimeError, match="reset"):
+        DeadZoneArmEnv("paper").step(np.zeros(2))
+
+
+# --- divergence ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("x0", [[0.0, 0.0, 100.0, 0.0], [0.0, 0.0, 0.0, -60.0], [7.0, 0, 0, 0]])
+def test_divergence_from_initial_state_terminates(x0: list[float]) -> None:
+    env = gym.make("DeadZoneArm-paper-v0")
+    obs, _ = env.reset(seed=0, options={"initial_state": x0})
+    np.testing.assert_array_equal(obs[:4], x0)
+    _, reward, terminated, truncated, info = env.step(np.zeros(2))
+    assert terminated is True and truncated is False
+    assert info["diverged"] is True
+    assert np.isfinite(reward) and reward < 0.0
+    env.close()
+
+
+def test_divergence_under_saturated_torque_is_flagged_not_raised() -> None:
+    env = DeadZoneArmEnv("paper")
+    _, info = env.reset(seed=0)
+    assert info["diverged"] is False
+    push = env.action_space.high
+    steps_to_divergence = None
+    for k in range(1, 2001):
+        _, reward, terminated, _, info = env.step(push)
+        assert np.isfinite(reward)
+        assert info["diverged"] is terminated
+        if terminated:
+            steps_to_divergence = k
+            break
+    assert steps_to_divergence is not None
+    # Stepping on past divergence (into inf/NaN states) still raises nothing, reward stays finite.
+    for _ in range(3000):
+        _, reward, terminated, _, info = env.step(push)
+        assert np.isfinite(reward)
+        assert reward >= -env.dt * COST_CAP
+        assert terminated and info["diverged"]
+
+
+# --- info, reset options, rendering, reward --------------------------------------------------
+
+
+def test_info_keys_and_types() -> None:
+    env = DeadZoneArmEnv("disturbance")
+    _, info = env.reset(seed=0)
+    for k in range(2):
+        if k:
+            info = env.step(np.array([3.0, 1.0]))[4]
+        assert set(info) >= INFO_KEYS
+        assert isinstance(info["time"], float)
+        assert isinstance(info["diverged"], bool)
+        assert isinstance(info["truth"], Truth)
+        for key in ("commanded_torque", "applied_torque", "tip", "reference_tip"):
+            assert info[key].shape == (2,), key
+        qd, _, _ = Reference()(info["time"])
+        np.testing.assert_allclose(info["reference_tip"], tip_position(qd), atol=1e-15)
+        np.testing.assert_allclose(info["tip"], tip_position(env.state[:2]), atol=1e-15)
+
+
+def test_returned_arrays_are_copies() -> None:
+    env = DeadZoneArmEnv("paper")
+    obs0, info0 = env.reset(seed=0)
+    saved = obs0.copy(), info0["tip"].copy()
+    env.step(np.array([5.0, 2.0]))
+    assert np.array_equal(obs0, saved[0]) and np.array_equal(info0["tip"], saved[1])
+
+
+def test_reset_option_switches_scenario() -> None:
+    env = DeadZoneArmEnv("paper")
+    _, info = env.reset(seed=0, options={"scenario": "wide-deadzone"})
+    assert env.scenario.name == "wide-deadzone"
+    np.testing.assert_allclose(info["truth"].deadzone.b_r, [3.0, 0.75])
+    np.testing.assert_allclose(info["truth"].deadzone.b_l, [-3.0, -0.75])
+    _, _, _, _, info = env.step([2.5, 0.6])  # inside the wide dead-zone: nothing applied
+    np.testing.assert_array_equal(info["applied_torque"], [0.0, 0.0])
+    _, info = env.reset(seed=0, options={"scenario": "paper"})
+    assert info["truth"].deadzone == envs.PAPER_DEADZONE
+
+
+def test_reset_option_scenario_keeps_the_action_space() -> None:
+    env = DeadZoneArmEnv("paper")
+    with pytest.raises(ValueError, match="torque limit"):
+        env.reset(options={"scenario": "paper-rest"})
+    with pytest.raises(ValueError, match="unknown scenario 'nope'"):
+        env.reset(options={"scenario": "nope"})
+
+
+def test_reset_option_keeps_control_period() -> None:
+    env = DeadZoneArmEnv("paper", control_period=2.5e-4, substeps=2)
+    env.reset(seed=0, options={"scenario": "payload"})
+    assert env.scenario.time.control_period == 2.5e-4 and env.scenario.time.substeps == 2
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert info["time"] == 2.5e-4
+
+
+def test_unknown_reset_option_raises() -> None:
+    env = DeadZoneArmEnv("paper")
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['bogus'\]"):
+        env.reset(seed=0, options={"bogus": 1})
+
+
+@pytest.mark.parametrize(
+    "x0", [[0.0, 0.0, 1.0], [0.0, 0.0, np.nan, 0.0], [np.inf, 0, 0, 0], [[0, 0, 0, 0]], 1.0]
+)
+def test_bad_initial_state_raises(x0: Any) -> None:
+    env = DeadZoneArmEnv("paper")
+    with pytest.raises(ValueError, match=r"options\['initial_state'\] must be 4 finite values"):
+        env.reset(seed=0, options={"initial_state": x0})
+
+
+def test_non_numeric_initial_state_raises() -> None:
+    with pytest.raises(ValueError):
+        DeadZoneArmEnv("paper").reset(seed=0, options={"initial_state": ["a", "b", "c", "d"]})
+
+
+def test_control_period_argument() -> None:
+    env = DeadZoneArmEnv("paper", control_period=1e-3)
+    assert env.dt == 1e-3
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert info["time"] == 1e-3
+    with pytest.raises(ValueError, match=r"TimeParams\.control_period must be > 0"):
+        DeadZoneArmEnv("paper", control_period=0.0)
+
+
+def test_render_rgb_array_changes_as_the_arm_moves() -> None:
+    env = DeadZoneArmEnv("paper", render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    assert isinstance(first, np.ndarray)
+    assert first.dtype == np.uint8 and first.shape == (400, 400, 3)
+    for _ in range(200):
+        env.step(np.array([10.0, 3.0]))
+    second = env.render()
+    assert second is not None and second.shape == (400, 400, 3)
+    assert not np.array_equal(first, second)
+    assert (first != second).any(axis=-1).sum() > 100  # a visible change, not one pixel
+
+
+def test_render_through_make() -> None:
+    env = gym.make("DeadZoneArm-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.shape == (400, 400, 3)
+    env.close()
+
+
+@pytest.mark.parametrize("mode", ["human", "rgb", "ansi"])
+def test_invalid_render_mode_raises(mode: str) -> None:
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        DeadZoneArmEnv("paper", render_mode=mode)
+
+
+def test_render_without_mode_warns_and_returns_none() -> None:
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+@pytest.mark.parametrize("name", ["paper", "payload", "disturbance"])
+def test_reward_formula(name: str) -> None:
+    env = DeadZoneArmEnv(name)
+    env.reset(seed=0, options={"initial_state": [0.002, -0.001, 3.5, -7.0]})
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        action = rng.uniform(-15, 15, 2)
+        _, reward, _, _, info = env.step(action)
+        qd, _, _ = Reference()(info["time"])
+        e = env.state[:2] - qd
+        tau = info["commanded_torque"]
+        expected = -env.dt * (np.sum(e**2) / 1e-3**2 + 0.01 * np.sum((tau / 10.0) ** 2))
+        assert reward == pytest.approx(expected, rel=1e-10)
+
+
+def test_reward_is_about_minus_one_per_second_at_one_mrad() -> None:
+    env = DeadZoneArmEnv("paper")
+    qd, dqd, _ = Reference()(0.0)
+    x0 = np.concatenate([qd + np.array([1e-3, 0.0]), dqd])  # 1 mrad off on joint 1
+    env.reset(seed=0, options={"initial_state": x0})
+    _, reward, *_ = env.step(np.zeros(2))
+    assert reward == pytest.approx(-env.dt, rel=0.05)
+
+
+def test_custom_reward_params() -> None:
+    env = DeadZoneArmEnv("paper", reward=RewardParams(error_scale=1e-2, torque_weight=0.0))
+    env.reset(seed=0, options={"initial_state": [0.01, 0.0, 3.6, -7.2]})
+    _, reward, _, _, info = env.step(np.array([50.0, 0.0]))
+    e = env.state[:2] - Reference()(info["time"])[0]
+    assert reward == pytest.approx(-env.dt * np.sum(e**2) / 1e-2**2, rel=1e-10)
