@@ -1,0 +1,255 @@
+"""The paper's controllers: adaptive H-infinity "case 2" (eqs. 26-31, 39) and "case 1" (eq. 50).
+
+All variants share one compiled law (:func:`law_kernel`), batched over arms:
+
+```
+e = theta - theta_d,  s = de + lam e,  qr' = dtheta_d - lam e,  qr'' = ddtheta_d - lam de
+Ye = Y(theta, dtheta, qr', qr'')                          # eq. 25 (SPEC section 2)
+v   = -1/2 R^-1 s                                        # eq. 39
+tau0 = e + B s - Ye (beta0 + e_beta) - v                 # eq. 29
+tau  = -Kbar^-1 (1 + beta_a) * tau0                      # eq. 26, Ya(tau0) = diag(-tau0)
+d/dt e_beta = -Gamma_beta Ye^T s                         # eq. 30
+d/dt beta_a =  Gamma_a (tau0 * s)                        # eq. 31
+```
+
+Case 1 (eq. 50) is ``tau = -Kbar^-1 tau0`` with ``v = 0`` and no ``beta_a``; ``case1+v`` keeps v.
+The adaptation is integrated by forward Euler over the control period. ``hinf-proj`` clips
+``beta_a`` to ``[kbar / mu_max - 1, kbar / mu_min - 1]`` after each update (SPEC section 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numba
+import numpy as np
+
+from controllers.base import Controller, FloatArray
+from envs.dynamics import regressor_terms
+from envs.params import NOMINAL_ARM, Pair
+
+BETA0 = NOMINAL_ARM.beta
+"""Nominal base parameters beta0 of the unloaded arm, the only model a controller knows."""
+
+
+def _positive_tuple(owner: object, name: str, n: int) -> None:
+    value = getattr(owner, name)
+    try:
+        values = tuple(float(v) for v in (value if np.ndim(value) else [value] * n))
+    except TypeError as exc:
+        raise ValueError(f"{type(owner).__name__}.{name} must be numbers, got {value!r}") from exc
+    if len(values) != n:
+        raise ValueError(f"{type(owner).__name__}.{name} must have {n} values, got {value!r}")
+    for i, v in enumerate(values):
+        if not (np.isfinite(v) and v > 0.0):
+            raise ValueError(f"{type(owner).__name__}.{name}[{i}] must be > 0, got {v!r}")
+    object.__setattr__(owner, name, values)
+
+
+@dataclass(frozen=True)
+class HInfGains:
+    """Design parameters of section 5 (the paper's values are the defaults).
+
+    Attributes:
+        kbar: Approximate transmission Kbar = diag(kbar) (eq. 27), > 0.
+        lam: Error filter lambda in s = de + lambda e [1/s], > 0.
+        B: Feedback gain B = diag(B), > 0.
+        gamma_beta: Adaptation gain Gamma_beta = diag(...) of eq. 30, > 0.
+        gamma_a: Adaptation gain Gamma_a = diag(...) of eq. 31, > 0.
+        R: H-infinity weight R = diag(R) of eq. 39 (v = -1/2 R^-1 s), > 0.
+    """
+
+    kbar: Pair = (1.0, 1.0)
+    lam: float = 8.0
+    B: Pair = (30.0, 40.0)
+    gamma_beta: tuple[float, float, float] = (3.0, 2.5, 1.5)
+    gamma_a: Pair = (100.0, 180.0)
+    R: Pair = (0.05, 0.08)
+
+    def __post_init__(self) -> None:
+        for name, n in (("kbar", 2), ("B", 2), ("gamma_beta", 3), ("gamma_a", 2), ("R", 2)):
+            _positive_tuple(self, name, n)
+        lam = float(self.lam)
+        if not (np.isfinite(lam) and lam > 0.0):
+            raise ValueError(f"HInfGains.lam must be > 0, got {self.lam!r}")
+        object.__setattr__(self, "lam", lam)
+
+    def arrays(self) -> dict[str, FloatArray]:
+        """The gains as float64 arrays, keyed by field name."""
+        return {f.name: np.atleast_1d(np.asarray(getattr(self, f.name), dtype=np.float64))
+                for f in fields(self)}  # fmt: skip
+
+
+PAPER_GAINS = HInfGains()
+
+
+@dataclass(frozen=True)
+class DeadZoneBounds:
+    """Known bounds of assumption A4 on the dead-zone (what a controller may know).
+
+    Attributes:
+        mu_min: Lower bound on each slope mu_i, > 0.
+        mu_max: Upper bound on each slope mu_i, >= mu_min.
+        b_r_min: Lower bound on each right break point [N m], > 0.
+        b_r_max: Upper bound on each right break point [N m].
+        b_l_min: Lower (most negative) bound on each left break point [N m].
+        b_l_max: Upper bound on each left break point [N m], < 0.
+    """
+
+    mu_min: Pair = (0.6, 0.6)
+    mu_max: Pair = (1.2, 1.2)
+    b_r_min: Pair = (1.0, 0.25)
+    b_r_max: Pair = (4.0, 1.0)
+    b_l_min: Pair = (-4.0, -1.0)
+    b_l_max: Pair = (-1.0, -0.25)
+
+    def __post_init__(self) -> None:
+        for name in ("mu_min", "mu_max", "b_r_min", "b_r_max"):
+            _positive_tuple(self, name, 2)
+        for name in ("b_l_min", "b_l_max"):
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != 2 or not all(np.isfinite(v) and v < 0.0 for v in values):
+                raise ValueError(f"DeadZoneBounds.{name} must be two values < 0, got {values!r}")
+            object.__setattr__(self, name, values)
+        for lo, hi in (("mu_min", "mu_max"), ("b_r_min", "b_r_max"), ("b_l_min", "b_l_max")):
+            for i in range(2):
+                if getattr(self, lo)[i] > getattr(self, hi)[i]:
+                    raise ValueError(f"DeadZoneBounds.{lo}[{i}] must be <= {hi}[{i}]")
+
+    def beta_a_interval(self, kbar: Pair) -> tuple[FloatArray, FloatArray]:
+        """Interval of the ideal beta_a,i = kbar_i / mu_i - 1 over mu_i in [mu_min, mu_max]."""
+        k = np.asarray(kbar)
+        return k / np.asarray(self.mu_max) - 1.0, k / np.asarray(self.mu_min) - 1.0
+
+
+DEFAULT_BOUNDS = DeadZoneBounds()
+"""Default A4 bounds: mu in [0.6, 1.2], break points within 0.5x-2x the paper's values."""
+
+
+@numba.njit(cache=True)
+def law_kernel(
+    obs, beta0, e_beta, beta_a, kbar, lam, B, gamma_beta, gamma_a, R,
+    dt, use_v, adapt_a, project, lo, hi, tau,
+):  # fmt: skip
+    """One control step of the shared law for every arm (see the module docstring).
+
+    Writes ``tau`` (N, 2) and advances ``e_beta`` (N, 3) and ``beta_a`` (N, 2) in place.
+    """
+    for i in range(obs.shape[0]):
+        q2, dq1, dq2 = obs[i, 1], obs[i, 2], obs[i, 3]
+        e1, e2 = obs[i, 0] - obs[i, 4], obs[i, 1] - obs[i, 5]
+        de1, de2 = dq1 - obs[i, 6], dq2 - obs[i, 7]
+        s1, s2 = de1 + lam * e1, de2 + lam * e2
+        y11, y12, y13, y22, y23 = regressor_terms(
+            np.cos(q2), np.sin(q2), dq1, dq2,
+            obs[i, 6] - lam * e1, obs[i, 7] - lam * e2,
+            obs[i, 8] - lam * de1, obs[i, 9] - lam * de2,
+        )  # fmt: skip
+        b1, b2, b3 = beta0[0] + e_beta[i, 0], beta0[1] + e_beta[i, 1], beta0[2] + e_beta[i, 2]
+        yb1 = y11 * b1 + y12 * b2 + y13 * b3
+        yb2 = y22 * b2 + y23 * b3
+        v1 = -0.5 * s1 / R[0] if use_v else 0.0  # eq. 39
+        v2 = -0.5 * s2 / R[1] if use_v else 0.0
+        t01 = e1 + B[0] * s1 - yb1 - v1  # eq. 29
+        t02 = e2 + B[1] * s2 - yb2 - v2
+        if adapt_a:
+            tau[i, 0] = -(1.0 + beta_a[i, 0]) * t01 / kbar[0]  # eq. 26
+            tau[i, 1] = -(1.0 + beta_a[i, 1]) * t02 / kbar[1]
+            beta_a[i, 0] += dt * gamma_a[0] * t01 * s1  # eq. 31
+            beta_a[i, 1] += dt * gamma_a[1] * t02 * s2
+            if project:
+                beta_a[i, 0] = min(max(beta_a[i, 0], lo[0]), hi[0])
+                beta_a[i, 1] = min(max(beta_a[i, 1], lo[1]), hi[1])
+        else:
+            tau[i, 0] = -t01 / kbar[0]  # eq. 50
+            tau[i, 1] = -t02 / kbar[1]
+        e_beta[i, 0] -= dt * gamma_beta[0] * (y11 * s1)  # eq. 30
+        e_beta[i, 1] -= dt * gamma_beta[1] * (y12 * s1 + y22 * s2)
+        e_beta[i, 2] -= dt * gamma_beta[2] * (y13 * s1 + y23 * s2)
+
+
+class AdaptiveLaw(Controller):
+    """The shared adaptive law; the registered controllers are its configurations.
+
+    Args:
+        gains: Design parameters (the paper's by default).
+        use_v: Include the H-infinity term v = -1/2 R^-1 s (eq. 39).
+        adapt_input_gain: Adapt beta_a and scale tau0 by (1 + beta_a) (eqs. 26, 31).
+        bounds: If given, project beta_a onto the interval these A4 bounds imply.
+        dt: Control period [s].
+        beta0: Nominal base parameters (the unloaded arm by default).
+    """
+
+    def __init__(
+        self,
+        gains: HInfGains = PAPER_GAINS,
+        *,
+        use_v: bool = True,
+        adapt_input_gain: bool = True,
+        bounds: DeadZoneBounds | None = None,
+        dt: float = 5e-4,
+        beta0: FloatArray | None = None,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(dt)
+        if bounds is not None and not adapt_input_gain:
+            raise ValueError("bounds project beta_a, which needs adapt_input_gain=True")
+        self.gains = gains
+        self.use_v = use_v
+        self.adapt_input_gain = adapt_input_gain
+        self.bounds = bounds
+        self.beta0 = np.array(BETA0 if beta0 is None else beta0, dtype=np.float64)
+        if self.beta0.shape != (3,):
+            raise ValueError(f"beta0 must have 3 entries (a1, a2, a3), got {self.beta0.shape}")
+        self.name = name or type(self).__name__
+        self._g = gains.arrays()
+        if bounds is not None:
+            lo, hi = bounds.beta_a_interval(gains.kbar)
+        else:
+            lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+        self._lo, self._hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        self.e_beta = np.zeros((0, 3))
+        self.beta_a = np.zeros((0, 2))
+        self._tau = np.zeros((0, 2))
+
+    def reset(self, num_arms: int = 1) -> None:
+        """Zero the estimates e_beta(0) = 0 and beta_a(0) = 0 (section 5) for ``num_arms``."""
+        if num_arms < 1:
+            raise ValueError(f"num_arms must be >= 1, got {num_arms}")
+        self.num_arms = num_arms
+        self.e_beta = np.zeros((num_arms, 3))
+        self.beta_a = np.zeros((num_arms, 2))
+        self._tau = np.zeros((num_arms, 2))
+
+    def reset_arms(self, mask: Any) -> None:
+        """Zero the estimates of the arms where ``mask`` is True."""
+        self.e_beta[mask] = 0.0
+        self.beta_a[mask] = 0.0
+
+    def _act(self, obs: FloatArray) -> FloatArray:
+        g = self._g
+        law_kernel(
+            obs, self.beta0, self.e_beta, self.beta_a, g["kbar"], g["lam"][0], g["B"],
+            g["gamma_beta"], g["gamma_a"], g["R"], self.dt, self.use_v, self.adapt_input_gain,
+            self.bounds is not None, self._lo, self._hi, self._tau,
+        )  # fmt: skip
+        return self._tau.copy()
+
+    def estimates(self) -> dict[str, FloatArray]:
+        """``e_beta`` (N, 3) and, when adapted, ``beta_a`` (N, 2)."""
+        out = {"e_beta": self.e_beta.copy()}
+        if self.adapt_input_gain:
+            out["beta_a"] = self.beta_a.copy()
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        """Gains, switches and bounds as plain data."""
+        return {
+            **super().describe(),
+            "gains": asdict(self.gains),
+            "use_v": self.use_v,
+            "adapt_input_gain": self.adapt_input_gain,
+            "bounds": None if self.bounds is None else asdict(self.bounds),
+            "beta0": self.beta0.tolist(),
+        }
