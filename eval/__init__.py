@@ -1,0 +1,1 @@
+"""The evaluation harness shared by every controller: episodes, metrics, tables, figures."""

@@ -1,0 +1,266 @@
+"""The ``dzarm`` command line: ``dzarm eval`` runs the controller comparison.
+
+``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
+hinf, case1, case1+v and hinf-proj, prints the table, and writes ``results.json`` and the
+figures to ``results/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+DEFAULT_CONTROLLERS = ("hinf", "case1", "case1+v", "hinf-proj")
+SCENARIO_SETS = ("test", "all")
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, with no usage dump or traceback."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def parse_names(
+    text: str, valid: Sequence[str], kind: str, sets: dict[str, Sequence[str]]
+) -> list[str]:
+    """Split a comma list, expand set names, and reject unknown names with the valid choices."""
+    names: list[str] = []
+    for raw in text.split(","):
+        name = raw.strip()
+        if not name:
+            raise argparse.ArgumentTypeError(f"empty {kind} name in {text!r}")
+        if name in sets:
+            names.extend(sets[name])
+        elif name in valid:
+            names.append(name)
+        else:
+            choices = ", ".join([*valid, *sets])
+            raise argparse.ArgumentTypeError(f"unknown {kind} {name!r}; valid: {choices}")
+    return list(dict.fromkeys(names))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Parse ``0,1,2``, ``0-4`` or a mix like ``0-2,7`` into a list of distinct seeds."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                lo, hi = part.split("-", 1) if not part.startswith("-") else (part, "")
+                a, b = int(lo), int(hi)
+                if b < a:
+                    raise ValueError
+                seeds.extend(range(a, b + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"bad seeds {text!r}; use a comma list and/or ranges, e.g. 0,1,2 or 0-4"
+        ) from None
+    if any(s < 0 for s in seeds):
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def _scenario_arg(text: str) -> list[str]:
+    from envs import SCENARIOS, TEST_SET
+
+    return parse_names(
+        text, list(SCENARIOS), "scenario", {"test": TEST_SET, "all": list(SCENARIOS)}
+    )
+
+
+def _controller_arg(text: str) -> list[str]:
+    from controllers import CONTROLLERS
+
+    return parse_names(text, list(CONTROLLERS), "controller", {})
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``dzarm`` parser with its subcommands."""
+    parser = _Parser(prog="dzarm", description="Dead-zone two-link arm: evaluate controllers.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    ev = sub.add_parser(
+        "eval",
+        help="run controllers on scenarios x seeds; print the table, write JSON and figures",
+        description="Run controllers on scenarios x seeds. With no flags: the paper comparison.",
+    )
+    ev.add_argument(
+        "--scenarios",
+        type=_scenario_arg,
+        default=["paper"],
+        help="comma list of scenarios, or the sets 'test' (held-out) and 'all' (default: paper)",
+    )
+    ev.add_argument(
+        "--controllers",
+        type=_controller_arg,
+        default=list(DEFAULT_CONTROLLERS),
+        help=f"comma list of controllers (default: {','.join(DEFAULT_CONTROLLERS)})",
+    )
+    ev.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=[0],
+        help="seeds as a comma list and/or ranges, e.g. 0,1,2 or 0-4 (default: 0)",
+    )
+    ev.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results"),
+        help="output folder for results.json and figures (default: results)",
+    )
+    ev.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="where to write the JSON (default: OUT/results.json)",
+    )
+    ev.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ev.add_argument(
+        "--rerun",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="where to write the Rerun recording (default: OUT/episodes.rrd)",
+    )
+    ev.add_argument("--no-rerun", action="store_true", help="skip the Rerun recording")
+    ev.add_argument(
+        "--rerun-decimate",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="log every N-th control step to the recording (default: 1, all)",
+    )
+    ev.add_argument(
+        "--control-period",
+        type=_positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="override the scenarios' control period (default: 0.0005)",
+    )
+    view = sub.add_parser(
+        "view",
+        help="open a .rrd recording in the Rerun viewer",
+        description="Open a recording in the Rerun viewer shipped with rerun-sdk.",
+    )
+    view.add_argument("path", type=Path, help="the .rrd file, e.g. results/episodes.rrd")
+    view.add_argument(
+        "--web",
+        action="store_true",
+        help="serve the web viewer over HTTP instead of opening a window",
+    )
+    return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _has_display() -> bool:
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def run_view(args: argparse.Namespace) -> int:
+    """``dzarm view``: open a recording in the native viewer, or serve the web viewer."""
+    path: Path = args.path
+    if not path.is_file():
+        print(f"dzarm view: error: no such recording {str(path)!r}", file=sys.stderr)
+        return 2
+    rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if rerun is None:
+        print(
+            "dzarm view: error: the `rerun` executable of rerun-sdk is not on PATH", file=sys.stderr
+        )
+        return 2
+    if args.web:
+        return subprocess.call([rerun, "--serve-web", str(path)])
+    if not _has_display():
+        print(
+            f"dzarm view: no display to open a viewer window here (DISPLAY is not set).\n"
+            f"  - on a machine with a display: pip install 'rerun-sdk==0.41.*' && rerun {path}\n"
+            f"  - or here: dzarm view {path} --web, then open the printed http:// address\n"
+            f"  - or drag {path.name} onto the web viewer of the same Rerun version (0.41)",
+            file=sys.stderr,
+        )
+        return 1
+    return subprocess.call([rerun, str(path)])
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
+    from tqdm import tqdm
+
+    from eval.harness import evaluate
+    from eval.report import format_table, write_json
+
+    start = time.perf_counter()
+    evaluation = evaluate(
+        args.controllers,
+        args.scenarios,
+        args.seeds,
+        control_period=args.control_period,
+        progress=lambda jobs: tqdm(jobs, desc="episodes", unit="ep", file=sys.stderr),
+    )
+    print(format_table(evaluation))
+    json_path = write_json(evaluation, args.json or args.out / "results.json")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.md").write_text(format_table(evaluation, markdown=True) + "\n")
+    print(f"\nwrote {json_path} and {args.out / 'results.md'}")
+    if not args.no_plots:
+        from eval.figures import paper_figures, rms_chart
+
+        for scenario in evaluation.scenarios:
+            folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
+            paper_figures(evaluation, scenario, folder)
+        rms_chart(evaluation, args.out / "rms_errors.png")
+        print(f"wrote figures to {args.out}/")
+    if not args.no_rerun:
+        from eval.recording import write_recording
+
+        rrd = write_recording(
+            evaluation, args.rerun or args.out / "episodes.rrd", args.rerun_decimate
+        )
+        print(f"wrote {rrd} (open it with: dzarm view {rrd})")
+    print(f"done in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``dzarm`` console script."""
+    args = build_parser().parse_args(argv)
+    if args.command == "eval":
+        return run_eval(args)
+    if args.command == "view":
+        return run_view(args)
+    raise AssertionError(args.command)  # pragma: no cover
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""The metrics of SPEC.md section 6: one definition, used by the table, the JSON and the plots."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+STEADY_STATE_START = 2.0
+"""Errors are measured over t >= 2 s (SPEC section 6) [s]."""
+
+TIME_TOLERANCE = 1e-6
+"""Slack on the window start [s]: sample times accumulate dt, so t_k = 2 s may read 1.9999999."""
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """Metrics of one episode. NaN where undefined (e.g. diverged before steady state).
+
+    Attributes:
+        rms_error: Steady-state RMS joint error per joint [rad].
+        max_error: Steady-state maximum |e| per joint [rad].
+        rms_tip_error: Steady-state RMS Cartesian tip error [m].
+        rms_torque: RMS commanded torque per joint over the episode [N m].
+        max_torque: Peak |commanded torque| per joint over the episode [N m].
+        diverged: Whether the episode ended by divergence.
+        diverged_at: Time of divergence [s], or None.
+    """
+
+    rms_error: tuple[float, float]
+    max_error: tuple[float, float]
+    rms_tip_error: float
+    rms_torque: tuple[float, float]
+    max_torque: tuple[float, float]
+    diverged: bool
+    diverged_at: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data with NaN as None (valid JSON)."""
+        return _nan_to_none(asdict(self))
+
+
+def _nan_to_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_nan_to_none(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def _pair(x: FloatArray) -> tuple[float, float]:
+    return (float(x[0]), float(x[1]))
+
+
+def episode_metrics(
+    t: FloatArray,
+    error: FloatArray,
+    tip_error: FloatArray,
+    torque: FloatArray,
+    diverged: bool = False,
+    diverged_at: float | None = None,
+    steady_state_start: float = STEADY_STATE_START,
+) -> EpisodeMetrics:
+    """Compute the section 6 metrics from per-step arrays.
+
+    Args:
+        t: Sample times, (T,) [s].
+        error: Joint errors theta - theta_d, (T, 2) [rad].
+        tip_error: Tip position minus reference tip position, (T, 2) [m].
+        torque: Commanded torque, (T, 2) [N m].
+        diverged: Whether the episode diverged.
+        diverged_at: Time of divergence [s].
+        steady_state_start: Start of the steady-state window [s].
+    """
+    steady = t >= steady_state_start - TIME_TOLERANCE
+    nan2 = np.full(2, np.nan)
+    if steady.any():
+        e = error[steady]
+        rms_error, max_error = np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0)
+        rms_tip = float(np.sqrt(np.mean(np.sum(tip_error[steady] ** 2, axis=-1))))
+    else:
+        rms_error, max_error, rms_tip = nan2, nan2, float("nan")
+    if len(torque):
+        rms_torque, max_torque = np.sqrt(np.mean(torque**2, axis=0)), np.max(np.abs(torque), axis=0)
+    else:
+        rms_torque, max_torque = nan2, nan2
+    return EpisodeMetrics(
+        rms_error=_pair(rms_error),
+        max_error=_pair(max_error),
+        rms_tip_error=rms_tip,
+        rms_torque=_pair(rms_torque),
+        max_torque=_pair(max_torque),
+        diverged=bool(diverged),
+        diverged_at=diverged_at,
+    )
+
+
+PER_JOINT = ("rms_error", "max_error", "rms_torque", "max_torque")
+SCALAR = ("rms_tip_error",)
+
+
+def summarize(metrics: list[EpisodeMetrics]) -> dict[str, Any]:
+    """Mean and std over episodes of each metric, over the episodes that did not diverge.
+
+    Returns keys ``n``, ``n_diverged`` and ``<metric>_mean`` / ``<metric>_std`` (lists per
+    joint for per-joint metrics); NaN (None in JSON) where no episode survived.
+    """
+    kept = [m for m in metrics if not m.diverged]
+    out: dict[str, Any] = {"n": len(metrics), "n_diverged": len(metrics) - len(kept)}
+    for name in (*PER_JOINT, *SCALAR):
+        values = np.array([getattr(m, name) for m in kept], dtype=np.float64)
+        if len(values) and not np.isnan(values).all():
+            mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+        else:
+            shape = (2,) if name in PER_JOINT else ()
+            mean, std = np.full(shape, np.nan), np.full(shape, np.nan)
+        out[f"{name}_mean"] = mean.tolist()
+        out[f"{name}_std"] = std.tolist()
+    return out

@@ -1,0 +1,245 @@
+"""Rerun sink: every evaluated episode as one ``.rrd`` recording, with a default blueprint.
+
+Layout (``base = /<scenario>/<controller>``, plus ``/seed<k>`` when a run has several seeds):
+
+- ``base/arm`` (LineStrips2D: base, elbow, tip), ``base/tip`` (Points2D) and ``base/trail``
+  (LineStrips2D, the last second of the tip path, re-logged every 10 ms);
+  ``/<scenario>/reference/tip`` (Points2D).
+- Time series (Scalars): ``base/theta/joint{1,2}``, ``base/error/joint{1,2}``,
+  ``base/torque/commanded/joint{1,2}``, ``base/torque/applied/joint{1,2}``,
+  ``base/estimates/<name>`` (one series per component), ``base/reward``;
+  ``/<scenario>/reference/theta_d/joint{1,2}``.
+- Static ``base/info`` (TextDocument, markdown): scenario parameters, true plant, the
+  controller's gains and the episode's metrics.
+
+Timelines: ``step`` (sequence) and ``sim_time`` (duration). Everything is sent in bulk with
+``send_columns``; no wall-clock time is logged and the recording id is derived from the run,
+so the same run gives the same content. Nothing here simulates: it reads ``EpisodeResult``.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from envs import get_scenario
+from eval.harness import EpisodeResult, Evaluation
+
+APPLICATION_ID = "dzarm"
+TRAIL_SECONDS = 1.0  # length of the tip trail [s]
+TRAIL_POINTS = 50  # points per trail
+TRAIL_PERIOD = 0.01  # the trail is re-logged every 10 ms of simulated time [s]
+PALETTE = {
+    "hinf": (31, 119, 180), "hinf-proj": (44, 160, 44), "case1": (214, 39, 40),
+    "case1+v": (255, 127, 14), "hinf+dzi": (148, 103, 189), "residual": (140, 86, 75),
+}  # fmt: skip
+FALLBACK = ((23, 190, 207), (188, 189, 34), (227, 119, 194), (127, 127, 127))
+
+
+def color_of(controller: str, index: int = 0) -> tuple[int, int, int]:
+    """The display colour of a controller (matches the matplotlib figures)."""
+    return PALETTE.get(controller, FALLBACK[index % len(FALLBACK)])
+
+
+def entity_base(episode: EpisodeResult, several_seeds: bool) -> str:
+    """Entity path prefix of an episode: ``/<scenario>/<controller>[/seed<k>]``."""
+    base = f"/{episode.scenario}/{episode.controller}"
+    return f"{base}/seed{episode.seed}" if several_seeds else base
+
+
+CHUNK_ROWS = 512
+"""Rows per sent chunk: moderate chunks keep the viewer and ``rerun rrd verify`` fast."""
+
+
+def _send(
+    rec: rr.RecordingStream,
+    path: str,
+    steps: np.ndarray,
+    dt: float,
+    columns: Callable[[slice], Any],
+) -> None:
+    """``send_columns`` in chunks of CHUNK_ROWS rows; ``columns(sl)`` builds one chunk's data."""
+    for start in range(0, len(steps), CHUNK_ROWS):
+        sl = slice(start, start + CHUNK_ROWS)
+        index = [
+            rr.TimeColumn("step", sequence=steps[sl]),
+            rr.TimeColumn("sim_time", duration=steps[sl] * dt),
+        ]
+        rec.send_columns(path, indexes=index, columns=columns(sl))
+
+
+def _strips(strips: Sequence[np.ndarray] | np.ndarray) -> Any:
+    return rr.LineStrips2D.columns(strips=strips).partition(np.ones(len(strips), dtype=np.int64))
+
+
+def _scalars(
+    rec: rr.RecordingStream,
+    path: str,
+    steps: np.ndarray,
+    dt: float,
+    values: np.ndarray,
+    names: Sequence[str],
+    color: tuple[int, int, int] | None = None,
+) -> None:
+    """Send a (T,) or (T, k) array as k series; names and colour are logged statically."""
+    _send(rec, path, steps, dt, lambda sl: rr.Scalars.columns(scalars=values[sl]))
+    colors = None if color is None else [color] * len(names)
+    rec.log(path, rr.SeriesLines(names=list(names), colors=colors), static=True)
+
+
+def _info_markdown(ep: EpisodeResult) -> str:
+    scenario = get_scenario(ep.scenario)
+    doc = {
+        "scenario": {"name": scenario.name, "description": scenario.description,
+                     "episode_seconds": scenario.episode_seconds,
+                     "torque_limit": scenario.torque_limit, "control_period": ep.dt},
+        "truth": {"arm": asdict(ep.truth.arm), "deadzone": asdict(ep.truth.deadzone),
+                  "payload": ep.truth.payload, "beta": ep.truth.beta.tolist(),
+                  "disturbance": asdict(ep.truth.disturbance)},
+        "controller": ep.controller_info,
+        "metrics": ep.metrics.to_dict(),
+        "seed": ep.seed,
+    }  # fmt: skip
+    title = f"# {ep.controller} on {ep.scenario}, seed {ep.seed}"
+    return f"{title}\n\n```json\n{json.dumps(doc, indent=2)}\n```\n"
+
+
+def _trail(tip: np.ndarray, keep: np.ndarray, dt: float) -> list[np.ndarray]:
+    """For each kept step, the tip path over the preceding TRAIL_SECONDS (TRAIL_POINTS points)."""
+    span = max(round(TRAIL_SECONDS / dt), 1)
+    stride = max(span // TRAIL_POINTS, 1)
+    return [tip[max(k - span, 0) : k + 1 : stride].astype(np.float32) for k in keep]
+
+
+def log_episode(
+    rec: rr.RecordingStream,
+    ep: EpisodeResult,
+    base: str,
+    color: tuple[int, int, int],
+    decimate: int = 1,
+) -> None:
+    """Send one episode's arrays (every ``decimate``-th step) under ``base``."""
+    keep = np.arange(0, len(ep.t), decimate)
+    dt = ep.dt
+    theta, tip = ep.theta[keep], ep.tip[keep]
+    l1 = ep.truth.arm.l1
+    elbow = np.stack([l1 * np.cos(theta[:, 0]), l1 * np.sin(theta[:, 0])], -1)
+    strips = np.stack([np.zeros_like(elbow), elbow, tip], 1).astype(np.float32)
+    _send(rec, f"{base}/arm", keep, dt, lambda sl: _strips(strips[sl]))
+    rec.log(f"{base}/arm", rr.LineStrips2D.from_fields(colors=[color], radii=[0.004]), static=True)
+    _send(rec, f"{base}/tip", keep, dt, lambda sl: rr.Points2D.columns(positions=tip[sl]))
+    rec.log(f"{base}/tip", rr.Points2D.from_fields(colors=[color], radii=[0.006]), static=True)
+    trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), decimate))
+    trail = _trail(ep.tip, trail_steps, dt)
+    _send(rec, f"{base}/trail", trail_steps, dt, lambda sl: _strips(trail[sl]))
+    rec.log(f"{base}/trail", rr.LineStrips2D.from_fields(colors=[(*color, 120)], radii=[0.0015]),
+            static=True)  # fmt: skip
+    name = ep.controller
+    darker = (int(0.55 * color[0]), int(0.55 * color[1]), int(0.55 * color[2]))
+    for j in range(2):
+        joint = f"joint{j + 1}"
+        series = {
+            f"theta/{joint}": (ep.theta[keep, j], f"θ{j + 1}", color),
+            f"error/{joint}": (ep.error[keep, j], f"e{j + 1}", color),
+            f"torque/commanded/{joint}": (ep.torque[keep, j], f"τ{j + 1} commanded", color),
+            f"torque/applied/{joint}": (ep.applied_torque[keep, j], f"τ{j + 1} applied", darker),
+        }
+        for path, (values, label, c) in series.items():
+            _scalars(rec, f"{base}/{path}", keep, dt, values, [f"{name} {label}"], c)
+    for key, values in ep.estimates.items():
+        labels = [f"{name} {key}[{i + 1}]" for i in range(values.shape[1])]
+        _scalars(rec, f"{base}/estimates/{key}", keep, dt, values[keep], labels)
+    _scalars(rec, f"{base}/reward", keep, dt, ep.reward[keep], [f"{name} reward"], color)
+    rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep), media_type=rr.MediaType.MARKDOWN),
+            static=True)  # fmt: skip
+
+
+def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, decimate: int = 1) -> None:
+    """Send the scenario's reference (tip and joint angles) under ``/<scenario>/reference``."""
+    keep = np.arange(0, len(ep.t), decimate)
+    root = f"/{ep.scenario}/reference"
+    ref_tip = ep.reference_tip[keep]
+    _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
+    rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
+    for j in range(2):
+        _scalars(rec, f"{root}/theta_d/joint{j + 1}", keep, ep.dt, ep.theta_d[keep, j],
+                 [f"θd{j + 1}"], (0, 0, 0))  # fmt: skip
+
+
+def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
+    """One tab per scenario: the arm view beside errors, torques and estimates, overlaid."""
+    tabs = []
+    for scenario in evaluation.scenarios:
+        bases = [entity_base(e, several_seeds) for e in evaluation.select(scenario=scenario)]
+
+        def series(name: str, paths: list[str], origin: str = f"/{scenario}") -> rrb.TimeSeriesView:
+            return rrb.TimeSeriesView(name=name, origin=origin, contents=paths)
+
+        ref = f"/{scenario}/reference"
+        arm = rrb.Spatial2DView(
+            name=f"{scenario}: arm", origin=f"/{scenario}",
+            contents=[f"{ref}/tip", *(f"{b}/{k}" for b in bases for k in ("arm", "tip", "trail"))],
+            visual_bounds=rrb.VisualBounds2D(x_range=[-0.45, 0.45], y_range=[-0.45, 0.45]),
+        )  # fmt: skip
+        plots = rrb.Grid(
+            series("error joint 1 [rad]", [f"{b}/error/joint1" for b in bases]),
+            series("error joint 2 [rad]", [f"{b}/error/joint2" for b in bases]),
+            series("θ, θd [rad]", [f"{ref}/theta_d/**", *(f"{b}/theta/**" for b in bases)]),
+            series("torque joint 1 [N m]", [f"{b}/torque/*/joint1" for b in bases]),
+            series("torque joint 2 [N m]", [f"{b}/torque/*/joint2" for b in bases]),
+            series("estimates", [f"{b}/estimates/**" for b in bases]),
+        )
+        tabs.append(rrb.Horizontal(arm, plots, column_shares=[1, 2], name=scenario))
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="sim_time"), collapse_panels=False)
+
+
+def recording_id(evaluation: Evaluation) -> str:
+    """A recording id derived from the run's configuration (same run, same id)."""
+    key = json.dumps(evaluation.config, sort_keys=True, default=str)
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"dzarm:{key}"))
+
+
+def write_recording(evaluation: Evaluation, path: str | Path, decimate: int = 1) -> Path:
+    """Write every episode of ``evaluation`` to one ``.rrd`` file and return its path.
+
+    Args:
+        evaluation: Harness results.
+        path: Output file; parent folders are created.
+        decimate: Keep every ``decimate``-th step (1 keeps all).
+    """
+    if int(decimate) != decimate or decimate < 1:
+        raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    several_seeds = len({e.seed for e in evaluation.episodes}) > 1
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(evaluation),
+                             send_properties=False)  # fmt: skip
+    rec.save(path, default_blueprint=blueprint(evaluation, several_seeds))
+    with rec:
+        seen: set[str] = set()
+        for i, controller in enumerate(evaluation.controllers):
+            for ep in evaluation.select(controller=controller):
+                if ep.scenario not in seen:
+                    log_reference(rec, ep, decimate)
+                    seen.add(ep.scenario)
+                log_episode(
+                    rec, ep, entity_base(ep, several_seeds), color_of(controller, i), decimate
+                )
+    return path
+
+
+def describe_recording(path: str | Path) -> dict[str, Any]:
+    """Entity paths and row counts of a recording (reads it back with ``rr.chunk.RrdReader``)."""
+    reader = rr.chunk.RrdReader(str(path))
+    rows: dict[str, int] = {}
+    for chunk in reader.stream().to_chunks():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows

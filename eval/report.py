@@ -1,0 +1,93 @@
+"""Sinks for an :class:`eval.harness.Evaluation`: the console table and ``results.json``.
+
+``results.json`` schema (version 1; units rad, m, N m; errors over steady state t >= 2 s)::
+
+    {"version": 1, "created": ISO-8601 UTC, "config": {...},
+     "episodes": [{"controller", "scenario", "seed", "diverged", "diverged_at",
+                   "rms_error": [e1, e2], "max_error": [..], "rms_tip_error",
+                   "rms_torque": [..], "max_torque": [..]}],
+     "summary":  [{"controller", "scenario", "n", "n_diverged", "seeds",
+                   "rms_error_mean": [..], "rms_error_std": [..], ... every metric ...}]}
+
+Undefined values (a metric of an episode that diverged before steady state) are ``null``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from eval.harness import Evaluation
+from eval.metrics import _nan_to_none
+
+SCHEMA_VERSION = 1
+EPISODE_KEYS = (
+    "controller", "scenario", "seed", "diverged", "diverged_at",
+    "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
+)  # fmt: skip
+
+
+def to_json_dict(evaluation: Evaluation) -> dict[str, Any]:
+    """The results.json document for ``evaluation``."""
+    episodes = [
+        {"controller": e.controller, "scenario": e.scenario, "seed": e.seed, **e.metrics.to_dict()}
+        for e in evaluation.episodes
+    ]
+    return {
+        "version": SCHEMA_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "config": evaluation.config,
+        "episodes": [{k: ep[k] for k in EPISODE_KEYS} for ep in episodes],
+        "summary": _nan_to_none(evaluation.summary()),
+    }
+
+
+def write_json(evaluation: Evaluation, path: str | Path) -> Path:
+    """Write results.json (creating parent folders) and return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(to_json_dict(evaluation), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _fmt(mean: float | None, std: float | None, scale: float, n: int) -> str:
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "—"
+    text = f"{mean * scale:.3f}"
+    if n > 1 and std is not None and not math.isnan(std):
+        text += f" ± {std * scale:.3f}"
+    return text
+
+
+def format_table(evaluation: Evaluation, markdown: bool = False) -> str:
+    """Summary table, mean ± std over seeds.
+
+    Columns: steady-state RMS error per link [mrad], RMS tip error [mm], RMS torque per link
+    [N m] and the count of diverged episodes.
+    """
+    headers = ["scenario", "controller", "RMS e1 [mrad]", "RMS e2 [mrad]", "RMS tip [mm]",
+               "RMS τ1 [N m]", "RMS τ2 [N m]", "diverged"]  # fmt: skip
+    rows = []
+    for row in _nan_to_none(evaluation.summary()):
+        n = row["n"] - row["n_diverged"]
+        rows.append([
+            row["scenario"], row["controller"],
+            _fmt(row["rms_error_mean"][0], row["rms_error_std"][0], 1e3, n),
+            _fmt(row["rms_error_mean"][1], row["rms_error_std"][1], 1e3, n),
+            _fmt(row["rms_tip_error_mean"], row["rms_tip_error_std"], 1e3, n),
+            _fmt(row["rms_torque_mean"][0], row["rms_torque_std"][0], 1.0, n),
+            _fmt(row["rms_torque_mean"][1], row["rms_torque_std"][1], 1.0, n),
+            f"{row['n_diverged']}/{row['n']}",
+        ])  # fmt: skip
+    if markdown:
+        lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
+    line = "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(out)

@@ -1,0 +1,164 @@
+"""The ``dzarm`` command line: ``dzarm eval``, its parsers and its one-line errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from controllers import CONTROLLERS
+from envs import SCENARIOS, TEST_SET
+from eval.cli import (
+    DEFAULT_CONTROLLERS,
+    _controller_arg,
+    _scenario_arg,
+    build_parser,
+    main,
+    parse_seeds,
+)
+
+FIGURES = (
+    "fig3_reference.png", "fig4_error_link1.png", "fig5_error_link2.png", "fig6_tip.png",
+    "fig7_torque_link1.png", "fig8_torque_link2.png", "overview.png", "rms_errors.png",
+)  # fmt: skip
+
+
+def _console_script() -> list[str]:
+    script = Path(sys.executable).with_name("dzarm")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "eval.cli"]
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run(
+        [*_console_script(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+# --- parsers -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "seeds"),
+    [("0", [0]), ("0,1,2", [0, 1, 2]), ("0-4", [0, 1, 2, 3, 4]), ("0-2,7", [0, 1, 2, 7]),
+     (" 3 , 1 ", [3, 1]), ("1,1,0-1", [1, 0]), ("5-5", [5])],
+)  # fmt: skip
+def test_parse_seeds(text: str, seeds: list[int]) -> None:
+    assert parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["a", "3-1", "", "-1", "1,", "0-x", "1.5", "-2-3"])
+def test_parse_seeds_rejects_bad_input(text: str) -> None:
+    with pytest.raises(argparse.ArgumentTypeError, match="seeds"):
+        parse_seeds(text)
+
+
+def test_scenario_sets_expand() -> None:
+    assert _scenario_arg("test") == list(TEST_SET)
+    assert len(TEST_SET) > 0 and all(name.startswith("test-") for name in TEST_SET)
+    assert _scenario_arg("all") == list(SCENARIOS)
+    assert _scenario_arg("paper,test") == ["paper", *TEST_SET]
+    assert _scenario_arg("paper, long,paper") == ["paper", "long"]  # stripped, de-duplicated
+    with pytest.raises(argparse.ArgumentTypeError, match="valid: paper"):
+        _scenario_arg("paper,nope")
+    with pytest.raises(argparse.ArgumentTypeError, match="empty"):
+        _scenario_arg("paper,,long")
+
+
+def test_controller_names() -> None:
+    assert _controller_arg("hinf,case1+v") == ["hinf", "case1+v"]
+    with pytest.raises(
+        argparse.ArgumentTypeError, match=re.escape("valid: " + ", ".join(CONTROLLERS))
+    ):
+        _controller_arg("nope")
+
+
+def test_defaults_are_the_paper_comparison() -> None:
+    args = build_parser().parse_args(["eval"])
+    assert args.scenarios == ["paper"] and args.seeds == [0]
+    assert (
+        args.controllers == list(DEFAULT_CONTROLLERS) == ["hinf", "case1", "case1+v", "hinf-proj"]
+    )
+    assert set(DEFAULT_CONTROLLERS) <= set(CONTROLLERS)
+    assert args.out == Path("results") and args.no_plots is False and args.control_period is None
+
+
+# --- dzarm eval --------------------------------------------------------------------------
+
+
+def test_eval_in_process_writes_json_and_markdown(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(["eval", "--controllers", "hinf,case1", "--out", str(out), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    lines = printed.splitlines()
+    assert "RMS e1 [mrad]" in lines[0] and "diverged" in lines[0]
+    assert any(line.startswith("paper") and " hinf " in line for line in lines)
+    assert any(line.startswith("paper") and " case1 " in line for line in lines)
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["config"]["controllers"] == ["hinf", "case1"]
+    assert [(e["controller"], e["scenario"], e["diverged"]) for e in doc["episodes"]] == [
+        ("hinf", "paper", False), ("case1", "paper", False)
+    ]  # fmt: skip
+    md = (out / "results.md").read_text().splitlines()
+    assert md[0].startswith("| scenario | controller |") and len(md) == 4
+    assert not list(out.glob("*.png"))
+
+
+def test_eval_in_process_writes_the_figures(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "figs"
+    json_path = tmp_path / "elsewhere" / "r.json"
+    assert (
+        main(["eval", "--controllers", "case1", "--out", str(out), "--json", str(json_path)]) == 0
+    )
+    assert "wrote figures" in capsys.readouterr().out
+    assert json.loads(json_path.read_text())["version"] == 1
+    assert not (out / "results.json").exists() and (out / "results.md").exists()
+    for name in FIGURES:
+        data = (out / name).read_bytes()
+        assert len(data) > 1000 and data.startswith(b"\x89PNG"), name
+
+
+def test_console_script_runs_in_a_subprocess(tmp_path: Path) -> None:
+    proc = _run(["eval", "--controllers", "hinf", "--out", "res", "--no-plots"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "RMS e1 [mrad]" in proc.stdout and "hinf" in proc.stdout
+    assert "Traceback" not in proc.stderr
+    doc = json.loads((tmp_path / "res" / "results.json").read_text())
+    assert doc["summary"][0]["controller"] == "hinf" and doc["summary"][0]["n_diverged"] == 0
+    assert (tmp_path / "res" / "results.md").exists()
+
+
+@pytest.mark.parametrize(
+    ("flags", "expect"),
+    [
+        (["--scenarios", "nope"], ["'nope'", "valid:", *SCENARIOS, "test", "all"]),
+        (["--controllers", "nope"], ["'nope'", "valid:", *CONTROLLERS]),
+        (["--seeds", "x"], ["bad seeds 'x'"]),
+        (["--seeds", "3-1"], ["bad seeds"]),
+        (["--control-period", "-1"], ["positive"]),
+        (["--bogus"], ["unrecognized arguments"]),
+    ],
+)
+def test_bad_flags_exit_2_with_one_line(
+    tmp_path: Path, flags: list[str], expect: list[str]
+) -> None:
+    proc = _run(["eval", "--out", "res", "--no-plots", *flags], tmp_path)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("dzarm") and ": error: " in proc.stderr
+    for text in expect:
+        assert text in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert not (tmp_path / "res").exists()
+
+
+def test_missing_subcommand_exits_2() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([])
+    assert exc.value.code == 2

@@ -1,0 +1,319 @@
+"""The evaluation harness (eval.harness), the SPEC section 6 metrics and the JSON sink."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from datetime import datetime
+
+import numpy as np
+import pytest
+
+from controllers import make_controller
+from envs import SCENARIOS, Reference
+from envs.dynamics import dead_zone, tip_position
+from eval.harness import EpisodeResult, Evaluation, evaluate, run_episode
+from eval.metrics import STEADY_STATE_START, summarize
+from eval.report import EPISODE_KEYS, SCHEMA_VERSION, format_table, to_json_dict, write_json
+
+SHORT_RANDOMIZED = dataclasses.replace(
+    SCENARIOS["randomized"], name="randomized-3s", episode_seconds=3.0
+)
+"""The training distribution cut to 3 s, so that seeds differ and summaries stay cheap."""
+
+METRICS = ("rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque")
+
+
+@pytest.fixture(scope="module")
+def paper_hinf() -> EpisodeResult:
+    return run_episode("hinf", "paper", 0)
+
+
+@pytest.fixture(scope="module")
+def diverging() -> EpisodeResult:
+    return run_episode("hinf", "paper", 0, control_period=1e-3)
+
+
+@pytest.fixture(scope="module")
+def short_eval() -> Evaluation:
+    return evaluate(["hinf", "case1"], [SHORT_RANDOMIZED], [0, 1, 2])
+
+
+# --- one episode -------------------------------------------------------------------------
+
+
+def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResult) -> None:
+    r = paper_hinf
+    n = 20_000
+    assert r.controller == "hinf" and r.scenario == "paper" and r.seed == 0 and r.dt == 5e-4
+    assert r.t.shape == (n,)
+    for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reference_tip"):
+        assert getattr(r, name).shape == (n, 2), name
+    assert r.reward.shape == (n,)
+    assert set(r.estimates) == {"e_beta", "beta_a"}
+    assert r.estimates["e_beta"].shape == (n, 3) and r.estimates["beta_a"].shape == (n, 2)
+    np.testing.assert_allclose(r.t, np.arange(n) * r.dt, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.theta_d, Reference()(r.t)[0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(r.error, r.theta - r.theta_d)
+    # the stored tips and applied torques follow from the stored state and commands
+    np.testing.assert_allclose(r.tip, tip_position(r.theta, r.truth.arm.lengths), atol=1e-14)
+    np.testing.assert_allclose(r.reference_tip, tip_position(r.theta_d, (0.2, 0.2)), atol=1e-14)
+    np.testing.assert_allclose(r.applied_torque, dead_zone(r.torque, r.truth.deadzone), atol=1e-12)
+    assert r.controller_info["name"] == "hinf" and r.controller_info["dt"] == 5e-4
+    # the episode starts on the reference (SPEC section 4, scenario 'paper')
+    np.testing.assert_array_equal(r.theta[0], r.theta_d[0])
+
+
+def test_metrics_match_a_recomputation_from_the_arrays(paper_hinf: EpisodeResult) -> None:
+    r, m = paper_hinf, paper_hinf.metrics
+    steady = np.arange(len(r.t)) * r.dt >= STEADY_STATE_START  # t_k = k dt, exactly
+    assert steady.sum() == 16_000  # samples 4000 ... 19999, including t = 2 s
+    e = r.error[steady]
+    np.testing.assert_allclose(m.rms_error, np.sqrt(np.mean(e**2, axis=0)), rtol=1e-12)
+    np.testing.assert_allclose(m.max_error, np.abs(e).max(axis=0), rtol=1e-12)
+    tip_err = (r.tip - r.reference_tip)[steady]
+    assert m.rms_tip_error == pytest.approx(np.sqrt(np.mean(np.sum(tip_err**2, axis=1))), rel=1e-12)
+    np.testing.assert_allclose(m.rms_torque, np.sqrt(np.mean(r.torque**2, axis=0)), rtol=1e-12)
+    np.testing.assert_allclose(m.max_torque, np.abs(r.torque).max(axis=0), rtol=1e-12)
+    assert m.diverged is False and m.diverged_at is None
+    d = m.to_dict()
+    assert set(d) == {*METRICS, "diverged", "diverged_at"}
+    assert d["rms_error"] == list(m.rms_error)
+
+
+def test_diverging_run_is_flagged_and_truncated_without_raising(diverging: EpisodeResult) -> None:
+    r = diverging
+    m = r.metrics
+    assert r.dt == 1e-3
+    assert m.diverged is True and m.diverged_at is not None
+    n = len(r.t)
+    assert 0 < n < 10_000
+    assert m.diverged_at == pytest.approx(r.t[-1] + r.dt)  # the step that left the bounds
+    for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reward"):
+        assert len(getattr(r, name)) == n, name
+    for value in r.estimates.values():
+        assert len(value) == n
+    # diverged before the steady-state window: the errors are undefined (NaN, null in JSON)
+    assert m.diverged_at < STEADY_STATE_START
+    assert all(math.isnan(v) for v in (*m.rms_error, *m.max_error, m.rms_tip_error))
+    assert all(math.isfinite(v) for v in m.rms_torque)
+    assert m.to_dict()["rms_error"] == [None, None]
+
+
+def test_controller_object_with_mismatched_dt_raises() -> None:
+    with pytest.raises(ValueError, match="dt"):
+        run_episode(make_controller("hinf", dt=1e-3), "paper", 0)
+    with pytest.raises(ValueError, match="dt"):
+        run_episode(make_controller("hinf"), "paper", 0, control_period=2.5e-4)
+
+
+def test_object_without_predict_raises_type_error() -> None:
+    class NoPredict:
+        pass
+
+    with pytest.raises(TypeError, match="predict"):
+        run_episode(NoPredict(), "paper", 0, seconds=0.01)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="valid:"):
+        run_episode("nope", "paper", 0, seconds=0.01)
+
+
+def test_any_sb3_style_policy_runs() -> None:
+    class ZeroPolicy:
+        def __init__(self) -> None:
+            self.starts: list[bool] = []
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
+            self.starts.append(bool(episode_start[0]))
+            return np.zeros(2, dtype=np.float32), state
+
+    policy = ZeroPolicy()
+    r = run_episode(policy, "paper", 0, seconds=0.5)  # type: ignore[arg-type]
+    assert r.controller == "ZeroPolicy"
+    assert len(r.t) == 1000 and not r.metrics.diverged
+    assert policy.starts == [True] + [False] * 999
+    np.testing.assert_array_equal(r.torque, 0.0)
+    assert r.estimates == {} and r.controller_info == {}
+    assert r.metrics.max_torque == (0.0, 0.0)
+
+
+def test_controller_object_runs_like_its_registered_name() -> None:
+    by_name = run_episode("case1", "paper", 0, seconds=0.5)
+    by_object = run_episode(make_controller("case1"), "paper", 0, seconds=0.5)
+    assert by_object.controller == "case1"
+    np.testing.assert_array_equal(by_name.theta, by_object.theta)
+    np.testing.assert_array_equal(by_name.torque, by_object.torque)
+
+
+def test_evaluation_is_deterministic() -> None:
+    a = run_episode("hinf", "sensor-noise", 3, seconds=2.5)
+    b = run_episode("hinf", "sensor-noise", 3, seconds=2.5)
+    for name in ("t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "reward"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for key in a.estimates:
+        assert np.array_equal(a.estimates[key], b.estimates[key])
+    assert a.metrics == b.metrics
+    assert np.isfinite(a.metrics.rms_error).all()
+    other = run_episode("hinf", "sensor-noise", 4, seconds=0.1)
+    assert not np.array_equal(a.torque[:200], other.torque)  # a different noise draw
+
+
+# --- evaluate() and summaries ------------------------------------------------------------
+
+
+def test_evaluate_runs_every_job_and_records_its_config(short_eval: Evaluation) -> None:
+    ev = short_eval
+    assert ev.config == {
+        "controllers": ["hinf", "case1"],
+        "scenarios": ["randomized-3s"],
+        "seeds": [0, 1, 2],
+        "control_period": None,
+    }
+    assert [(e.controller, e.seed) for e in ev.episodes] == [
+        ("hinf", 0), ("hinf", 1), ("hinf", 2), ("case1", 0), ("case1", 1), ("case1", 2)
+    ]  # fmt: skip
+    assert ev.controllers == ["hinf", "case1"] and ev.scenarios == ["randomized-3s"]
+    assert all(len(e.t) == 6000 and not e.metrics.diverged for e in ev.episodes)
+    assert len(ev.select("hinf")) == 3 and ev.select(scenario="paper") == []
+    # seeds draw different plants on the randomized scenario
+    assert len({e.truth for e in ev.select("hinf")}) == 3
+
+
+def test_evaluate_progress_wrapper_sees_every_job() -> None:
+    seen: list[object] = []
+
+    def progress(jobs):  # type: ignore[no-untyped-def]
+        jobs = list(jobs)
+        seen.extend(jobs)
+        return jobs
+
+    short = dataclasses.replace(SCENARIOS["paper"], name="paper-short", episode_seconds=0.05)
+    ev = evaluate(["hinf", "case1"], [short], [0, 1], progress=progress)
+    assert len(seen) == 4 and len(ev.episodes) == 4
+
+
+def test_summary_is_mean_and_std_over_seeds(short_eval: Evaluation) -> None:
+    rows = short_eval.summary()
+    assert [(r["controller"], r["scenario"]) for r in rows] == [
+        ("hinf", "randomized-3s"), ("case1", "randomized-3s")
+    ]  # fmt: skip
+    for row in rows:
+        eps = short_eval.select(row["controller"], row["scenario"])
+        assert row["seeds"] == [0, 1, 2] and row["n"] == 3 and row["n_diverged"] == 0
+        for name in METRICS:
+            values = np.array([getattr(e.metrics, name) for e in eps])
+            np.testing.assert_allclose(row[f"{name}_mean"], values.mean(axis=0), rtol=1e-12)
+            np.testing.assert_allclose(row[f"{name}_std"], values.std(axis=0), rtol=1e-9)
+        assert np.all(np.array(row["rms_error_std"]) > 0.0)  # seeds really differ
+
+
+def test_summary_excludes_diverged_episodes_and_counts_them(short_eval: Evaluation) -> None:
+    bad = run_episode("hinf", SHORT_RANDOMIZED, 5, control_period=1e-3)
+    assert bad.metrics.diverged and bad.scenario == "randomized-3s"
+    ok = short_eval.select("hinf")
+    (row,) = Evaluation(episodes=[*ok, bad], config={}).summary()
+    assert row["n"] == 4 and row["n_diverged"] == 1 and row["seeds"] == [0, 1, 2, 5]
+    for name in METRICS:
+        values = np.array([getattr(e.metrics, name) for e in ok])
+        np.testing.assert_allclose(row[f"{name}_mean"], values.mean(axis=0), rtol=1e-12)
+    # the diverged episode's (finite, huge) torques would have changed the mean
+    with_bad = np.array([e.metrics.rms_torque for e in [*ok, bad]]).mean(axis=0)
+    assert not np.allclose(row["rms_torque_mean"], with_bad)
+    # a group where every episode diverged has undefined means
+    only_bad = summarize([bad.metrics])
+    assert only_bad["n"] == 1 and only_bad["n_diverged"] == 1
+    assert all(math.isnan(v) for v in only_bad["rms_torque_mean"])
+    assert math.isnan(only_bad["rms_tip_error_mean"])
+
+
+# --- results.json ------------------------------------------------------------------------
+
+
+def _check_no_nan(value: object) -> None:
+    if isinstance(value, dict):
+        for v in value.values():
+            _check_no_nan(v)
+    elif isinstance(value, list):
+        for v in value:
+            _check_no_nan(v)
+    elif isinstance(value, float):
+        assert math.isfinite(value)
+
+
+def test_json_schema_and_round_trip(
+    short_eval: Evaluation, diverging: EpisodeResult, tmp_path
+) -> None:
+    ev = Evaluation(episodes=[*short_eval.episodes, diverging], config=short_eval.config)
+    doc = to_json_dict(ev)
+    assert set(doc) == {"version", "created", "config", "episodes", "summary"}
+    assert doc["version"] == SCHEMA_VERSION == 1
+    assert datetime.fromisoformat(doc["created"]).tzinfo is not None
+    assert doc["config"] == short_eval.config
+
+    assert len(doc["episodes"]) == 7
+    for ep, result in zip(doc["episodes"], ev.episodes, strict=True):
+        assert tuple(ep) == EPISODE_KEYS
+        assert set(ep) == {
+            "controller", "scenario", "seed", "diverged", "diverged_at",
+            "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
+        }  # fmt: skip
+        assert (ep["controller"], ep["scenario"], ep["seed"]) == (
+            result.controller, result.scenario, result.seed
+        )  # fmt: skip
+        for name in ("rms_error", "max_error", "rms_torque", "max_torque"):
+            assert isinstance(ep[name], list) and len(ep[name]) == 2
+    ok, bad = doc["episodes"][0], doc["episodes"][-1]
+    assert ok["diverged"] is False and ok["diverged_at"] is None
+    assert ok["rms_error"] == list(short_eval.episodes[0].metrics.rms_error)
+    assert bad["diverged"] is True and bad["diverged_at"] == pytest.approx(
+        diverging.metrics.diverged_at
+    )
+    assert bad["rms_error"] == [None, None] and bad["rms_tip_error"] is None
+
+    summary_keys = {"controller", "scenario", "n", "n_diverged", "seeds"}
+    summary_keys |= {f"{m}_{stat}" for m in METRICS for stat in ("mean", "std")}
+    assert [(r["controller"], r["scenario"]) for r in doc["summary"]] == [
+        ("hinf", "randomized-3s"), ("case1", "randomized-3s"), ("hinf", "paper")
+    ]  # fmt: skip
+    for row in doc["summary"]:
+        assert set(row) == summary_keys
+    paper_row = doc["summary"][-1]
+    assert paper_row["n"] == 1 and paper_row["n_diverged"] == 1 and paper_row["seeds"] == [0]
+    assert paper_row["rms_error_mean"] == [None, None] and paper_row["rms_tip_error_mean"] is None
+
+    _check_no_nan(doc)
+    text = json.dumps(doc, allow_nan=False)
+    assert "NaN" not in text and "Infinity" not in text
+    path = write_json(ev, tmp_path / "sub" / "results.json")
+    assert path == tmp_path / "sub" / "results.json"
+    loaded = json.loads(path.read_text())
+    loaded.pop("created")
+    doc.pop("created")
+    assert loaded == json.loads(json.dumps(doc))
+
+
+def test_table_lists_every_row_and_marks_undefined(short_eval: Evaluation, diverging) -> None:
+    ev = Evaluation(episodes=[*short_eval.episodes, diverging], config={})
+    text = format_table(ev)
+    lines = text.splitlines()
+    assert "RMS e1 [mrad]" in lines[0] and len(lines) == 2 + 3
+    assert "1/1" in lines[-1] and "—" in lines[-1]
+    md = format_table(ev, markdown=True).splitlines()
+    assert md[0].startswith("| scenario | controller |") and len(md) == 2 + 3
+    hinf = short_eval.summary()[0]
+    assert f"{hinf['rms_error_mean'][0] * 1e3:.3f} ± {hinf['rms_error_std'][0] * 1e3:.3f}" in md[2]
+
+
+def test_steady_state_window_includes_t_equal_2s_despite_accumulated_time() -> None:
+    from eval.metrics import episode_metrics
+
+    dt, n = 5e-4, 5000
+    t = np.zeros(n)
+    for k in range(1, n):
+        t[k] = t[k - 1] + dt  # how the env accumulates time: t[4000] reads 1.9999999999998
+    assert t[4000] < 2.0
+    error = np.zeros((n, 2))
+    error[4000] = 1.0  # only the sample at t = 2 s is nonzero
+    m = episode_metrics(t, error, np.zeros((n, 2)), np.zeros((n, 2)))
+    assert m.max_error == (1.0, 1.0)
+    assert m.rms_error[0] == pytest.approx(np.sqrt(1.0 / 1000))
