@@ -244,10 +244,12 @@ def run_eval(args: argparse.Namespace) -> int:
     if not args.no_rerun:
         from eval.recording import write_recording
 
-        rrd = write_recording(
-            evaluation, args.rerun or args.out / "episodes.rrd", args.rerun_decimate
-        )
-        print(f"wrote {rrd} (open it with: dzarm view {rrd})")
+        rrd = args.rerun or args.out / "episodes.rrd"
+        began = time.perf_counter()
+        write_recording(evaluation, rrd, args.rerun_decimate)
+        size = rrd.stat().st_size / 1e6
+        print(f"wrote {rrd} ({size:.1f} MB in {time.perf_counter() - began:.1f} s; "
+              f"open it with: dzarm view {rrd})")  # fmt: skip
     print(f"done in {time.perf_counter() - start:.1f} s")
     return 0
 

@@ -71,9 +71,14 @@ def _send(
         sl = slice(start, start + CHUNK_ROWS)
         index = [
             rr.TimeColumn("step", sequence=steps[sl]),
-            rr.TimeColumn("sim_time", duration=steps[sl] * dt),
+            rr.TimeColumn("sim_time", duration=_nanoseconds(steps[sl], dt)),
         ]
         rec.send_columns(path, indexes=index, columns=columns(sl))
+
+
+def _nanoseconds(steps: np.ndarray, dt: float) -> np.ndarray:
+    """Simulated time of each step as exact integer nanoseconds (no float truncation)."""
+    return np.round(steps * dt * 1e9).astype(np.int64).astype("timedelta64[ns]")
 
 
 def _strips(strips: Sequence[np.ndarray] | np.ndarray) -> Any:

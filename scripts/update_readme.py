@@ -1,4 +1,9 @@
-"""Regenerate the generated blocks of README.md (the scenario table) from the code."""
+"""Regenerate the generated blocks of README.md from the code and from docs/.
+
+- the scenario table, from ``envs.scenarios.scenario_table()``;
+- the paper comparison table, from ``docs/paper/results.md`` (written by
+  ``dzarm eval --out docs/paper --no-rerun``).
+"""
 
 from __future__ import annotations
 
@@ -10,11 +15,20 @@ from envs.scenarios import scenario_table
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
+ROOT = README.parent
+
+
+def replace_block(text: str, name: str, content: str) -> str:
+    """Replace what stands between ``<!-- name:start -->`` and ``<!-- name:end -->``."""
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    pattern = re.escape(start) + ".*?" + re.escape(end)
+    return re.sub(pattern, lambda _: f"{start}\n{content.strip()}\n{end}", text, flags=re.S)
+
+
 def main() -> None:
     text = README.read_text()
-    block = f"<!-- scenario-table:start -->\n{scenario_table()}\n<!-- scenario-table:end -->"
-    new = re.sub(r"<!-- scenario-table:start -->.*?<!-- scenario-table:end -->", block, text,
-                 flags=re.S)  # fmt: skip
+    new = replace_block(text, "scenario-table", scenario_table())
+    new = replace_block(new, "paper-table", (ROOT / "docs/paper/results.md").read_text())
     README.write_text(new)
     print("README.md " + ("updated" if new != text else "already up to date"))
 

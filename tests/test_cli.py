@@ -162,3 +162,22 @@ def test_missing_subcommand_exits_2() -> None:
     with pytest.raises(SystemExit) as exc:
         main([])
     assert exc.value.code == 2
+
+
+def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> None:
+    """README's comparison table equals docs/paper/results.md, and a fresh `dzarm eval`
+    (the documented command, here without plots) reproduces it exactly."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    readme = (root / "README.md").read_text()
+    block = re.search(r"<!-- paper-table:start -->\n(.*?)\n<!-- paper-table:end -->", readme, re.S)
+    assert block, "README.md lacks the paper-table block"
+    committed = (root / "docs/paper/results.md").read_text().strip()
+    assert block.group(1).strip() == committed, "run: python scripts/update_readme.py"
+    assert main(["eval", "--out", str(tmp_path), "--no-plots", "--no-rerun"]) == 0
+    assert (tmp_path / "results.md").read_text().strip() == committed, (
+        "docs/paper is stale; run: dzarm eval --out docs/paper --no-rerun && "
+        "python scripts/update_readme.py"
+    )

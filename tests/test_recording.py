@@ -1,0 +1,211 @@
+"""The Rerun sink: read the .rrd back and compare it with the harness arrays."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from eval.cli import main
+from eval.harness import Evaluation, run_episode
+from eval.recording import CHUNK_ROWS, recording_id, write_recording
+
+SECONDS = 0.6  # 1200 steps: more than two CHUNK_ROWS chunks
+
+
+@pytest.fixture(scope="module")
+def evaluation() -> Evaluation:
+    episodes = [run_episode(c, "paper", 0, seconds=SECONDS) for c in ("hinf", "case1")]
+    return Evaluation(episodes, {"controllers": ["hinf", "case1"], "seconds": SECONDS})
+
+
+@pytest.fixture(scope="module")
+def rrd(evaluation: Evaluation, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_recording(evaluation, tmp_path_factory.mktemp("rec") / "run.rrd")
+
+
+def read_columns(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Per entity: the 'step' index and each data column, concatenated over chunks in order."""
+    out: dict[str, dict[str, list]] = {}
+    for chunk in rr.chunk.RrdReader(str(path)).stream().to_chunks():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        cols = out.setdefault(chunk.entity_path, {})
+        for name in batch.schema.names:
+            if name.startswith("rerun.controls"):
+                continue
+            column = batch.column(name)
+            if name == "sim_time":
+                column = column.cast("int64")  # nanoseconds
+            cols.setdefault(name, []).append(column.to_pylist())
+    result: dict[str, dict[str, np.ndarray]] = {}
+    for entity, cols in out.items():
+        order = np.argsort(np.concatenate(cols["step"]), kind="stable")
+        result[entity] = {}
+        for name, parts in cols.items():
+            flat = [v for part in parts for v in part]
+            result[entity][name] = np.asarray(flat, dtype=object)[order]
+    return result
+
+
+def static_entities(path: Path) -> set[str]:
+    return {
+        c.entity_path for c in rr.chunk.RrdReader(str(path)).stream().to_chunks() if c.is_static
+    }
+
+
+def as_float(values: np.ndarray) -> np.ndarray:
+    return np.array([np.asarray(v, dtype=np.float64) for v in values])
+
+
+def test_entities_exist(rrd: Path) -> None:
+    cols = read_columns(rrd)
+    for c in ("hinf", "case1"):
+        base = f"/paper/{c}"
+        for leaf in ("arm", "tip", "trail", "reward", "estimates/e_beta"):
+            assert f"{base}/{leaf}" in cols
+        for j in (1, 2):
+            for q in ("theta", "error", "torque/commanded", "torque/applied"):
+                assert f"{base}/{q}/joint{j}" in cols
+    assert "/paper/hinf/estimates/beta_a" in cols
+    assert "/paper/case1/estimates/beta_a" not in cols  # case 1 has no input-gain estimate
+    assert {"/paper/reference/tip", "/paper/reference/theta_d/joint1"} <= set(cols)
+    assert {"/paper/hinf/info", "/paper/case1/info"} <= static_entities(rrd)
+
+
+def test_row_counts_and_timelines(rrd: Path, evaluation: Evaluation) -> None:
+    cols = read_columns(rrd)
+    n = len(evaluation.episodes[0].t)
+    assert n == round(SECONDS / 5e-4) > 2 * CHUNK_ROWS
+    for entity, data in cols.items():
+        if entity.endswith("/trail"):
+            continue
+        assert len(data["step"]) == n, entity
+        assert np.array_equal(data["step"].astype(int), np.arange(n))
+        assert np.array_equal(data["sim_time"].astype(np.int64), np.arange(n) * 500_000)  # ns
+    trail = cols["/paper/hinf/trail"]["step"].astype(int)
+    assert np.array_equal(trail, np.arange(0, n, 20))  # re-logged every 10 ms
+
+
+def test_no_wall_clock(rrd: Path) -> None:
+    for chunk in rr.chunk.RrdReader(str(rrd)).stream().to_chunks():
+        assert "log_time" not in chunk.timeline_names
+        assert not chunk.entity_path.startswith("/__properties")
+
+
+def test_values_equal_harness_arrays(rrd: Path, evaluation: Evaluation) -> None:
+    cols = read_columns(rrd)
+    for ep in evaluation.episodes:
+        base = f"/paper/{ep.controller}"
+
+        def scalars(path: str) -> np.ndarray:
+            return as_float(cols[path]["Scalars:scalars"])
+
+        for j in range(2):
+            joint = f"joint{j + 1}"
+            assert np.array_equal(scalars(f"{base}/error/{joint}")[:, 0], ep.error[:, j])
+            assert np.array_equal(scalars(f"{base}/theta/{joint}")[:, 0], ep.theta[:, j])
+            assert np.array_equal(
+                scalars(f"{base}/torque/commanded/{joint}")[:, 0], ep.torque[:, j]
+            )
+            applied = scalars(f"{base}/torque/applied/{joint}")[:, 0]
+            assert np.array_equal(applied, ep.applied_torque[:, j])
+        assert np.array_equal(scalars(f"{base}/reward")[:, 0], ep.reward)
+        for key, values in ep.estimates.items():
+            assert np.array_equal(scalars(f"{base}/estimates/{key}"), values)
+        tip = as_float(cols[f"{base}/tip"]["Points2D:positions"])[:, 0, :]
+        assert np.array_equal(tip, ep.tip.astype(np.float32).astype(np.float64))
+        arm = as_float(cols[f"{base}/arm"]["LineStrips2D:strips"])[:, 0]
+        assert arm.shape == (len(ep.t), 3, 2)
+        assert np.array_equal(arm[:, 2], ep.tip.astype(np.float32).astype(np.float64))
+        assert np.all(arm[:, 0] == 0.0)
+        assert np.allclose(np.hypot(*arm[:, 1].T), ep.truth.arm.l1, atol=1e-6)
+    ref = evaluation.episodes[0]
+    theta_d = as_float(cols["/paper/reference/theta_d/joint2"]["Scalars:scalars"])[:, 0]
+    assert np.array_equal(theta_d, ref.theta_d[:, 1])
+
+
+def test_the_dead_zone_is_visible(rrd: Path) -> None:
+    """Applied torque is zero exactly where |commanded| sits inside the dead band."""
+    cols = read_columns(rrd)
+    cmd = as_float(cols["/paper/hinf/torque/commanded/joint2"]["Scalars:scalars"])[:, 0]
+    applied = as_float(cols["/paper/hinf/torque/applied/joint2"]["Scalars:scalars"])[:, 0]
+    inside = (cmd > -0.5) & (cmd < 0.5)
+    assert inside.any() and (~inside).any()
+    assert np.all(applied[inside] == 0.0)
+    assert np.all(applied[~inside] != 0.0)
+
+
+def test_rerun_verify_passes(rrd: Path) -> None:
+    rerun = Path(sys.executable).parent / "rerun"
+    cmd = [str(rerun)] if rerun.exists() else [sys.executable, "-m", "rerun"]
+    proc = subprocess.run([*cmd, "rrd", "verify", str(rrd)], capture_output=True, text=True,
+                          timeout=120, env=os.environ.copy())  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "verified without error" in proc.stdout + proc.stderr
+
+
+def test_deterministic_content(evaluation: Evaluation, tmp_path: Path) -> None:
+    a = write_recording(evaluation, tmp_path / "a.rrd")
+    b = write_recording(evaluation, tmp_path / "b.rrd")
+    ca, cb = read_columns(a), read_columns(b)
+    assert ca.keys() == cb.keys()
+    for entity in ca:
+        for name in ca[entity]:
+            assert ca[entity][name].tolist() == cb[entity][name].tolist(), (entity, name)
+    ids = {s.recording_id for s in rr.chunk.RrdReader(str(a)).recordings()}
+    assert ids == {recording_id(evaluation)}
+
+
+def test_decimation(evaluation: Evaluation, tmp_path: Path) -> None:
+    path = write_recording(evaluation, tmp_path / "dec.rrd", decimate=7)
+    cols = read_columns(path)
+    n = len(evaluation.episodes[0].t)
+    steps = cols["/paper/hinf/error/joint1"]["step"].astype(int)
+    assert np.array_equal(steps, np.arange(0, n, 7))
+    values = as_float(cols["/paper/hinf/error/joint1"]["Scalars:scalars"])[:, 0]
+    assert np.array_equal(values, evaluation.episodes[0].error[::7, 0])
+    with pytest.raises(ValueError, match="decimate"):
+        write_recording(evaluation, tmp_path / "bad.rrd", decimate=0)
+
+
+def test_several_seeds_get_seed_paths(tmp_path: Path) -> None:
+    episodes = [run_episode("case1", "sensor-noise", s, seconds=0.05) for s in (0, 1)]
+    path = write_recording(Evaluation(episodes, {"seeds": [0, 1]}), tmp_path / "s.rrd")
+    cols = read_columns(path)
+    assert "/sensor-noise/case1/seed0/error/joint1" in cols
+    assert "/sensor-noise/case1/seed1/error/joint1" in cols
+
+
+def test_blueprint_is_in_the_file(rrd: Path) -> None:
+    assert rr.chunk.RrdReader(str(rrd)).blueprints()
+
+
+def test_cli_writes_recording_by_default(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    assert main(["eval", "--controllers", "case1", "--no-plots", "--out", str(out)]) == 0
+    assert (out / "episodes.rrd").stat().st_size > 0
+    custom = tmp_path / "custom.rrd"
+    args = ["eval", "--controllers", "case1", "--no-plots", "--out", str(tmp_path / "o2")]
+    assert main([*args, "--rerun", str(custom)]) == 0
+    assert custom.exists() and not (tmp_path / "o2" / "episodes.rrd").exists()
+    assert main(["eval", "--controllers", "case1", "--no-plots", "--no-rerun",
+                 "--out", str(tmp_path / "o3")]) == 0  # fmt: skip
+    assert not (tmp_path / "o3" / "episodes.rrd").exists()
+
+
+def test_view_without_display_explains(rrd: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(rrd)]) == 1
+    err = capsys.readouterr().err
+    assert "no display" in err and f"rerun {rrd}" in err and "--web" in err
+    assert main(["view", str(rrd.parent / "missing.rrd")]) == 2
+    assert "no such recording" in capsys.readouterr().err
