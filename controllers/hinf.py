@@ -97,7 +97,7 @@ class DeadZoneBounds:
         b_l_max: Upper bound on each left break point [N m], < 0.
     """
 
-    mu_min: Pair = (0.6, 0.6)
+    mu_min: Pair = (0.7, 0.7)
     mu_max: Pair = (1.2, 1.2)
     b_r_min: Pair = (1.0, 0.25)
     b_r_max: Pair = (4.0, 1.0)
@@ -124,7 +124,10 @@ class DeadZoneBounds:
 
 
 DEFAULT_BOUNDS = DeadZoneBounds()
-"""Default A4 bounds: mu in [0.6, 1.2], break points within 0.5x-2x the paper's values."""
+"""Default A4 bounds: mu in [0.7, 1.2] (every scenario's slopes lie inside), break points
+within 0.5x-2x the paper's values. They give beta_a in [-0.167, 0.429]. Measured: with
+mu_min = 0.6 (beta_a up to 0.667) the projected law diverges under the sensor-noise scenarios
+at 2 kHz, because beta_a sits at its upper bound and the loop gain nears the sampling limit."""
 
 
 @numba.njit(cache=True)

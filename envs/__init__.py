@@ -22,6 +22,7 @@ from envs.params import (
     Truth,
 )
 from envs.scenarios import SCENARIOS, TEST_SET, Range, Scenario, get_scenario
+from envs.vector_env import DeadZoneArmVectorEnv
 
 __all__ = [
     "NOMINAL_ARM",
@@ -30,6 +31,7 @@ __all__ = [
     "TEST_SET",
     "ArmParams",
     "DeadZoneArmEnv",
+    "DeadZoneArmVectorEnv",
     "DeadZoneParams",
     "Disturbance",
     "Range",
@@ -53,18 +55,18 @@ def scenario_env_id(name: str) -> str:
 
 def _register() -> None:
     entry = "envs.arm_env:DeadZoneArmEnv"
-    if ENV_ID not in registry:
-        register(
-            id=ENV_ID, entry_point=entry, max_episode_steps=SCENARIOS["paper"].max_episode_steps
-        )
-    for name, scenario in SCENARIOS.items():
-        env_id = scenario_env_id(name)
+    vector_entry = "envs.vector_env:DeadZoneArmVectorEnv"
+    ids: dict[str, tuple[str, dict[str, str]]] = {ENV_ID: ("paper", {})} | {
+        scenario_env_id(n): (n, {"scenario": n}) for n in SCENARIOS
+    }
+    for env_id, (name, kwargs) in ids.items():
         if env_id not in registry:
             register(
                 id=env_id,
                 entry_point=entry,
-                max_episode_steps=scenario.max_episode_steps,
-                kwargs={"scenario": name},
+                vector_entry_point=vector_entry,
+                max_episode_steps=SCENARIOS[name].max_episode_steps,
+                kwargs=kwargs,
             )
 
 

@@ -9,11 +9,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.batch import OBS_DIM, PlantBatch, RewardParams, observe_kernel, step_kernel
-from envs.dynamics import tip_position
+from envs.batch import OBS_DIM, ArmBatch, RewardParams
 from envs.params import FloatArray, TimeParams, Truth
 from envs.rendering import render_arm
-from envs.scenarios import EpisodeSpec, Scenario, get_scenario
+from envs.scenarios import Scenario, get_scenario
 
 
 class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
@@ -121,14 +120,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         reward: RewardParams | None = None,
         render_mode: str | None = None,
     ) -> None:
-        base = get_scenario(scenario)
+        base = resolve_scenario(scenario, control_period, substeps)
         time = base.time
-        if control_period is not None or substeps is not None:
-            time = TimeParams(
-                control_period=time.control_period if control_period is None else control_period,
-                substeps=time.substeps if substeps is None else substeps,
-            )
-            base = replace(base, time=time)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
@@ -142,18 +135,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         self.action_space = spaces.Box(-limit, limit, dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float64)
 
-        self._plant = PlantBatch.empty(1)
-        self._state = np.zeros((1, 4))
-        self._t = np.zeros(1)
-        self._noise = np.zeros((1, 4))
-        self._obs = np.zeros((1, OBS_DIM))
-        self._commanded = np.zeros((1, 2))
-        self._applied = np.zeros((1, 2))
-        self._tip = np.zeros((1, 2))
-        self._ref_tip = np.zeros((1, 2))
-        self._reward = np.zeros(1)
-        self._diverged = np.zeros(1, dtype=np.bool_)
-        self._episode: EpisodeSpec | None = None
+        self._sim = ArmBatch(1, base, self.reward_params)
+        self._started = False
         self._trail: list[tuple[float, float]] = []
 
     # --- Gymnasium API ---------------------------------------------------------------------
@@ -172,64 +155,38 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
                 f"unknown reset option(s) {sorted(options)}; valid: 'scenario', 'initial_state'"
             )
         if seed is not None:
-            sequence = np.random.SeedSequence(seed, spawn_key=(self.scenario.seed_salt,))
-            self._np_random = np.random.Generator(np.random.PCG64(sequence))
-        episode = self.scenario.sample(self.np_random)
-        if x0 is not None:
-            episode = replace(episode, initial_state=_initial_state(x0))
-        self._episode = episode
-        noise = episode.noise
-        self._plant.set(
-            0, episode.truth, self.scenario.reference, self.scenario.torque_limit,
-            (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std),
-        )  # fmt: skip
-        self._state[0] = episode.initial_state
-        self._t[0] = 0.0
-        self._commanded[:] = 0.0
-        self._applied[:] = 0.0
-        self._diverged[:] = False
-        self._draw_noise()
-        observe_kernel(
-            self._state, self._t, self._plant.reference, self._noise, self._obs, self._ref_tip,
-            self._plant.lengths,
-        )  # fmt: skip
-        self._tip[0] = self._tip_of_state()
-        self._trail = [tuple(self._tip[0])]
-        return self._obs[0].copy(), self._info()
+            self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
+        self._sim.reset_arm(0, self.np_random, None if x0 is None else _initial_state(x0))
+        self._started = True
+        self._trail = [(float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1]))]
+        return self._sim.obs[0].copy(), self._info()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Apply one commanded torque for one control period (see the class docstring)."""
-        if self._episode is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
         tau = np.asarray(action, dtype=np.float64)
         if tau.shape != (2,):
             raise ValueError(f"action must have shape (2,) [N m], got shape {tau.shape}")
         if not np.isfinite(tau).all():
             raise ValueError(f"action must be finite [N m], got {tau.tolist()}")
-        self._draw_noise()
-        p = self._plant
-        step_kernel(
-            self._state, self._t, tau.reshape(1, 2), p.beta, p.lengths, p.deadzone,
-            p.disturbance, p.reference, p.torque_limit, self._noise,
-            self.dt, self.scenario.time.substeps, self.reward_params.error_scale,
-            self.reward_params.torque_scale, self.reward_params.torque_weight,
-            self._commanded, self._applied, self._obs, self._tip, self._ref_tip,
-            self._reward, self._diverged,
-        )  # fmt: skip
+        sim = self._sim
+        sim.step(tau.reshape(1, 2))
         if self.render_mode is not None:
-            self._trail.append((float(self._tip[0, 0]), float(self._tip[0, 1])))
-        terminated = bool(self._diverged[0])
-        return self._obs[0].copy(), float(self._reward[0]), terminated, False, self._info()
+            self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
+        terminated = bool(sim.diverged[0])
+        return sim.obs[0].copy(), float(sim.reward[0]), terminated, False, self._info()
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
-        if self._episode is None:
+        if not self._started:
             raise RuntimeError("call reset() before render()")
+        sim = self._sim
         return render_arm(
-            self._state[0, :2], self._plant.lengths[0], self._ref_tip[0], self._trail[-400:]
+            sim.state[0, :2], sim.plant.lengths[0], sim.ref_tip[0], self._trail[-400:]
         )
 
     # --- helpers ---------------------------------------------------------------------------
@@ -237,19 +194,20 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     @property
     def truth(self) -> Truth:
         """The current episode's true plant (diagnostic only)."""
-        if self._episode is None:
+        episode = self._sim.episodes[0]
+        if episode is None:
             raise RuntimeError("call reset() first")
-        return self._episode.truth
+        return episode.truth
 
     @property
     def state(self) -> FloatArray:
         """The true (noise-free) state [theta1, theta2, dtheta1, dtheta2] (diagnostic only)."""
-        return self._state[0].copy()
+        return self._sim.state[0].copy()
 
     @property
     def time(self) -> float:
         """Simulated time since reset [s]."""
-        return float(self._t[0])
+        return float(self._sim.t[0])
 
     def _switch_scenario(self, scenario: str | Scenario) -> None:
         new = get_scenario(scenario)
@@ -262,28 +220,36 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
                 f"env's action space uses {self.scenario.torque_limit}; make a new env instead"
             )
         self.scenario = new
-
-    def _draw_noise(self) -> None:
-        std = self._plant.noise_std
-        if std.any():
-            self._noise[:] = std * self.np_random.standard_normal((1, 4))
-        else:  # a noise-free episode after a noisy one (reset(options={"scenario": ...}))
-            self._noise[:] = 0.0
-
-    def _tip_of_state(self) -> FloatArray:
-        return tip_position(self._state[0, :2], self._plant.lengths[0])
+        self._sim = ArmBatch(1, new, self.reward_params)
 
     def _info(self) -> dict[str, Any]:
-        assert self._episode is not None
+        sim = self._sim
         return {
-            "time": float(self._t[0]),
-            "commanded_torque": self._commanded[0].copy(),
-            "applied_torque": self._applied[0].copy(),
-            "tip": self._tip[0].copy(),
-            "reference_tip": self._ref_tip[0].copy(),
-            "diverged": bool(self._diverged[0]),
-            "truth": self._episode.truth,
+            "time": float(sim.t[0]),
+            "commanded_torque": sim.commanded[0].copy(),
+            "applied_torque": sim.applied[0].copy(),
+            "tip": sim.tip[0].copy(),
+            "reference_tip": sim.ref_tip[0].copy(),
+            "diverged": bool(sim.diverged[0]),
+            "truth": self.truth,
         }
+
+
+def resolve_scenario(
+    scenario: str | Scenario, control_period: float | None = None, substeps: int | None = None
+) -> Scenario:
+    """The scenario by name or object, with the env's timing overrides applied."""
+    base = get_scenario(scenario)
+    if control_period is None and substeps is None:
+        return base
+    time = base.time
+    return replace(
+        base,
+        time=TimeParams(
+            control_period=time.control_period if control_period is None else control_period,
+            substeps=time.substeps if substeps is None else substeps,
+        ),
+    )
 
 
 def _initial_state(x0: Any) -> tuple[float, float, float, float]:

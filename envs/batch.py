@@ -1,24 +1,33 @@
-"""The fused, batched control step shared by the single env and (later) the vector env.
+"""The batched simulator shared by the single env, the vector env and the harness.
 
 ``step_kernel`` advances N independent arms by one control period: saturation, dead-zone
 (eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49), the observation,
 the reward and the divergence test. It is compiled once with numba and calls the element-wise
 formulas of :mod:`envs.dynamics`, so there is a single implementation of the physics.
 
-:class:`PlantBatch` packs the per-arm episode constants into contiguous arrays.
+:class:`PlantBatch` packs the per-arm episode constants into contiguous arrays;
+:class:`ArmBatch` owns N episodes (state, random generators, noise) and steps them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from envs.dynamics import dead_zone_terms, disturbance_terms, reference_terms, rk4_terms, tip_terms
+from envs.dynamics import (
+    dead_zone_terms,
+    disturbance_terms,
+    reference_terms,
+    rk4_terms,
+    tip_position,
+    tip_terms,
+)
 from envs.params import Reference, Truth
+from envs.scenarios import EpisodeSpec, Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -170,3 +179,111 @@ def step_kernel(
                 bad = True
         diverged[i] = bad
         reward[i] = -dt * (cost if cost < COST_CAP else COST_CAP)  # NaN -> cap
+
+
+NOISE_BLOCK = 256
+"""Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
+
+
+class ArmBatch:
+    """N independent episodes of one scenario, stepped together by :func:`step_kernel`.
+
+    This is the simulator behind the single env (N = 1), the vector env and the batched
+    harness, so all three give the same numbers for the same seeds. Each arm has its own
+    random generator: its episode draw and its sensor noise come from it alone.
+
+    After :meth:`reset_arm` or :meth:`step`, the public arrays hold the current values:
+    ``state`` (N, 4), ``t`` (N,), ``obs`` (N, 10), ``commanded``, ``applied``, ``tip``,
+    ``ref_tip`` (N, 2), ``reward`` (N,) and ``diverged`` (N,).
+    """
+
+    def __init__(self, num_arms: int, scenario: Scenario, reward: RewardParams | None = None):
+        if num_arms < 1:
+            raise ValueError(f"num_arms must be >= 1, got {num_arms}")
+        self.num_arms = num_arms
+        self.scenario = scenario
+        self.reward_params = reward or RewardParams()
+        self.dt = scenario.time.control_period
+        n = num_arms
+        self.plant = PlantBatch.empty(n)
+        self.state = np.zeros((n, 4))
+        self.t = np.zeros(n)
+        self.obs = np.zeros((n, OBS_DIM))
+        self.commanded = np.zeros((n, 2))
+        self.applied = np.zeros((n, 2))
+        self.tip = np.zeros((n, 2))
+        self.ref_tip = np.zeros((n, 2))
+        self.reward = np.zeros(n)
+        self.diverged = np.zeros(n, dtype=np.bool_)
+        self.episodes: list[EpisodeSpec | None] = [None] * n
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self._noise = np.zeros((n, 4))
+        self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
+        self._cursor = np.zeros(n, dtype=np.int64)
+
+    @staticmethod
+    def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
+        """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),))."""
+        sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
+        return np.random.Generator(np.random.PCG64(sequence))
+
+    def reset_arm(
+        self,
+        i: int,
+        rng: np.random.Generator,
+        initial_state: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        """Draw a new episode for arm ``i`` from ``rng`` and observe its initial state."""
+        episode = self.scenario.sample(rng)
+        if initial_state is not None:
+            episode = replace(episode, initial_state=initial_state)
+        self.episodes[i], self.rngs[i] = episode, rng
+        noise = episode.noise
+        std = (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std)
+        self.plant.set(i, episode.truth, self.scenario.reference, self.scenario.torque_limit, std)
+        self.state[i] = episode.initial_state
+        self.t[i] = 0.0
+        self.commanded[i] = self.applied[i] = 0.0
+        self.reward[i] = 0.0
+        self.diverged[i] = False
+        if noise.active:
+            if self._blocks is None:
+                self._blocks = np.zeros((self.num_arms, NOISE_BLOCK, 4))
+            self._refill(i)
+        self._draw_noise(np.array([i]))
+        sl = slice(i, i + 1)
+        observe_kernel(
+            self.state[sl], self.t[sl], self.plant.reference[sl], self._noise[sl], self.obs[sl],
+            self.ref_tip[sl], self.plant.lengths[sl],
+        )  # fmt: skip
+        self.tip[i] = tip_position(self.state[i, :2], self.plant.lengths[i])
+
+    def _refill(self, i: int) -> None:
+        rng = self.rngs[i]
+        assert rng is not None and self._blocks is not None
+        self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
+        self._cursor[i] = 0
+
+    def _draw_noise(self, arms: NDArray[np.int64] | None = None) -> None:
+        """Set this step's measurement noise of ``arms`` (all by default) from their blocks."""
+        std = self.plant.noise_std
+        if self._blocks is None:
+            return
+        arms = np.arange(self.num_arms) if arms is None else arms
+        for i in arms[self._cursor[arms] >= NOISE_BLOCK]:
+            if std[i].any():
+                self._refill(int(i))
+        self._noise[arms] = self._blocks[arms, np.minimum(self._cursor[arms], NOISE_BLOCK - 1)]
+        self._noise[arms] *= std[arms]
+        self._cursor[arms] += 1
+
+    def step(self, action: FloatArray) -> None:
+        """Advance every arm by one control period with commanded torques ``action`` (N, 2)."""
+        self._draw_noise()
+        p, r = self.plant, self.reward_params
+        step_kernel(
+            self.state, self.t, action, p.beta, p.lengths, p.deadzone, p.disturbance,
+            p.reference, p.torque_limit, self._noise, self.dt, self.scenario.time.substeps,
+            r.error_scale, r.torque_scale, r.torque_weight, self.commanded, self.applied,
+            self.obs, self.tip, self.ref_tip, self.reward, self.diverged,
+        )  # fmt: skip

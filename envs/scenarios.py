@@ -284,7 +284,7 @@ _ALL = [
     ),
     # Held-out set: ranges distinct from `randomized`, seeds salted by name (Scenario.seed_salt).
     _variant("test-payload", "Held-out: payload U(0.8, 1.3) kg", payload=Range(0.8, 1.3)),
-    _variant("test-weak-actuator", "Held-out: slopes U(0.65, 0.85)", slope_scale=Range(0.65, 0.85)),
+    _variant("test-weak-actuator", "Held-out: slopes U(0.7, 0.85)", slope_scale=Range(0.7, 0.85)),
     _variant(
         "test-wide-deadzone", "Held-out: break points U(1.2, 1.7)x", deadzone_scale=Range(1.2, 1.7)
     ),

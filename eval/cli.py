@@ -217,17 +217,22 @@ def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from tqdm import tqdm
 
-    from eval.harness import evaluate
+    from eval.harness import evaluate, total_steps
     from eval.report import format_table, write_json
 
     start = time.perf_counter()
-    evaluation = evaluate(
-        args.controllers,
-        args.scenarios,
-        args.seeds,
-        control_period=args.control_period,
-        progress=lambda jobs: tqdm(jobs, desc="episodes", unit="ep", file=sys.stderr),
+    total = total_steps(args.scenarios, args.control_period)
+    desc = (
+        f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
     )
+    with tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr) as bar:
+        evaluation = evaluate(
+            args.controllers,
+            args.scenarios,
+            args.seeds,
+            control_period=args.control_period,
+            progress=bar.update,
+        )
     print(format_table(evaluation))
     json_path = write_json(evaluation, args.json or args.out / "results.json")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -18,11 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controllers import Controller, make_controller
-from envs import DeadZoneArmEnv, Scenario, Truth, get_scenario
+from envs import Scenario, Truth, get_scenario
+from envs.arm_env import resolve_scenario
+from envs.batch import ArmBatch
 from envs.dynamics import tip_position
 from eval.metrics import EpisodeMetrics, episode_metrics, summarize
 
 FloatArray = NDArray[np.float64]
+PROGRESS_EVERY = 500  # control steps between progress updates
 
 
 class Policy(Protocol):
@@ -125,78 +128,139 @@ def run_episode(
     Args:
         controller: A registered name, a :class:`controllers.Controller` or any SB3-style policy.
         scenario: Scenario name or object.
-        seed: Reset seed.
+        seed: Reset seed (the same episode as ``DeadZoneArmEnv.reset(seed=seed)``).
         control_period: Overrides the scenario's control period [s].
         seconds: Overrides the episode length [s].
     """
-    env = DeadZoneArmEnv(get_scenario(scenario), control_period=control_period)
-    dt = env.dt
-    policy = _build(controller, dt)
-    steps = env.scenario.max_episode_steps if seconds is None else round(seconds / dt)
+    return run_batch([controller], scenario, [seed], control_period=control_period,
+                     seconds=seconds)[0]  # fmt: skip
 
-    obs, info = env.reset(seed=seed)
-    t = np.zeros(steps)
-    state = np.zeros((steps, 4))
-    theta_d = np.zeros((steps, 2))
-    torque = np.zeros((steps, 2))
-    applied = np.zeros((steps, 2))
-    reward = np.zeros(steps)
-    estimates: dict[str, list[FloatArray]] = {}
-    get_estimates: Callable[[], dict[str, FloatArray]] | None = getattr(policy, "estimates", None)
-    # A Controller is reset here so that estimates[k] is what computes torque[k]; other
-    # policies learn of the new episode through episode_start, as in SB3.
-    episode_start = np.ones(1, dtype=bool)
+
+def _make_policy(spec: ControllerSpec, dt: float, num_arms: int) -> Policy:
+    policy = _build(spec, dt)
     if isinstance(policy, Controller):
-        policy.reset(1)
-        episode_start[0] = False
-    diverged_at: float | None = None
-    n = steps
+        policy.reset(num_arms)
+    return policy
+
+
+def run_batch(
+    controllers: Sequence[ControllerSpec],
+    scenario: str | Scenario,
+    seeds: Sequence[int],
+    *,
+    control_period: float | None = None,
+    seconds: float | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[EpisodeResult]:
+    """Run every controller on every seed of one scenario as one batch of arms.
+
+    All ``len(controllers) * len(seeds)`` episodes step together through
+    :class:`envs.batch.ArmBatch` (the simulator of the env); each controller acts on its
+    slice of seeds in one batched call per step. Results come in controller-major order.
+
+    Args:
+        controllers: Registered names, controller objects or SB3-style policies.
+        scenario: Scenario name or object.
+        seeds: Reset seeds, the same for every controller.
+        control_period: Overrides the scenario's control period [s].
+        seconds: Overrides the episode length [s].
+        progress: Called with the number of control steps done since its last call.
+    """
+    sc = resolve_scenario(scenario, control_period)
+    dt = sc.time.control_period
+    steps = sc.max_episode_steps if seconds is None else round(seconds / dt)
+    n_seeds = len(seeds)
+    n = len(controllers) * n_seeds
+    sim = ArmBatch(n, sc)
+    for i in range(n):
+        sim.reset_arm(i, ArmBatch.seeded_rng(sc, seeds[i % n_seeds]))
+    # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
+    # other policies learn of the new episode through episode_start, as in SB3.
+    policies = [_make_policy(c, dt, n_seeds) for c in controllers]
+    slices = [slice(j * n_seeds, (j + 1) * n_seeds) for j in range(len(controllers))]
+    starts = [np.full(n_seeds, not isinstance(p, Controller)) for p in policies]
+    getters: list[Callable[[], dict[str, FloatArray]] | None] = [
+        getattr(p, "estimates", None) for p in policies
+    ]
+
+    t = np.zeros(steps)
+    state = np.zeros((steps, n, 4))
+    theta_d = np.zeros((steps, n, 2))
+    torque = np.zeros((steps, n, 2))
+    applied = np.zeros((steps, n, 2))
+    reward = np.zeros((steps, n))
+    estimates: list[dict[str, list[FloatArray]]] = [{} for _ in policies]
+    action = np.zeros((n, 2))
+    alive = np.ones(n, dtype=bool)
+    length = np.full(n, steps)
+    diverged_at = np.full(n, np.nan)
     for k in range(steps):
-        t[k] = info["time"]
-        state[k] = env.state
-        theta_d[k] = obs[4:6]
-        if get_estimates is not None:
-            for name, value in get_estimates().items():
-                estimates.setdefault(name, []).append(np.asarray(value).reshape(-1))
-        action, _ = policy.predict(obs, None, episode_start, True)
-        episode_start[0] = False
-        obs, r, terminated, _, info = env.step(np.asarray(action, dtype=np.float64).reshape(2))
-        torque[k] = info["commanded_torque"]
-        applied[k] = info["applied_torque"]
-        reward[k] = r
-        if terminated:
-            diverged_at = info["time"]
-            n = k + 1
+        t[k] = sim.t[0]
+        state[k] = sim.state
+        theta_d[k] = sim.obs[:, 4:6]
+        for j, (policy, sl) in enumerate(zip(policies, slices, strict=True)):
+            getter = getters[j]
+            if getter is not None:
+                for name, value in getter().items():
+                    estimates[j].setdefault(name, []).append(np.array(value, dtype=np.float64))
+            out, _ = policy.predict(sim.obs[sl], None, starts[j], True)
+            action[sl] = np.asarray(out, dtype=np.float64).reshape(n_seeds, 2)
+            starts[j][:] = False
+        action[~alive] = 0.0  # a diverged arm is left alone (its arrays stop at divergence)
+        sim.step(action)
+        torque[k], applied[k], reward[k] = sim.commanded, sim.applied, sim.reward
+        newly = sim.diverged & alive
+        if newly.any():
+            diverged_at[newly] = sim.t[newly]
+            length[newly] = k + 1
+            alive &= ~newly
+        if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == steps):
+            progress((k + 1) - (k // PROGRESS_EVERY) * PROGRESS_EVERY)
+        if not alive.any():
+            if progress is not None and k + 1 < steps:
+                progress(steps - ((k + 1) // PROGRESS_EVERY) * PROGRESS_EVERY)
             break
 
-    truth = env.truth
-    theta, dtheta = state[:n, :2], state[:n, 2:]
-    tip = tip_position(theta, truth.arm.lengths)
-    reference_tip = tip_position(theta_d[:n], truth.arm.lengths)
-    metrics = episode_metrics(
-        t[:n], theta - theta_d[:n], tip - reference_tip, torque[:n],
-        diverged=diverged_at is not None, diverged_at=diverged_at,
-    )  # fmt: skip
-    describe = getattr(policy, "describe", None)
-    return EpisodeResult(
-        controller=controller_name(controller),
-        scenario=env.scenario.name,
-        seed=seed,
-        dt=dt,
-        t=t[:n],
-        theta=theta,
-        dtheta=dtheta,
-        theta_d=theta_d[:n],
-        torque=torque[:n],
-        applied_torque=applied[:n],
-        tip=tip,
-        reference_tip=reference_tip,
-        reward=reward[:n],
-        estimates={k: np.array(v) for k, v in estimates.items()},
-        truth=truth,
-        metrics=metrics,
-        controller_info=describe() if callable(describe) else {},
-    )
+    results = []
+    for i in range(n):
+        j, m = divmod(i, n_seeds)
+        episode = sim.episodes[i]
+        assert episode is not None
+        truth, T = episode.truth, int(length[i])
+        theta = state[:T, i, :2]
+        tip = tip_position(theta, truth.arm.lengths)
+        reference_tip = tip_position(theta_d[:T, i], truth.arm.lengths)
+        hit = bool(np.isfinite(diverged_at[i]))
+        metrics = episode_metrics(
+            t[:T], theta - theta_d[:T, i], tip - reference_tip, torque[:T, i],
+            diverged=hit, diverged_at=float(diverged_at[i]) if hit else None,
+        )  # fmt: skip
+        describe = getattr(policies[j], "describe", None)
+        results.append(
+            EpisodeResult(
+                controller=controller_name(controllers[j]),
+                scenario=sc.name,
+                seed=int(seeds[m]),
+                dt=dt,
+                t=t[:T].copy(),
+                theta=theta.copy(),
+                dtheta=state[:T, i, 2:].copy(),
+                theta_d=theta_d[:T, i].copy(),
+                torque=torque[:T, i].copy(),
+                applied_torque=applied[:T, i].copy(),
+                tip=tip,
+                reference_tip=reference_tip,
+                reward=reward[:T, i].copy(),
+                estimates={
+                    name: np.array([v[m] for v in values[:T]])
+                    for name, values in estimates[j].items()
+                },
+                truth=truth,
+                metrics=metrics,
+                controller_info=describe() if callable(describe) else {},
+            )
+        )
+    return results
 
 
 @dataclass
@@ -247,27 +311,36 @@ class Evaluation:
         return rows
 
 
+def total_steps(scenarios: Sequence[str | Scenario], control_period: float | None = None) -> int:
+    """Control steps that :func:`evaluate` simulates for ``scenarios`` (for progress bars)."""
+    return sum(resolve_scenario(s, control_period).max_episode_steps for s in scenarios)
+
+
 def evaluate(
     controllers: Sequence[ControllerSpec],
     scenarios: Sequence[str | Scenario],
     seeds: Iterable[int],
     *,
     control_period: float | None = None,
-    progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> Evaluation:
-    """Run every controller on every scenario and seed.
+    """Run every controller on every scenario and seed, one batch per scenario.
 
     Args:
         controllers: Registered names, controller objects or SB3-style policies.
         scenarios: Scenario names or objects.
         seeds: Reset seeds.
         control_period: Overrides every scenario's control period [s].
-        progress: Optional wrapper over the job list, e.g. ``tqdm``.
+        progress: Called with the number of control steps just simulated (e.g.
+            ``tqdm(total=total_steps(scenarios)).update``); all seeds and controllers of a
+            scenario advance together.
     """
     seeds = list(seeds)
-    jobs = [(c, s, seed) for s in scenarios for c in controllers for seed in seeds]
-    iterator: Iterable[Any] = progress(jobs) if progress is not None else jobs
-    episodes = [run_episode(c, s, seed, control_period=control_period) for c, s, seed in iterator]
+    episodes: list[EpisodeResult] = []
+    for scenario in scenarios:
+        episodes += run_batch(
+            controllers, scenario, seeds, control_period=control_period, progress=progress
+        )
     config = {
         "controllers": [controller_name(c) for c in controllers],
         "scenarios": [get_scenario(s).name for s in scenarios],

@@ -171,9 +171,9 @@ def test_deadzone_bounds_validate(changes: dict[str, object], match: str) -> Non
 def test_beta_a_interval_is_kbar_over_mu_bounds_minus_one() -> None:
     lo, hi = DEFAULT_BOUNDS.beta_a_interval((0.8, 1.3))
     np.testing.assert_allclose(lo, [0.8 / 1.2 - 1.0, 1.3 / 1.2 - 1.0])
-    np.testing.assert_allclose(hi, [0.8 / 0.6 - 1.0, 1.3 / 0.6 - 1.0])
+    np.testing.assert_allclose(hi, [0.8 / 0.7 - 1.0, 1.3 / 0.7 - 1.0])
     # the ideal beta_a = kbar / mu - 1 of any mu within the bounds lies inside
-    for mu in (0.6, 0.9, 1.2):
+    for mu in (0.7, 0.9, 1.2):
         ideal = np.array([0.8, 1.3]) / mu - 1.0
         assert np.all(lo <= ideal + 1e-15) and np.all(ideal <= hi + 1e-15)
 
@@ -428,7 +428,7 @@ def test_harness_hands_the_policy_only_the_observation() -> None:
     for k, (args, kwargs) in enumerate(calls):
         assert not kwargs
         obs, state, start, deterministic = args
-        assert isinstance(obs, np.ndarray) and obs.shape == (10,)
+        assert isinstance(obs, np.ndarray) and obs.shape == (1, 10)  # a batch of one arm
         assert state is None and deterministic is True
         assert isinstance(start, np.ndarray) and start.tolist() == [k == 0]
 

@@ -13,7 +13,7 @@ import pytest
 from controllers import make_controller
 from envs import SCENARIOS, Reference
 from envs.dynamics import dead_zone, tip_position
-from eval.harness import EpisodeResult, Evaluation, evaluate, run_episode
+from eval.harness import EpisodeResult, Evaluation, evaluate, run_episode, total_steps
 from eval.metrics import STEADY_STATE_START, summarize
 from eval.report import EPISODE_KEYS, SCHEMA_VERSION, format_table, to_json_dict, write_json
 
@@ -179,17 +179,14 @@ def test_evaluate_runs_every_job_and_records_its_config(short_eval: Evaluation) 
     assert len({e.truth for e in ev.select("hinf")}) == 3
 
 
-def test_evaluate_progress_wrapper_sees_every_job() -> None:
-    seen: list[object] = []
-
-    def progress(jobs):  # type: ignore[no-untyped-def]
-        jobs = list(jobs)
-        seen.extend(jobs)
-        return jobs
-
-    short = dataclasses.replace(SCENARIOS["paper"], name="paper-short", episode_seconds=0.05)
-    ev = evaluate(["hinf", "case1"], [short], [0, 1], progress=progress)
-    assert len(seen) == 4 and len(ev.episodes) == 4
+def test_evaluate_progress_counts_every_simulated_step() -> None:
+    seen: list[int] = []
+    short = dataclasses.replace(SCENARIOS["paper"], name="paper-short", episode_seconds=0.6)
+    rest = dataclasses.replace(SCENARIOS["paper"], name="paper-short2", episode_seconds=0.3)
+    ev = evaluate(["hinf", "case1"], [short, rest], [0, 1], progress=seen.append)
+    assert len(ev.episodes) == 8
+    assert sum(seen) == total_steps([short, rest]) == 1200 + 600
+    assert len(seen) > 2  # updated during a batch, not once per scenario
 
 
 def test_summary_is_mean_and_std_over_seeds(short_eval: Evaluation) -> None:
