@@ -2,13 +2,15 @@
 
 ``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
 hinf, case1, case1+v and hinf-proj, prints the table, and writes ``results.json`` and the
-figures to ``results/``.
+figures to ``results/``. ``dzarm bench`` measures env throughput and the test-suite wall time
+and writes ``BENCHMARKS.md`` (see :mod:`eval.bench`).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -94,6 +96,19 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def parse_sizes(text: str) -> list[int]:
+    """Parse a comma list of batch sizes like ``1,16,256`` (integers >= 1, de-duplicated)."""
+    try:
+        sizes = [int(part) for part in text.split(",")]
+    except ValueError:
+        sizes = []
+    if not sizes or any(n < 1 for n in sizes):
+        raise argparse.ArgumentTypeError(
+            f"bad sizes {text!r}; use a comma list of integers >= 1, e.g. 1,16,256,4096"
+        )
+    return list(dict.fromkeys(sizes))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``dzarm`` parser with its subcommands."""
     parser = _Parser(prog="dzarm", description="Dead-zone two-link arm: evaluate controllers.")
@@ -168,7 +183,87 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="serve the web viewer over HTTP instead of opening a window",
     )
+    _add_bench_parser(sub)
+    _add_train_parser(sub)
     return parser
+
+
+def _add_train_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    from train.train import add_arguments
+
+    train = sub.add_parser(
+        "train",
+        help="train a residual policy with SB3 on top of an analytic controller",
+        description="Train a residual RL policy (SPEC section 5) with Stable-Baselines3. "
+        "Every flag is a field of train.train.TrainConfig.",
+    )
+    add_arguments(train)
+
+
+def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``dzarm train``: validate the settings, then train."""
+    from train.train import config_from_args, train
+
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        train(config)
+    except FileNotFoundError as exc:
+        print(f"dzarm train: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    from eval import bench as b
+
+    sizes = ",".join(map(str, b.DEFAULT_SIZES))
+    bench = sub.add_parser(
+        "bench",
+        help="measure env steps/s and the test-suite wall time; print them, write BENCHMARKS.md",
+        description="Single-env steps/s vs Acrobot-v1, vector-env arm-steps/s (random and "
+        "closed loop with hinf) and the wall time of the test suite, against the targets.",
+    )
+    bench.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=b.DEFAULT_STEPS,
+        metavar="N",
+        help=f"single-env steps per timed repeat (default: {b.DEFAULT_STEPS})",
+    )
+    bench.add_argument(
+        "--sizes",
+        type=parse_sizes,
+        default=list(b.DEFAULT_SIZES),
+        help=f"comma list of vector-env sizes N (default: {sizes})",
+    )
+    bench.add_argument(
+        "--arm-steps",
+        type=_positive_int,
+        default=b.DEFAULT_ARM_STEPS,
+        help=f"approximate arm-steps per vector measurement: each size N steps ARM_STEPS / N "
+        f"times, clamped to [{b.MIN_VECTOR_STEPS}, {b.MAX_VECTOR_STEPS}] "
+        f"(default: {b.DEFAULT_ARM_STEPS})",
+    )
+    bench.add_argument(
+        "--repeats",
+        type=_positive_int,
+        default=b.DEFAULT_REPEATS,
+        metavar="N",
+        help=f"timed repeats per measurement, the best is kept (default: {b.DEFAULT_REPEATS})",
+    )
+    bench.add_argument("--skip-suite", action="store_true", help="skip the test-suite timing")
+    bench.add_argument(
+        "--out",
+        type=Path,
+        default=b.DEFAULT_OUT,
+        metavar="PATH",
+        help=f"where to write the markdown (default: {b.DEFAULT_OUT})",
+    )
 
 
 def _positive_int(text: str) -> int:
@@ -259,13 +354,36 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``dzarm bench``: measure, print the table, write the markdown (see :mod:`eval.bench`)."""
+    from eval.bench import run_bench as bench
+
+    return bench(
+        steps=args.steps,
+        sizes=args.sizes,
+        arm_steps=args.arm_steps,
+        repeats=args.repeats,
+        skip_suite=args.skip_suite,
+        out=args.out,
+        command=shlex.join(["dzarm", *argv]),
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dzarm`` console script."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.command == "eval":
         return run_eval(args)
     if args.command == "view":
         return run_view(args)
+    if args.command == "train":
+        return run_train(args, parser)
+    if args.command == "bench":
+        if args.out.is_dir():
+            parser.error(f"argument --out: {str(args.out)!r} is a directory; give a file path")
+        return run_bench(args, argv)
     raise AssertionError(args.command)  # pragma: no cover
 
 
