@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from controllers.base import Controller
+from controllers.deadzone_inverse import DeadZoneInverse
 from controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
 
 
@@ -15,6 +17,8 @@ class ControllerEntry:
 
     factory: Callable[[float], Controller]
     description: str
+    learned: bool = False
+    """Whether it is a trained policy (the benchmarks time only the analytic ones)."""
 
 
 CONTROLLERS: dict[str, ControllerEntry] = {
@@ -34,7 +38,25 @@ CONTROLLERS: dict[str, ControllerEntry] = {
         lambda dt: AdaptiveLaw(use_v=True, adapt_input_gain=False, dt=dt, name="case1+v"),
         "Ablation: case 1 plus v = -1/2 R^-1 s, without input-gain adaptation",
     ),
+    "hinf+dzi": ControllerEntry(
+        lambda dt: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
+        "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
+    ),
+    "residual": ControllerEntry(
+        lambda dt: _load_residual(dt),
+        "The shipped residual PPO policy on top of hinf-proj (train/policies/residual.zip)",
+        learned=True,
+    ),
 }
+
+SHIPPED_POLICY = Path(__file__).resolve().parent.parent / "train" / "policies" / "residual.zip"
+"""The pretrained residual policy that ``residual`` loads; its recipe is next to it."""
+
+
+def _load_residual(dt: float) -> Controller:
+    from train.policy import load_residual_controller
+
+    return load_residual_controller(SHIPPED_POLICY, dt=dt)
 
 
 def make_controller(name: str, dt: float = 5e-4) -> Controller:

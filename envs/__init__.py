@@ -1,7 +1,8 @@
 """The dead-zone two-link arm: parameters, dynamics, scenarios and the Gymnasium env.
 
 Importing this package registers ``DeadZoneArm-v0`` (scenario ``paper`` by default, 10 s) and
-one ``DeadZoneArm-<scenario>-v0`` per scenario, each with its own ``TimeLimit``.
+one ``DeadZoneArm-<scenario>-v0`` per scenario, each with its own ``TimeLimit``, and
+``ResidualDeadZoneArm-v0`` (residual RL on top of an analytic controller, :mod:`train.residual`).
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ __all__ = [
 ]
 
 ENV_ID = "DeadZoneArm-v0"
+RESIDUAL_ENV_ID = "ResidualDeadZoneArm-v0"
+"""Residual RL on top of a controller; episodes last the scenario's length (train.residual)."""
 
 
 def scenario_env_id(name: str) -> str:
@@ -68,6 +71,12 @@ def _register() -> None:
                 max_episode_steps=SCENARIOS[name].max_episode_steps,
                 kwargs=kwargs,
             )
+
+    # The residual-RL env composes a controller, so it lives in train/; only its id is here
+    # (a lazy string entry point: importing envs imports nothing from train). Its episodes end
+    # at the scenario's own length, enforced inside (any hold), so no outer TimeLimit.
+    if RESIDUAL_ENV_ID not in registry:
+        register(id=RESIDUAL_ENV_ID, entry_point="train.residual:make_residual_env")
 
 
 _register()

@@ -1,7 +1,8 @@
 """The ``dzarm`` command line: ``dzarm eval`` runs the controller comparison.
 
 ``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
-hinf, case1, case1+v and hinf-proj, prints the table, and writes ``results.json`` and the
+hinf, case1, case1+v and hinf-proj, plus the hand-made hinf+dzi and the shipped residual
+policy, prints the table, and writes ``results.json`` and the
 figures to ``results/``. ``dzarm bench`` measures env throughput and the test-suite wall time
 and writes ``BENCHMARKS.md`` (see :mod:`eval.bench`).
 """
@@ -19,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-DEFAULT_CONTROLLERS = ("hinf", "case1", "case1+v", "hinf-proj")
+DEFAULT_CONTROLLERS = ("hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "residual")
 SCENARIO_SETS = ("test", "all")
 
 
@@ -86,6 +87,14 @@ def _controller_arg(text: str) -> list[str]:
     return parse_names(text, list(CONTROLLERS), "controller", {})
 
 
+def _controller_name(text: str) -> str:
+    return _controller_arg(text)[0] if "," not in text else _bad_baseline(text)
+
+
+def _bad_baseline(text: str) -> str:
+    raise argparse.ArgumentTypeError(f"--baseline takes one controller name, got {text!r}")
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -150,6 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to write the JSON (default: OUT/results.json)",
     )
     ev.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ev.add_argument("--baseline", type=_controller_name, default=None, metavar="NAME",
+                    help="also print each controller's error ratio to this one's")  # fmt: skip
     ev.add_argument(
         "--rerun",
         type=Path,
@@ -207,10 +218,11 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         config = config_from_args(args)
     except ValueError as exc:
-        parser.error(str(exc))
+        print(f"dzarm train: error: {exc}", file=sys.stderr)
+        return 2
     try:
         train(config)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, FileExistsError) as exc:
         print(f"dzarm train: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -313,8 +325,12 @@ def run_eval(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from eval.harness import evaluate, total_steps
-    from eval.report import format_table, write_json
+    from eval.report import format_ratio_table, format_table, write_json
 
+    if args.baseline is not None and args.baseline not in args.controllers:
+        print(f"dzarm eval: error: --baseline {args.baseline!r} is not among --controllers "
+              f"({','.join(args.controllers)})", file=sys.stderr)  # fmt: skip
+        return 2
     start = time.perf_counter()
     total = total_steps(args.scenarios, args.control_period)
     desc = (
@@ -329,9 +345,13 @@ def run_eval(args: argparse.Namespace) -> int:
             progress=bar.update,
         )
     print(format_table(evaluation))
+    markdown = format_table(evaluation, markdown=True)
+    if args.baseline is not None:
+        print("\n" + format_ratio_table(evaluation, args.baseline))
+        markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
     json_path = write_json(evaluation, args.json or args.out / "results.json")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.md").write_text(format_table(evaluation, markdown=True) + "\n")
+    (args.out / "results.md").write_text(markdown + "\n")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
     if not args.no_plots:
         from eval.figures import paper_figures, rms_chart

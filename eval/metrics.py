@@ -41,14 +41,15 @@ class EpisodeMetrics:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data with NaN as None (valid JSON)."""
-        return _nan_to_none(asdict(self))
+        return nan_to_none(asdict(self))
 
 
-def _nan_to_none(value: Any) -> Any:
+def nan_to_none(value: Any) -> Any:
+    """Replace non-finite floats (nested in dicts, lists, tuples) by None, for valid JSON."""
     if isinstance(value, dict):
-        return {k: _nan_to_none(v) for k, v in value.items()}
+        return {k: nan_to_none(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_nan_to_none(v) for v in value]
+        return [nan_to_none(v) for v in value]
     if isinstance(value, float) and not np.isfinite(value):
         return None
     return value

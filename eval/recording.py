@@ -2,11 +2,11 @@
 
 Layout (``base = /<scenario>/<controller>``, plus ``/seed<k>`` when a run has several seeds):
 
-- ``base/arm`` (LineStrips2D: base, elbow, tip), ``base/tip`` (Points2D) and ``base/trail``
+- ``base/arm`` (LineStrips2D: base, elbow, tip; it ends at the tip) and ``base/trail``
   (LineStrips2D, the last second of the tip path, re-logged every 10 ms);
   ``/<scenario>/reference/tip`` (Points2D).
 - Time series (Scalars): ``base/theta/joint{1,2}``, ``base/error/joint{1,2}``,
-  ``base/torque/commanded/joint{1,2}``, ``base/torque/applied/joint{1,2}``,
+  ``base/torque/joint{1,2}`` (two series: commanded, then applied after the dead-zone),
   ``base/estimates/<name>`` (one series per component), ``base/reward``;
   ``/<scenario>/reference/theta_d/joint{1,2}``.
 - Static ``base/info`` (TextDocument, markdown): scenario parameters, true plant, the
@@ -92,11 +92,10 @@ def _scalars(
     dt: float,
     values: np.ndarray,
     names: Sequence[str],
-    color: tuple[int, int, int] | None = None,
+    colors: Sequence[tuple[int, int, int]] | None = None,
 ) -> None:
-    """Send a (T,) or (T, k) array as k series; names and colour are logged statically."""
+    """Send a (T,) or (T, k) array as k series; names and colours are logged statically."""
     _send(rec, path, steps, dt, lambda sl: rr.Scalars.columns(scalars=values[sl]))
-    colors = None if color is None else [color] * len(names)
     rec.log(path, rr.SeriesLines(names=list(names), colors=colors), static=True)
 
 
@@ -140,8 +139,6 @@ def log_episode(
     strips = np.stack([np.zeros_like(elbow), elbow, tip], 1).astype(np.float32)
     _send(rec, f"{base}/arm", keep, dt, lambda sl: _strips(strips[sl]))
     rec.log(f"{base}/arm", rr.LineStrips2D.from_fields(colors=[color], radii=[0.004]), static=True)
-    _send(rec, f"{base}/tip", keep, dt, lambda sl: rr.Points2D.columns(positions=tip[sl]))
-    rec.log(f"{base}/tip", rr.Points2D.from_fields(colors=[color], radii=[0.006]), static=True)
     trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), decimate))
     trail = _trail(ep.tip, trail_steps, dt)
     _send(rec, f"{base}/trail", trail_steps, dt, lambda sl: _strips(trail[sl]))
@@ -151,18 +148,17 @@ def log_episode(
     darker = (int(0.55 * color[0]), int(0.55 * color[1]), int(0.55 * color[2]))
     for j in range(2):
         joint = f"joint{j + 1}"
-        series = {
-            f"theta/{joint}": (ep.theta[keep, j], f"θ{j + 1}", color),
-            f"error/{joint}": (ep.error[keep, j], f"e{j + 1}", color),
-            f"torque/commanded/{joint}": (ep.torque[keep, j], f"τ{j + 1} commanded", color),
-            f"torque/applied/{joint}": (ep.applied_torque[keep, j], f"τ{j + 1} applied", darker),
-        }
-        for path, (values, label, c) in series.items():
-            _scalars(rec, f"{base}/{path}", keep, dt, values, [f"{name} {label}"], c)
+        _scalars(rec, f"{base}/theta/{joint}", keep, dt, ep.theta[keep, j], [f"{name} θ{j + 1}"],
+                 [color])  # fmt: skip
+        _scalars(rec, f"{base}/error/{joint}", keep, dt, ep.error[keep, j], [f"{name} e{j + 1}"],
+                 [color])  # fmt: skip
+        torques = np.stack([ep.torque[keep, j], ep.applied_torque[keep, j]], axis=1)
+        labels = [f"{name} τ{j + 1} commanded", f"{name} τ{j + 1} applied"]
+        _scalars(rec, f"{base}/torque/{joint}", keep, dt, torques, labels, [color, darker])
     for key, values in ep.estimates.items():
         labels = [f"{name} {key}[{i + 1}]" for i in range(values.shape[1])]
         _scalars(rec, f"{base}/estimates/{key}", keep, dt, values[keep], labels)
-    _scalars(rec, f"{base}/reward", keep, dt, ep.reward[keep], [f"{name} reward"], color)
+    _scalars(rec, f"{base}/reward", keep, dt, ep.reward[keep], [f"{name} reward"], [color])
     rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep), media_type=rr.MediaType.MARKDOWN),
             static=True)  # fmt: skip
 
@@ -176,7 +172,7 @@ def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, decimate: int = 1)
     rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
     for j in range(2):
         _scalars(rec, f"{root}/theta_d/joint{j + 1}", keep, ep.dt, ep.theta_d[keep, j],
-                 [f"θd{j + 1}"], (0, 0, 0))  # fmt: skip
+                 [f"θd{j + 1}"], [(0, 0, 0)])  # fmt: skip
 
 
 def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
@@ -191,15 +187,15 @@ def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
         ref = f"/{scenario}/reference"
         arm = rrb.Spatial2DView(
             name=f"{scenario}: arm", origin=f"/{scenario}",
-            contents=[f"{ref}/tip", *(f"{b}/{k}" for b in bases for k in ("arm", "tip", "trail"))],
+            contents=[f"{ref}/tip", *(f"{b}/{k}" for b in bases for k in ("arm", "trail"))],
             visual_bounds=rrb.VisualBounds2D(x_range=[-0.45, 0.45], y_range=[-0.45, 0.45]),
         )  # fmt: skip
         plots = rrb.Grid(
             series("error joint 1 [rad]", [f"{b}/error/joint1" for b in bases]),
             series("error joint 2 [rad]", [f"{b}/error/joint2" for b in bases]),
             series("θ, θd [rad]", [f"{ref}/theta_d/**", *(f"{b}/theta/**" for b in bases)]),
-            series("torque joint 1 [N m]", [f"{b}/torque/*/joint1" for b in bases]),
-            series("torque joint 2 [N m]", [f"{b}/torque/*/joint2" for b in bases]),
+            series("torque joint 1 [N m]", [f"{b}/torque/joint1" for b in bases]),
+            series("torque joint 2 [N m]", [f"{b}/torque/joint2" for b in bases]),
             series("estimates", [f"{b}/estimates/**" for b in bases]),
         )
         tabs.append(rrb.Horizontal(arm, plots, column_shares=[1, 2], name=scenario))

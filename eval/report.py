@@ -20,8 +20,10 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from eval.harness import Evaluation
-from eval.metrics import _nan_to_none
+from eval.metrics import nan_to_none
 
 SCHEMA_VERSION = 1
 EPISODE_KEYS = (
@@ -41,7 +43,7 @@ def to_json_dict(evaluation: Evaluation) -> dict[str, Any]:
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "config": evaluation.config,
         "episodes": [{k: ep[k] for k in EPISODE_KEYS} for ep in episodes],
-        "summary": _nan_to_none(evaluation.summary()),
+        "summary": nan_to_none(evaluation.summary()),
     }
 
 
@@ -71,7 +73,7 @@ def format_table(evaluation: Evaluation, markdown: bool = False) -> str:
     headers = ["scenario", "controller", "RMS e1 [mrad]", "RMS e2 [mrad]", "RMS tip [mm]",
                "RMS τ1 [N m]", "RMS τ2 [N m]", "diverged"]  # fmt: skip
     rows = []
-    for row in _nan_to_none(evaluation.summary()):
+    for row in nan_to_none(evaluation.summary()):
         n = row["n"] - row["n_diverged"]
         rows.append([
             row["scenario"], row["controller"],
@@ -82,12 +84,55 @@ def format_table(evaluation: Evaluation, markdown: bool = False) -> str:
             _fmt(row["rms_torque_mean"][1], row["rms_torque_std"][1], 1.0, n),
             f"{row['n_diverged']}/{row['n']}",
         ])  # fmt: skip
+    return _render(headers, rows, markdown)
+
+
+def format_ratio_table(evaluation: Evaluation, baseline: str, markdown: bool = False) -> str:
+    """How many times lower each controller's error is than ``baseline``'s, per scenario.
+
+    The error is the steady-state RMS joint error averaged over both joints and over the
+    seeds (episodes that diverged excluded); the torque column is the ratio of RMS commanded
+    torques (link 1 / link 2) to the baseline's. A last row averages the per-scenario ratios.
+    """
+    rows = {(r["controller"], r["scenario"]): r for r in evaluation.summary()}
+    others = [c for c in evaluation.controllers if c != baseline]
+    headers = ["scenario", *(f"{c}: error ÷, torque ×" for c in others)]
+    table: list[list[str]] = []
+    sums: dict[str, list[float]] = {c: [] for c in others}
+    for scenario in evaluation.scenarios:
+        base = rows.get((baseline, scenario))
+        if base is None:
+            continue
+        cells = [scenario]
+        for c in others:
+            row = rows.get((c, scenario))
+            if row is None:
+                cells.append("—")
+                continue
+            ratio = float(np.mean(base["rms_error_mean"]) / np.mean(row["rms_error_mean"]))
+            torque = np.asarray(row["rms_torque_mean"]) / np.asarray(base["rms_torque_mean"])
+            div = f"{row['n_diverged']}/{row['n']} diverged" if row["n_diverged"] else ""
+            if not np.isfinite(ratio):
+                cells.append(div)
+                continue
+            sums[c].append(ratio)
+            cells.append(
+                f"{ratio:.2f}x lower, {torque[0]:.3f}/{torque[1]:.3f}" + (f", {div}" if div else "")
+            )
+        table.append(cells)
+    table.append(["mean over scenarios", *(
+        f"{np.nanmean(sums[c]):.2f}x lower" if sums[c] else "—" for c in others
+    )])  # fmt: skip
+    return _render(headers, table, markdown)
+
+
+def _render(headers: list[str], rows: list[list[str]], markdown: bool) -> str:
     if markdown:
         lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines)
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
     line = "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))
     out = [line, "-" * len(line)]
-    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join(out)
+    return "\n".join(
+        out + ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    )

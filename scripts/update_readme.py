@@ -2,7 +2,8 @@
 
 - the scenario table, from ``envs.scenarios.scenario_table()``;
 - the paper comparison table, from ``docs/paper/results.md`` (written by
-  ``dzarm eval --out docs/paper --no-rerun``).
+  ``dzarm eval --out docs/paper --no-rerun``);
+- the test-set table, from ``docs/test-set/results.md`` (the command is in README.md).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ def main() -> None:
     text = README.read_text()
     new = replace_block(text, "scenario-table", scenario_table())
     new = replace_block(new, "paper-table", (ROOT / "docs/paper/results.md").read_text())
+    new = replace_block(new, "test-table", (ROOT / "docs/test-set/results.md").read_text())
     README.write_text(new)
     print("README.md " + ("updated" if new != text else "already up to date"))
 

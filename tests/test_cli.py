@@ -82,9 +82,8 @@ def test_controller_names() -> None:
 def test_defaults_are_the_paper_comparison() -> None:
     args = build_parser().parse_args(["eval"])
     assert args.scenarios == ["paper"] and args.seeds == [0]
-    assert (
-        args.controllers == list(DEFAULT_CONTROLLERS) == ["hinf", "case1", "case1+v", "hinf-proj"]
-    )
+    paper = ["hinf", "case1", "case1+v", "hinf-proj"]  # the paper's comparison and ablation
+    assert args.controllers == list(DEFAULT_CONTROLLERS) == [*paper, "hinf+dzi", "residual"]
     assert set(DEFAULT_CONTROLLERS) <= set(CONTROLLERS)
     assert args.out == Path("results") and args.no_plots is False and args.control_period is None
 

@@ -194,7 +194,11 @@ def test_adaptive_law_rejects_bad_settings() -> None:
 
 
 def test_registry_builds_the_documented_configurations() -> None:
-    assert set(CONTROLLERS) == set(VARIANTS)
+    assert set(CONTROLLERS) == set(VARIANTS) | {"hinf+dzi", "residual"}
+    assert [n for n, e in CONTROLLERS.items() if e.learned] == ["residual"]
+    dzi = make_controller("hinf+dzi", dt=2.5e-4)
+    assert isinstance(dzi.base, AdaptiveLaw) and dzi.base.bounds == DEFAULT_BOUNDS  # type: ignore[attr-defined]
+    assert dzi.dt == 2.5e-4 and dzi.name == "hinf+dzi"
     for name, config in VARIANTS.items():
         c = make_controller(name, dt=2.5e-4)
         assert isinstance(c, AdaptiveLaw) and isinstance(c, Controller)

@@ -68,10 +68,10 @@ def test_entities_exist(rrd: Path) -> None:
     cols = read_columns(rrd)
     for c in ("hinf", "case1"):
         base = f"/paper/{c}"
-        for leaf in ("arm", "tip", "trail", "reward", "estimates/e_beta"):
+        for leaf in ("arm", "trail", "reward", "estimates/e_beta"):
             assert f"{base}/{leaf}" in cols
         for j in (1, 2):
-            for q in ("theta", "error", "torque/commanded", "torque/applied"):
+            for q in ("theta", "error", "torque"):
                 assert f"{base}/{q}/joint{j}" in cols
     assert "/paper/hinf/estimates/beta_a" in cols
     assert "/paper/case1/estimates/beta_a" not in cols  # case 1 has no input-gain estimate
@@ -111,16 +111,12 @@ def test_values_equal_harness_arrays(rrd: Path, evaluation: Evaluation) -> None:
             joint = f"joint{j + 1}"
             assert np.array_equal(scalars(f"{base}/error/{joint}")[:, 0], ep.error[:, j])
             assert np.array_equal(scalars(f"{base}/theta/{joint}")[:, 0], ep.theta[:, j])
-            assert np.array_equal(
-                scalars(f"{base}/torque/commanded/{joint}")[:, 0], ep.torque[:, j]
-            )
-            applied = scalars(f"{base}/torque/applied/{joint}")[:, 0]
-            assert np.array_equal(applied, ep.applied_torque[:, j])
+            torque = scalars(f"{base}/torque/{joint}")
+            assert np.array_equal(torque[:, 0], ep.torque[:, j])  # commanded
+            assert np.array_equal(torque[:, 1], ep.applied_torque[:, j])  # after the dead-zone
         assert np.array_equal(scalars(f"{base}/reward")[:, 0], ep.reward)
         for key, values in ep.estimates.items():
             assert np.array_equal(scalars(f"{base}/estimates/{key}"), values)
-        tip = as_float(cols[f"{base}/tip"]["Points2D:positions"])[:, 0, :]
-        assert np.array_equal(tip, ep.tip.astype(np.float32).astype(np.float64))
         arm = as_float(cols[f"{base}/arm"]["LineStrips2D:strips"])[:, 0]
         assert arm.shape == (len(ep.t), 3, 2)
         assert np.array_equal(arm[:, 2], ep.tip.astype(np.float32).astype(np.float64))
@@ -134,8 +130,8 @@ def test_values_equal_harness_arrays(rrd: Path, evaluation: Evaluation) -> None:
 def test_the_dead_zone_is_visible(rrd: Path) -> None:
     """Applied torque is zero exactly where |commanded| sits inside the dead band."""
     cols = read_columns(rrd)
-    cmd = as_float(cols["/paper/hinf/torque/commanded/joint2"]["Scalars:scalars"])[:, 0]
-    applied = as_float(cols["/paper/hinf/torque/applied/joint2"]["Scalars:scalars"])[:, 0]
+    torque = as_float(cols["/paper/hinf/torque/joint2"]["Scalars:scalars"])
+    cmd, applied = torque[:, 0], torque[:, 1]
     inside = (cmd > -0.5) & (cmd < 0.5)
     assert inside.any() and (~inside).any()
     assert np.all(applied[inside] == 0.0)

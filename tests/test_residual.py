@@ -1,0 +1,618 @@
+"""Residual RL (SPEC section 5): the composition, its three views (gym wrapper, vector env,
+controller), exact reproduction of the base controller by a zero residual, the reward and
+observation, and the ``dzarm train`` pipeline (checkpoints, resume, Ctrl-C, validation).
+
+Training here is a smoke run of ~1k agent steps: it checks the plumbing, not learning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import subprocess
+import sys
+import warnings
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401  (registers ResidualDeadZoneArm-v0)
+from controllers import DEFAULT_BOUNDS, make_controller
+from envs import DeadZoneArmEnv
+from eval.harness import EpisodeResult, run_batch, run_episode
+from train.policy import load_residual_controller
+from train.residual import (
+    AGENT_OBS_DIM,
+    OBS_CLIP,
+    REWARD_FLOOR,
+    ResidualComposer,
+    ResidualConfig,
+    ResidualController,
+    ResidualEnv,
+    ResidualVectorEnv,
+    agent_observation,
+    make_residual_env,
+)
+from train.train import TrainConfig, latest_checkpoint, train
+
+DT = 5e-4
+HOLD = 20
+ALPHA = np.array([4.0, 1.0])
+LIMIT = 1000.0  # N m, torque limit of 'paper' and 'randomized'
+
+ARRAYS = ("t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reward")
+"""Per-step arrays of an EpisodeResult compared bit for bit."""
+
+SMOKE = TrainConfig(
+    timesteps=1024,
+    n_envs=2,
+    n_steps=256,
+    batch_size=256,
+    n_epochs=1,
+    eval_every=512,
+    eval_seconds=2.5,
+    eval_seeds=(1,),
+    eval_scenarios=("paper",),
+    checkpoint_every=512,
+    out="unused",
+    run_name="smoke",
+)
+"""A training run of 1024 agent steps (2 rollouts of 2 x 256), validated and saved every 512."""
+
+
+class ZeroPolicy:
+    """An SB3-style policy that always proposes the zero residual; counts its calls."""
+
+    def __init__(self) -> None:
+        self.calls: list[np.ndarray] = []
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+        obs = np.asarray(obs)
+        self.calls.append(obs.copy())
+        return np.zeros((obs.shape[0], 2)), None
+
+
+class RandomPolicy(ZeroPolicy):
+    """Proposes fresh random residuals (scaled by ``scale``) at each call and remembers them."""
+
+    def __init__(self, seed: int = 0, scale: float = 1.0) -> None:
+        super().__init__()
+        self.rng = np.random.default_rng(seed)
+        self.scale = scale
+        self.actions: list[np.ndarray] = []
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+        super().predict(obs)
+        action = self.scale * self.rng.uniform(-1.0, 1.0, (np.asarray(obs).shape[0], 2))
+        self.actions.append(action)
+        return action, None
+
+
+class StepRecorder(gym.Wrapper):
+    """Records the torques, rewards and observations of every inner control step."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.torques: list[np.ndarray] = []
+        self.rewards: list[float] = []
+
+    def step(self, action: Any) -> Any:
+        out = self.env.step(action)
+        self.torques.append(np.array(action, dtype=np.float64))
+        self.rewards.append(float(out[1]))
+        return out
+
+
+def _assert_same_arrays(a: EpisodeResult, b: EpisodeResult, estimates: tuple[str, ...]) -> None:
+    for name in ARRAYS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for name in estimates:
+        np.testing.assert_array_equal(a.estimates[name], b.estimates[name], err_msg=name)
+
+
+# --- 1. A zero residual is exactly the base controller ---------------------------------------
+
+
+def test_zero_residual_env_reproduces_base_controller_bit_for_bit() -> None:
+    """After agent step n the wrapper's arm is in the state of the harness at control step 20n,
+    and every torque it commanded is the harness's torque."""
+    seed, n_agent = 3, 40
+    reference = run_episode("hinf-proj", "randomized", seed, seconds=(HOLD * n_agent + 1) * DT)
+    env = gym.make("ResidualDeadZoneArm-v0", base="hinf-proj", scenario="randomized")
+    recorded = ResidualEnv(StepRecorder(DeadZoneArmEnv("randomized")))
+    env.reset(seed=seed)
+    recorded.reset(seed=seed)
+    for n in range(1, n_agent + 1):
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        recorded.step(np.zeros(2))
+        assert not (terminated or truncated)
+        k = HOLD * n
+        expected = np.concatenate([reference.theta[k], reference.dtheta[k]])
+        np.testing.assert_array_equal(env.unwrapped.state, expected, err_msg=f"agent step {n}")
+        np.testing.assert_array_equal(info["commanded_torque"], reference.torque[k - 1])
+        np.testing.assert_array_equal(info["time"], reference.t[k])
+    recorder = recorded.env
+    assert isinstance(recorder, StepRecorder)
+    np.testing.assert_array_equal(np.array(recorder.torques), reference.torque[: HOLD * n_agent])
+    np.testing.assert_array_equal(np.array(recorder.rewards), reference.reward[: HOLD * n_agent])
+
+
+def test_zero_residual_controller_reproduces_base_controller_in_harness() -> None:
+    """ResidualController with a policy that proposes zeros gives the base controller's arrays."""
+    policy = ZeroPolicy()
+    results = run_batch(
+        [ResidualController(policy), "hinf-proj"], "randomized", [0, 1], seconds=2.5
+    )
+    assert [r.controller for r in results] == ["residual", "residual", "hinf-proj", "hinf-proj"]
+    for res, ref in zip(results[:2], results[2:], strict=True):
+        assert res.seed == ref.seed
+        assert not ref.metrics.diverged
+        _assert_same_arrays(res, ref, estimates=("e_beta", "beta_a"))
+        assert set(res.estimates) == {"e_beta", "beta_a"}
+        assert res.metrics.rms_error == ref.metrics.rms_error
+    assert len(policy.calls) == math.ceil(round(2.5 / DT) / HOLD)
+
+
+# --- 2. Env checkers -------------------------------------------------------------------------
+
+ALLOWED_WARNINGS = ("float32", "float64", "dtype", "different from the unwrapped")
+"""The float64 spaces are deliberate (the simulator is float64); check_env on a wrapper warns
+that it differs from its unwrapped env."""
+
+
+def _unexpected(caught: list[warnings.WarningMessage]) -> list[str]:
+    messages = [str(w.message) for w in caught]
+    return [m for m in messages if not any(a in m for a in ALLOWED_WARNINGS)]
+
+
+def test_sb3_check_env_passes() -> None:
+    from stable_baselines3.common.env_checker import check_env
+
+    env = gym.make("ResidualDeadZoneArm-v0")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, warn=True)
+    assert _unexpected(caught) == []
+
+
+def test_gymnasium_check_env_passes() -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("ResidualDeadZoneArm-v0")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
+    assert _unexpected(caught) == []
+
+
+def test_registered_env_spaces_and_episode_length() -> None:
+    env = gym.make("ResidualDeadZoneArm-v0")
+    assert env.observation_space.shape == (AGENT_OBS_DIM,)
+    assert env.action_space.shape == (2,)
+    np.testing.assert_array_equal(env.action_space.low, -1.0)
+    np.testing.assert_array_equal(env.action_space.high, 1.0)
+    assert isinstance(env.unwrapped, DeadZoneArmEnv)
+    # The episode ends at the scenario's own length whatever the hold (inner TimeLimit).
+    for scenario, hold, agent_steps in (("paper", 20, 1000), ("paper", 50, 400)):
+        env = gym.make("ResidualDeadZoneArm-v0", scenario=scenario, hold=hold)
+        env.reset(seed=0)
+        steps, truncated = 0, False
+        while not truncated and steps < agent_steps + 5:
+            _, _, terminated, truncated, _ = env.step(np.zeros(2))
+            assert not terminated
+            steps += 1
+        assert truncated and steps == agent_steps
+
+
+# --- 3. The vector env is the single env, arm by arm -----------------------------------------
+
+
+def test_vector_env_matches_single_envs() -> None:
+    """Arm i of ResidualVectorEnv reset with seed s is ResidualEnv reset with seed s + i."""
+    n, seed, steps = 3, 10, 50
+    vec = ResidualVectorEnv(n, "randomized")
+    singles = [make_residual_env(scenario="randomized") for _ in range(n)]
+    obs, _ = vec.reset(seed=seed)
+    assert obs.shape == (n, AGENT_OBS_DIM)
+    for i, env in enumerate(singles):
+        single_obs, _ = env.reset(seed=seed + i)
+        np.testing.assert_array_equal(obs[i], single_obs)
+    rng = np.random.default_rng(0)
+    for step in range(steps):
+        actions = rng.uniform(-1.0, 1.0, (n, 2))
+        obs, reward, terminated, truncated, _ = vec.step(actions)
+        for i, env in enumerate(singles):
+            single_obs, single_reward, term, trunc, _ = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], single_obs, err_msg=f"arm {i} step {step}")
+            assert reward[i] == single_reward, (i, step)
+            assert (terminated[i], truncated[i]) == (term, trunc) == (False, False)
+
+
+def test_vector_env_reset_seed_list_and_truncation() -> None:
+    vec = ResidualVectorEnv(2, "paper", max_episode_steps=3)
+    obs, _ = vec.reset(seed=[5, 7])
+    single = make_residual_env(scenario="paper")
+    np.testing.assert_array_equal(obs[1], single.reset(seed=7)[0])
+    for _ in range(2):
+        _, _, terminated, truncated, info = vec.step(np.zeros((2, 2)))
+        assert not truncated.any() and not terminated.any() and "final_obs" not in info
+    _, _, terminated, truncated, info = vec.step(np.zeros((2, 2)))
+    assert truncated.all() and not terminated.any()
+    assert info["_final_obs"].all() and info["final_obs"][0].shape == (AGENT_OBS_DIM,)
+
+
+# --- 4. Reward, observation, action ----------------------------------------------------------
+
+
+def test_reward_is_inner_reward_per_second_of_hold() -> None:
+    """Manual loop: arm env + base controller + clip(tau_base + alpha a), same seed and actions."""
+    seed = 4
+    wrapped = ResidualEnv(StepRecorder(DeadZoneArmEnv("randomized")))
+    arm = DeadZoneArmEnv("randomized")
+    base = make_controller("hinf-proj")
+    base.reset(1)
+    obs, _ = wrapped.reset(seed=seed)
+    arm_obs, _ = arm.reset(seed=seed)
+    np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], np.zeros((1, 2)))[0])
+    recorder = wrapped.env
+    assert isinstance(recorder, StepRecorder)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a = rng.uniform(-1.2, 1.2, 2)  # partly out of range: clipped
+        obs, reward, *_ = wrapped.step(a)
+        total = 0.0
+        for _ in range(HOLD):
+            tau = np.clip(base.act(arm_obs) + ALPHA * np.clip(a, -1, 1), -LIMIT, LIMIT)
+            arm_obs, r, *_ = arm.step(tau)
+            total += r
+        assert reward == max(total / (HOLD * DT), -REWARD_FLOOR)
+        inner = recorder.rewards[-HOLD:]
+        assert reward == pytest.approx(sum(inner) / (HOLD * DT), rel=1e-12)
+        beta_a = base.estimates()["beta_a"]
+        np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], beta_a)[0])
+        assert obs.shape == (AGENT_OBS_DIM,)
+        assert np.all(np.abs(obs) <= OBS_CLIP)
+
+
+def test_reward_floor_and_observation_clip_far_off_reference() -> None:
+    env = make_residual_env(scenario="paper")
+    obs, _ = env.reset(seed=0, options={"initial_state": [0.5, -0.5, 0.0, 0.0]})
+    assert obs.shape == (AGENT_OBS_DIM,)
+    np.testing.assert_array_equal(obs[:2], [OBS_CLIP, -OBS_CLIP])  # errors of 500 mrad
+    obs, reward, terminated, _, info = env.step(np.zeros(2))
+    assert reward == -REWARD_FLOOR
+    assert not terminated
+    assert np.all(np.abs(obs) <= OBS_CLIP) and np.abs(obs).max() == OBS_CLIP
+    assert info["torque_rms"].shape == (2,)
+
+
+def test_out_of_range_action_is_clipped() -> None:
+    envs_ = [make_residual_env(scenario="randomized") for _ in range(2)]
+    for env in envs_:
+        env.reset(seed=2)
+    for a in ([5.0, -3.0], [-1.5, 0.25], [1.0, 1e9]):
+        clipped = np.clip(a, -1.0, 1.0)
+        out_big = envs_[0].step(np.array(a))
+        out_clipped = envs_[1].step(clipped)
+        np.testing.assert_array_equal(out_big[0], out_clipped[0])
+        assert out_big[1] == out_clipped[1]
+        np.testing.assert_array_equal(envs_[0].composer.residual, clipped[None])
+
+
+@pytest.mark.parametrize("action", [np.zeros(3), np.zeros((1, 2)), np.zeros(()), np.zeros((2, 2))])
+def test_wrong_action_shape_raises(action: np.ndarray) -> None:
+    env = make_residual_env(scenario="paper")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(action)
+
+
+def test_non_finite_action_raises_and_step_before_reset() -> None:
+    env = make_residual_env(scenario="paper")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(2))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0]))
+
+
+# --- 5. The composition tau = clip(tau_base + alpha a) and the hold --------------------------
+
+
+def test_residual_config_defaults_and_validation() -> None:
+    config = ResidualConfig()
+    assert config.base == "hinf-proj" and config.hold == HOLD
+    assert config.alpha == (4.0, 1.0) == DEFAULT_BOUNDS.b_r_max
+    for bad in ({"hold": 0}, {"hold": 2.5}, {"alpha": (1.0,)}, {"alpha": (1.0, 0.0)},
+                {"alpha": (1.0, math.nan)}):  # fmt: skip
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ResidualConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_composer_torque_is_clipped_sum_and_held() -> None:
+    """Against a separate base controller fed the same observations, for 3 arms."""
+    n, limit = 3, (3.0, 0.8)
+    composer = ResidualComposer(ResidualConfig(), n, DT, limit)
+    base = make_controller("hinf-proj")
+    base.reset(n)
+    rng = np.random.default_rng(0)
+    a = np.array([[1.0, -1.0], [0.3, 0.7], [-0.5, 0.05]])
+    composer.set_action(a)
+    clipped = unclipped = 0
+    t = rng.uniform(0.0, 2.0, n)[:, None]
+    qd = np.array([0.9, -1.8]) * np.sin(4.0 * t)  # on the eq. 49 reference, off by ~mrad
+    dqd, ddqd = np.array([3.6, -7.2]) * np.cos(4.0 * t), np.array([-14.4, 28.8]) * np.sin(4 * t)
+    for _ in range(HOLD):  # the action is held for the whole hold
+        noise = 1e-3 * rng.standard_normal((n, 4))
+        obs = np.concatenate([qd + noise[:, :2], dqd + 10 * noise[:, 2:], qd, dqd, ddqd], axis=1)
+        tau = composer.torque(obs)
+        raw = base.act(obs) + ALPHA * a
+        np.testing.assert_array_equal(tau, np.clip(raw, -np.array(limit), np.array(limit)))
+        clipped += int((np.abs(raw) > limit).sum())
+        unclipped += int((np.abs(raw) < limit).sum())
+    assert clipped > 0 and unclipped > 0  # both branches of the saturation were exercised
+    composer.set_action([[2.0, -7.0], [0.0, 0.0], [0.5, -1.5]])
+    np.testing.assert_array_equal(composer.residual, [[1.0, -1.0], [0.0, 0.0], [0.5, -1.0]])
+    with pytest.raises(ValueError, match="finite"):
+        composer.set_action(np.full((n, 2), np.inf))
+
+
+def test_composer_reset_mask_zeroes_only_those_residuals() -> None:
+    composer = ResidualComposer(ResidualConfig(), 3, DT, (LIMIT, LIMIT))
+    composer.set_action(np.full((3, 2), 0.5))
+    composer.reset(np.array([False, True, False]))
+    np.testing.assert_array_equal(composer.residual, [[0.5, 0.5], [0.0, 0.0], [0.5, 0.5]])
+    composer.reset()
+    np.testing.assert_array_equal(composer.residual, 0.0)
+
+
+def test_controller_asks_policy_every_hold_steps() -> None:
+    """100 control steps with hold 20: 5 predictions, each on the (N, 14) agent observation."""
+    policy = ZeroPolicy()
+    run_batch([ResidualController(policy)], "paper", [0, 1], seconds=100 * DT)
+    assert len(policy.calls) == 5
+    assert all(c.shape == (2, AGENT_OBS_DIM) for c in policy.calls)
+    policy = ZeroPolicy()
+    run_batch([ResidualController(policy, ResidualConfig(hold=7))], "paper", [0], seconds=0.05)
+    assert len(policy.calls) == math.ceil(100 / 7)
+
+
+def test_controller_torque_is_base_plus_held_residual() -> None:
+    """A ResidualController driving the arm, against a base controller on the same observations:
+    the difference is alpha times the policy's latest action, which changes every 20 steps."""
+    arm = DeadZoneArmEnv("paper")
+    obs, _ = arm.reset(seed=0)
+    policy = RandomPolicy(seed=3, scale=1.5)  # partly out of [-1, 1]: the controller clips
+    controller = ResidualController(policy)
+    controller.reset(1)
+    base = make_controller("hinf-proj")
+    base.reset(1)
+    for k in range(100):
+        tau = controller.act(obs)
+        tau_base = base.act(obs)
+        assert len(policy.actions) == k // HOLD + 1
+        held = np.clip(policy.actions[k // HOLD][0], -1.0, 1.0)
+        np.testing.assert_array_equal(tau, np.clip(tau_base + ALPHA * held, -LIMIT, LIMIT))
+        np.testing.assert_array_equal(controller.composer.residual[0], held)
+        obs, *_ = arm.step(tau)
+    assert controller.describe()["residual"] == dataclasses.asdict(ResidualConfig())
+
+
+# --- 6. Training: artifacts, resume, Ctrl-C --------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One smoke training run (1024 agent steps); returns its run folder."""
+    out = tmp_path_factory.mktemp("train")
+    final = train(dataclasses.replace(SMOKE, out=str(out)), progress=False)
+    assert final == out / "smoke" / "final_model.zip"
+    return final.parent
+
+
+def _no_nan_json(path: Path) -> Any:
+    def reject(token: str) -> None:
+        raise AssertionError(f"{path.name} contains {token}")
+
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
+def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) -> None:
+    assert (smoke_run / "final_model.zip").is_file()
+    recipe = _no_nan_json(smoke_run / "final_model.json")
+    assert recipe["timesteps"] == 1024
+    assert recipe["config"] == json.loads(json.dumps(dataclasses.asdict(
+        dataclasses.replace(SMOKE, out=str(smoke_run.parent)))))  # fmt: skip
+    assert recipe["validation"]["diverged"] == 0
+    assert 0.0 < recipe["validation"]["score"] < 1e-2  # rad; hinf-proj on 'paper' is ~0.5 mrad
+    config = _no_nan_json(smoke_run / "config.json")
+    assert config["timesteps"] == 1024
+    checkpoints = sorted(p.name for p in (smoke_run / "checkpoints").glob("*.zip"))
+    assert checkpoints == ["model_1024_steps.zip", "model_512_steps.zip"]
+    assert latest_checkpoint(smoke_run) == smoke_run / "checkpoints" / "model_1024_steps.zip"
+    evaluations = _no_nan_json(smoke_run / "evaluations.json")
+    assert [e["timesteps"] for e in evaluations] == [512, 1024]
+    for e in evaluations:
+        assert set(e) >= {"timesteps", "wall_time", "score", "per_scenario", "diverged"}
+        assert set(e["per_scenario"]) == {"paper"}
+        assert math.isfinite(e["score"]) and e["score"] > 0.0
+    assert (smoke_run / "best_model.zip").is_file()
+    best = _no_nan_json(smoke_run / "best_model.json")
+    assert best["validation"]["score"] == min(e["score"] for e in evaluations)
+
+
+def test_train_resume_continues_to_new_budget(
+    smoke_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run_dir = tmp_path / "smoke"
+    shutil.copytree(smoke_run, run_dir)
+    before = _no_nan_json(run_dir / "evaluations.json")
+    config = dataclasses.replace(SMOKE, out=str(tmp_path), timesteps=2048, resume=True)
+    final = train(config, progress=False)
+    assert "resuming from" in capsys.readouterr().out
+    recipe = _no_nan_json(final.with_suffix(".json"))
+    assert recipe["timesteps"] == 2048
+    assert recipe["config"]["resume"] is True and recipe["config"]["timesteps"] == 2048
+    import stable_baselines3 as sb3
+
+    assert sb3.PPO.load(final, device="cpu").num_timesteps == 2048
+    evaluations = _no_nan_json(run_dir / "evaluations.json")
+    assert evaluations[: len(before)] == before  # the earlier history is kept
+    assert [e["timesteps"] for e in evaluations] == [512, 1024, 1536, 2048]
+    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "model_2048_steps.zip"
+
+
+def test_resume_without_checkpoint_raises(tmp_path: Path) -> None:
+    config = dataclasses.replace(SMOKE, out=str(tmp_path), resume=True)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train(config, progress=False)
+
+
+def test_ctrl_c_saves_checkpoint_and_reraises(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import stable_baselines3 as sb3
+
+    original = sb3.PPO.learn
+
+    def interrupted(self: Any, total_timesteps: int, **kwargs: Any) -> Any:
+        original(self, 256, **kwargs)  # one rollout of 2 x 128, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sb3.PPO, "learn", interrupted)
+    config = dataclasses.replace(SMOKE, out=str(tmp_path), n_steps=128, batch_size=128,
+                                 eval_every=0)  # fmt: skip
+    with pytest.raises(KeyboardInterrupt):
+        train(config, progress=False)
+    run_dir = tmp_path / "smoke"
+    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "model_256_steps.zip"
+    assert "interrupted" in capsys.readouterr().out
+    assert not (run_dir / "final_model.zip").exists()
+    assert sb3.PPO.load(latest_checkpoint(run_dir), device="cpu").num_timesteps == 256
+
+
+def test_trained_policy_loads_and_runs_in_harness(smoke_run: Path) -> None:
+    controller = load_residual_controller(smoke_run / "final_model.zip")
+    assert controller.config == SMOKE.residual
+    result = run_episode(controller, "paper", 0, seconds=2.5)
+    assert not result.metrics.diverged
+    assert result.theta.shape == (round(2.5 / DT), 2)
+    assert np.isfinite(result.metrics.rms_error).all()
+    assert set(result.estimates) == {"e_beta", "beta_a"}
+
+
+def test_load_missing_policy_raises(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="no residual policy"):
+        load_residual_controller(tmp_path / "nope.zip")
+
+
+# --- 7. TrainConfig validation and the CLI ---------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("algo", "nope", "algo"),
+        ("timesteps", 0, "timesteps"),
+        ("n_envs", 0, "n_envs"),
+        ("hold", 0, "hold"),
+        ("gamma", 0.0, "gamma"),
+        ("gamma", 1.5, "gamma"),
+        ("learning_rate", 0.0, "learning_rate"),
+        ("base", "nope", "base"),
+        ("scenario", "nope", "scenario"),
+        ("eval_scenarios", ("paper", "nope"), "scenario"),
+        ("alpha", (1.0, -1.0), "alpha"),
+        ("eval_seconds", 2.0, "eval_seconds"),
+        ("eval_seconds", 1.0, "eval_seconds"),
+    ],
+)
+def test_train_config_validation(field: str, value: Any, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**{field: value})
+
+
+def test_train_config_defaults_are_valid() -> None:
+    config = TrainConfig()
+    assert config.name == "residual-ppo-randomized-s0"
+    assert config.residual == ResidualConfig()
+
+
+def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
+    # Safety flags: should validation ever let this through, the run is tiny and in tmp_path.
+    cmd = [sys.executable, "-m", "eval.cli", "train", "--algo", "nope", "--out", str(tmp_path),
+           "--timesteps", "64", "--n-envs", "1", "--n-steps", "64", "--batch-size", "64",
+           "--eval-every", "0"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parent.parent)  # fmt: skip
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "algo" in errors[0] and "nope" in errors[0]
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_resume_without_checkpoint_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from eval.cli import main
+
+    argv = ["train", "--resume", "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1",
+            "--n-steps", "64", "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint" in err and "Traceback" not in err
+
+
+def test_cli_help_lists_every_train_config_field(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from eval.cli import main
+
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--help"])
+    assert exit_info.value.code == 0
+    tokens = set(capsys.readouterr().out.replace(",", " ").split())
+    missing = [f.name for f in fields(TrainConfig) if "--" + f.name.replace("_", "-") not in tokens]
+    assert missing == []
+
+
+# --- 8. Evaluation of a policy is deterministic ----------------------------------------------
+
+
+def test_policy_evaluation_is_deterministic(smoke_run: Path) -> None:
+    model = smoke_run / "final_model.zip"
+    first = run_batch([load_residual_controller(model)], "randomized", [0, 1], seconds=2.5)
+    controller = load_residual_controller(model)
+    second = run_batch([controller], "randomized", [0, 1], seconds=2.5)
+    third = run_batch([controller], "randomized", [0, 1], seconds=2.5)  # the same object again
+    for a, b, c in zip(first, second, third, strict=True):
+        _assert_same_arrays(a, b, estimates=("e_beta", "beta_a"))
+        _assert_same_arrays(a, c, estimates=("e_beta", "beta_a"))
+    # The trained policy does act: its torques differ from the base controller's.
+    base = run_batch(["hinf-proj"], "randomized", [0], seconds=2.5)[0]
+    assert np.abs(first[0].torque - base.torque).max() > 0.0
+
+
+# --- The shipped policy ----------------------------------------------------------------------
+
+
+def test_shipped_policy_loads_and_runs() -> None:
+    """``residual`` of the registry: train/policies/residual.zip and its recipe."""
+    controller = make_controller("residual")
+    assert isinstance(controller, ResidualController)
+    result, base = run_batch([controller, "hinf-proj"], "paper", [0], seconds=2.5)
+    assert not result.metrics.diverged
+    assert np.isfinite(result.metrics.rms_error).all()
+    assert result.controller_info["residual"]["base"] == "hinf-proj"
+    # Trained on top of hinf-proj, it must at least not be worse than hinf-proj on 'paper'.
+    assert np.mean(result.metrics.rms_error) < np.mean(base.metrics.rms_error)
