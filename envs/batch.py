@@ -127,8 +127,7 @@ def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):
         ref_tip[i, 0], ref_tip[i, 1] = tip_terms(obs[i, 4], obs[i, 5], lengths[i, 0], lengths[i, 1])
 
 
-@numba.njit(cache=True)
-def step_kernel(
+def _step_arms(
     state, t, action, beta, lengths, deadzone, disturbance, reference, torque_limit, noise,
     dt, substeps, error_scale, torque_scale, torque_weight,
     commanded, applied, obs, tip, ref_tip, reward, diverged,
@@ -141,8 +140,8 @@ def step_kernel(
     ``tip`` and ``ref_tip`` (N, 2) [m], ``reward`` (N,), ``diverged`` (N,) bool.
     """
     h = dt / substeps
-    for i in range(state.shape[0]):
-        u = np.empty(2)
+    for i in numba.prange(state.shape[0]):
+        u1 = u2 = 0.0
         for j in range(2):
             tau = min(max(action[i, j], -torque_limit[i, j]), torque_limit[i, j])
             commanded[i, j] = tau
@@ -150,13 +149,17 @@ def step_kernel(
                 tau, deadzone[i, 0, j], deadzone[i, 1, j], deadzone[i, 2, j], deadzone[i, 3, j]
             )
             d = disturbance[i]
-            u[j] = applied[i, j] + disturbance_terms(
+            u = applied[i, j] + disturbance_terms(
                 t[i], d[0, j], d[1, j], d[0, 2], d[1, 2], d[2, j], d[3, j], d[2, 2]
             )
+            if j == 0:
+                u1 = u
+            else:
+                u2 = u
         q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
         for _ in range(substeps):
             q1, q2, dq1, dq2 = rk4_terms(
-                q1, q2, dq1, dq2, u[0], u[1], beta[i, 0], beta[i, 1], beta[i, 2], h
+                q1, q2, dq1, dq2, u1, u2, beta[i, 0], beta[i, 1], beta[i, 2], h
             )
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
         t[i] += dt
@@ -180,6 +183,13 @@ def step_kernel(
         diverged[i] = bad
         reward[i] = -dt * (cost if cost < COST_CAP else COST_CAP)  # NaN -> cap
 
+
+step_kernel = numba.njit(cache=True)(_step_arms)
+"""The fused step, one thread (every arm is independent, so results do not depend on it)."""
+step_kernel_parallel = numba.njit(cache=True, parallel=True)(_step_arms)
+"""The same step over the machine's cores, for large batches."""
+PARALLEL_FROM = 512
+"""Batches of at least this many arms use :data:`step_kernel_parallel`."""
 
 NOISE_BLOCK = 256
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
@@ -281,7 +291,8 @@ class ArmBatch:
         """Advance every arm by one control period with commanded torques ``action`` (N, 2)."""
         self._draw_noise()
         p, r = self.plant, self.reward_params
-        step_kernel(
+        kernel = step_kernel_parallel if self.num_arms >= PARALLEL_FROM else step_kernel
+        kernel(
             self.state, self.t, action, p.beta, p.lengths, p.deadzone, p.disturbance,
             p.reference, p.torque_limit, self._noise, self.dt, self.scenario.time.substeps,
             r.error_scale, r.torque_scale, r.torque_weight, self.commanded, self.applied,
