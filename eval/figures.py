@@ -131,7 +131,8 @@ def paper_figures(evaluation: Evaluation, scenario: str, out: Path) -> list[Path
 def rms_chart(evaluation: Evaluation, path: Path) -> Path:
     """Grouped bars of steady-state RMS error [mrad], controllers x scenarios, one panel per link.
 
-    Bars are means over seeds with std whiskers; a diverged cell is marked "div".
+    Bars are means over the seeds that did not diverge, with std whiskers; "k div" marks a
+    cell where k seeds diverged (no bar when all did).
     """
     summary = {(r["controller"], r["scenario"]): r for r in evaluation.summary()}
     controllers, scenarios = evaluation.controllers, evaluation.scenarios
@@ -150,14 +151,13 @@ def rms_chart(evaluation: Evaluation, path: Path) -> Path:
                 stds.append(
                     0.0 if row is None else 1e3 * np.nan_to_num(row["rms_error_std"][joint])
                 )
-                diverged.append(row is not None and row["n_diverged"] > 0)
+                diverged.append(0 if row is None else int(row["n_diverged"]))
             pos = x - 0.4 + width * (i + 0.5)
             ax.bar(pos, np.nan_to_num(means), width, yerr=stds, label=c, color=_color(c, i))
-            for p, d, m in zip(pos, diverged, means, strict=True):
-                if d:
-                    y = np.nan_to_num(m) or 1e-3
-                    ax.text(p, y, "div", ha="center", va="bottom", fontsize=7,
-                            rotation=90)  # fmt: skip
+            for p, d in zip(pos, diverged, strict=True):
+                if d:  # x in data units, y in axes fraction: just above the x axis
+                    ax.text(p, 0.02, f"{d} div", ha="center", va="bottom", fontsize=7,
+                            rotation=90, transform=ax.get_xaxis_transform())  # fmt: skip
         ax.set_yscale("log")
         ax.set_xticks(x, scenarios, rotation=30, ha="right")
         ax.set(ylabel=f"steady-state RMS $e_{joint + 1}$ [mrad]", title=f"link {joint + 1}")
