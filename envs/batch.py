@@ -191,6 +191,19 @@ step_kernel_parallel = numba.njit(cache=True, parallel=True)(_step_arms)
 PARALLEL_FROM = 512
 """Batches of at least this many arms use :data:`step_kernel_parallel`."""
 
+
+def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
+    """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, int | np.integer):
+        return [int(seed) + i for i in range(n)]
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(seeds)}")
+    return seeds
+
+
 NOISE_BLOCK = 256
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 
@@ -236,6 +249,20 @@ class ArmBatch:
         """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),))."""
         sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
         return np.random.Generator(np.random.PCG64(sequence))
+
+    def restart(self, arms: Sequence[int] | np.ndarray, seeds: Sequence[int | None]) -> None:
+        """Start new episodes for ``arms``.
+
+        Arm i is seeded with ``seeds[i]`` when that is not None; otherwise it continues its
+        own generator (a fresh one the first time).
+        """
+        for i in arms:
+            seed, rng = seeds[i], self.rngs[i]
+            if seed is not None:
+                rng = self.seeded_rng(self.scenario, int(seed))
+            elif rng is None:
+                rng = np.random.default_rng()
+            self.reset_arm(int(i), rng)
 
     def reset_arm(
         self,

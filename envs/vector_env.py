@@ -28,7 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from envs.arm_env import resolve_scenario
-from envs.batch import OBS_DIM, ArmBatch, RewardParams
+from envs.batch import OBS_DIM, ArmBatch, RewardParams, expand_seeds
 from envs.params import FloatArray, Truth
 from envs.scenarios import Scenario
 
@@ -88,25 +88,9 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         """The true plant of each sub-env's current episode (diagnostic only)."""
         return [e.truth for e in self._sim.episodes if e is not None]
 
-    def _seeds(self, seed: int | list[int | None] | None) -> list[int | None]:
-        if seed is None:
-            return [None] * self.num_envs
-        if isinstance(seed, int | np.integer):
-            return [int(seed) + i for i in range(self.num_envs)]
-        seeds = list(seed)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seeds)}")
-        return seeds
-
     def _reset_arms(self, arms: np.ndarray, seeds: list[int | None]) -> None:
-        for i in arms:
-            seed, rng = seeds[i], self._sim.rngs[i]
-            if seed is not None:
-                rng = ArmBatch.seeded_rng(self.scenario, seed)
-            elif rng is None:
-                rng = np.random.default_rng()
-            self._sim.reset_arm(int(i), rng)
-            self._steps[i] = 0
+        self._sim.restart(arms, seeds)
+        self._steps[arms] = 0
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -120,7 +104,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
             raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
         if not self._started and not mask.all():
             raise ValueError("the first reset() must reset every sub-env")
-        self._reset_arms(np.flatnonzero(mask), self._seeds(seed))
+        self._reset_arms(np.flatnonzero(mask), expand_seeds(seed, self.num_envs))
         self._started = True
         info = self._info()
         truths = np.empty(self.num_envs, dtype=object)

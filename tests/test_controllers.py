@@ -659,7 +659,7 @@ def test_paper_exact_hinf_runs_on_paper_rest_with_its_50nm_limit() -> None:
 @pytest.mark.slow
 def test_long_episode_hinf_drifts_and_diverges_while_hinf_proj_stays_stable() -> None:
     """Measured on 'long' (60 s): hinf diverges at t = 31.9 s; hinf-proj runs and beats case 1
-    (0.655 vs 1.498 mrad on link 1, 0.120 vs 0.251 mrad on link 2)."""
+    (0.749 vs 1.498 mrad on link 1, 0.135 vs 0.251 mrad on link 2)."""
     assert SCENARIOS["long"].episode_seconds == 60.0
     exact = run_episode("hinf", "long", 0)
     assert exact.metrics.diverged and exact.metrics.diverged_at is not None

@@ -33,7 +33,7 @@ from gymnasium.vector.utils import batch_space
 from controllers import BETA0, DEFAULT_BOUNDS, Controller, make_controller
 from controllers.base import FloatArray
 from envs import DeadZoneArmEnv, Scenario, get_scenario
-from envs.batch import ArmBatch
+from envs.batch import ArmBatch, expand_seeds
 from envs.dynamics import regressor
 
 AGENT_OBS_DIM = 14
@@ -240,13 +240,7 @@ class ResidualVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         self._hold_seconds = self.config.hold * self.sim.dt
 
     def _restart(self, arms: np.ndarray, seeds: list[int | None]) -> None:
-        for i in arms:
-            rng = self.sim.rngs[i]
-            if seeds[i] is not None:
-                rng = ArmBatch.seeded_rng(self.scenario, int(seeds[i]))
-            elif rng is None:
-                rng = np.random.default_rng()
-            self.sim.reset_arm(int(i), rng)
+        self.sim.restart(arms, seeds)
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[arms] = True
         self.composer.reset(mask)
@@ -258,13 +252,7 @@ class ResidualVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         """Reset every arm (seed s gives arm i the seed s + i) and the base controllers."""
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}")
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int | np.integer):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-        self._restart(np.arange(self.num_envs), seeds)
+        self._restart(np.arange(self.num_envs), expand_seeds(seed, self.num_envs))
         self._started = True
         return self.composer.observe(self.sim.obs), {}
 
