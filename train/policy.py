@@ -9,6 +9,13 @@ from typing import Any
 from train.residual import ResidualConfig, ResidualController
 
 
+def algorithm_class(name: str) -> Any:
+    """The Stable-Baselines3 class of algorithm ``name`` (ppo, sac or td3)."""
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[name]
+
+
 def recipe_path(model_path: str | Path) -> Path:
     """The JSON recipe stored next to a policy: ``<name>.json`` beside ``<name>.zip``."""
     return Path(model_path).with_suffix(".json")
@@ -28,10 +35,7 @@ def load_residual_controller(model_path: str | Path, dt: float = 5e-4) -> Residu
         )
     recipe = json.loads(recipe_path(path).read_text())
     config = recipe["config"]
-    import stable_baselines3 as sb3
-
-    algo: Any = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[config["algo"]]
-    model = algo.load(path, device="cpu")
+    model = algorithm_class(config["algo"]).load(path, device="cpu")
     residual = ResidualConfig(
         base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"])
     )

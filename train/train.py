@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from eval.metrics import nan_to_none
+from train.policy import algorithm_class
 from train.residual import ResidualConfig, ResidualController, ResidualVectorEnv
 
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -172,8 +173,7 @@ def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
 
 
 def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
-    import stable_baselines3 as sb3
-
+    algo = algorithm_class(config.algo)
     common: dict[str, Any] = {
         "learning_rate": config.learning_rate,
         "gamma": config.gamma,
@@ -182,20 +182,13 @@ def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
         "tensorboard_log": str(log_dir) if log_dir else None,
     }
     if config.algo == "ppo":
-        return sb3.PPO(
+        return algo(
             "MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
             n_epochs=config.n_epochs, **common,
             policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
         )  # fmt: skip
-    algo = {"sac": sb3.SAC, "td3": sb3.TD3}[config.algo]
     return algo("MlpPolicy", env, batch_size=config.batch_size, **common,
                 policy_kwargs={"net_arch": list(config.net_arch)})  # fmt: skip
-
-
-def _algo_class(config: TrainConfig) -> Any:
-    import stable_baselines3 as sb3
-
-    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[config.algo]
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
@@ -240,7 +233,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
             "afresh, or --run-name for a new folder"
         )
     if resume_from is not None:
-        model = _algo_class(config).load(resume_from, env=env, device="cpu")
+        model = algorithm_class(config.algo).load(resume_from, env=env, device="cpu")
         buffer = resume_from.with_name(resume_from.stem + "_replay_buffer.pkl")
         if buffer.exists() and hasattr(model, "load_replay_buffer"):
             model.load_replay_buffer(buffer)
