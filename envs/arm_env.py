@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import replace
 from typing import Any
 
@@ -13,6 +14,9 @@ from envs.batch import OBS_DIM, ArmBatch, RewardParams
 from envs.params import FloatArray, TimeParams, Truth
 from envs.rendering import render_arm
 from envs.scenarios import Scenario, get_scenario
+
+TRAIL_LENGTH = 400
+"""Tip positions kept for the rendered trail (the last 0.2 s at 0.5 ms)."""
 
 
 class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
@@ -137,7 +141,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
         self._sim = ArmBatch(1, base, self.reward_params)
         self._started = False
-        self._trail: list[tuple[float, float]] = []
+        self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
 
     # --- Gymnasium API ---------------------------------------------------------------------
 
@@ -158,7 +162,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
         self._sim.reset_arm(0, self.np_random, None if x0 is None else _initial_state(x0))
         self._started = True
-        self._trail = [(float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1]))]
+        self._trail.clear()
+        self._trail.append((float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1])))
         return self._sim.obs[0].copy(), self._info()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
@@ -185,9 +190,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         if not self._started:
             raise RuntimeError("call reset() before render()")
         sim = self._sim
-        return render_arm(
-            sim.state[0, :2], sim.plant.lengths[0], sim.ref_tip[0], self._trail[-400:]
-        )
+        return render_arm(sim.state[0, :2], sim.plant.lengths[0], sim.ref_tip[0], list(self._trail))
 
     # --- helpers ---------------------------------------------------------------------------
 
