@@ -19,10 +19,16 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/dzarm eval
 
+# mypy reads module names from folders: link the four folders under build/typecheck/dzarm.
+TYPECHECK := build/typecheck/dzarm
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	@mkdir -p $(TYPECHECK)
+	@for layer in envs controllers eval train; do ln -sfn ../../../$$layer $(TYPECHECK)/$$layer; done
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 test: lint
 	CI=1 $(BIN)/python -m pytest -q

@@ -1,7 +1,7 @@
 """Single-env steps per second: DeadZoneArm-v0 against Gymnasium's Acrobot-v1, same method.
 
 Both go through ``gym.make`` with its default wrappers and step pre-drawn random actions; the
-measurement is :func:`eval.bench.single_env_comparison`, the one ``dzarm bench`` reports.
+measurement is :func:`dzarm.eval.bench.single_env_comparison`, the one ``dzarm bench`` reports.
 Usage: ``python scripts/bench_single_env.py [--steps N] [--repeats N]``.
 """
 
@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 
-from eval.bench import DEFAULT_REPEATS, DEFAULT_STEPS, format_single_env, single_env_comparison
+from dzarm.eval.bench import (
+    DEFAULT_REPEATS,
+    DEFAULT_STEPS,
+    format_single_env,
+    single_env_comparison,
+)
 
 
 def main() -> None:

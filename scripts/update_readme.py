@@ -1,6 +1,6 @@
 """Regenerate the generated blocks of README.md from the code and from docs/.
 
-- the scenario table, from ``envs.scenarios.scenario_table()``;
+- the scenario table, from ``dzarm.envs.scenarios.scenario_table()``;
 - the paper comparison table, from ``docs/paper/results.md`` (written by
   ``dzarm eval --out docs/paper --no-rerun``);
 - the test-set table, from ``docs/test-set/results.md`` (the command is in README.md).
@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from envs.scenarios import scenario_table
+from dzarm.envs.scenarios import scenario_table
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
