@@ -8,12 +8,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from envs.batch import OBS_DIM, ArmBatch, RewardParams
-from envs.params import FloatArray, TimeParams, Truth
-from envs.rendering import render_arm
-from envs.scenarios import Scenario, get_scenario
+from dzarm.envs.batch import ArmBatch, RewardParams
+from dzarm.envs.observation import action_space, observation_space
+from dzarm.envs.params import FloatArray, TimeParams, Truth
+from dzarm.envs.rendering import render_first_arm
+from dzarm.envs.scenarios import Scenario, get_scenario
 
 TRAIL_LENGTH = 400
 """Tip positions kept for the rendered trail (the last 0.2 s at 0.5 ms)."""
@@ -66,13 +66,13 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     ## Rewards
 
     ``r = -dt * (|e|^2 / e0^2 + w |tau / tau0|^2)`` with e = theta - theta_d (true state),
-    e0 = 1 mrad, tau0 = 10 N m, w = 0.01 (:class:`envs.batch.RewardParams`). Summed over a
+    e0 = 1 mrad, tau0 = 10 N m, w = 0.01 (:class:`dzarm.envs.batch.RewardParams`). Summed over a
     second, a controller with about 1 mrad RMS error earns about -1. Compare controllers with
     the harness metrics (``eval``), not with the reward.
 
     ## Starting State
 
-    Set by the scenario's :class:`envs.scenarios.InitialState`: on the reference by default
+    Set by the scenario's :class:`dzarm.envs.scenarios.InitialState`: on the reference by default
     (theta = theta_d(0), dtheta = dtheta_d(0)); ``paper-rest`` starts with dtheta = 0.
 
     ## Episode End
@@ -86,17 +86,17 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     ``time`` [s], ``commanded_torque`` (after saturation) and ``applied_torque`` (after the
     dead-zone) [N m], ``tip`` and ``reference_tip`` [m], ``diverged`` (bool) and ``truth``:
-    the episode's true plant (:class:`envs.params.Truth`), a diagnostic for analysis that a
+    the episode's true plant (:class:`dzarm.envs.params.Truth`), a diagnostic for analysis that a
     controller must not read.
 
     ## Arguments
 
-    - ``scenario``: a name from :data:`envs.scenarios.SCENARIOS` or a ``Scenario``
+    - ``scenario``: a name from :data:`dzarm.envs.scenarios.SCENARIOS` or a ``Scenario``
       (default ``"paper"``).
     - ``control_period``: overrides the scenario's control period [s] (default 0.5 ms; SPEC
       section 4: the paper's controllers diverge at 1 ms under zero-order hold).
     - ``substeps``: RK4 steps per control period (default 1).
-    - ``reward``: :class:`envs.batch.RewardParams`.
+    - ``reward``: :class:`dzarm.envs.batch.RewardParams`.
     - ``render_mode``: ``None`` or ``"rgb_array"``.
 
     ``reset(seed=, options=)`` accepts ``options={"scenario": name, "initial_state": x0}``;
@@ -135,9 +135,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         self.reward_params = reward or RewardParams()
         self.render_mode = render_mode
         self.dt = time.control_period
-        limit = np.asarray(base.torque_limit, dtype=np.float64)
-        self.action_space = spaces.Box(-limit, limit, dtype=np.float64)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float64)
+        self.action_space = action_space(base.torque_limit)
+        self.observation_space = observation_space()
 
         self._sim = ArmBatch(1, base, self.reward_params)
         self._started = False
@@ -160,7 +159,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             )
         if seed is not None:
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-        self._sim.reset_arm(0, self.np_random, None if x0 is None else _initial_state(x0))
+        self._sim.reset_arm(0, self.np_random, None if x0 is None else initial_state_option(x0))
         self._started = True
         self._trail.clear()
         self._trail.append((float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1])))
@@ -184,13 +183,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
-            return None
-        if not self._started:
-            raise RuntimeError("call reset() before render()")
-        sim = self._sim
-        return render_arm(sim.state[0, :2], sim.plant.lengths[0], sim.ref_tip[0], list(self._trail))
+        return render_first_arm(self.render_mode, self._started, self._sim, list(self._trail))
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -255,7 +248,8 @@ def resolve_scenario(
     )
 
 
-def _initial_state(x0: Any) -> tuple[float, float, float, float]:
+def initial_state_option(x0: Any) -> tuple[float, float, float, float]:
+    """Validate ``reset(options={"initial_state": x0})``: 4 finite values."""
     x = np.asarray(x0, dtype=np.float64)
     if x.shape != (4,) or not np.isfinite(x).all():
         raise ValueError(

@@ -3,7 +3,7 @@
 ``step_kernel`` advances N independent arms by one control period: saturation, dead-zone
 (eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49), the observation,
 the reward and the divergence test. It is compiled once with numba and calls the element-wise
-formulas of :mod:`envs.dynamics`, so there is a single implementation of the physics.
+formulas of :mod:`dzarm.envs.dynamics`, so there is a single implementation of the physics.
 
 :class:`PlantBatch` packs the per-arm episode constants into contiguous arrays;
 :class:`ArmBatch` owns N episodes (state, random generators, noise) and steps them.
@@ -16,9 +16,10 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 from numpy.typing import NDArray
 
-from envs.dynamics import (
+from dzarm.envs.dynamics import (
     dead_zone_terms,
     disturbance_terms,
     reference_terms,
@@ -26,8 +27,9 @@ from envs.dynamics import (
     tip_position,
     tip_terms,
 )
-from envs.params import Reference, Truth
-from envs.scenarios import EpisodeSpec, Scenario
+from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
+from dzarm.envs.params import Reference, Truth
+from dzarm.envs.scenarios import EpisodeSpec, Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -38,8 +40,6 @@ DTHETA_BOUND = 50.0
 
 COST_CAP = 1e8
 """Cap on the per-second cost, reached only far from the reference (and for NaN states)."""
-
-OBS_DIM = 10
 
 
 @dataclass(frozen=True)
@@ -115,32 +115,43 @@ class PlantBatch:
         self.noise_std[i] = noise_std
 
 
+@register_jitable
+def observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths):
+    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`) and reference tip."""
+    for j in range(2):
+        qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
+        obs[i, THETA + j] = state[i, j] + noise[i, j]
+        obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
+        obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
+    ref_tip[i, 0], ref_tip[i, 1] = tip_terms(
+        obs[i, THETA_D], obs[i, THETA_D + 1], lengths[i, 0], lengths[i, 1]
+    )
+
+
 @numba.njit(cache=True)
 def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):
-    """Fill obs = [theta + noise, dtheta + noise, theta_d, dtheta_d, ddtheta_d] at times t."""
+    """Observe every arm at its time t (see :func:`observe_arm`)."""
     for i in range(state.shape[0]):
-        for j in range(2):
-            qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
-            obs[i, j] = state[i, j] + noise[i, j]
-            obs[i, 2 + j] = state[i, 2 + j] + noise[i, 2 + j]
-            obs[i, 4 + j], obs[i, 6 + j], obs[i, 8 + j] = qd, dqd, ddqd
-        ref_tip[i, 0], ref_tip[i, 1] = tip_terms(obs[i, 4], obs[i, 5], lengths[i, 0], lengths[i, 1])
+        observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths)
 
 
 def _step_arms(
-    state, t, action, beta, lengths, deadzone, disturbance, reference, torque_limit, noise,
-    dt, substeps, error_scale, torque_scale, torque_weight,
+    state, t, action, active, beta, lengths, deadzone, disturbance, reference, torque_limit,
+    noise, dt, substeps, error_scale, torque_scale, torque_weight,
     commanded, applied, obs, tip, ref_tip, reward, diverged,
 ):  # fmt: skip
-    """Advance every arm by one control period ``dt``; all arrays have a leading N axis.
+    """Advance every active arm by one control period ``dt``; arrays have a leading N axis.
 
     Inputs ``state`` (N, 4) and ``t`` (N,) are updated in place. ``action`` (N, 2) is the
-    commanded torque; ``noise`` (N, 4) the measurement noise to add to the new state. Outputs:
+    commanded torque; ``active`` (N,) bool selects the arms to step (the others keep every
+    value); ``noise`` (N, 4) is the measurement noise to add to the new state. Outputs:
     ``commanded`` (saturated torque), ``applied`` (after the dead-zone), ``obs`` (N, 10),
     ``tip`` and ``ref_tip`` (N, 2) [m], ``reward`` (N,), ``diverged`` (N,) bool.
     """
     h = dt / substeps
     for i in numba.prange(state.shape[0]):
+        if not active[i]:
+            continue
         u1 = u2 = 0.0
         for j in range(2):
             tau = min(max(action[i, j], -torque_limit[i, j]), torque_limit[i, j])
@@ -164,16 +175,12 @@ def _step_arms(
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
         t[i] += dt
         tip[i, 0], tip[i, 1] = tip_terms(q1, q2, lengths[i, 0], lengths[i, 1])
+        observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths)
         cost = 0.0
         for j in range(2):
-            qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
-            obs[i, j] = state[i, j] + noise[i, j]
-            obs[i, 2 + j] = state[i, 2 + j] + noise[i, 2 + j]
-            obs[i, 4 + j], obs[i, 6 + j], obs[i, 8 + j] = qd, dqd, ddqd
-            e = (state[i, j] - qd) / error_scale
+            e = (state[i, j] - obs[i, THETA_D + j]) / error_scale  # true error
             tn = commanded[i, j] / torque_scale
             cost += e * e + torque_weight * tn * tn
-        ref_tip[i, 0], ref_tip[i, 1] = tip_terms(obs[i, 4], obs[i, 5], lengths[i, 0], lengths[i, 1])
         bad = False
         for j in range(4):
             x = state[i, j]
@@ -243,6 +250,7 @@ class ArmBatch:
         self._noise = np.zeros((n, 4))
         self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
         self._cursor = np.zeros(n, dtype=np.int64)
+        self._all = np.ones(n, dtype=np.bool_)
 
     @staticmethod
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
@@ -250,11 +258,16 @@ class ArmBatch:
         sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
         return np.random.Generator(np.random.PCG64(sequence))
 
-    def restart(self, arms: Sequence[int] | np.ndarray, seeds: Sequence[int | None]) -> None:
+    def restart(
+        self,
+        arms: Sequence[int] | np.ndarray,
+        seeds: Sequence[int | None],
+        initial_state: tuple[float, float, float, float] | None = None,
+    ) -> None:
         """Start new episodes for ``arms``.
 
         Arm i is seeded with ``seeds[i]`` when that is not None; otherwise it continues its
-        own generator (a fresh one the first time).
+        own generator (a fresh one the first time). ``initial_state`` overrides the drawn one.
         """
         for i in arms:
             seed, rng = seeds[i], self.rngs[i]
@@ -262,7 +275,7 @@ class ArmBatch:
                 rng = self.seeded_rng(self.scenario, int(seed))
             elif rng is None:
                 rng = np.random.default_rng()
-            self.reset_arm(int(i), rng)
+            self.reset_arm(int(i), rng, initial_state)
 
     def reset_arm(
         self,
@@ -314,13 +327,20 @@ class ArmBatch:
         self._noise[arms] *= std[arms]
         self._cursor[arms] += 1
 
-    def step(self, action: FloatArray) -> None:
-        """Advance every arm by one control period with commanded torques ``action`` (N, 2)."""
-        self._draw_noise()
+    def step(self, action: FloatArray, active: NDArray[np.bool_] | None = None) -> None:
+        """Advance the arms by one control period with commanded torques ``action`` (N, 2).
+
+        Args:
+            action: Commanded torques (N, 2) [N m].
+            active: The arms to step (all by default). The others are frozen and draw no
+                sensor noise, so an arm's random stream depends only on its own steps.
+        """
+        self._draw_noise(None if active is None else np.flatnonzero(active))
         p, r = self.plant, self.reward_params
         kernel = step_kernel_parallel if self.num_arms >= PARALLEL_FROM else step_kernel
         kernel(
-            self.state, self.t, action, p.beta, p.lengths, p.deadzone, p.disturbance,
+            self.state, self.t, action, self._all if active is None else active,
+            p.beta, p.lengths, p.deadzone, p.disturbance,
             p.reference, p.torque_limit, self._noise, self.dt, self.scenario.time.substeps,
             r.error_scale, r.torque_scale, r.torque_weight, self.commanded, self.applied,
             self.obs, self.tip, self.ref_tip, self.reward, self.diverged,

@@ -5,7 +5,7 @@ One implementation serves everything. The formulas are written once, element-wis
 arrays; called from a numba kernel they compile to scalar code. The public functions below
 (`inertia`, `coriolis`, `regressor`, `dead_zone`, `forward_dynamics`, `rk4_step`,
 `tip_position`, `kinetic_energy`) take arrays with any leading batch shape. The compiled
-kernels (`rk4_step` and the env's fused step in :mod:`envs.batch`) loop over a batch axis and
+kernels (`rk4_step` and the env's fused step in :mod:`dzarm.envs.batch`) loop over a batch axis and
 call the same ``*_terms`` functions.
 
 State layout: ``x = [theta1, theta2, dtheta1, dtheta2]`` (rad, rad/s). Base parameters
@@ -207,7 +207,7 @@ def dead_zone(tau: ArrayLike, deadzone: ArrayLike | _Packable) -> FloatArray:
 
     Args:
         tau: Commanded torque [N m], shape ``(..., 2)``.
-        deadzone: A :class:`envs.params.DeadZoneParams`, or its packed array (rows b_r, b_l,
+        deadzone: A :class:`dzarm.envs.params.DeadZoneParams`, or its packed array (rows b_r, b_l,
             mu_r, mu_l), shape ``(..., 4, 2)``.
     """
     packed = deadzone.as_array() if isinstance(deadzone, _Packable) else _f64(deadzone)

@@ -16,10 +16,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from envs.dynamics import disturbance_terms, reference_terms
+from dzarm.envs.dynamics import disturbance_terms, reference_terms
 
 FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
+
+DEFAULT_CONTROL_PERIOD = 5e-4
+"""The control period of every scenario and controller unless overridden [s] (SPEC section 4:
+the paper's laws diverge at 1 ms under zero-order hold and run at 0.5 ms)."""
+DEFAULT_TORQUE_LIMIT: Pair = (1000.0, 1000.0)
+"""Actuator saturation of most scenarios [N m]: it only bounds the action space (the paper's
+controllers command about 5 N m on ``paper``)."""
 
 
 def _check_finite(owner: object, name: str, value: float) -> None:
@@ -304,7 +311,7 @@ class TimeParams:
         substeps: RK4 steps per control period, >= 1.
     """
 
-    control_period: float = 5e-4
+    control_period: float = DEFAULT_CONTROL_PERIOD
     substeps: int = 1
 
     def __post_init__(self) -> None:

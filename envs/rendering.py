@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
@@ -70,3 +72,15 @@ def render_arm(
         _disk(img, p, 6.0, JOINT_COLOR)
     _disk(img, _to_px(np.asarray(reference_tip)), 5.0, TARGET_COLOR)
     return img
+
+
+def render_first_arm(
+    render_mode: str | None, started: bool, sim: Any, trail: Sequence[tuple[float, float]]
+) -> NDArray[np.uint8] | None:
+    """``Env.render()`` of an env over arm 0 of an :class:`dzarm.envs.batch.ArmBatch` ``sim``."""
+    if render_mode is None:
+        gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+        return None
+    if not started:
+        raise RuntimeError("call reset() before render()")
+    return render_arm(sim.state[0, :2], sim.plant.lengths[0], sim.ref_tip[0], trail)

@@ -18,7 +18,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from envs.params import (
+from dzarm.envs.params import (
+    DEFAULT_TORQUE_LIMIT,
     NOMINAL_ARM,
     PAPER_DEADZONE,
     ArmParams,
@@ -153,7 +154,7 @@ class Scenario:
     noise_scale: Range = ONE
     initial: InitialState = field(default_factory=InitialState)
     reference: Reference = field(default_factory=Reference)
-    torque_limit: Pair = (1000.0, 1000.0)
+    torque_limit: Pair = DEFAULT_TORQUE_LIMIT
     episode_seconds: float = 10.0
     time: TimeParams = field(default_factory=TimeParams)
 

@@ -1,9 +1,9 @@
 """``DeadZoneArmVectorEnv``: N arms in one native Gymnasium ``VectorEnv`` (no Python loop per arm).
 
-Made by ``gym.make_vec("DeadZoneArm-v0", num_envs=N, vectorization_mode="vector_entry_point")``.
-It steps all arms with the same compiled kernel as :class:`envs.DeadZoneArmEnv`
-(:class:`envs.batch.ArmBatch`), so sub-env i seeded with s gives bit-for-bit the episode of the
-single env seeded with s.
+Made by ``gym.make_vec("dzarm/DeadZoneArm-v0", num_envs=N,
+vectorization_mode="vector_entry_point")``. It steps all arms with the same compiled kernel as
+:class:`dzarm.envs.DeadZoneArmEnv` (:class:`dzarm.envs.batch.ArmBatch`), so sub-env i seeded
+with s gives bit-for-bit the episode of the single env seeded with s.
 
 - **Seeding**: ``reset(seed=s)`` seeds sub-env i with ``s + i`` (Gymnasium's convention);
   a list gives one seed per sub-env. Each sub-env draws its own scenario episode.
@@ -23,20 +23,22 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from envs.arm_env import resolve_scenario
-from envs.batch import OBS_DIM, ArmBatch, RewardParams, expand_seeds
-from envs.params import FloatArray, Truth
-from envs.scenarios import Scenario
+from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs.batch import ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
+from dzarm.envs.observation import action_space, observation_space
+from dzarm.envs.params import FloatArray, Truth
+from dzarm.envs.scenarios import Scenario
 
 INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
+"""The per-sub-env info entries of every step (each with its ``_<key>`` mask)."""
 
 
 class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
-    """A batch of :class:`envs.DeadZoneArmEnv` episodes stepped together (see module docstring).
+    """A batch of :class:`dzarm.envs.DeadZoneArmEnv` episodes stepped together (module docstring).
 
     Args:
         num_envs: Number of arms, >= 1.
@@ -49,6 +51,8 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
+    per_env_attributes = ("truths",)
+    """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
 
     def __init__(
         self,
@@ -66,22 +70,30 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
             raise ValueError(f"the vector env does not render; got render_mode={render_mode!r}")
         self.scenario = resolve_scenario(scenario, control_period, substeps)
         self.num_envs = int(num_envs)
-        self.max_episode_steps = (
-            self.scenario.max_episode_steps if max_episode_steps is None else max_episode_steps
-        )
-        if self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         self.dt = self.scenario.time.control_period
-        limit = np.asarray(self.scenario.torque_limit, dtype=np.float64)
-        self.single_action_space = spaces.Box(-limit, limit, dtype=np.float64)
-        self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float64)
+        self.single_action_space = action_space(self.scenario.torque_limit)
+        self.single_observation_space = observation_space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
         self._sim = ArmBatch(self.num_envs, self.scenario, reward)
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        limit = self.scenario.max_episode_steps if max_episode_steps is None else max_episode_steps
+        if limit < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {limit}")
+        self._book = EpisodeBook(self.num_envs, limit)
         self._started = False
         self._mask = np.ones(self.num_envs, dtype=np.bool_)
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Truncation length of every sub-env [control steps]; settable."""
+        return int(self._book.limit[0])
+
+    @max_episode_steps.setter
+    def max_episode_steps(self, steps: int) -> None:
+        if int(steps) != steps or steps < 1:
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {steps!r}")
+        self._book.limit[:] = int(steps)
 
     @property
     def truths(self) -> list[Truth]:
@@ -90,20 +102,13 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
 
     def _reset_arms(self, arms: np.ndarray, seeds: list[int | None]) -> None:
         self._sim.restart(arms, seeds)
-        self._steps[arms] = 0
+        self._book.start(arms)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
         """Reset every sub-env (or those of ``options["reset_mask"]``) and return the batch."""
-        options = dict(options or {})
-        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)), dtype=bool)
-        if options:
-            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: 'reset_mask'")
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
-        if not self._started and not mask.all():
-            raise ValueError("the first reset() must reset every sub-env")
+        mask = reset_mask(options, self.num_envs, self._started)
         self._reset_arms(np.flatnonzero(mask), expand_seeds(seed, self.num_envs))
         self._started = True
         info = self._info()
@@ -128,38 +133,20 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
             raise ValueError("actions must be finite [N m]; got NaN or inf")
         sim = self._sim
         sim.step(np.ascontiguousarray(tau))
-        self._steps += 1
-        terminated = sim.diverged.copy()
-        truncated = (self._steps >= self.max_episode_steps) & ~terminated
+        terminated, truncated = self._book.advance(sim.diverged)
         reward = sim.reward.copy()
         info = self._info()
         done = terminated | truncated
         if done.any():
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            for i in np.flatnonzero(done):
-                final_obs[i] = sim.obs[i].copy()
-            final_info = {k: v for k, v in info.items()}
-            for key in INFO_KEYS:
-                final_info[f"_{key}"] = done.copy()
-            info["final_obs"], info["_final_obs"] = final_obs, done.copy()
-            info["final_info"], info["_final_info"] = final_info, done.copy()
+            record_final(info, done, sim.obs)
             self._reset_arms(np.flatnonzero(done), [None] * self.num_envs)
-            fresh = self._info()
-            for key in INFO_KEYS:
-                info[key] = fresh[key]
+            info.update(self._info())
         return sim.obs.copy(), reward, terminated, truncated, info
 
     def _info(self) -> dict[str, Any]:
         sim = self._sim
-        values = {
-            "time": sim.t.copy(),
-            "commanded_torque": sim.commanded.copy(),
-            "applied_torque": sim.applied.copy(),
-            "tip": sim.tip.copy(),
-            "reference_tip": sim.ref_tip.copy(),
-            "diverged": sim.diverged.copy(),
-        }
+        values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged)
         info: dict[str, Any] = {}
-        for key, value in values.items():
-            info[key], info[f"_{key}"] = value, self._mask.copy()
+        for key, value in zip(INFO_KEYS, values, strict=True):
+            info[key], info[f"_{key}"] = value.copy(), self._mask.copy()
         return info

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from envs import NOMINAL_ARM, PAPER_DEADZONE, ArmParams, DeadZoneParams, Reference
-from envs.dynamics import (
+from dzarm.envs import NOMINAL_ARM, PAPER_DEADZONE, ArmParams, DeadZoneParams, Reference
+from dzarm.envs.dynamics import (
     coriolis,
     dead_zone,
     forward_dynamics,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import warnings
@@ -16,10 +17,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import envs
-from envs import SCENARIOS, DeadZoneArmEnv, Reference, RewardParams, Truth, scenario_env_id
-from envs.batch import COST_CAP
-from envs.dynamics import dead_zone, tip_position
+from dzarm import envs
+from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Reference, RewardParams, Truth, scenario_env_id
+from dzarm.envs.batch import COST_CAP
+from dzarm.envs.dynamics import dead_zone, tip_position
+from dzarm.envs.registration import DeprecatedId
 
 INFO_KEYS = {
     "time",
@@ -97,7 +99,7 @@ def test_sb3_env_checker(name: str) -> None:
 
 
 def test_gymnasium_checker_on_wrapped_make() -> None:
-    env = gym.make("DeadZoneArm-v0", render_mode="rgb_array")
+    env = gym.make("dzarm/DeadZoneArm-v0", render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the "wrapped env" advice; the checks still run
         gym_check_env(env)
@@ -107,14 +109,21 @@ def test_gymnasium_checker_on_wrapped_make() -> None:
 # --- registration and the time limit ---------------------------------------------------------
 
 
-def test_make_with_module_prefix_in_fresh_process(tmp_path: Any) -> None:
+@pytest.mark.parametrize(
+    ("prelude", "env_id"),
+    [("", "dzarm.envs:dzarm/DeadZoneArm-v0"), ("import dzarm.envs\n", "dzarm/DeadZoneArm-v0")],
+)
+def test_make_in_fresh_process(tmp_path: Any, prelude: str, env_id: str) -> None:
+    """From another folder (no checkout on sys.path): the module prefix, or an import first."""
     code = (
         "import sys, gymnasium as gym\n"
-        "assert 'envs' not in sys.modules\n"
-        "env = gym.make('envs:DeadZoneArm-v0')\n"
+        "assert not any(m.startswith('dzarm') for m in sys.modules)\n"
+        f"{prelude}"
+        f"env = gym.make({env_id!r})\n"
         "obs, info = env.reset(seed=0)\n"
         "assert obs.shape == (10,), obs.shape\n"
         "assert env.unwrapped.scenario.name == 'paper'\n"
+        "assert 'envs' not in sys.modules and 'train' not in sys.modules\n"
         "print(env.spec.max_episode_steps)\n"
     )
     result = subprocess.run(
@@ -124,8 +133,30 @@ def test_make_with_module_prefix_in_fresh_process(tmp_path: Any) -> None:
     assert int(result.stdout.strip().splitlines()[-1]) == SCENARIOS["paper"].max_episode_steps
 
 
+@pytest.mark.parametrize("old", ["DeadZoneArm-v0", "DeadZoneArm-long-v0"])
+def test_legacy_ids_still_work_and_warn(old: str) -> None:
+    new = f"dzarm/{old}"
+    with pytest.warns(DeprecationWarning, match=re.escape(new)):
+        env = gym.make(old)
+    assert env.spec is not None and env.spec.max_episode_steps == gym.spec(new).max_episode_steps
+    assert env.unwrapped.scenario.name == gym.make(new).unwrapped.scenario.name  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(env.reset(seed=3)[0], gym.make(new).reset(seed=3)[0])
+    with pytest.warns(DeprecationWarning, match=re.escape(new)):
+        vec = gym.make_vec(old, num_envs=2, vectorization_mode="vector_entry_point")
+    assert vec.num_envs == 2
+
+
+def test_every_id_is_namespaced_or_a_warning_alias() -> None:
+    ours = [s for s in gym.registry.values() if "DeadZoneArm" in s.id]
+    assert {s.namespace for s in ours} == {"dzarm", None}
+    for spec in ours:
+        if spec.namespace is None:
+            assert isinstance(spec.entry_point, DeprecatedId), spec.id
+            assert f"dzarm/{spec.id}" in gym.registry
+
+
 def test_make_default_id_with_scenario_kwarg() -> None:
-    env = gym.make("DeadZoneArm-v0", scenario="payload")
+    env = gym.make("dzarm/DeadZoneArm-v0", scenario="payload")
     _, info = env.reset(seed=0)
     assert env.unwrapped.scenario.name == "payload"  # type: ignore[attr-defined]
     assert info["truth"].payload == 1.0
@@ -137,7 +168,7 @@ def test_make_default_id_with_scenario_kwarg() -> None:
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_scenario_ids_have_matching_time_limit(name: str) -> None:
     spec = gym.spec(scenario_env_id(name))
-    assert spec.id == f"DeadZoneArm-{name}-v0"
+    assert spec.id == f"dzarm/DeadZoneArm-{name}-v0"
     assert spec.max_episode_steps == SCENARIOS[name].max_episode_steps
     assert spec.kwargs["scenario"] == name
     env = gym.make(spec.id)
@@ -159,7 +190,7 @@ def _run_to_truncation(env: gym.Env[Any, Any], limit: int) -> None:
     assert info["time"] == pytest.approx(limit * env.unwrapped.dt)  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("env_id", ["DeadZoneArm-v0", "DeadZoneArm-paper-v0"])
+@pytest.mark.parametrize("env_id", ["dzarm/DeadZoneArm-v0", "dzarm/DeadZoneArm-paper-v0"])
 def test_time_limit_truncates_exactly(env_id: str) -> None:
     env = gym.make(env_id, max_episode_steps=50)
     _run_to_truncation(env, 50)
@@ -169,7 +200,9 @@ def test_time_limit_truncates_exactly(env_id: str) -> None:
 def test_time_limit_of_short_custom_scenario() -> None:
     short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.0125)
     assert short.max_episode_steps == 25
-    env = gym.make("DeadZoneArm-v0", scenario=short, max_episode_steps=short.max_episode_steps)
+    env = gym.make(
+        "dzarm/DeadZoneArm-v0", scenario=short, max_episode_steps=short.max_episode_steps
+    )
     _run_to_truncation(env, 25)
     env.close()
 
@@ -376,7 +409,7 @@ def test_step_before_reset_raises() -> None:
 
 @pytest.mark.parametrize("x0", [[0.0, 0.0, 100.0, 0.0], [0.0, 0.0, 0.0, -60.0], [7.0, 0, 0, 0]])
 def test_divergence_from_initial_state_terminates(x0: list[float]) -> None:
-    env = gym.make("DeadZoneArm-paper-v0")
+    env = gym.make("dzarm/DeadZoneArm-paper-v0")
     obs, _ = env.reset(seed=0, options={"initial_state": x0})
     np.testing.assert_array_equal(obs[:4], x0)
     _, reward, terminated, truncated, info = env.step(np.zeros(2))
@@ -509,7 +542,7 @@ def test_render_rgb_array_changes_as_the_arm_moves() -> None:
 
 
 def test_render_through_make() -> None:
-    env = gym.make("DeadZoneArm-v0", render_mode="rgb_array")
+    env = gym.make("dzarm/DeadZoneArm-v0", render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert isinstance(frame, np.ndarray) and frame.shape == (400, 400, 3)

@@ -8,7 +8,7 @@ from dataclasses import fields, replace
 import numpy as np
 import pytest
 
-from envs import (
+from dzarm.envs import (
     NOMINAL_ARM,
     PAPER_DEADZONE,
     SCENARIOS,
@@ -21,7 +21,7 @@ from envs import (
     SensorNoise,
     TimeParams,
 )
-from envs.scenarios import InitialState
+from dzarm.envs.scenarios import InitialState
 
 ARM_FIELDS = [f.name for f in fields(ArmParams)]
 NON_FINITE = [math.nan, math.inf, -math.inf]

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from envs import (
+from dzarm.envs import (
     NOMINAL_ARM,
     PAPER_DEADZONE,
     SCENARIOS,
@@ -22,7 +22,7 @@ from envs import (
     SensorNoise,
     get_scenario,
 )
-from envs.scenarios import EpisodeSpec
+from dzarm.envs.scenarios import EpisodeSpec
 
 ISSUE_NAMES = [
     "paper",
@@ -312,7 +312,7 @@ def test_readme_table_parser() -> None:
 
 def test_readme_table_is_the_generated_one() -> None:
     """README embeds `scenario_table()` between markers; regenerate it when scenarios change."""
-    from envs.scenarios import scenario_table
+    from dzarm.envs.scenarios import scenario_table
 
     text = README.read_text(encoding="utf-8")
     start, end = "<!-- scenario-table:start -->", "<!-- scenario-table:end -->"

@@ -6,7 +6,7 @@ here: spaces, the reset/step contract, seeding determinism, returned data not re
 array-plus-mask info convention (also through Gymnasium's own ``DictInfoToList`` and
 ``RecordEpisodeStatistics`` wrappers), and SAME_STEP autoreset, checked against Gymnasium's
 reference ``SyncVectorEnv(autoreset_mode=SAME_STEP)`` of the single env. Batched paths (vector
-env, batched controllers, ``eval.harness.run_batch``) are compared with single-env loops and
+env, batched controllers, ``dzarm.eval.harness.run_batch``) are compared with single-env loops and
 must be bit-identical.
 """
 
@@ -28,15 +28,15 @@ from gymnasium.wrappers.vector import DictInfoToList, RecordEpisodeStatistics
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecMonitor, VecNormalize
 
-from controllers import make_controller
-from envs import SCENARIOS, DeadZoneArmEnv, DeadZoneArmVectorEnv, Truth, scenario_env_id
-from envs.batch import DTHETA_BOUND, NOISE_BLOCK, THETA_BOUND
-from envs.vector_env import INFO_KEYS
-from eval.harness import run_batch
-from eval.metrics import episode_metrics
-from train.vec_env import SB3VecEnv
+from dzarm.controllers import make_controller
+from dzarm.envs import SCENARIOS, DeadZoneArmEnv, DeadZoneArmVectorEnv, Truth, scenario_env_id
+from dzarm.envs.batch import DTHETA_BOUND, NOISE_BLOCK, THETA_BOUND
+from dzarm.envs.vector_env import INFO_KEYS
+from dzarm.eval.harness import run_batch
+from dzarm.eval.metrics import episode_metrics
+from dzarm.train.vec_env import SB3VecEnv
 
-ENV_ID = "DeadZoneArm-v0"
+ENV_ID = "dzarm/DeadZoneArm-v0"
 DT = 5e-4
 LIMIT = 1000.0  # the default torque limit [N m]
 BIG = np.array([LIMIT, -LIMIT])  # saturating torques that diverge an arm within a few steps
@@ -413,7 +413,7 @@ def check_against_single_env(
     assert [(r.controller, r.seed) for r in results] == [(c, s) for c in controllers for s in seeds]
     for r in results:
         expected = single_env_episode(r.controller, scenario, r.seed, steps, **kwargs)
-        assert r.scenario == scenario
+        assert r.scenario.name == scenario
         for key in HARNESS_ARRAYS:
             got = getattr(r, key)
             assert got.shape == expected[key].shape, (r.controller, r.seed, key)
@@ -799,17 +799,51 @@ def test_sb3_adapter_rejects_a_next_step_vector_env() -> None:
     cartpole.close()
 
 
-def test_sb3_env_method_get_attr_and_set_attr() -> None:
+def test_sb3_get_attr_is_per_sub_env() -> None:
     venv = sb3_env(3)
-    assert venv.get_attr("dt") == [DT] * 3
+    venv.reset()
+    assert venv.get_attr("dt") == [DT] * 3  # shared: the same value for each index
     assert venv.get_attr("num_envs", indices=1) == [3]
     assert venv.get_attr("max_episode_steps", indices=[0, 2]) == [20000, 20000]
+    truths = venv.get_attr("truths", indices=[2, 0])  # per sub-env: indexed
+    assert truths == [venv.env.truths[2], venv.env.truths[0]] and truths[0] != truths[1]
+    assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
+
+
+def test_sb3_set_attr_all_or_refuse() -> None:
+    venv = sb3_env(3)
     venv.set_attr("max_episode_steps", 7)
     assert venv.env.max_episode_steps == 7
-    ((obs, _),) = venv.env_method("reset", seed=6, indices=[0])
-    np.testing.assert_array_equal(obs, make_vec(3, scenario="randomized").reset(seed=6)[0])
-    assert len(venv.env_method("reset", indices=None)) == 3
-    assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
+    venv.reset()
+    for _ in range(6):
+        _, _, dones, _ = venv.step(np.zeros((3, 2)))
+        assert not dones.any()
+    assert venv.step(np.zeros((3, 2)))[2].all()  # the new limit is the one in force
+    with pytest.raises(ValueError, match="shared by all 3 sub-envs"):
+        venv.set_attr("max_episode_steps", 9, indices=[1])
+    assert venv.env.max_episode_steps == 7
+
+
+def test_sb3_env_method_reset_acts_on_the_given_sub_envs_only() -> None:
+    venv, twin = sb3_env(3), sb3_env(3)  # the twin never resets sub-env 0
+    for v in (venv, twin):
+        v.seed(0)
+        v.reset()
+        for _ in range(5):
+            v.step(np.full((3, 2), 0.5))
+    ((obs, info),) = venv.env_method("reset", seed=6, indices=[0])
+    single = DeadZoneArmEnv("randomized")
+    np.testing.assert_array_equal(obs, single.reset(seed=6)[0])
+    assert info["truth"] == single.truth
+    after, *_ = venv.step(np.zeros((3, 2)))
+    untouched, *_ = twin.step(np.zeros((3, 2)))
+    np.testing.assert_array_equal(after[0], single.step(np.zeros(2))[0])  # sub-env 0 restarted
+    np.testing.assert_array_equal(after[1:], untouched[1:])  # the others went on, bit for bit
+    assert not np.array_equal(after[0], untouched[0])
+    results = venv.env_method("reset", indices=None)
+    assert len(results) == 3 and all(o.shape == (10,) for o, _ in results)
+    with pytest.raises(NotImplementedError, match="only 'reset'"):
+        venv.env_method("render")
 
 
 def test_sb3_wrappers_vecnormalize_vecmonitor_veccheck_nan() -> None:
@@ -840,7 +874,7 @@ def test_ppo_learns_a_few_steps_on_the_adapter() -> None:
 
 def test_parallel_and_serial_kernels_agree_bit_for_bit() -> None:
     """Large batches step on several threads; every arm is independent, so nothing changes."""
-    from envs.batch import PARALLEL_FROM, ArmBatch
+    from dzarm.envs.batch import PARALLEL_FROM, ArmBatch
 
     scenario = SCENARIOS["randomized"]
     n = PARALLEL_FROM + 3
@@ -855,7 +889,7 @@ def test_parallel_and_serial_kernels_agree_bit_for_bit() -> None:
             if parallel:
                 sim.step(a)
             else:
-                import envs.batch as b
+                import dzarm.envs.batch as b
 
                 saved, b.PARALLEL_FROM = b.PARALLEL_FROM, 10**9
                 try:

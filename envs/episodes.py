@@ -1,0 +1,95 @@
+"""The episode book: how N batched episodes count their steps and how each one ends.
+
+One implementation serves the vector env, the residual envs and the evaluation harness:
+
+- ``terminated`` when the arm diverged on this step (a real end);
+- ``truncated`` when its step count reaches its limit on this step without diverging;
+- an episode that ended is no longer ``active`` until it is started again.
+
+:func:`record_final` writes Gymnasium's same-step autoreset convention (``final_obs``,
+``final_info`` and their masks) for the episodes that just ended.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+BoolArray = NDArray[np.bool_]
+
+
+class EpisodeBook:
+    """Step counts, limits and the active mask of N episodes.
+
+    Args:
+        num_episodes: Batch size N, >= 1.
+        limit: Steps after which an episode is truncated, one for all or one per episode, >= 1.
+    """
+
+    def __init__(self, num_episodes: int, limit: int | Sequence[int] | NDArray[np.int64]):
+        if num_episodes < 1:
+            raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
+        limits = np.broadcast_to(np.asarray(limit, dtype=np.int64), (num_episodes,)).copy()
+        if (limits < 1).any():
+            raise ValueError(f"episode limits must be >= 1, got {np.asarray(limit).tolist()}")
+        self.limit = limits
+        self.steps = np.zeros(num_episodes, dtype=np.int64)
+        self.active = np.zeros(num_episodes, dtype=np.bool_)
+
+    def start(self, episodes: Sequence[int] | NDArray[np.int64] | BoolArray) -> None:
+        """Start (or restart) ``episodes``: zero their step counts and mark them active."""
+        self.steps[episodes] = 0
+        self.active[episodes] = True
+
+    def advance(self, diverged: BoolArray) -> tuple[BoolArray, BoolArray]:
+        """Count one step of every active episode and end those that are over.
+
+        Args:
+            diverged: Whether each arm's state diverged on this step, (N,).
+
+        Returns:
+            ``(terminated, truncated)`` masks of the episodes that ended on this step.
+        """
+        stepped = self.active.copy()
+        self.steps[stepped] += 1
+        terminated = diverged & stepped
+        truncated = stepped & ~terminated & (self.steps >= self.limit)
+        self.active &= ~(terminated | truncated)
+        return terminated, truncated
+
+
+def reset_mask(options: dict[str, Any] | None, num_envs: int, started: bool) -> BoolArray:
+    """The sub-envs a vector env's ``reset(options=...)`` restarts: ``options["reset_mask"]``.
+
+    Raises:
+        ValueError: For other options, a mask of the wrong shape, or a partial first reset.
+    """
+    options = dict(options or {})
+    mask = np.asarray(options.pop("reset_mask", np.ones(num_envs, bool)), dtype=bool)
+    if options:
+        raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: 'reset_mask'")
+    if mask.shape != (num_envs,):
+        raise ValueError(f"reset_mask must have shape ({num_envs},), got {mask.shape}")
+    if not started and not mask.all():
+        raise ValueError("the first reset() must reset every sub-env")
+    return mask
+
+
+def record_final(info: dict[str, Any], done: BoolArray, obs: NDArray[np.float64]) -> None:
+    """Add the ended episodes' last observation and info to ``info`` (SAME_STEP autoreset).
+
+    ``info["final_obs"]`` is an object array holding a copy of ``obs[i]`` where ``done[i]``;
+    ``info["final_info"]`` is a copy of ``info`` whose masks are ``done``. Call it before the
+    ended episodes restart and their fresh values replace those in ``info``.
+    """
+    final_obs = np.full(len(done), None, dtype=object)
+    for i in np.flatnonzero(done):
+        final_obs[i] = obs[i].copy()
+    final_info = {key: value for key, value in info.items() if not key.startswith("_")}
+    for key in list(final_info):
+        final_info[f"_{key}"] = done.copy()
+    info["final_obs"], info["_final_obs"] = final_obs, done.copy()
+    info["final_info"], info["_final_info"] = final_info, done.copy()
