@@ -1,7 +1,11 @@
-"""The paper's controllers behind one batched interface, and their registry."""
+"""The paper's controllers behind one batched interface, and their registry.
 
-from controllers.base import Controller
-from controllers.hinf import (
+This layer imports only :mod:`dzarm.envs` (the nominal model, the observation layout). Learned
+controllers live in :mod:`dzarm.train` and add themselves through :func:`register_controller`.
+"""
+
+from dzarm.controllers.base import Controller
+from dzarm.controllers.hinf import (
     BETA0,
     DEFAULT_BOUNDS,
     PAPER_GAINS,
@@ -9,7 +13,14 @@ from controllers.hinf import (
     DeadZoneBounds,
     HInfGains,
 )
-from controllers.registry import CONTROLLERS, make_controller
+from dzarm.controllers.registry import (
+    CONTROLLERS,
+    ControllerEntry,
+    controller_names,
+    make_controller,
+    parse_spec,
+    register_controller,
+)
 
 __all__ = [
     "BETA0",
@@ -18,7 +29,11 @@ __all__ = [
     "PAPER_GAINS",
     "AdaptiveLaw",
     "Controller",
+    "ControllerEntry",
     "DeadZoneBounds",
     "HInfGains",
+    "controller_names",
     "make_controller",
+    "parse_spec",
+    "register_controller",
 ]

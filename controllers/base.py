@@ -1,6 +1,6 @@
 """The controller interface shared by the harness, the residual-RL wrapper and SB3-style code.
 
-A controller maps observations of :class:`envs.DeadZoneArmEnv` to commanded torques. It is
+A controller maps observations of :class:`dzarm.envs.DeadZoneArmEnv` to commanded torques. It is
 batched: it holds the adaptive state of N arms, and ``act`` takes ``(N, 10)`` observations
 (or one ``(10,)`` observation) and returns ``(N, 2)`` (or ``(2,)``) torques [N m], integrating
 its adaptation over one control period per call. It sees only the observation, the nominal
@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from dzarm.envs.observation import OBS_DIM
+from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 
-OBS_DIM = 10
-"""Observation size of :class:`envs.DeadZoneArmEnv`: theta, dtheta, theta_d, its 2 derivatives."""
+FloatArray = NDArray[np.float64]
 
 
 class Controller(ABC):
@@ -31,7 +31,7 @@ class Controller(ABC):
 
     name: str = "controller"
 
-    def __init__(self, dt: float = 5e-4) -> None:
+    def __init__(self, dt: float = DEFAULT_CONTROL_PERIOD) -> None:
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"{type(self).__name__}.dt must be > 0 [s], got {dt!r}")
         self.dt = float(dt)
@@ -64,6 +64,13 @@ class Controller(ABC):
                 )
         tau = self._act(np.ascontiguousarray(batch))
         return tau[0] if single else tau
+
+    def set_references(self, rows: FloatArray) -> None:  # noqa: B027  (optional hook)
+        """Tell the controller each arm's reference ``[A1, A2, w]`` (eq. 49), (N, 3).
+
+        The task, not the plant: the harness calls it after ``reset``. The paper's laws read
+        theta_d from the observation and ignore it; a learned controller may scale by it.
+        """
 
     def estimates(self) -> dict[str, FloatArray]:
         """The adaptive estimates by name, each with a leading arm axis (empty if none)."""

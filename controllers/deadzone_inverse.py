@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller, FloatArray
-from controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
+from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
 
 
 class DeadZoneInverse(Controller):

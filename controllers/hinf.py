@@ -25,9 +25,10 @@ from typing import Any
 import numba
 import numpy as np
 
-from controllers.base import Controller, FloatArray
-from envs.dynamics import regressor_terms
-from envs.params import NOMINAL_ARM, Pair
+from dzarm.controllers.base import Controller, FloatArray
+from dzarm.envs.dynamics import regressor_terms
+from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
+from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, NOMINAL_ARM, Pair
 
 BETA0 = NOMINAL_ARM.beta
 """Nominal base parameters beta0 of the unloaded arm, the only model a controller knows."""
@@ -140,14 +141,14 @@ def law_kernel(
     Writes ``tau`` (N, 2) and advances ``e_beta`` (N, 3) and ``beta_a`` (N, 2) in place.
     """
     for i in range(obs.shape[0]):
-        q2, dq1, dq2 = obs[i, 1], obs[i, 2], obs[i, 3]
-        e1, e2 = obs[i, 0] - obs[i, 4], obs[i, 1] - obs[i, 5]
-        de1, de2 = dq1 - obs[i, 6], dq2 - obs[i, 7]
+        q2, dq1, dq2 = obs[i, THETA + 1], obs[i, DTHETA], obs[i, DTHETA + 1]
+        e1, e2 = obs[i, THETA] - obs[i, THETA_D], q2 - obs[i, THETA_D + 1]
+        de1, de2 = dq1 - obs[i, DTHETA_D], dq2 - obs[i, DTHETA_D + 1]
         s1, s2 = de1 + lam * e1, de2 + lam * e2
         y11, y12, y13, y22, y23 = regressor_terms(
             np.cos(q2), np.sin(q2), dq1, dq2,
-            obs[i, 6] - lam * e1, obs[i, 7] - lam * e2,
-            obs[i, 8] - lam * de1, obs[i, 9] - lam * de2,
+            obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
+            obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
         )  # fmt: skip
         b1, b2, b3 = beta0[0] + e_beta[i, 0], beta0[1] + e_beta[i, 1], beta0[2] + e_beta[i, 2]
         yb1 = y11 * b1 + y12 * b2 + y13 * b3
@@ -191,7 +192,7 @@ class AdaptiveLaw(Controller):
         use_v: bool = True,
         adapt_input_gain: bool = True,
         bounds: DeadZoneBounds | None = None,
-        dt: float = 5e-4,
+        dt: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str | None = None,
     ) -> None:

@@ -1,68 +1,132 @@
-"""Controllers by name: one registry for the CLI, the harness and the RL code."""
+"""Controllers by name: one registry for the CLI, the harness and the RL code.
+
+A controller spec is ``NAME`` or ``NAME:ARGUMENT`` (for example ``residual:runs/x/best.zip``).
+The analytic laws are registered here. Higher layers add their own controllers with
+:func:`register_controller` when they are imported; installed packages do the same through
+the ``dzarm.controllers`` entry-point group, which is loaded the first time a name is missing
+(this project's ``dzarm.train`` registers ``residual`` that way, so the paper's laws never
+import torch).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
+from importlib.metadata import entry_points
 
-from controllers.base import Controller
-from controllers.deadzone_inverse import DeadZoneInverse
-from controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
+from dzarm.controllers.base import Controller
+from dzarm.controllers.deadzone_inverse import DeadZoneInverse
+from dzarm.controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
+from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+
+PLUGIN_GROUP = "dzarm.controllers"
+"""Entry-point group of packages that register controllers when imported."""
+
+Factory = Callable[[float, str | None], Controller]
+"""Builds a controller from the control period [s] and the spec's argument (or None)."""
 
 
 @dataclass(frozen=True)
 class ControllerEntry:
-    """A registered controller: how to build it and one line saying what it is."""
+    """A registered controller: how to build it and one line saying what it is.
 
-    factory: Callable[[float], Controller]
+    Attributes:
+        factory: ``factory(dt, argument)`` builds the controller.
+        description: One line for ``--help`` and the README.
+        learned: Whether it is a trained policy (the benchmarks time only the analytic ones).
+        argument: What ``NAME:ARGUMENT`` means (e.g. ``"PATH.zip"``), or None if it takes none.
+        check: Raises ``ValueError`` for a bad argument before anything is built or run.
+    """
+
+    factory: Factory
     description: str
     learned: bool = False
-    """Whether it is a trained policy (the benchmarks time only the analytic ones)."""
+    argument: str | None = None
+    check: Callable[[str], None] | None = None
+
+
+def _law(**switches: object) -> Factory:
+    return lambda dt, _: AdaptiveLaw(dt=dt, **switches)  # type: ignore[arg-type]
 
 
 CONTROLLERS: dict[str, ControllerEntry] = {
     "hinf": ControllerEntry(
-        lambda dt: AdaptiveLaw(dt=dt, name="hinf"),
+        _law(name="hinf"),
         "Proposed adaptive H-inf law, case 2 (eqs. 26-31, v of eq. 39), paper-exact",
     ),
     "hinf-proj": ControllerEntry(
-        lambda dt: AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj"),
+        _law(bounds=DEFAULT_BOUNDS, name="hinf-proj"),
         "Case 2 with beta_a projected onto the A4 interval [kbar/mu_max-1, kbar/mu_min-1]",
     ),
     "case1": ControllerEntry(
-        lambda dt: AdaptiveLaw(use_v=False, adapt_input_gain=False, dt=dt, name="case1"),
+        _law(use_v=False, adapt_input_gain=False, name="case1"),
         "Uncompensated law, case 1 (eq. 50): dead-zone treated as a disturbance",
     ),
     "case1+v": ControllerEntry(
-        lambda dt: AdaptiveLaw(use_v=True, adapt_input_gain=False, dt=dt, name="case1+v"),
+        _law(use_v=True, adapt_input_gain=False, name="case1+v"),
         "Ablation: case 1 plus v = -1/2 R^-1 s, without input-gain adaptation",
     ),
     "hinf+dzi": ControllerEntry(
-        lambda dt: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
+        lambda dt, _: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
         "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
     ),
-    "residual": ControllerEntry(
-        lambda dt: _load_residual(dt),
-        "The shipped residual PPO policy on top of hinf-proj (train/policies/residual.zip)",
-        learned=True,
-    ),
 }
+"""The registry. Entries of plugins appear once they are loaded (:func:`controller_names`)."""
 
-SHIPPED_POLICY = Path(__file__).resolve().parent.parent / "train" / "policies" / "residual.zip"
-"""The pretrained residual policy that ``residual`` loads; its recipe is next to it."""
-
-
-def _load_residual(dt: float) -> Controller:
-    from train.policy import load_residual_controller
-
-    return load_residual_controller(SHIPPED_POLICY, dt=dt)
+_plugins_loaded = False
 
 
-def make_controller(name: str, dt: float = 5e-4) -> Controller:
-    """Build the registered controller ``name`` for control period ``dt`` [s]."""
-    try:
-        entry = CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}") from None
-    return entry.factory(dt)
+def register_controller(name: str, entry: ControllerEntry, *, replace: bool = False) -> None:
+    """Add ``entry`` to the registry under ``name``.
+
+    Raises:
+        ValueError: If ``name`` is malformed, or taken and ``replace`` is False.
+    """
+    if not name or ":" in name or "," in name or name != name.strip():
+        raise ValueError(f"a controller name must be non-empty, without ':' or ',', got {name!r}")
+    if name in CONTROLLERS and not replace:
+        raise ValueError(f"controller {name!r} is already registered")
+    CONTROLLERS[name] = entry
+
+
+def load_plugins() -> None:
+    """Import every package of the ``dzarm.controllers`` entry-point group, once."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for plugin in entry_points(group=PLUGIN_GROUP):
+        plugin.load()
+
+
+def controller_names() -> list[str]:
+    """Every registered name, plugins included."""
+    load_plugins()
+    return list(CONTROLLERS)
+
+
+def parse_spec(spec: str) -> tuple[str, str | None]:
+    """Split ``NAME[:ARGUMENT]`` and check it against the registry (plugins included).
+
+    Raises:
+        ValueError: For an unknown name, or an argument the controller does not take.
+    """
+    name, sep, argument = spec.partition(":")
+    if name not in CONTROLLERS:
+        load_plugins()
+    entry = CONTROLLERS.get(name)
+    if entry is None:
+        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
+    if sep and entry.argument is None:
+        raise ValueError(f"controller {name!r} takes no argument, got {spec!r}")
+    if sep and not argument:
+        raise ValueError(f"empty argument in {spec!r}; use {name}:{entry.argument}")
+    if sep and entry.check is not None:
+        entry.check(argument)
+    return name, (argument if sep else None)
+
+
+def make_controller(name: str, dt: float = DEFAULT_CONTROL_PERIOD) -> Controller:
+    """Build the controller of spec ``name`` (``NAME`` or ``NAME:ARGUMENT``) for period ``dt``."""
+    key, argument = parse_spec(name)
+    return CONTROLLERS[key].factory(dt, argument)

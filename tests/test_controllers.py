@@ -8,25 +8,30 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from controllers import (
+from dzarm.controllers import (
     BETA0,
     CONTROLLERS,
     DEFAULT_BOUNDS,
     PAPER_GAINS,
     AdaptiveLaw,
     Controller,
+    ControllerEntry,
     DeadZoneBounds,
     HInfGains,
     make_controller,
+    parse_spec,
+    register_controller,
 )
-from envs import NOMINAL_ARM, SCENARIOS, DeadZoneArmEnv, DeadZoneParams, Range
-from envs.dynamics import inertia, regressor
-from envs.scenarios import InitialState
-from eval.harness import run_episode
+from dzarm.envs import NOMINAL_ARM, SCENARIOS, DeadZoneArmEnv, DeadZoneParams, Range
+from dzarm.envs.dynamics import inertia, regressor
+from dzarm.envs.scenarios import InitialState
+from dzarm.eval.harness import run_episode
 
 CUSTOM_GAINS = HInfGains(
     kbar=(0.8, 1.3),
@@ -193,9 +198,11 @@ def test_adaptive_law_rejects_bad_settings() -> None:
 # --- the registry ------------------------------------------------------------------------
 
 
+ANALYTIC = {*VARIANTS, "hinf+dzi"}
+
+
 def test_registry_builds_the_documented_configurations() -> None:
-    assert set(CONTROLLERS) == set(VARIANTS) | {"hinf+dzi", "residual"}
-    assert [n for n, e in CONTROLLERS.items() if e.learned] == ["residual"]
+    assert {n for n, e in CONTROLLERS.items() if not e.learned} == ANALYTIC
     dzi = make_controller("hinf+dzi", dt=2.5e-4)
     assert isinstance(dzi.base, AdaptiveLaw) and dzi.base.bounds == DEFAULT_BOUNDS  # type: ignore[attr-defined]
     assert dzi.dt == 2.5e-4 and dzi.name == "hinf+dzi"
@@ -214,6 +221,76 @@ def test_registry_builds_the_documented_configurations() -> None:
 def test_make_controller_unknown_name_lists_valid_names() -> None:
     with pytest.raises(ValueError, match=r"valid: hinf, hinf-proj, case1, case1\+v"):
         make_controller("nope")
+
+
+@pytest.mark.parametrize(
+    ("spec", "match"),
+    [("hinf:3", "takes no argument"), ("nope:x", "unknown controller"), ("hinf:", "no argument")],
+)
+def test_bad_specs_name_the_problem(spec: str, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        parse_spec(spec)
+
+
+def test_register_controller_adds_a_spec_with_an_argument() -> None:
+    seen: list[tuple[float, str | None]] = []
+
+    def factory(dt: float, argument: str | None) -> Controller:
+        seen.append((dt, argument))
+        return AdaptiveLaw(dt=dt, name=f"scaled:{argument}")
+
+    def check(argument: str) -> None:
+        if not argument.isdigit():
+            raise ValueError(f"not a number: {argument!r}")
+
+    entry = ControllerEntry(factory, "test only", argument="N", check=check)
+    register_controller("scaled-test", entry)
+    try:
+        assert make_controller("scaled-test:7", dt=1e-3).name == "scaled:7"
+        assert seen == [(1e-3, "7")]
+        with pytest.raises(ValueError, match="not a number"):
+            make_controller("scaled-test:x")
+        with pytest.raises(ValueError, match="already registered"):
+            register_controller("scaled-test", entry)
+        for bad in ("", "a:b", "a,b", " a"):
+            with pytest.raises(ValueError, match="controller name"):
+                register_controller(bad, entry)
+    finally:
+        del CONTROLLERS["scaled-test"]
+
+
+def _python(code: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_analytic_controllers_need_no_torch_and_no_train_layer() -> None:
+    """The paper's laws, built from the registry and run, import neither torch nor dzarm.train."""
+    code = (
+        "import sys\n"
+        "from dzarm.controllers import CONTROLLERS, make_controller\n"
+        "from dzarm.eval.harness import run_episode\n"
+        "for name in [n for n, e in CONTROLLERS.items() if not e.learned]:\n"
+        "    run_episode(name, 'paper', 0, seconds=0.01)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'stable_baselines3')\n"
+        "       or m.startswith('dzarm.train')]\n"
+        "assert not bad, bad\n"
+        "print(sorted(CONTROLLERS))\n"
+    )
+    assert "residual" not in _python(code)
+
+
+def test_a_missing_name_loads_the_plugin_that_registers_it() -> None:
+    """``residual`` comes from dzarm.train through the dzarm.controllers entry point."""
+    code = (
+        "import sys\n"
+        "from dzarm.controllers import CONTROLLERS, controller_names\n"
+        "assert 'residual' not in CONTROLLERS and 'dzarm.train' not in sys.modules\n"
+        "assert 'residual' in controller_names() and 'dzarm.train' in sys.modules\n"
+        "assert CONTROLLERS['residual'].learned\n"
+    )
+    _python(code)
 
 
 # --- the law of SPEC section 3 -----------------------------------------------------------
@@ -399,8 +476,10 @@ def test_controller_api_takes_no_env_or_truth() -> None:
         assert not params & FORBIDDEN, (fn.__qualname__, params & FORBIDDEN)
     assert list(inspect.signature(make_controller).parameters) == ["name", "dt"]
     assert list(inspect.signature(Controller.act).parameters) == ["self", "obs"]
-    for entry in CONTROLLERS.values():
-        assert len(inspect.signature(entry.factory).parameters) == 1  # dt only
+    assert list(inspect.signature(Controller.set_references).parameters) == ["self", "rows"]
+    for name in ANALYTIC:
+        factory = CONTROLLERS[name].factory
+        assert list(inspect.signature(factory).parameters) == ["dt", "_"]  # dt, argument
 
 
 def test_observation_carries_nothing_about_the_truth() -> None:
@@ -409,7 +488,7 @@ def test_observation_carries_nothing_about_the_truth() -> None:
     obs_payload, _ = payload.reset(seed=0)
     assert not np.allclose(paper.truth.beta, payload.truth.beta)  # the plants differ ...
     np.testing.assert_array_equal(obs_paper, obs_payload)  # ... what a controller sees does not
-    for name in CONTROLLERS:
+    for name in sorted(ANALYTIC):
         np.testing.assert_array_equal(
             make_controller(name).act(obs_paper), make_controller(name).act(obs_payload)
         )
@@ -437,7 +516,7 @@ def test_harness_hands_the_policy_only_the_observation() -> None:
         assert isinstance(start, np.ndarray) and start.tolist() == [k == 0]
 
 
-@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("name", sorted(ANALYTIC))
 def test_every_controller_uses_the_nominal_beta0_not_the_truth(name: str) -> None:
     np.testing.assert_allclose(BETA0, [0.274651, 0.027731, 0.033328], atol=1e-6)
     c = make_controller(name)

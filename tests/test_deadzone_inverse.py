@@ -7,9 +7,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controllers import DEFAULT_BOUNDS, AdaptiveLaw, Controller, DeadZoneBounds, make_controller
-from controllers.deadzone_inverse import DeadZoneInverse
-from eval.harness import run_batch
+from dzarm.controllers import (
+    DEFAULT_BOUNDS,
+    AdaptiveLaw,
+    Controller,
+    DeadZoneBounds,
+    make_controller,
+)
+from dzarm.controllers.deadzone_inverse import DeadZoneInverse
+from dzarm.eval.harness import run_batch
 
 B_R = np.array([2.5, 0.625])
 B_L = np.array([-2.5, -0.625])
