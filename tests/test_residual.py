@@ -22,24 +22,27 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401  (registers ResidualDeadZoneArm-v0)
-from controllers import DEFAULT_BOUNDS, make_controller
-from envs import DeadZoneArmEnv
-from eval.harness import EpisodeResult, run_batch, run_episode
-from train.policy import load_residual_controller
-from train.residual import (
+import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v0)
+from dzarm.controllers import DEFAULT_BOUNDS, make_controller
+from dzarm.envs import SCENARIOS, DeadZoneArmEnv
+from dzarm.eval.harness import EpisodeResult, run_batch, run_episode
+from dzarm.train.config import TrainConfig
+from dzarm.train.policy import load_residual_controller
+from dzarm.train.residual import (
     AGENT_OBS_DIM,
     OBS_CLIP,
-    REWARD_FLOOR,
     ResidualComposer,
     ResidualConfig,
     ResidualController,
+    agent_observation,
+)
+from dzarm.train.residual_env import (
+    REWARD_FLOOR,
     ResidualEnv,
     ResidualVectorEnv,
-    agent_observation,
     make_residual_env,
 )
-from train.train import TrainConfig, latest_checkpoint, train
+from dzarm.train.train import latest_checkpoint, train
 
 DT = 5e-4
 HOLD = 20
@@ -96,21 +99,6 @@ class RandomPolicy(ZeroPolicy):
         return action, None
 
 
-class StepRecorder(gym.Wrapper):
-    """Records the torques, rewards and observations of every inner control step."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.torques: list[np.ndarray] = []
-        self.rewards: list[float] = []
-
-    def step(self, action: Any) -> Any:
-        out = self.env.step(action)
-        self.torques.append(np.array(action, dtype=np.float64))
-        self.rewards.append(float(out[1]))
-        return out
-
-
 def _assert_same_arrays(a: EpisodeResult, b: EpisodeResult, estimates: tuple[str, ...]) -> None:
     for name in ARRAYS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -122,27 +110,26 @@ def _assert_same_arrays(a: EpisodeResult, b: EpisodeResult, estimates: tuple[str
 
 
 def test_zero_residual_env_reproduces_base_controller_bit_for_bit() -> None:
-    """After agent step n the wrapper's arm is in the state of the harness at control step 20n,
-    and every torque it commanded is the harness's torque."""
+    """After agent step n the residual env's arm is in the state of the harness at control step
+    20n, it commanded the harness's torques, and its reward sums the harness's rewards."""
     seed, n_agent = 3, 40
     reference = run_episode("hinf-proj", "randomized", seed, seconds=(HOLD * n_agent + 1) * DT)
-    env = gym.make("ResidualDeadZoneArm-v0", base="hinf-proj", scenario="randomized")
-    recorded = ResidualEnv(StepRecorder(DeadZoneArmEnv("randomized")))
+    env = gym.make("dzarm/ResidualDeadZoneArm-v0", base="hinf-proj", scenario="randomized")
     env.reset(seed=seed)
-    recorded.reset(seed=seed)
     for n in range(1, n_agent + 1):
-        _, _, terminated, truncated, info = env.step(np.zeros(2))
-        recorded.step(np.zeros(2))
+        _, reward, terminated, truncated, info = env.step(np.zeros(2))
         assert not (terminated or truncated)
         k = HOLD * n
         expected = np.concatenate([reference.theta[k], reference.dtheta[k]])
         np.testing.assert_array_equal(env.unwrapped.state, expected, err_msg=f"agent step {n}")
         np.testing.assert_array_equal(info["commanded_torque"], reference.torque[k - 1])
-        np.testing.assert_array_equal(info["time"], reference.t[k])
-    recorder = recorded.env
-    assert isinstance(recorder, StepRecorder)
-    np.testing.assert_array_equal(np.array(recorder.torques), reference.torque[: HOLD * n_agent])
-    np.testing.assert_array_equal(np.array(recorder.rewards), reference.reward[: HOLD * n_agent])
+        assert info["time"] == reference.t[k]
+        total, sq = 0.0, np.zeros(2)
+        for j in range(k - HOLD, k):  # the same order of additions as the env
+            total += reference.reward[j]
+            sq += reference.torque[j] ** 2
+        assert reward == max(total / (HOLD * DT), -REWARD_FLOOR)
+        np.testing.assert_array_equal(info["torque_rms"], np.sqrt(sq / HOLD))
 
 
 def test_zero_residual_controller_reproduces_base_controller_in_harness() -> None:
@@ -176,7 +163,7 @@ def _unexpected(caught: list[warnings.WarningMessage]) -> list[str]:
 def test_sb3_check_env_passes() -> None:
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make("ResidualDeadZoneArm-v0")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env, warn=True)
@@ -186,7 +173,7 @@ def test_sb3_check_env_passes() -> None:
 def test_gymnasium_check_env_passes() -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make("ResidualDeadZoneArm-v0")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env, skip_render_check=True)
@@ -194,15 +181,21 @@ def test_gymnasium_check_env_passes() -> None:
 
 
 def test_registered_env_spaces_and_episode_length() -> None:
-    env = gym.make("ResidualDeadZoneArm-v0")
-    assert env.observation_space.shape == (AGENT_OBS_DIM,)
-    assert env.action_space.shape == (2,)
-    np.testing.assert_array_equal(env.action_space.low, -1.0)
-    np.testing.assert_array_equal(env.action_space.high, 1.0)
-    assert isinstance(env.unwrapped, DeadZoneArmEnv)
-    # The episode ends at the scenario's own length whatever the hold (inner TimeLimit).
-    for scenario, hold, agent_steps in (("paper", 20, 1000), ("paper", 50, 400)):
-        env = gym.make("ResidualDeadZoneArm-v0", scenario=scenario, hold=hold)
+    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
+    for e in (env, env.unwrapped):  # the agent's spaces all the way down
+        assert e.observation_space.shape == (AGENT_OBS_DIM,)
+        assert e.action_space.shape == (2,)
+        np.testing.assert_array_equal(e.action_space.low, -1.0)
+        np.testing.assert_array_equal(e.action_space.high, 1.0)
+    assert isinstance(env.unwrapped, ResidualEnv)
+    # The episode ends at the scenario's own length whatever the hold; 20000 / 30 leaves a
+    # last hold of 20 control steps.
+    for scenario, hold, agent_steps in (
+        ("paper", 20, 1000),
+        ("paper", 50, 400),
+        ("paper", 30, 667),
+    ):
+        env = gym.make("dzarm/ResidualDeadZoneArm-v0", scenario=scenario, hold=hold)
         env.reset(seed=0)
         steps, truncated = 0, False
         while not truncated and steps < agent_steps + 5:
@@ -236,6 +229,70 @@ def test_vector_env_matches_single_envs() -> None:
             assert (terminated[i], truncated[i]) == (term, trunc) == (False, False)
 
 
+def _compare_sub_env_0(vec: ResidualVectorEnv, single: ResidualEnv, steps: int, seed: int) -> int:
+    """Step both with the same actions for arm 0; assert equality; return episodes ended."""
+    obs, _ = vec.reset(seed=seed)
+    single_obs, _ = single.reset(seed=seed)
+    np.testing.assert_array_equal(obs[0], single_obs)
+    rng, ended = np.random.default_rng(seed), 0
+    for step in range(steps):
+        actions = rng.uniform(-1.0, 1.0, (vec.num_envs, 2))
+        obs, reward, terminated, truncated, info = vec.step(actions)
+        s_obs, s_reward, s_term, s_trunc, s_info = single.step(actions[0])
+        assert (terminated[0], truncated[0], reward[0]) == (s_term, s_trunc, s_reward), step
+        for key in ("time", "commanded_torque", "applied_torque", "tip", "torque_rms"):
+            np.testing.assert_array_equal(info[key][0], s_info[key], err_msg=f"{key} {step}")
+        if terminated[0] or truncated[0]:
+            ended += 1
+            np.testing.assert_array_equal(info["final_obs"][0], s_obs)
+            np.testing.assert_array_equal(info["final_info"]["time"][0], s_info["time"])
+            s_obs, _ = single.reset()  # the vector env autoresets; its arm's stream goes on
+        np.testing.assert_array_equal(obs[0], s_obs, err_msg=f"step {step}")
+    return ended
+
+
+def test_single_env_is_sub_env_0_when_the_hold_does_not_divide_the_episode() -> None:
+    """100 control steps with hold 30: agent episodes of 4 steps (30, 30, 30, 10)."""
+    short = dataclasses.replace(SCENARIOS["randomized"], name="short", episode_seconds=0.05)
+    config = ResidualConfig(hold=30)
+    vec, single = ResidualVectorEnv(3, short, config), ResidualEnv(short, config)
+    assert vec.max_episode_steps == 4
+    assert _compare_sub_env_0(vec, single, steps=10, seed=8) == 2  # truncated at steps 4 and 8
+    single.reset(seed=0)
+    for _ in range(4):
+        *_, truncated, info = single.step(np.zeros(2))
+    assert truncated and info["time"] == pytest.approx(100 * DT)
+
+
+def test_single_env_is_sub_env_0_when_the_arm_diverges_mid_hold() -> None:
+    """Paper-exact hinf at 1 kHz diverges (SPEC section 4), here at a step inside a hold."""
+    config = ResidualConfig(base="hinf", hold=30)
+    vec = ResidualVectorEnv(3, "randomized", config, control_period=1e-3)
+    single = ResidualEnv("randomized", config, control_period=1e-3)
+    single.reset(seed=5)
+    terminated, steps = False, 0
+    while not terminated:
+        *_, terminated, truncated, info = single.step(np.zeros(2))
+        steps += 1
+        assert not truncated
+    control_steps = round(info["time"] / 1e-3)
+    assert info["diverged"] and control_steps % 30 != 0 and control_steps < 30 * steps
+    with pytest.raises(RuntimeError, match="ended"):
+        single.step(np.zeros(2))
+    assert _compare_sub_env_0(vec, single, steps=3 * steps, seed=5) >= 2
+
+
+def test_vector_env_reset_mask_restarts_only_those_arms() -> None:
+    vec = ResidualVectorEnv(2, "randomized")
+    vec.reset(seed=1)
+    moved, *_ = vec.step(np.full((2, 2), 0.3))
+    obs, _ = vec.reset(seed=[9, None], options={"reset_mask": np.array([True, False])})
+    np.testing.assert_array_equal(obs[0], make_residual_env(scenario="randomized").reset(seed=9)[0])
+    np.testing.assert_array_equal(obs[1], moved[1])
+    with pytest.raises(ValueError, match="reset_mask"):
+        vec.reset(options={"reset_mask": np.array([True])})
+
+
 def test_vector_env_reset_seed_list_and_truncation() -> None:
     vec = ResidualVectorEnv(2, "paper", max_episode_steps=3)
     obs, _ = vec.reset(seed=[5, 7])
@@ -255,15 +312,13 @@ def test_vector_env_reset_seed_list_and_truncation() -> None:
 def test_reward_is_inner_reward_per_second_of_hold() -> None:
     """Manual loop: arm env + base controller + clip(tau_base + alpha a), same seed and actions."""
     seed = 4
-    wrapped = ResidualEnv(StepRecorder(DeadZoneArmEnv("randomized")))
+    wrapped = make_residual_env(scenario="randomized")
     arm = DeadZoneArmEnv("randomized")
     base = make_controller("hinf-proj")
     base.reset(1)
     obs, _ = wrapped.reset(seed=seed)
     arm_obs, _ = arm.reset(seed=seed)
     np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], np.zeros((1, 2)))[0])
-    recorder = wrapped.env
-    assert isinstance(recorder, StepRecorder)
     rng = np.random.default_rng(1)
     for _ in range(30):
         a = rng.uniform(-1.2, 1.2, 2)  # partly out of range: clipped
@@ -274,8 +329,6 @@ def test_reward_is_inner_reward_per_second_of_hold() -> None:
             arm_obs, r, *_ = arm.step(tau)
             total += r
         assert reward == max(total / (HOLD * DT), -REWARD_FLOOR)
-        inner = recorder.rewards[-HOLD:]
-        assert reward == pytest.approx(sum(inner) / (HOLD * DT), rel=1e-12)
         beta_a = base.estimates()["beta_a"]
         np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], beta_a)[0])
         assert obs.shape == (AGENT_OBS_DIM,)
@@ -548,9 +601,9 @@ def test_train_config_defaults_are_valid() -> None:
 
 def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
     # Safety flags: should validation ever let this through, the run is tiny and in tmp_path.
-    cmd = [sys.executable, "-m", "eval.cli", "train", "--algo", "nope", "--out", str(tmp_path),
-           "--timesteps", "64", "--n-envs", "1", "--n-steps", "64", "--batch-size", "64",
-           "--eval-every", "0"]  # fmt: skip
+    cmd = [sys.executable, "-m", "dzarm.eval.cli", "train", "--algo", "nope",
+           "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1", "--n-steps", "64",
+           "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parent.parent)  # fmt: skip
     assert proc.returncode == 2
@@ -563,7 +616,7 @@ def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
 def test_cli_resume_without_checkpoint_exits_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from eval.cli import main
+    from dzarm.eval.cli import main
 
     argv = ["train", "--resume", "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1",
             "--n-steps", "64", "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
@@ -575,7 +628,7 @@ def test_cli_resume_without_checkpoint_exits_2(
 def test_cli_help_lists_every_train_config_field(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from eval.cli import main
+    from dzarm.eval.cli import main
 
     monkeypatch.setenv("COLUMNS", "200")
     with pytest.raises(SystemExit) as exit_info:
@@ -616,3 +669,58 @@ def test_shipped_policy_loads_and_runs() -> None:
     assert result.controller_info["residual"]["base"] == "hinf-proj"
     # Trained on top of hinf-proj, it must at least not be worse than hinf-proj on 'paper'.
     assert np.mean(result.metrics.rms_error) < np.mean(base.metrics.rms_error)
+
+
+def test_cli_evaluates_a_saved_policy_by_path(
+    smoke_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from dzarm.eval.cli import main
+
+    model = smoke_run / "final_model.zip"
+    spec = f"residual:{model}"
+    argv = ["eval", "--controllers", f"hinf-proj,{spec}", "--out", str(tmp_path),
+            "--no-plots", "--no-rerun"]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert [e["controller"] for e in doc["episodes"]] == ["hinf-proj", spec]
+    assert spec in capsys.readouterr().out
+    expected = run_episode(load_residual_controller(model), "paper", 0)
+    assert doc["episodes"][1]["rms_error"] == list(expected.metrics.rms_error)
+
+
+@pytest.mark.parametrize("suffix", ["missing.zip", "no-recipe.zip"])
+def test_cli_rejects_a_bad_policy_path_before_running(
+    tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from dzarm.eval.cli import main
+
+    path = tmp_path / suffix
+    if suffix == "no-recipe.zip":
+        path.write_bytes(b"not checked yet")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["eval", "--controllers", f"residual:{path}", "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert ("no residual policy" in err or "no recipe" in err) and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_residual_registers_itself_under_its_namespaced_ids() -> None:
+    from dzarm.controllers import CONTROLLERS
+    from dzarm.train import RESIDUAL_ENV_ID
+
+    assert RESIDUAL_ENV_ID == "dzarm/ResidualDeadZoneArm-v0" and RESIDUAL_ENV_ID in gym.registry
+    assert CONTROLLERS["residual"].learned and CONTROLLERS["residual"].argument == "PATH.zip"
+    with pytest.warns(DeprecationWarning, match=RESIDUAL_ENV_ID):
+        env = gym.make("ResidualDeadZoneArm-v0")
+    assert isinstance(env.unwrapped, ResidualEnv)
+
+
+def test_shipped_policy_is_found_as_package_data() -> None:
+    from importlib import resources
+
+    from dzarm.train.policy import shipped_policy
+
+    with shipped_policy() as path:
+        assert path.is_file() and path.with_suffix(".json").is_file()
+        assert path.parent == Path(str(resources.files("dzarm.train.policies")))

@@ -1,1 +1,51 @@
-"""Residual reinforcement learning on top of the analytic controllers."""
+"""Residual reinforcement learning on top of the analytic controllers (the top layer).
+
+Importing this package registers what it adds to the layers below: the controller
+``residual`` (``residual`` is the shipped policy, ``residual:PATH.zip`` any saved one) and the
+env id ``dzarm/ResidualDeadZoneArm-v0``. The ``dzarm.controllers`` entry point of this
+project names this package, so ``make_controller("residual")`` imports it when needed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register_controller
+from dzarm.envs.registration import NAMESPACE, register_legacy, register_once
+
+RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v0"
+"""Residual RL on top of a controller; episodes last the scenario's length."""
+
+
+def _check_policy(path: str) -> None:
+    from dzarm.train.policy import recipe_path
+
+    if not Path(path).is_file():
+        raise ValueError(f"no residual policy at {path!r}; train one with `dzarm train`")
+    if not recipe_path(path).is_file():
+        raise ValueError(f"no recipe {recipe_path(path).name!r} beside {path!r}")
+
+
+def _residual(dt: float, path: str | None) -> Controller:
+    from dzarm.train.policy import load_residual_controller, shipped_policy
+
+    if path is not None:
+        return load_residual_controller(path, dt=dt, name=f"residual:{path}")
+    with shipped_policy() as shipped:
+        return load_residual_controller(shipped, dt=dt)
+
+
+if "residual" not in CONTROLLERS:
+    register_controller(
+        "residual",
+        ControllerEntry(
+            _residual,
+            "A residual PPO policy on top of hinf-proj: the shipped one, or residual:PATH.zip",
+            learned=True,
+            argument="PATH.zip",
+            check=_check_policy,
+        ),
+    )
+_ENTRY = "dzarm.train.residual_env:make_residual_env"
+register_once(RESIDUAL_ENV_ID, entry_point=_ENTRY)
+register_legacy("ResidualDeadZoneArm-v0", RESIDUAL_ENV_ID, _ENTRY)

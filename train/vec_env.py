@@ -1,7 +1,7 @@
 """Adapter from a native Gymnasium ``VectorEnv`` to Stable-Baselines3's ``VecEnv``.
 
 SB3 does not accept a Gymnasium ``VectorEnv``. :class:`SB3VecEnv` wraps one whose autoreset
-mode is ``SAME_STEP`` (like :class:`envs.DeadZoneArmVectorEnv`) and translates its API:
+mode is ``SAME_STEP`` (like :class:`dzarm.envs.DeadZoneArmVectorEnv`) and translates its API:
 ``dones = terminated | truncated``, per-env info dicts with ``terminal_observation`` and
 ``TimeLimit.truncated`` as SB3 expects, and ``seed()`` / ``set_options()`` applied on the next
 ``reset()``.
@@ -81,11 +81,28 @@ class SB3VecEnv(VecEnv):
         self.env.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """The vector env's attribute, once per requested index."""
-        return [getattr(self.env, attr_name) for _ in self._indices(indices)]
+        """The attribute of each requested sub-env.
+
+        A native vector env has no sub-env objects: an attribute it lists in
+        ``per_env_attributes`` holds one entry per sub-env and is indexed; any other attribute
+        is shared by every sub-env, so each index gets the same value.
+        """
+        value = getattr(self.env, attr_name)
+        if attr_name in getattr(self.env, "per_env_attributes", ()):
+            return [value[i] for i in self._indices(indices)]
+        return [value for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set an attribute of the vector env (shared by all sub-envs)."""
+        """Set an attribute shared by every sub-env; it cannot be set for some of them only.
+
+        Raises:
+            ValueError: If ``indices`` names only some of the sub-envs.
+        """
+        if sorted(set(self._indices(indices))) != list(range(self.num_envs)):
+            raise ValueError(
+                f"{attr_name!r} is shared by all {self.num_envs} sub-envs of the native vector "
+                f"env; set it with indices=None, not for {list(self._indices(indices))} alone"
+            )
         setattr(self.env, attr_name, value)
 
     def env_method(
@@ -95,9 +112,35 @@ class SB3VecEnv(VecEnv):
         indices: VecEnvIndices = None,
         **method_kwargs: Any,
     ) -> list[Any]:
-        """Call a method of the vector env once per requested index."""
-        method = getattr(self.env, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        """Call a method per sub-env. Only ``reset`` exists per sub-env here.
+
+        ``env_method("reset", seed=s, options=..., indices=idx)`` resets just those sub-envs
+        (``options["reset_mask"]`` of the vector env) and returns ``(obs, info)`` of each.
+
+        Raises:
+            NotImplementedError: For any other method: a native vector env has no sub-env
+                objects to call it on.
+        """
+        if method_name != "reset" or method_args:
+            raise NotImplementedError(
+                f"SB3VecEnv.env_method supports only 'reset' (with seed= and options=); a native "
+                f"vector env has no sub-env objects to call {method_name!r} on"
+            )
+        return self._reset_sub_envs(self._indices(indices), **method_kwargs)
+
+    def _reset_sub_envs(
+        self, indices: Sequence[int], seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> list[tuple[Any, dict[str, Any]]]:
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[list(indices)] = True
+        seeds: list[int | None] = [None] * self.num_envs
+        if seed is not None:
+            for i in indices:
+                seeds[i] = seed
+        options = {**(options or {}), "reset_mask": mask}
+        obs, info = self.env.reset(seed=seeds, options=options)  # type: ignore[arg-type]
+        infos = self._split(info)
+        return [(obs[i], infos[i]) for i in indices]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         """Sub-envs of a native vector env carry no Gymnasium wrappers."""

@@ -1,0 +1,138 @@
+"""Settings of ``dzarm train``: one typed dataclass whose fields are the CLI's flags.
+
+Each field's ``help`` metadata is its CLI help. This module is light (no torch), so the
+``dzarm`` parser can import it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any
+
+from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig
+
+ALGORITHMS = ("ppo", "sac", "td3")
+
+
+def _opt(default: Any, help: str) -> Any:
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run (the CLI of ``dzarm train`` is generated from these)."""
+
+    algo: str = _opt("ppo", "SB3 algorithm: ppo (default: measured fastest here), sac or td3")
+    base: str = _opt("hinf-proj", "base controller the residual is added to")
+    scenario: str = _opt("randomized", "training scenario")
+    timesteps: int = _opt(
+        3_000_000, "agent steps to train for (one agent step = hold control steps)"
+    )
+    n_envs: int = _opt(16, "arms simulated in parallel (native vector env)")
+    seed: int = _opt(0, "seed of the policy, the env seeds and SB3")
+    hold: int = _opt(DEFAULT_HOLD, "control steps a residual action is held (20 = 10 ms)")
+    alpha: tuple[float, float] = _opt(ResidualConfig.alpha, "residual scale per joint [N m]")
+    learning_rate: float = _opt(3e-4, "optimiser learning rate")
+    gamma: float = _opt(0.98, "discount per agent step")
+    n_steps: int = _opt(256, "PPO rollout length per env")
+    batch_size: int = _opt(1024, "minibatch size")
+    n_epochs: int = _opt(5, "PPO epochs per rollout")
+    net_arch: tuple[int, ...] = _opt((64, 64), "hidden layer sizes of the policy and value nets")
+    log_std_init: float = _opt(-1.0, "initial log std of the Gaussian policy (PPO)")
+    eval_every: int = _opt(200_000, "agent steps between validation runs (0: never)")
+    eval_seeds: tuple[int, ...] = _opt((100_000, 100_001, 100_002), "validation seeds")
+    eval_scenarios: tuple[str, ...] = _opt(("paper", "randomized"), "validation scenarios")
+    eval_seconds: float = _opt(4.0, "validation episode length [s]")
+    checkpoint_every: int = _opt(500_000, "agent steps between checkpoints")
+    out: str = _opt("runs", "output folder of runs")
+    run_name: str = _opt("", "run folder name; default residual-<algo>-<scenario>-s<seed>")
+    tensorboard: bool = _opt(False, "write TensorBoard logs")
+    resume: bool = _opt(False, "continue from the newest checkpoint of this run")
+    overwrite: bool = _opt(False, "start afresh even if the run folder already has a model")
+    threads: int = _opt(1, "torch CPU threads (the simulator uses the other core)")
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}")
+        for name in ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        if not self.learning_rate > 0.0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
+            raise ValueError(
+                f"net_arch must be one or more layer sizes >= 1, got {self.net_arch!r}"
+            )
+        if not self.eval_seeds:
+            raise ValueError("eval_seeds must name at least one validation seed")
+        if not self.eval_scenarios:
+            raise ValueError("eval_scenarios must name at least one validation scenario")
+        from dzarm.controllers import parse_spec
+        from dzarm.envs import SCENARIOS
+
+        try:
+            parse_spec(self.base)
+        except ValueError as exc:
+            raise ValueError(f"base: {exc}") from None
+        for label, name in (("scenario", self.scenario),
+                            *(("eval_scenarios", n) for n in self.eval_scenarios)):  # fmt: skip
+            if name not in SCENARIOS:
+                raise ValueError(
+                    f"{label}: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}"
+                )
+        ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha)
+        from dzarm.eval.metrics import STEADY_STATE_START
+
+        if self.eval_seconds <= STEADY_STATE_START:
+            raise ValueError(
+                f"eval_seconds must exceed the {STEADY_STATE_START} s transient the metrics skip,"
+                f" got {self.eval_seconds!r}"
+            )
+
+    @property
+    def residual(self) -> ResidualConfig:
+        """The residual composition of this run."""
+        return ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha)
+
+    @property
+    def name(self) -> str:
+        """The run folder name."""
+        return self.run_name or f"residual-{self.algo}-{self.scenario}-s{self.seed}"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per :class:`TrainConfig` field, with its help and default."""
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not MISSING else None
+        help_text = f"{f.metadata.get('help', '')} (default: {_show(default)})"
+        if isinstance(default, bool):
+            parser.add_argument(flag, action="store_true", help=help_text)
+        elif isinstance(default, tuple):
+            kind = type(default[0]) if default else str
+            parser.add_argument(flag, type=_tuple_of(kind), default=default, metavar="A,B",
+                                help=help_text)  # fmt: skip
+        else:
+            parser.add_argument(flag, type=type(default), default=default, help=help_text)
+
+
+def _show(value: Any) -> str:
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def _tuple_of(kind: type) -> Any:
+    def parse(text: str) -> tuple[Any, ...]:
+        try:
+            return tuple(kind(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma list of {kind.__name__}") from None
+
+    return parse
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Build the config from parsed flags."""
+    return TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})

@@ -1,0 +1,1 @@
+"""Shipped policies, installed as package data (found with :mod:`importlib.resources`)."""
