@@ -2,7 +2,7 @@
 
 Three measurements, in one run:
 
-- **Single env**: steps/s of ``DeadZoneArm-v0`` and of Gymnasium's ``Acrobot-v1``, both
+- **Single env**: steps/s of ``dzarm/DeadZoneArm-v0`` and of Gymnasium's ``Acrobot-v1``, both
   through ``gym.make`` with its default wrappers, stepping pre-drawn random actions (uniform in
   [-1, 1] N m for the arm: small torques keep it on a sane trajectory); best of a few repeats
   after a warm-up. ``scripts/bench_single_env.py`` calls :func:`single_env_comparison`.
@@ -10,8 +10,8 @@ Three measurements, in one run:
   vectorization_mode="vector_entry_point")``) for each batch size N, with pre-drawn random
   actions (uniform in [-1, 1] N m) and in closed loop with ``hinf`` (obs -> ``act(obs)`` ->
   step; the controller is reset for N arms once per repeat, before the clock starts).
-- **Test suite**: wall time of :func:`eval.harness.evaluate` on every ``test`` scenario x 5 seeds
-  x every analytic controller of :data:`controllers.CONTROLLERS` (those not marked
+- **Test suite**: wall time of :func:`dzarm.eval.harness.evaluate` on every ``test`` scenario
+  x 5 seeds x every analytic controller of :data:`dzarm.controllers.CONTROLLERS` (those not marked
   ``learned``), no plots, no files.
 
 Timing uses :func:`time.perf_counter`; the numba kernels are warmed up before anything is timed.
@@ -32,7 +32,7 @@ from typing import Any
 # gymnasium and numpy are imported where used, so that `dzarm --help` and the CLI's parser
 # (which reads the defaults below) stay fast.
 
-ARM_ID = "DeadZoneArm-v0"
+ARM_ID = "dzarm/DeadZoneArm-v0"
 ACROBOT_ID = "Acrobot-v1"
 DEFAULT_STEPS = 20_000
 DEFAULT_SIZES = (1, 16, 256, 4096)
@@ -50,7 +50,7 @@ WARMUP_STEPS = 1000
 SUITE_SEEDS = tuple(range(5))
 
 TARGET_RATIO = 2.0
-"""Single-env steps/s of DeadZoneArm-v0 over Acrobot-v1, at least."""
+"""Single-env steps/s of dzarm/DeadZoneArm-v0 over Acrobot-v1, at least."""
 TARGET_CLOSED_LOOP = 2_000_000.0
 """Closed-loop (env + hinf) arm-steps/s at N = TARGET_N, at least."""
 TARGET_N = 4096
@@ -121,8 +121,8 @@ class SingleEnvResult:
 def single_env_comparison(
     steps: int = DEFAULT_STEPS, repeats: int = DEFAULT_REPEATS
 ) -> SingleEnvResult:
-    """Measure ``DeadZoneArm-v0`` and ``Acrobot-v1`` with :func:`single_env_steps_per_second`."""
-    import envs  # noqa: F401  (registers DeadZoneArm-v0)
+    """Measure the arm and ``Acrobot-v1`` with :func:`single_env_steps_per_second`."""
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
 
     arm = single_env_steps_per_second(ARM_ID, steps, repeats)
     acrobot = single_env_steps_per_second(ACROBOT_ID, steps, repeats)
@@ -169,7 +169,7 @@ def vector_steps(num_envs: int, arm_steps: int) -> int:
 def _make_vec(num_envs: int) -> Any:
     import gymnasium as gym
 
-    import envs  # noqa: F401  (registers DeadZoneArm-v0)
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
 
     return gym.make_vec(ARM_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
 
@@ -185,7 +185,7 @@ def vector_arm_steps_per_second(
     """
     import numpy as np
 
-    from controllers import make_controller
+    from dzarm.controllers import make_controller
 
     env = _make_vec(num_envs)
     rng = np.random.default_rng(0)
@@ -219,7 +219,7 @@ def warm_up() -> None:
 
 @dataclass(frozen=True)
 class SuiteResult:
-    """Wall time of one :func:`eval.harness.evaluate` call."""
+    """Wall time of one :func:`dzarm.eval.harness.evaluate` call."""
 
     scenarios: list[str]
     seeds: list[int]
@@ -235,21 +235,21 @@ class SuiteResult:
 
 def analytic_controllers() -> list[str]:
     """The registered controllers that are analytic laws (not marked ``learned``)."""
-    from controllers import CONTROLLERS
+    from dzarm.controllers import CONTROLLERS
 
     return [name for name, entry in CONTROLLERS.items() if not entry.learned]
 
 
 def suite_config() -> tuple[list[str], list[int], list[str]]:
     """The timed suite: (every ``test`` scenario, seeds 0-4, every analytic controller)."""
-    from envs import TEST_SET
+    from dzarm.envs import TEST_SET
 
     return list(TEST_SET), list(SUITE_SEEDS), analytic_controllers()
 
 
 def time_test_suite() -> SuiteResult:
     """Time ``evaluate(controllers, scenarios, seeds)`` on :func:`suite_config` (no sinks)."""
-    from eval.harness import evaluate
+    from dzarm.eval.harness import evaluate
 
     scenarios, seeds, controllers = suite_config()
     start = time.perf_counter()
@@ -400,7 +400,7 @@ def format_markdown(result: BenchResult) -> str:
         lines.append("Skipped (--skip-suite).")
     else:
         lines += [
-            "`eval.harness.evaluate(controllers, scenarios, seeds)`, no plots, no files. "
+            "`dzarm.eval.harness.evaluate(controllers, scenarios, seeds)`, no plots, no files. "
             f"Scenarios: {', '.join(suite.scenarios)}; seeds: "
             f"{', '.join(map(str, suite.seeds))}; controllers: {', '.join(suite.controllers)}.",
             "",

@@ -4,7 +4,7 @@
 hinf, case1, case1+v and hinf-proj, plus the hand-made hinf+dzi and the shipped residual
 policy, prints the table, and writes ``results.json`` and the
 figures to ``results/``. ``dzarm bench`` measures env throughput and the test-suite wall time
-and writes ``BENCHMARKS.md`` (see :mod:`eval.bench`).
+and writes ``BENCHMARKS.md`` (see :mod:`dzarm.eval.bench`).
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _scenario_arg(text: str) -> list[str]:
-    from envs import SCENARIOS, TEST_SET
+    from dzarm.envs import SCENARIOS, TEST_SET
 
     return parse_names(
         text, list(SCENARIOS), "scenario", {"test": TEST_SET, "all": list(SCENARIOS)}
@@ -82,9 +82,20 @@ def _scenario_arg(text: str) -> list[str]:
 
 
 def _controller_arg(text: str) -> list[str]:
-    from controllers import CONTROLLERS
+    """Controller specs: registered names, or ``NAME:ARGUMENT`` such as ``residual:PATH.zip``."""
+    from dzarm.controllers import parse_spec
 
-    return parse_names(text, list(CONTROLLERS), "controller", {})
+    specs: list[str] = []
+    for raw in text.split(","):
+        spec = raw.strip()
+        if not spec:
+            raise argparse.ArgumentTypeError(f"empty controller name in {text!r}")
+        try:
+            parse_spec(spec)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        specs.append(spec)
+    return list(dict.fromkeys(specs))
 
 
 def _controller_name(text: str) -> str:
@@ -137,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controllers",
         type=_controller_arg,
         default=list(DEFAULT_CONTROLLERS),
-        help=f"comma list of controllers (default: {','.join(DEFAULT_CONTROLLERS)})",
+        help=f"comma list of controllers, or residual:PATH.zip for a saved policy (default: "
+        f"{','.join(DEFAULT_CONTROLLERS)})",
     )
     ev.add_argument(
         "--seeds",
@@ -200,20 +212,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_train_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
-    from train.train import add_arguments
+    from dzarm.train.config import add_arguments
 
     train = sub.add_parser(
         "train",
         help="train a residual policy with SB3 on top of an analytic controller",
         description="Train a residual RL policy (SPEC section 5) with Stable-Baselines3. "
-        "Every flag is a field of train.train.TrainConfig.",
+        "Every flag is a field of dzarm.train.train.TrainConfig.",
     )
     add_arguments(train)
 
 
 def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``dzarm train``: validate the settings, then train."""
-    from train.train import config_from_args, train
+    from dzarm.train.config import config_from_args
+    from dzarm.train.train import train
 
     try:
         config = config_from_args(args)
@@ -231,7 +244,7 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
-    from eval import bench as b
+    from dzarm.eval import bench as b
 
     sizes = ",".join(map(str, b.DEFAULT_SIZES))
     bench = sub.add_parser(
@@ -324,8 +337,8 @@ def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from tqdm import tqdm
 
-    from eval.harness import evaluate, total_steps
-    from eval.report import format_ratio_table, format_table, write_json
+    from dzarm.eval.harness import evaluate, total_steps
+    from dzarm.eval.report import format_ratio_table, format_table, write_json
 
     if args.baseline is not None and args.baseline not in args.controllers:
         print(f"dzarm eval: error: --baseline {args.baseline!r} is not among --controllers "
@@ -354,7 +367,7 @@ def run_eval(args: argparse.Namespace) -> int:
     (args.out / "results.md").write_text(markdown + "\n")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
     if not args.no_plots:
-        from eval.figures import paper_figures, rms_chart
+        from dzarm.eval.figures import paper_figures, rms_chart
 
         for scenario in evaluation.scenarios:
             folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
@@ -362,7 +375,7 @@ def run_eval(args: argparse.Namespace) -> int:
         rms_chart(evaluation, args.out / "rms_errors.png")
         print(f"wrote figures to {args.out}/")
     if not args.no_rerun:
-        from eval.recording import write_recording
+        from dzarm.eval.recording import write_recording
 
         rrd = args.rerun or args.out / "episodes.rrd"
         began = time.perf_counter()
@@ -375,8 +388,8 @@ def run_eval(args: argparse.Namespace) -> int:
 
 
 def run_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    """``dzarm bench``: measure, print the table, write the markdown (see :mod:`eval.bench`)."""
-    from eval.bench import run_bench as bench
+    """``dzarm bench``: measure, print the table, write the markdown (:mod:`dzarm.eval.bench`)."""
+    from dzarm.eval.bench import run_bench as bench
 
     return bench(
         steps=args.steps,

@@ -16,16 +16,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from eval.harness import EpisodeResult, Evaluation
-
-COLORS = {
-    "hinf": "tab:blue", "hinf-proj": "tab:green", "case1": "tab:red", "case1+v": "tab:orange",
-    "hinf+dzi": "tab:purple", "residual": "tab:brown",
-}  # fmt: skip
+from dzarm.eval.harness import EpisodeResult, Evaluation
+from dzarm.eval.palette import mpl_color
 
 
-def _color(name: str, i: int) -> str:
-    return COLORS.get(name, f"C{i % 10}")
+def _color(name: str, i: int) -> tuple[float, float, float]:
+    return mpl_color(name, i)
 
 
 def _label(ep: EpisodeResult) -> str:

@@ -2,7 +2,7 @@
 
 Every controller goes through the same path: an object with an SB3-style
 ``predict(obs, state, episode_start, deterministic)``. Registered names are built with
-:func:`controllers.make_controller` at the env's control period. The harness is the one place
+:func:`dzarm.controllers.make_controller` at the env's control period. The harness is the one place
 where the env's truth and the controller meet, and only here, for the metrics (true errors).
 Sinks (tables, JSON, figures, recordings) consume :class:`EpisodeResult`; they never re-run
 the simulation.
@@ -17,12 +17,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers import Controller, make_controller
-from envs import Scenario, Truth, get_scenario
-from envs.arm_env import resolve_scenario
-from envs.batch import ArmBatch
-from envs.dynamics import tip_position
-from eval.metrics import EpisodeMetrics, episode_metrics, summarize
+from dzarm.controllers import Controller, make_controller
+from dzarm.envs import Scenario, Truth, get_scenario
+from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs.batch import ArmBatch
+from dzarm.envs.dynamics import tip_position
+from dzarm.envs.episodes import EpisodeBook
+from dzarm.envs.observation import split
+from dzarm.eval.metrics import EpisodeMetrics, episode_metrics, summarize
 
 FloatArray = NDArray[np.float64]
 PROGRESS_EVERY = 500  # control steps between progress updates
@@ -54,7 +56,7 @@ class EpisodeResult:
 
     Attributes:
         controller: Controller name.
-        scenario: Scenario name.
+        scenario: The scenario (its ``name`` labels tables, figures and recordings).
         seed: Reset seed.
         dt: Control period [s].
         t: Sample times, (T,) [s].
@@ -73,7 +75,7 @@ class EpisodeResult:
     """
 
     controller: str
-    scenario: str
+    scenario: Scenario
     seed: int
     dt: float
     t: FloatArray
@@ -126,7 +128,8 @@ def run_episode(
     """Run one episode and return its arrays and metrics. Divergence is recorded, not raised.
 
     Args:
-        controller: A registered name, a :class:`controllers.Controller` or any SB3-style policy.
+        controller: A controller spec (``make_controller``), a :class:`dzarm.controllers.Controller`
+            or any SB3-style policy.
         scenario: Scenario name or object.
         seed: Reset seed (the same episode as ``DeadZoneArmEnv.reset(seed=seed)``).
         control_period: Overrides the scenario's control period [s].
@@ -136,11 +139,146 @@ def run_episode(
                      seconds=seconds)[0]  # fmt: skip
 
 
-def _make_policy(spec: ControllerSpec, dt: float, num_arms: int) -> Policy:
-    policy = _build(spec, dt)
-    if isinstance(policy, Controller):
-        policy.reset(num_arms)
-    return policy
+@dataclass
+class _Group:
+    """One controller of a batch: its policy and the arms (one per seed) it drives."""
+
+    name: str
+    policy: Policy
+    arms: slice
+    starts: NDArray[np.bool_]
+    """``episode_start`` for SB3-style policies: True until their first step."""
+
+    def estimates(self) -> dict[str, FloatArray]:
+        getter = getattr(self.policy, "estimates", None)
+        return getter() if callable(getter) else {}
+
+    def describe(self) -> dict[str, Any]:
+        describe = getattr(self.policy, "describe", None)
+        return describe() if callable(describe) else {}
+
+
+def _groups(controllers: Sequence[ControllerSpec], sim: ArmBatch, n_seeds: int) -> list[_Group]:
+    """Build and reset every controller for its slice of ``n_seeds`` arms of ``sim``."""
+    groups = []
+    for j, spec in enumerate(controllers):
+        policy = _build(spec, sim.dt)
+        arms = slice(j * n_seeds, (j + 1) * n_seeds)
+        # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
+        # other policies learn of the new episode through episode_start, as in SB3.
+        if isinstance(policy, Controller):
+            policy.reset(n_seeds)
+            policy.set_references(sim.plant.reference[arms])
+        starts = np.full(n_seeds, not isinstance(policy, Controller))
+        groups.append(_Group(controller_name(spec), policy, arms, starts))
+    return groups
+
+
+@dataclass
+class _Trace:
+    """Per-step arrays of a batch run, (steps, N, ...); sample k is before control step k."""
+
+    t: FloatArray
+    state: FloatArray
+    theta_d: FloatArray
+    torque: FloatArray
+    applied: FloatArray
+    reward: FloatArray
+    estimates: list[dict[str, list[FloatArray]]]
+
+    @classmethod
+    def empty(cls, steps: int, n: int, groups: int) -> _Trace:
+        return cls(t=np.zeros((steps, n)), state=np.zeros((steps, n, 4)),
+                   theta_d=np.zeros((steps, n, 2)), torque=np.zeros((steps, n, 2)),
+                   applied=np.zeros((steps, n, 2)), reward=np.zeros((steps, n)),
+                   estimates=[{} for _ in range(groups)])  # fmt: skip
+
+    def before(self, k: int, sim: ArmBatch, groups: Sequence[_Group]) -> None:
+        """Record the state that control step k starts from, and the estimates it uses."""
+        self.t[k], self.state[k] = sim.t, sim.state
+        self.theta_d[k] = split(sim.obs).theta_d
+        for j, group in enumerate(groups):
+            for name, value in group.estimates().items():
+                self.estimates[j].setdefault(name, []).append(np.array(value, dtype=np.float64))
+
+    def after(self, k: int, sim: ArmBatch) -> None:
+        """Record what control step k commanded, applied and earned."""
+        self.torque[k], self.applied[k], self.reward[k] = sim.commanded, sim.applied, sim.reward
+
+
+def _act(groups: Sequence[_Group], obs: FloatArray, action: FloatArray) -> None:
+    """Fill ``action`` (N, 2) with every controller's torques for its arms' observations."""
+    for group in groups:
+        out, _ = group.policy.predict(obs[group.arms], None, group.starts, True)
+        action[group.arms] = np.asarray(out, dtype=np.float64).reshape(-1, 2)
+        group.starts[:] = False
+
+
+def _simulate(
+    sim: ArmBatch,
+    groups: Sequence[_Group],
+    steps: int,
+    progress: Callable[[int], object] | None,
+) -> tuple[_Trace, EpisodeBook, FloatArray]:
+    """Step every arm until its episode ends; returns the trace, the book and divergence times.
+
+    An arm whose episode ended is frozen (its arrays stop at its last step).
+    """
+    n = sim.num_arms
+    trace = _Trace.empty(steps, n, len(groups))
+    book = EpisodeBook(n, steps)
+    book.start(np.arange(n))
+    diverged_at = np.full(n, np.nan)
+    action = np.zeros((n, 2))
+    reported = 0
+    for k in range(steps):
+        trace.before(k, sim, groups)
+        _act(groups, sim.obs, action)
+        sim.step(action, book.active.copy())
+        trace.after(k, sim)
+        terminated, _ = book.advance(sim.diverged)
+        diverged_at[terminated] = sim.t[terminated]
+        done = k + 1 if book.active.any() else steps
+        if progress is not None and (done - reported >= PROGRESS_EVERY or done == steps):
+            progress(done - reported)
+            reported = done
+        if not book.active.any():
+            break
+    return trace, book, diverged_at
+
+
+def _results(
+    trace: _Trace, groups: Sequence[_Group], seeds: Sequence[int], sim: ArmBatch,
+    book: EpisodeBook, diverged_at: FloatArray,
+) -> list[EpisodeResult]:  # fmt: skip
+    """One result per (controller, seed) from the trace, in controller-major order."""
+    results = []
+    for j, group in enumerate(groups):
+        for k, seed in enumerate(seeds):
+            i = j * len(seeds) + k
+            episode = sim.episodes[i]
+            assert episode is not None
+            T, truth = int(book.steps[i]), episode.truth
+            t, theta, theta_d = trace.t[:T, i], trace.state[:T, i, :2], trace.theta_d[:T, i]
+            tip = tip_position(theta, truth.arm.lengths)
+            reference_tip = tip_position(theta_d, truth.arm.lengths)
+            hit = bool(np.isfinite(diverged_at[i]))
+            metrics = episode_metrics(
+                t, theta - theta_d, tip - reference_tip, trace.torque[:T, i],
+                diverged=hit, diverged_at=float(diverged_at[i]) if hit else None,
+            )  # fmt: skip
+            estimates = {name: np.array([v[k] for v in values[:T]])
+                         for name, values in trace.estimates[j].items()}  # fmt: skip
+            results.append(EpisodeResult(
+                controller=group.name, scenario=sim.scenario, seed=int(seed), dt=sim.dt,
+                t=t.copy(), theta=theta.copy(), dtheta=trace.state[:T, i, 2:].copy(),
+                theta_d=theta_d.copy(), torque=trace.torque[:T, i].copy(),
+                applied_torque=trace.applied[:T, i].copy(), tip=tip,
+                reference_tip=reference_tip, reward=trace.reward[:T, i].copy(),
+                estimates=estimates, truth=truth, metrics=metrics,
+                controller_info=group.describe(),
+            ))  # fmt: skip
+    return results
 
 
 def run_batch(
@@ -155,7 +293,7 @@ def run_batch(
     """Run every controller on every seed of one scenario as one batch of arms.
 
     All ``len(controllers) * len(seeds)`` episodes step together through
-    :class:`envs.batch.ArmBatch` (the simulator of the env); each controller acts on its
+    :class:`dzarm.envs.batch.ArmBatch` (the simulator of the env); each controller acts on its
     slice of seeds in one batched call per step. Results come in controller-major order.
 
     Args:
@@ -167,100 +305,14 @@ def run_batch(
         progress: Called with the number of control steps done since its last call.
     """
     sc = resolve_scenario(scenario, control_period)
-    dt = sc.time.control_period
-    steps = sc.max_episode_steps if seconds is None else round(seconds / dt)
+    steps = sc.max_episode_steps if seconds is None else round(seconds / sc.time.control_period)
     n_seeds = len(seeds)
-    n = len(controllers) * n_seeds
-    sim = ArmBatch(n, sc)
-    for i in range(n):
+    sim = ArmBatch(len(controllers) * n_seeds, sc)
+    for i in range(sim.num_arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(sc, seeds[i % n_seeds]))
-    # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
-    # other policies learn of the new episode through episode_start, as in SB3.
-    policies = [_make_policy(c, dt, n_seeds) for c in controllers]
-    slices = [slice(j * n_seeds, (j + 1) * n_seeds) for j in range(len(controllers))]
-    starts = [np.full(n_seeds, not isinstance(p, Controller)) for p in policies]
-    getters: list[Callable[[], dict[str, FloatArray]] | None] = [
-        getattr(p, "estimates", None) for p in policies
-    ]
-
-    t = np.zeros(steps)
-    state = np.zeros((steps, n, 4))
-    theta_d = np.zeros((steps, n, 2))
-    torque = np.zeros((steps, n, 2))
-    applied = np.zeros((steps, n, 2))
-    reward = np.zeros((steps, n))
-    estimates: list[dict[str, list[FloatArray]]] = [{} for _ in policies]
-    action = np.zeros((n, 2))
-    alive = np.ones(n, dtype=bool)
-    length = np.full(n, steps)
-    diverged_at = np.full(n, np.nan)
-    for k in range(steps):
-        t[k] = sim.t[0]
-        state[k] = sim.state
-        theta_d[k] = sim.obs[:, 4:6]
-        for j, (policy, sl) in enumerate(zip(policies, slices, strict=True)):
-            getter = getters[j]
-            if getter is not None:
-                for name, value in getter().items():
-                    estimates[j].setdefault(name, []).append(np.array(value, dtype=np.float64))
-            out, _ = policy.predict(sim.obs[sl], None, starts[j], True)
-            action[sl] = np.asarray(out, dtype=np.float64).reshape(n_seeds, 2)
-            starts[j][:] = False
-        action[~alive] = 0.0  # a diverged arm is left alone (its arrays stop at divergence)
-        sim.step(action)
-        torque[k], applied[k], reward[k] = sim.commanded, sim.applied, sim.reward
-        newly = sim.diverged & alive
-        if newly.any():
-            diverged_at[newly] = sim.t[newly]
-            length[newly] = k + 1
-            alive &= ~newly
-        if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == steps):
-            progress((k + 1) - (k // PROGRESS_EVERY) * PROGRESS_EVERY)
-        if not alive.any():
-            if progress is not None and k + 1 < steps:
-                progress(steps - ((k + 1) // PROGRESS_EVERY) * PROGRESS_EVERY)
-            break
-
-    results = []
-    for i in range(n):
-        j, m = divmod(i, n_seeds)
-        episode = sim.episodes[i]
-        assert episode is not None
-        truth, T = episode.truth, int(length[i])
-        theta = state[:T, i, :2]
-        tip = tip_position(theta, truth.arm.lengths)
-        reference_tip = tip_position(theta_d[:T, i], truth.arm.lengths)
-        hit = bool(np.isfinite(diverged_at[i]))
-        metrics = episode_metrics(
-            t[:T], theta - theta_d[:T, i], tip - reference_tip, torque[:T, i],
-            diverged=hit, diverged_at=float(diverged_at[i]) if hit else None,
-        )  # fmt: skip
-        describe = getattr(policies[j], "describe", None)
-        results.append(
-            EpisodeResult(
-                controller=controller_name(controllers[j]),
-                scenario=sc.name,
-                seed=int(seeds[m]),
-                dt=dt,
-                t=t[:T].copy(),
-                theta=theta.copy(),
-                dtheta=state[:T, i, 2:].copy(),
-                theta_d=theta_d[:T, i].copy(),
-                torque=torque[:T, i].copy(),
-                applied_torque=applied[:T, i].copy(),
-                tip=tip,
-                reference_tip=reference_tip,
-                reward=reward[:T, i].copy(),
-                estimates={
-                    name: np.array([v[m] for v in values[:T]])
-                    for name, values in estimates[j].items()
-                },
-                truth=truth,
-                metrics=metrics,
-                controller_info=describe() if callable(describe) else {},
-            )
-        )
-    return results
+    groups = _groups(controllers, sim, n_seeds)
+    trace, book, diverged_at = _simulate(sim, groups, steps, progress)
+    return _results(trace, groups, seeds, sim, book, diverged_at)
 
 
 @dataclass
@@ -282,7 +334,7 @@ class Evaluation:
         return [
             e for e in self.episodes
             if (controller is None or e.controller == controller)
-            and (scenario is None or e.scenario == scenario)
+            and (scenario is None or e.scenario.name == scenario)
         ]  # fmt: skip
 
     @property
@@ -293,7 +345,7 @@ class Evaluation:
     @property
     def scenarios(self) -> list[str]:
         """Scenario names in run order."""
-        return list(dict.fromkeys(e.scenario for e in self.episodes))
+        return list(dict.fromkeys(e.scenario.name for e in self.episodes))
 
     def summary(self) -> list[dict[str, Any]]:
         """Mean and std over seeds per (controller, scenario), with the seeds listed."""

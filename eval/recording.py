@@ -30,28 +30,18 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from envs import get_scenario
-from eval.harness import EpisodeResult, Evaluation
+from dzarm.eval.harness import EpisodeResult, Evaluation
+from dzarm.eval.palette import color_of
 
 APPLICATION_ID = "dzarm"
 TRAIL_SECONDS = 1.0  # length of the tip trail [s]
 TRAIL_POINTS = 50  # points per trail
 TRAIL_PERIOD = 0.01  # the trail is re-logged every 10 ms of simulated time [s]
-PALETTE = {
-    "hinf": (31, 119, 180), "hinf-proj": (44, 160, 44), "case1": (214, 39, 40),
-    "case1+v": (255, 127, 14), "hinf+dzi": (148, 103, 189), "residual": (140, 86, 75),
-}  # fmt: skip
-FALLBACK = ((23, 190, 207), (188, 189, 34), (227, 119, 194), (127, 127, 127))
-
-
-def color_of(controller: str, index: int = 0) -> tuple[int, int, int]:
-    """The display colour of a controller (matches the matplotlib figures)."""
-    return PALETTE.get(controller, FALLBACK[index % len(FALLBACK)])
 
 
 def entity_base(episode: EpisodeResult, several_seeds: bool) -> str:
     """Entity path prefix of an episode: ``/<scenario>/<controller>[/seed<k>]``."""
-    base = f"/{episode.scenario}/{episode.controller}"
+    base = f"/{episode.scenario.name}/{episode.controller}"
     return f"{base}/seed{episode.seed}" if several_seeds else base
 
 
@@ -100,7 +90,7 @@ def _scalars(
 
 
 def _info_markdown(ep: EpisodeResult) -> str:
-    scenario = get_scenario(ep.scenario)
+    scenario = ep.scenario
     doc = {
         "scenario": {"name": scenario.name, "description": scenario.description,
                      "episode_seconds": scenario.episode_seconds,
@@ -112,7 +102,7 @@ def _info_markdown(ep: EpisodeResult) -> str:
         "metrics": ep.metrics.to_dict(),
         "seed": ep.seed,
     }  # fmt: skip
-    title = f"# {ep.controller} on {ep.scenario}, seed {ep.seed}"
+    title = f"# {ep.controller} on {scenario.name}, seed {ep.seed}"
     return f"{title}\n\n```json\n{json.dumps(doc, indent=2)}\n```\n"
 
 
@@ -166,7 +156,7 @@ def log_episode(
 def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, decimate: int = 1) -> None:
     """Send the scenario's reference (tip and joint angles) under ``/<scenario>/reference``."""
     keep = np.arange(0, len(ep.t), decimate)
-    root = f"/{ep.scenario}/reference"
+    root = f"/{ep.scenario.name}/reference"
     ref_tip = ep.reference_tip[keep]
     _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
     rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
@@ -228,9 +218,9 @@ def write_recording(evaluation: Evaluation, path: str | Path, decimate: int = 1)
         seen: set[str] = set()
         for i, controller in enumerate(evaluation.controllers):
             for ep in evaluation.select(controller=controller):
-                if ep.scenario not in seen:
+                if ep.scenario.name not in seen:
                     log_reference(rec, ep, decimate)
-                    seen.add(ep.scenario)
+                    seen.add(ep.scenario.name)
                 log_episode(
                     rec, ep, entity_base(ep, several_seeds), color_of(controller, i), decimate
                 )

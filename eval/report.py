@@ -1,4 +1,4 @@
-"""Sinks for an :class:`eval.harness.Evaluation`: the console table and ``results.json``.
+"""Sinks for an :class:`dzarm.eval.harness.Evaluation`: the console table and ``results.json``.
 
 ``results.json`` schema (version 1; units rad, m, N m; errors over steady state t >= 2 s)::
 
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from eval.harness import Evaluation
-from eval.metrics import nan_to_none
+from dzarm.eval.harness import Evaluation
+from dzarm.eval.metrics import nan_to_none
 
 SCHEMA_VERSION = 1
 EPISODE_KEYS = (
@@ -35,7 +35,12 @@ EPISODE_KEYS = (
 def to_json_dict(evaluation: Evaluation) -> dict[str, Any]:
     """The results.json document for ``evaluation``."""
     episodes = [
-        {"controller": e.controller, "scenario": e.scenario, "seed": e.seed, **e.metrics.to_dict()}
+        {
+            "controller": e.controller,
+            "scenario": e.scenario.name,
+            "seed": e.seed,
+            **e.metrics.to_dict(),
+        }
         for e in evaluation.episodes
     ]
     return {

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from eval import bench
-from eval.cli import build_parser, main, parse_sizes
+from dzarm.eval import bench
+from dzarm.eval.cli import build_parser, main, parse_sizes
 
 
 def _table(md: str, section: str) -> list[list[str]]:
@@ -33,8 +33,8 @@ def test_defaults() -> None:
 
 
 def test_suite_config_is_the_whole_test_set() -> None:
-    from controllers import CONTROLLERS
-    from envs import TEST_SET
+    from dzarm.controllers import CONTROLLERS
+    from dzarm.envs import TEST_SET
 
     analytic = [name for name, entry in CONTROLLERS.items() if not entry.learned]
     assert "hinf" in analytic and "residual" not in analytic
@@ -45,7 +45,7 @@ def test_bench_smoke_writes_every_section(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # the real suite takes ~20 s: time one short scenario, one seed, one controller instead
-    from envs import TEST_SET
+    from dzarm.envs import TEST_SET
 
     monkeypatch.setattr(bench, "suite_config", lambda: ([TEST_SET[0]], [0], ["hinf"]))
     out = tmp_path / "sub" / "B.md"
@@ -53,7 +53,7 @@ def test_bench_smoke_writes_every_section(
             "--repeats", "1", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert "DeadZoneArm-v0" in printed and "Acrobot-v1" in printed and "ratio" in printed
+    assert "dzarm/DeadZoneArm-v0" in printed and "Acrobot-v1" in printed and "ratio" in printed
     assert "test suite: 1 scenarios x 1 seeds x 1 controllers = 1 episodes" in printed
     assert f"wrote {out}" in printed
 
@@ -65,7 +65,7 @@ def test_bench_smoke_writes_every_section(
         assert word in md, word
 
     single = _table(md, "Single env (gym.make, default wrappers)")
-    assert [row[0] for row in single] == ["DeadZoneArm-v0", "Acrobot-v1"]
+    assert [row[0] for row in single] == ["dzarm/DeadZoneArm-v0", "Acrobot-v1"]
     arm, acrobot = float(single[0][1]), float(single[1][1])
     assert arm > 0 and acrobot > 0 and float(single[0][2]) == pytest.approx(arm / acrobot, 0.01)
     assert single[0][3].startswith(">= 2x") and single[0][4] in ("yes", "no")

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from controllers import CONTROLLERS
-from envs import SCENARIOS, TEST_SET
-from eval.cli import (
+from dzarm.controllers import CONTROLLERS
+from dzarm.envs import SCENARIOS, TEST_SET
+from dzarm.eval.cli import (
     DEFAULT_CONTROLLERS,
     _controller_arg,
     _scenario_arg,
@@ -31,7 +31,7 @@ FIGURES = (
 
 def _console_script() -> list[str]:
     script = Path(sys.executable).with_name("dzarm")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "eval.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "dzarm.eval.cli"]
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:

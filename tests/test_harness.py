@@ -10,12 +10,12 @@ from datetime import datetime
 import numpy as np
 import pytest
 
-from controllers import make_controller
-from envs import SCENARIOS, Reference
-from envs.dynamics import dead_zone, tip_position
-from eval.harness import EpisodeResult, Evaluation, evaluate, run_episode, total_steps
-from eval.metrics import STEADY_STATE_START, summarize
-from eval.report import EPISODE_KEYS, SCHEMA_VERSION, format_table, to_json_dict, write_json
+from dzarm.controllers import make_controller
+from dzarm.envs import SCENARIOS, Reference
+from dzarm.envs.dynamics import dead_zone, tip_position
+from dzarm.eval.harness import EpisodeResult, Evaluation, evaluate, run_episode, total_steps
+from dzarm.eval.metrics import STEADY_STATE_START, summarize
+from dzarm.eval.report import EPISODE_KEYS, SCHEMA_VERSION, format_table, to_json_dict, write_json
 
 SHORT_RANDOMIZED = dataclasses.replace(
     SCENARIOS["randomized"], name="randomized-3s", episode_seconds=3.0
@@ -46,7 +46,7 @@ def short_eval() -> Evaluation:
 def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResult) -> None:
     r = paper_hinf
     n = 20_000
-    assert r.controller == "hinf" and r.scenario == "paper" and r.seed == 0 and r.dt == 5e-4
+    assert r.controller == "hinf" and r.scenario.name == "paper" and r.seed == 0 and r.dt == 5e-4
     assert r.t.shape == (n,)
     for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reference_tip"):
         assert getattr(r, name).shape == (n, 2), name
@@ -206,7 +206,7 @@ def test_summary_is_mean_and_std_over_seeds(short_eval: Evaluation) -> None:
 
 def test_summary_excludes_diverged_episodes_and_counts_them(short_eval: Evaluation) -> None:
     bad = run_episode("hinf", SHORT_RANDOMIZED, 5, control_period=1e-3)
-    assert bad.metrics.diverged and bad.scenario == "randomized-3s"
+    assert bad.metrics.diverged and bad.scenario.name == "randomized-3s"
     ok = short_eval.select("hinf")
     (row,) = Evaluation(episodes=[*ok, bad], config={}).summary()
     assert row["n"] == 4 and row["n_diverged"] == 1 and row["seeds"] == [0, 1, 2, 5]
@@ -255,7 +255,7 @@ def test_json_schema_and_round_trip(
             "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
         }  # fmt: skip
         assert (ep["controller"], ep["scenario"], ep["seed"]) == (
-            result.controller, result.scenario, result.seed
+            result.controller, result.scenario.name, result.seed
         )  # fmt: skip
         for name in ("rms_error", "max_error", "rms_torque", "max_torque"):
             assert isinstance(ep[name], list) and len(ep[name]) == 2
@@ -302,7 +302,7 @@ def test_table_lists_every_row_and_marks_undefined(short_eval: Evaluation, diver
 
 
 def test_steady_state_window_includes_t_equal_2s_despite_accumulated_time() -> None:
-    from eval.metrics import episode_metrics
+    from dzarm.eval.metrics import episode_metrics
 
     dt, n = 5e-4, 5000
     t = np.zeros(n)

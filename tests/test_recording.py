@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from eval.cli import main
-from eval.harness import Evaluation, run_episode
-from eval.recording import CHUNK_ROWS, recording_id, write_recording
+from dzarm.eval.cli import main
+from dzarm.eval.harness import Evaluation, run_episode
+from dzarm.eval.recording import CHUNK_ROWS, recording_id, write_recording
 
 SECONDS = 0.6  # 1200 steps: more than two CHUNK_ROWS chunks
 
@@ -205,3 +205,29 @@ def test_view_without_display_explains(rrd: Path, monkeypatch: pytest.MonkeyPatc
     assert "no display" in err and f"rerun {rrd}" in err and "--web" in err
     assert main(["view", str(rrd.parent / "missing.rrd")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_custom_scenario_goes_through_evaluate_report_and_recording(tmp_path: Path) -> None:
+    """A Scenario object that is in no registry: evaluated, tabulated, written and recorded."""
+    from dataclasses import replace
+
+    from dzarm.envs import SCENARIOS, get_scenario
+    from dzarm.eval.harness import evaluate
+    from dzarm.eval.report import format_table, to_json_dict
+
+    custom = replace(SCENARIOS["payload"], name="my-payload", description="mine",
+                     episode_seconds=2.5)  # fmt: skip
+    with pytest.raises(ValueError, match="unknown scenario"):
+        get_scenario("my-payload")
+    ev = evaluate(["hinf", "case1"], [custom], [0])
+    assert ev.scenarios == ["my-payload"] and all(e.scenario is custom for e in ev.episodes)
+    assert "my-payload" in format_table(ev)
+    assert {row["scenario"] for row in to_json_dict(ev)["summary"]} == {"my-payload"}
+    path = write_recording(ev, tmp_path / "custom.rrd")
+    columns = read_columns(path)
+    assert "/my-payload/hinf/error/joint1" in columns
+    info = [c for c in rr.chunk.RrdReader(str(path)).stream().to_chunks()
+            if c.entity_path == "/my-payload/case1/info"]  # fmt: skip
+    assert info, "the static info document of the custom scenario"
+    text = str(info[0].to_record_batch().to_pylist())
+    assert '"description": "mine"' in text and '"episode_seconds": 2.5' in text
