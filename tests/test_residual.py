@@ -145,7 +145,7 @@ def test_zero_residual_controller_reproduces_base_controller_in_harness() -> Non
         _assert_same_arrays(res, ref, estimates=("e_beta", "beta_a"))
         assert set(res.estimates) == {"e_beta", "beta_a"}
         assert res.metrics.rms_error == ref.metrics.rms_error
-    assert len(policy.calls) == math.ceil(round(2.5 / DT) / HOLD)
+    assert len(policy.calls) == 2 * math.ceil(round(2.5 / DT) / HOLD)  # per arm
 
 
 # --- 2. Env checkers -------------------------------------------------------------------------
@@ -428,11 +428,12 @@ def test_composer_reset_mask_zeroes_only_those_residuals() -> None:
 
 
 def test_controller_asks_policy_every_hold_steps() -> None:
-    """100 control steps with hold 20: 5 predictions, each on the (N, 14) agent observation."""
+    """100 control steps with hold 20: 5 predictions per arm, each on one arm's (1, 14) features
+    (batch-independent: an arm's action never depends on the other arms of its batch)."""
     policy = ZeroPolicy()
     run_batch([ResidualController(policy)], "paper", [0, 1], seconds=100 * DT)
-    assert len(policy.calls) == 5
-    assert all(c.shape == (2, AGENT_OBS_DIM) for c in policy.calls)
+    assert len(policy.calls) == 2 * 5
+    assert all(c.shape == (1, AGENT_OBS_DIM) for c in policy.calls)
     policy = ZeroPolicy()
     run_batch([ResidualController(policy, ResidualConfig(hold=7))], "paper", [0], seconds=0.05)
     assert len(policy.calls) == math.ceil(100 / 7)

@@ -235,8 +235,14 @@ class ResidualController(Controller):
         assert composer is not None
         due = composer.due
         if due.any():
-            action, _ = self.policy.predict(composer.observe(obs), deterministic=True)
-            composer.set_action(np.asarray(action, dtype=np.float64).reshape(-1, 2), due)
+            features = composer.observe(obs)
+            action = np.zeros((len(obs), 2))
+            # One arm per call: a float32 network's batched matmul rounds differently at other
+            # batch sizes, and an arm's result must not depend on who shares its batch.
+            for i in np.flatnonzero(due):
+                out, _ = self.policy.predict(features[i : i + 1], deterministic=True)
+                action[i] = np.asarray(out, dtype=np.float64).reshape(2)
+            composer.set_action(action, due)
         return composer.torque(obs)
 
     def estimates(self) -> dict[str, FloatArray]:
