@@ -29,6 +29,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from dzarm.eval.files import write_text
+
 # gymnasium and numpy are imported where used, so that `dzarm --help` and the CLI's parser
 # (which reads the defaults below) stay fast.
 
@@ -458,7 +460,6 @@ def run_bench(
         command=command, log=lambda text: print(f"[bench] {text}", file=sys.stderr, flush=True),
     )  # fmt: skip
     print(format_text(result))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(format_markdown(result))
+    write_text(out, format_markdown(result))
     print(f"\nwrote {out} in {time.perf_counter() - start:.1f} s")
     return 0

@@ -10,6 +10,7 @@ and writes ``BENCHMARKS.md`` (see :mod:`dzarm.eval.bench`).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shlex
 import shutil
@@ -106,13 +107,28 @@ def _bad_baseline(text: str) -> str:
     raise argparse.ArgumentTypeError(f"--baseline takes one controller name, got {text!r}")
 
 
+MIN_PERIOD, MAX_PERIOD = 1e-6, 0.1
+"""The range of --control-period [s]: 1 MHz (a 10 s episode is 1e7 steps) to 10 Hz."""
+
+
+def _control_period(text: str) -> float:
+    value = _positive_float(text)
+    if not MIN_PERIOD <= value <= MAX_PERIOD:
+        raise argparse.ArgumentTypeError(
+            f"control period must be in [{MIN_PERIOD:g}, {MAX_PERIOD:g}] s, got {text!r}"
+        )
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite positive number of seconds, got {text!r}"
+        )
     return value
 
 
@@ -190,10 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--control-period",
-        type=_positive_float,
+        type=_control_period,
         default=None,
         metavar="SECONDS",
-        help="override the scenarios' control period (default: 0.0005)",
+        help=f"override the scenarios' control period, in [{MIN_PERIOD:g}, {MAX_PERIOD:g}] "
+        "(default: 0.0005)",
     )
     view = sub.add_parser(
         "view",
@@ -205,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--web",
         action="store_true",
         help="serve the web viewer over HTTP instead of opening a window",
+    )
+    view.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDRESS",
+        help="with --web: the address to serve on (default: 127.0.0.1, this machine only; "
+        "0.0.0.0 serves every interface)",
     )
     _add_bench_parser(sub)
     _add_train_parser(sub)
@@ -320,7 +344,7 @@ def run_view(args: argparse.Namespace) -> int:
         )
         return 2
     if args.web:
-        return subprocess.call([rerun, "--serve-web", str(path)])
+        return subprocess.call([rerun, "--serve-web", "--bind", args.bind, str(path)])
     if not _has_display():
         print(
             f"dzarm view: no display to open a viewer window here (DISPLAY is not set).\n"
@@ -333,10 +357,36 @@ def run_view(args: argparse.Namespace) -> int:
     return subprocess.call([rerun, str(path)])
 
 
+def _preflight(args: argparse.Namespace) -> tuple[Path, Path | None] | str:
+    """Check every output path of ``dzarm eval`` before any work: (json, rrd) or an error."""
+    from dzarm.eval.files import check_output_dir, check_output_file
+
+    try:
+        check_output_dir(args.out, "--out")
+        json_out = check_output_file(args.json or args.out / "results.json", "--json")
+        check_output_file(args.out / "results.md", "results.md in --out")
+        rrd = None
+        if not args.no_rerun:
+            rrd = check_output_file(args.rerun or args.out / "episodes.rrd", "--rerun")
+    except ValueError as exc:
+        return str(exc)
+    files = {"--json": json_out, "--rerun": rrd, "results.md": args.out / "results.md"}
+    for flag, path in files.items():
+        if path is not None and path.resolve() == args.out.resolve():
+            return f"{flag} {str(path)!r} is the --out folder; give a file path"
+    if rrd is not None and rrd.resolve() in (
+        json_out.resolve(),
+        (args.out / "results.md").resolve(),
+    ):
+        return f"--rerun {str(rrd)!r} would overwrite another output"
+    return json_out, rrd
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from tqdm import tqdm
 
+    from dzarm.eval.files import write_text
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.report import format_ratio_table, format_table, write_json
 
@@ -344,8 +394,17 @@ def run_eval(args: argparse.Namespace) -> int:
         print(f"dzarm eval: error: --baseline {args.baseline!r} is not among --controllers "
               f"({','.join(args.controllers)})", file=sys.stderr)  # fmt: skip
         return 2
+    outputs = _preflight(args)
+    if isinstance(outputs, str):
+        print(f"dzarm eval: error: {outputs}", file=sys.stderr)
+        return 2
+    json_out, rrd = outputs
     start = time.perf_counter()
-    total = total_steps(args.scenarios, args.control_period)
+    try:
+        total = total_steps(args.scenarios, args.control_period)
+    except ValueError as exc:  # e.g. a control period longer than the episode
+        print(f"dzarm eval: error: {exc}", file=sys.stderr)
+        return 2
     desc = (
         f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
     )
@@ -362,9 +421,8 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.baseline is not None:
         print("\n" + format_ratio_table(evaluation, args.baseline))
         markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
-    json_path = write_json(evaluation, args.json or args.out / "results.json")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.md").write_text(markdown + "\n")
+    json_path = write_json(evaluation, json_out)
+    write_text(args.out / "results.md", markdown + "\n")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
     if not args.no_plots:
         from dzarm.eval.figures import paper_figures, rms_chart
@@ -374,10 +432,9 @@ def run_eval(args: argparse.Namespace) -> int:
             paper_figures(evaluation, scenario, folder)
         rms_chart(evaluation, args.out / "rms_errors.png")
         print(f"wrote figures to {args.out}/")
-    if not args.no_rerun:
+    if rrd is not None:
         from dzarm.eval.recording import write_recording
 
-        rrd = args.rerun or args.out / "episodes.rrd"
         began = time.perf_counter()
         write_recording(evaluation, rrd, args.rerun_decimate)
         size = rrd.stat().st_size / 1e6
@@ -408,14 +465,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "eval":
-        return run_eval(args)
+        try:
+            return run_eval(args)
+        except KeyboardInterrupt:
+            print("\ndzarm eval: interrupted; every file it wrote is complete (atomic writes)",
+                  file=sys.stderr)  # fmt: skip
+            return 130
     if args.command == "view":
         return run_view(args)
     if args.command == "train":
         return run_train(args, parser)
     if args.command == "bench":
-        if args.out.is_dir():
-            parser.error(f"argument --out: {str(args.out)!r} is a directory; give a file path")
+        from dzarm.eval.files import check_output_file
+
+        try:
+            check_output_file(args.out, "--out")
+        except ValueError as exc:
+            parser.error(str(exc))
         return run_bench(args, argv)
     raise AssertionError(args.command)  # pragma: no cover
 

@@ -15,9 +15,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
+from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
 from dzarm.eval.palette import mpl_color
+
+
+def save_figure(fig: Figure, path: Path, dpi: int) -> None:
+    """Save ``fig`` atomically in the format of ``path``'s suffix, then close it."""
+    with atomic_path(path) as temp:
+        fig.savefig(temp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)
 
 
 def _color(name: str, i: int) -> tuple[float, float, float]:
@@ -112,15 +121,13 @@ def paper_figures(evaluation: Evaluation, scenario: str, out: Path) -> list[Path
         draw(ax)
         fig.suptitle(f"scenario {scenario}, seed {episodes[0].seed}", fontsize=9)
         paths.append(out / f"{name}.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        save_figure(fig, paths[-1], dpi=110)
     fig, axes = plt.subplots(3, 2, figsize=(13, 10.5), layout="constrained")
     for (_, draw), ax in zip(plots, axes.flat, strict=True):
         draw(ax)
     fig.suptitle(f"Paper Figs. 3-8 reproduced: scenario {scenario}, seed {episodes[0].seed}")
     paths.append(out / "overview.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    save_figure(fig, paths[-1], dpi=90)
     return paths
 
 
@@ -158,7 +165,6 @@ def rms_chart(evaluation: Evaluation, path: Path) -> Path:
         ax.set_xticks(x, scenarios, rotation=30, ha="right")
         ax.set(ylabel=f"steady-state RMS $e_{joint + 1}$ [mrad]", title=f"link {joint + 1}")
     axes[0].legend(fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

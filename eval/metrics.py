@@ -16,6 +16,11 @@ STEADY_STATE_START = 2.0
 TIME_TOLERANCE = 1e-6
 """Slack on the window start [s]: sample times accumulate dt, so t_k = 2 s may read 1.9999999."""
 
+LOST_TRACKING_RMS = 10e-3
+"""An episode that did not diverge "lost tracking" when its steady-state RMS error on either
+joint exceeds this [rad]: 10 mrad, about 7x the uncompensated case 1 on ``paper`` (1.5 mrad)
+and 20x the paper's law. Such an episode still counts in the means, and is flagged."""
+
 
 @dataclass(frozen=True)
 class EpisodeMetrics:
@@ -29,6 +34,8 @@ class EpisodeMetrics:
         max_torque: Peak |commanded torque| per joint over the episode [N m].
         diverged: Whether the episode ended by divergence.
         diverged_at: Time of divergence [s], or None.
+        lost_tracking: Not diverged, but a steady-state RMS error above
+            :data:`LOST_TRACKING_RMS` on either joint (or no steady state reached).
     """
 
     rms_error: tuple[float, float]
@@ -38,6 +45,7 @@ class EpisodeMetrics:
     max_torque: tuple[float, float]
     diverged: bool
     diverged_at: float | None
+    lost_tracking: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data with NaN as None (valid JSON)."""
@@ -91,7 +99,9 @@ def episode_metrics(
         rms_torque, max_torque = np.sqrt(np.mean(torque**2, axis=0)), np.max(np.abs(torque), axis=0)
     else:
         rms_torque, max_torque = nan2, nan2
+    lost = not diverged and not bool(np.all(rms_error <= LOST_TRACKING_RMS))  # NaN counts as lost
     return EpisodeMetrics(
+        lost_tracking=lost,
         rms_error=_pair(rms_error),
         max_error=_pair(max_error),
         rms_tip_error=rms_tip,
@@ -109,11 +119,18 @@ SCALAR = ("rms_tip_error",)
 def summarize(metrics: list[EpisodeMetrics]) -> dict[str, Any]:
     """Mean and std over episodes of each metric, over the episodes that did not diverge.
 
-    Returns keys ``n``, ``n_diverged`` and ``<metric>_mean`` / ``<metric>_std`` (lists per
-    joint for per-joint metrics); NaN (None in JSON) where no episode survived.
+    Returns keys ``n`` (episodes), ``n_averaged`` (those in the means: every one that did not
+    diverge), ``n_diverged``, ``n_lost_tracking`` (averaged, but flagged) and
+    ``<metric>_mean`` / ``<metric>_std`` (lists per joint for per-joint metrics); NaN (None in
+    JSON) where no episode survived.
     """
     kept = [m for m in metrics if not m.diverged]
-    out: dict[str, Any] = {"n": len(metrics), "n_diverged": len(metrics) - len(kept)}
+    out: dict[str, Any] = {
+        "n": len(metrics),
+        "n_averaged": len(kept),
+        "n_diverged": len(metrics) - len(kept),
+        "n_lost_tracking": sum(m.lost_tracking for m in kept),
+    }
     for name in (*PER_JOINT, *SCALAR):
         values = np.array([getattr(m, name) for m in kept], dtype=np.float64)
         if len(values) and not np.isnan(values).all():

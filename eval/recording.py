@@ -30,6 +30,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
 from dzarm.eval.palette import color_of
 
@@ -209,21 +210,21 @@ def write_recording(evaluation: Evaluation, path: str | Path, decimate: int = 1)
     if int(decimate) != decimate or decimate < 1:
         raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     several_seeds = len({e.seed for e in evaluation.episodes}) > 1
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(evaluation),
-                             send_properties=False)  # fmt: skip
-    rec.save(path, default_blueprint=blueprint(evaluation, several_seeds))
-    with rec:
-        seen: set[str] = set()
-        for i, controller in enumerate(evaluation.controllers):
-            for ep in evaluation.select(controller=controller):
-                if ep.scenario.name not in seen:
-                    log_reference(rec, ep, decimate)
-                    seen.add(ep.scenario.name)
-                log_episode(
-                    rec, ep, entity_base(ep, several_seeds), color_of(controller, i), decimate
-                )
+    # The file is renamed into place only after the `with rec:` block wrote its footer.
+    with atomic_path(path) as temp:
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(evaluation),
+                                 send_properties=False)  # fmt: skip
+        rec.save(temp, default_blueprint=blueprint(evaluation, several_seeds))
+        with rec:
+            seen: set[str] = set()
+            for i, controller in enumerate(evaluation.controllers):
+                for ep in evaluation.select(controller=controller):
+                    if ep.scenario.name not in seen:
+                        log_reference(rec, ep, decimate)
+                        seen.add(ep.scenario.name)
+                    base = entity_base(ep, several_seeds)
+                    log_episode(rec, ep, base, color_of(controller, i), decimate)
     return path
 
 

@@ -1,15 +1,19 @@
 """Sinks for an :class:`dzarm.eval.harness.Evaluation`: the console table and ``results.json``.
 
-``results.json`` schema (version 1; units rad, m, N m; errors over steady state t >= 2 s)::
+``results.json`` schema (version 2; units rad, m, N m; errors over steady state t >= 2 s)::
 
-    {"version": 1, "created": ISO-8601 UTC, "config": {...},
+    {"version": 2, "created": ISO-8601 UTC, "config": {...},
      "episodes": [{"controller", "scenario", "seed", "diverged", "diverged_at",
-                   "rms_error": [e1, e2], "max_error": [..], "rms_tip_error",
-                   "rms_torque": [..], "max_torque": [..]}],
-     "summary":  [{"controller", "scenario", "n", "n_diverged", "seeds",
+                   "lost_tracking", "rms_error": [e1, e2], "max_error": [..],
+                   "rms_tip_error", "rms_torque": [..], "max_torque": [..]}],
+     "summary":  [{"controller", "scenario", "n", "n_averaged", "n_diverged",
+                   "n_lost_tracking", "seeds",
                    "rms_error_mean": [..], "rms_error_std": [..], ... every metric ...}]}
 
-Undefined values (a metric of an episode that diverged before steady state) are ``null``.
+Means are over the ``n_averaged`` episodes that did not diverge; those that lost tracking
+(:data:`dzarm.eval.metrics.LOST_TRACKING_RMS`) are in the means and counted. Undefined values
+(a metric of an episode that diverged before steady state) are ``null``. Version 2 added the
+lost-tracking flag and the counts.
 """
 
 from __future__ import annotations
@@ -22,12 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from dzarm.eval.files import write_text
 from dzarm.eval.harness import Evaluation
 from dzarm.eval.metrics import nan_to_none
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 EPISODE_KEYS = (
-    "controller", "scenario", "seed", "diverged", "diverged_at",
+    "controller", "scenario", "seed", "diverged", "diverged_at", "lost_tracking",
     "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
 )  # fmt: skip
 
@@ -54,9 +59,8 @@ def to_json_dict(evaluation: Evaluation) -> dict[str, Any]:
 
 def write_json(evaluation: Evaluation, path: str | Path) -> Path:
     """Write results.json (creating parent folders) and return its path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_json_dict(evaluation), indent=2, allow_nan=False) + "\n")
+    text = json.dumps(to_json_dict(evaluation), indent=2, allow_nan=False) + "\n"
+    return write_text(path, text)
     return path
 
 
@@ -70,16 +74,16 @@ def _fmt(mean: float | None, std: float | None, scale: float, n: int) -> str:
 
 
 def format_table(evaluation: Evaluation, markdown: bool = False) -> str:
-    """Summary table, mean ± std over seeds.
+    """Summary table, mean ± std over the seeds that did not diverge.
 
     Columns: steady-state RMS error per link [mrad], RMS tip error [mm], RMS torque per link
-    [N m] and the count of diverged episodes.
+    [N m], how many episodes the means average, and how many diverged or lost tracking.
     """
     headers = ["scenario", "controller", "RMS e1 [mrad]", "RMS e2 [mrad]", "RMS tip [mm]",
-               "RMS τ1 [N m]", "RMS τ2 [N m]", "diverged"]  # fmt: skip
+               "RMS τ1 [N m]", "RMS τ2 [N m]", "averaged", "diverged", "lost tracking"]  # fmt: skip
     rows = []
     for row in nan_to_none(evaluation.summary()):
-        n = row["n"] - row["n_diverged"]
+        n = row["n_averaged"]
         rows.append([
             row["scenario"], row["controller"],
             _fmt(row["rms_error_mean"][0], row["rms_error_std"][0], 1e3, n),
@@ -87,7 +91,7 @@ def format_table(evaluation: Evaluation, markdown: bool = False) -> str:
             _fmt(row["rms_tip_error_mean"], row["rms_tip_error_std"], 1e3, n),
             _fmt(row["rms_torque_mean"][0], row["rms_torque_std"][0], 1.0, n),
             _fmt(row["rms_torque_mean"][1], row["rms_torque_std"][1], 1.0, n),
-            f"{row['n_diverged']}/{row['n']}",
+            f"{n}/{row['n']}", str(row["n_diverged"]), str(row["n_lost_tracking"]),
         ])  # fmt: skip
     return _render(headers, rows, markdown)
 
@@ -116,7 +120,12 @@ def format_ratio_table(evaluation: Evaluation, baseline: str, markdown: bool = F
                 continue
             ratio = float(np.mean(base["rms_error_mean"]) / np.mean(row["rms_error_mean"]))
             torque = np.asarray(row["rms_torque_mean"]) / np.asarray(base["rms_torque_mean"])
-            div = f"{row['n_diverged']}/{row['n']} diverged" if row["n_diverged"] else ""
+            notes = [
+                f"{row[key]}/{row['n']} {what}"
+                for key, what in (("n_diverged", "diverged"), ("n_lost_tracking", "lost tracking"))
+                if row[key]
+            ]
+            div = ", ".join(notes)  # fmt: skip
             if not np.isfinite(ratio):
                 cells.append(div)
                 continue

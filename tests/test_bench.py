@@ -132,4 +132,4 @@ def test_out_must_not_be_a_directory(tmp_path: Path, capsys: pytest.CaptureFixtu
         main(["bench", "--out", str(tmp_path)])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "is a directory" in err
+    assert len(err.strip().splitlines()) == 1 and "is a folder" in err

@@ -116,7 +116,7 @@ def test_eval_in_process_writes_the_figures(tmp_path: Path, capsys) -> None:
         main(["eval", "--controllers", "case1", "--out", str(out), "--json", str(json_path)]) == 0
     )
     assert "wrote figures" in capsys.readouterr().out
-    assert json.loads(json_path.read_text())["version"] == 1
+    assert json.loads(json_path.read_text())["version"] == 2
     assert not (out / "results.json").exists() and (out / "results.md").exists()
     for name in FIGURES:
         data = (out / name).read_bytes()
@@ -180,3 +180,38 @@ def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> N
         "docs/paper is stale; run: dzarm eval --out docs/paper --no-rerun && "
         "python scripts/update_readme.py"
     )
+
+
+def test_ctrl_c_during_eval_is_one_line_and_keeps_old_results(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import dzarm.eval.harness as harness
+
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "results.json").write_text('{"old": true}')
+
+    def interrupted(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(harness, "evaluate", interrupted)
+    assert main(["eval", "--controllers", "case1", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip() and "%|" not in line]
+    assert lines == ["dzarm eval: interrupted; every file it wrote is complete (atomic writes)"]
+    assert json.loads((out / "results.json").read_text()) == {"old": True}
+
+
+def test_view_web_serves_on_localhost_unless_told(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dzarm.eval.cli as cli
+
+    rrd = tmp_path / "x.rrd"
+    rrd.write_bytes(b"")
+    calls: list[list[str]] = []
+    monkeypatch.setattr(cli.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert main(["view", str(rrd), "--web"]) == 0
+    assert main(["view", str(rrd), "--web", "--bind", "0.0.0.0"]) == 0
+    assert [c[1:4] for c in calls] == [["--serve-web", "--bind", "127.0.0.1"],
+                                       ["--serve-web", "--bind", "0.0.0.0"]]  # fmt: skip

@@ -13,7 +13,14 @@ import pytest
 from dzarm.controllers import make_controller
 from dzarm.envs import SCENARIOS, Reference
 from dzarm.envs.dynamics import dead_zone, tip_position
-from dzarm.eval.harness import EpisodeResult, Evaluation, evaluate, run_episode, total_steps
+from dzarm.eval.harness import (
+    EpisodeResult,
+    Evaluation,
+    evaluate,
+    run_batch,
+    run_episode,
+    total_steps,
+)
 from dzarm.eval.metrics import STEADY_STATE_START, summarize
 from dzarm.eval.report import EPISODE_KEYS, SCHEMA_VERSION, format_table, to_json_dict, write_json
 
@@ -78,7 +85,8 @@ def test_metrics_match_a_recomputation_from_the_arrays(paper_hinf: EpisodeResult
     np.testing.assert_allclose(m.max_torque, np.abs(r.torque).max(axis=0), rtol=1e-12)
     assert m.diverged is False and m.diverged_at is None
     d = m.to_dict()
-    assert set(d) == {*METRICS, "diverged", "diverged_at"}
+    assert set(d) == {*METRICS, "diverged", "diverged_at", "lost_tracking"}
+    assert d["lost_tracking"] is False  # 0.48 mrad is far inside LOST_TRACKING_RMS
     assert d["rms_error"] == list(m.rms_error)
 
 
@@ -243,7 +251,7 @@ def test_json_schema_and_round_trip(
     ev = Evaluation(episodes=[*short_eval.episodes, diverging], config=short_eval.config)
     doc = to_json_dict(ev)
     assert set(doc) == {"version", "created", "config", "episodes", "summary"}
-    assert doc["version"] == SCHEMA_VERSION == 1
+    assert doc["version"] == SCHEMA_VERSION == 2
     assert datetime.fromisoformat(doc["created"]).tzinfo is not None
     assert doc["config"] == short_eval.config
 
@@ -251,7 +259,7 @@ def test_json_schema_and_round_trip(
     for ep, result in zip(doc["episodes"], ev.episodes, strict=True):
         assert tuple(ep) == EPISODE_KEYS
         assert set(ep) == {
-            "controller", "scenario", "seed", "diverged", "diverged_at",
+            "controller", "scenario", "seed", "diverged", "diverged_at", "lost_tracking",
             "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
         }  # fmt: skip
         assert (ep["controller"], ep["scenario"], ep["seed"]) == (
@@ -267,7 +275,8 @@ def test_json_schema_and_round_trip(
     )
     assert bad["rms_error"] == [None, None] and bad["rms_tip_error"] is None
 
-    summary_keys = {"controller", "scenario", "n", "n_diverged", "seeds"}
+    summary_keys = {"controller", "scenario", "n", "n_averaged", "n_diverged", "n_lost_tracking",
+                    "seeds"}  # fmt: skip
     summary_keys |= {f"{m}_{stat}" for m in METRICS for stat in ("mean", "std")}
     assert [(r["controller"], r["scenario"]) for r in doc["summary"]] == [
         ("hinf", "randomized-3s"), ("case1", "randomized-3s"), ("hinf", "paper")
@@ -294,7 +303,8 @@ def test_table_lists_every_row_and_marks_undefined(short_eval: Evaluation, diver
     text = format_table(ev)
     lines = text.splitlines()
     assert "RMS e1 [mrad]" in lines[0] and len(lines) == 2 + 3
-    assert "1/1" in lines[-1] and "—" in lines[-1]
+    # averaged 0/1, diverged 1, lost tracking 0
+    assert lines[-1].split()[-3:] == ["0/1", "1", "0"] and "—" in lines[-1]
     md = format_table(ev, markdown=True).splitlines()
     assert md[0].startswith("| scenario | controller |") and len(md) == 2 + 3
     hinf = short_eval.summary()[0]
@@ -314,3 +324,42 @@ def test_steady_state_window_includes_t_equal_2s_despite_accumulated_time() -> N
     m = episode_metrics(t, error, np.zeros((n, 2)), np.zeros((n, 2)))
     assert m.max_error == (1.0, 1.0)
     assert m.rms_error[0] == pytest.approx(np.sqrt(1.0 / 1000))
+
+
+ARRAYS = ("t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reward")
+
+
+@pytest.mark.parametrize("scenario", ["paper", "randomized"])
+def test_a_seed_gives_the_same_result_whatever_shares_its_batch(scenario: str) -> None:
+    """Seed 1 alone, among seeds 0-4, and beside other controllers: bit for bit the same,
+    for every analytic controller and the shipped learned policy (a float32 network)."""
+    names = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi", "residual"]
+    alone = {name: run_batch([name], scenario, [1], seconds=2.2)[0] for name in names}
+    crowded = run_batch(names, scenario, [0, 1, 2, 3, 4], seconds=2.2)
+    for name in names:
+        (among,) = [r for r in crowded if r.controller == name and r.seed == 1]
+        for key in ARRAYS:
+            np.testing.assert_array_equal(getattr(alone[name], key), getattr(among, key),
+                                          err_msg=f"{name} {key}")  # fmt: skip
+        for key, values in alone[name].estimates.items():
+            np.testing.assert_array_equal(values, among.estimates[key], err_msg=f"{name} {key}")
+        assert alone[name].metrics == among.metrics
+
+
+def test_lost_tracking_is_flagged_counted_and_still_averaged() -> None:
+    """An episode far off the reference that never diverges: flagged, in the means, counted."""
+    from dzarm.eval.metrics import LOST_TRACKING_RMS, episode_metrics
+
+    t = np.arange(6000) * 5e-4
+    small, large = np.full((6000, 2), 1e-3), np.full((6000, 2), 0.2)  # 1 and 200 mrad
+    torque, tip = np.ones((6000, 2)), np.zeros((6000, 2))
+    ok, lost = (episode_metrics(t, e, tip, torque) for e in (small, large))
+    assert not ok.lost_tracking and lost.lost_tracking and not lost.diverged
+    nan_window = episode_metrics(t[:100], small[:100], tip[:100], torque[:100])  # no t >= 2 s
+    assert nan_window.lost_tracking  # nothing shows it tracked: not counted as fine
+    gone = episode_metrics(t, large, tip, torque, diverged=True, diverged_at=1.0)
+    assert gone.diverged and not gone.lost_tracking  # one flag per episode
+    row = summarize([ok, lost, gone])
+    assert (row["n"], row["n_averaged"], row["n_diverged"], row["n_lost_tracking"]) == (3, 2, 1, 1)
+    assert row["rms_error_mean"] == pytest.approx([(1e-3 + 0.2) / 2] * 2)  # lost is averaged in
+    assert 1e-3 < LOST_TRACKING_RMS < 0.2

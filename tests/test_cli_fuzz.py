@@ -1,0 +1,146 @@
+"""Fuzz the ``dzarm`` command line: every generated command line either is refused with a
+one-line error (exit 2) or passes validation and reaches the work, which is stubbed here.
+
+No generated case may end in any other exception type, or print a traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import dzarm.eval.bench as bench
+import dzarm.eval.harness as harness
+from dzarm.eval.cli import main
+
+CASES: dict[str, int] = {}
+"""Generated cases per command and outcome; the last test checks the total."""
+
+
+class Reached(Exception):
+    """Raised by the stubbed work: validation let the command through."""
+
+
+def _stub(*args: Any, **kwargs: Any) -> Any:
+    raise Reached
+
+
+NAMES = ["paper", "test", "all", "long", "randomized", "nope", "", " ", "paper,", ",", "p a"]
+CONTROLLERS = ["hinf", "case1", "hinf-proj", "residual", "nope", "hinf:3", "residual:",
+               "residual:/no/such.zip", "case1+v,hinf", "", "hinf,,case1"]  # fmt: skip
+SEEDS = ["0", "0-4", "3,1", "-1", "1.5", "4-2", "x", "", "0-", "1e3", "7,7"]
+NUMBERS = ["0.0005", "1e-3", "0", "-1", "nan", "inf", "x", "", "1", "1e-12"]
+INTS = ["1", "0", "-3", "2.5", "x", "10"]
+
+
+@st.composite
+def eval_argv(draw: st.DrawFn, root: Path) -> list[str]:
+    paths = [str(root / "out"), str(root / "a-file"), str(root), str(root / "a-file" / "x"),
+             str(root / "deep" / "er"), ""]  # fmt: skip
+    options: list[tuple[str, st.SearchStrategy[str] | None]] = [
+        ("--scenarios", st.sampled_from(NAMES)),
+        ("--controllers", st.sampled_from(CONTROLLERS)),
+        ("--seeds", st.sampled_from(SEEDS)),
+        ("--out", st.sampled_from(paths)),
+        ("--json", st.sampled_from([*paths, str(root / "r.json")])),
+        ("--rerun", st.sampled_from([*paths, str(root / "e.rrd")])),
+        ("--control-period", st.sampled_from(NUMBERS)),
+        ("--rerun-decimate", st.sampled_from(INTS)),
+        ("--baseline", st.sampled_from(CONTROLLERS)),
+        ("--no-plots", None),
+        ("--no-rerun", None),
+        ("--bogus", None),
+    ]
+    argv = ["eval"]
+    for flag, values in draw(st.lists(st.sampled_from(options), max_size=6)):
+        argv.append(flag)
+        if values is not None:
+            argv.append(draw(values))
+    return argv
+
+
+def _outcome(argv: list[str]) -> str:
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(argv)
+    except Reached:
+        return "reached"
+    except SystemExit as exc:
+        code = exc.code  # argparse's one-line error, or --help
+    text = err.getvalue()
+    assert "Traceback" not in text, (argv, text)
+    if code == 0:
+        return "help"
+    assert code == 2, (argv, code, text)
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert len(lines) == 1 and "error:" in lines[0], (argv, text)
+    return "refused"
+
+
+@pytest.fixture
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("fuzz")
+    (folder / "a-file").write_text("x")
+    return folder
+
+
+@settings(
+    max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_eval_flags(root: Path, data: st.DataObject, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(harness, "evaluate", _stub)
+    outcome = _outcome(data.draw(eval_argv(root)))
+    CASES[f"eval {outcome}"] = CASES.get(f"eval {outcome}", 0) + 1
+
+
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    flags=st.lists(
+        st.sampled_from(
+            [
+                ("--steps", INTS),
+                ("--sizes", ["1,16", "0", "x", "4,4", "-2", ""]),
+                ("--arm-steps", INTS),
+                ("--repeats", INTS),
+                ("--out", None),
+                ("--skip-suite", ()),
+                ("--nope", ()),
+            ]
+        ),
+        max_size=5,
+    ),
+    data=st.data(),
+)
+def test_bench_flags(
+    root: Path, flags: list[tuple[str, Any]], data: st.DataObject, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(bench, "run_benchmarks", _stub)
+    argv = ["bench"]
+    for flag, values in flags:
+        argv.append(flag)
+        if values is None:
+            argv.append(data.draw(st.sampled_from([str(root), str(root / "b.md"),
+                                                   str(root / "a-file" / "b.md")])))  # fmt: skip
+        elif values:
+            argv.append(data.draw(st.sampled_from(values)))
+    outcome = _outcome(argv)
+    CASES[f"bench {outcome}"] = CASES.get(f"bench {outcome}", 0) + 1
+
+
+def test_cases_were_generated_and_every_outcome_occurs() -> None:
+    """Runs after the fuzzers (file order): at least 600 cases, refused and reached alike."""
+    total = sum(CASES.values())
+    print(f"\nCLI fuzz cases: {total} {dict(sorted(CASES.items()))}")
+    assert total >= 600
+    assert CASES.get("eval refused", 0) > 50 and CASES.get("eval reached", 0) > 20
+    assert CASES.get("bench refused", 0) > 20 and CASES.get("bench reached", 0) > 5
