@@ -1,9 +1,10 @@
 """Residual reinforcement learning on top of the analytic controllers (the top layer).
 
 Importing this package registers what it adds to the layers below: the controller
-``residual`` (``residual`` is the shipped policy, ``residual:PATH.zip`` any saved one) and the
-env id ``dzarm/ResidualDeadZoneArm-v0``. The ``dzarm.controllers`` entry point of this
-project names this package, so ``make_controller("residual")`` imports it when needed.
+``residual`` (``residual`` is the shipped policy, ``residual:PATH.safetensors`` any saved one,
+its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v0``. The
+``dzarm.controllers`` entry point of this project names this package, so
+``make_controller("residual")`` imports it when needed.
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v0"
 def _check_policy(path: str) -> None:
     from dzarm.train.policy import recipe_path
 
+    if Path(path).suffix == ".json":
+        weights = Path(path).with_suffix(".safetensors")
+        raise ValueError(f"residual:PATH names the weights, not the recipe: try {str(weights)!r}")
     if not Path(path).is_file():
         raise ValueError(f"no residual policy at {path!r}; train one with `dzarm train`")
     if not recipe_path(path).is_file():
@@ -40,9 +44,10 @@ if "residual" not in CONTROLLERS:
         "residual",
         ControllerEntry(
             _residual,
-            "A residual PPO policy on top of hinf-proj: the shipped one, or residual:PATH.zip",
+            "A residual PPO policy on top of hinf-proj: the shipped one, or "
+            "residual:PATH.safetensors (a saved policy, its recipe PATH.json beside it)",
             learned=True,
-            argument="PATH.zip",
+            argument="PATH.safetensors",
             check=_check_policy,
         ),
     )

@@ -1,24 +1,65 @@
-"""Saved residual policies: the shipped one (package data) and loading any as a controller."""
+"""Saved residual policies: the safe format, the shipped policy, and loading any as a controller.
+
+The project saves a policy as two files: ``<name>.safetensors`` (the SB3 policy network's
+``state_dict``, a plain tensor table) and ``<name>.json`` (its recipe: the ``TrainConfig``, the
+budget, the validation, and a ``policy`` section with the algorithm, the network settings and
+the spaces). Loading rebuilds the network from code and copies the weights in: nothing from
+the files is executed, and weights that do not fit the recipe are refused at load.
+
+A full Stable-Baselines3 ``.zip`` (``model.save``) stores objects with pickle, and loading it
+runs code from the file. It is loaded only with explicit trust: ``trust_pickle=True`` or
+inside :func:`trusting_pickle` (what ``dzarm eval --trust-pickle`` wraps around a run).
+"""
 
 from __future__ import annotations
 
 import json
+import sys
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+from dzarm.eval.files import atomic_path, write_text
+from dzarm.eval.metrics import nan_to_none
 from dzarm.train.residual import ResidualConfig, ResidualController
 
-SHIPPED_POLICY = "residual.zip"
+SHIPPED_POLICY = "residual.safetensors"
 """The pretrained residual policy in :mod:`dzarm.train.policies`; its recipe is beside it."""
+WEIGHTS_SUFFIX = ".safetensors"
+POLICY_FORMAT = "dzarm-residual-policy"
+POLICY_FORMAT_VERSION = 1
+POLICY_KWARGS = ("net_arch", "log_std_init")
+"""The only network settings a recipe may pass to the policy class (JSON values)."""
+
+_TRUST_PICKLE: ContextVar[bool] = ContextVar("dzarm_trust_pickle", default=False)
+
+
+@contextmanager
+def trusting_pickle(trust: bool = True) -> Iterator[None]:
+    """Within this block, :func:`load_residual_controller` may unpickle SB3 ``.zip`` files.
+
+    Only for files from a trusted source: unpickling runs code stored in the file.
+    """
+    token = _TRUST_PICKLE.set(trust)
+    try:
+        yield
+    finally:
+        _TRUST_PICKLE.reset(token)
+
+
+def pickle_trusted() -> bool:
+    """Whether the current context trusts pickled files (see :func:`trusting_pickle`)."""
+    return _TRUST_PICKLE.get()
 
 
 @contextmanager
 def shipped_policy() -> Iterator[Path]:
-    """The path of the shipped policy, wherever the package is installed (a real file)."""
+    """The path of the shipped policy weights, wherever the package is installed (a real file)."""
     with resources.as_file(resources.files("dzarm.train.policies") / SHIPPED_POLICY) as path:
         yield path
 
@@ -30,30 +71,185 @@ def algorithm_class(name: str) -> Any:
     return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[name]
 
 
+def policy_kwargs(algo: str, net_arch: Any, log_std_init: float) -> dict[str, Any]:
+    """The ``policy_kwargs`` of ``MlpPolicy`` for ``algo``: training and loading share them."""
+    kwargs: dict[str, Any] = {"net_arch": [int(n) for n in net_arch]}
+    if algo == "ppo":
+        kwargs["log_std_init"] = float(log_std_init)
+    return kwargs
+
+
 def recipe_path(model_path: str | Path) -> Path:
-    """The JSON recipe stored next to a policy: ``<name>.json`` beside ``<name>.zip``."""
+    """The JSON recipe stored next to a policy: ``<name>.json`` beside ``<name>.safetensors``."""
     return Path(model_path).with_suffix(".json")
 
 
+def _zero_schedule(_: float) -> float:
+    return 0.0
+
+
+def policy_section(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The recipe's ``policy`` section: how to rebuild the network the weights belong to."""
+    from dzarm.train.residual_env import agent_spaces
+
+    obs_space, action_space = agent_spaces()
+    cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
+    return {"format": POLICY_FORMAT, "version": POLICY_FORMAT_VERSION, "algo": algo,
+            "class": cls.__name__, "policy_kwargs": kwargs,
+            "observation_shape": list(obs_space.shape), "action_shape": list(action_space.shape),
+            "dtype": "float32"}  # fmt: skip
+
+
+def save_policy(policy: Any, path: str | Path, recipe: dict[str, Any]) -> Path:
+    """Write the SB3 ``policy``'s weights to ``path`` (.safetensors) and ``recipe`` beside it.
+
+    Both files are written atomically. ``recipe`` must hold a ``policy`` section
+    (:func:`policy_section`).
+    """
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    if path.suffix != WEIGHTS_SUFFIX:
+        raise ValueError(f"policy weights are saved as {WEIGHTS_SUFFIX}, got {path.name!r}")
+    tensors = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
+    with atomic_path(path) as temp:
+        save_file(tensors, str(temp), metadata={"format": POLICY_FORMAT})
+    write_text(recipe_path(path), json.dumps(nan_to_none(recipe), indent=2) + "\n")
+    return path
+
+
+def command_line() -> str | None:
+    """The ``dzarm`` command of this process, for recipes (None when not run as ``dzarm``)."""
+    return "dzarm " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name == "dzarm" else None
+
+
+def _read_recipe(path: Path) -> dict[str, Any]:
+    recipe = recipe_path(path)
+    if not recipe.is_file():
+        raise ValueError(f"no recipe {recipe.name} beside {path}; it is written with the model")
+    try:
+        doc = json.loads(recipe.read_text())
+        doc["config"]["algo"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{recipe}: not a policy recipe ({exc})") from None
+    return dict(doc)
+
+
+def build_policy(section: dict[str, Any], source: str = "recipe") -> Any:
+    """The untrained SB3 policy network a recipe's ``policy`` section describes (eval mode).
+
+    Raises:
+        ValueError: If the section is not this format, or its spaces are not the residual env's.
+    """
+    from dzarm.train.residual_env import agent_spaces
+
+    if section.get("format") != POLICY_FORMAT or section.get("version") != POLICY_FORMAT_VERSION:
+        raise ValueError(f"{source}: no version-{POLICY_FORMAT_VERSION} 'policy' section")
+    algo = section.get("algo")
+    if algo not in ("ppo", "sac", "td3"):
+        raise ValueError(f"{source}: unknown algo {algo!r}; valid: ppo, sac, td3")
+    obs_space, action_space = agent_spaces()
+    for what, space in (("observation_shape", obs_space), ("action_shape", action_space)):
+        if list(section.get(what, [])) != list(space.shape):
+            raise ValueError(f"{source}: {what} {section.get(what)} does not match the residual "
+                             f"env's {list(space.shape)}")  # fmt: skip
+    kwargs = dict(section.get("policy_kwargs", {}))
+    if set(kwargs) - set(POLICY_KWARGS):
+        raise ValueError(
+            f"{source}: unknown policy_kwargs {sorted(set(kwargs) - set(POLICY_KWARGS))}"
+        )
+    kwargs = policy_kwargs(algo, kwargs.get("net_arch", ()), kwargs.get("log_std_init", 0.0))
+    cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
+    policy = cls(obs_space, action_space, _zero_schedule, **kwargs)
+    policy.set_training_mode(False)
+    return policy
+
+
+def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
+    """Load safe-format weights and their recipe; returns ``(policy, recipe)``. Runs no pickle.
+
+    Raises:
+        ValueError: Missing files, a recipe without ``policy`` section, or weights whose
+            names, shapes or dtypes differ from the network the recipe describes.
+    """
+    import torch
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    recipe = _read_recipe(path)
+    policy = build_policy(recipe.get("policy", {}), source=str(recipe_path(path)))
+    try:
+        weights = load_file(str(path))
+    except Exception as exc:  # safetensors raises its own error types
+        raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
+    expected = policy.state_dict()
+    problems = [f"missing {k}" for k in expected if k not in weights]
+    problems += [f"unexpected {k}" for k in weights if k not in expected]
+    for k, v in expected.items():
+        w = weights.get(k)
+        if w is not None and (w.shape != v.shape or w.dtype != v.dtype):
+            problems.append(f"{k}: {tuple(w.shape)} {w.dtype}, expected {tuple(v.shape)} {v.dtype}")
+    if problems:
+        shown = "; ".join(problems[:3]) + (
+            f"; and {len(problems) - 3} more" if len(problems) > 3 else ""
+        )
+        raise ValueError(f"{path}: weights do not match the recipe's network ({shown})")
+    with torch.no_grad():
+        policy.load_state_dict(weights, strict=True)
+    return policy, recipe
+
+
+def _load_sb3_zip(path: Path, algo: str) -> Any:
+    """Unpickle an SB3 ``.zip`` (trusted callers only) and check its spaces."""
+    from dzarm.train.residual_env import agent_spaces
+
+    model = algorithm_class(algo).load(path, device="cpu")
+    obs_space, action_space = agent_spaces()
+    if (model.observation_space.shape != obs_space.shape
+            or model.action_space.shape != action_space.shape):  # fmt: skip
+        raise ValueError(
+            f"{path}: spaces {model.observation_space.shape} -> {model.action_space.shape} do "
+            f"not match the residual env's {obs_space.shape} -> {action_space.shape}"
+        )
+    return model
+
+
 def load_residual_controller(
-    model_path: str | Path, dt: float = DEFAULT_CONTROL_PERIOD, name: str = "residual"
+    model_path: str | Path,
+    dt: float = DEFAULT_CONTROL_PERIOD,
+    name: str = "residual",
+    trust_pickle: bool = False,
 ) -> ResidualController:
-    """Load an SB3 residual policy and the residual settings it was trained with.
+    """Load a saved residual policy and the residual settings it was trained with.
 
     Args:
-        model_path: The policy ``.zip``; its recipe ``.json`` (with ``config``) must be beside it.
+        model_path: The policy weights ``.safetensors`` with its recipe ``.json`` beside it; or
+            a full SB3 ``.zip`` (with its recipe), which needs trust.
         dt: Control period [s].
         name: The controller's display name.
+        trust_pickle: Allow unpickling an SB3 ``.zip`` (runs code from the file); also
+            allowed inside :func:`trusting_pickle`.
+
+    Raises:
+        ValueError: A missing file or recipe, an untrusted SB3 zip, or weights that do not
+            match the recipe.
     """
     path = Path(model_path)
     if not path.is_file():
         raise ValueError(f"no residual policy at {path}; train one with `dzarm train`")
-    recipe = recipe_path(path)
-    if not recipe.is_file():
-        raise ValueError(f"no recipe {recipe.name} beside {path}; it is written with the model")
-    config = json.loads(recipe.read_text())["config"]
-    model = algorithm_class(config["algo"]).load(path, device="cpu")
+    if zipfile.is_zipfile(path):
+        if not (trust_pickle or pickle_trusted()):
+            raise ValueError(
+                f"{path} is a Stable-Baselines3 zip: loading it unpickles, and so runs, code "
+                "stored in the file; refused. Use the project's .safetensors policies, or pass "
+                "--trust-pickle (trust_pickle=True) only for a file from a source you trust"
+            )
+        recipe = _read_recipe(path)
+        policy: Any = _load_sb3_zip(path, recipe["config"]["algo"])
+    else:
+        policy, recipe = load_policy(path)
+    config = recipe["config"]
     residual = ResidualConfig(
         base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"])
     )
-    return ResidualController(model, residual, dt=dt, name=name)
+    return ResidualController(policy, residual, dt=dt, name=name)
