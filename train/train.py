@@ -1,11 +1,17 @@
 """``dzarm train``: train a residual policy on top of an analytic controller with SB3.
 
 Settings are one typed dataclass, :class:`TrainConfig`; each field's ``help`` metadata is its
-CLI help. A run writes into ``<out>/<run_name>/``: ``config.json``, periodic checkpoints
-(``checkpoints/``, plus the replay buffer for off-policy algorithms), ``best_model.zip`` (best
-validation score), ``final_model.zip``, ``evaluations.json`` and, with ``--tensorboard``,
-TensorBoard logs. ``--resume`` continues from the newest checkpoint of the run; Ctrl-C saves a
-checkpoint before exiting.
+CLI help. A run writes into ``<out>/<run_name>/``: ``config.json``, checkpoints
+(``checkpoints/checkpoint_<steps>.safetensors``), ``best_model.safetensors`` (best validation
+score), ``final_model.safetensors`` (each with its ``.json`` recipe), ``evaluations.json`` and,
+with ``--tensorboard``, TensorBoard logs. Every file is written atomically.
+
+A checkpoint is the exact training state at a rollout boundary (:mod:`dzarm.train.state`). The
+callback keeps the state of the last boundary in memory and writes it every
+``checkpoint_every`` steps (at the first boundary past each multiple), when training ends, on
+Ctrl-C and on any exception. ``--resume`` continues from the newest intact checkpoint, and a
+PPO run resumed after any interruption ends with the same weights and evaluations, bit for
+bit, as the run never interrupted.
 
 Validation uses the harness's metric (mean steady-state RMS joint error, SPEC section 6) on
 held-out validation seeds, never the reward.
@@ -15,20 +21,46 @@ from __future__ import annotations
 
 import json
 import re
-import sys
+import shutil
 import time
-from dataclasses import asdict
+import warnings
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from dzarm.eval.files import TEMP_PREFIX, write_text
 from dzarm.eval.metrics import nan_to_none
 from dzarm.train.config import TrainConfig
-from dzarm.train.policy import algorithm_class
+from dzarm.train.policy import (
+    algorithm_class,
+    command_line,
+    policy_kwargs,
+    policy_section,
+    save_policy,
+)
 from dzarm.train.residual import ResidualController
 from dzarm.train.residual_env import ResidualVectorEnv
+from dzarm.train.state import (
+    CorruptSnapshot,
+    Snapshot,
+    env_state,
+    model_state,
+    set_env_state,
+    set_model_state,
+    with_replay,
+)
+
+CHECKPOINT = "checkpoint_{steps}.safetensors"
+RESUME_MAY_CHANGE = ("timesteps", "resume", "overwrite", "tensorboard", "out", "run_name")
+"""Settings ``--resume`` accepts when they differ from the run's config.json: a new budget
+(not below the checkpoint's steps), the flags themselves, logging, and where the folder is.
+Any other difference would make a different run, and is refused."""
+RUN_FILES = ("config.json", "evaluations.json", "checkpoints", "tb", "best_model.safetensors",
+             "best_model.json", "final_model.safetensors", "final_model.json")  # fmt: skip
+"""What ``--overwrite`` removes from a run folder (with leftover temporary files)."""
 
 
 def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
@@ -59,45 +91,71 @@ def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
         "seed": config.seed,
         "verbose": 0,
         "tensorboard_log": str(log_dir) if log_dir else None,
+        "policy_kwargs": policy_kwargs(config.algo, config.net_arch, config.log_std_init),
     }
     if config.algo == "ppo":
-        return algo(
-            "MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
-            n_epochs=config.n_epochs, **common,
-            policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
-        )  # fmt: skip
-    return algo("MlpPolicy", env, batch_size=config.batch_size, **common,
-                policy_kwargs={"net_arch": list(config.net_arch)})  # fmt: skip
+        return algo("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
+                    n_epochs=config.n_epochs, **common)  # fmt: skip
+    return algo("MlpPolicy", env, batch_size=config.batch_size, **common)
+
+
+def checkpoints(run_dir: Path) -> list[Path]:
+    """The checkpoints in ``run_dir/checkpoints``, newest (most steps) first."""
+    found = []
+    for path in (run_dir / "checkpoints").glob("checkpoint_*.safetensors"):
+        match = re.fullmatch(r"checkpoint_(\d+)\.safetensors", path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    return [path for _, path in sorted(found, reverse=True)]
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
     """The checkpoint with the most steps in ``run_dir/checkpoints``, if any."""
-    found = []
-    for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        match = re.search(r"model_(\d+)_steps", path.name)
-        if match:
-            found.append((int(match.group(1)), path))
-    return max(found)[1] if found else None
+    found = checkpoints(run_dir)
+    return found[0] if found else None
 
 
-def _save_with_recipe(model: Any, path: Path, config: TrainConfig, extra: dict[str, Any]) -> None:
-    """Save ``model`` to ``path`` and its recipe (config, command, budget) beside it (.json)."""
-    model.save(path)
-    recipe = {"config": asdict(config), "command": "dzarm " + " ".join(sys.argv[1:])
-              if Path(sys.argv[0]).name == "dzarm" else None,
-              "timesteps": int(model.num_timesteps), **extra}  # fmt: skip
-    path.with_suffix(".json").write_text(json.dumps(nan_to_none(recipe), indent=2) + "\n")
+def read_latest_checkpoint(run_dir: Path) -> tuple[Path, Snapshot] | None:
+    """The newest intact checkpoint; a corrupt newer one is skipped with a warning."""
+    for path in checkpoints(run_dir):
+        try:
+            return path, Snapshot.read(path)
+        except CorruptSnapshot as exc:
+            warnings.warn(f"skipping corrupt checkpoint: {exc}", RuntimeWarning, stacklevel=2)
+    return None
 
 
-def save_checkpoint(model: Any, checkpoints: Path) -> Path:
-    """Save ``model`` (and the replay buffer of off-policy algorithms) as a step checkpoint."""
-    path = checkpoints / f"model_{model.num_timesteps}_steps.zip"
-    model.save(path)
-    if hasattr(model, "save_replay_buffer"):
-        model.save_replay_buffer(
-            checkpoints / f"model_{model.num_timesteps}_steps_replay_buffer.pkl"
-        )
-    return path
+def save_model(model: Any, path: Path, config: TrainConfig, extra: dict[str, Any]) -> Path:
+    """Save ``model``'s policy to ``path`` (.safetensors) with its recipe beside it (.json)."""
+    recipe = {"config": asdict(config), "command": command_line(),
+              "timesteps": int(model.num_timesteps),
+              "policy": policy_section(config.algo, policy_kwargs(config.algo, config.net_arch,
+                                                                  config.log_std_init)),
+              **extra}  # fmt: skip
+    return save_policy(model.policy, path, recipe)
+
+
+def _config_json(config: TrainConfig | dict[str, Any]) -> dict[str, Any]:
+    """A config as its JSON values (tuples as lists)."""
+    data = asdict(config) if isinstance(config, TrainConfig) else config
+    return dict(json.loads(json.dumps(data)))
+
+
+def config_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
+    """The fields of ``config`` that differ from the ``saved`` run config (allowed ones aside).
+
+    A field missing from ``saved`` (written by an older version) counts at its default.
+    """
+    now = _config_json(config)
+    defaults = _config_json(TrainConfig())
+    out = []
+    for f in fields(TrainConfig):
+        if f.name in RESUME_MAY_CHANGE:
+            continue
+        before = saved.get(f.name, defaults[f.name])
+        if before != now[f.name]:
+            out.append(f"{f.name} (run: {before!r}, now: {now[f.name]!r})")
+    return out
 
 
 class TrainingRun:
@@ -110,29 +168,78 @@ class TrainingRun:
         self.evaluations_path = self.folder / "evaluations.json"
         self.evaluations: list[dict[str, Any]] = []
 
-    def check_start(self) -> Path | None:
-        """The checkpoint to resume from, or None for a new run; refuses to mix two runs."""
-        latest = latest_checkpoint(self.folder)
-        if self.config.resume and latest is None:
-            raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoints}")
-        if not self.config.resume and not self.config.overwrite and latest is not None:
-            raise FileExistsError(
-                f"{self.folder} already holds a run; pass --resume to continue it, --overwrite to "
-                "start afresh, or --run-name for a new folder"
-            )
-        return latest if self.config.resume else None
+    def check_start(self) -> tuple[Path, Snapshot] | None:
+        """The checkpoint to resume from, or None for a new run; refuses to mix two runs.
 
-    def open(self, resuming: bool) -> None:
-        """Create the folders, write config.json and load the history of a resumed run."""
+        Raises:
+            ValueError: ``--resume`` with ``--overwrite``, or with settings that differ from the
+                run's (one line naming the fields).
+            FileNotFoundError: ``--resume`` and no intact checkpoint.
+            FileExistsError: A new run in a folder that holds one.
+        """
+        config = self.config
+        if config.resume and config.overwrite:
+            raise ValueError("pass --resume or --overwrite, not both")
+        if not config.resume:
+            if config.overwrite:
+                self.clear()
+            elif latest_checkpoint(self.folder) is not None or any(
+                (self.folder / name).exists() for name in RUN_FILES
+            ):
+                raise FileExistsError(
+                    f"{self.folder} already holds a run; pass --resume to continue it, "
+                    "--overwrite to start afresh, or --run-name for a new folder"
+                )
+            return None
+        found = read_latest_checkpoint(self.folder)
+        if found is None:
+            raise FileNotFoundError(f"--resume: no intact checkpoint in {self.checkpoints}")
+        path, snapshot = found
+        saved_path = self.folder / "config.json"
+        saved = (json.loads(saved_path.read_text()) if saved_path.is_file()
+                 else snapshot.unpack()["config"])  # fmt: skip
+        differ = config_differences(saved, config)
+        if differ:
+            raise ValueError(f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
+                             f" (only {', '.join(RESUME_MAY_CHANGE)} may change)")  # fmt: skip
+        steps = int(snapshot.unpack()["model"]["counters"]["num_timesteps"])
+        if config.timesteps < steps:
+            raise ValueError(f"--resume: timesteps {config.timesteps} is below the {steps} "
+                             f"steps of {path.name}")  # fmt: skip
+        return path, snapshot
+
+    def clear(self) -> None:
+        """Remove a previous run's files (``--overwrite``): checkpoints, evaluations, models."""
+        for name in RUN_FILES:
+            path = self.folder / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+        for temp in self.folder.glob(TEMP_PREFIX + "*"):
+            temp.unlink()
+
+    def open(self, evaluations: list[dict[str, Any]] | None) -> None:
+        """Create the folders, write config.json and, resuming, the history of the checkpoint."""
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        (self.folder / "config.json").write_text(json.dumps(asdict(self.config), indent=2) + "\n")
-        if resuming and self.evaluations_path.exists():
-            self.evaluations = json.loads(self.evaluations_path.read_text())
+        write_text(self.folder / "config.json", json.dumps(asdict(self.config), indent=2) + "\n")
+        if evaluations is not None:
+            self.evaluations = list(evaluations)
+            self._write_evaluations()
 
     def add_evaluation(self, result: dict[str, Any]) -> None:
         """Append one validation result and rewrite evaluations.json."""
         self.evaluations.append(result)
-        self.evaluations_path.write_text(json.dumps(nan_to_none(self.evaluations), indent=2) + "\n")
+        self._write_evaluations()
+
+    def _write_evaluations(self) -> None:
+        text = json.dumps(nan_to_none(self.evaluations), indent=2) + "\n"
+        write_text(self.evaluations_path, text)
+
+    def write_checkpoint(self, snapshot: Snapshot, model: Any, steps: int) -> Path:
+        """Write ``snapshot`` (taken at ``steps``) as a checkpoint file."""
+        path = self.checkpoints / CHECKPOINT.format(steps=steps)
+        return with_replay(snapshot, model).write(path)
 
     @property
     def best_score(self) -> float:
@@ -141,47 +248,89 @@ class TrainingRun:
 
 
 class PeriodicCallback(BaseCallback):
-    """Checkpoints, harness validation (keeping the best model) and a progress bar."""
+    """Rollout-boundary snapshots, checkpoints, harness validation (best model), progress bar.
 
-    def __init__(self, run: TrainingRun, progress: bool) -> None:
+    Args:
+        run: The run folder.
+        progress: Show a progress bar.
+        resumed: The callback state of the checkpoint resumed from (None for a new run).
+    """
+
+    def __init__(self, run: TrainingRun, progress: bool,
+                 resumed: dict[str, Any] | None = None) -> None:  # fmt: skip
         super().__init__()
         self.run, self.show_progress = run, progress
         self.bar: Any = None
         self.started = time.perf_counter()
-        self.next_eval = self.next_ckpt = 0
-        self.best = run.best_score
+        self.resumed = resumed
+        self.schedule: dict[str, Any] = dict(resumed or {})
+        self.last: Snapshot | None = None
+        self.last_steps = 0
+
+    @property
+    def wall_time(self) -> float:
+        """Training wall time [s], over every session of the run."""
+        return float(self.schedule.get("wall_time", 0.0)) + time.perf_counter() - self.started
 
     def _on_training_start(self) -> None:
         config, steps = self.run.config, self.model.num_timesteps
-        self.next_eval, self.next_ckpt = steps + config.eval_every, steps + config.checkpoint_every
+        if self.resumed is None:
+            self.schedule = {"next_eval": steps + config.eval_every,
+                             "next_ckpt": steps + config.checkpoint_every,
+                             "best": self.run.best_score, "wall_time": 0.0}  # fmt: skip
         if self.show_progress:
             from tqdm import tqdm
 
             self.bar = tqdm(total=config.timesteps, initial=steps, unit="step", unit_scale=True,
                             desc="training")  # fmt: skip
 
+    def _on_rollout_start(self) -> None:
+        every, steps = self.run.config.checkpoint_every, int(self.model.num_timesteps)
+        due = bool(every) and steps >= self.schedule["next_ckpt"]
+        while every and self.schedule["next_ckpt"] <= steps:
+            self.schedule["next_ckpt"] += every
+        self.snapshot()
+        if due:
+            self.write_last()
+
+    def snapshot(self) -> Snapshot:
+        """Take (and keep) the exact state now; call it at a rollout boundary."""
+        model = self.model
+        schedule = {**self.schedule, "wall_time": self.wall_time}
+        state = {
+            "config": asdict(self.run.config),
+            "model": model_state(model),
+            "env": env_state(_residual_env(model)),
+            "run": {"evaluations": json.dumps(self.run.evaluations), "schedule": schedule},
+        }
+        self.last, self.last_steps = Snapshot.pack(state), int(model.num_timesteps)
+        return self.last
+
+    def write_last(self) -> Path | None:
+        """Write the last boundary's snapshot as a checkpoint (None if there is none)."""
+        if self.last is None:
+            return None
+        return self.run.write_checkpoint(self.last, self.model, self.last_steps)
+
     def _on_step(self) -> bool:
         config, steps = self.run.config, self.model.num_timesteps
         if self.bar is not None:
             self.bar.update(steps - self.bar.n)
-        if config.checkpoint_every and steps >= self.next_ckpt:
-            save_checkpoint(self.model, self.run.checkpoints)
-            self.next_ckpt += config.checkpoint_every
-        if config.eval_every and steps >= self.next_eval:
-            self.next_eval += config.eval_every
+        if config.eval_every and steps >= self.schedule["next_eval"]:
+            self.schedule["next_eval"] += config.eval_every
             self._validate(steps)
         return True
 
     def _validate(self, steps: int) -> None:
         config = self.run.config
-        result = {"timesteps": steps, "wall_time": time.perf_counter() - self.started,
+        result = {"timesteps": steps, "wall_time": self.wall_time,
                   **validation_score(self.model, config)}  # fmt: skip
         self.run.add_evaluation(result)
         self.logger.record("validation/rms_error", result["score"])
-        if result["score"] < self.best and result["diverged"] == 0:
-            self.best = result["score"]
-            _save_with_recipe(self.model, self.run.folder / "best_model.zip", config,
-                              {"validation": result})  # fmt: skip
+        if result["score"] < self.schedule["best"] and result["diverged"] == 0:
+            self.schedule["best"] = result["score"]
+            save_model(self.model, self.run.folder / "best_model.safetensors", config,
+                       {"validation": result})  # fmt: skip
         if self.bar is not None:
             self.bar.set_postfix(val_rms_mrad=f"{1e3 * result['score']:.3f}")
 
@@ -190,46 +339,59 @@ class PeriodicCallback(BaseCallback):
             self.bar.close()
 
 
-def _load_or_make(
-    config: TrainConfig, env: Any, resume_from: Path | None, log_dir: Path | None
-) -> Any:
-    if resume_from is None:
-        return _make_model(config, env, log_dir)
-    model = algorithm_class(config.algo).load(resume_from, env=env, device="cpu")
-    buffer = resume_from.with_name(resume_from.stem + "_replay_buffer.pkl")
-    if buffer.exists() and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(buffer)
-    print(f"resuming from {resume_from} at {model.num_timesteps} steps")
-    return model
+def _residual_env(model: Any) -> ResidualVectorEnv:
+    """The residual vector env behind the model's SB3 adapter."""
+    env = getattr(model.get_env(), "env", None)
+    assert isinstance(env, ResidualVectorEnv), "training runs on SB3VecEnv(ResidualVectorEnv)"
+    return env
+
+
+def _resume(model: Any, snapshot: Snapshot) -> dict[str, Any]:
+    """Restore ``snapshot`` into a freshly built ``model`` (and its env); returns its state."""
+    state = snapshot.unpack()
+    set_env_state(_residual_env(model), state["env"])
+    set_model_state(model, state["model"])  # the global generators last
+    return state
 
 
 def train(config: TrainConfig, progress: bool = True) -> Path:
-    """Train a residual policy; returns the path of the final model."""
+    """Train a residual policy; returns the path of the final model (.safetensors)."""
     import torch
 
     from dzarm.train.vec_env import SB3VecEnv
 
     torch.set_num_threads(config.threads)
     run = TrainingRun(config)
-    resume_from = run.check_start()
+    start = run.check_start()
     env = SB3VecEnv(ResidualVectorEnv(config.n_envs, config.scenario, config.residual))
     env.seed(config.seed)
     log_dir = run.folder / "tb" if config.tensorboard else None
-    model = _load_or_make(config, env, resume_from, log_dir)
-    run.open(resuming=resume_from is not None)
-    callback = PeriodicCallback(run, progress)
+    model = _make_model(config, env, log_dir)
+    resumed: dict[str, Any] | None = None
+    if start is not None:
+        path, snapshot = start
+        state = _resume(model, snapshot)
+        resumed = state["run"]["schedule"]
+        run.open(json.loads(state["run"]["evaluations"]))
+        print(f"resuming from {path} at {model.num_timesteps} steps")
+    else:
+        run.open(None)
+    callback = PeriodicCallback(run, progress, resumed)
     remaining = max(config.timesteps - model.num_timesteps, 0)
     try:
-        model.learn(remaining, callback=callback, reset_num_timesteps=resume_from is None,
+        model.learn(remaining, callback=callback, reset_num_timesteps=start is None,
                     tb_log_name="tb")  # fmt: skip
-    except KeyboardInterrupt:
-        path = save_checkpoint(model, run.checkpoints)
-        print(f"\ninterrupted: saved {path}; continue with --resume")
+    except BaseException as exc:
+        saved = callback.write_last()
+        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"failed ({exc!r})"
+        if saved is not None:
+            print(f"\n{what}: saved {saved} (the last rollout boundary); continue with --resume")
         raise
-    save_checkpoint(model, run.checkpoints)  # so that --resume continues from the final weights
-    final = run.folder / "final_model.zip"
-    summary = {"wall_time_s": time.perf_counter() - callback.started,
+    callback.snapshot()  # so that --resume continues from the final weights
+    callback.write_last()
+    final = run.folder / "final_model.safetensors"
+    summary = {"wall_time_s": callback.wall_time,
                "validation": validation_score(model, config)}  # fmt: skip
-    _save_with_recipe(model, final, config, summary)
+    save_model(model, final, config, summary)
     print(f"wrote {final} ({summary['wall_time_s']:.0f} s)")
     return final
