@@ -7,12 +7,45 @@ Each field's ``help`` metadata is its CLI help. This module is light (no torch),
 from __future__ import annotations
 
 import argparse
+import math
+import numbers
 from dataclasses import MISSING, dataclass, field, fields
+from pathlib import PurePosixPath, PureWindowsPath
 from typing import Any
 
 from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig
 
 ALGORITHMS = ("ppo", "sac", "td3")
+POSITIVE_INTS = ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads")
+"""Integer fields that must be >= 1."""
+PERIODS = ("eval_every", "checkpoint_every")
+"""Integer fields that must be >= 0 (0: never)."""
+MAX_SEED = 2**32 - 1
+"""numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def check_run_name(name: str) -> None:
+    """Refuse a run name that is not one plain folder name (so runs stay inside ``--out``)."""
+    if not isinstance(name, str):
+        raise ValueError(f"run_name must be a folder name, got {name!r}")
+    if name == "":
+        return
+    posix, windows = PurePosixPath(name), PureWindowsPath(name)
+    if (name in (".", "..") or "/" in name or "\\" in name or "\0" in name
+            or posix.is_absolute() or windows.is_absolute() or windows.drive
+            or len(posix.parts) != 1):  # fmt: skip
+        raise ValueError(
+            f"run_name must be a plain folder name (no '/', '\\', '..' or absolute path), "
+            f"got {name!r}"
+        )
 
 
 def _opt(default: Any, help: str) -> Any:
@@ -44,7 +77,9 @@ class TrainConfig:
     eval_seeds: tuple[int, ...] = _opt((100_000, 100_001, 100_002), "validation seeds")
     eval_scenarios: tuple[str, ...] = _opt(("paper", "randomized"), "validation scenarios")
     eval_seconds: float = _opt(4.0, "validation episode length [s]")
-    checkpoint_every: int = _opt(500_000, "agent steps between checkpoints")
+    checkpoint_every: int = _opt(
+        500_000, "agent steps between checkpoints (0: only at the end and on interruption)"
+    )
     out: str = _opt("runs", "output folder of runs")
     run_name: str = _opt("", "run folder name; default residual-<algo>-<scenario>-s<seed>")
     tensorboard: bool = _opt(False, "write TensorBoard logs")
@@ -55,14 +90,32 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}")
-        for name in ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in POSITIVE_INTS:
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        for name in PERIODS:
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0 (0: never), got {value!r}")
+        for name, seeds in (("seed", (self.seed,)), ("eval_seeds", self.eval_seeds)):
+            if not all(_is_int(s) and 0 <= s <= MAX_SEED for s in seeds):
+                raise ValueError(f"{name} must be integers in [0, {MAX_SEED}], got {seeds!r}")
+        for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds"):
+            value = getattr(self, name)
+            if not _is_real(value) or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        for name in ("tensorboard", "resume", "overwrite"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        check_run_name(self.run_name)
+        if not isinstance(self.out, str) or not self.out:
+            raise ValueError(f"out must be a folder path, got {self.out!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
         if not self.learning_rate > 0.0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
-        if not self.net_arch or any(int(n) < 1 for n in self.net_arch):
+        if not self.net_arch or any(not _is_int(n) or n < 1 for n in self.net_arch):
             raise ValueError(
                 f"net_arch must be one or more layer sizes >= 1, got {self.net_arch!r}"
             )
