@@ -467,8 +467,16 @@ def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One smoke training run (1024 agent steps); returns its run folder."""
     out = tmp_path_factory.mktemp("train")
     final = train(dataclasses.replace(SMOKE, out=str(out)), progress=False)
-    assert final == out / "smoke" / "final_model.zip"
+    assert final == out / "smoke" / "final_model.safetensors"
     return final.parent
+
+
+def _checkpoint_steps(path: Path | None) -> int:
+    """The agent steps a training-state checkpoint was taken at."""
+    from dzarm.train.state import Snapshot
+
+    assert path is not None
+    return int(Snapshot.read(path).unpack()["model"]["counters"]["num_timesteps"])
 
 
 def _no_nan_json(path: Path) -> Any:
@@ -479,7 +487,7 @@ def _no_nan_json(path: Path) -> Any:
 
 
 def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) -> None:
-    assert (smoke_run / "final_model.zip").is_file()
+    assert (smoke_run / "final_model.safetensors").is_file()
     recipe = _no_nan_json(smoke_run / "final_model.json")
     assert recipe["timesteps"] == 1024
     assert recipe["config"] == json.loads(json.dumps(dataclasses.asdict(
@@ -488,16 +496,16 @@ def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) 
     assert 0.0 < recipe["validation"]["score"] < 1e-2  # rad; hinf-proj on 'paper' is ~0.5 mrad
     config = _no_nan_json(smoke_run / "config.json")
     assert config["timesteps"] == 1024
-    checkpoints = sorted(p.name for p in (smoke_run / "checkpoints").glob("*.zip"))
-    assert checkpoints == ["model_1024_steps.zip", "model_512_steps.zip"]
-    assert latest_checkpoint(smoke_run) == smoke_run / "checkpoints" / "model_1024_steps.zip"
+    checkpoints = sorted(p.name for p in (smoke_run / "checkpoints").iterdir())
+    assert checkpoints == ["checkpoint_1024.safetensors", "checkpoint_512.safetensors"]
+    assert latest_checkpoint(smoke_run) == smoke_run / "checkpoints" / "checkpoint_1024.safetensors"
     evaluations = _no_nan_json(smoke_run / "evaluations.json")
     assert [e["timesteps"] for e in evaluations] == [512, 1024]
     for e in evaluations:
         assert set(e) >= {"timesteps", "wall_time", "score", "per_scenario", "diverged"}
         assert set(e["per_scenario"]) == {"paper"}
         assert math.isfinite(e["score"]) and e["score"] > 0.0
-    assert (smoke_run / "best_model.zip").is_file()
+    assert (smoke_run / "best_model.safetensors").is_file()
     best = _no_nan_json(smoke_run / "best_model.json")
     assert best["validation"]["score"] == min(e["score"] for e in evaluations)
 
@@ -514,13 +522,11 @@ def test_train_resume_continues_to_new_budget(
     recipe = _no_nan_json(final.with_suffix(".json"))
     assert recipe["timesteps"] == 2048
     assert recipe["config"]["resume"] is True and recipe["config"]["timesteps"] == 2048
-    import stable_baselines3 as sb3
-
-    assert sb3.PPO.load(final, device="cpu").num_timesteps == 2048
+    assert _checkpoint_steps(latest_checkpoint(run_dir)) == 2048
     evaluations = _no_nan_json(run_dir / "evaluations.json")
     assert evaluations[: len(before)] == before  # the earlier history is kept
     assert [e["timesteps"] for e in evaluations] == [512, 1024, 1536, 2048]
-    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "model_2048_steps.zip"
+    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "checkpoint_2048.safetensors"
 
 
 def test_resume_without_checkpoint_raises(tmp_path: Path) -> None:
@@ -546,14 +552,14 @@ def test_ctrl_c_saves_checkpoint_and_reraises(
     with pytest.raises(KeyboardInterrupt):
         train(config, progress=False)
     run_dir = tmp_path / "smoke"
-    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "model_256_steps.zip"
+    assert latest_checkpoint(run_dir) == run_dir / "checkpoints" / "checkpoint_256.safetensors"
     assert "interrupted" in capsys.readouterr().out
-    assert not (run_dir / "final_model.zip").exists()
-    assert sb3.PPO.load(latest_checkpoint(run_dir), device="cpu").num_timesteps == 256
+    assert not (run_dir / "final_model.safetensors").exists()
+    assert _checkpoint_steps(latest_checkpoint(run_dir)) == 256
 
 
 def test_trained_policy_loads_and_runs_in_harness(smoke_run: Path) -> None:
-    controller = load_residual_controller(smoke_run / "final_model.zip")
+    controller = load_residual_controller(smoke_run / "final_model.safetensors")
     assert controller.config == SMOKE.residual
     result = run_episode(controller, "paper", 0, seconds=2.5)
     assert not result.metrics.diverged
@@ -586,11 +592,41 @@ def test_load_missing_policy_raises(tmp_path: Path) -> None:
         ("alpha", (1.0, -1.0), "alpha"),
         ("eval_seconds", 2.0, "eval_seconds"),
         ("eval_seconds", 1.0, "eval_seconds"),
+        ("eval_seconds", math.inf, "eval_seconds"),
+        ("eval_seconds", math.nan, "eval_seconds"),
+        ("learning_rate", math.inf, "learning_rate"),
+        ("log_std_init", math.nan, "log_std_init"),
+        ("gamma", math.nan, "gamma"),
+        ("checkpoint_every", -1, "checkpoint_every"),
+        ("eval_every", -5, "eval_every"),
+        ("eval_every", 2.5, "eval_every"),
+        ("timesteps", 10.5, "timesteps"),
+        ("seed", 1.5, "seed"),
+        ("seed", -1, "seed"),
+        ("seed", True, "seed"),
+        ("eval_seeds", (1, "2"), "eval_seeds"),
+        ("net_arch", (64, 0), "net_arch"),
+        ("run_name", "../escape", "run_name"),
+        ("run_name", "a/b", "run_name"),
+        ("run_name", "/abs", "run_name"),
+        ("run_name", "..", "run_name"),
+        ("run_name", ".", "run_name"),
+        ("run_name", "a\\b", "run_name"),
     ],
 )
 def test_train_config_validation(field: str, value: Any, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         TrainConfig(**{field: value})
+
+
+def test_train_config_errors_are_one_line_with_the_valid_range() -> None:
+    for kwargs, expected in (({"checkpoint_every": -1}, ">= 0"), ({"eval_seconds": math.inf},
+                             "finite"), ({"run_name": "../x"}, "plain folder name")):  # fmt: skip
+        with pytest.raises(ValueError) as info:
+            TrainConfig(**kwargs)  # type: ignore[arg-type]
+        message = str(info.value)
+        assert "\n" not in message and expected in message and next(iter(kwargs)) in message
+    assert TrainConfig(checkpoint_every=0, eval_every=0).checkpoint_every == 0  # 0 = never
 
 
 def test_train_config_defaults_are_valid() -> None:
@@ -643,7 +679,7 @@ def test_cli_help_lists_every_train_config_field(
 
 
 def test_policy_evaluation_is_deterministic(smoke_run: Path) -> None:
-    model = smoke_run / "final_model.zip"
+    model = smoke_run / "final_model.safetensors"
     first = run_batch([load_residual_controller(model)], "randomized", [0, 1], seconds=2.5)
     controller = load_residual_controller(model)
     second = run_batch([controller], "randomized", [0, 1], seconds=2.5)
@@ -660,7 +696,7 @@ def test_policy_evaluation_is_deterministic(smoke_run: Path) -> None:
 
 
 def test_shipped_policy_loads_and_runs() -> None:
-    """``residual`` of the registry: train/policies/residual.zip and its recipe."""
+    """``residual`` of the registry: train/policies/residual.safetensors and its recipe."""
     controller = make_controller("residual")
     assert isinstance(controller, ResidualController)
     result, base = run_batch([controller, "hinf-proj"], "paper", [0], seconds=2.5)
@@ -676,7 +712,7 @@ def test_cli_evaluates_a_saved_policy_by_path(
 ) -> None:
     from dzarm.eval.cli import main
 
-    model = smoke_run / "final_model.zip"
+    model = smoke_run / "final_model.safetensors"
     spec = f"residual:{model}"
     argv = ["eval", "--controllers", f"hinf-proj,{spec}", "--out", str(tmp_path),
             "--no-plots", "--no-rerun"]  # fmt: skip
@@ -688,14 +724,16 @@ def test_cli_evaluates_a_saved_policy_by_path(
     assert doc["episodes"][1]["rms_error"] == list(expected.metrics.rms_error)
 
 
-@pytest.mark.parametrize("suffix", ["missing.zip", "no-recipe.zip"])
+@pytest.mark.parametrize(
+    "suffix", ["missing.safetensors", "no-recipe.safetensors", "missing.zip", "no-recipe.zip"]
+)
 def test_cli_rejects_a_bad_policy_path_before_running(
     tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from dzarm.eval.cli import main
 
     path = tmp_path / suffix
-    if suffix == "no-recipe.zip":
+    if suffix.startswith("no-recipe"):
         path.write_bytes(b"not checked yet")
     with pytest.raises(SystemExit) as exit_info:
         main(["eval", "--controllers", f"residual:{path}", "--out", str(tmp_path / "out")])
@@ -710,7 +748,9 @@ def test_residual_registers_itself_under_its_namespaced_ids() -> None:
     from dzarm.train import RESIDUAL_ENV_ID
 
     assert RESIDUAL_ENV_ID == "dzarm/ResidualDeadZoneArm-v0" and RESIDUAL_ENV_ID in gym.registry
-    assert CONTROLLERS["residual"].learned and CONTROLLERS["residual"].argument == "PATH.zip"
+    assert (
+        CONTROLLERS["residual"].learned and CONTROLLERS["residual"].argument == "PATH.safetensors"
+    )
     with pytest.warns(DeprecationWarning, match=RESIDUAL_ENV_ID):
         env = gym.make("ResidualDeadZoneArm-v0")
     assert isinstance(env.unwrapped, ResidualEnv)

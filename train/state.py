@@ -43,8 +43,8 @@ ARM_ARRAYS = ("state", "t", "obs", "commanded", "applied", "tip", "ref_tip", "re
 COMPOSER_ARRAYS = ("residual", "reference", "_since_action")
 BOOK_ARRAYS = ("limit", "steps", "active")
 REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining",
-                  "_num_timesteps_at_start")  # fmt: skip
+MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining")
+"""SB3 counters that shape training (``_num_timesteps_at_start`` only times a session)."""
 _DATACLASSES = {cls.__name__: cls for cls in (EpisodeSpec, Truth, ArmParams, DeadZoneParams,
                                               Disturbance, SensorNoise)}  # fmt: skip
 """The only classes a snapshot may rebuild (episodes), by name."""

@@ -193,7 +193,9 @@ class TrainingRun:
             return None
         found = read_latest_checkpoint(self.folder)
         if found is None:
-            raise FileNotFoundError(f"--resume: no intact checkpoint in {self.checkpoints}")
+            count = len(checkpoints(self.folder))
+            why = f" ({count} corrupt)" if count else ""
+            raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoints}{why}")
         path, snapshot = found
         saved_path = self.folder / "config.json"
         saved = (json.loads(saved_path.read_text()) if saved_path.is_file()
@@ -220,12 +222,11 @@ class TrainingRun:
             temp.unlink()
 
     def open(self, evaluations: list[dict[str, Any]] | None) -> None:
-        """Create the folders, write config.json and, resuming, the history of the checkpoint."""
+        """Create the folders; write config.json and the history (the checkpoint's, resuming)."""
         self.checkpoints.mkdir(parents=True, exist_ok=True)
         write_text(self.folder / "config.json", json.dumps(asdict(self.config), indent=2) + "\n")
-        if evaluations is not None:
-            self.evaluations = list(evaluations)
-            self._write_evaluations()
+        self.evaluations = list(evaluations or [])
+        self._write_evaluations()
 
     def add_evaluation(self, result: dict[str, Any]) -> None:
         """Append one validation result and rewrite evaluations.json."""
@@ -335,6 +336,7 @@ class PeriodicCallback(BaseCallback):
             self.bar.set_postfix(val_rms_mrad=f"{1e3 * result['score']:.3f}")
 
     def _on_training_end(self) -> None:
+        self.snapshot()  # learn() returns at a rollout boundary
         if self.bar is not None:
             self.bar.close()
 
@@ -387,8 +389,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         if saved is not None:
             print(f"\n{what}: saved {saved} (the last rollout boundary); continue with --resume")
         raise
-    callback.snapshot()  # so that --resume continues from the final weights
-    callback.write_last()
+    callback.write_last()  # so that --resume continues from the final weights
     final = run.folder / "final_model.safetensors"
     summary = {"wall_time_s": callback.wall_time,
                "validation": validation_score(model, config)}  # fmt: skip

@@ -1,0 +1,256 @@
+"""Safe model loading: the project's policies load without unpickling; SB3 zips need trust.
+
+The shipped policy is ``train/policies/residual.safetensors`` plus its recipe; it was converted
+from the SB3 ``residual.zip`` kept in the source tree (not in the wheel), and the rebuilt
+network's deterministic actions equal the SB3 model's bit for bit.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextvars
+import json
+import pickle
+import shutil
+import tomllib
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+import dzarm.train  # noqa: F401  (registers the controller "residual")
+from dzarm.controllers import make_controller, parse_spec
+from dzarm.eval.harness import run_batch
+from dzarm.train.policy import (
+    SHIPPED_POLICY,
+    load_policy,
+    load_residual_controller,
+    pickle_trusted,
+    shipped_policy,
+    trusting_pickle,
+)
+from dzarm.train.residual import AGENT_OBS_DIM, OBS_CLIP, ResidualController
+
+ROOT = Path(__file__).resolve().parent.parent
+SB3_ORIGINAL = ROOT / "train" / "policies" / "residual.zip"
+"""The SB3 file the shipped weights were converted from (source tree only)."""
+
+
+class Payload:
+    """Unpickling this creates ``marker``: a stand-in for arbitrary code in a pickle."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Any, tuple[str, str]]:
+        return open, (str(self.marker), "w")
+
+
+def _malicious_zip(folder: Path, marker: Path) -> Path:
+    """An SB3-style zip whose ``data`` holds a ``:serialized:`` pickle, with a recipe beside."""
+    path = folder / "evil.zip"
+    payload = base64.b64encode(pickle.dumps(Payload(marker))).decode()
+    data = {"policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": payload}}
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("data", json.dumps(data))
+        z.writestr("_stable_baselines3_version", "2.9.2")
+    with shipped_policy() as shipped:
+        shutil.copy(shipped.with_suffix(".json"), path.with_suffix(".json"))
+    return path
+
+
+def _forbid_unpickling(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make every way SB3 and torch unpickle a model file fail loudly."""
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("something tried to unpickle a model file")
+
+    import cloudpickle
+    import stable_baselines3.common.base_class as base_class
+    import stable_baselines3.common.save_util as save_util
+
+    for module, name in ((cloudpickle, "loads"), (cloudpickle, "load"), (torch, "load"),
+                         (save_util, "load_from_zip_file"), (base_class, "load_from_zip_file"),
+                         (save_util, "json_to_data")):  # fmt: skip
+        monkeypatch.setattr(module, name, refuse)
+
+
+def _observations(n: int = 4096) -> np.ndarray:
+    """Agent observations: random ones in the clip box plus those of a real episode."""
+    rng = np.random.default_rng(0)
+    random_obs = rng.uniform(-OBS_CLIP, OBS_CLIP, (n, AGENT_OBS_DIM))
+    small = rng.normal(0.0, 1.0, (n, AGENT_OBS_DIM))
+    return np.concatenate([random_obs, small, np.zeros((1, AGENT_OBS_DIM))])
+
+
+# --- the shipped policy ------------------------------------------------------------------------
+
+
+def test_shipped_policy_is_the_safe_format_and_the_wheel_carries_no_zip() -> None:
+    assert SHIPPED_POLICY == "residual.safetensors"
+    with shipped_policy() as path:
+        assert path.suffix == ".safetensors" and not zipfile.is_zipfile(path)
+        recipe = json.loads(path.with_suffix(".json").read_text())
+    assert recipe["policy"]["algo"] == "ppo" and recipe["policy"]["class"] == "ActorCriticPolicy"
+    assert recipe["policy"]["observation_shape"] == [AGENT_OBS_DIM]
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    globs = pyproject["tool"]["setuptools"]["package-data"]["dzarm.train.policies"]
+    assert "*.safetensors" in globs and not any(g.endswith(".zip") for g in globs)
+    assert any(d.startswith("safetensors") for d in pyproject["project"]["dependencies"])
+
+
+def test_shipped_policy_loads_and_runs_without_unpickling(monkeypatch: pytest.MonkeyPatch) -> None:
+    _forbid_unpickling(monkeypatch)
+    controller = make_controller("residual")
+    assert isinstance(controller, ResidualController)
+    (result,) = run_batch([controller], "paper", [0], seconds=2.5)
+    assert not result.metrics.diverged
+
+
+@pytest.mark.skipif(not SB3_ORIGINAL.is_file(), reason="the SB3 original is in the source tree")
+def test_converted_policy_acts_like_the_sb3_original_bit_for_bit() -> None:
+    import stable_baselines3 as sb3
+
+    original = sb3.PPO.load(SB3_ORIGINAL, device="cpu")  # our own file: trusted
+    with shipped_policy() as path:
+        policy, recipe = load_policy(path)
+        weights = load_file(str(path))
+    for key, value in original.policy.state_dict().items():
+        assert torch.equal(weights[key], value), key
+    obs = _observations()
+    expected, _ = original.predict(obs, deterministic=True)
+    actual, _ = policy.predict(obs, deterministic=True)
+    assert actual.dtype == expected.dtype and np.array_equal(actual, expected)
+    assert recipe["converted_from"]["file"] == "residual.zip"
+    # And in closed loop, through the controller, against the trusted SB3 zip.
+    trusted = load_residual_controller(SB3_ORIGINAL, trust_pickle=True)
+    a, b = run_batch([trusted, make_controller("residual")], "paper", [0], seconds=2.5)
+    np.testing.assert_array_equal(a.torque, b.torque)
+    np.testing.assert_array_equal(a.theta, b.theta)
+
+
+# --- SB3 zips: explicit trust only -----------------------------------------------------------
+
+
+def test_sb3_zip_with_a_malicious_payload_is_refused_and_nothing_runs(tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    evil = _malicious_zip(tmp_path, marker)
+    with pytest.raises(ValueError, match=r"Stable-Baselines3 zip.*trust-pickle") as info:
+        load_residual_controller(evil)
+    assert "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="Stable-Baselines3 zip"):
+        make_controller(f"residual:{evil}")
+    renamed = tmp_path / "renamed.safetensors"  # the content decides, not the name
+    shutil.copy(evil, renamed)
+    shutil.copy(evil.with_suffix(".json"), renamed.with_suffix(".json"))
+    with pytest.raises(ValueError, match="Stable-Baselines3 zip"):
+        load_residual_controller(renamed)
+    assert not marker.exists()
+
+
+def test_the_same_zip_with_trust_runs_its_payload(tmp_path: Path) -> None:
+    """What --trust-pickle means: the file's pickled code runs (here: it creates a file)."""
+    marker = tmp_path / "pwned"
+    evil = _malicious_zip(tmp_path, marker)
+    with trusting_pickle(), pytest.raises(Exception):  # noqa: B017  (SB3 fails after unpickling)
+        load_residual_controller(evil)
+    assert marker.exists()
+
+
+def test_trusting_pickle_is_a_scoped_context_variable() -> None:
+    assert pickle_trusted() is False
+    with trusting_pickle():
+        assert pickle_trusted() is True
+        assert contextvars.Context().run(pickle_trusted) is False  # other contexts untouched
+        with trusting_pickle(False):
+            assert pickle_trusted() is False
+        assert pickle_trusted() is True
+    assert pickle_trusted() is False
+    with pytest.raises(RuntimeError), trusting_pickle():
+        raise RuntimeError
+    assert pickle_trusted() is False
+
+
+@pytest.mark.skipif(not SB3_ORIGINAL.is_file(), reason="the SB3 original is in the source tree")
+def test_trusted_sb3_zip_loads_by_argument_or_context(tmp_path: Path) -> None:
+    copy = tmp_path / "model.zip"
+    shutil.copy(SB3_ORIGINAL, copy)
+    with shipped_policy() as shipped:
+        shutil.copy(shipped.with_suffix(".json"), copy.with_suffix(".json"))
+    with pytest.raises(ValueError, match="trust"):
+        make_controller(f"residual:{copy}")
+    assert isinstance(load_residual_controller(copy, trust_pickle=True), ResidualController)
+    with trusting_pickle():
+        assert isinstance(make_controller(f"residual:{copy}"), ResidualController)
+
+
+# --- weights that do not fit the recipe ----------------------------------------------------------
+
+
+def _copy_shipped(folder: Path) -> Path:
+    with shipped_policy() as shipped:
+        target = folder / "policy.safetensors"
+        shutil.copy(shipped, target)
+        shutil.copy(shipped.with_suffix(".json"), target.with_suffix(".json"))
+    return target
+
+
+def _edit_recipe(path: Path, edit: Any) -> None:
+    recipe_file = path.with_suffix(".json")
+    recipe = json.loads(recipe_file.read_text())
+    edit(recipe)
+    recipe_file.write_text(json.dumps(recipe))
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ("net_arch", "do not match the recipe's network"),
+        ("drop_key", "missing"),
+        ("float64", "float64"),
+        ("observation_shape", "observation_shape"),
+        ("no_policy_section", "'policy' section"),
+    ],
+)
+def test_weights_that_do_not_match_the_recipe_are_refused_at_load(
+    tmp_path: Path, change: str, match: str
+) -> None:
+    path = _copy_shipped(tmp_path)
+    weights = load_file(str(path))
+    if change == "net_arch":
+        _edit_recipe(path, lambda r: r["policy"]["policy_kwargs"].update(net_arch=[32, 32]))
+    elif change == "drop_key":
+        weights.pop(sorted(weights)[0])
+        save_file(weights, str(path))
+    elif change == "float64":
+        save_file({k: v.double() for k, v in weights.items()}, str(path))
+    elif change == "observation_shape":
+        _edit_recipe(path, lambda r: r["policy"].update(observation_shape=[15]))
+    else:
+        _edit_recipe(path, lambda r: r.pop("policy"))
+    with pytest.raises(ValueError, match=match) as info:
+        load_residual_controller(path)  # refused here, not at the first act
+    assert "\n" not in str(info.value)
+
+
+def test_a_truncated_weights_file_is_a_clear_error(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="unreadable policy weights"):
+        load_residual_controller(path)
+
+
+def test_residual_spec_names_the_weights_file(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    assert parse_spec(f"residual:{path}") == ("residual", str(path))
+    controller = make_controller(f"residual:{path}")
+    assert controller.name == f"residual:{path}"
+    with pytest.raises(ValueError, match=r"names the weights, not the recipe.*\.safetensors"):
+        parse_spec(f"residual:{path.with_suffix('.json')}")
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match="no recipe"):
+        parse_spec(f"residual:{path}")
