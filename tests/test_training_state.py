@@ -342,3 +342,20 @@ def test_sac_resume_mid_training_equals_uninterrupted(
     (meta_a, ta), (meta_b, tb) = (_state(latest_checkpoint(tmp_path / n)) for n in ("ref", "cut"))  # type: ignore[arg-type]
     assert meta_a == meta_b
     assert all(torch.equal(ta[k], tb[k]) for k in ta)
+
+
+def test_cli_resume_with_changed_settings_exits_2_with_one_line(
+    reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+
+    from dzarm.eval.cli import main
+
+    shutil.copytree(reference, tmp_path / "reference")
+    argv = ["train", "--resume", "--out", str(tmp_path), "--run-name", "reference",
+            "--timesteps", "2048", "--n-envs", "2", "--n-steps", "64", "--batch-size", "128",
+            "--n-epochs", "1", "--eval-every", "384", "--eval-seconds", "2.5", "--eval-seeds", "1",
+            "--eval-scenarios", "paper", "--checkpoint-every", "512"]  # fmt: skip
+    assert main(argv) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "n_steps (run: 128, now: 64)" in err[0] and "Traceback" not in err[0]

@@ -170,7 +170,8 @@ def global_rng_state() -> dict[str, Any]:
     assert isinstance(numpy_state, dict)
     key = numpy_state["state"]["key"].astype(np.int64)  # the tensor table has no uint32
     numpy_state = {**numpy_state, "state": {**numpy_state["state"], "key": key}}
-    return {"torch": torch.get_rng_state(), "numpy": numpy_state, "python": random.getstate()}
+    return {"torch": torch.get_rng_state(), "numpy": numpy_state,
+            "python": json.dumps(random.getstate())}  # fmt: skip
 
 
 def set_global_rng_state(state: dict[str, Any]) -> None:
@@ -181,7 +182,7 @@ def set_global_rng_state(state: dict[str, Any]) -> None:
     numpy_state = state["numpy"]
     key = np.asarray(numpy_state["state"]["key"]).astype(np.uint32)
     np.random.set_state({**numpy_state, "state": {**numpy_state["state"], "key": key}})  # noqa: NPY002
-    version, internal, gauss = state["python"]
+    version, internal, gauss = json.loads(state["python"])
     random.setstate((version, tuple(internal), gauss))
 
 
@@ -209,6 +210,23 @@ def _from_json_dataclass(value: Any) -> Any:
     if isinstance(value, list):
         return tuple(_from_json_dataclass(v) for v in value)
     return value
+
+
+_EPISODE_JSON: dict[int, tuple[EpisodeSpec, str]] = {}
+"""JSON of recent episodes by identity (an episode is drawn once and snapshotted many times)."""
+
+
+def _episode_json(episode: EpisodeSpec | None) -> str:
+    if episode is None:
+        return "null"
+    cached = _EPISODE_JSON.get(id(episode))
+    if cached is not None and cached[0] is episode:
+        return cached[1]
+    if len(_EPISODE_JSON) > 4096:
+        _EPISODE_JSON.clear()
+    text = json.dumps(_to_json_dataclass(episode))
+    _EPISODE_JSON[id(episode)] = (episode, text)
+    return text
 
 
 def _controller_state(ctrl: Controller) -> dict[str, Any]:
@@ -241,7 +259,7 @@ def env_state(env: ResidualVectorEnv) -> dict[str, Any]:
         "plant": {f.name: getattr(sim.plant, f.name) for f in fields(PlantBatch)},
         "noise_blocks": getattr(sim, "_blocks"),  # noqa: B009
         "rngs": [None if r is None else _generator_state(r) for r in sim.rngs],
-        "episodes": json.dumps([_to_json_dataclass(e) for e in sim.episodes]),
+        "episodes": "[" + ",".join(_episode_json(e) for e in sim.episodes) + "]",
         "book": {name: getattr(batch.book, name) for name in BOOK_ARRAYS},
         "composer": {name: getattr(composer, name) for name in COMPOSER_ARRAYS},
         "base": _controller_state(composer.base),

@@ -158,6 +158,10 @@ def config_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
     return out
 
 
+class RunConflict(FileExistsError, ValueError):
+    """Settings that do not fit the run folder (a ValueError; a FileExistsError for the CLI)."""
+
+
 class TrainingRun:
     """The files of one run folder: config, checkpoints, validations and saved models."""
 
@@ -172,14 +176,14 @@ class TrainingRun:
         """The checkpoint to resume from, or None for a new run; refuses to mix two runs.
 
         Raises:
-            ValueError: ``--resume`` with ``--overwrite``, or with settings that differ from the
-                run's (one line naming the fields).
+            RunConflict: ``--resume`` with ``--overwrite``, with settings that differ from the
+                run's (one line naming the fields), or with a budget below the checkpoint's.
             FileNotFoundError: ``--resume`` and no intact checkpoint.
             FileExistsError: A new run in a folder that holds one.
         """
         config = self.config
         if config.resume and config.overwrite:
-            raise ValueError("pass --resume or --overwrite, not both")
+            raise RunConflict("pass --resume or --overwrite, not both")
         if not config.resume:
             if config.overwrite:
                 self.clear()
@@ -195,6 +199,8 @@ class TrainingRun:
         if found is None:
             count = len(checkpoints(self.folder))
             why = f" ({count} corrupt)" if count else ""
+            if list(self.checkpoints.glob("model_*_steps.zip")):
+                why += "; model_*_steps.zip files of an earlier version are pickles, not resumed"
             raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoints}{why}")
         path, snapshot = found
         saved_path = self.folder / "config.json"
@@ -202,11 +208,11 @@ class TrainingRun:
                  else snapshot.unpack()["config"])  # fmt: skip
         differ = config_differences(saved, config)
         if differ:
-            raise ValueError(f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
+            raise RunConflict(f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
                              f" (only {', '.join(RESUME_MAY_CHANGE)} may change)")  # fmt: skip
         steps = int(snapshot.unpack()["model"]["counters"]["num_timesteps"])
         if config.timesteps < steps:
-            raise ValueError(f"--resume: timesteps {config.timesteps} is below the {steps} "
+            raise RunConflict(f"--resume: timesteps {config.timesteps} is below the {steps} "
                              f"steps of {path.name}")  # fmt: skip
         return path, snapshot
 
