@@ -320,14 +320,15 @@ def test_env_state_round_trip_continues_identically() -> None:
                                   b.composer.base.estimates()["beta_a"])  # fmt: skip
 
 
-# --- SAC: replay buffer and RNGs ---------------------------------------------------------------
+# --- SAC and TD3: replay buffer and RNGs ------------------------------------------------------
 
 
-def test_sac_resume_mid_training_equals_uninterrupted(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_resume_mid_training_equals_uninterrupted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, algo: str
 ) -> None:
-    """SAC with its replay buffer (before and after learning starts at 100 steps)."""
-    config = dataclasses.replace(TINY, algo="sac", timesteps=160, batch_size=32, eval_every=0,
+    """SAC/TD3 with their replay buffer, stopped after learning started (at 100 steps)."""
+    config = dataclasses.replace(TINY, algo=algo, timesteps=160, batch_size=32, eval_every=0,
                                  checkpoint_every=0, out=str(tmp_path), run_name="ref")  # fmt: skip
     train(config, progress=False)
     run = dataclasses.replace(config, run_name="cut")
@@ -339,7 +340,10 @@ def test_sac_resume_mid_training_equals_uninterrupted(
     wa = load_file(str(tmp_path / "ref" / "final_model.safetensors"))
     wb = load_file(str(tmp_path / "cut" / "final_model.safetensors"))
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    (meta_a, ta), (meta_b, tb) = (_state(latest_checkpoint(tmp_path / n)) for n in ("ref", "cut"))  # type: ignore[arg-type]
+    paths = [latest_checkpoint(tmp_path / name) for name in ("ref", "cut")]
+    assert paths[0] is not None and paths[1] is not None
+    (meta_a, ta), (meta_b, tb) = _state(paths[0]), _state(paths[1])
+    assert meta_a["model"]["replay"]["pos"] == 80  # 160 steps / 2 arms, the buffer restored
     assert meta_a == meta_b
     assert all(torch.equal(ta[k], tb[k]) for k in ta)
 
