@@ -1,6 +1,6 @@
 """Controllers by name: one registry for the CLI, the harness and the RL code.
 
-A controller spec is ``NAME`` or ``NAME:ARGUMENT`` (for example ``residual:runs/x/best.zip``).
+A spec is ``NAME`` or ``NAME:ARGUMENT`` (e.g. ``residual:runs/x/best_model.safetensors``).
 The analytic laws are registered here. Higher layers add their own controllers with
 :func:`register_controller` when they are imported; installed packages do the same through
 the ``dzarm.controllers`` entry-point group, which is loaded the first time a name is missing
@@ -34,7 +34,7 @@ class ControllerEntry:
         factory: ``factory(dt, argument)`` builds the controller.
         description: One line for ``--help`` and the README.
         learned: Whether it is a trained policy (the benchmarks time only the analytic ones).
-        argument: What ``NAME:ARGUMENT`` means (e.g. ``"PATH.zip"``), or None if it takes none.
+        argument: What ``NAME:ARGUMENT`` means (e.g. ``"PATH.safetensors"``), or None.
         check: Raises ``ValueError`` for a bad argument before anything is built or run.
     """
 

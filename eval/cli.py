@@ -83,7 +83,7 @@ def _scenario_arg(text: str) -> list[str]:
 
 
 def _controller_arg(text: str) -> list[str]:
-    """Controller specs: registered names, or ``NAME:ARGUMENT`` such as ``residual:PATH.zip``."""
+    """Controller specs: registered names, or ``NAME:ARGUMENT`` (``residual:PATH.safetensors``)."""
     from dzarm.controllers import parse_spec
 
     specs: list[str] = []
@@ -164,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controllers",
         type=_controller_arg,
         default=list(DEFAULT_CONTROLLERS),
-        help=f"comma list of controllers, or residual:PATH.zip for a saved policy (default: "
+        help="comma list of controllers, or residual:PATH.safetensors for a saved policy "
+        f"(default: "
         f"{','.join(DEFAULT_CONTROLLERS)})",
     )
     ev.add_argument(
@@ -197,6 +198,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to write the Rerun recording (default: OUT/episodes.rrd)",
     )
     ev.add_argument("--no-rerun", action="store_true", help="skip the Rerun recording")
+    ev.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="let residual:PATH load a Stable-Baselines3 .zip, which unpickles (runs) code "
+        "stored in the file: only for files from a source you trust",
+    )
     ev.add_argument(
         "--rerun-decimate",
         type=_positive_int,
@@ -259,7 +266,7 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return 2
     try:
         train(config)
-    except (FileNotFoundError, FileExistsError) as exc:
+    except (FileNotFoundError, FileExistsError, ValueError) as exc:
         print(f"dzarm train: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -382,6 +389,20 @@ def _preflight(args: argparse.Namespace) -> tuple[Path, Path | None] | str:
     return json_out, rrd
 
 
+def _load_controllers(specs: Sequence[str]) -> str | None:
+    """Build every controller once before the run, so a bad model fails in one line, early."""
+    from dzarm.controllers import make_controller
+
+    for spec in specs:
+        try:
+            make_controller(spec)
+        except ValueError as exc:
+            return str(exc)
+        except Exception as exc:  # a model file from elsewhere can fail in any way
+            return f"cannot load controller {spec!r}: {type(exc).__name__}: {exc}"
+    return None
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from tqdm import tqdm
@@ -389,6 +410,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from dzarm.eval.files import write_text
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.report import format_ratio_table, format_table, write_json
+    from dzarm.train.policy import trusting_pickle  # the CLI composes every layer
 
     if args.baseline is not None and args.baseline not in args.controllers:
         print(f"dzarm eval: error: --baseline {args.baseline!r} is not among --controllers "
@@ -408,14 +430,19 @@ def run_eval(args: argparse.Namespace) -> int:
     desc = (
         f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
     )
-    with tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr) as bar:
-        evaluation = evaluate(
-            args.controllers,
-            args.scenarios,
-            args.seeds,
-            control_period=args.control_period,
-            progress=bar.update,
-        )
+    with trusting_pickle(args.trust_pickle):
+        problem = _load_controllers(args.controllers)
+        if problem is not None:
+            print(f"dzarm eval: error: {problem}", file=sys.stderr)
+            return 2
+        with tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr) as bar:
+            evaluation = evaluate(
+                args.controllers,
+                args.scenarios,
+                args.seeds,
+                control_period=args.control_period,
+                progress=bar.update,
+            )
     print(format_table(evaluation))
     markdown = format_table(evaluation, markdown=True)
     if args.baseline is not None:

@@ -168,3 +168,17 @@ def test_cli_refuses_bad_output_paths_before_running(tmp_path: Path) -> None:
         assert done.returncode == 2, (flags, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in done.stderr, flags
+
+
+def test_new_files_get_the_umask_mode_and_old_files_keep_theirs(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        fresh = write_text(tmp_path / "fresh.txt", "x")
+        assert fresh.stat().st_mode & 0o777 == 0o644
+        kept = tmp_path / "kept.txt"
+        kept.write_text("x")
+        kept.chmod(0o600)
+        write_text(kept, "y")
+        assert kept.stat().st_mode & 0o777 == 0o600 and kept.read_text() == "y"
+    finally:
+        os.umask(old)

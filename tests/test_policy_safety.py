@@ -254,3 +254,22 @@ def test_residual_spec_names_the_weights_file(tmp_path: Path) -> None:
     path.with_suffix(".json").unlink()
     with pytest.raises(ValueError, match="no recipe"):
         parse_spec(f"residual:{path}")
+
+
+def test_cli_refuses_the_pickle_zip_in_one_line_and_runs_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Through ``dzarm eval``: without --trust-pickle the payload never runs, nor the eval."""
+    from dzarm.eval.cli import main
+
+    marker = tmp_path / "pwned"
+    evil = _malicious_zip(tmp_path, marker)
+    out = tmp_path / "out"
+    assert main(["eval", "--controllers", f"residual:{evil}", "--out", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "trust-pickle" in err[0], err
+    assert not marker.exists() and not (out / "results.json").exists()
+    # With the flag the file's code does run (SB3 then fails on the fake model): one line too.
+    assert main(["eval", "--controllers", f"residual:{evil}", "--out", str(out),
+                 "--trust-pickle"]) == 2  # fmt: skip
+    assert marker.exists()

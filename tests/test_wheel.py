@@ -50,7 +50,7 @@ def test_wheel_holds_one_import_root_and_the_policy(wheel: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert roots == {"dzarm"}
-    for data in ("residual.zip", "residual.json"):
+    for data in ("residual.safetensors", "residual.json"):
         assert f"dzarm/train/policies/{data}" in names
     for layer in ("envs", "controllers", "eval", "train"):
         assert f"dzarm/{layer}/py.typed" in names
@@ -63,7 +63,7 @@ def test_installed_package_is_not_the_checkout(venv: Path, tmp_path: Path) -> No
     code = (
         "import dzarm.envs, dzarm.train.policies as p, importlib.resources as r\n"
         "print(dzarm.envs.__file__)\n"
-        "print(r.files(p) / 'residual.zip')\n"
+        "print(r.files(p) / 'residual.safetensors')\n"
     )
     out = _run([str(venv / "python"), "-c", code], cwd=tmp_path).stdout.splitlines()
     for line in out:
