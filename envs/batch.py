@@ -30,6 +30,7 @@ from dzarm.envs.dynamics import (
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
 from dzarm.envs.params import Reference, Truth
 from dzarm.envs.scenarios import EpisodeSpec, Scenario
+from dzarm.envs.validation import brief, real_number, seed_list
 
 FloatArray = NDArray[np.float64]
 
@@ -60,10 +61,14 @@ class RewardParams:
 
     def __post_init__(self) -> None:
         for name in ("error_scale", "torque_scale"):
-            if not float(getattr(self, name)) > 0.0:
-                raise ValueError(f"RewardParams.{name} must be > 0, got {getattr(self, name)!r}")
-        if not self.torque_weight >= 0.0:
-            raise ValueError(f"RewardParams.torque_weight must be >= 0, got {self.torque_weight!r}")
+            value = real_number(f"RewardParams.{name}", getattr(self, name), positive=True)
+            object.__setattr__(self, name, value)
+        weight = real_number("RewardParams.torque_weight", self.torque_weight)
+        if weight < 0.0:
+            raise ValueError(
+                f"RewardParams.torque_weight must be >= 0, got {brief(self.torque_weight)}"
+            )
+        object.__setattr__(self, "torque_weight", weight)
 
 
 @dataclass
@@ -200,15 +205,12 @@ PARALLEL_FROM = 512
 
 
 def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
-    """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i."""
-    if seed is None:
-        return [None] * n
-    if isinstance(seed, int | np.integer):
-        return [int(seed) + i for i in range(n)]
-    seeds = list(seed)
-    if len(seeds) != n:
-        raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(seeds)}")
-    return seeds
+    """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i.
+
+    Every seed is checked here, before any arm restarts (:func:`dzarm.envs.validation.seed_list`:
+    integers >= 0 or None; floats, bools and strings are refused), so a bad list changes nothing.
+    """
+    return seed_list(seed, n)
 
 
 NOISE_BLOCK = 256

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.envs.dynamics import disturbance_terms, reference_terms
+from dzarm.envs.validation import integer, real_number
 
 FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
@@ -24,6 +25,9 @@ Pair = tuple[float, float]
 DEFAULT_CONTROL_PERIOD = 5e-4
 """The control period of every scenario and controller unless overridden [s] (SPEC section 4:
 the paper's laws diverge at 1 ms under zero-order hold and run at 0.5 ms)."""
+MAX_SUBSTEPS = 10_000
+"""Most RK4 substeps per control period: beyond, one step costs over a millisecond per arm, and
+RK4 at the default period has long converged."""
 DEFAULT_TORQUE_LIMIT: Pair = (1000.0, 1000.0)
 """Actuator saturation of most scenarios [N m]: it only bounds the action space (the paper's
 controllers command about 5 N m on ``paper``)."""
@@ -307,17 +311,19 @@ class TimeParams:
     """Sampling of the digital controller and the plant integrator.
 
     Attributes:
-        control_period: Control period, torque held in between (ZOH) [s], > 0.
-        substeps: RK4 steps per control period, >= 1.
+        control_period: Control period, torque held in between (ZOH) [s], a number > 0 (not a
+            string); stored as a float.
+        substeps: RK4 steps per control period, an integer in [1, MAX_SUBSTEPS].
     """
 
     control_period: float = DEFAULT_CONTROL_PERIOD
     substeps: int = 1
 
     def __post_init__(self) -> None:
-        _check_positive(self, "control_period", float(self.control_period))
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"TimeParams.substeps must be an integer >= 1, got {self.substeps!r}")
+        period = real_number("TimeParams.control_period", self.control_period, positive=True)
+        object.__setattr__(self, "control_period", period)
+        steps = integer("TimeParams.substeps", self.substeps, 1, MAX_SUBSTEPS)
+        object.__setattr__(self, "substeps", steps)
 
 
 @dataclass(frozen=True)

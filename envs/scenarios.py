@@ -31,6 +31,7 @@ from dzarm.envs.params import (
     TimeParams,
     Truth,
 )
+from dzarm.envs.validation import MAX_INT64, brief, real_number
 
 InitialRule = Literal["reference", "rest"]
 
@@ -163,8 +164,16 @@ class Scenario:
         object.__setattr__(self, "torque_limit", limit)
         if len(limit) != 2 or not all(v > 0.0 for v in limit):
             raise ValueError(f"Scenario.torque_limit must be two values > 0, got {limit!r}")
-        if not (math.isfinite(self.episode_seconds) and self.episode_seconds > 0.0):
-            raise ValueError(f"Scenario.episode_seconds must be > 0, got {self.episode_seconds!r}")
+        seconds = real_number("Scenario.episode_seconds", self.episode_seconds, positive=True)
+        object.__setattr__(self, "episode_seconds", seconds)
+        if not isinstance(self.time, TimeParams):
+            raise ValueError(f"Scenario.time must be a TimeParams, got {brief(self.time)}")
+        ratio = seconds / self.time.control_period
+        if not (math.isfinite(ratio) and 1 <= round(ratio) <= MAX_INT64):
+            raise ValueError(
+                f"Scenario {self.name!r}: episode_seconds={seconds:g} s at control_period="
+                f"{self.time.control_period:g} s gives {ratio:g} control steps; needs 1 to 2**63-1"
+            )
         if self.payload.low < 0.0:
             raise ValueError(f"Scenario.payload must be >= 0 kg, got {self.payload}")
         for name in ("mass_scale", "deadzone_scale", "slope_scale"):
@@ -176,7 +185,10 @@ class Scenario:
 
     @property
     def max_episode_steps(self) -> int:
-        """Control steps in one episode (the ``TimeLimit``)."""
+        """Control steps in one episode: ``episode_seconds / control_period``, rounded.
+
+        Every env of this package ends its episodes there (truncated), whatever the period.
+        """
         return round(self.episode_seconds / self.time.control_period)
 
     @property
@@ -353,10 +365,21 @@ def scenario_table() -> str:
 
 
 def get_scenario(scenario: str | Scenario) -> Scenario:
-    """Look a scenario up by name (or pass one through), with a clear error for a bad name."""
+    """Look a scenario up by name (or pass one through), with a clear error for a bad name.
+
+    Raises:
+        ValueError: For an unknown name or a value that is neither a name nor a ``Scenario``.
+    """
     if isinstance(scenario, Scenario):
         return scenario
+    if not isinstance(scenario, str):
+        raise ValueError(
+            f"unknown scenario {brief(scenario)}: a scenario is a name (str) or a Scenario; "
+            f"valid names: {', '.join(SCENARIOS)}"
+        )
     try:
         return SCENARIOS[scenario]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}") from None
+    except KeyError:
+        raise ValueError(
+            f"unknown scenario {brief(scenario)}; valid: {', '.join(SCENARIOS)}"
+        ) from None

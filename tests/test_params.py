@@ -330,3 +330,58 @@ def test_range_sampling() -> None:
 def test_initial_state_rejects_bad_rule(rule: object) -> None:
     with pytest.raises(ValueError, match=r"InitialState\.rule must be 'reference' or 'rest'"):
         InitialState(rule=rule)  # type: ignore[arg-type]
+
+
+# --- issue "Nothing lost, nothing run blindly": numbers are numbers ------------------------
+
+
+@pytest.mark.parametrize("value", ["0.001", b"1", None, True, np.array([5e-4]), [5e-4]])
+def test_time_refuses_non_numbers_for_control_period(value: object) -> None:
+    with pytest.raises(ValueError, match=r"TimeParams\.control_period must be > 0 and finite"):
+        TimeParams(control_period=value)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("value", [2.0, "2", True, None, 10_001])
+def test_time_refuses_non_integers_for_substeps(value: object) -> None:
+    with pytest.raises(ValueError, match=r"TimeParams\.substeps must be an integer >= 1"):
+        TimeParams(substeps=value)  # type: ignore[arg-type]
+
+
+def test_time_stores_a_float_period_and_an_int_substep_count() -> None:
+    t = TimeParams(control_period=np.float32(0.25), substeps=np.int64(3))
+    assert type(t.control_period) is float and t.control_period == 0.25
+    assert type(t.substeps) is int and t.substeps == 3
+    assert TimeParams(control_period=1).control_period == 1.0
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("error_scale", "1e-3"),
+        ("error_scale", math.inf),
+        ("torque_scale", 0.0),
+        ("torque_scale", None),
+        ("torque_weight", "0"),
+        ("torque_weight", -0.1),
+        ("torque_weight", math.nan),
+    ],
+)
+def test_reward_params_refuse_bad_values(name: str, value: object) -> None:
+    from dzarm.envs import RewardParams
+
+    with pytest.raises(ValueError, match=rf"RewardParams\.{name} must be"):
+        RewardParams(**{name: value})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seconds", [1e-5, 2e-4])
+def test_scenario_needs_at_least_one_control_step(seconds: float) -> None:
+    with pytest.raises(ValueError, match=r"gives .* control steps; needs 1"):
+        replace(SCENARIOS["paper"], episode_seconds=seconds)
+    with pytest.raises(ValueError, match=r"control steps; needs 1"):
+        replace(SCENARIOS["paper"], time=TimeParams(control_period=1e-300))  # > 2**63 steps
+
+
+@pytest.mark.parametrize("seconds", ["10", None, math.nan, 0.0])
+def test_scenario_episode_seconds_must_be_a_positive_number(seconds: object) -> None:
+    with pytest.raises(ValueError, match=r"Scenario\.episode_seconds must be > 0"):
+        replace(SCENARIOS["paper"], episode_seconds=seconds)

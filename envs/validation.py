@@ -1,0 +1,177 @@
+"""Checks of what crosses the package boundary: constructor kwargs, seeds, reset options, arrays.
+
+Each check returns the value in its canonical type (``float``, ``int``, a float64 array) or
+raises a one-line ``ValueError`` that names the argument and says what it accepts. Numbers
+must be real numbers (``int``, ``float`` or a numpy number); ``bool`` and numeric strings such
+as ``"0.001"`` are refused rather than guessed at.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+MAX_INT64 = 2**63 - 1
+"""Largest step count or seed-derived integer the compiled kernels and counters hold."""
+
+
+def brief(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` on one line, cut to about ``limit`` characters, for error messages."""
+    try:
+        text = " ".join(repr(value).split())
+    except Exception:  # a hostile __repr__ must not hide the real error
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _is_bool(value: Any) -> bool:
+    return isinstance(value, bool | np.bool_)
+
+
+def is_integer(value: Any) -> bool:
+    """Whether ``value`` is an ``int`` or a numpy integer (``bool`` is not)."""
+    return isinstance(value, int | np.integer) and not _is_bool(value)
+
+
+def real_number(name: str, value: Any, *, positive: bool = False) -> float:
+    """``value`` as a finite float; ``positive`` also requires ``> 0``.
+
+    Raises:
+        ValueError: For a non-number (``str``, ``bool``, ``None``, arrays), NaN, inf or, with
+            ``positive``, a value ``<= 0``.
+    """
+    want = "> 0 and finite" if positive else "finite"
+    if _is_bool(value) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be {want} (an int or float), got {brief(value)}")
+    number = float(value)
+    if not math.isfinite(number) or (positive and number <= 0.0):
+        raise ValueError(f"{name} must be {want}, got {brief(value)}")
+    return number
+
+
+def integer(name: str, value: Any, low: int = 1, high: int = MAX_INT64) -> int:
+    """``value`` as an ``int`` in ``[low, high]``; floats (even ``2.0``) and bools are refused.
+
+    Raises:
+        ValueError: For a non-integer or an integer outside ``[low, high]``.
+    """
+    want = f"an integer >= {low}" + (f" and <= {high}" if high < MAX_INT64 else "")
+    if not is_integer(value):
+        raise ValueError(f"{name} must be {want}, got {brief(value)}")
+    number = int(value)
+    if not low <= number <= high:
+        raise ValueError(f"{name} must be {want}, got {number}")
+    return number
+
+
+def seed(name: str, value: Any) -> int | None:
+    """A reset seed: ``None`` or an integer ``>= 0`` (numpy integers too; not floats or bools).
+
+    Raises:
+        ValueError: For anything else.
+    """
+    if value is None:
+        return None
+    if not is_integer(value) or int(value) < 0:
+        raise ValueError(f"{name} must be None or an integer >= 0, got {brief(value)}")
+    return int(value)
+
+
+def seed_list(value: Any, n: int) -> list[int | None]:
+    """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i.
+
+    Every entry is checked before the caller restarts any arm, so a bad list changes nothing.
+
+    Args:
+        value: ``None``, one integer ``>= 0``, or a sequence (list, tuple, 1-D integer array)
+            of ``n`` entries, each ``None`` or an integer ``>= 0``.
+        n: Number of arms.
+
+    Raises:
+        ValueError: For a seed of another type, a negative seed or a list of another length.
+    """
+    if value is None:
+        return [None] * n
+    if is_integer(value):
+        base = seed("reset(seed=...)", value)
+        assert base is not None
+        return [base + i for i in range(n)]
+    if isinstance(value, np.ndarray):
+        if value.ndim != 1 or value.dtype.kind not in "iuO":
+            raise ValueError(
+                f"reset(seed=...) must be an integer >= 0 or {n} of them (ints or None), "
+                f"got an array of dtype {value.dtype} and shape {value.shape}"
+            )
+        entries: list[Any] = list(value)
+    elif isinstance(value, list | tuple):
+        entries = list(value)
+    else:
+        raise ValueError(
+            f"reset(seed=...) must be None, an integer >= 0 or a list of {n} (ints or None), "
+            f"got {brief(value)}"
+        )
+    if len(entries) != n:
+        raise ValueError(f"reset(seed=...) needs {n} seeds, got {len(entries)}")
+    return [seed(f"reset(seed=...)[{i}]", s) for i, s in enumerate(entries)]
+
+
+def options(value: Any, valid: Sequence[str]) -> dict[str, Any]:
+    """A copy of ``reset(options=...)``: ``None`` or a mapping with only the ``valid`` keys.
+
+    Raises:
+        ValueError: For a non-mapping or an unknown key.
+    """
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ValueError(f"reset(options=...) must be a dict or None, got {brief(value)}")
+    out = dict(value)
+    unknown = [key for key in out if key not in valid]
+    if unknown:
+        listed = ", ".join(repr(v) for v in valid)
+        raise ValueError(f"unknown reset option(s) {sorted(map(str, unknown))}; valid: {listed}")
+    return out
+
+
+def float_array(name: str, value: Any, shape: tuple[int, ...], unit: str = "") -> NDArray[Any]:
+    """``value`` as a finite float64 array of ``shape``: numbers only, no strings or bools.
+
+    The conversion is the one of ``np.asarray(value, dtype=np.float64)`` for real inputs, so
+    valid values are bit-identical.
+
+    Raises:
+        ValueError: For a non-numeric or complex dtype, another shape, or NaN / inf entries.
+    """
+    suffix = f" [{unit}]" if unit else ""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # e.g. ragged nested lists
+        raise ValueError(
+            f"{name} must be a numeric array of shape {shape}{suffix}: {exc}"
+        ) from None
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{name} must be real numbers{suffix} (int or float), got dtype {raw.dtype}"
+        )
+    if raw.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}{suffix}, got shape {raw.shape}")
+    x = raw.astype(np.float64, copy=False)
+    finite = np.isfinite(x)
+    if not finite.all():
+        raise ValueError(f"{name} must be finite{suffix}; {non_finite_entries(x, finite)}")
+    return x
+
+
+def non_finite_entries(x: NDArray[Any], finite: NDArray[np.bool_], limit: int = 5) -> str:
+    """Describe the NaN / inf entries of ``x`` (``finite`` is ``np.isfinite(x)``) by index."""
+    bad = np.argwhere(~finite)
+    shown = ", ".join(
+        f"{tuple(int(k) for k in index) if x.ndim != 1 else int(index[0])}={x[tuple(index)]}"
+        for index in bad[:limit]
+    )
+    more = f" and {len(bad) - limit} more" if len(bad) > limit else ""
+    return f"non-finite entries at {shown}{more}"
