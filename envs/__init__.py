@@ -1,9 +1,9 @@
 """The dead-zone two-link arm: parameters, dynamics, scenarios and the Gymnasium env.
 
-Importing this package registers ``dzarm/DeadZoneArm-v0`` (scenario ``paper``, 10 s) and one
-``dzarm/DeadZoneArm-<scenario>-v0`` per scenario, each with its own ``TimeLimit``
-(:mod:`dzarm.envs.registration`). This is the lowest layer: it imports no other ``dzarm``
-package.
+Importing this package registers ``dzarm/DeadZoneArm-v0`` (scenario ``paper``) and one
+``dzarm/DeadZoneArm-<scenario>-v0`` per scenario; every env ends its episodes at the
+scenario's length in seconds (:mod:`dzarm.envs.registration`). This is the lowest layer: it
+imports no other ``dzarm`` package.
 """
 
 from __future__ import annotations
@@ -47,4 +47,4 @@ __all__ = [
     "scenario_env_id",
 ]
 
-register_arm_envs({name: s.max_episode_steps for name, s in SCENARIOS.items()})
+register_arm_envs(SCENARIOS)

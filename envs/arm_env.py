@@ -8,7 +8,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
+from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, TimeParams, Truth
@@ -79,8 +81,15 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     - Termination: the true state diverges, i.e. is non-finite or has |theta_i| > 2 pi rad or
       |dtheta_i| > 50 rad/s; ``info["diverged"]`` is then True.
-    - Truncation: by the ``TimeLimit`` wrapper at the scenario's length (``gym.make`` applies
-      it; ``DeadZoneArm-v0`` uses 10 s, ``DeadZoneArm-<scenario>-v0`` that scenario's length).
+    - Truncation: by the env itself, at the scenario's length in seconds whatever the control
+      period: ``truncated`` is True from step ``round(episode_seconds / control_period)``
+      (:attr:`max_episode_steps`) on, even if the arm also diverged on that step (the rule of
+      Gymnasium's ``TimeLimit``). ``reset(options={"scenario": ...})`` switches to that
+      scenario's length. The ids are registered without a step count, so ``gym.make`` adds no
+      ``TimeLimit`` of its own; ``env.spec.max_episode_steps`` reports this length, and
+      ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit`` at N steps, which
+      can shorten an episode (N above the scenario's length is cut at that length; use a
+      ``Scenario`` with a longer ``episode_seconds`` instead).
 
     ## Info
 
@@ -93,16 +102,21 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     - ``scenario``: a name from :data:`dzarm.envs.scenarios.SCENARIOS` or a ``Scenario``
       (default ``"paper"``).
-    - ``control_period``: overrides the scenario's control period [s] (default 0.5 ms; SPEC
-      section 4: the paper's controllers diverge at 1 ms under zero-order hold).
-    - ``substeps``: RK4 steps per control period (default 1).
-    - ``reward``: :class:`dzarm.envs.batch.RewardParams`.
+    - ``control_period``: overrides the scenario's control period [s], a finite number > 0
+      (``int``, ``float`` or numpy; a string such as ``"0.001"`` is refused). Default 0.5 ms;
+      SPEC section 4: the paper's controllers diverge at 1 ms under zero-order hold.
+    - ``substeps``: RK4 steps per control period, an integer in [1, 10000] (default 1).
+    - ``reward``: a :class:`dzarm.envs.batch.RewardParams` or None.
     - ``render_mode``: ``None`` or ``"rgb_array"``.
 
-    ``reset(seed=, options=)`` accepts ``options={"scenario": name, "initial_state": x0}``;
-    a replacement scenario must keep the torque limit and control period. Seed s on scenario X
-    draws from ``SeedSequence(s, spawn_key=(crc32(X),))``, so the same integer seed gives
-    independent episodes on different scenarios (and the held-out set never repeats training).
+    Every invalid argument raises a one-line ``ValueError`` naming it and what it accepts.
+
+    ``reset(seed=, options=)``: ``seed`` is None or an integer >= 0 (numpy integers too;
+    floats and bools are refused); ``options={"scenario": name, "initial_state": x0}``, where
+    a replacement scenario must keep the torque limit, and keeps the env's control period.
+    All of it is checked before anything changes. Seed s on scenario X draws from
+    ``SeedSequence(s, spawn_key=(crc32(X),))``, so the same integer seed gives independent
+    episodes on different scenarios (and the held-out set never repeats training).
 
     ## Version History
 
@@ -126,13 +140,15 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     ) -> None:
         base = resolve_scenario(scenario, control_period, substeps)
         time = base.time
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and (
+            not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
+        ):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
+                f"got {validation.brief(render_mode)}"
             )
         self.scenario = base
-        self.reward_params = reward or RewardParams()
+        self.reward_params = reward_option(reward)
         self.render_mode = render_mode
         self.dt = time.control_period
         self.action_space = action_space(base.torque_limit)
@@ -140,27 +156,57 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
         self._sim = ArmBatch(1, base, self.reward_params)
         self._started = False
+        self._elapsed = 0
+        self._spec: EnvSpec | None = None
         self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Control steps after which the episode is truncated: the scenario's length."""
+        return self.scenario.max_episode_steps
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` = this env's length.
+
+        ``gym.make`` sets the spec of the env it built with no step count (the ids register
+        none: the env ends its episodes itself), so the length is filled in here, and follows
+        a ``reset(options={"scenario": ...})``.
+        """
+        spec = self._spec
+        if spec is None or spec.max_episode_steps is not None:
+            return spec
+        return replace(spec, max_episode_steps=self.max_episode_steps)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
 
     # --- Gymnasium API ---------------------------------------------------------------------
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
-        """Draw a new episode from the scenario (see the class docstring for ``options``)."""
+        """Draw a new episode from the scenario (see the class docstring for ``options``).
+
+        Raises:
+            ValueError: For a bad seed or option; the env is then left as it was.
+        """
+        # Check everything first: a bad argument must leave the env as it was.
+        seed = validation.seed("reset(seed=...)", seed)
+        chosen = validation.options(options, ("scenario", "initial_state"))
+        switch = self._scenario_option(chosen["scenario"]) if "scenario" in chosen else None
+        x0 = chosen.get("initial_state")
+        initial = None if x0 is None else initial_state_option(x0)
         super().reset(seed=seed)
-        options = dict(options or {})
-        if "scenario" in options:
-            self._switch_scenario(options.pop("scenario"))
-        x0 = options.pop("initial_state", None)
-        if options:
-            raise ValueError(
-                f"unknown reset option(s) {sorted(options)}; valid: 'scenario', 'initial_state'"
-            )
+        if switch is not None:
+            self.scenario = switch
+            self._sim = ArmBatch(1, switch, self.reward_params)
         if seed is not None:
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-        self._sim.reset_arm(0, self.np_random, None if x0 is None else initial_state_option(x0))
+        self._sim.reset_arm(0, self.np_random, initial)
         self._started = True
+        self._elapsed = 0
         self._trail.clear()
         self._trail.append((float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1])))
         return self._sim.obs[0].copy(), self._info()
@@ -169,17 +215,15 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         """Apply one commanded torque for one control period (see the class docstring)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        tau = np.asarray(action, dtype=np.float64)
-        if tau.shape != (2,):
-            raise ValueError(f"action must have shape (2,) [N m], got shape {tau.shape}")
-        if not np.isfinite(tau).all():
-            raise ValueError(f"action must be finite [N m], got {tau.tolist()}")
+        tau = validation.float_array("action", action, (2,), "N m")
         sim = self._sim
         sim.step(tau.reshape(1, 2))
         if self.render_mode is not None:
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
+        self._elapsed += 1
         terminated = bool(sim.diverged[0])
-        return sim.obs[0].copy(), float(sim.reward[0]), terminated, False, self._info()
+        truncated = self._elapsed >= self.max_episode_steps  # TimeLimit's rule, in seconds
+        return sim.obs[0].copy(), float(sim.reward[0]), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""
@@ -205,18 +249,18 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         """Simulated time since reset [s]."""
         return float(self._sim.t[0])
 
-    def _switch_scenario(self, scenario: str | Scenario) -> None:
+    def _scenario_option(self, scenario: Any) -> Scenario | None:
+        """The scenario ``options["scenario"]`` switches to (None: keep this one), checked."""
         new = get_scenario(scenario)
         if new.name == self.scenario.name and isinstance(scenario, str):
-            return
+            return None
         new = replace(new, time=self.scenario.time)
         if new.torque_limit != self.scenario.torque_limit:
             raise ValueError(
                 f"options['scenario']={new.name!r} has torque limit {new.torque_limit}, but this "
                 f"env's action space uses {self.scenario.torque_limit}; make a new env instead"
             )
-        self.scenario = new
-        self._sim = ArmBatch(1, new, self.reward_params)
+        return new
 
     def _info(self) -> dict[str, Any]:
         sim = self._sim
@@ -234,7 +278,13 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 def resolve_scenario(
     scenario: str | Scenario, control_period: float | None = None, substeps: int | None = None
 ) -> Scenario:
-    """The scenario by name or object, with the env's timing overrides applied."""
+    """The scenario by name or object, with the env's timing overrides applied.
+
+    Raises:
+        ValueError: For an unknown scenario, a ``control_period`` that is not a finite number
+            > 0 (strings are refused), ``substeps`` not an integer in [1, 10000], or timing
+            that leaves the episode without a control step.
+    """
     base = get_scenario(scenario)
     if control_period is None and substeps is None:
         return base
@@ -249,11 +299,23 @@ def resolve_scenario(
 
 
 def initial_state_option(x0: Any) -> tuple[float, float, float, float]:
-    """Validate ``reset(options={"initial_state": x0})``: 4 finite values."""
-    x = np.asarray(x0, dtype=np.float64)
-    if x.shape != (4,) or not np.isfinite(x).all():
+    """Validate ``reset(options={"initial_state": x0})``: 4 finite real numbers."""
+    try:
+        x = validation.float_array("options['initial_state']", x0, (4,))
+    except ValueError:
         raise ValueError(
             "options['initial_state'] must be 4 finite values [theta1, theta2, dtheta1, dtheta2], "
-            f"got {x0!r}"
-        )
+            f"got {validation.brief(x0)}"
+        ) from None
     return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+
+
+def reward_option(reward: Any) -> RewardParams:
+    """Validate the ``reward`` argument: a :class:`RewardParams` or None (the defaults)."""
+    if reward is None:
+        return RewardParams()
+    if not isinstance(reward, RewardParams):
+        raise ValueError(
+            f"reward must be a dzarm.envs.RewardParams or None, got {validation.brief(reward)}"
+        )
+    return reward

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dzarm.envs import validation
+
 BoolArray = NDArray[np.bool_]
 
 
@@ -64,15 +66,33 @@ class EpisodeBook:
 def reset_mask(options: dict[str, Any] | None, num_envs: int, started: bool) -> BoolArray:
     """The sub-envs a vector env's ``reset(options=...)`` restarts: ``options["reset_mask"]``.
 
+    The mask must be boolean (a bool array or a list of bools): an integer list such as
+    ``[0, 1, 2]`` is refused, not cast. Nothing is restarted here, so a caller that checks its
+    seeds as well before restarting changes nothing when either is bad.
+
     Raises:
-        ValueError: For other options, a mask of the wrong shape, or a partial first reset.
+        ValueError: For other options, a non-boolean mask or one of the wrong shape, or a
+            partial first reset.
     """
-    options = dict(options or {})
-    mask = np.asarray(options.pop("reset_mask", np.ones(num_envs, bool)), dtype=bool)
-    if options:
-        raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: 'reset_mask'")
-    if mask.shape != (num_envs,):
-        raise ValueError(f"reset_mask must have shape ({num_envs},), got {mask.shape}")
+    chosen = validation.options(options, ("reset_mask",))
+    if "reset_mask" not in chosen:
+        mask = np.ones(num_envs, dtype=bool)
+    else:
+        given = chosen["reset_mask"]
+        try:
+            mask = np.asarray(given)
+        except (TypeError, ValueError):
+            mask = np.asarray(None)
+        if mask.dtype != np.bool_:
+            raise ValueError(
+                f"options['reset_mask'] must be a boolean array of shape ({num_envs},), got "
+                f"{validation.brief(given)}"
+            )
+        if mask.shape != (num_envs,):
+            raise ValueError(
+                f"options['reset_mask'] must have shape ({num_envs},), got {mask.shape}"
+            )
+        mask = mask.copy()
     if not started and not mask.all():
         raise ValueError("the first reset() must reset every sub-env")
     return mask

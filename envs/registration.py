@@ -1,7 +1,13 @@
 """Gymnasium ids of the arm, all in the ``dzarm/`` namespace.
 
-- ``dzarm/DeadZoneArm-v0``: scenario ``paper`` (10 s);
-- ``dzarm/DeadZoneArm-<scenario>-v0``: one per scenario, each with that scenario's ``TimeLimit``.
+- ``dzarm/DeadZoneArm-v0``: scenario ``paper`` (any other with ``scenario=``);
+- ``dzarm/DeadZoneArm-<scenario>-v0``: one per scenario.
+
+The ids register no ``max_episode_steps``: a step count would hold for one control period
+only. The envs end each episode at its scenario's length in seconds themselves, whatever
+``control_period`` or ``scenario`` ``gym.make`` passes, and report it as
+``env.spec.max_episode_steps``; ``gym.make(..., max_episode_steps=N)`` still adds a
+``TimeLimit`` of N steps, and ``gym.make_vec(..., max_episode_steps=N)`` sets the vector env's.
 
 Both have a ``vector_entry_point``, so ``gym.make_vec(..., vectorization_mode=
 "vector_entry_point")`` builds :class:`dzarm.envs.DeadZoneArmVectorEnv`. Importing
@@ -13,7 +19,7 @@ The un-namespaced ids of version 0.1 still work and warn (:func:`register_legacy
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from gymnasium.envs.registration import load_env_creator, register, registry
@@ -24,7 +30,7 @@ ENV_ID = f"{NAMESPACE}/DeadZoneArm-v0"
 
 
 def scenario_env_id(name: str, namespace: str | None = NAMESPACE) -> str:
-    """The id whose ``TimeLimit`` matches scenario ``name``: ``dzarm/DeadZoneArm-<name>-v0``."""
+    """The id of scenario ``name``: ``dzarm/DeadZoneArm-<name>-v0``."""
     return f"{namespace}/DeadZoneArm-{name}-v0" if namespace else f"DeadZoneArm-{name}-v0"
 
 
@@ -58,17 +64,21 @@ def register_once(env_id: str, **spec: Any) -> None:
         register(id=env_id, **spec)
 
 
-def register_arm_envs(max_episode_steps: dict[str, int]) -> None:
-    """Register the namespaced ids, given each scenario's episode length in control steps."""
+def register_arm_envs(scenarios: Iterable[str]) -> None:
+    """Register the namespaced ids (and the legacy aliases) of the named scenarios.
+
+    No id carries ``max_episode_steps``: the envs end their episodes at the scenario's length
+    in seconds (module docstring).
+    """
+    names = list(scenarios)
     entry = "dzarm.envs.arm_env:DeadZoneArmEnv"
     vector = "dzarm.envs.vector_env:DeadZoneArmVectorEnv"
-    ids = {ENV_ID: "paper"} | {scenario_env_id(name): name for name in max_episode_steps}
+    ids = {ENV_ID: "paper"} | {scenario_env_id(name): name for name in names}
     for env_id, name in ids.items():
         kwargs = {} if env_id == ENV_ID else {"scenario": name}
-        register_once(env_id, entry_point=entry, vector_entry_point=vector,
-                      max_episode_steps=max_episode_steps[name], kwargs=kwargs)  # fmt: skip
+        register_once(env_id, entry_point=entry, vector_entry_point=vector, kwargs=kwargs)
     old_ids = {"DeadZoneArm-v0": ENV_ID} | {
-        scenario_env_id(name, None): scenario_env_id(name) for name in max_episode_steps
+        scenario_env_id(name, None): scenario_env_id(name) for name in names
     }
     for old, new in old_ids.items():
         spec = registry[new]

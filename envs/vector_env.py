@@ -8,7 +8,9 @@ with s gives bit-for-bit the episode of the single env seeded with s.
 - **Seeding**: ``reset(seed=s)`` seeds sub-env i with ``s + i`` (Gymnasium's convention);
   a list gives one seed per sub-env. Each sub-env draws its own scenario episode.
 - **Autoreset**: ``AutoresetMode.SAME_STEP``. When sub-env i terminates (divergence) or is
-  truncated (``max_episode_steps``, the scenario's length by default), the returned
+  truncated (``max_episode_steps``, the scenario's length in seconds at the control period by
+  default; on the last step ``truncated`` is True even if the arm also diverged, as under
+  Gymnasium's ``TimeLimit``), the returned
   observation is already the first one of its next episode; the last observation and info of
   the finished episode are in ``info["final_obs"][i]`` and ``info["final_info"]``, with the
   masks ``info["_final_obs"]`` and ``info["final_info"]["_<key>"]``.
@@ -16,17 +18,23 @@ with s gives bit-for-bit the episode of the single env seeded with s.
   (Gymnasium's array-plus-mask convention): ``time``, ``commanded_torque``,
   ``applied_torque``, ``tip``, ``reference_tip``, ``diverged``. The true plants are in
   ``reset``'s ``info["truth"]`` (an object array) and in :attr:`truths`, as a diagnostic.
+- **Checks**: every argument is checked with a one-line ``ValueError``; ``reset`` checks its
+  seeds (integers >= 0 or None, no floats or bools) and ``options["reset_mask"]`` (a boolean
+  array of shape ``(num_envs,)``) before it restarts any arm.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs import validation
+from dzarm.envs.arm_env import resolve_scenario, reward_option
 from dzarm.envs.batch import ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
 from dzarm.envs.observation import action_space, observation_space
@@ -41,13 +49,17 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
     """A batch of :class:`dzarm.envs.DeadZoneArmEnv` episodes stepped together (module docstring).
 
     Args:
-        num_envs: Number of arms, >= 1.
+        num_envs: Number of arms, an integer >= 1.
         scenario: Scenario name or object (default ``"paper"``).
-        control_period: Overrides the scenario's control period [s].
-        substeps: RK4 steps per control period.
-        reward: Reward weights.
-        max_episode_steps: Truncation length; the scenario's length when None.
+        control_period: Overrides the scenario's control period [s], a finite number > 0.
+        substeps: RK4 steps per control period, an integer in [1, 10000].
+        reward: Reward weights (:class:`dzarm.envs.batch.RewardParams`) or None.
+        max_episode_steps: Truncation length [control steps], an integer >= 1; the scenario's
+            length in seconds at the control period when None.
         render_mode: Only ``None`` is supported.
+
+    Raises:
+        ValueError: For any invalid argument, naming it.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
@@ -64,12 +76,16 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = validation.integer("num_envs", num_envs, 1)
         if render_mode is not None:
-            raise ValueError(f"the vector env does not render; got render_mode={render_mode!r}")
+            raise ValueError(
+                f"the vector env does not render; got render_mode={validation.brief(render_mode)}"
+            )
         self.scenario = resolve_scenario(scenario, control_period, substeps)
-        self.num_envs = int(num_envs)
+        reward = reward_option(reward)
+        if max_episode_steps is not None:
+            max_episode_steps = validation.integer("max_episode_steps", max_episode_steps, 1)
+        self.num_envs = num_envs
         self.dt = self.scenario.time.control_period
         self.single_action_space = action_space(self.scenario.torque_limit)
         self.single_observation_space = observation_space()
@@ -78,11 +94,22 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         self.render_mode = None
         self._sim = ArmBatch(self.num_envs, self.scenario, reward)
         limit = self.scenario.max_episode_steps if max_episode_steps is None else max_episode_steps
-        if limit < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {limit}")
         self._book = EpisodeBook(self.num_envs, limit)
         self._started = False
         self._mask = np.ones(self.num_envs, dtype=np.bool_)
+        self._spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the limit."""
+        spec = self._spec
+        if spec is None:
+            return None
+        return replace(spec, max_episode_steps=self.max_episode_steps)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
 
     @property
     def max_episode_steps(self) -> int:
@@ -91,9 +118,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
 
     @max_episode_steps.setter
     def max_episode_steps(self, steps: int) -> None:
-        if int(steps) != steps or steps < 1:
-            raise ValueError(f"max_episode_steps must be an integer >= 1, got {steps!r}")
-        self._book.limit[:] = int(steps)
+        self._book.limit[:] = validation.integer("max_episode_steps", steps, 1)
 
     @property
     def truths(self) -> list[Truth]:
@@ -107,9 +132,14 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
-        """Reset every sub-env (or those of ``options["reset_mask"]``) and return the batch."""
+        """Reset every sub-env (or those of ``options["reset_mask"]``) and return the batch.
+
+        Raises:
+            ValueError: For a bad seed or option, before any sub-env is restarted.
+        """
         mask = reset_mask(options, self.num_envs, self._started)
-        self._reset_arms(np.flatnonzero(mask), expand_seeds(seed, self.num_envs))
+        seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
+        self._reset_arms(np.flatnonzero(mask), seeds)
         self._started = True
         info = self._info()
         truths = np.empty(self.num_envs, dtype=object)
@@ -124,13 +154,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         """Step every sub-env with commanded torques ``actions`` (num_envs, 2) [N m]."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        tau = np.asarray(actions, dtype=np.float64)
-        if tau.shape != (self.num_envs, 2):
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, 2) [N m], got shape {tau.shape}"
-            )
-        if not np.isfinite(tau).all():
-            raise ValueError("actions must be finite [N m]; got NaN or inf")
+        tau = validation.float_array("actions", actions, (self.num_envs, 2), "N m")
         sim = self._sim
         sim.step(np.ascontiguousarray(tau))
         terminated, truncated = self._book.advance(sim.diverged)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from dzarm import envs
+from dzarm.controllers import make_controller
 from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Reference, RewardParams, Truth, scenario_env_id
 from dzarm.envs.batch import COST_CAP
 from dzarm.envs.dynamics import dead_zone, tip_position
@@ -138,7 +140,9 @@ def test_legacy_ids_still_work_and_warn(old: str) -> None:
     new = f"dzarm/{old}"
     with pytest.warns(DeprecationWarning, match=re.escape(new)):
         env = gym.make(old)
-    assert env.spec is not None and env.spec.max_episode_steps == gym.spec(new).max_episode_steps
+    made = gym.make(new)
+    assert env.spec is not None and made.spec is not None
+    assert env.spec.max_episode_steps == made.spec.max_episode_steps
     assert env.unwrapped.scenario.name == gym.make(new).unwrapped.scenario.name  # type: ignore[attr-defined]
     np.testing.assert_array_equal(env.reset(seed=3)[0], gym.make(new).reset(seed=3)[0])
     with pytest.warns(DeprecationWarning, match=re.escape(new)):
@@ -169,15 +173,17 @@ def test_make_default_id_with_scenario_kwarg() -> None:
 def test_scenario_ids_have_matching_time_limit(name: str) -> None:
     spec = gym.spec(scenario_env_id(name))
     assert spec.id == f"dzarm/DeadZoneArm-{name}-v0"
-    assert spec.max_episode_steps == SCENARIOS[name].max_episode_steps
+    assert spec.max_episode_steps is None  # the env ends its episodes itself, in seconds
     assert spec.kwargs["scenario"] == name
     env = gym.make(spec.id)
     assert env.unwrapped.scenario.name == name  # type: ignore[attr-defined]
+    assert env.spec is not None and env.spec.max_episode_steps == SCENARIOS[name].max_episode_steps
     env.close()
 
 
 def test_long_scenario_time_limit() -> None:
-    assert gym.spec(scenario_env_id("long")).max_episode_steps == 120_000
+    env = gym.make(scenario_env_id("long"))
+    assert env.spec is not None and env.spec.max_episode_steps == 120_000
 
 
 def _run_to_truncation(env: gym.Env[Any, Any], limit: int) -> None:
@@ -592,3 +598,172 @@ def test_custom_reward_params() -> None:
     _, reward, _, _, info = env.step(np.array([50.0, 0.0]))
     e = env.state[:2] - Reference()(info["time"])[0]
     assert reward == pytest.approx(-env.dt * np.sum(e**2) / 1e-2**2, rel=1e-10)
+
+
+# --- issue "Nothing lost, nothing run blindly": kwargs, seeds, options, the time limit ---------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"control_period": "0.001"}, "control_period"),  # a string is refused, not parsed
+        ({"control_period": True}, "control_period"),
+        ({"control_period": np.array([1e-3])}, "control_period"),
+        ({"control_period": math.nan}, "control_period"),
+        ({"control_period": -1e-3}, "control_period"),
+        ({"control_period": 100.0}, "control_period"),  # no control step in 10 s
+        ({"substeps": 2.0}, "substeps"),
+        ({"substeps": 0}, "substeps"),
+        ({"substeps": True}, "substeps"),
+        ({"substeps": "2"}, "substeps"),
+        ({"reward": "bogus"}, "reward"),
+        ({"reward": {"error_scale": 1e-3}}, "reward"),
+        ({"scenario": 5}, "scenario"),
+        ({"scenario": None}, "scenario"),
+        ({"render_mode": 5}, "render_mode"),
+        ({"render_mode": ["rgb_array"]}, "render_mode"),
+    ],
+)
+def test_env_kwargs_raise_one_line_value_errors_naming_the_field(
+    kwargs: dict[str, Any], field: str
+) -> None:
+    with pytest.raises(ValueError) as excinfo:
+        DeadZoneArmEnv(**kwargs)
+    message = str(excinfo.value)
+    assert "\n" not in message and field in message, message
+    if field != "render_mode":  # gym.make itself calls str methods on render_mode first
+        with pytest.raises(ValueError, match=field):  # the same through gym.make
+            gym.make("dzarm/DeadZoneArm-v0", **kwargs)
+
+
+def test_env_accepts_numpy_numbers_and_ints_for_timing() -> None:
+    env = DeadZoneArmEnv(control_period=np.float64(1e-3), substeps=np.int64(2))
+    assert env.dt == 1e-3 and type(env.dt) is float
+    assert env.scenario.time.substeps == 2 and type(env.scenario.time.substeps) is int
+    assert DeadZoneArmEnv(control_period=1).max_episode_steps == 10  # 1 s periods, 10 s
+
+
+@pytest.mark.parametrize("name", ["paper", "long"])
+def test_control_period_override_truncates_at_the_scenario_seconds(name: str) -> None:
+    """1 ms on a 10 s scenario is 10,000 steps, not the 20,000 of the default period."""
+    env = gym.make(scenario_env_id(name), control_period=1e-3)
+    steps = round(SCENARIOS[name].episode_seconds / 1e-3)
+    assert env.spec is not None and env.spec.max_episode_steps == steps
+    assert env.unwrapped.max_episode_steps == steps  # type: ignore[attr-defined]
+    if name == "paper":  # case 1 runs at 1 kHz (README, SPEC section 4 facts)
+        controller = make_controller("case1", 1e-3)
+        obs, _ = env.reset(seed=0)
+        for k in range(1, steps + 1):
+            obs, _, terminated, truncated, info = env.step(controller.act(obs))
+            assert terminated is False and truncated is (k == steps), k
+        assert info["time"] == pytest.approx(SCENARIOS[name].episode_seconds)
+    env.close()
+
+
+def test_default_id_with_a_scenario_kwarg_gets_that_scenario_length() -> None:
+    env = gym.make("dzarm/DeadZoneArm-v0", scenario="long")
+    assert env.spec is not None and env.spec.max_episode_steps == 120_000
+    short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.005)
+    env = gym.make("dzarm/DeadZoneArm-v0", scenario=short)
+    assert env.spec is not None and env.spec.max_episode_steps == 10
+    _run_to_truncation(env, 10)
+
+
+def test_reset_option_scenario_gives_that_scenario_length() -> None:
+    env = gym.make("dzarm/DeadZoneArm-v0")
+    env.reset(seed=0, options={"scenario": "long"})
+    assert env.unwrapped.max_episode_steps == 120_000  # type: ignore[attr-defined]
+    assert env.unwrapped.spec is not None and env.unwrapped.spec.max_episode_steps == 120_000
+    short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.004)
+    env.reset(seed=0, options={"scenario": short})
+    for k in range(1, 9):
+        *_, truncated, _ = env.step(np.zeros(2))
+        assert truncated is (k >= 8), k
+    env.reset(seed=0, options={"scenario": "paper"})
+    assert env.unwrapped.max_episode_steps == 20_000  # type: ignore[attr-defined]
+
+
+def test_make_max_episode_steps_still_shortens_and_is_the_spec() -> None:
+    env = gym.make("dzarm/DeadZoneArm-v0", control_period=1e-3, max_episode_steps=7)
+    assert env.spec is not None and env.spec.max_episode_steps == 7
+    _run_to_truncation(env, 7)
+    env = gym.make("dzarm/DeadZoneArm-v0", max_episode_steps=-1)  # Gymnasium's "no TimeLimit"
+    assert env.spec is not None and env.spec.max_episode_steps == 20_000  # the env's own
+
+
+def test_divergence_on_the_last_step_is_terminated_and_truncated() -> None:
+    """As under Gymnasium's TimeLimit: both flags when the arm diverges on the last step."""
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0, options={"initial_state": [0.0, 0.0, 49.0, 0.0]})
+    steps = 0
+    while True:
+        steps += 1
+        *_, terminated, _, _ = env.step(env.action_space.high)
+        if terminated:
+            break
+    short = replace(SCENARIOS["paper"], name="short", episode_seconds=steps * 5e-4)
+    for make in (
+        lambda: DeadZoneArmEnv(short),
+        lambda: gym.make("dzarm/DeadZoneArm-v0", scenario=short),
+    ):
+        env = make()
+        env.reset(seed=0, options={"initial_state": [0.0, 0.0, 49.0, 0.0]})
+        for k in range(1, steps + 1):
+            *_, terminated, truncated, _ = env.step(np.array([1000.0, 1000.0]))
+            assert (terminated, truncated) == ((True, True) if k == steps else (False, False))
+
+
+@pytest.mark.parametrize("seed", [1.5, True, np.bool_(True), -1, "3", [3], 3.0])
+def test_bad_reset_seed_raises_value_error_and_changes_nothing(seed: Any) -> None:
+    env = DeadZoneArmEnv("randomized")
+    _obs, _info = env.reset(seed=4)
+    env.step(np.ones(2))
+    state, truth = env.state, env.truth
+    with pytest.raises(ValueError, match=r"reset\(seed=...\) must be None or an integer >= 0"):
+        env.reset(seed=seed)
+    assert np.array_equal(env.state, state) and env.truth == truth
+
+
+def test_numpy_integer_reset_seed_is_the_int_seed() -> None:
+    a, _ = DeadZoneArmEnv("randomized").reset(seed=np.int64(9))
+    b, _ = DeadZoneArmEnv("randomized").reset(seed=9)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"scenario": "payload", "initial_state": [0.0, 0.0, np.nan, 0.0]},
+        {"scenario": "payload", "bogus": 1},
+        {"scenario": "nope"},
+        "scenario=payload",
+        [("scenario", "payload")],
+    ],
+)
+def test_bad_reset_options_leave_the_env_as_it_was(options: Any) -> None:
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0)
+    env.step(np.ones(2))
+    state = env.state
+    with pytest.raises(ValueError):
+        env.reset(seed=1, options=options)
+    assert env.scenario.name == "paper" and np.array_equal(env.state, state)
+    env.step(np.ones(2))  # still a live episode
+
+
+@pytest.mark.parametrize(
+    "action",
+    [
+        ["1.0", "2.0"],
+        np.array([1 + 1j, 0]),
+        np.array([True, False]),
+        [None, 1.0],
+        [[1.0], [2.0, 3.0]],
+    ],
+)
+def test_non_numeric_action_raises_value_error(action: Any) -> None:
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must"):
+        env.step(action)
+    assert env.time == 0.0

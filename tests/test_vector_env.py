@@ -12,6 +12,7 @@ must be bit-identical.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections import defaultdict
 from dataclasses import asdict
@@ -900,3 +901,155 @@ def test_parallel_and_serial_kernels_agree_bit_for_bit() -> None:
         runs.append(states)
     for (s1, o1, r1), (s2, o2, r2) in zip(*runs, strict=True):
         assert np.array_equal(s1, s2) and np.array_equal(o1, o2) and np.array_equal(r1, r2)
+
+
+# --- issue "Nothing lost, nothing run blindly": kwargs, reset checks, the time limit ---------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"num_envs": 2.0}, "num_envs"),
+        ({"num_envs": True}, "num_envs"),
+        ({"num_envs": "2"}, "num_envs"),
+        ({"max_episode_steps": 1.5}, "max_episode_steps"),
+        ({"max_episode_steps": 5.0}, "max_episode_steps"),
+        ({"max_episode_steps": "5"}, "max_episode_steps"),
+        ({"max_episode_steps": True}, "max_episode_steps"),
+        ({"control_period": "0.001"}, "control_period"),
+        ({"control_period": 0.0}, "control_period"),
+        ({"substeps": 1.5}, "substeps"),
+        ({"reward": "bogus"}, "reward"),
+        ({"scenario": 3}, "scenario"),
+        ({"render_mode": "rgb_array"}, "render_mode"),
+    ],
+)
+def test_vector_env_kwargs_raise_one_line_value_errors_naming_the_field(
+    kwargs: dict[str, Any], field: str
+) -> None:
+    with pytest.raises(ValueError) as excinfo:
+        DeadZoneArmVectorEnv(**{"num_envs": 2, **kwargs})
+    message = str(excinfo.value)
+    assert "\n" not in message and field in message, message
+
+
+def test_make_vec_control_period_override_keeps_the_scenario_seconds() -> None:
+    env = make_vec(2, control_period=1e-3)
+    assert env.max_episode_steps == 10_000
+    assert env.spec is not None and env.spec.max_episode_steps == 10_000
+    env = make_vec(2, scenario_env_id("long"), control_period=1e-3)
+    assert env.max_episode_steps == 60_000
+    env = make_vec(2, scenario="long")  # the default id with a scenario kwarg
+    assert env.max_episode_steps == 120_000
+    env = make_vec(2, control_period=1e-3, max_episode_steps=9)  # an explicit count wins
+    assert env.max_episode_steps == 9 and env.spec is not None and env.spec.max_episode_steps == 9
+    env.max_episode_steps = 4
+    assert env.spec is not None and env.spec.max_episode_steps == 4  # the spec follows
+
+
+def test_vector_and_single_env_truncate_at_the_same_step_at_1khz() -> None:
+    short = dataclasses.replace(SCENARIOS["paper"], name="short", episode_seconds=0.012)
+    single = gym.make(ENV_ID, scenario=short, control_period=1e-3)
+    vec = make_vec(2, scenario=short, control_period=1e-3)
+    single.reset(seed=0)
+    vec.reset(seed=0)
+    for k in range(1, 13):
+        *_, truncated, _ = single.step(np.zeros(2))
+        *_, vec_truncated, _ = vec.step(np.zeros((2, 2)))
+        assert truncated is (k == 12) and vec_truncated.tolist() == [k == 12] * 2, k
+
+
+def _live_vector_env(seed_after: int = 0) -> tuple[DeadZoneArmVectorEnv, np.ndarray]:
+    env = make_vec(3, scenario="randomized")
+    env.reset(seed=seed_after)
+    for a in open_loop_actions(5, 3):
+        obs, *_ = env.step(a)
+    return env, obs
+
+
+@pytest.mark.parametrize(
+    "seed",
+    [
+        [1, 2, -1],  # the last one is bad: arms 0 and 1 must not have restarted
+        [1, 2, 1.5],
+        [1, 2, 3.0],
+        [1, True, 2],
+        [1, 2, "3"],
+        [1, 2],
+        1.5,
+        -3,
+        True,
+        "7",
+        {"seed": 1},
+        np.array([1.0, 2.0, 3.0]),
+        np.array([[1, 2, 3]]),
+    ],
+)
+def test_bad_seeds_raise_before_any_arm_restarts(seed: Any) -> None:
+    env, _obs = _live_vector_env()
+    twin, _twin_obs = _live_vector_env()
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=seed)
+    after, *_ = env.step(np.zeros((3, 2)))
+    expected, *_ = twin.step(np.zeros((3, 2)))
+    np.testing.assert_array_equal(after, expected)  # every arm went on, bit for bit
+
+
+@pytest.mark.parametrize(
+    "seed", [[np.int64(1), np.uint8(2), None], np.array([1, 2, 3]), np.int32(1), (1, 2, 3)]
+)
+def test_numpy_integer_seeds_are_accepted(seed: Any) -> None:
+    env = make_vec(3, scenario="randomized")
+    obs, _ = env.reset(seed=seed)
+    ints = [None if s is None else int(s) for s in seed] if np.ndim(seed) else int(seed)
+    expected, _ = make_vec(3, scenario="randomized").reset(seed=ints)
+    if ints == [1, 2, None]:
+        np.testing.assert_array_equal(obs[:2], expected[:2])
+    else:
+        np.testing.assert_array_equal(obs, expected)
+
+
+@pytest.mark.parametrize(
+    "mask",
+    [
+        [0, 1, 2],
+        [0, 1, 0],
+        np.array([0, 1, 0]),
+        np.array([0.0, 1.0, 0.0]),
+        "all",
+        None,
+        [[True] * 3],
+    ],
+)
+def test_reset_mask_must_be_boolean(mask: Any) -> None:
+    env, _ = _live_vector_env()
+    twin, _ = _live_vector_env()
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(env.step(np.zeros((3, 2)))[0], twin.step(np.zeros((3, 2)))[0])
+    _obs, info = env.reset(options={"reset_mask": [False, True, False]})  # a list of bools is fine
+    np.testing.assert_allclose(info["time"][[0, 2]], np.full(2, 6 * DT), rtol=0, atol=1e-15)
+    assert info["time"][1] == 0.0
+
+
+def test_residual_envs_check_seeds_and_masks_before_restarting() -> None:
+    from dzarm.train.residual_env import ResidualEnv, ResidualVectorEnv
+
+    vec, twin = ResidualVectorEnv(3, "randomized"), ResidualVectorEnv(3, "randomized")
+    for v in (vec, twin):
+        v.reset(seed=0)
+        v.step(np.full((3, 2), 0.3))
+    for seed, options in (
+        ([1, 2, -1], None),
+        ([1, 2.5, 3], None),
+        (None, {"reset_mask": [0, 1, 1]}),
+    ):
+        with pytest.raises(ValueError):
+            vec.reset(seed=seed, options=options)
+    np.testing.assert_array_equal(vec.step(np.zeros((3, 2)))[0], twin.step(np.zeros((3, 2)))[0])
+    single = ResidualEnv("paper")
+    single.reset(seed=0)
+    for seed in (1.5, True, -2, "1"):
+        with pytest.raises(ValueError, match="seed"):
+            single.reset(seed=seed)
+    np.testing.assert_array_equal(single.reset(seed=np.int64(3))[0], single.reset(seed=3)[0])

@@ -29,7 +29,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from dzarm.controllers.base import FloatArray
-from dzarm.envs import Scenario, Truth
+from dzarm.envs import Scenario, Truth, validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario
 from dzarm.envs.batch import ArmBatch, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
@@ -149,10 +149,7 @@ class ResidualBatch:
 
 
 def _initial_state(options: dict[str, Any] | None) -> tuple[float, float, float, float] | None:
-    options = dict(options or {})
-    x0 = options.pop("initial_state", None)
-    if options:
-        raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: 'initial_state'")
+    x0 = validation.options(options, ("initial_state",)).get("initial_state")
     return None if x0 is None else initial_state_option(x0)
 
 
@@ -200,9 +197,15 @@ class ResidualEnv(gym.Env[FloatArray, FloatArray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
-        """Draw a new episode and reset the base controller."""
-        super().reset(seed=seed)
+        """Draw a new episode and reset the base controller.
+
+        Raises:
+            ValueError: For a seed that is not None or an integer >= 0, or a bad option;
+                checked before anything changes.
+        """
+        seed = validation.seed("reset(seed=...)", seed)
         x0 = _initial_state(options)
+        super().reset(seed=seed)
         if seed is not None:
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
         self.batch.sim.rngs[0] = self.np_random
@@ -284,9 +287,14 @@ class ResidualVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
-        """Reset every arm (or ``options["reset_mask"]``'s); seed s gives arm i the seed s + i."""
+        """Reset every arm (or ``options["reset_mask"]``'s); seed s gives arm i the seed s + i.
+
+        Raises:
+            ValueError: For a bad seed or ``reset_mask``, before any arm restarts.
+        """
         mask = reset_mask(options, self.num_envs, self._started)
-        self.batch.restart(np.flatnonzero(mask), expand_seeds(seed, self.num_envs))
+        seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
+        self.batch.restart(np.flatnonzero(mask), seeds)
         self._started = True
         return self.batch.observe(), {}
 
