@@ -3,7 +3,10 @@
 One implementation serves the vector env, the residual envs and the evaluation harness:
 
 - ``terminated`` when the arm diverged on this step (a real end);
-- ``truncated`` when its step count reaches its limit on this step without diverging;
+- ``truncated`` when its step count reaches its limit on this step, even if it also diverged
+  on that step: the rule of Gymnasium's ``TimeLimit`` (``elapsed >= max_episode_steps``), so
+  the vector envs agree with ``SyncVectorEnv`` over ``gym.make`` (both flags on a divergence
+  at the last step);
 - an episode that ended is no longer ``active`` until it is started again.
 
 :func:`record_final` writes Gymnasium's same-step autoreset convention (``final_obs``,
@@ -58,7 +61,7 @@ class EpisodeBook:
         stepped = self.active.copy()
         self.steps[stepped] += 1
         terminated = diverged & stepped
-        truncated = stepped & ~terminated & (self.steps >= self.limit)
+        truncated = stepped & (self.steps >= self.limit)  # TimeLimit: regardless of terminated
         self.active &= ~(terminated | truncated)
         return terminated, truncated
 

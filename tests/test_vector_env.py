@@ -1053,3 +1053,53 @@ def test_residual_envs_check_seeds_and_masks_before_restarting() -> None:
         with pytest.raises(ValueError, match="seed"):
             single.reset(seed=seed)
     np.testing.assert_array_equal(single.reset(seed=np.int64(3))[0], single.reset(seed=3)[0])
+
+
+def _steps_to_divergence_under_big() -> int:
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=1)
+    for k in range(1, 1000):
+        if env.step(BIG)[2]:
+            return k
+    raise AssertionError("no divergence")
+
+
+def test_episode_book_truncates_on_the_last_step_even_when_terminated() -> None:
+    from dzarm.envs.episodes import EpisodeBook
+
+    book = EpisodeBook(3, 2)
+    book.start(np.arange(3))
+    assert [x.tolist() for x in book.advance(np.array([True, False, False]))] == [
+        [True, False, False],
+        [False, False, False],
+    ]
+    terminated, truncated = book.advance(np.array([False, True, False]))
+    assert terminated.tolist() == [False, True, False]  # arm 0 ended already
+    assert truncated.tolist() == [False, True, True]  # TimeLimit: the last step truncates
+
+
+def test_divergence_on_the_last_step_matches_time_limit_and_sync_vector_env() -> None:
+    """Sub-env 1 diverges exactly on its last step: terminated and truncated, as Gymnasium does."""
+    limit, n = _steps_to_divergence_under_big(), 3
+    native = make_vec(n, max_episode_steps=limit)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # passive-checker notes on the float64 torque space
+        reference = gym.make_vec(
+            ENV_ID, num_envs=n, vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, max_episode_steps=limit,
+        )  # fmt: skip
+    native.reset(seed=0)
+    reference.reset(seed=0)
+    actions = np.zeros((n, 2))
+    actions[1] = BIG
+    for _ in range(limit):
+        a = native.step(actions)
+        b = reference.step(actions)
+    for x, y in zip(a[:4], b[:4], strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a[2].tolist() == [False, True, False] and a[3].tolist() == [True, True, True]
+    venv = SB3VecEnv(make_vec(n, max_episode_steps=limit))  # SB3 must not bootstrap a divergence
+    venv.reset()
+    for _ in range(limit):
+        _, _, dones, infos = venv.step(actions)
+    assert dones.all() and [item["TimeLimit.truncated"] for item in infos] == [True, False, True]
