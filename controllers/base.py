@@ -5,6 +5,11 @@ batched: it holds the adaptive state of N arms, and ``act`` takes ``(N, 10)`` ob
 (or one ``(10,)`` observation) and returns ``(N, 2)`` (or ``(2,)``) torques [N m], integrating
 its adaptation over one control period per call. It sees only the observation, the nominal
 model and its own gains, never the env's true parameters.
+
+Inputs are checked before any adaptive state moves: an observation of the wrong shape or of a
+non-real dtype, or one with a NaN or infinite entry, is a ``ValueError`` naming the offending
+entries (a NaN would otherwise flow through eqs. 26-31 into NaN torques and NaN estimates
+until the next reset). The finiteness check is one ``np.isfinite(obs).all()`` per call.
 """
 
 from __future__ import annotations
@@ -17,8 +22,45 @@ from numpy.typing import NDArray
 
 from dzarm.envs.observation import OBS_DIM
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+from dzarm.envs.validation import brief, real_number
 
 FloatArray = NDArray[np.float64]
+
+OBS_NAMES = ("theta1", "theta2", "dtheta1", "dtheta2", "theta_d1", "theta_d2",
+             "dtheta_d1", "dtheta_d2", "ddtheta_d1", "ddtheta_d2")  # fmt: skip
+"""Names of the observation entries (layout of :mod:`dzarm.envs.observation`), for errors."""
+
+
+def _as_observations(obs: Any) -> FloatArray:
+    """``obs`` as a float64 ``(10,)`` or ``(N, 10)`` array of finite values, or a ValueError."""
+    try:
+        raw = np.asarray(obs)
+    except (TypeError, ValueError) as exc:  # e.g. ragged nested lists
+        raise ValueError(f"observation must be a numeric array: {exc}") from None
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"observation must be real numbers (int or float), got dtype {raw.dtype}")
+    if raw.ndim not in (1, 2) or raw.shape[-1] != OBS_DIM or raw.size == 0:
+        raise ValueError(
+            f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}) with N >= 1, "
+            f"got {raw.shape}"
+        )
+    x = raw.astype(np.float64, copy=False)
+    if not np.isfinite(x).all():  # the one check on the hot path
+        raise ValueError(f"observation must be finite; {_non_finite(x)}")
+    return x
+
+
+def _non_finite(x: FloatArray, limit: int = 5) -> str:
+    """Name the NaN / inf entries of observations ``x`` (error path only)."""
+    batch = x.reshape(-1, OBS_DIM)
+    arms, cols = np.nonzero(~np.isfinite(batch))
+    single = x.ndim == 1
+    shown = ", ".join(
+        f"{OBS_NAMES[c]}={batch[a, c]}" if single else f"arm {a} {OBS_NAMES[c]}={batch[a, c]}"
+        for a, c in zip(arms[:limit], cols[:limit], strict=True)
+    )
+    more = f" and {len(arms) - limit} more" if len(arms) > limit else ""
+    return f"non-finite {shown}{more}"
 
 
 class Controller(ABC):
@@ -32,9 +74,7 @@ class Controller(ABC):
     name: str = "controller"
 
     def __init__(self, dt: float = DEFAULT_CONTROL_PERIOD) -> None:
-        if not (np.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"{type(self).__name__}.dt must be > 0 [s], got {dt!r}")
-        self.dt = float(dt)
+        self.dt = real_number(f"{type(self).__name__}.dt [s]", dt, positive=True)
         self.num_arms = 0
 
     @abstractmethod
@@ -46,14 +86,18 @@ class Controller(ABC):
         """Torques (N, 2) for observations (N, 10); advances the adaptation by ``dt``."""
 
     def act(self, obs: Any) -> FloatArray:
-        """Commanded torque [N m] for one ``(10,)`` or a batch ``(N, 10)`` of observations."""
-        x = np.asarray(obs, dtype=np.float64)
+        """Commanded torque [N m] for one ``(10,)`` or a batch ``(N, 10)`` of observations.
+
+        Raises:
+            ValueError: For a wrong shape or dtype, a NaN or infinite entry (named in the
+                message), or a batch size other than the one reset for; nothing has changed.
+        """
+        return self._act_checked(_as_observations(obs))
+
+    def _act_checked(self, x: FloatArray) -> FloatArray:
+        """:meth:`act` on observations already checked (float64, finite, (10,) or (N, 10))."""
         single = x.ndim == 1
         batch = x.reshape(1, -1) if single else x
-        if batch.ndim != 2 or batch.shape[1] != OBS_DIM:
-            raise ValueError(
-                f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {x.shape}"
-            )
         if self.num_arms != batch.shape[0]:
             if self.num_arms == 0:
                 self.reset(batch.shape[0])
@@ -86,15 +130,39 @@ class Controller(ABC):
         """SB3-style policy adapter: ``(action, state)``; ``episode_start`` resets those arms.
 
         The controller's adaptive state lives in the object, so ``state`` is passed through.
+
+        Raises:
+            ValueError: For an observation ``act`` refuses, or an ``episode_start`` that is not
+                one flag per arm; checked before any arm is reset.
         """
-        obs = np.asarray(observation, dtype=np.float64)
+        obs = _as_observations(observation)
         n = 1 if obs.ndim == 1 else obs.shape[0]
-        if episode_start is not None and np.any(episode_start):
-            if self.num_arms != n or np.all(episode_start):
-                self.reset(n)
-            else:
-                self.reset_arms(np.asarray(episode_start, dtype=bool))
-        return self.act(obs), state
+        if episode_start is not None:
+            start = self._episode_start(episode_start, n)
+            if start.any():
+                if self.num_arms != n or start.all():
+                    self.reset(n)
+                else:
+                    self.reset_arms(start)
+        return self._act_checked(obs), state
+
+    @staticmethod
+    def _episode_start(episode_start: Any, n: int) -> NDArray[np.bool_]:
+        """``episode_start`` as n flags: a bool or 0/1 array of shape (n,) (or () for n = 1)."""
+        try:
+            raw = np.asarray(episode_start)
+        except (TypeError, ValueError):
+            raw = np.asarray(None)
+        flags = raw.reshape(-1) if raw.shape in ((), (1,)) and n == 1 else raw
+        ok = raw.dtype.kind in "biuf" and flags.shape == (n,)
+        if ok and raw.dtype.kind != "b":
+            ok = bool(np.isin(flags, (0, 1)).all())  # SB3 passes float 0.0 / 1.0 flags
+        if not ok:
+            raise ValueError(
+                f"episode_start must be {n} flag(s) (bools, or 0/1 as SB3 passes them) for "
+                f"observations of {n} arm(s), got {brief(episode_start)}"
+            )
+        return flags.astype(bool)
 
     def reset_arms(self, mask: NDArray[np.bool_]) -> None:
         """Reset only the arms where ``mask`` is True (default: the whole batch)."""

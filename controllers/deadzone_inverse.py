@@ -54,7 +54,7 @@ class DeadZoneInverse(Controller):
         self.base.reset_arms(mask)
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        tau = self.base.act(obs)
+        tau = self.base._act_checked(obs)  # obs was checked by this controller's act
         if self.smoothing == 0.0:
             return tau + np.where(tau > 0.0, self.b_r, np.where(tau < 0.0, self.b_l, 0.0))
         ramp = np.tanh(tau / self.smoothing)

@@ -754,3 +754,113 @@ def test_long_episode_hinf_drifts_and_diverges_while_hinf_proj_stays_stable() ->
     case1 = run_episode("case1", "long", 0)
     assert not case1.metrics.diverged
     assert all(p < c for p, c in zip(proj.metrics.rms_error, case1.metrics.rms_error, strict=True))
+
+
+# --- issue "Nothing lost, nothing run blindly": non-finite and malformed inputs ------------
+
+ANALYTIC = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi"]
+
+
+@pytest.mark.parametrize("name", ANALYTIC)
+@pytest.mark.parametrize("method", ["act", "predict"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_observation_raises_naming_the_entries(
+    name: str, method: str, bad: float
+) -> None:
+    rng = np.random.default_rng(3)
+    c = make_controller(name)
+    c.reset(3)
+    c.act(_near_reference_obs(rng, 3, 0.0))
+    before = c.estimates()
+    obs = _near_reference_obs(rng, 3, 5e-4)
+    obs[1, 3] = bad  # arm 1, dtheta2
+    with pytest.raises(ValueError, match=r"observation must be finite.*arm 1 dtheta2") as excinfo:
+        if method == "act":
+            c.act(obs)
+        else:
+            c.predict(obs, None, np.zeros(3, bool))
+    assert "\n" not in str(excinfo.value)
+    after = c.estimates()  # no adaptive state moved, no NaN crept in
+    for key, value in before.items():
+        np.testing.assert_array_equal(after[key], value)
+    single = make_controller(name)
+    one = _near_reference_obs(rng, 1, 0.0)[0]
+    one[8] = bad
+    with pytest.raises(ValueError, match=r"non-finite ddtheta_d1"):
+        single.act(one)
+    one[8] = 0.0
+    assert np.all(np.isfinite(single.act(one)))  # still usable
+
+
+@pytest.mark.parametrize(
+    "obs",
+    [
+        np.array(["0.0"] * 10),
+        np.zeros(10, dtype=complex),
+        np.zeros(10, dtype=bool),
+        np.array([None] * 10),
+        [[0.0] * 10, [0.0] * 9],
+        np.zeros((0, 10)),
+    ],
+)
+def test_malformed_observation_raises_value_error(obs: object) -> None:
+    with pytest.raises(ValueError, match="observation"):
+        make_controller("hinf").act(obs)
+    with pytest.raises(ValueError, match="observation"):
+        make_controller("hinf").predict(obs)
+
+
+@pytest.mark.parametrize("obs", [np.float64(1.0), np.zeros((2, 3, 10))])
+def test_predict_checks_the_observation_shape_first(obs: np.ndarray) -> None:
+    with pytest.raises(ValueError, match="shape"):
+        make_controller("hinf").predict(obs, None, np.ones(2, bool))
+
+
+@pytest.mark.parametrize("start", [np.ones(2, bool), np.ones((3, 1), bool), [2, 0, 0], ["yes"] * 3])
+def test_predict_checks_episode_start(start: object) -> None:
+    c = make_controller("hinf")
+    c.reset(3)
+    obs = _near_reference_obs(np.random.default_rng(0), 3, 0.0)
+    c.act(obs)
+    before = c.estimates()
+    with pytest.raises(ValueError, match="episode_start"):
+        c.predict(obs, None, start)
+    for key, value in c.estimates().items():
+        np.testing.assert_array_equal(value, before[key])
+    c.predict(obs, None, np.array([0.0, 1.0, 0.0]))  # SB3-style float flags are fine
+    fresh = make_controller("hinf")
+    fresh.act(obs[1])
+    np.testing.assert_array_equal(c.e_beta[1], fresh.e_beta[0])  # arm 1 restarted
+
+
+def test_integer_observations_are_accepted_as_floats() -> None:
+    a, b = make_controller("hinf"), make_controller("hinf")
+    np.testing.assert_array_equal(a.act(np.arange(10)), b.act(np.arange(10.0)))
+
+
+def test_nan_check_is_one_cheap_pass(benchmark_steps: int = 2000) -> None:
+    """The check is a single np.isfinite(obs).all() per batch call, before the law runs."""
+    import dzarm.controllers.base as base
+
+    calls = []
+    original = np.isfinite
+
+    class Counting:
+        def __getattr__(self, item: str) -> object:
+            return getattr(np, item)
+
+        @staticmethod
+        def isfinite(x: np.ndarray) -> np.ndarray:
+            calls.append(x.shape)
+            return original(x)
+
+    c = make_controller("hinf+dzi")
+    obs = _near_reference_obs(np.random.default_rng(0), 16, 0.0)
+    saved = base.np
+    base.np = Counting()  # type: ignore[assignment]
+    try:
+        c.act(obs)
+        c.predict(obs, None, np.zeros(16, bool))
+    finally:
+        base.np = saved
+    assert calls == [(16, 10), (16, 10)]  # one per call, even through hinf+dzi's base
