@@ -9,7 +9,8 @@ model and its own gains, never the env's true parameters.
 Inputs are checked before any adaptive state moves: an observation of the wrong shape or of a
 non-real dtype, or one with a NaN or infinite entry, is a ``ValueError`` naming the offending
 entries (a NaN would otherwise flow through eqs. 26-31 into NaN torques and NaN estimates
-until the next reset). The finiteness check is one ``np.isfinite(obs).all()`` per call.
+until the next reset). The finiteness check is one pass per call,
+:func:`dzarm.envs.validation.all_finite` (``np.isfinite(obs).all()`` compiled).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from numpy.typing import NDArray
 
 from dzarm.envs.observation import OBS_DIM
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
-from dzarm.envs.validation import brief, real_number
+from dzarm.envs.validation import all_finite, brief, real_number
 
 FloatArray = NDArray[np.float64]
 
@@ -44,8 +45,8 @@ def _as_observations(obs: Any) -> FloatArray:
             f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}) with N >= 1, "
             f"got {raw.shape}"
         )
-    x = raw.astype(np.float64, copy=False)
-    if not np.isfinite(x).all():  # the one check on the hot path
+    x = np.ascontiguousarray(raw, dtype=np.float64)
+    if not all_finite(x):  # the one finiteness pass per call (np.isfinite(x).all(), compiled)
         raise ValueError(f"observation must be finite; {_non_finite(x)}")
     return x
 

@@ -838,29 +838,24 @@ def test_integer_observations_are_accepted_as_floats() -> None:
     np.testing.assert_array_equal(a.act(np.arange(10)), b.act(np.arange(10.0)))
 
 
-def test_nan_check_is_one_cheap_pass(benchmark_steps: int = 2000) -> None:
-    """The check is a single np.isfinite(obs).all() per batch call, before the law runs."""
+def test_nan_check_is_one_pass_per_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check is a single finiteness pass per batch call, before the law runs."""
     import dzarm.controllers.base as base
+    from dzarm.envs.validation import all_finite
 
-    calls = []
-    original = np.isfinite
+    calls: list[tuple[int, ...]] = []
 
-    class Counting:
-        def __getattr__(self, item: str) -> object:
-            return getattr(np, item)
+    def counting(x: np.ndarray) -> bool:
+        calls.append(x.shape)
+        return all_finite(x)
 
-        @staticmethod
-        def isfinite(x: np.ndarray) -> np.ndarray:
-            calls.append(x.shape)
-            return original(x)
-
+    monkeypatch.setattr(base, "all_finite", counting)
     c = make_controller("hinf+dzi")
     obs = _near_reference_obs(np.random.default_rng(0), 16, 0.0)
-    saved = base.np
-    base.np = Counting()  # type: ignore[assignment]
-    try:
-        c.act(obs)
-        c.predict(obs, None, np.zeros(16, bool))
-    finally:
-        base.np = saved
+    c.act(obs)
+    c.predict(obs, None, np.zeros(16, bool))
     assert calls == [(16, 10), (16, 10)]  # one per call, even through hinf+dzi's base
+    for bad in (np.nan, np.inf, -np.inf):
+        x = obs.copy()
+        x[7, 3] = bad
+        assert not all_finite(x) and all_finite(obs)
