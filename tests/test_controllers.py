@@ -758,10 +758,8 @@ def test_long_episode_hinf_drifts_and_diverges_while_hinf_proj_stays_stable() ->
 
 # --- issue "Nothing lost, nothing run blindly": non-finite and malformed inputs ------------
 
-ANALYTIC = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi"]
 
-
-@pytest.mark.parametrize("name", ANALYTIC)
+@pytest.mark.parametrize("name", sorted(ANALYTIC))
 @pytest.mark.parametrize("method", ["act", "predict"])
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_observation_raises_naming_the_entries(
