@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.controllers import Controller, make_controller
-from dzarm.envs import Scenario, Truth, get_scenario
+from dzarm.envs import Scenario, Truth, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.dynamics import tip_position
@@ -233,7 +233,10 @@ def _simulate(
     reported = 0
     for k in range(steps):
         trace.before(k, sim, groups)
-        _act(groups, sim.obs, action)
+        # An arm that ended is frozen and its last state may be non-finite, which the
+        # controllers refuse: they get zeros for it (its torque is not applied).
+        active = book.active
+        _act(groups, sim.obs if active.all() else np.where(active[:, None], sim.obs, 0.0), action)
         sim.step(action, book.active.copy())
         trace.after(k, sim)
         terminated, _ = book.advance(sim.diverged)
@@ -305,7 +308,14 @@ def run_batch(
         progress: Called with the number of control steps done since its last call.
     """
     sc = resolve_scenario(scenario, control_period)
-    steps = sc.max_episode_steps if seconds is None else round(seconds / sc.time.control_period)
+    if seconds is None:
+        steps = sc.max_episode_steps
+    else:
+        steps = round(
+            validation.real_number("seconds", seconds, positive=True) / sc.time.control_period
+        )
+        if steps < 1:
+            raise ValueError(f"seconds={seconds!r} is less than one control period")
     n_seeds = len(seeds)
     sim = ArmBatch(len(controllers) * n_seeds, sc)
     for i in range(sim.num_arms):

@@ -363,3 +363,26 @@ def test_lost_tracking_is_flagged_counted_and_still_averaged() -> None:
     assert (row["n"], row["n_averaged"], row["n_diverged"], row["n_lost_tracking"]) == (3, 2, 1, 1)
     assert row["rms_error_mean"] == pytest.approx([(1e-3 + 0.2) / 2] * 2)  # lost is averaged in
     assert 1e-3 < LOST_TRACKING_RMS < 0.2
+
+
+def test_an_arm_that_blows_up_to_nan_is_flagged_while_the_others_run_on() -> None:
+    """Its frozen non-finite state must not reach the controllers (they refuse NaN)."""
+    from dataclasses import replace
+
+    from dzarm.envs import SCENARIOS
+
+    wild = replace(SCENARIOS["paper"], name="no-limit", torque_limit=(1e300, 1e300),
+                   episode_seconds=0.05)  # fmt: skip
+
+    class Wild:
+        def __init__(self) -> None:
+            self.inner = make_controller("case1")
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
+            tau, _ = self.inner.predict(obs, state, episode_start, deterministic)
+            tau[0] = 1e300  # the first arm only
+            return tau, state
+
+    first, second = run_batch([Wild()], wild, [0, 1])
+    assert first.metrics.diverged and first.metrics.diverged_at == pytest.approx(5e-4)
+    assert not second.metrics.diverged and len(second.t) == 100

@@ -63,16 +63,13 @@ class ResidualBatch:
 
     def __init__(self, num_arms: int, scenario: Scenario, config: ResidualConfig,
                  max_episode_steps: int | None = None) -> None:  # fmt: skip
-        if int(num_arms) != num_arms or num_arms < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_arms!r}")
+        num_arms = validation.integer("num_envs", num_arms)
         self.config = config
         self.scenario = scenario
         self.sim = ArmBatch(num_arms, scenario)
         control_steps = scenario.max_episode_steps
         if max_episode_steps is not None:
-            if max_episode_steps < 1:
-                raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-            control_steps = max_episode_steps * config.hold
+            control_steps = validation.integer("max_episode_steps", max_episode_steps) * config.hold
         self.max_episode_steps = -(-control_steps // config.hold)
         self.book = EpisodeBook(num_arms, control_steps)
         self.composer = ResidualComposer(config, num_arms, self.sim.dt, scenario.torque_limit)
@@ -109,17 +106,18 @@ class ResidualBatch:
         an arm that ended is its last agent observation; ``info`` holds :data:`INFO_KEYS`.
         """
         sim, book, composer, n = self.sim, self.book, self.composer, self.num_arms
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (n, 2):
-            raise ValueError(f"residual actions must have shape ({n}, 2), got {a.shape}")
+        a = validation.float_array("residual actions", actions, (n, 2))
         assert composer.due.all(), "an agent step starts when every arm's action is due"
         composer.set_action(a)
         total, sq, count = np.zeros(n), np.zeros((n, 2)), np.zeros(n)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         final = np.zeros((n, AGENT_OBS_DIM))
         while True:
-            tau = composer.torque(sim.obs)
             active = book.active.copy()
+            # An arm that ended is frozen; its last state may be non-finite, so its (unused)
+            # torque is computed from zeros instead.
+            obs_now = sim.obs if active.all() else np.where(active[:, None], sim.obs, 0.0)
+            tau = composer.torque(obs_now)
             sim.step(tau, active)
             total += np.where(active, sim.reward, 0.0)
             sq += np.where(active[:, None], sim.commanded**2, 0.0)
@@ -220,9 +218,7 @@ class ResidualEnv(gym.Env[FloatArray, FloatArray]):
             raise RuntimeError("call reset() before step()")
         if not self.batch.book.active[0]:
             raise RuntimeError("the episode has ended; call reset()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (2,):
-            raise ValueError(f"residual action must have shape (2,), got {a.shape}")
+        a = validation.float_array("residual action", action, (2,))
         obs, reward, terminated, truncated, info = self.batch.step(a.reshape(1, 2))
         if self.render_mode is not None:
             self._trail.append((float(info["tip"][0, 0]), float(info["tip"][0, 1])))
