@@ -253,6 +253,7 @@ class ArmBatch:
         self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
         self._cursor = np.zeros(n, dtype=np.int64)
         self._all = np.ones(n, dtype=np.bool_)
+        self._rows = np.arange(n)
 
     @staticmethod
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
@@ -321,7 +322,14 @@ class ArmBatch:
         std = self.plant.noise_std
         if self._blocks is None:
             return
-        arms = np.arange(self.num_arms) if arms is None else arms
+        if arms is None:  # every arm: whole-array operations, no gather of the arm indices
+            for i in np.flatnonzero(self._cursor >= NOISE_BLOCK):
+                if std[i].any():
+                    self._refill(int(i))
+            drawn = self._blocks[self._rows, np.minimum(self._cursor, NOISE_BLOCK - 1)]
+            np.multiply(drawn, std, out=self._noise)
+            self._cursor += 1
+            return
         for i in arms[self._cursor[arms] >= NOISE_BLOCK]:
             if std[i].any():
                 self._refill(int(i))
@@ -337,6 +345,8 @@ class ArmBatch:
             active: The arms to step (all by default). The others are frozen and draw no
                 sensor noise, so an arm's random stream depends only on its own steps.
         """
+        if active is not None and active.all():
+            active = None
         self._draw_noise(None if active is None else np.flatnonzero(active))
         p, r = self.plant, self.reward_params
         kernel = step_kernel_parallel if self.num_arms >= PARALLEL_FROM else step_kernel

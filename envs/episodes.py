@@ -58,11 +58,11 @@ class EpisodeBook:
         Returns:
             ``(terminated, truncated)`` masks of the episodes that ended on this step.
         """
-        stepped = self.active.copy()
-        self.steps[stepped] += 1
+        stepped = self.active
+        self.steps += stepped  # +1 where active (no boolean indexing: this runs every step)
         terminated = diverged & stepped
         truncated = stepped & (self.steps >= self.limit)  # TimeLimit: regardless of terminated
-        self.active &= ~(terminated | truncated)
+        self.active = stepped & ~(terminated | truncated)
         return terminated, truncated
 
 
