@@ -256,11 +256,13 @@ def _add_train_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
 
 def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``dzarm train``: validate the settings, then train."""
+    from dzarm.eval.files import check_output_dir
     from dzarm.train.config import config_from_args
     from dzarm.train.train import train
 
     try:
         config = config_from_args(args)
+        check_output_dir(Path(config.out) / config.name, "--out")
     except ValueError as exc:
         print(f"dzarm train: error: {exc}", file=sys.stderr)
         return 2

@@ -137,10 +137,47 @@ def test_bench_flags(
     CASES[f"bench {outcome}"] = CASES.get(f"bench {outcome}", 0) + 1
 
 
+TRAIN_VALUES = {
+    "--algo": ["ppo", "sac", "td3", "nope", ""],
+    "--timesteps": INTS, "--n-envs": INTS, "--seed": [*INTS, "-1", "4294967296"],
+    "--hold": INTS, "--alpha": ["4,1", "1", "0,1", "x,y", "nan,1", "1,1,1"],
+    "--learning-rate": NUMBERS, "--gamma": ["0.98", "0", "1", "1.5", "nan"],
+    "--net-arch": ["64,64", "0", "", "x", "8"], "--eval-every": INTS,
+    "--eval-seconds": ["4", "2", "nan", "inf", "x"], "--checkpoint-every": INTS,
+    "--eval-scenarios": ["paper", "nope", "paper,randomized", ""],
+    "--eval-seeds": ["1", "1,2", "x", "-1", "1.5"],
+    "--base": ["hinf-proj", "hinf", "nope", "residual:x", ""],
+    "--scenario": ["randomized", "paper", "nope"], "--run-name": ["ok", "../x", "/abs", "a/b", ""],
+    "--threads": INTS, "--resume": None, "--overwrite": None, "--nope": None,
+}  # fmt: skip
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_train_flags(root: Path, data: st.DataObject, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dzarm.train.train as training
+
+    monkeypatch.setattr(training, "train", _stub)
+    argv = [
+        "train",
+        "--out",
+        data.draw(st.sampled_from([str(root / "runs"), str(root / "a-file")])),
+    ]
+    for flag in data.draw(st.lists(st.sampled_from(sorted(TRAIN_VALUES)), max_size=6)):
+        argv.append(flag)
+        if TRAIN_VALUES[flag] is not None:
+            argv.append(data.draw(st.sampled_from(TRAIN_VALUES[flag])))
+    outcome = _outcome(argv)
+    CASES[f"train {outcome}"] = CASES.get(f"train {outcome}", 0) + 1
+
+
 def test_cases_were_generated_and_every_outcome_occurs() -> None:
-    """Runs after the fuzzers (file order): at least 600 cases, refused and reached alike."""
+    """Runs after the fuzzers (file order): at least 900 cases, refused and reached alike."""
     total = sum(CASES.values())
     print(f"\nCLI fuzz cases: {total} {dict(sorted(CASES.items()))}")
-    assert total >= 600
+    assert total >= 900
     assert CASES.get("eval refused", 0) > 50 and CASES.get("eval reached", 0) > 20
     assert CASES.get("bench refused", 0) > 20 and CASES.get("bench reached", 0) > 5
+    assert CASES.get("train refused", 0) > 50 and CASES.get("train reached", 0) > 5
