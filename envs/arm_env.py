@@ -12,6 +12,7 @@ from gymnasium.envs.registration import EnvSpec
 
 from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
+from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, TimeParams, Truth
 from dzarm.envs.rendering import render_first_arm
@@ -156,7 +157,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
         self._sim = ArmBatch(1, base, self.reward_params)
         self._started = False
-        self._elapsed = 0
+        self._book = EpisodeBook(1, 1)
         self._spec: EnvSpec | None = None
         self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
 
@@ -206,7 +207,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
         self._sim.reset_arm(0, self.np_random, initial)
         self._started = True
-        self._elapsed = 0
+        self._book = EpisodeBook(1, self.max_episode_steps)
+        self._book.start([0])
         self._trail.clear()
         self._trail.append((float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1])))
         return self._sim.obs[0].copy(), self._info()
@@ -220,10 +222,11 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         sim.step(tau.reshape(1, 2))
         if self.render_mode is not None:
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
-        self._elapsed += 1
-        terminated = bool(sim.diverged[0])
-        truncated = self._elapsed >= self.max_episode_steps  # TimeLimit's rule, in seconds
-        return sim.obs[0].copy(), float(sim.reward[0]), terminated, truncated, self._info()
+        book = self._book  # TimeLimit's rule, in seconds of the scenario
+        ended = book.advance if book.active[0] else book.standing
+        terminated, truncated = ended(sim.diverged)
+        reward = float(sim.reward[0])
+        return sim.obs[0].copy(), reward, bool(terminated[0]), bool(truncated[0]), self._info()
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""

@@ -65,6 +65,14 @@ class EpisodeBook:
         self.active = stepped & ~(terminated | truncated)
         return terminated, truncated
 
+    def standing(self, diverged: BoolArray) -> tuple[BoolArray, BoolArray]:
+        """``(terminated, truncated)`` of ended episodes that are stepped on anyway.
+
+        A single env may be stepped past its end, as Gymnasium's own envs allow: it then
+        reports what stands, diverged and at its limit, and counts no more steps.
+        """
+        return diverged.copy(), self.steps >= self.limit
+
 
 def reset_mask(options: dict[str, Any] | None, num_envs: int, started: bool) -> BoolArray:
     """The sub-envs a vector env's ``reset(options=...)`` restarts: ``options["reset_mask"]``.
