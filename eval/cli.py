@@ -145,9 +145,22 @@ def parse_sizes(text: str) -> list[int]:
     return list(dict.fromkeys(sizes))
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("deadzone-arm")
+    except PackageNotFoundError:  # pragma: no cover  (a source tree that is not installed)
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``dzarm`` parser with its subcommands."""
-    parser = _Parser(prog="dzarm", description="Dead-zone two-link arm: evaluate controllers.")
+    parser = _Parser(
+        prog="dzarm",
+        description="Dead-zone two-link arm: evaluate, view, train and benchmark controllers.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     ev = sub.add_parser(
         "eval",
@@ -407,10 +420,9 @@ def _load_controllers(specs: Sequence[str]) -> str | None:
 
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
-    from tqdm import tqdm
-
     from dzarm.eval.files import write_text
     from dzarm.eval.harness import evaluate, total_steps
+    from dzarm.eval.progress import progress
     from dzarm.eval.report import format_ratio_table, format_table, write_json
     from dzarm.train.policy import trusting_pickle  # the CLI composes every layer
 
@@ -437,7 +449,7 @@ def run_eval(args: argparse.Namespace) -> int:
         if problem is not None:
             print(f"dzarm eval: error: {problem}", file=sys.stderr)
             return 2
-        with tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr) as bar:
+        with progress(total, desc) as bar:
             evaluation = evaluate(
                 args.controllers,
                 args.scenarios,
@@ -456,16 +468,20 @@ def run_eval(args: argparse.Namespace) -> int:
     if not args.no_plots:
         from dzarm.eval.figures import paper_figures, rms_chart
 
-        for scenario in evaluation.scenarios:
-            folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
-            paper_figures(evaluation, scenario, folder)
-        rms_chart(evaluation, args.out / "rms_errors.png")
+        with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
+            for scenario in evaluation.scenarios:
+                folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
+                paper_figures(evaluation, scenario, folder)
+                bar.update(1)
+            rms_chart(evaluation, args.out / "rms_errors.png")
+            bar.update(1)
         print(f"wrote figures to {args.out}/")
     if rrd is not None:
         from dzarm.eval.recording import write_recording
 
         began = time.perf_counter()
-        write_recording(evaluation, rrd, args.rerun_decimate)
+        with progress(len(evaluation.episodes), "recording", unit="episode") as bar:
+            write_recording(evaluation, rrd, args.rerun_decimate, progress=bar.update)
         size = rrd.stat().st_size / 1e6
         print(f"wrote {rrd} ({size:.1f} MB in {time.perf_counter() - began:.1f} s; "
               f"open it with: dzarm view {rrd})")  # fmt: skip
@@ -492,6 +508,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dzarm`` console script."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
+    if not argv:  # `dzarm` alone: what it can do, not an error
+        parser.print_help()
+        return 0
     args = parser.parse_args(argv)
     if args.command == "eval":
         try:

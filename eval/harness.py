@@ -403,10 +403,14 @@ def evaluate(
         episodes += run_batch(
             controllers, scenario, seeds, control_period=control_period, progress=progress
         )
+    periods = {sc.name: sc.time.control_period
+               for sc in (resolve_scenario(s, control_period) for s in scenarios)}  # fmt: skip
+    used = set(periods.values())
     config = {
         "controllers": [controller_name(c) for c in controllers],
         "scenarios": [get_scenario(s).name for s in scenarios],
         "seeds": seeds,
-        "control_period": control_period,
+        # The period actually used [s]: one number, or one per scenario where they differ.
+        "control_period": used.pop() if len(used) == 1 else periods,
     }
     return Evaluation(episodes=episodes, config=config)

@@ -199,13 +199,19 @@ def recording_id(evaluation: Evaluation) -> str:
     return str(uuid.uuid5(uuid.NAMESPACE_URL, f"dzarm:{key}"))
 
 
-def write_recording(evaluation: Evaluation, path: str | Path, decimate: int = 1) -> Path:
+def write_recording(
+    evaluation: Evaluation,
+    path: str | Path,
+    decimate: int = 1,
+    progress: Callable[[int], object] | None = None,
+) -> Path:
     """Write every episode of ``evaluation`` to one ``.rrd`` file and return its path.
 
     Args:
         evaluation: Harness results.
         path: Output file; parent folders are created.
         decimate: Keep every ``decimate``-th step (1 keeps all).
+        progress: Called with 1 after each episode is logged.
     """
     if int(decimate) != decimate or decimate < 1:
         raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
@@ -225,6 +231,8 @@ def write_recording(evaluation: Evaluation, path: str | Path, decimate: int = 1)
                         seen.add(ep.scenario.name)
                     base = entity_base(ep, several_seeds)
                     log_episode(rec, ep, base, color_of(controller, i), decimate)
+                    if progress is not None:
+                        progress(1)
     return path
 
 

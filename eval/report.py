@@ -2,7 +2,7 @@
 
 ``results.json`` schema (version 2; units rad, m, N m; errors over steady state t >= 2 s)::
 
-    {"version": 2, "created": ISO-8601 UTC, "config": {...},
+    {"version": 2, "created": ISO-8601 UTC, "config": {...}, "software": {package: version},
      "episodes": [{"controller", "scenario", "seed", "diverged", "diverged_at",
                    "lost_tracking", "rms_error": [e1, e2], "max_error": [..],
                    "rms_tip_error", "rms_torque": [..], "max_torque": [..]}],
@@ -52,6 +52,7 @@ def to_json_dict(evaluation: Evaluation) -> dict[str, Any]:
         "version": SCHEMA_VERSION,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "config": evaluation.config,
+        "software": software_versions(),
         "episodes": [{k: ep[k] for k in EPISODE_KEYS} for ep in episodes],
         "summary": nan_to_none(evaluation.summary()),
     }
@@ -131,13 +132,33 @@ def format_ratio_table(evaluation: Evaluation, baseline: str, markdown: bool = F
                 continue
             sums[c].append(ratio)
             cells.append(
-                f"{ratio:.2f}x lower, {torque[0]:.3f}/{torque[1]:.3f}" + (f", {div}" if div else "")
+                f"{_times(ratio)}, {torque[0]:.3f}/{torque[1]:.3f}" + (f", {div}" if div else "")
             )
         table.append(cells)
     table.append(["mean over scenarios", *(
-        f"{np.nanmean(sums[c]):.2f}x lower" if sums[c] else "—" for c in others
+        _times(float(np.nanmean(sums[c]))) if sums[c] else "—" for c in others
     )])  # fmt: skip
     return _render(headers, table, markdown)
+
+
+def _times(ratio: float) -> str:
+    """``base / error`` as words that read right both ways: "3.10x lower", "1.96x higher"."""
+    return f"{ratio:.2f}x lower" if ratio >= 1.0 else f"{1.0 / ratio:.2f}x higher"
+
+
+def software_versions() -> dict[str, str | None]:
+    """Python and the versions of the packages that shaped the results (None if absent)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for dist in ("deadzone-arm", "numpy", "numba", "gymnasium", "torch", "stable-baselines3",
+                 "safetensors", "rerun-sdk"):  # fmt: skip
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = None
+    return out
 
 
 def _render(headers: list[str], rows: list[list[str]], markdown: bool) -> str:

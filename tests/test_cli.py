@@ -157,9 +157,10 @@ def test_bad_flags_exit_2_with_one_line(
     assert not (tmp_path / "res").exists()
 
 
-def test_missing_subcommand_exits_2() -> None:
+def test_flags_without_a_subcommand_exit_2() -> None:
+    """``dzarm`` alone prints help (test_bare_dzarm_prints_help...); a flag alone is an error."""
     with pytest.raises(SystemExit) as exc:
-        main([])
+        main(["--bogus"])
     assert exc.value.code == 2
 
 
@@ -215,3 +216,44 @@ def test_view_web_serves_on_localhost_unless_told(
     assert main(["view", str(rrd), "--web", "--bind", "0.0.0.0"]) == 0
     assert [c[1:4] for c in calls] == [["--serve-web", "--bind", "127.0.0.1"],
                                        ["--serve-web", "--bind", "0.0.0.0"]]  # fmt: skip
+
+
+def test_bare_dzarm_prints_help_and_version_is_the_package_version(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from importlib.metadata import version
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "usage: dzarm" in out and "eval" in out and "train" in out
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"dzarm {version('deadzone-arm')}"
+
+
+def test_progress_is_plain_lines_when_not_a_terminal() -> None:
+    import io
+
+    from dzarm.eval.progress import LineProgress, progress
+
+    log = io.StringIO()
+    bar = progress(20_000, "paper x 1", stream=log)
+    assert isinstance(bar, LineProgress)
+    with bar:
+        for _ in range(40):
+            bar.update(500)
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 10
+    assert lines[0] == "paper x 1:  10% (2.0k/20.0k step)"
+    assert lines[-1] == "paper x 1: 100% (20.0k/20.0k step)"
+
+
+def test_eval_in_a_log_prints_progress_lines_for_steps_figures_and_recording(
+    tmp_path: Path,
+) -> None:
+    proc = _run(["eval", "--controllers", "case1", "--out", "res"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "\r" not in proc.stderr
+    for what in ("1 scenario(s) x 1 x 1 seed(s): 100%", "figures: 100%", "recording: 100%"):
+        assert what in proc.stderr, proc.stderr

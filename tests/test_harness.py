@@ -175,7 +175,7 @@ def test_evaluate_runs_every_job_and_records_its_config(short_eval: Evaluation) 
         "controllers": ["hinf", "case1"],
         "scenarios": ["randomized-3s"],
         "seeds": [0, 1, 2],
-        "control_period": None,
+        "control_period": 5e-4,  # the period actually used, not None for "the default"
     }
     assert [(e.controller, e.seed) for e in ev.episodes] == [
         ("hinf", 0), ("hinf", 1), ("hinf", 2), ("case1", 0), ("case1", 1), ("case1", 2)
@@ -250,7 +250,8 @@ def test_json_schema_and_round_trip(
 ) -> None:
     ev = Evaluation(episodes=[*short_eval.episodes, diverging], config=short_eval.config)
     doc = to_json_dict(ev)
-    assert set(doc) == {"version", "created", "config", "episodes", "summary"}
+    assert set(doc) == {"version", "created", "config", "software", "episodes", "summary"}
+    assert doc["software"]["deadzone-arm"] and doc["software"]["numpy"] == np.__version__
     assert doc["version"] == SCHEMA_VERSION == 2
     assert datetime.fromisoformat(doc["created"]).tzinfo is not None
     assert doc["config"] == short_eval.config
@@ -386,3 +387,20 @@ def test_an_arm_that_blows_up_to_nan_is_flagged_while_the_others_run_on() -> Non
     first, second = run_batch([Wild()], wild, [0, 1])
     assert first.metrics.diverged and first.metrics.diverged_at == pytest.approx(5e-4)
     assert not second.metrics.diverged and len(second.t) == 100
+
+
+def test_config_records_the_period_used_per_scenario_where_they_differ() -> None:
+    fast = dataclasses.replace(SCENARIOS["paper"], name="fast", episode_seconds=0.01)
+    slow = dataclasses.replace(fast, name="slow", time=dataclasses.replace(fast.time,
+                               control_period=1e-3))  # fmt: skip
+    assert evaluate(["case1"], [fast, slow], [0]).config["control_period"] == {
+        "fast": 5e-4, "slow": 1e-3}  # fmt: skip
+    assert evaluate(["case1"], [fast, slow], [0], control_period=2e-4).config[
+        "control_period"] == 2e-4  # fmt: skip
+
+
+def test_ratio_wording_reads_right_both_ways() -> None:
+    from dzarm.eval.report import _times
+
+    assert _times(3.1) == "3.10x lower" and _times(1.0) == "1.00x lower"
+    assert _times(0.51) == "1.96x higher"

@@ -33,6 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from dzarm.eval.files import TEMP_PREFIX, write_text
 from dzarm.eval.metrics import nan_to_none
+from dzarm.eval.progress import progress
 from dzarm.train.config import TrainConfig
 from dzarm.train.policy import (
     algorithm_class,
@@ -286,10 +287,7 @@ class PeriodicCallback(BaseCallback):
                              "next_ckpt": steps + config.checkpoint_every,
                              "best": self.run.best_score, "wall_time": 0.0}  # fmt: skip
         if self.show_progress:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=config.timesteps, initial=steps, unit="step", unit_scale=True,
-                            desc="training")  # fmt: skip
+            self.bar = progress(config.timesteps, "training", initial=steps)
 
     def _on_rollout_start(self) -> None:
         every, steps = self.run.config.checkpoint_every, int(self.model.num_timesteps)
