@@ -4,7 +4,7 @@ All variants share one compiled law (:func:`law_kernel`), batched over arms:
 
 ```
 e = theta - theta_d,  s = de + lam e,  qr' = dtheta_d - lam e,  qr'' = ddtheta_d - lam de
-Ye = Y(theta, dtheta, qr', qr'')                          # eq. 25 (SPEC section 2)
+Ye = Y(theta, dtheta, qr', qr'')                          # eq. 25 (docs/model.md §2)
 v   = -1/2 R^-1 s                                        # eq. 39
 tau0 = e + B s - Ye (beta0 + e_beta) - v                 # eq. 29
 tau  = -Kbar^-1 (1 + beta_a) * tau0                      # eq. 26, Ya(tau0) = diag(-tau0)
@@ -14,7 +14,7 @@ d/dt beta_a =  Gamma_a (tau0 * s)                        # eq. 31
 
 Case 1 (eq. 50) is ``tau = -Kbar^-1 tau0`` with ``v = 0`` and no ``beta_a``; ``case1+v`` keeps v.
 The adaptation is integrated by forward Euler over the control period. ``hinf-proj`` clips
-``beta_a`` to ``[kbar / mu_max - 1, kbar / mu_min - 1]`` after each update (SPEC section 4).
+``beta_a`` to ``[kbar / mu_max - 1, kbar / mu_min - 1]`` after each update (docs/model.md §4).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     in the horizontal plane (no gravity), driven through per-joint dead-zones (eq. 10) with
     unknown break points and slopes, optional external torque disturbances and sensor noise.
     The task is to track the reference theta_d(t) = (0.9 sin 4t, -1.8 sin 4t) rad (eq. 49),
-    along which the tip moves on the line y = 0. Plant and reference: SPEC.md sections 1-2.
+    along which the tip moves on the line y = 0. Plant and reference: docs/model.md §1-2.
 
     ## Action Space
 
@@ -105,7 +105,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
       (default ``"paper"``).
     - ``control_period``: overrides the scenario's control period [s], a finite number > 0
       (``int``, ``float`` or numpy; a string such as ``"0.001"`` is refused). Default 0.5 ms;
-      SPEC section 4: the paper's controllers diverge at 1 ms under zero-order hold.
+      docs/model.md §4: the paper's controllers diverge at 1 ms under zero-order hold.
     - ``substeps``: RK4 steps per control period, an integer in [1, 10000] (default 1).
     - ``reward``: a :class:`dzarm.envs.batch.RewardParams` or None.
     - ``render_mode``: ``None`` or ``"rgb_array"``.
@@ -125,8 +125,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     ## References
 
-    Adaptive H-infinity control for robotic manipulators with compensation of input torque
-    uncertainty (dead-zone), the paper in ``shared/paper``; SPEC.md.
+    "An adaptive H-infinity control for robotic manipulator with compensation of input torque
+    uncertainty" (the paper this project reproduces); its model in this repository's
+    ``docs/model.md``.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012

@@ -1,4 +1,4 @@
-"""Pure dynamics of the planar two-link arm with actuator dead-zones (SPEC.md section 1).
+"""Pure dynamics of the planar two-link arm with actuator dead-zones (docs/model.md §1).
 
 One implementation serves everything. The formulas are written once, element-wise, as
 ``*_terms`` functions marked ``register_jitable``: called from Python they broadcast over numpy

@@ -4,7 +4,7 @@ Every dataclass checks itself in ``__post_init__`` and raises ``ValueError`` nam
 and the constraint it broke. Vectors are per joint and stored as tuples so the dataclasses are
 hashable; ``.array`` style properties give float64 numpy views for computation.
 
-References: SPEC.md section 1 (plant, payload rule, dead-zone eq. 10, assumption A3).
+References: docs/model.md §1 (plant, payload rule, dead-zone eq. 10, assumption A3).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
 
 DEFAULT_CONTROL_PERIOD = 5e-4
-"""The control period of every scenario and controller unless overridden [s] (SPEC section 4:
+"""The control period of every scenario and controller unless overridden [s] (docs/model.md §4:
 the paper's laws diverge at 1 ms under zero-order hold and run at 0.5 ms)."""
 MAX_SUBSTEPS = 10_000
 """Most RK4 substeps per control period: beyond, one step costs over a millisecond per arm, and
@@ -94,7 +94,7 @@ class ArmParams:
 
     @property
     def beta(self) -> FloatArray:
-        """Base parameters beta = (a1, a2, a3) of SPEC section 1 [kg m^2]."""
+        """Base parameters beta = (a1, a2, a3) of docs/model.md §1 [kg m^2]."""
         a1 = self.I1 + self.m1 * self.r1**2 + self.I2 + self.m2 * (self.l1**2 + self.r2**2)
         a2 = self.I2 + self.m2 * self.r2**2
         a3 = self.m2 * self.l1 * self.r2

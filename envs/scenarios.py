@@ -242,7 +242,7 @@ class Scenario:
 
 _PAPER = Scenario(
     name="paper",
-    description="SPEC section 4: true plant = nominal, paper dead-zone, starts on the reference",
+    description="The paper's setting: nominal plant, paper dead-zone, starts on the reference",
 )
 _DISTURBANCE = Disturbance(
     l2_amplitude=(2.0, 0.5), l2_decay=2.0, l2_frequency=3.0,

@@ -261,7 +261,7 @@ def _add_train_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     train = sub.add_parser(
         "train",
         help="train a residual policy with SB3 on top of an analytic controller",
-        description="Train a residual RL policy (SPEC section 5) with Stable-Baselines3. "
+        description="Train a residual RL policy (docs/model.md §5) with Stable-Baselines3. "
         "Every flag is a field of dzarm.train.train.TrainConfig.",
     )
     add_arguments(train)

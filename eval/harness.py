@@ -70,7 +70,7 @@ class EpisodeResult:
         reward: Env reward of each step, (T,).
         estimates: Controller estimates by name, each (T, k).
         truth: The episode's true plant.
-        metrics: SPEC section 6 metrics.
+        metrics: docs/model.md §6 metrics.
         controller_info: The controller's ``describe()`` output, if it has one.
     """
 

@@ -1,4 +1,4 @@
-"""The metrics of SPEC.md section 6: one definition, used by the table, the JSON and the plots."""
+"""The metrics of docs/model.md §6: one definition, used by the table, the JSON and the plots."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 STEADY_STATE_START = 2.0
-"""Errors are measured over t >= 2 s (SPEC section 6) [s]."""
+"""Errors are measured over t >= 2 s (docs/model.md §6) [s]."""
 
 TIME_TOLERANCE = 1e-6
 """Slack on the window start [s]: sample times accumulate dt, so t_k = 2 s may read 1.9999999."""

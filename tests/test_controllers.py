@@ -1,5 +1,5 @@
-"""The paper's controllers: gains, the law of SPEC section 3, batching, what a controller may
-see, the Lyapunov decrease (SPEC section 3) and the digital-implementation facts of SPEC
+"""The paper's controllers: gains, the law of docs/model.md §3, batching, what a controller may
+see, the Lyapunov decrease (docs/model.md §3) and the digital-implementation facts of docs/model.md
 section 4, measured with this code.
 """
 
@@ -76,7 +76,7 @@ def _near_reference_obs(rng: np.random.Generator, n: int, t: float) -> np.ndarra
 
 
 def spec_law(obs, e_beta, beta_a, gains, dt, *, use_v, adapt, bounds=None):
-    """SPEC section 3, written out with numpy matrices: returns (tau, e_beta', beta_a')."""
+    """docs/model.md §3, written out with numpy matrices: returns (tau, e_beta', beta_a')."""
     theta, dtheta = obs[0:2], obs[2:4]
     qd, dqd, ddqd = obs[4:6], obs[6:8], obs[8:10]
     lam = gains.lam
@@ -293,7 +293,7 @@ def test_a_missing_name_loads_the_plugin_that_registers_it() -> None:
     _python(code)
 
 
-# --- the law of SPEC section 3 -----------------------------------------------------------
+# --- the law of docs/model.md §3 -----------------------------------------------------------
 
 
 @pytest.mark.parametrize("gains", [PAPER_GAINS, CUSTOM_GAINS], ids=["paper-gains", "custom-gains"])
@@ -527,7 +527,7 @@ def test_every_controller_uses_the_nominal_beta0_not_the_truth(name: str) -> Non
     assert not np.allclose(c.beta0, result.truth.beta, rtol=0.05)
 
 
-# --- Lyapunov (SPEC section 3) -----------------------------------------------------------
+# --- Lyapunov (docs/model.md §3) -----------------------------------------------------------
 
 LYAPUNOV_SCENARIO = dataclasses.replace(
     SCENARIOS["paper"],
@@ -656,7 +656,7 @@ def test_lyapunov_check_fails_for_a_wrong_adaptation_sign() -> None:
     assert v[-1] > v[0]
 
 
-# --- SPEC section 4: facts of the digital implementation -----------------------------------
+# --- docs/model.md §4: facts of the digital implementation -----------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -679,7 +679,7 @@ def test_hinf_and_case1_run_the_whole_10s_at_2khz_on_paper(paper_2khz) -> None:
 
 
 def test_case1_does_not_diverge_at_1khz_with_the_paper_deadzone(paper_2khz) -> None:
-    """Measured discrepancy with SPEC section 4, which says case 1 diverges at 1 kHz too.
+    """Measured discrepancy with docs/model.md §4, which says case 1 diverges at 1 kHz too.
 
     With the paper's dead-zone it does not, here: RMS e = (1.48, 0.26) mrad, as at 2 kHz.
     Link 2's torque is inside the dead band when theta2 ~ 0, where M^-1 is largest, which

@@ -1,4 +1,4 @@
-"""Physics invariants of envs.dynamics (SPEC section 1), with hypothesis for random inputs."""
+"""Physics invariants of envs.dynamics (docs/model.md §1), with hypothesis for random inputs."""
 
 from __future__ import annotations
 
@@ -442,7 +442,7 @@ def test_tip_position_other_lengths() -> None:
 
 
 def test_reference_tip_stays_on_the_x_axis() -> None:
-    """SPEC section 2: along eq. 49 the tip moves on y = 0 with x in [0.249, 0.400] m."""
+    """docs/model.md §2: along eq. 49 the tip moves on y = 0 with x in [0.249, 0.400] m."""
     t = np.linspace(0.0, 10.0, 20_001)
     qd, _, _ = Reference()(t)
     tip = tip_position(qd, NOMINAL_ARM.lengths)

@@ -650,7 +650,7 @@ def test_control_period_override_truncates_at_the_scenario_seconds(name: str) ->
     steps = round(SCENARIOS[name].episode_seconds / 1e-3)
     assert env.spec is not None and env.spec.max_episode_steps == steps
     assert env.unwrapped.max_episode_steps == steps  # type: ignore[attr-defined]
-    if name == "paper":  # case 1 runs at 1 kHz (README, SPEC section 4 facts)
+    if name == "paper":  # case 1 runs at 1 kHz (README, docs/model.md §4 facts)
         controller = make_controller("case1", 1e-3)
         obs, _ = env.reset(seed=0)
         for k in range(1, steps + 1):

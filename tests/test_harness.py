@@ -1,4 +1,4 @@
-"""The evaluation harness (eval.harness), the SPEC section 6 metrics and the JSON sink."""
+"""The evaluation harness (eval.harness), the docs/model.md §6 metrics and the JSON sink."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResul
     np.testing.assert_allclose(r.reference_tip, tip_position(r.theta_d, (0.2, 0.2)), atol=1e-14)
     np.testing.assert_allclose(r.applied_torque, dead_zone(r.torque, r.truth.deadzone), atol=1e-12)
     assert r.controller_info["name"] == "hinf" and r.controller_info["dt"] == 5e-4
-    # the episode starts on the reference (SPEC section 4, scenario 'paper')
+    # the episode starts on the reference (docs/model.md §4, scenario 'paper')
     np.testing.assert_array_equal(r.theta[0], r.theta_d[0])
 
 

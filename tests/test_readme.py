@@ -22,3 +22,10 @@ def test_snippet_runs_as_written(code: str, tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                           text=True, timeout=300)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def test_the_readme_stands_alone() -> None:
+    """No pointer outside the repository; the model's math is in docs/model.md, linked."""
+    text = README.read_text()
+    assert "shared/" not in text and "SPEC" not in text
+    assert "(docs/model.md)" in text and (README.parent / "docs" / "model.md").is_file()

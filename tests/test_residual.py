@@ -1,4 +1,4 @@
-"""Residual RL (SPEC section 5): the composition, its three views (gym wrapper, vector env,
+"""Residual RL (docs/model.md §5): the composition, its three views (gym wrapper, vector env,
 controller), exact reproduction of the base controller by a zero residual, the reward and
 observation, and the ``dzarm train`` pipeline (checkpoints, resume, Ctrl-C, validation).
 
@@ -265,7 +265,7 @@ def test_single_env_is_sub_env_0_when_the_hold_does_not_divide_the_episode() -> 
 
 
 def test_single_env_is_sub_env_0_when_the_arm_diverges_mid_hold() -> None:
-    """Paper-exact hinf at 1 kHz diverges (SPEC section 4), here at a step inside a hold."""
+    """Paper-exact hinf at 1 kHz diverges (docs/model.md §4), here at a step inside a hold."""
     config = ResidualConfig(base="hinf", hold=30)
     vec = ResidualVectorEnv(3, "randomized", config, control_period=1e-3)
     single = ResidualEnv("randomized", config, control_period=1e-3)

@@ -1,4 +1,4 @@
-"""Residual RL on top of an analytic controller (SPEC.md section 5): the composition.
+"""Residual RL on top of an analytic controller (docs/model.md §5): the composition.
 
 The torque is ``tau = clip(tau_base + alpha * a, -tau_max, tau_max)`` with ``a`` in [-1, 1]^2:
 the base controller runs at every control step, the agent's residual ``a`` is held for
@@ -108,7 +108,7 @@ def agent_observation(
 
 
 class ResidualComposer:
-    """Base controller plus a held residual for N arms: the one implementation of SPEC 5.
+    """Base controller plus a held residual for N arms: the one implementation of docs/model.md §5.
 
     Args:
         config: Residual settings.

@@ -13,7 +13,7 @@ Ctrl-C and on any exception. ``--resume`` continues from the newest intact check
 PPO run resumed after any interruption ends with the same weights and evaluations, bit for
 bit, as the run never interrupted.
 
-Validation uses the harness's metric (mean steady-state RMS joint error, SPEC section 6) on
+Validation uses the harness's metric (mean steady-state RMS joint error, docs/model.md §6) on
 held-out validation seeds, never the reward.
 """
 
