@@ -420,7 +420,7 @@ def _load_controllers(specs: Sequence[str]) -> str | None:
 
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
-    from dzarm.eval.files import write_text
+    from dzarm.eval.files import OutputManifest, write_text
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.progress import progress
     from dzarm.eval.report import format_ratio_table, format_table, write_json
@@ -462,8 +462,10 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.baseline is not None:
         print("\n" + format_ratio_table(evaluation, args.baseline))
         markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
+    manifest = OutputManifest(args.out)
     json_path = write_json(evaluation, json_out)
     write_text(args.out / "results.md", markdown + "\n")
+    manifest.add(json_path, args.out / "results.md")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
     if not args.no_plots:
         from dzarm.eval.figures import paper_figures, rms_chart
@@ -471,9 +473,9 @@ def run_eval(args: argparse.Namespace) -> int:
         with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
             for scenario in evaluation.scenarios:
                 folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
-                paper_figures(evaluation, scenario, folder)
+                manifest.add(*paper_figures(evaluation, scenario, folder))
                 bar.update(1)
-            rms_chart(evaluation, args.out / "rms_errors.png")
+            manifest.add(rms_chart(evaluation, args.out / "rms_errors.png"))
             bar.update(1)
         print(f"wrote figures to {args.out}/")
     if rrd is not None:
@@ -482,9 +484,14 @@ def run_eval(args: argparse.Namespace) -> int:
         began = time.perf_counter()
         with progress(len(evaluation.episodes), "recording", unit="episode") as bar:
             write_recording(evaluation, rrd, args.rerun_decimate, progress=bar.update)
+        manifest.add(rrd)
         size = rrd.stat().st_size / 1e6
         print(f"wrote {rrd} ({size:.1f} MB in {time.perf_counter() - began:.1f} s; "
               f"open it with: dzarm view {rrd})")  # fmt: skip
+    stale = manifest.finish()
+    if stale:
+        print(f"removed {len(stale)} file(s) of the previous run in {args.out}/ that this run "
+              "did not write again")  # fmt: skip
     print(f"done in {time.perf_counter() - start:.1f} s")
     return 0
 

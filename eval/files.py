@@ -116,3 +116,68 @@ def check_output_file(path: str | Path, what: str = "output file") -> Path:
         raise ValueError(f"{what} {str(target)!r} is not writable")
     check_output_dir(target.parent, f"folder of {what}")
     return target
+
+
+MANIFEST = ".dzarm-outputs.json"
+"""The file, in an output folder, that lists what the last run wrote there."""
+
+
+class OutputManifest:
+    """What a run wrote into its output folder, so the next run removes only its stale files.
+
+    A run owns the files it wrote: the next run into the same folder deletes those of the last
+    run's files that it did not write again (figures of a scenario it no longer runs, say),
+    and never touches a file that no run wrote. The list is ``OUT/.dzarm-outputs.json``; it
+    grows as files are written, so an interrupted run still knows them.
+
+    Args:
+        folder: The output folder.
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.previous = self._read()
+        self.written: list[str] = []
+
+    def _read(self) -> list[str]:
+        import json
+
+        try:
+            names = json.loads((self.folder / MANIFEST).read_text())["files"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return []  # no manifest, or a damaged one: nothing is known to be ours
+        return [n for n in names if isinstance(n, str)]
+
+    def _write(self, names: list[str]) -> None:
+        import json
+
+        write_text(self.folder / MANIFEST, json.dumps({"files": sorted(names)}, indent=1) + "\n")
+
+    def add(self, *paths: str | Path) -> None:
+        """Record files just written (those outside the folder are not the folder's)."""
+        root = self.folder.resolve()
+        for path in paths:
+            try:
+                name = Path(path).resolve().relative_to(root).as_posix()
+            except ValueError:
+                continue
+            if name not in self.written:
+                self.written.append(name)
+        self._write(sorted(set(self.previous) | set(self.written)))
+
+    def finish(self) -> list[Path]:
+        """Delete the previous run's files that this run did not write; return them."""
+        root = self.folder.resolve()
+        removed = []
+        for name in sorted(set(self.previous) - set(self.written)):
+            path = (root / name).resolve()
+            if root not in path.parents or not path.is_file():
+                continue  # only files inside the folder, never a folder or a link's target
+            path.unlink()
+            removed.append(path)
+            parent = path.parent
+            while parent != root and parent.is_dir() and not any(parent.iterdir()):
+                parent.rmdir()
+                parent = parent.parent
+        self._write(self.written)
+        return removed

@@ -257,3 +257,26 @@ def test_eval_in_a_log_prints_progress_lines_for_steps_figures_and_recording(
     assert "\r" not in proc.stderr
     for what in ("1 scenario(s) x 1 x 1 seed(s): 100%", "figures: 100%", "recording: 100%"):
         assert what in proc.stderr, proc.stderr
+
+
+def test_a_second_run_leaves_no_stale_output_and_keeps_foreign_files(tmp_path: Path) -> None:
+    """The run-folder rule: a run removes what the last run wrote and it did not; no more."""
+    from dzarm.eval.files import MANIFEST
+
+    out = tmp_path / "res"
+    first = ["eval", "--controllers", "case1", "--scenarios", "paper,payload", "--out", str(out),
+             "--no-rerun"]  # fmt: skip
+    assert main(first) == 0
+    assert (out / "paper" / "overview.png").is_file() and (
+        out / "payload" / "fig3_reference.png"
+    ).is_file()
+    (out / "notes.txt").write_text("mine")
+    (out / "paper" / "my-plot.png").write_bytes(b"mine")
+    assert main(["eval", "--controllers", "case1", "--out", str(out)]) == 0
+    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert not (out / "payload").exists()  # only its figures were there: folder removed too
+    assert "paper/my-plot.png" in files and "notes.txt" in files  # never ours: kept
+    assert not [f for f in files if f.startswith("paper/") and f != "paper/my-plot.png"]
+    assert {"overview.png", "results.json", "results.md", "episodes.rrd", MANIFEST} <= set(files)
+    listed = json.loads((out / MANIFEST).read_text())["files"]
+    assert "notes.txt" not in listed and "episodes.rrd" in listed and "overview.png" in listed
