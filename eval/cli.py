@@ -220,9 +220,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--rerun-decimate",
         type=_positive_int,
-        default=1,
+        default=None,
         metavar="N",
-        help="log every N-th control step to the recording (default: 1, all)",
+        help="log every N-th control step to the recording (default: one sample per 2 ms, "
+        "and every step in each episode's first and last second)",
+    )
+    ev.add_argument(
+        "--rerun-full-rate",
+        action="store_true",
+        help="log every control step to the recording (large: about 4x the default)",
     )
     ev.add_argument(
         "--control-period",
@@ -483,7 +489,8 @@ def run_eval(args: argparse.Namespace) -> int:
 
         began = time.perf_counter()
         with progress(len(evaluation.episodes), "recording", unit="episode") as bar:
-            write_recording(evaluation, rrd, args.rerun_decimate, progress=bar.update)
+            write_recording(evaluation, rrd, args.rerun_decimate, progress=bar.update,
+                            full_rate=args.rerun_full_rate)  # fmt: skip
         manifest.add(rrd)
         size = rrd.stat().st_size / 1e6
         print(f"wrote {rrd} ({size:.1f} MB in {time.perf_counter() - began:.1f} s; "

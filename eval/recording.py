@@ -3,7 +3,7 @@
 Layout (``base = /<scenario>/<controller>``, plus ``/seed<k>`` when a run has several seeds):
 
 - ``base/arm`` (LineStrips2D: base, elbow, tip; it ends at the tip) and ``base/trail``
-  (LineStrips2D, the last second of the tip path, re-logged every 10 ms);
+  (LineStrips2D, the last second of the tip path, re-logged every 20 ms);
   ``/<scenario>/reference/tip`` (Points2D).
 - Time series (Scalars): ``base/theta/joint{1,2}``, ``base/error/joint{1,2}``,
   ``base/torque/joint{1,2}`` (two series: commanded, then applied after the dead-zone),
@@ -37,13 +37,50 @@ from dzarm.eval.palette import color_of
 APPLICATION_ID = "dzarm"
 TRAIL_SECONDS = 1.0  # length of the tip trail [s]
 TRAIL_POINTS = 50  # points per trail
-TRAIL_PERIOD = 0.01  # the trail is re-logged every 10 ms of simulated time [s]
+TRAIL_PERIOD = 0.02  # the trail is re-logged every 20 ms of simulated time [s]
 
 
 def entity_base(episode: EpisodeResult, several_seeds: bool) -> str:
     """Entity path prefix of an episode: ``/<scenario>/<controller>[/seed<k>]``."""
     base = f"/{episode.scenario.name}/{episode.controller}"
     return f"{base}/seed{episode.seed}" if several_seeds else base
+
+
+DISPLAY_PERIOD = 4e-3
+"""By default the recording logs one sample per 4 ms of simulated time (250 Hz, far above the
+reference's 0.64 Hz and what a viewer draws; an eighth of the 0.5 ms control steps) [s]..."""
+FULL_RATE_SECONDS = 0.5
+"""...except in the first and last half second of each episode, logged at every step [s]."""
+
+
+def logged_steps(
+    n: int, dt: float, decimate: int | None = None, full_rate: bool = False
+) -> np.ndarray:
+    """The control steps of an ``n``-step episode that the recording logs.
+
+    ``full_rate``: every step; ``decimate``: every ``decimate``-th step; by default one per
+    :data:`DISPLAY_PERIOD`, plus every step in the first and last :data:`FULL_RATE_SECONDS`.
+    The metrics always come from every step (the harness), whatever is logged.
+    """
+    if full_rate:
+        return np.arange(n)
+    if decimate is not None:
+        return np.arange(0, n, decimate)
+    edge = min(round(FULL_RATE_SECONDS / dt), n)
+    every = np.arange(0, n, max(round(DISPLAY_PERIOD / dt), 1))
+    return np.unique(np.concatenate([np.arange(edge), every, np.arange(n - edge, n)]))
+
+
+def sampling_note(dt: float, decimate: int | None, full_rate: bool) -> str:
+    """How :func:`logged_steps` sampled, in words, for the recording's info document."""
+    if full_rate or decimate == 1:
+        return f"every control step ({dt:g} s)"
+    if decimate is not None:
+        return f"every {decimate}-th control step ({decimate * dt:g} s)"
+    return (
+        f"one sample per {DISPLAY_PERIOD:g} s, and every control step ({dt:g} s) in the "
+        f"first and last {FULL_RATE_SECONDS:g} s; the metrics use every step"
+    )
 
 
 CHUNK_ROWS = 512
@@ -90,7 +127,7 @@ def _scalars(
     rec.log(path, rr.SeriesLines(names=list(names), colors=colors), static=True)
 
 
-def _info_markdown(ep: EpisodeResult) -> str:
+def _info_markdown(ep: EpisodeResult, sampling: str = "every control step") -> str:
     scenario = ep.scenario
     doc = {
         "scenario": {"name": scenario.name, "description": scenario.description,
@@ -102,6 +139,7 @@ def _info_markdown(ep: EpisodeResult) -> str:
         "controller": ep.controller_info,
         "metrics": ep.metrics.to_dict(),
         "seed": ep.seed,
+        "recording": {"logged": sampling},
     }  # fmt: skip
     title = f"# {ep.controller} on {scenario.name}, seed {ep.seed}"
     return f"{title}\n\n```json\n{json.dumps(doc, indent=2)}\n```\n"
@@ -119,10 +157,11 @@ def log_episode(
     ep: EpisodeResult,
     base: str,
     color: tuple[int, int, int],
-    decimate: int = 1,
+    keep: np.ndarray | None = None,
+    sampling: str = "every control step",
 ) -> None:
-    """Send one episode's arrays (every ``decimate``-th step) under ``base``."""
-    keep = np.arange(0, len(ep.t), decimate)
+    """Send one episode's arrays at the steps ``keep`` (all by default) under ``base``."""
+    keep = np.arange(len(ep.t)) if keep is None else keep
     dt = ep.dt
     theta, tip = ep.theta[keep], ep.tip[keep]
     l1 = ep.truth.arm.l1
@@ -130,7 +169,7 @@ def log_episode(
     strips = np.stack([np.zeros_like(elbow), elbow, tip], 1).astype(np.float32)
     _send(rec, f"{base}/arm", keep, dt, lambda sl: _strips(strips[sl]))
     rec.log(f"{base}/arm", rr.LineStrips2D.from_fields(colors=[color], radii=[0.004]), static=True)
-    trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), decimate))
+    trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), 1))
     trail = _trail(ep.tip, trail_steps, dt)
     _send(rec, f"{base}/trail", trail_steps, dt, lambda sl: _strips(trail[sl]))
     rec.log(f"{base}/trail", rr.LineStrips2D.from_fields(colors=[(*color, 120)], radii=[0.0015]),
@@ -150,13 +189,13 @@ def log_episode(
         labels = [f"{name} {key}[{i + 1}]" for i in range(values.shape[1])]
         _scalars(rec, f"{base}/estimates/{key}", keep, dt, values[keep], labels)
     _scalars(rec, f"{base}/reward", keep, dt, ep.reward[keep], [f"{name} reward"], [color])
-    rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep), media_type=rr.MediaType.MARKDOWN),
+    rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep, sampling),
+                                             media_type=rr.MediaType.MARKDOWN),
             static=True)  # fmt: skip
 
 
-def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, decimate: int = 1) -> None:
+def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, keep: np.ndarray) -> None:
     """Send the scenario's reference (tip and joint angles) under ``/<scenario>/reference``."""
-    keep = np.arange(0, len(ep.t), decimate)
     root = f"/{ep.scenario.name}/reference"
     ref_tip = ep.reference_tip[keep]
     _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
@@ -202,18 +241,21 @@ def recording_id(evaluation: Evaluation) -> str:
 def write_recording(
     evaluation: Evaluation,
     path: str | Path,
-    decimate: int = 1,
+    decimate: int | None = None,
     progress: Callable[[int], object] | None = None,
+    full_rate: bool = False,
 ) -> Path:
     """Write every episode of ``evaluation`` to one ``.rrd`` file and return its path.
 
     Args:
         evaluation: Harness results.
         path: Output file; parent folders are created.
-        decimate: Keep every ``decimate``-th step (1 keeps all).
+        decimate: Log every ``decimate``-th step (1 logs all); by default the display rate of
+            :func:`logged_steps`.
         progress: Called with 1 after each episode is logged.
+        full_rate: Log every control step (as ``decimate=1``).
     """
-    if int(decimate) != decimate or decimate < 1:
+    if decimate is not None and (int(decimate) != decimate or decimate < 1):
         raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
     path = Path(path)
     several_seeds = len({e.seed for e in evaluation.episodes}) > 1
@@ -226,11 +268,13 @@ def write_recording(
             seen: set[str] = set()
             for i, controller in enumerate(evaluation.controllers):
                 for ep in evaluation.select(controller=controller):
+                    keep = logged_steps(len(ep.t), ep.dt, decimate, full_rate)
                     if ep.scenario.name not in seen:
-                        log_reference(rec, ep, decimate)
+                        log_reference(rec, ep, keep)
                         seen.add(ep.scenario.name)
                     base = entity_base(ep, several_seeds)
-                    log_episode(rec, ep, base, color_of(controller, i), decimate)
+                    note = sampling_note(ep.dt, decimate, full_rate)
+                    log_episode(rec, ep, base, color_of(controller, i), keep, note)
                     if progress is not None:
                         progress(1)
     return path

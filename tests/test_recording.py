@@ -90,7 +90,7 @@ def test_row_counts_and_timelines(rrd: Path, evaluation: Evaluation) -> None:
         assert np.array_equal(data["step"].astype(int), np.arange(n))
         assert np.array_equal(data["sim_time"].astype(np.int64), np.arange(n) * 500_000)  # ns
     trail = cols["/paper/hinf/trail"]["step"].astype(int)
-    assert np.array_equal(trail, np.arange(0, n, 20))  # re-logged every 10 ms
+    assert np.array_equal(trail, np.arange(0, n, 40))  # re-logged every 20 ms
 
 
 def test_no_wall_clock(rrd: Path) -> None:
@@ -231,3 +231,27 @@ def test_custom_scenario_goes_through_evaluate_report_and_recording(tmp_path: Pa
     assert info, "the static info document of the custom scenario"
     text = str(info[0].to_record_batch().to_pylist())
     assert '"description": "mine"' in text and '"episode_seconds": 2.5' in text
+
+
+def test_default_recording_is_at_display_rate_with_full_rate_edges(tmp_path: Path) -> None:
+    """4 ms samples, every 0.5 ms step in the first and last 0.5 s; --rerun-full-rate: all."""
+    from dzarm.eval.recording import logged_steps
+
+    ep = run_episode("case1", "paper", 0, seconds=3.0)  # 6000 steps
+    keep = logged_steps(len(ep.t), ep.dt)
+    assert np.array_equal(keep[:1000], np.arange(1000)) and np.array_equal(
+        keep[-1000:], np.arange(5000, 6000)
+    )
+    middle = keep[(keep >= 1000) & (keep < 5000)]
+    assert np.array_equal(middle, np.arange(1000, 5000, 8))
+    ev = Evaluation([ep], {"test": "rate"})
+    cols = read_columns(write_recording(ev, tmp_path / "display.rrd"))
+    steps = cols["/paper/case1/error/joint1"]["step"].astype(int)
+    assert np.array_equal(steps, keep)
+    values = as_float(cols["/paper/case1/error/joint1"]["Scalars:scalars"])[:, 0]
+    assert np.array_equal(values, ep.error[keep, 0])  # the logged samples are exact
+    full = read_columns(write_recording(ev, tmp_path / "full.rrd", full_rate=True))
+    assert len(full["/paper/case1/error/joint1"]["step"]) == 6000
+    info = [c for c in rr.chunk.RrdReader(str(tmp_path / "display.rrd")).stream().to_chunks()
+            if c.entity_path == "/paper/case1/info"]  # fmt: skip
+    assert "one sample per 0.004 s" in str(info[0].to_record_batch().to_pylist())
