@@ -21,15 +21,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dzarm.envs.observation import NAMES as OBS_NAMES
 from dzarm.envs.observation import OBS_DIM
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.envs.validation import all_finite, brief, real_number
 
 FloatArray = NDArray[np.float64]
-
-OBS_NAMES = ("theta1", "theta2", "dtheta1", "dtheta2", "theta_d1", "theta_d2",
-             "dtheta_d1", "dtheta_d2", "ddtheta_d1", "ddtheta_d2")  # fmt: skip
-"""Names of the observation entries (layout of :mod:`dzarm.envs.observation`), for errors."""
 
 
 def _as_observations(obs: Any) -> FloatArray:
