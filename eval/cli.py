@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 DEFAULT_CONTROLLERS = ("hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "residual")
 SCENARIO_SETS = ("test", "all")
@@ -410,22 +410,27 @@ def _preflight(args: argparse.Namespace) -> tuple[Path, Path | None] | str:
     return json_out, rrd
 
 
-def _load_controllers(specs: Sequence[str]) -> str | None:
-    """Build every controller once before the run, so a bad model fails in one line, early."""
+def _load_controllers(specs: Sequence[str], dt: float) -> list[Any] | str:
+    """Build every controller before the run (the run then uses them), or a one-line error.
+
+    A bad model thus fails early, before any simulation.
+    """
     from dzarm.controllers import make_controller
 
+    built = []
     for spec in specs:
         try:
-            make_controller(spec)
+            built.append(make_controller(spec, dt))
         except ValueError as exc:
             return str(exc)
         except Exception as exc:  # a model file from elsewhere can fail in any way
             return f"cannot load controller {spec!r}: {type(exc).__name__}: {exc}"
-    return None
+    return built
 
 
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
+    from dzarm.envs.arm_env import resolve_scenario
     from dzarm.eval.files import OutputManifest, write_text
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.progress import progress
@@ -450,14 +455,18 @@ def run_eval(args: argparse.Namespace) -> int:
     desc = (
         f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
     )
+    periods = {resolve_scenario(s, args.control_period).time.control_period
+               for s in args.scenarios}  # fmt: skip
     with trusting_pickle(args.trust_pickle):
-        problem = _load_controllers(args.controllers)
-        if problem is not None:
-            print(f"dzarm eval: error: {problem}", file=sys.stderr)
+        built = _load_controllers(args.controllers, min(periods))
+        if isinstance(built, str):
+            print(f"dzarm eval: error: {built}", file=sys.stderr)
             return 2
+        # Controllers are built for one period; scenarios of several periods rebuild per batch.
+        controllers = built if len(periods) == 1 else args.controllers
         with progress(total, desc) as bar:
             evaluation = evaluate(
-                args.controllers,
+                controllers,
                 args.scenarios,
                 args.seeds,
                 control_period=args.control_period,
