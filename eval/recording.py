@@ -5,14 +5,15 @@ Layout (``base = /<scenario>/<controller>``, plus ``/seed<k>`` when a run has se
 - ``base/arm`` (LineStrips2D: base, elbow, tip; it ends at the tip) and ``base/trail``
   (LineStrips2D, the last second of the tip path, re-logged every 20 ms);
   ``/<scenario>/reference/tip`` (Points2D).
-- Time series (Scalars): ``base/theta/joint{1,2}``, ``base/error/joint{1,2}``,
+- Time series (Scalars): ``base/theta`` (two series, joints 1 and 2), ``base/error/joint{1,2}``,
   ``base/torque/joint{1,2}`` (two series: commanded, then applied after the dead-zone),
   ``base/estimates/<name>`` (one series per component), ``base/reward``;
-  ``/<scenario>/reference/theta_d/joint{1,2}``.
+  ``/<scenario>/reference/theta_d`` (two series).
 - Static ``base/info`` (TextDocument, markdown): scenario parameters, true plant, the
   controller's gains and the episode's metrics.
 
-Timelines: ``step`` (sequence) and ``sim_time`` (duration). Everything is sent in bulk with
+One timeline, ``sim_time`` (duration; a control step is ``sim_time / dt``; a ``step`` timeline
+made the files 13% larger). Everything is sent in bulk with
 ``send_columns``; no wall-clock time is logged and the recording id is derived from the run,
 so the same run gives the same content. Nothing here simulates: it reads ``EpisodeResult``.
 """
@@ -46,28 +47,33 @@ def entity_base(episode: EpisodeResult, several_seeds: bool) -> str:
     return f"{base}/seed{episode.seed}" if several_seeds else base
 
 
-DISPLAY_PERIOD = 4e-3
-"""By default the recording logs one sample per 4 ms of simulated time (250 Hz, far above the
-reference's 0.64 Hz and what a viewer draws; an eighth of the 0.5 ms control steps) [s]..."""
+DISPLAY_PERIOD = 5e-3
+"""By default the recording logs one sample per 5 ms of simulated time (200 Hz: far above the
+reference's 0.64 Hz and a viewer's frame rate; a tenth of the 0.5 ms control steps). Measured
+on the README's test-set run (175 episodes): 135 MB, against 154 MB at 4 ms [s]..."""
 FULL_RATE_SECONDS = 0.5
-"""...except in the first and last half second of each episode, logged at every step [s]."""
+"""...except in the first and last half second of each episode, where the errors and torques
+(the start-up transient and the dead-zone chatter) are logged at every step [s]."""
 
 
 def logged_steps(
-    n: int, dt: float, decimate: int | None = None, full_rate: bool = False
+    n: int, dt: float, decimate: int | None = None, full_rate: bool = False, edges: bool = True
 ) -> np.ndarray:
     """The control steps of an ``n``-step episode that the recording logs.
 
     ``full_rate``: every step; ``decimate``: every ``decimate``-th step; by default one per
-    :data:`DISPLAY_PERIOD`, plus every step in the first and last :data:`FULL_RATE_SECONDS`.
-    The metrics always come from every step (the harness), whatever is logged.
+    :data:`DISPLAY_PERIOD`, plus (with ``edges``, as for the errors and torques) every step in
+    the first and last :data:`FULL_RATE_SECONDS`. The metrics always come from every step (the
+    harness), whatever is logged.
     """
     if full_rate:
         return np.arange(n)
     if decimate is not None:
         return np.arange(0, n, decimate)
-    edge = min(round(FULL_RATE_SECONDS / dt), n)
     every = np.arange(0, n, max(round(DISPLAY_PERIOD / dt), 1))
+    if not edges:
+        return every
+    edge = min(round(FULL_RATE_SECONDS / dt), n)
     return np.unique(np.concatenate([np.arange(edge), every, np.arange(n - edge, n)]))
 
 
@@ -78,8 +84,9 @@ def sampling_note(dt: float, decimate: int | None, full_rate: bool) -> str:
     if decimate is not None:
         return f"every {decimate}-th control step ({decimate * dt:g} s)"
     return (
-        f"one sample per {DISPLAY_PERIOD:g} s, and every control step ({dt:g} s) in the "
-        f"first and last {FULL_RATE_SECONDS:g} s; the metrics use every step"
+        f"one sample per {DISPLAY_PERIOD:g} s; the errors and torques also at every control "
+        f"step ({dt:g} s) in the first and last {FULL_RATE_SECONDS:g} s; the metrics use "
+        "every step"
     )
 
 
@@ -97,10 +104,7 @@ def _send(
     """``send_columns`` in chunks of CHUNK_ROWS rows; ``columns(sl)`` builds one chunk's data."""
     for start in range(0, len(steps), CHUNK_ROWS):
         sl = slice(start, start + CHUNK_ROWS)
-        index = [
-            rr.TimeColumn("step", sequence=steps[sl]),
-            rr.TimeColumn("sim_time", duration=_nanoseconds(steps[sl], dt)),
-        ]
+        index = [rr.TimeColumn("sim_time", duration=_nanoseconds(steps[sl], dt))]
         rec.send_columns(path, indexes=index, columns=columns(sl))
 
 
@@ -159,15 +163,21 @@ def log_episode(
     color: tuple[int, int, int],
     keep: np.ndarray | None = None,
     sampling: str = "every control step",
+    display: np.ndarray | None = None,
 ) -> None:
-    """Send one episode's arrays at the steps ``keep`` (all by default) under ``base``."""
+    """Send one episode's arrays under ``base``.
+
+    The errors and torques are logged at the steps ``keep``, everything else at the steps
+    ``display`` (both every step by default).
+    """
     keep = np.arange(len(ep.t)) if keep is None else keep
+    display = keep if display is None else display
     dt = ep.dt
-    theta, tip = ep.theta[keep], ep.tip[keep]
+    theta, tip = ep.theta[display], ep.tip[display]
     l1 = ep.truth.arm.l1
     elbow = np.stack([l1 * np.cos(theta[:, 0]), l1 * np.sin(theta[:, 0])], -1)
     strips = np.stack([np.zeros_like(elbow), elbow, tip], 1).astype(np.float32)
-    _send(rec, f"{base}/arm", keep, dt, lambda sl: _strips(strips[sl]))
+    _send(rec, f"{base}/arm", display, dt, lambda sl: _strips(strips[sl]))
     rec.log(f"{base}/arm", rr.LineStrips2D.from_fields(colors=[color], radii=[0.004]), static=True)
     trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), 1))
     trail = _trail(ep.tip, trail_steps, dt)
@@ -178,17 +188,18 @@ def log_episode(
     darker = (int(0.55 * color[0]), int(0.55 * color[1]), int(0.55 * color[2]))
     for j in range(2):
         joint = f"joint{j + 1}"
-        _scalars(rec, f"{base}/theta/{joint}", keep, dt, ep.theta[keep, j], [f"{name} θ{j + 1}"],
-                 [color])  # fmt: skip
         _scalars(rec, f"{base}/error/{joint}", keep, dt, ep.error[keep, j], [f"{name} e{j + 1}"],
                  [color])  # fmt: skip
         torques = np.stack([ep.torque[keep, j], ep.applied_torque[keep, j]], axis=1)
         labels = [f"{name} τ{j + 1} commanded", f"{name} τ{j + 1} applied"]
         _scalars(rec, f"{base}/torque/{joint}", keep, dt, torques, labels, [color, darker])
+    _scalars(rec, f"{base}/theta", display, dt, ep.theta[display], [f"{name} θ1", f"{name} θ2"],
+             [color, darker])  # fmt: skip
     for key, values in ep.estimates.items():
         labels = [f"{name} {key}[{i + 1}]" for i in range(values.shape[1])]
-        _scalars(rec, f"{base}/estimates/{key}", keep, dt, values[keep], labels)
-    _scalars(rec, f"{base}/reward", keep, dt, ep.reward[keep], [f"{name} reward"], [color])
+        _scalars(rec, f"{base}/estimates/{key}", display, dt, values[display], labels)
+    _scalars(rec, f"{base}/reward", display, dt, ep.reward[display], [f"{name} reward"],
+             [color])  # fmt: skip
     rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep, sampling),
                                              media_type=rr.MediaType.MARKDOWN),
             static=True)  # fmt: skip
@@ -200,9 +211,8 @@ def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, keep: np.ndarray) 
     ref_tip = ep.reference_tip[keep]
     _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
     rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
-    for j in range(2):
-        _scalars(rec, f"{root}/theta_d/joint{j + 1}", keep, ep.dt, ep.theta_d[keep, j],
-                 [f"θd{j + 1}"], [(0, 0, 0)])  # fmt: skip
+    _scalars(rec, f"{root}/theta_d", keep, ep.dt, ep.theta_d[keep], ["θd1", "θd2"],
+             [(0, 0, 0), (90, 90, 90)])  # fmt: skip
 
 
 def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
@@ -223,7 +233,7 @@ def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
         plots = rrb.Grid(
             series("error joint 1 [rad]", [f"{b}/error/joint1" for b in bases]),
             series("error joint 2 [rad]", [f"{b}/error/joint2" for b in bases]),
-            series("θ, θd [rad]", [f"{ref}/theta_d/**", *(f"{b}/theta/**" for b in bases)]),
+            series("θ, θd [rad]", [f"{ref}/theta_d", *(f"{b}/theta" for b in bases)]),
             series("torque joint 1 [N m]", [f"{b}/torque/joint1" for b in bases]),
             series("torque joint 2 [N m]", [f"{b}/torque/joint2" for b in bases]),
             series("estimates", [f"{b}/estimates/**" for b in bases]),
@@ -269,12 +279,13 @@ def write_recording(
             for i, controller in enumerate(evaluation.controllers):
                 for ep in evaluation.select(controller=controller):
                     keep = logged_steps(len(ep.t), ep.dt, decimate, full_rate)
+                    display = logged_steps(len(ep.t), ep.dt, decimate, full_rate, edges=False)
                     if ep.scenario.name not in seen:
-                        log_reference(rec, ep, keep)
+                        log_reference(rec, ep, display)
                         seen.add(ep.scenario.name)
                     base = entity_base(ep, several_seeds)
                     note = sampling_note(ep.dt, decimate, full_rate)
-                    log_episode(rec, ep, base, color_of(controller, i), keep, note)
+                    log_episode(rec, ep, base, color_of(controller, i), keep, note, display)
                     if progress is not None:
                         progress(1)
     return path

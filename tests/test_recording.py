@@ -26,11 +26,14 @@ def evaluation() -> Evaluation:
 
 @pytest.fixture(scope="module")
 def rrd(evaluation: Evaluation, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_recording(evaluation, tmp_path_factory.mktemp("rec") / "run.rrd")
+    return write_recording(evaluation, tmp_path_factory.mktemp("rec") / "run.rrd", full_rate=True)
+
+
+DT_NS = 500_000  # the 0.5 ms control period [ns]
 
 
 def read_columns(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Per entity: the 'step' index and each data column, concatenated over chunks in order."""
+    """Per entity: each data column and 'step' (sim_time / dt), in time order over chunks."""
     out: dict[str, dict[str, list]] = {}
     for chunk in rr.chunk.RrdReader(str(path)).stream().to_chunks():
         if chunk.is_static:
@@ -46,6 +49,7 @@ def read_columns(path: Path) -> dict[str, dict[str, np.ndarray]]:
             cols.setdefault(name, []).append(column.to_pylist())
     result: dict[str, dict[str, np.ndarray]] = {}
     for entity, cols in out.items():
+        cols["step"] = [[t // DT_NS for t in part] for part in cols["sim_time"]]
         order = np.argsort(np.concatenate(cols["step"]), kind="stable")
         result[entity] = {}
         for name, parts in cols.items():
@@ -68,14 +72,14 @@ def test_entities_exist(rrd: Path) -> None:
     cols = read_columns(rrd)
     for c in ("hinf", "case1"):
         base = f"/paper/{c}"
-        for leaf in ("arm", "trail", "reward", "estimates/e_beta"):
+        for leaf in ("arm", "trail", "theta", "reward", "estimates/e_beta"):
             assert f"{base}/{leaf}" in cols
         for j in (1, 2):
-            for q in ("theta", "error", "torque"):
+            for q in ("error", "torque"):
                 assert f"{base}/{q}/joint{j}" in cols
     assert "/paper/hinf/estimates/beta_a" in cols
     assert "/paper/case1/estimates/beta_a" not in cols  # case 1 has no input-gain estimate
-    assert {"/paper/reference/tip", "/paper/reference/theta_d/joint1"} <= set(cols)
+    assert {"/paper/reference/tip", "/paper/reference/theta_d"} <= set(cols)
     assert {"/paper/hinf/info", "/paper/case1/info"} <= static_entities(rrd)
 
 
@@ -93,9 +97,9 @@ def test_row_counts_and_timelines(rrd: Path, evaluation: Evaluation) -> None:
     assert np.array_equal(trail, np.arange(0, n, 40))  # re-logged every 20 ms
 
 
-def test_no_wall_clock(rrd: Path) -> None:
+def test_one_timeline_and_no_wall_clock(rrd: Path) -> None:
     for chunk in rr.chunk.RrdReader(str(rrd)).stream().to_chunks():
-        assert "log_time" not in chunk.timeline_names
+        assert chunk.is_static or list(chunk.timeline_names) == ["sim_time"]
         assert not chunk.entity_path.startswith("/__properties")
 
 
@@ -110,10 +114,10 @@ def test_values_equal_harness_arrays(rrd: Path, evaluation: Evaluation) -> None:
         for j in range(2):
             joint = f"joint{j + 1}"
             assert np.array_equal(scalars(f"{base}/error/{joint}")[:, 0], ep.error[:, j])
-            assert np.array_equal(scalars(f"{base}/theta/{joint}")[:, 0], ep.theta[:, j])
             torque = scalars(f"{base}/torque/{joint}")
             assert np.array_equal(torque[:, 0], ep.torque[:, j])  # commanded
             assert np.array_equal(torque[:, 1], ep.applied_torque[:, j])  # after the dead-zone
+        assert np.array_equal(scalars(f"{base}/theta"), ep.theta)  # joints 1 and 2
         assert np.array_equal(scalars(f"{base}/reward")[:, 0], ep.reward)
         for key, values in ep.estimates.items():
             assert np.array_equal(scalars(f"{base}/estimates/{key}"), values)
@@ -123,8 +127,8 @@ def test_values_equal_harness_arrays(rrd: Path, evaluation: Evaluation) -> None:
         assert np.all(arm[:, 0] == 0.0)
         assert np.allclose(np.hypot(*arm[:, 1].T), ep.truth.arm.l1, atol=1e-6)
     ref = evaluation.episodes[0]
-    theta_d = as_float(cols["/paper/reference/theta_d/joint2"]["Scalars:scalars"])[:, 0]
-    assert np.array_equal(theta_d, ref.theta_d[:, 1])
+    theta_d = as_float(cols["/paper/reference/theta_d"]["Scalars:scalars"])
+    assert np.array_equal(theta_d, ref.theta_d)
 
 
 def test_the_dead_zone_is_visible(rrd: Path) -> None:
@@ -234,7 +238,8 @@ def test_custom_scenario_goes_through_evaluate_report_and_recording(tmp_path: Pa
 
 
 def test_default_recording_is_at_display_rate_with_full_rate_edges(tmp_path: Path) -> None:
-    """4 ms samples, every 0.5 ms step in the first and last 0.5 s; --rerun-full-rate: all."""
+    """5 ms samples; errors and torques also at every 0.5 ms step in the first and last
+    0.5 s; --rerun-full-rate: all."""
     from dzarm.eval.recording import logged_steps
 
     ep = run_episode("case1", "paper", 0, seconds=3.0)  # 6000 steps
@@ -243,15 +248,30 @@ def test_default_recording_is_at_display_rate_with_full_rate_edges(tmp_path: Pat
         keep[-1000:], np.arange(5000, 6000)
     )
     middle = keep[(keep >= 1000) & (keep < 5000)]
-    assert np.array_equal(middle, np.arange(1000, 5000, 8))
+    assert np.array_equal(middle, np.arange(1000, 5000, 10))
+    display = logged_steps(len(ep.t), ep.dt, edges=False)
+    assert np.array_equal(display, np.arange(0, 6000, 10))
     ev = Evaluation([ep], {"test": "rate"})
     cols = read_columns(write_recording(ev, tmp_path / "display.rrd"))
-    steps = cols["/paper/case1/error/joint1"]["step"].astype(int)
-    assert np.array_equal(steps, keep)
+    for entity in ("error/joint1", "torque/joint2"):
+        steps = cols[f"/paper/case1/{entity}"]["step"].astype(int)
+        assert np.array_equal(steps, keep), entity
+    for entity in ("theta", "arm", "reward", "estimates/e_beta"):
+        steps = cols[f"/paper/case1/{entity}"]["step"].astype(int)
+        assert np.array_equal(steps, display), entity
     values = as_float(cols["/paper/case1/error/joint1"]["Scalars:scalars"])[:, 0]
     assert np.array_equal(values, ep.error[keep, 0])  # the logged samples are exact
     full = read_columns(write_recording(ev, tmp_path / "full.rrd", full_rate=True))
     assert len(full["/paper/case1/error/joint1"]["step"]) == 6000
     info = [c for c in rr.chunk.RrdReader(str(tmp_path / "display.rrd")).stream().to_chunks()
             if c.entity_path == "/paper/case1/info"]  # fmt: skip
-    assert "one sample per 0.004 s" in str(info[0].to_record_batch().to_pylist())
+    assert "one sample per 0.005 s" in str(info[0].to_record_batch().to_pylist())
+
+
+def test_display_rate_recording_is_a_fraction_of_full_rate(tmp_path: Path) -> None:
+    """A 10 s episode: the display-rate file is under 1 MB, more than 5x smaller than full rate
+    (measured: 0.98 MB against 6.6 MB)."""
+    ev = Evaluation([run_episode("hinf-proj", "paper", 0)], {"test": "size"})
+    display = write_recording(ev, tmp_path / "display.rrd").stat().st_size
+    full = write_recording(ev, tmp_path / "full.rrd", full_rate=True).stat().st_size
+    assert display < 1_000_000 and 5 * display < full, (display, full)
