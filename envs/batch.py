@@ -71,9 +71,23 @@ class RewardParams:
         object.__setattr__(self, "torque_weight", weight)
 
 
+# Columns of PlantBatch.packed: one row of per-arm episode constants (the kernels read these).
+BETA, LENGTHS, DEADZONE, DISTURBANCE, REFERENCE, TORQUE_LIMIT, NOISE_STD = 0, 3, 5, 13, 25, 28, 30
+PLANT_WIDTH = 34
+_PLANT_COLUMNS = {"beta": (BETA, (3,)), "lengths": (LENGTHS, (2,)),
+                  "deadzone": (DEADZONE, (4, 2)), "disturbance": (DISTURBANCE, (4, 3)),
+                  "reference": (REFERENCE, (3,)), "torque_limit": (TORQUE_LIMIT, (2,)),
+                  "noise_std": (NOISE_STD, (4,))}  # fmt: skip
+
+
 @dataclass
 class PlantBatch:
-    """Per-arm constants of N episodes, as contiguous float64 arrays with a leading N axis.
+    """Per-arm constants of N episodes, with a leading N axis.
+
+    The fields are views into one contiguous (N, 34) float64 array, :attr:`packed` (arm i's
+    constants are its row i, columns :data:`BETA` ... :data:`NOISE_STD`), which is what the
+    kernels read and what a reset writes in one go. Arrays given to the constructor are
+    copied in.
 
     Attributes:
         beta: True base parameters, (N, 3) [kg m^2].
@@ -92,6 +106,16 @@ class PlantBatch:
     reference: FloatArray
     torque_limit: FloatArray
     noise_std: FloatArray
+
+    def __post_init__(self) -> None:
+        n = len(self.beta)
+        self.packed = np.zeros((n, PLANT_WIDTH))
+        for name, (start, shape) in _PLANT_COLUMNS.items():
+            width = int(np.prod(shape))
+            view = self.packed[:, start : start + width].reshape(n, *shape)
+            assert np.shares_memory(view, self.packed)
+            view[...] = getattr(self, name)
+            setattr(self, name, view)
 
     @classmethod
     def empty(cls, n: int) -> PlantBatch:
@@ -121,53 +145,67 @@ class PlantBatch:
 
 
 @register_jitable
-def observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths):
+def observe_arm(i, state, t, plant, noise, obs, ref_tip):
     """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`) and reference tip."""
+    w = plant[i, REFERENCE + 2]
     for j in range(2):
-        qd, dqd, ddqd = reference_terms(t[i], reference[i, j], reference[i, 2])
+        qd, dqd, ddqd = reference_terms(t[i], plant[i, REFERENCE + j], w)
         obs[i, THETA + j] = state[i, j] + noise[i, j]
         obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
         obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
     ref_tip[i, 0], ref_tip[i, 1] = tip_terms(
-        obs[i, THETA_D], obs[i, THETA_D + 1], lengths[i, 0], lengths[i, 1]
+        obs[i, THETA_D], obs[i, THETA_D + 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
     )
 
 
 @numba.njit(cache=True)
-def observe_kernel(state, t, reference, noise, obs, ref_tip, lengths):
-    """Observe every arm at its time t (see :func:`observe_arm`)."""
-    for i in range(state.shape[0]):
-        observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths)
+def observe_kernel(arms, state, t, plant, noise, obs, ref_tip):
+    """Observe the arms ``arms`` (int64 indices) at their time t (see :func:`observe_arm`)."""
+    for m in range(arms.shape[0]):
+        observe_arm(arms[m], state, t, plant, noise, obs, ref_tip)
 
 
 def _step_arms(
-    state, t, action, active, beta, lengths, deadzone, disturbance, reference, torque_limit,
-    noise, dt, substeps, error_scale, torque_scale, torque_weight,
-    commanded, applied, obs, tip, ref_tip, reward, diverged,
+    arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, error_scale,
+    torque_scale, torque_weight, commanded, applied, obs, tip, ref_tip, reward, diverged,
 ):  # fmt: skip
-    """Advance every active arm by one control period ``dt``; arrays have a leading N axis.
+    """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
-    Inputs ``state`` (N, 4) and ``t`` (N,) are updated in place. ``action`` (N, 2) is the
-    commanded torque; ``active`` (N,) bool selects the arms to step (the others keep every
-    value); ``noise`` (N, 4) is the measurement noise to add to the new state. Outputs:
+    Arrays have a leading N axis; only the rows in ``arms`` are read or written, so the other
+    arms are frozen. ``state`` (N, 4) and ``t`` (N,) are updated in place. ``action`` (N, 2)
+    is the commanded torque; ``plant`` is :attr:`PlantBatch.packed` (N, 34). Sensor noise: an
+    arm with a nonzero noise std reads its standard normals ``blocks[i, cursor[i]]``
+    (N, NOISE_BLOCK, 4), scaled into ``noise``, and advances its ``cursor`` (the caller
+    refills used-up blocks first); the others get zeros. Outputs:
     ``commanded`` (saturated torque), ``applied`` (after the dead-zone), ``obs`` (N, 10),
     ``tip`` and ``ref_tip`` (N, 2) [m], ``reward`` (N,), ``diverged`` (N,) bool.
     """
     h = dt / substeps
-    for i in numba.prange(state.shape[0]):
-        if not active[i]:
-            continue
+    for m in numba.prange(arms.shape[0]):
+        i = arms[m]
+        std = plant[i, NOISE_STD : NOISE_STD + 4]
+        if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
+            c = cursor[i]
+            for j in range(4):
+                noise[i, j] = blocks[i, c, j] * std[j]
+            cursor[i] = c + 1
+        else:
+            for j in range(4):
+                noise[i, j] = 0.0
         u1 = u2 = 0.0
+        dz, d = DEADZONE, DISTURBANCE  # (4, 2) and (4, 3) blocks, row-major
         for j in range(2):
-            tau = min(max(action[i, j], -torque_limit[i, j]), torque_limit[i, j])
+            limit = plant[i, TORQUE_LIMIT + j]
+            tau = min(max(action[i, j], -limit), limit)
             commanded[i, j] = tau
             applied[i, j] = dead_zone_terms(
-                tau, deadzone[i, 0, j], deadzone[i, 1, j], deadzone[i, 2, j], deadzone[i, 3, j]
-            )
-            d = disturbance[i]
+                tau, plant[i, dz + j], plant[i, dz + 2 + j], plant[i, dz + 4 + j],
+                plant[i, dz + 6 + j],
+            )  # fmt: skip
             u = applied[i, j] + disturbance_terms(
-                t[i], d[0, j], d[1, j], d[0, 2], d[1, 2], d[2, j], d[3, j], d[2, 2]
-            )
+                t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2], plant[i, d + 5],
+                plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
+            )  # fmt: skip
             if j == 0:
                 u1 = u
             else:
@@ -175,12 +213,12 @@ def _step_arms(
         q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
         for _ in range(substeps):
             q1, q2, dq1, dq2 = rk4_terms(
-                q1, q2, dq1, dq2, u1, u2, beta[i, 0], beta[i, 1], beta[i, 2], h
+                q1, q2, dq1, dq2, u1, u2, plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2], h
             )
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
         t[i] += dt
-        tip[i, 0], tip[i, 1] = tip_terms(q1, q2, lengths[i, 0], lengths[i, 1])
-        observe_arm(i, state, t, reference, noise, obs, ref_tip, lengths)
+        tip[i, 0], tip[i, 1] = tip_terms(q1, q2, plant[i, LENGTHS], plant[i, LENGTHS + 1])
+        observe_arm(i, state, t, plant, noise, obs, ref_tip)
         cost = 0.0
         for j in range(2):
             e = (state[i, j] - obs[i, THETA_D + j]) / error_scale  # true error
@@ -218,25 +256,57 @@ NOISE_BLOCK = 256
 
 
 class ArmBatch:
-    """N independent episodes of one scenario, stepped together by :func:`step_kernel`.
+    """N independent episodes, stepped together by :func:`step_kernel`.
 
     This is the simulator behind the single env (N = 1), the vector env and the batched
     harness, so all three give the same numbers for the same seeds. Each arm has its own
-    random generator: its episode draw and its sensor noise come from it alone.
+    random generator: its episode draw and its sensor noise come from it alone, so an arm's
+    numbers do not depend on which other arms share the batch.
+
+    Args:
+        num_arms: Batch size N, >= 1.
+        scenario: One scenario for every arm, or a sequence of N scenarios (one per arm, e.g.
+            the harness's mix of scenarios). They must share one ``time`` (control period and
+            substeps): a batch steps with one period.
+        reward: Reward weights (the defaults when None).
 
     After :meth:`reset_arm` or :meth:`step`, the public arrays hold the current values:
     ``state`` (N, 4), ``t`` (N,), ``obs`` (N, 10), ``commanded``, ``applied``, ``tip``,
     ``ref_tip`` (N, 2), ``reward`` (N,) and ``diverged`` (N,).
+
+    Raises:
+        ValueError: For ``num_arms`` < 1, a sequence of the wrong length, or scenarios whose
+            ``time`` differs.
     """
 
-    def __init__(self, num_arms: int, scenario: Scenario, reward: RewardParams | None = None):
+    def __init__(
+        self,
+        num_arms: int,
+        scenario: Scenario | Sequence[Scenario],
+        reward: RewardParams | None = None,
+    ):
         if num_arms < 1:
             raise ValueError(f"num_arms must be >= 1, got {num_arms}")
-        self.num_arms = num_arms
-        self.scenario = scenario
-        self.reward_params = reward or RewardParams()
-        self.dt = scenario.time.control_period
         n = num_arms
+        scenarios = [scenario] * n if isinstance(scenario, Scenario) else list(scenario)
+        if len(scenarios) != n:
+            raise ValueError(f"ArmBatch needs {n} scenarios (one per arm), got {len(scenarios)}")
+        if not all(isinstance(sc, Scenario) for sc in scenarios):
+            raise ValueError("ArmBatch scenarios must be Scenario objects")
+        times = {sc.time for sc in scenarios}
+        if len(times) != 1:
+            raise ValueError(
+                "the arms of one ArmBatch must share a control period and substeps, got "
+                + ", ".join(f"{t.control_period:g} s x {t.substeps}" for t in times)
+            )
+        self.num_arms = num_arms
+        self.scenarios = scenarios
+        """Each arm's scenario."""
+        self.scenario = scenarios[0]
+        """Arm 0's scenario (the scenario of every arm when the batch has one)."""
+        self.reward_params = reward or RewardParams()
+        self.time = self.scenario.time
+        self.dt = self.time.control_period
         self.plant = PlantBatch.empty(n)
         self.state = np.zeros((n, 4))
         self.t = np.zeros(n)
@@ -251,8 +321,8 @@ class ArmBatch:
         self.rngs: list[np.random.Generator | None] = [None] * n
         self._noise = np.zeros((n, 4))
         self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
+        self._no_blocks = np.zeros((1, 1, 4))  # what the kernel reads when no arm is noisy
         self._cursor = np.zeros(n, dtype=np.int64)
-        self._all = np.ones(n, dtype=np.bool_)
         self._rows = np.arange(n)
 
     @staticmethod
@@ -269,13 +339,14 @@ class ArmBatch:
     ) -> None:
         """Start new episodes for ``arms``.
 
-        Arm i is seeded with ``seeds[i]`` when that is not None; otherwise it continues its
-        own generator (a fresh one the first time). ``initial_state`` overrides the drawn one.
+        Arm i is seeded with ``seeds[i]`` (on its own scenario) when that is not None;
+        otherwise it continues its own generator (a fresh one the first time).
+        ``initial_state`` overrides the drawn one.
         """
         for i in arms:
             seed, rng = seeds[i], self.rngs[i]
             if seed is not None:
-                rng = self.seeded_rng(self.scenario, int(seed))
+                rng = self.seeded_rng(self.scenarios[i], int(seed))
             elif rng is None:
                 rng = np.random.default_rng()
             self.reset_arm(int(i), rng, initial_state)
@@ -287,28 +358,29 @@ class ArmBatch:
         initial_state: tuple[float, float, float, float] | None = None,
     ) -> None:
         """Draw a new episode for arm ``i`` from ``rng`` and observe its initial state."""
-        episode = self.scenario.sample(rng)
+        scenario = self.scenarios[i]
+        episode = scenario.sample(rng)
         if initial_state is not None:
             episode = replace(episode, initial_state=initial_state)
         self.episodes[i], self.rngs[i] = episode, rng
         noise = episode.noise
         std = (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std)
-        self.plant.set(i, episode.truth, self.scenario.reference, self.scenario.torque_limit, std)
+        self.plant.set(i, episode.truth, scenario.reference, scenario.torque_limit, std)
         self.state[i] = episode.initial_state
         self.t[i] = 0.0
         self.commanded[i] = self.applied[i] = 0.0
         self.reward[i] = 0.0
         self.diverged[i] = False
+        self._noise[i] = 0.0
+        self._cursor[i] = 0
         if noise.active:
             if self._blocks is None:
                 self._blocks = np.zeros((self.num_arms, NOISE_BLOCK, 4))
             self._refill(i)
-        self._draw_noise(np.array([i]))
-        sl = slice(i, i + 1)
-        observe_kernel(
-            self.state[sl], self.t[sl], self.plant.reference[sl], self._noise[sl], self.obs[sl],
-            self.ref_tip[sl], self.plant.lengths[sl],
-        )  # fmt: skip
+            self._noise[i] = self._blocks[i, 0] * self.plant.noise_std[i]
+            self._cursor[i] = 1
+        observe_kernel(self._rows[i : i + 1], self.state, self.t, self.plant.packed, self._noise,
+                       self.obs, self.ref_tip)  # fmt: skip
         self.tip[i] = tip_position(self.state[i, :2], self.plant.lengths[i])
 
     def _refill(self, i: int) -> None:
@@ -317,43 +389,54 @@ class ArmBatch:
         self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
         self._cursor[i] = 0
 
-    def _draw_noise(self, arms: NDArray[np.int64] | None = None) -> None:
-        """Set this step's measurement noise of ``arms`` (all by default) from their blocks."""
-        std = self.plant.noise_std
-        if self._blocks is None:
-            return
-        if arms is None:  # every arm: whole-array operations, no gather of the arm indices
-            for i in np.flatnonzero(self._cursor >= NOISE_BLOCK):
-                if std[i].any():
-                    self._refill(int(i))
-            drawn = self._blocks[self._rows, np.minimum(self._cursor, NOISE_BLOCK - 1)]
-            np.multiply(drawn, std, out=self._noise)
-            self._cursor += 1
-            return
-        for i in arms[self._cursor[arms] >= NOISE_BLOCK]:
-            if std[i].any():
-                self._refill(int(i))
-        self._noise[arms] = self._blocks[arms, np.minimum(self._cursor[arms], NOISE_BLOCK - 1)]
-        self._noise[arms] *= std[arms]
-        self._cursor[arms] += 1
+    def _refill_full_blocks(self, arms: NDArray[np.int64] | None) -> None:
+        """Draw a new block for each noisy arm of ``arms`` (all if None) that used its last.
 
-    def step(self, action: FloatArray, active: NDArray[np.bool_] | None = None) -> None:
+        Only noisy arms advance their cursor, so a full one is always a noisy arm's.
+        """
+        cursor = self._cursor if arms is None else self._cursor[arms]
+        if cursor.max() < NOISE_BLOCK:
+            return
+        rows = self._rows if arms is None else arms
+        std = self.plant.noise_std
+        for i in rows[cursor >= NOISE_BLOCK]:
+            if std[i].any():  # a cursor restored from an older state may be anyone's
+                self._refill(int(i))
+
+    def step(
+        self,
+        action: FloatArray,
+        active: NDArray[np.bool_] | None = None,
+        *,
+        arms: NDArray[np.int64] | None = None,
+    ) -> None:
         """Advance the arms by one control period with commanded torques ``action`` (N, 2).
 
         Args:
-            action: Commanded torques (N, 2) [N m].
-            active: The arms to step (all by default). The others are frozen and draw no
-                sensor noise, so an arm's random stream depends only on its own steps.
+            action: Commanded torques (N, 2) [N m]; only the stepped arms' rows are read.
+            active: The arms to step, a boolean mask (all by default). The others are frozen
+                and draw no sensor noise, so an arm's random stream depends only on its own
+                steps.
+            arms: Instead of ``active``: the indices of the arms to step, distinct int64 in
+                [0, N) (the harness keeps this list compact as arms finish).
         """
-        if active is not None and active.all():
-            active = None
-        self._draw_noise(None if active is None else np.flatnonzero(active))
+        if arms is None:
+            arms = self._rows if active is None or active.all() else np.flatnonzero(active)
+        elif active is not None:
+            raise ValueError("pass either active or arms to ArmBatch.step, not both")
+        if len(arms) == 0:
+            return
+        blocks = self._blocks
+        if blocks is None:
+            blocks = self._no_blocks
+        else:
+            self._refill_full_blocks(None if arms is self._rows else arms)
+            blocks = self._blocks
         p, r = self.plant, self.reward_params
-        kernel = step_kernel_parallel if self.num_arms >= PARALLEL_FROM else step_kernel
+        kernel = step_kernel_parallel if len(arms) >= PARALLEL_FROM else step_kernel
         kernel(
-            self.state, self.t, action, self._all if active is None else active,
-            p.beta, p.lengths, p.deadzone, p.disturbance,
-            p.reference, p.torque_limit, self._noise, self.dt, self.scenario.time.substeps,
-            r.error_scale, r.torque_scale, r.torque_weight, self.commanded, self.applied,
-            self.obs, self.tip, self.ref_tip, self.reward, self.diverged,
+            arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
+            self.dt, self.time.substeps, r.error_scale, r.torque_scale, r.torque_weight,
+            self.commanded, self.applied, self.obs, self.tip, self.ref_tip, self.reward,
+            self.diverged,
         )  # fmt: skip

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -43,6 +44,10 @@ class EpisodeBook:
         self.limit = limits
         self.steps = np.zeros(num_episodes, dtype=np.int64)
         self.active = np.zeros(num_episodes, dtype=np.bool_)
+        self.terminated = np.zeros(num_episodes, dtype=np.bool_)
+        """Episodes that ended on the last :meth:`advance_arms` by diverging."""
+        self.truncated = np.zeros(num_episodes, dtype=np.bool_)
+        """Episodes that ended on the last :meth:`advance_arms` at their limit."""
 
     def start(self, episodes: Sequence[int] | NDArray[np.int64] | BoolArray) -> None:
         """Start (or restart) ``episodes``: zero their step counts and mark them active."""
@@ -65,6 +70,17 @@ class EpisodeBook:
         self.active = stepped & ~(terminated | truncated)
         return terminated, truncated
 
+    def advance_arms(self, arms: NDArray[np.int64], diverged: BoolArray) -> int:
+        """:meth:`advance` for the active episodes ``arms`` only (int64 indices), in place.
+
+        The same rule, for a caller that keeps the list of its active arms (the harness).
+        Afterwards, the entries of ``arms`` in :attr:`terminated` and :attr:`truncated` say
+        which of them ended on this step (other entries keep older values). Returns how many
+        ended.
+        """
+        return int(_advance_kernel(arms, diverged, self.steps, self.limit, self.active,
+                                   self.terminated, self.truncated))  # fmt: skip
+
     def standing(self, diverged: BoolArray) -> tuple[BoolArray, BoolArray]:
         """``(terminated, truncated)`` of ended episodes that are stepped on anyway.
 
@@ -72,6 +88,23 @@ class EpisodeBook:
         reports what stands, diverged and at its limit, and counts no more steps.
         """
         return diverged.copy(), self.steps >= self.limit
+
+
+@numba.njit(cache=True)
+def _advance_kernel(
+    arms, diverged, steps, limit, active, terminated, truncated
+):  # pragma: no cover
+    """The rule of :meth:`EpisodeBook.advance` over the active episodes ``arms``."""
+    ended = 0
+    for m in range(arms.shape[0]):
+        i = arms[m]
+        steps[i] += 1
+        terminated[i] = diverged[i]
+        truncated[i] = steps[i] >= limit[i]  # TimeLimit: regardless of terminated
+        if terminated[i] or truncated[i]:
+            active[i] = False
+            ended += 1
+    return ended
 
 
 def reset_mask(options: dict[str, Any] | None, num_envs: int, started: bool) -> BoolArray:
