@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -23,7 +24,7 @@ from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
-from dzarm.envs.observation import split
+from dzarm.envs.observation import THETA_D
 from dzarm.eval.metrics import EpisodeMetrics, episode_metrics, summarize
 
 FloatArray = NDArray[np.float64]
@@ -139,17 +140,45 @@ def run_episode(
                      seconds=seconds)[0]  # fmt: skip
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One episode of a run: a scenario (timing overrides applied), a seed and its length."""
+
+    scenario: Scenario
+    seed: int
+    steps: int
+    part: int
+    """Which of the run's scenario entries it belongs to (for the progress count)."""
+
+
 @dataclass
 class _Group:
-    """One controller of a batch: its policy and the arms (one per seed) it drives."""
+    """One controller of a batch: its policy and the contiguous arms it drives."""
 
     name: str
     policy: Policy
     arms: slice
     starts: NDArray[np.bool_]
     """``episode_start`` for SB3-style policies: True until their first step."""
+    direct: bool
+    """A :class:`Controller` with the base ``predict``: called through ``act`` (the same
+    numbers: its ``episode_start`` would be all False), which checks less per step."""
+    estimates: dict[str, FloatArray] = field(default_factory=dict)
+    """Per name, the estimates of every arm, rows laid out like the trace (arm a's sample k
+    in row ``offset[a] + k``), (rows, k)."""
+    shapes: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """Per name, the shape of one arm's estimate."""
+    offset: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Where each of its arms' rows start in ``estimates``."""
+    limit: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Each of its arms' episode length [control steps]."""
+    names: tuple[str, ...] = ()
+    outs: tuple[FloatArray, ...] = ()
+    """The arrays of ``estimates``, in the order of ``names``."""
+    plain: bool = False
+    """Its estimates come as (arms, width) C-contiguous float64 arrays (recorded as they are)."""
 
-    def estimates(self) -> dict[str, FloatArray]:
+    def read_estimates(self) -> dict[str, FloatArray]:
         getter = getattr(self.policy, "estimates", None)
         return getter() if callable(getter) else {}
 
@@ -157,131 +186,297 @@ class _Group:
         describe = getattr(self.policy, "describe", None)
         return describe() if callable(describe) else {}
 
+    def act(self, obs: FloatArray) -> FloatArray:
+        if self.direct:  # the harness's observations are finite float64 rows
+            return self.policy._act_checked(obs)  # type: ignore[attr-defined]
+        out, _ = self.policy.predict(obs, None, self.starts, True)
+        self.starts[:] = False
+        return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
-def _groups(controllers: Sequence[ControllerSpec], sim: ArmBatch, n_seeds: int) -> list[_Group]:
-    """Build and reset every controller for its slice of ``n_seeds`` arms of ``sim``."""
-    groups = []
-    for j, spec in enumerate(controllers):
-        policy = _build(spec, sim.dt)
-        arms = slice(j * n_seeds, (j + 1) * n_seeds)
-        # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
-        # other policies learn of the new episode through episode_start, as in SB3.
-        if isinstance(policy, Controller):
-            policy.reset(n_seeds)
-            policy.set_references(sim.plant.reference[arms])
-        starts = np.full(n_seeds, not isinstance(policy, Controller))
-        groups.append(_Group(controller_name(spec), policy, arms, starts))
-    return groups
+
+@numba.njit(cache=True)
+def _record_start(offset, t, state, obs, t_out, theta, dtheta, theta_d):  # pragma: no cover
+    """Write every arm's sample 0 (the state its first control step starts from)."""
+    for i in range(offset.shape[0]):
+        r = offset[i]
+        t_out[r] = t[i]
+        for j in range(2):
+            theta[r, j], dtheta[r, j] = state[i, j], state[i, 2 + j]
+            theta_d[r, j] = obs[i, THETA_D + j]
+
+
+@numba.njit(cache=True)
+def _record_step(
+    k, arms, offset, limit, t, state, obs, commanded, applied, reward,
+    t_out, theta, dtheta, theta_d, torque, applied_out, reward_out,
+):  # fmt: skip  # pragma: no cover
+    """Record control step k of ``arms``.
+
+    Row k gets what it commanded, applied and earned; row k + 1 (if the episode has one) the
+    state that step k + 1 starts from.
+    """
+    for m in range(arms.shape[0]):
+        i = arms[m]
+        r = offset[i] + k
+        reward_out[r] = reward[i]
+        for j in range(2):
+            torque[r, j], applied_out[r, j] = commanded[i, j], applied[i, j]
+        if k + 1 < limit[i]:
+            r += 1
+            t_out[r] = t[i]
+            for j in range(2):
+                theta[r, j], dtheta[r, j] = state[i, j], state[i, 2 + j]
+                theta_d[r, j] = obs[i, THETA_D + j]
+
+
+@numba.njit(cache=True)
+def _record_rows(k, offset, limit, values, outs):  # pragma: no cover
+    """Write sample k of one controller's estimates, one (arms, width) array per name.
+
+    Row k of arm a's block of ``outs[n]`` (its rows start at ``offset[a]``) is
+    ``values[n][a]``. Returns False, writing nothing more, at a value whose shape does not fit
+    its array.
+    """
+    for n in range(len(values)):
+        value, out = values[n], outs[n]
+        if value.shape[0] != offset.shape[0] or value.shape[1] != out.shape[1]:
+            return False
+        for a in range(offset.shape[0]):
+            if k < limit[a]:
+                r = offset[a] + k
+                for j in range(value.shape[1]):
+                    out[r, j] = value[a, j]
+    return True
 
 
 @dataclass
 class _Trace:
-    """Per-step arrays of a batch run, (steps, N, ...); sample k is before control step k."""
+    """Per-step arrays of a batch run, arm by arm: arm i's sample k is row ``offset[i] + k``.
 
+    Each arm owns ``limit[i]`` rows, so arms of different lengths share the arrays without
+    padding, and an episode's arrays are contiguous views. Sample k is before control step k.
+    """
+
+    offset: NDArray[np.int64]
+    limit: NDArray[np.int64]
     t: FloatArray
-    state: FloatArray
+    theta: FloatArray
+    dtheta: FloatArray
     theta_d: FloatArray
     torque: FloatArray
     applied: FloatArray
     reward: FloatArray
-    estimates: list[dict[str, list[FloatArray]]]
 
     @classmethod
-    def empty(cls, steps: int, n: int, groups: int) -> _Trace:
-        return cls(t=np.zeros((steps, n)), state=np.zeros((steps, n, 4)),
-                   theta_d=np.zeros((steps, n, 2)), torque=np.zeros((steps, n, 2)),
-                   applied=np.zeros((steps, n, 2)), reward=np.zeros((steps, n)),
-                   estimates=[{} for _ in range(groups)])  # fmt: skip
+    def empty(cls, limit: NDArray[np.int64]) -> _Trace:
+        offset = np.concatenate([[0], np.cumsum(limit)[:-1]]).astype(np.int64)
+        rows = int(limit.sum())
+        return cls(offset=offset, limit=limit, t=np.zeros(rows), theta=np.zeros((rows, 2)),
+                   dtheta=np.zeros((rows, 2)), theta_d=np.zeros((rows, 2)),
+                   torque=np.zeros((rows, 2)), applied=np.zeros((rows, 2)),
+                   reward=np.zeros(rows))  # fmt: skip
 
-    def before(self, k: int, sim: ArmBatch, groups: Sequence[_Group]) -> None:
-        """Record the state that control step k starts from, and the estimates it uses."""
-        self.t[k], self.state[k] = sim.t, sim.state
-        self.theta_d[k] = split(sim.obs).theta_d
-        for j, group in enumerate(groups):
-            for name, value in group.estimates().items():
-                self.estimates[j].setdefault(name, []).append(np.array(value, dtype=np.float64))
-
-    def after(self, k: int, sim: ArmBatch) -> None:
-        """Record what control step k commanded, applied and earned."""
-        self.torque[k], self.applied[k], self.reward[k] = sim.commanded, sim.applied, sim.reward
+    def rows(self, i: int, steps: int) -> slice:
+        """Arm i's first ``steps`` rows."""
+        return slice(int(self.offset[i]), int(self.offset[i]) + steps)
 
 
-def _act(groups: Sequence[_Group], obs: FloatArray, action: FloatArray) -> None:
-    """Fill ``action`` (N, 2) with every controller's torques for its arms' observations."""
+def _build_groups(
+    controllers: Sequence[ControllerSpec], sim: ArmBatch, per_controller: int,
+    trace: _Trace,
+) -> list[_Group]:  # fmt: skip
+    """Build (names) and reset every controller for its ``per_controller`` contiguous arms.
+
+    A controller object is reset once for all its arms, whatever their scenarios, and told
+    their references (``set_references``).
+    """
+    groups = []
+    for j, spec in enumerate(controllers):
+        policy = _build(spec, sim.dt)
+        arms = slice(j * per_controller, (j + 1) * per_controller)
+        # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
+        # other policies learn of the new episode through episode_start, as in SB3.
+        is_controller = isinstance(policy, Controller)
+        if isinstance(policy, Controller):
+            policy.reset(per_controller)
+            policy.set_references(sim.plant.reference[arms])
+        direct = is_controller and type(policy).predict is Controller.predict
+        starts = np.full(per_controller, not is_controller)
+        groups.append(_Group(controller_name(spec), policy, arms, starts, direct))
     for group in groups:
-        out, _ = group.policy.predict(obs[group.arms], None, group.starts, True)
-        action[group.arms] = np.asarray(out, dtype=np.float64).reshape(-1, 2)
-        group.starts[:] = False
+        limit = trace.limit[group.arms].copy()
+        offset = trace.offset[group.arms] - trace.offset[group.arms.start]
+        rows = int(limit.sum())
+        first = group.read_estimates()
+        for name, value in first.items():
+            v = np.asarray(value, dtype=np.float64)
+            group.shapes[name] = v.shape[1:]
+            group.estimates[name] = np.zeros((rows, int(np.prod(v.shape[1:], dtype=np.int64))))
+        group.plain = all(isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim == 2
+                          and v.flags.c_contiguous for v in first.values())  # fmt: skip
+        group.offset, group.limit = offset, limit
+        group.names, group.outs = tuple(group.estimates), tuple(group.estimates.values())
+    return groups
+
+
+def _record_estimates(group: _Group, k: int) -> None:
+    """Write the estimates that control step k of ``group`` uses (sample k)."""
+    values = group.read_estimates()
+    if group.plain and tuple(values) == group.names:  # (arms, width) float64, as at the start
+        arrays = tuple(values.values())
+    else:
+        try:
+            arrays = tuple(np.ascontiguousarray(values[name], dtype=np.float64)
+                           .reshape(len(group.limit), -1) for name in group.names)  # fmt: skip
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{group.name}: estimates() changed names or shapes: {exc}") from None
+    if not _record_rows(k, group.offset, group.limit, arrays, group.outs):
+        raise ValueError(f"{group.name}: estimates() changed shape during the episode")
+
+
+def _check_distinct(controllers: Sequence[ControllerSpec]) -> None:
+    seen: set[int] = set()
+    for spec in controllers:
+        if isinstance(spec, Controller):
+            if id(spec) in seen:
+                raise ValueError(
+                    f"controller object {controller_name(spec)!r} is given twice; a controller "
+                    "holds the state of its own arms, so pass one object per entry"
+                )
+            seen.add(id(spec))
 
 
 def _simulate(
     sim: ArmBatch,
     groups: Sequence[_Group],
-    steps: int,
+    trace: _Trace,
+    parts: NDArray[np.int64],
+    part_steps: Sequence[int],
     progress: Callable[[int], object] | None,
-) -> tuple[_Trace, EpisodeBook, FloatArray]:
-    """Step every arm until its episode ends; returns the trace, the book and divergence times.
+) -> tuple[EpisodeBook, FloatArray]:
+    """Step every arm until its episode ends; returns the book and the divergence times.
 
-    An arm whose episode ended is frozen (its arrays stop at its last step).
+    An arm whose episode ended is frozen: it is no longer stepped nor recorded, its controller
+    sees zeros for it (its last state may be non-finite, which controllers refuse; the torque
+    computed from them is not applied), and a controller whose arms all ended is not called.
+    ``parts[i]`` is arm i's scenario entry, of ``part_steps`` control steps (progress counts
+    each entry's steps, as if entries ran one after another).
     """
     n = sim.num_arms
-    trace = _Trace.empty(steps, n, len(groups))
-    book = EpisodeBook(n, steps)
+    limit = trace.limit
+    book = EpisodeBook(n, limit)
     book.start(np.arange(n))
     diverged_at = np.full(n, np.nan)
     action = np.zeros((n, 2))
+    arms = np.arange(n, dtype=np.int64)
+    obs = sim.obs
+    t_out, theta, dtheta, theta_d = trace.t, trace.theta, trace.dtheta, trace.theta_d
+    torque, applied, reward, offset = trace.torque, trace.applied, trace.reward, trace.offset
+    _record_start(offset, sim.t, sim.state, obs, t_out, theta, dtheta, theta_d)
+    running = np.bincount(parts, minlength=len(part_steps))  # arms still running, per entry
+    finished_steps, live_parts = 0, int((running > 0).sum())
+    total = sum(steps for steps, count in zip(part_steps, running, strict=True) if count)
     reported = 0
-    for k in range(steps):
-        trace.before(k, sim, groups)
-        # An arm that ended is frozen and its last state may be non-finite, which the
-        # controllers refuse: they get zeros for it (its torque is not applied).
-        active = book.active
-        _act(groups, sim.obs if active.all() else np.where(active[:, None], sim.obs, 0.0), action)
-        sim.step(action, book.active.copy())
-        trace.after(k, sim)
-        terminated, _ = book.advance(sim.diverged)
-        diverged_at[terminated] = sim.t[terminated]
-        done = k + 1 if book.active.any() else steps
-        if progress is not None and (done - reported >= PROGRESS_EVERY or done == steps):
+    live = list(groups)
+    for k in range(int(limit.max())):
+        for group in live:
+            if group.outs:
+                _record_estimates(group, k)
+            action[group.arms] = group.act(obs[group.arms])
+        sim.step(action, arms=arms)
+        _record_step(
+            k, arms, offset, limit, sim.t, sim.state, obs, sim.commanded, sim.applied,
+            sim.reward, t_out, theta, dtheta, theta_d, torque, applied, reward,
+        )  # fmt: skip
+        if book.advance_arms(arms, sim.diverged):
+            terminated = arms[book.terminated[arms]]
+            ended = arms[book.terminated[arms] | book.truncated[arms]]
+            diverged_at[terminated] = sim.t[terminated]
+            obs[ended] = 0.0
+            arms = np.flatnonzero(book.active)
+            for p, count in zip(*np.unique(parts[ended], return_counts=True), strict=True):
+                running[p] -= count
+                if running[p] == 0:
+                    finished_steps += part_steps[p]
+                    live_parts -= 1
+            live = [g for g in live if book.active[g.arms].any()]
+        done = finished_steps + live_parts * (k + 1)
+        if progress is not None and (done - reported >= PROGRESS_EVERY or done == total):
             progress(done - reported)
             reported = done
-        if not book.active.any():
+        if len(arms) == 0:
             break
-    return trace, book, diverged_at
+    return book, diverged_at
 
 
 def _results(
-    trace: _Trace, groups: Sequence[_Group], seeds: Sequence[int], sim: ArmBatch,
+    jobs: Sequence[_Job], groups: Sequence[_Group], sim: ArmBatch, trace: _Trace,
     book: EpisodeBook, diverged_at: FloatArray,
-) -> list[EpisodeResult]:  # fmt: skip
-    """One result per (controller, seed) from the trace, in controller-major order."""
-    results = []
+) -> list[list[EpisodeResult]]:  # fmt: skip
+    """The results of each controller (outer) and job (inner), from the trace."""
+    out = []
     for j, group in enumerate(groups):
-        for k, seed in enumerate(seeds):
-            i = j * len(seeds) + k
+        results = []
+        for k, job in enumerate(jobs):
+            i = j * len(jobs) + k
             episode = sim.episodes[i]
             assert episode is not None
             T, truth = int(book.steps[i]), episode.truth
-            t, theta, theta_d = trace.t[:T, i], trace.state[:T, i, :2], trace.theta_d[:T, i]
+            rows = trace.rows(i, T)
+            t, theta, theta_d = trace.t[rows], trace.theta[rows], trace.theta_d[rows]
             tip = tip_position(theta, truth.arm.lengths)
             reference_tip = tip_position(theta_d, truth.arm.lengths)
             hit = bool(np.isfinite(diverged_at[i]))
             metrics = episode_metrics(
-                t, theta - theta_d, tip - reference_tip, trace.torque[:T, i],
+                t, theta - theta_d, tip - reference_tip, trace.torque[rows],
                 diverged=hit, diverged_at=float(diverged_at[i]) if hit else None,
             )  # fmt: skip
-            estimates = {name: np.array([v[k] for v in values[:T]])
-                         for name, values in trace.estimates[j].items()}  # fmt: skip
+            base = int(trace.offset[i] - trace.offset[group.arms.start])
+            estimates = {name: values[base : base + T].reshape(T, *group.shapes[name])
+                         for name, values in group.estimates.items()}  # fmt: skip
             results.append(EpisodeResult(
-                controller=group.name, scenario=sim.scenario, seed=int(seed), dt=sim.dt,
-                t=t.copy(), theta=theta.copy(), dtheta=trace.state[:T, i, 2:].copy(),
-                theta_d=theta_d.copy(), torque=trace.torque[:T, i].copy(),
-                applied_torque=trace.applied[:T, i].copy(), tip=tip,
-                reference_tip=reference_tip, reward=trace.reward[:T, i].copy(),
+                controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
+                t=t, theta=theta, dtheta=trace.dtheta[rows], theta_d=theta_d,
+                torque=trace.torque[rows], applied_torque=trace.applied[rows], tip=tip,
+                reference_tip=reference_tip, reward=trace.reward[rows],
                 estimates=estimates, truth=truth, metrics=metrics,
                 controller_info=group.describe(),
             ))  # fmt: skip
-    return results
+        out.append(results)
+    return out
+
+
+def _run_jobs(
+    controllers: Sequence[ControllerSpec],
+    jobs: Sequence[_Job],
+    part_steps: Sequence[int],
+    progress: Callable[[int], object] | None,
+) -> list[list[EpisodeResult]]:
+    """Run every controller on every job in one :class:`ArmBatch` (the jobs share a ``time``).
+
+    Arms are laid out controller-major, so each controller drives one contiguous slice; each
+    arm has its own scenario, seed and length. Returns results per controller, then per job.
+    """
+    arms = list(jobs) * len(controllers)
+    scenarios = [job.scenario for job in arms]
+    sim = ArmBatch(len(scenarios), scenarios)
+    for i, job in enumerate(arms):
+        sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
+    trace = _Trace.empty(np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64))
+    groups = _build_groups(controllers, sim, len(jobs), trace)
+    parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)
+    book, diverged_at = _simulate(sim, groups, trace, parts, part_steps, progress)
+    return _results(jobs, groups, sim, trace, book, diverged_at)
+
+
+def _steps(scenario: Scenario, seconds: float | None) -> int:
+    if seconds is None:
+        return scenario.max_episode_steps
+    steps = round(validation.real_number("seconds", seconds, positive=True)
+                  / scenario.time.control_period)  # fmt: skip
+    if steps < 1:
+        raise ValueError(f"seconds={seconds!r} is less than one control period")
+    return steps
 
 
 def run_batch(
@@ -297,7 +492,8 @@ def run_batch(
 
     All ``len(controllers) * len(seeds)`` episodes step together through
     :class:`dzarm.envs.batch.ArmBatch` (the simulator of the env); each controller acts on its
-    slice of seeds in one batched call per step. Results come in controller-major order.
+    arms in one batched call per step. Results come in controller-major order. This is the
+    per-scenario path; :func:`evaluate` runs many scenarios in one batch, with the same numbers.
 
     Args:
         controllers: Registered names, controller objects or SB3-style policies.
@@ -307,22 +503,20 @@ def run_batch(
         seconds: Overrides the episode length [s].
         progress: Called with the number of control steps done since its last call.
     """
+    _check_distinct(controllers)
     sc = resolve_scenario(scenario, control_period)
-    if seconds is None:
-        steps = sc.max_episode_steps
-    else:
-        steps = round(
-            validation.real_number("seconds", seconds, positive=True) / sc.time.control_period
-        )
-        if steps < 1:
-            raise ValueError(f"seconds={seconds!r} is less than one control period")
-    n_seeds = len(seeds)
-    sim = ArmBatch(len(controllers) * n_seeds, sc)
-    for i in range(sim.num_arms):
-        sim.reset_arm(i, ArmBatch.seeded_rng(sc, seeds[i % n_seeds]))
-    groups = _groups(controllers, sim, n_seeds)
-    trace, book, diverged_at = _simulate(sim, groups, steps, progress)
-    return _results(trace, groups, seeds, sim, book, diverged_at)
+    steps = _steps(sc, seconds)
+    jobs = [_Job(sc, _seed(seed), steps, 0) for seed in seeds]
+    if not jobs:
+        return []
+    return [r for per in _run_jobs(controllers, jobs, [steps], progress) for r in per]
+
+
+def _seed(seed: Any) -> int:
+    value = validation.seed("seed", seed)
+    if value is None:
+        raise ValueError("the harness needs integer seeds >= 0, got None")
+    return value
 
 
 @dataclass
@@ -386,7 +580,15 @@ def evaluate(
     control_period: float | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> Evaluation:
-    """Run every controller on every scenario and seed, one batch per scenario.
+    """Run every controller on every scenario and seed, in as few batches as possible.
+
+    Every (scenario, controller, seed) episode steps in one :class:`dzarm.envs.batch.ArmBatch`,
+    arms of different scenarios and lengths side by side; scenarios whose control period or
+    substeps differ (no ``control_period`` override) run in one batch per timing. Each
+    controller is built (names) or used (objects) once per batch and reset for all its arms.
+    The numbers are bit for bit those of :func:`run_batch` per scenario: every arm has its own
+    generator and its own adaptive state. Episodes come scenario-major, then controller, then
+    seed.
 
     Args:
         controllers: Registered names, controller objects or SB3-style policies.
@@ -394,17 +596,26 @@ def evaluate(
         seeds: Reset seeds.
         control_period: Overrides every scenario's control period [s].
         progress: Called with the number of control steps just simulated (e.g.
-            ``tqdm(total=total_steps(scenarios)).update``); all seeds and controllers of a
-            scenario advance together.
+            ``tqdm(total=total_steps(scenarios)).update``); the calls sum to that total.
     """
-    seeds = list(seeds)
-    episodes: list[EpisodeResult] = []
-    for scenario in scenarios:
-        episodes += run_batch(
-            controllers, scenario, seeds, control_period=control_period, progress=progress
-        )
-    periods = {sc.name: sc.time.control_period
-               for sc in (resolve_scenario(s, control_period) for s in scenarios)}  # fmt: skip
+    seeds = [_seed(s) for s in seeds]
+    _check_distinct(controllers)
+    resolved = [resolve_scenario(s, control_period) for s in scenarios]
+    part_steps = [sc.max_episode_steps for sc in resolved]
+    by_part: dict[int, list[list[EpisodeResult]]] = {}  # part -> per controller, per seed
+    timings = list(dict.fromkeys(sc.time for sc in resolved))
+    for time in timings:
+        parts = [p for p, sc in enumerate(resolved) if sc.time == time]
+        jobs = [_Job(resolved[p], seed, part_steps[p], p) for p in parts for seed in seeds]
+        if not jobs or not controllers:
+            continue
+        steps = [part_steps[p] if p in parts else 0 for p in range(len(resolved))]
+        per_controller = _run_jobs(controllers, jobs, steps, progress)
+        for n, p in enumerate(parts):
+            chunk = slice(n * len(seeds), (n + 1) * len(seeds))
+            by_part[p] = [results[chunk] for results in per_controller]
+    episodes = [r for p in sorted(by_part) for per in by_part[p] for r in per]
+    periods = {sc.name: sc.time.control_period for sc in resolved}
     used = set(periods.values())
     config = {
         "controllers": [controller_name(c) for c in controllers],

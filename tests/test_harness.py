@@ -404,3 +404,80 @@ def test_ratio_wording_reads_right_both_ways() -> None:
 
     assert _times(3.1) == "3.10x lower" and _times(1.0) == "1.00x lower"
     assert _times(0.51) == "1.96x higher"
+
+
+# --- one batch per evaluation ------------------------------------------------------------
+
+
+def _short(name: str, seconds: float, period: float | None = None) -> object:
+    scenario = dataclasses.replace(SCENARIOS[name], name=f"{name}-{seconds:g}s",
+                                   episode_seconds=seconds)  # fmt: skip
+    if period is not None:
+        scenario = dataclasses.replace(scenario, name=f"{scenario.name}-{period:g}",
+                                       time=dataclasses.replace(scenario.time,
+                                                                control_period=period))  # fmt: skip
+    return scenario
+
+
+EVERY_ARRAY = ("t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "tip",
+               "reference_tip", "reward")  # fmt: skip
+
+
+def _assert_same_episodes(together: Evaluation, alone: list[EpisodeResult]) -> tuple[int, int]:
+    """Every episode of ``together`` equals its ``alone`` twin in every array, bit for bit."""
+    from dzarm.envs.batch import NOISE_BLOCK
+
+    by_key = {(e.scenario.name, e.controller, e.seed): e for e in alone}
+    assert len(by_key) == len(alone) == len(together.episodes)
+    diverged = noisy = 0
+    for new in together.episodes:
+        old = by_key[(new.scenario.name, new.controller, new.seed)]
+        for name in EVERY_ARRAY:
+            assert np.array_equal(getattr(new, name), getattr(old, name)), (name, new.controller)
+        assert new.estimates.keys() == old.estimates.keys()
+        for name, values in new.estimates.items():
+            assert np.array_equal(values, old.estimates[name]), (name, new.controller)
+        assert repr(new.metrics) == repr(old.metrics)  # NaN-safe: errors of early divergences
+        assert new.truth == old.truth and new.dt == old.dt and new.scenario == old.scenario
+        assert new.controller_info == old.controller_info
+        diverged += new.metrics.diverged
+        noisy += new.scenario.noise.active and len(new.t) > 2 * NOISE_BLOCK
+    return diverged, noisy
+
+
+def test_one_batch_evaluate_is_bit_identical_to_one_batch_per_scenario() -> None:
+    """evaluate() steps every scenario's arms in one ArmBatch (one per control period): each
+    episode is bit for bit what run_batch gives for its scenario alone, diverging episodes and
+    sensor noise (per-arm draws, several noise blocks) included, for every analytic controller
+    and the shipped residual policy; episodes keep their order and progress its total."""
+    scenarios = [
+        _short("paper", 0.3),
+        _short("sensor-noise", 0.45),  # 900 steps: noise blocks of 256 refilled mid-episode
+        _short("paper", 0.9, period=1e-3),  # hinf diverges at 1 ms (t = 0.71 s)
+        _short("test-sensor-noise", 0.2),
+        _short("test-mixed", 0.8, period=1e-3),
+        _short("randomized", 0.35),
+    ]
+    controllers = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi", "residual"]
+    seeds = [0, 3, 4]
+    seen: list[int] = []
+    together = evaluate(controllers, scenarios, seeds, progress=seen.append)
+    assert sum(seen) == total_steps(scenarios) and len(seen) > len(scenarios)
+    keys = [(e.scenario.name, e.controller, e.seed) for e in together.episodes]
+    assert keys == [(s.name, c, seed) for s in scenarios for c in controllers for seed in seeds]
+    alone = [r for s in scenarios for r in run_batch(controllers, s, seeds)]
+    diverged, noisy = _assert_same_episodes(together, alone)
+    assert diverged >= 3 and noisy >= 6  # the cases this test is about really happen
+
+
+def test_a_controller_object_drives_every_scenario_of_its_batch() -> None:
+    """One object, reset once for the arms of all scenarios (and their references), gives the
+    numbers it gives scenario by scenario; the same object twice is refused."""
+    scenarios = [_short("paper", 0.2), _short("test-disturbance", 0.25), _short("payload", 0.15)]
+    ctrl, other = make_controller("hinf-proj"), make_controller("hinf+dzi")
+    together = evaluate([ctrl, "case1", other], scenarios, [1, 2])
+    assert ctrl.num_arms == len(scenarios) * 2  # reset once, for all its arms
+    alone = [r for s in scenarios for r in run_batch([ctrl, "case1", other], s, [1, 2])]
+    _assert_same_episodes(together, alone)
+    with pytest.raises(ValueError, match="twice"):
+        evaluate([ctrl, ctrl], scenarios, [0])
