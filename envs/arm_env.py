@@ -158,7 +158,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
         self._sim = ArmBatch(1, base, self.reward_params)
         self._started = False
-        self._book = EpisodeBook(1, 1)
+        self._book = EpisodeBook(1, base.max_episode_steps)
         self._spec: EnvSpec | None = None
         self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
 
@@ -200,19 +200,22 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         switch = self._scenario_option(chosen["scenario"]) if "scenario" in chosen else None
         x0 = chosen.get("initial_state")
         initial = None if x0 is None else initial_state_option(x0)
-        super().reset(seed=seed)
         if switch is not None:
             self.scenario = switch
             self._sim = ArmBatch(1, switch, self.reward_params)
+            self._book = EpisodeBook(1, switch.max_episode_steps)
         if seed is not None:
+            # What gym.Env.reset(seed=) does, with this env's salted generator (without
+            # building Gymnasium's unsalted one first, which would be thrown away).
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-        self._sim.reset_arm(0, self.np_random, initial)
+            self._np_random_seed = seed
+        sim = self._sim
+        sim.reset_arm(0, self.np_random, initial)
         self._started = True
-        self._book = EpisodeBook(1, self.max_episode_steps)
-        self._book.start([0])
+        self._book.start(0)
         self._trail.clear()
-        self._trail.append((float(self._sim.tip[0, 0]), float(self._sim.tip[0, 1])))
-        return self._sim.obs[0].copy(), self._info()
+        self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
+        return sim.obs[0].copy(), self._info()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Apply one commanded torque for one control period (see the class docstring)."""
@@ -238,7 +241,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     @property
     def truth(self) -> Truth:
         """The current episode's true plant (diagnostic only)."""
-        episode = self._sim.episodes[0]
+        episode = self._sim.episode(0)
         if episode is None:
             raise RuntimeError("call reset() first")
         return episode.truth

@@ -12,7 +12,8 @@ formulas of :mod:`dzarm.envs.dynamics`, so there is a single implementation of t
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -24,12 +25,11 @@ from dzarm.envs.dynamics import (
     disturbance_terms,
     reference_terms,
     rk4_terms,
-    tip_position,
     tip_terms,
 )
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
 from dzarm.envs.params import Reference, Truth
-from dzarm.envs.scenarios import EpisodeSpec, Scenario
+from dzarm.envs.scenarios import NOISE_SCALE, EpisodeSampler, EpisodeSpec, Scenario
 from dzarm.envs.validation import brief, real_number, seed_list
 
 FloatArray = NDArray[np.float64]
@@ -242,6 +242,53 @@ PARALLEL_FROM = 512
 """Batches of at least this many arms use :data:`step_kernel_parallel`."""
 
 
+@numba.njit(cache=True)
+def start_kernel(
+    i, v, beta, consts, x0, override, noisy, plant, state, t, obs, commanded, applied, tip,
+    ref_tip, reward, diverged, noise, cursor, blocks,
+):  # fmt: skip
+    """Write episode ``v`` (an :class:`dzarm.envs.scenarios.EpisodeSampler` vector) into arm i.
+
+    ``consts`` is the sampler's :attr:`~dzarm.envs.scenarios.EpisodeSampler.consts`; ``beta``
+    the episode's true base parameters; ``x0`` replaces the drawn initial state when
+    ``override``. When ``noisy``, ``blocks[i]`` already holds the arm's first noise block.
+    Sets the plant row (the arithmetic of ``PlantBatch.set`` on the sampled dataclasses), the
+    state, t = 0, zero torques, reward and flags, and observes the initial state.
+    """
+    for c in range(PLANT_WIDTH):
+        plant[i, c] = consts[c]
+    for c in range(3):
+        plant[i, BETA + c] = beta[c]
+    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, then amplitudes, stds, x0
+    for j in range(2):
+        plant[i, DEADZONE + j] = consts[nominal + j] * v[2 + j]  # b_r * scale
+        plant[i, DEADZONE + 2 + j] = consts[nominal + 2 + j] * v[4 + j]  # b_l * scale
+        plant[i, DEADZONE + 4 + j] = consts[nominal + 4 + j] * v[6 + j]  # mu_r * scale
+        plant[i, DEADZONE + 6 + j] = consts[nominal + 6 + j] * v[6 + j]  # mu_l * scale
+        k = v[8]
+        plant[i, DISTURBANCE + j] = k * consts[nominal + 8 + j]
+        plant[i, DISTURBANCE + 6 + j] = k * consts[nominal + 10 + j]
+        plant[i, DISTURBANCE + 3 + j] = v[9 + j]
+        plant[i, DISTURBANCE + 9 + j] = v[11 + j]
+    for c in range(4):
+        plant[i, NOISE_STD + c] = consts[nominal + 12 + c] * v[13]
+        state[i, c] = x0[c] if override else consts[nominal + 16 + c] + v[14 + c]
+        noise[i, c] = 0.0
+    t[i] = 0.0
+    for j in range(2):
+        commanded[i, j] = applied[i, j] = 0.0
+    reward[i] = 0.0
+    diverged[i] = False
+    cursor[i] = 0
+    if noisy:
+        for c in range(4):
+            noise[i, c] = blocks[i, 0, c] * plant[i, NOISE_STD + c]
+        cursor[i] = 1
+    observe_arm(i, state, t, plant, noise, obs, ref_tip)
+    tip[i, 0], tip[i, 1] = tip_terms(state[i, 0], state[i, 1], plant[i, LENGTHS],
+                                     plant[i, LENGTHS + 1])  # fmt: skip
+
+
 def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
     """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i.
 
@@ -249,6 +296,57 @@ def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | 
     integers >= 0 or None; floats, bools and strings are refused), so a bad list changes nothing.
     """
     return seed_list(seed, n)
+
+
+class _KnownSeedSequence(np.random.bit_generator.ISpawnableSeedSequence):
+    """``SeedSequence(entropy, spawn_key=key)`` whose PCG64 seed words are already known.
+
+    PCG64 asks its sequence for 4 uint64 words; those are returned from the cache. Anything
+    else (other word counts, ``spawn``) goes to the real ``SeedSequence``, built on demand.
+    """
+
+    def __init__(self, entropy: int, spawn_key: tuple[int, ...], words: NDArray[Any]):
+        self.entropy, self.spawn_key, self._words = entropy, spawn_key, words
+        self._real: np.random.SeedSequence | None = None
+
+    @property
+    def real(self) -> np.random.SeedSequence:
+        """The ``SeedSequence`` this one stands for."""
+        if self._real is None:
+            self._real = np.random.SeedSequence(self.entropy, spawn_key=self.spawn_key)
+        return self._real
+
+    def generate_state(self, n_words: int, dtype: Any = np.uint32) -> NDArray[Any]:
+        """The sequence's first ``n_words`` words (cached for PCG64's four uint64)."""
+        if n_words == 4 and np.dtype(dtype) == np.uint64:
+            return self._words.copy()
+        return self.real.generate_state(n_words, dtype)
+
+    def spawn(self, n_children: int) -> list[Any]:
+        """Children of the real sequence (``Generator.spawn`` and friends)."""
+        return self.real.spawn(n_children)
+
+
+SEED_CACHE = 65_536
+"""Seeds whose PCG64 words :func:`seeded_generator` remembers (32 bytes each)."""
+_SEED_WORDS: dict[tuple[int, int], NDArray[Any]] = {}
+
+
+def seeded_generator(salt: int, seed: int) -> np.random.Generator:
+    """``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``, the same stream, faster.
+
+    Hashing a seed sequence costs about 20 us, most of a reset; its words are kept for the
+    last :data:`SEED_CACHE` (salt, seed) pairs, so a repeated seed skips it.
+    """
+    key = (salt, seed)
+    words = _SEED_WORDS.get(key)
+    if words is None:
+        words = np.random.SeedSequence(seed, spawn_key=(salt,)).generate_state(4, np.uint64)
+        if len(_SEED_WORDS) >= SEED_CACHE:
+            _SEED_WORDS.clear()
+        _SEED_WORDS[key] = words
+    sequence: Any = _KnownSeedSequence(seed, (salt,), words)  # PCG64 takes any ISeedSequence
+    return np.random.Generator(np.random.PCG64(sequence))
 
 
 NOISE_BLOCK = 256
@@ -317,7 +415,9 @@ class ArmBatch:
         self.ref_tip = np.zeros((n, 2))
         self.reward = np.zeros(n)
         self.diverged = np.zeros(n, dtype=np.bool_)
-        self.episodes: list[EpisodeSpec | None] = [None] * n
+        self._episodes: list[EpisodeSpec | None] = [None] * n
+        self._drawn: list[tuple[EpisodeSampler, FloatArray, Any, Any] | None] = [None] * n
+        self._x0 = np.zeros(4)
         self.rngs: list[np.random.Generator | None] = [None] * n
         self._noise = np.zeros((n, 4))
         self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
@@ -327,9 +427,13 @@ class ArmBatch:
 
     @staticmethod
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
-        """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),))."""
-        sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
-        return np.random.Generator(np.random.PCG64(sequence))
+        """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),)).
+
+        Bit for bit ``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``; the words
+        that sequence gives PCG64 are remembered for the last :data:`SEED_CACHE` seeds, so a
+        seed used again costs a few microseconds instead of about twenty.
+        """
+        return seeded_generator(scenario.seed_salt, seed)
 
     def restart(
         self,
@@ -357,31 +461,55 @@ class ArmBatch:
         rng: np.random.Generator,
         initial_state: tuple[float, float, float, float] | None = None,
     ) -> None:
-        """Draw a new episode for arm ``i`` from ``rng`` and observe its initial state."""
-        scenario = self.scenarios[i]
-        episode = scenario.sample(rng)
-        if initial_state is not None:
-            episode = replace(episode, initial_state=initial_state)
-        self.episodes[i], self.rngs[i] = episode, rng
-        noise = episode.noise
-        std = (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std)
-        self.plant.set(i, episode.truth, scenario.reference, scenario.torque_limit, std)
-        self.state[i] = episode.initial_state
-        self.t[i] = 0.0
-        self.commanded[i] = self.applied[i] = 0.0
-        self.reward[i] = 0.0
-        self.diverged[i] = False
-        self._noise[i] = 0.0
-        self._cursor[i] = 0
-        if noise.active:
+        """Draw a new episode for arm ``i`` from ``rng`` and observe its initial state.
+
+        The draws are those of ``scenario.sample(rng)`` (one vector of uniforms, then the
+        first noise block if the episode is noisy), written straight into the batch's
+        arrays; the episode's dataclasses are built only when :attr:`episodes` is read.
+        """
+        sampler = self.scenarios[i].sampler
+        v = sampler.draw(rng)
+        arm = sampler.arm(v) if sampler.mass_varies else None
+        self._drawn[i] = (sampler, v, initial_state, arm)
+        self._episodes[i], self.rngs[i] = None, rng
+        noisy = sampler.noisy and v[NOISE_SCALE] > 0.0
+        if noisy:
             if self._blocks is None:
                 self._blocks = np.zeros((self.num_arms, NOISE_BLOCK, 4))
-            self._refill(i)
-            self._noise[i] = self._blocks[i, 0] * self.plant.noise_std[i]
-            self._cursor[i] = 1
-        observe_kernel(self._rows[i : i + 1], self.state, self.t, self.plant.packed, self._noise,
-                       self.obs, self.ref_tip)  # fmt: skip
-        self.tip[i] = tip_position(self.state[i, :2], self.plant.lengths[i])
+            self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
+        override = initial_state is not None
+        if override:
+            self._x0[:] = initial_state
+        start_kernel(
+            i, v, sampler.beta if arm is None else arm.beta, sampler.consts, self._x0, override,
+            noisy,
+            self.plant.packed, self.state, self.t, self.obs, self.commanded, self.applied,
+            self.tip, self.ref_tip, self.reward, self.diverged, self._noise, self._cursor,
+            self._no_blocks if self._blocks is None else self._blocks,
+        )  # fmt: skip
+
+    @property
+    def episodes(self) -> list[EpisodeSpec | None]:
+        """Each arm's current episode (None before its first), built from its draws if needed."""
+        for i, drawn in enumerate(self._drawn):
+            if drawn is not None:
+                self.episode(i)
+        return self._episodes
+
+    @episodes.setter
+    def episodes(self, episodes: Sequence[EpisodeSpec | None]) -> None:
+        if len(episodes) != self.num_arms:
+            raise ValueError(f"need {self.num_arms} episodes, got {len(episodes)}")
+        self._episodes = list(episodes)
+        self._drawn = [None] * self.num_arms
+
+    def episode(self, i: int) -> EpisodeSpec | None:
+        """Arm i's current episode (None before its first)."""
+        drawn = self._drawn[i]
+        if drawn is not None:
+            sampler, v, x0, arm = drawn
+            self._episodes[i], self._drawn[i] = sampler.episode(v, x0, arm), None
+        return self._episodes[i]
 
     def _refill(self, i: int) -> None:
         rng = self.rngs[i]

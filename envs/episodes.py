@@ -49,8 +49,11 @@ class EpisodeBook:
         self.truncated = np.zeros(num_episodes, dtype=np.bool_)
         """Episodes that ended on the last :meth:`advance_arms` at their limit."""
 
-    def start(self, episodes: Sequence[int] | NDArray[np.int64] | BoolArray) -> None:
-        """Start (or restart) ``episodes``: zero their step counts and mark them active."""
+    def start(self, episodes: int | Sequence[int] | NDArray[np.int64] | BoolArray) -> None:
+        """Start (or restart) ``episodes``: zero their step counts and mark them active.
+
+        ``episodes`` is one index, a list or array of indices, or a boolean mask.
+        """
         self.steps[episodes] = 0
         self.active[episodes] = True
 

@@ -14,9 +14,11 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from functools import cached_property
+from typing import Any, Literal, TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dzarm.envs.params import (
     DEFAULT_TORQUE_LIMIT,
@@ -32,6 +34,8 @@ from dzarm.envs.params import (
     Truth,
 )
 from dzarm.envs.validation import MAX_INT64, brief, real_number
+
+FloatArray = NDArray[np.float64]
 
 InitialRule = Literal["reference", "rest"]
 
@@ -198,44 +202,196 @@ class Scenario:
 
     def sample(self, rng: np.random.Generator) -> EpisodeSpec:
         """Draw one episode's true plant, noise and initial state from ``rng``."""
-        payload = float(self.payload.sample(rng))
-        arm = self.arm.scaled(float(self.mass_scale.sample(rng))).with_payload(payload)
-        b_scale = self.deadzone_scale.sample(rng, 4)
-        mu_scale = self.slope_scale.sample(rng, 2)
-        dz = self.deadzone
-        deadzone = DeadZoneParams(
-            b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]),
-            b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),
-            mu_r=tuple(np.asarray(dz.mu_r) * mu_scale),
-            mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),
+        return self.sampler.episode(self.sampler.draw(rng))
+
+    @cached_property
+    def sampler(self) -> EpisodeSampler:
+        """This scenario's :class:`EpisodeSampler` (built once per scenario object)."""
+        return EpisodeSampler(self)
+
+
+# --- fast episode draws --------------------------------------------------------------------
+
+# The entries of an episode's draw vector (EpisodeSampler): every factor and offset of one
+# episode, drawn or fixed, in the order Scenario.sample has always drawn them.
+PAYLOAD, MASS, B_SCALE, MU_SCALE, DIST_SCALE, PHASES, NOISE_SCALE, THETA_OFF, DTHETA_OFF = (
+    0,
+    1,
+    2,
+    6,
+    8,
+    9,
+    13,
+    14,
+    16,
+)
+DRAW_WIDTH = 18
+
+_T = TypeVar("_T")
+
+
+def _trusted(cls: type[_T], **values: Any) -> _T:
+    """A frozen dataclass from values known valid, without its checks (fast, same object)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
+
+
+class EpisodeSampler:
+    """A scenario's episode draws, as one vector per episode (built by :attr:`Scenario.sampler`).
+
+    An episode is ``DRAW_WIDTH`` numbers (payload, mass scale, four break-point scales, two
+    slope scales, disturbance scale, four phases, noise scale, four initial offsets). The
+    random ones come from a single ``rng.random(count)`` call mapped as ``low + (high - low)
+    * u``, which is how ``Generator.uniform`` draws, in the order ``Scenario.sample`` draws
+    them, so an episode is bit for bit what the per-field draws gave; fixed ranges draw
+    nothing. :meth:`episode` turns a vector into the :class:`EpisodeSpec` dataclasses (on
+    demand), :attr:`consts` is what :mod:`dzarm.envs.batch` needs to write it into a batch.
+
+    Attributes:
+        count: Uniform draws per episode.
+        base: The vector with every fixed value (and the phases when they are not drawn).
+        slots: Where the drawn values go in the vector, (count,).
+        mass_varies: Whether the payload or the mass scale is drawn (then beta is computed
+            per episode; otherwise it is :attr:`beta`).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        sc = scenario
+        self.scenario = sc
+        d = sc.disturbance
+        ranges: list[tuple[int, Range]] = [(PAYLOAD, sc.payload), (MASS, sc.mass_scale)]
+        ranges += [(B_SCALE + j, sc.deadzone_scale) for j in range(4)]
+        ranges += [(MU_SCALE + j, sc.slope_scale) for j in range(2)]
+        ranges += [(DIST_SCALE, sc.disturbance_scale)]
+        if sc.random_phase and d.active:
+            ranges += [(PHASES + j, Range(0.0, 2.0 * np.pi)) for j in range(4)]
+        ranges += [(NOISE_SCALE, sc.noise_scale)]
+        ranges += [(THETA_OFF + j, sc.initial.theta_offset) for j in range(2)]
+        ranges += [(DTHETA_OFF + j, sc.initial.dtheta_offset) for j in range(2)]
+        base = np.zeros(DRAW_WIDTH)
+        base[PHASES : PHASES + 4] = (*d.l2_phase, *d.persistent_phase)
+        drawn = []
+        for slot, r in ranges:
+            if r.low == r.high:
+                base[slot] = r.low
+            else:
+                drawn.append((slot, r))
+        self.base = base
+        self.count = len(drawn)
+        self.slots = np.array([slot for slot, _ in drawn], dtype=np.int64)
+        self._low = np.array([r.low for _, r in drawn])
+        self._span = np.array([r.high - r.low for _, r in drawn])
+        self.mass_varies = (
+            sc.payload.low != sc.payload.high or sc.mass_scale.low != sc.mass_scale.high
         )
-        d = self.disturbance
-        k = float(self.disturbance_scale.sample(rng))
-        disturbance = replace(
-            d,
-            l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),
-            persistent_amplitude=tuple(k * np.asarray(d.persistent_amplitude)),
-        )
-        if self.random_phase and d.active:
-            phases = rng.uniform(0.0, 2.0 * np.pi, 4)
-            disturbance = replace(
-                disturbance, l2_phase=tuple(phases[:2]), persistent_phase=tuple(phases[2:])
-            )
-        n = float(self.noise_scale.sample(rng))
-        noise = SensorNoise(self.noise.theta_std * n, self.noise.dtheta_std * n)
-        qd, dqd, _ = self.reference(0.0)
-        dq0 = dqd if self.initial.rule == "reference" else np.zeros(2)
-        x0 = np.concatenate(
-            [
-                qd + self.initial.theta_offset.sample(rng, 2),
-                dq0 + self.initial.dtheta_offset.sample(rng, 2),
-            ]
-        )
-        return EpisodeSpec(
-            truth=Truth(arm=arm, deadzone=deadzone, disturbance=disturbance, payload=payload),
-            noise=noise,
-            initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
-        )
+        qd, dqd, _ = sc.reference(0.0)
+        dq0 = dqd if sc.initial.rule == "reference" else np.zeros(2)
+        self._x0 = np.concatenate([qd, dq0])
+        # the arm of a scenario whose mass is fixed (else the lower ends, a placeholder)
+        self._arm0 = sc.arm.scaled(sc.mass_scale.low).with_payload(sc.payload.low)
+        self.beta = self._arm0.beta
+        self.noisy = sc.noise.active
+        """Whether an episode can have sensor noise (then only if its noise scale is > 0)."""
+        self._fixed: EpisodeSpec | None = None
+
+    def draw(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """One episode's vector, from ``count`` uniform draws of ``rng`` (none if fixed)."""
+        if self.count == 0:
+            return self.base
+        v = self.base.copy()
+        v[self.slots] = self._low + self._span * rng.random(self.count)
+        return v
+
+    def arm(self, v: NDArray[np.float64]) -> ArmParams:
+        """``arm.scaled(mass_scale).with_payload(payload)`` of ``v``: the same arithmetic."""
+        if not self.mass_varies:
+            return self._arm0
+        a, scale, mass = self.scenario.arm, float(v[MASS]), float(v[PAYLOAD])
+        m1, m2, inertia1, inertia2 = a.m1 * scale, a.m2 * scale, a.I1 * scale, a.I2 * scale
+        r2 = a.r2
+        if mass != 0.0:  # ArmParams.with_payload (docs/model.md §1, parallel-axis rule)
+            m2_new = m2 + mass
+            r2_new = (m2 * r2 + mass * a.l2) / m2_new
+            inertia2 = inertia2 + m2 * (r2 - r2_new) ** 2 + mass * (a.l2 - r2_new) ** 2
+            m2, r2 = m2_new, r2_new
+        return _trusted(ArmParams, m1=m1, m2=m2, l1=a.l1, l2=a.l2, r1=a.r1, r2=r2, I1=inertia1,
+                        I2=inertia2)  # fmt: skip
+
+    def initial_state(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``[theta1, theta2, dtheta1, dtheta2]`` at t = 0 of episode ``v``."""
+        return self._x0 + v[THETA_OFF : THETA_OFF + 4]
+
+    def episode(
+        self,
+        v: NDArray[np.float64],
+        initial_state: tuple[float, float, float, float] | None = None,
+        arm: ArmParams | None = None,
+    ) -> EpisodeSpec:
+        """The :class:`EpisodeSpec` of vector ``v`` (what :meth:`Scenario.sample` returns).
+
+        The dataclasses are built without re-running their checks: every value comes from
+        this validated scenario, with the arithmetic of the checked path (Python floats, the
+        same products). A scenario that draws nothing gives one shared object. ``arm`` is
+        ``self.arm(v)`` if the caller has it already.
+        """
+        fixed = self.count == 0 and initial_state is None
+        if fixed and self._fixed is not None:
+            return self._fixed
+        sc, dz, d = self.scenario, self.scenario.deadzone, self.scenario.disturbance
+        x = v.tolist()
+        b1, b2, b3, b4, m1, m2 = x[B_SCALE : B_SCALE + 6]
+        mu_l = dz.left_slopes
+        deadzone = _trusted(DeadZoneParams, b_r=(dz.b_r[0] * b1, dz.b_r[1] * b2),
+                            b_l=(dz.b_l[0] * b3, dz.b_l[1] * b4),
+                            mu_r=(dz.mu_r[0] * m1, dz.mu_r[1] * m2),
+                            mu_l=(mu_l[0] * m1, mu_l[1] * m2))  # fmt: skip
+        k = x[DIST_SCALE]
+        a, ap = d.l2_amplitude, d.persistent_amplitude
+        disturbance = _trusted(
+            Disturbance, l2_amplitude=(k * a[0], k * a[1]), l2_decay=d.l2_decay,
+            l2_frequency=d.l2_frequency, persistent_amplitude=(k * ap[0], k * ap[1]),
+            persistent_frequency=d.persistent_frequency, l2_phase=(x[PHASES], x[PHASES + 1]),
+            persistent_phase=(x[PHASES + 2], x[PHASES + 3]),
+        )  # fmt: skip
+        n = x[NOISE_SCALE]
+        noise = _trusted(SensorNoise, theta_std=sc.noise.theta_std * n,
+                         dtheta_std=sc.noise.dtheta_std * n)  # fmt: skip
+        if initial_state is None:
+            x0 = self.initial_state(v).tolist()
+            initial_state = (x0[0], x0[1], x0[2], x0[3])
+        truth = _trusted(Truth, arm=self.arm(v) if arm is None else arm, deadzone=deadzone,
+                         disturbance=disturbance, payload=x[PAYLOAD])  # fmt: skip
+        episode = _trusted(EpisodeSpec, truth=truth, noise=noise, initial_state=initial_state)
+        if fixed:
+            self._fixed = episode
+        return episode
+
+    @cached_property
+    def consts(self) -> NDArray[np.float64]:
+        """The scenario's constants for :func:`dzarm.envs.batch.start_kernel`, (CONSTS_WIDTH,).
+
+        Layout (:data:`CONSTS_WIDTH` = 58): the plant row of the base vector (34, the
+        columns of ``PlantBatch.packed``), the nominal dead-zone rows b_r, b_l, mu_r, mu_l
+        (8), the disturbance amplitudes (l2 then persistent, 4), the noise stds at scale 1
+        (4), the initial state before offsets (4), and [count, mass_varies, noisy, 0].
+        """
+        sc, dz, d = self.scenario, self.scenario.deadzone, self.scenario.disturbance
+        std = (sc.noise.theta_std, sc.noise.theta_std, sc.noise.dtheta_std, sc.noise.dtheta_std)
+        row = np.concatenate([
+            self.beta, self.scenario.arm.lengths, np.zeros(8), np.zeros(12),
+            [*sc.reference.amplitude, sc.reference.frequency], sc.torque_limit, np.zeros(4),
+        ])  # fmt: skip
+        row[13:25] = d.as_array().reshape(-1)  # amplitudes and phases are set per episode
+        return np.concatenate([
+            row, [*dz.b_r, *dz.b_l, *dz.mu_r, *dz.left_slopes],
+            [*d.l2_amplitude, *d.persistent_amplitude], std, self._x0,
+            [self.count, float(self.mass_varies), float(sc.noise.active), 0.0],
+        ])  # fmt: skip
+
+
+CONSTS_WIDTH = 58
+"""Width of :attr:`EpisodeSampler.consts`."""
 
 
 # --- the registry ------------------------------------------------------------------------

@@ -1,0 +1,170 @@
+"""The batch simulator's fast paths: vector episode draws, seeded generators, mixed batches.
+
+Each fast path is checked against the plain computation it replaces, bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import dzarm.envs  # noqa: F401  (registers the ids)
+from dzarm.envs import SCENARIOS, Range, Scenario
+from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
+from dzarm.envs.episodes import EpisodeBook
+from dzarm.envs.params import DeadZoneParams, SensorNoise, Truth
+from dzarm.envs.scenarios import EpisodeSpec
+
+
+def per_field_sample(sc: Scenario, rng: np.random.Generator) -> EpisodeSpec:
+    """The episode draw as it was written before the vector draws: one call per field."""
+    payload = float(sc.payload.sample(rng))
+    arm = sc.arm.scaled(float(sc.mass_scale.sample(rng))).with_payload(payload)
+    b_scale, mu_scale = sc.deadzone_scale.sample(rng, 4), sc.slope_scale.sample(rng, 2)
+    dz = sc.deadzone
+    deadzone = DeadZoneParams(
+        b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]), b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),
+        mu_r=tuple(np.asarray(dz.mu_r) * mu_scale), mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),
+    )  # fmt: skip
+    d = sc.disturbance
+    k = float(sc.disturbance_scale.sample(rng))
+    disturbance = replace(
+        d, l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),
+        persistent_amplitude=tuple(k * np.asarray(d.persistent_amplitude)),
+    )  # fmt: skip
+    if sc.random_phase and d.active:
+        phases = rng.uniform(0.0, 2.0 * np.pi, 4)
+        disturbance = replace(disturbance, l2_phase=tuple(phases[:2]),
+                              persistent_phase=tuple(phases[2:]))  # fmt: skip
+    n = float(sc.noise_scale.sample(rng))
+    noise = SensorNoise(sc.noise.theta_std * n, sc.noise.dtheta_std * n)
+    qd, dqd, _ = sc.reference(0.0)
+    dq0 = dqd if sc.initial.rule == "reference" else np.zeros(2)
+    x0 = np.concatenate([qd + sc.initial.theta_offset.sample(rng, 2),
+                         dq0 + sc.initial.dtheta_offset.sample(rng, 2)])  # fmt: skip
+    return EpisodeSpec(
+        truth=Truth(arm=arm, deadzone=deadzone, disturbance=disturbance, payload=payload),
+        noise=noise, initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
+    )  # fmt: skip
+
+
+EXTRA = [
+    replace(SCENARIOS["randomized"], name="mass-only", payload=Range.fixed(0.0)),
+    replace(SCENARIOS["randomized"], name="fixed-payload", payload=Range.fixed(0.4),
+            random_phase=False, initial=dataclasses.replace(SCENARIOS["paper-rest"].initial)),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("scenario", [*SCENARIOS.values(), *EXTRA], ids=lambda s: s.name)
+def test_vector_draws_are_the_per_field_draws(scenario: Scenario) -> None:
+    """One rng.random(count) per episode gives every value (and type) the per-field calls
+    gave, and leaves the generator where they left it."""
+    for seed in range(60):
+        old_rng, new_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+        old, new = per_field_sample(scenario, old_rng), scenario.sample(new_rng)
+        assert new == old and repr(new) == repr(old) and hash(new) == hash(old)
+        assert old_rng.random() == new_rng.random()
+
+
+@pytest.mark.parametrize("name", ["paper", "randomized", "test-mixed", "test-sensor-noise"])
+def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
+    """The compiled episode write gives the arrays PlantBatch.set and the old observation."""
+    scenario = SCENARIOS[name]
+    sim = ArmBatch(3, scenario)
+    sim.restart(np.arange(3), [5, 6, 7])
+    for i, episode in enumerate(sim.episodes):
+        assert episode == scenario.sample(ArmBatch.seeded_rng(scenario, 5 + i))
+        ref = PlantBatch.empty(1)
+        noise = episode.noise
+        ref.set(0, episode.truth, scenario.reference, scenario.torque_limit,
+                (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std))  # fmt: skip
+        assert np.array_equal(sim.plant.packed[i], ref.packed[0])
+        assert np.array_equal(sim.state[i], episode.initial_state)
+        assert np.array_equal(sim.obs[i, 4:6], scenario.reference(0.0)[0])
+        assert (sim.obs[i, :4] != sim.state[i]).any() == noise.active
+
+
+def test_seeded_generator_is_the_seed_sequence_stream() -> None:
+    def plain(salt: int, seed: int) -> np.random.Generator:
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(salt,))))
+
+    for salt, seed in [(0, 0), (12345, 7), (2**32 - 1, 2**40), (3, 7)]:
+        for _ in range(2):  # computed, then from the cache
+            fast = seeded_generator(salt, seed)
+            assert fast.bit_generator.state == plain(salt, seed).bit_generator.state
+            assert np.array_equal(fast.random(5), plain(salt, seed).random(5))
+    child = seeded_generator(1, 2).spawn(1)[0]
+    twin = np.random.default_rng(np.random.SeedSequence(2, spawn_key=(1,))).spawn(1)[0]
+    assert np.array_equal(child.random(3), twin.random(3))
+
+
+def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:
+    env = gym.make("dzarm/DeadZoneArm-randomized-v0")
+    first, _ = env.reset(seed=3)
+    follow, _ = env.reset()  # continues seed 3's stream
+    again, info = env.reset(seed=3)
+    assert np.array_equal(first, again) and not np.array_equal(first, follow)
+    assert env.unwrapped.np_random_seed == 3
+    scenario = SCENARIOS["randomized"]
+    assert info["truth"] == scenario.sample(ArmBatch.seeded_rng(scenario, 3)).truth
+    env.reset()
+    assert np.array_equal(env.reset()[0], env.reset(seed=3)[0]) is False
+
+
+def test_a_batch_of_scenarios_needs_one_timing() -> None:
+    slow = replace(SCENARIOS["paper"], name="slow",
+                   time=replace(SCENARIOS["paper"].time, control_period=1e-3))  # fmt: skip
+    with pytest.raises(ValueError, match="share a control period"):
+        ArmBatch(2, [SCENARIOS["paper"], slow])
+    with pytest.raises(ValueError, match="2 scenarios"):
+        ArmBatch(2, [SCENARIOS["paper"]])
+    mixed = ArmBatch(2, [SCENARIOS["paper"], SCENARIOS["sensor-noise"]])
+    mixed.restart(np.arange(2), [0, 0])
+    alone = ArmBatch(1, SCENARIOS["sensor-noise"])
+    alone.restart([0], [0])
+    action = np.ones((2, 2))
+    for _ in range(600):  # past two noise blocks
+        mixed.step(action)
+        alone.step(action[:1])
+    assert np.array_equal(mixed.obs[1], alone.obs[0]) and mixed.t[0] == mixed.t[1] == alone.t[0]
+
+
+def test_stepping_an_index_list_freezes_the_others() -> None:
+    sim = ArmBatch(3, SCENARIOS["sensor-noise"])
+    sim.restart(np.arange(3), [0, 1, 2])
+    frozen = sim.obs[1].copy(), sim._cursor[1]
+    sim.step(np.zeros((3, 2)), arms=np.array([0, 2]))
+    assert np.array_equal(sim.obs[1], frozen[0]) and sim._cursor[1] == frozen[1]
+    assert sim.t.tolist() == [5e-4, 0.0, 5e-4]
+    with pytest.raises(ValueError, match="not both"):
+        sim.step(np.zeros((3, 2)), np.ones(3, dtype=bool), arms=np.array([0]))
+
+
+def test_advance_arms_is_advance() -> None:
+    rng = np.random.default_rng(0)
+    a, b = EpisodeBook(6, [3, 5, 1, 4, 2, 6]), EpisodeBook(6, [3, 5, 1, 4, 2, 6])
+    a.start(np.arange(6))
+    b.start(np.arange(6))
+    for _ in range(7):
+        diverged = rng.random(6) < 0.15
+        arms = np.flatnonzero(b.active)
+        terminated, truncated = a.advance(diverged)
+        b.advance_arms(arms, diverged)
+        assert np.array_equal(a.active, b.active) and np.array_equal(a.steps, b.steps)
+        assert np.array_equal(terminated[arms], b.terminated[arms])
+        assert np.array_equal(truncated[arms], b.truncated[arms])
+
+
+def test_episodes_can_be_set_back(tmp_path: Any) -> None:
+    """What a training snapshot does: read every episode, set the list back."""
+    sim = ArmBatch(2, SCENARIOS["randomized"])
+    sim.restart(np.arange(2), [0, 1])
+    episodes = list(sim.episodes)
+    sim.restart(np.arange(2), [2, 3])
+    sim.episodes = episodes
+    assert sim.episodes == episodes and sim.episode(1) is episodes[1]
