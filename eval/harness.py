@@ -194,39 +194,69 @@ class _Group:
         return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
 
+CHUNK = 128
+"""Samples the trace buffers time-major (every arm's sample k side by side, so one step's
+writes are contiguous) before they are copied into each arm's rows."""
+
+
 @numba.njit(cache=True)
-def _record_start(offset, t, state, obs, t_out, theta, dtheta, theta_d):  # pragma: no cover
-    """Write every arm's sample 0 (the state its first control step starts from)."""
+def _flush(r0, done, chunk, offset, limit, t, theta, dtheta, theta_d, torque, applied, reward):
+    """Copy samples r0 ... of the chunk into each arm's rows: those below ``done[i]``.
+
+    Chunk columns: t, theta (2), dtheta (2), theta_d (2), torque (2), applied (2), reward.
+    """  # pragma: no cover
     for i in range(offset.shape[0]):
-        r = offset[i]
-        t_out[r] = t[i]
-        for j in range(2):
-            theta[r, j], dtheta[r, j] = state[i, j], state[i, 2 + j]
-            theta_d[r, j] = obs[i, THETA_D + j]
+        end = min(r0 + chunk.shape[0], done[i], limit[i])
+        for r in range(r0, end):
+            x, o = chunk[r - r0, i], offset[i] + r
+            t[o], reward[o] = x[0], x[11]
+            for j in range(2):
+                theta[o, j], dtheta[o, j], theta_d[o, j] = x[1 + j], x[3 + j], x[5 + j]
+                torque[o, j], applied[o, j] = x[7 + j], x[9 + j]
+
+
+@numba.njit(cache=True)
+def _record_before(c, i, t, state, obs, chunk):  # pragma: no cover
+    chunk[c, i, 0] = t[i]
+    for j in range(2):
+        chunk[c, i, 1 + j], chunk[c, i, 3 + j] = state[i, j], state[i, 2 + j]
+        chunk[c, i, 5 + j] = obs[i, THETA_D + j]
+
+
+@numba.njit(cache=True)
+def _record_start(t, state, obs, chunk):  # pragma: no cover
+    """Write every arm's sample 0 (the state its first control step starts from)."""
+    for i in range(t.shape[0]):
+        _record_before(0, i, t, state, obs, chunk)
 
 
 @numba.njit(cache=True)
 def _record_step(
-    k, arms, offset, limit, t, state, obs, commanded, applied, reward,
-    t_out, theta, dtheta, theta_d, torque, applied_out, reward_out,
+    k, r0, arms, active, steps, offset, limit, t, state, obs, commanded, applied, reward,
+    chunk, t_out, theta, dtheta, theta_d, torque, applied_out, reward_out,
 ):  # fmt: skip  # pragma: no cover
-    """Record control step k of ``arms``.
+    """Record control step k of ``arms`` (the active arms) into the chunk of samples r0 ...
 
-    Row k gets what it commanded, applied and earned; row k + 1 (if the episode has one) the
-    state that step k + 1 starts from.
+    Sample k gets what step k commanded, applied and earned; sample k + 1 (if the episode
+    has one) the state that step k + 1 starts from. A full chunk is first copied out (an
+    active arm's samples up to k, an ended one's up to its ``steps``). Returns the new r0.
     """
     for m in range(arms.shape[0]):
         i = arms[m]
-        r = offset[i] + k
-        reward_out[r] = reward[i]
+        c = k - r0
+        chunk[c, i, 11] = reward[i]
         for j in range(2):
-            torque[r, j], applied_out[r, j] = commanded[i, j], applied[i, j]
+            chunk[c, i, 7 + j], chunk[c, i, 9 + j] = commanded[i, j], applied[i, j]
+    if k + 1 == r0 + chunk.shape[0]:
+        done = np.where(active, k + 1, steps)
+        _flush(r0, done, chunk, offset, limit, t_out, theta, dtheta, theta_d, torque,
+               applied_out, reward_out)  # fmt: skip
+        r0 += chunk.shape[0]
+    for m in range(arms.shape[0]):
+        i = arms[m]
         if k + 1 < limit[i]:
-            r += 1
-            t_out[r] = t[i]
-            for j in range(2):
-                theta[r, j], dtheta[r, j] = state[i, j], state[i, 2 + j]
-                theta_d[r, j] = obs[i, THETA_D + j]
+            _record_before(k + 1 - r0, i, t, state, obs, chunk)
+    return r0
 
 
 @numba.njit(cache=True)
@@ -275,6 +305,12 @@ class _Trace:
                    dtheta=np.zeros((rows, 2)), theta_d=np.zeros((rows, 2)),
                    torque=np.zeros((rows, 2)), applied=np.zeros((rows, 2)),
                    reward=np.zeros(rows))  # fmt: skip
+
+    @property
+    def outputs(self) -> tuple[FloatArray, ...]:
+        """The arrays in the order :func:`_flush` takes them."""
+        return (self.t, self.theta, self.dtheta, self.theta_d, self.torque, self.applied,
+                self.reward)  # fmt: skip
 
     def rows(self, i: int, steps: int) -> slice:
         """Arm i's first ``steps`` rows."""
@@ -370,9 +406,10 @@ def _simulate(
     action = np.zeros((n, 2))
     arms = np.arange(n, dtype=np.int64)
     obs = sim.obs
-    t_out, theta, dtheta, theta_d = trace.t, trace.theta, trace.dtheta, trace.theta_d
-    torque, applied, reward, offset = trace.torque, trace.applied, trace.reward, trace.offset
-    _record_start(offset, sim.t, sim.state, obs, t_out, theta, dtheta, theta_d)
+    offset, outputs = trace.offset, trace.outputs
+    chunk = np.zeros((min(CHUNK, int(limit.max())), n, 12))
+    _record_start(sim.t, sim.state, obs, chunk)
+    r0 = 0
     running = np.bincount(parts, minlength=len(part_steps))  # arms still running, per entry
     finished_steps, live_parts = 0, int((running > 0).sum())
     total = sum(steps for steps, count in zip(part_steps, running, strict=True) if count)
@@ -384,9 +421,9 @@ def _simulate(
                 _record_estimates(group, k)
             action[group.arms] = group.act(obs[group.arms])
         sim.step(action, arms=arms)
-        _record_step(
-            k, arms, offset, limit, sim.t, sim.state, obs, sim.commanded, sim.applied,
-            sim.reward, t_out, theta, dtheta, theta_d, torque, applied, reward,
+        r0 = _record_step(
+            k, r0, arms, book.active, book.steps, offset, limit, sim.t, sim.state, obs,
+            sim.commanded, sim.applied, sim.reward, chunk, *outputs,
         )  # fmt: skip
         if book.advance_arms(arms, sim.diverged):
             terminated = arms[book.terminated[arms]]
@@ -406,6 +443,7 @@ def _simulate(
             reported = done
         if len(arms) == 0:
             break
+    _flush(r0, book.steps, chunk, offset, limit, *outputs)
     return book, diverged_at
 
 
