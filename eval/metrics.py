@@ -96,7 +96,9 @@ def episode_metrics(
     else:
         rms_error, max_error, rms_tip = nan2, nan2, float("nan")
     if len(torque):
-        rms_torque, max_torque = np.sqrt(np.mean(torque**2, axis=0)), np.max(np.abs(torque), axis=0)
+        with np.errstate(over="ignore"):  # a blown-up arm's RMS torque is inf, not a warning
+            rms_torque = np.sqrt(np.mean(torque**2, axis=0))
+        max_torque = np.max(np.abs(torque), axis=0)
     else:
         rms_torque, max_torque = nan2, nan2
     lost = not diverged and not bool(np.all(rms_error <= LOST_TRACKING_RMS))  # NaN counts as lost
