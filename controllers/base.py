@@ -114,6 +114,14 @@ class Controller(ABC):
         theta_d from the observation and ignore it; a learned controller may scale by it.
         """
 
+    def set_active(self, active: NDArray[np.bool_]) -> None:  # noqa: B027  (optional hook)
+        """Tell the controller which of its N arms still run, (N,) bool.
+
+        The harness calls it when some of a controller's arms finish their episodes; ``act``
+        still takes all N rows (zeros for finished arms) and their torques are discarded, so a
+        controller may skip work for them. ``reset`` makes every arm active again.
+        """
+
     def estimates(self) -> dict[str, FloatArray]:
         """The adaptive estimates by name, each with a leading arm axis (empty if none)."""
         return {}

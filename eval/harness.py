@@ -437,6 +437,9 @@ def _simulate(
                     finished_steps += part_steps[p]
                     live_parts -= 1
             live = [g for g in live if book.active[g.arms].any()]
+            for group in live:  # finished arms of a running controller: skip their work
+                if isinstance(group.policy, Controller):
+                    group.policy.set_active(book.active[group.arms])
         done = finished_steps + live_parts * (k + 1)
         if progress is not None and (done - reported >= PROGRESS_EVERY or done == total):
             progress(done - reported)

@@ -148,6 +148,20 @@ def test_zero_residual_controller_reproduces_base_controller_in_harness() -> Non
     assert len(policy.calls) == 2 * math.ceil(round(2.5 / DT) / HOLD)  # per arm
 
 
+def test_finished_arms_cost_no_policy_calls_when_episodes_differ_in_length() -> None:
+    """One batch holds a 1 s and a 2.5 s scenario: the residual asks its policy for each arm's
+    own episode only, not for the finished arm while the other runs on."""
+    from dzarm.eval.harness import evaluate
+
+    short = dataclasses.replace(SCENARIOS["randomized"], name="short", episode_seconds=1.0)
+    long = dataclasses.replace(SCENARIOS["randomized"], name="longer", episode_seconds=2.5)
+    policy = ZeroPolicy()
+    ev = evaluate([ResidualController(policy)], [short, long], [0])
+    assert [len(e.t) for e in ev.episodes] == [round(1.0 / DT), round(2.5 / DT)]
+    per_arm = [math.ceil(round(s / DT) / HOLD) for s in (1.0, 2.5)]
+    assert len(policy.calls) == sum(per_arm)
+
+
 # --- 2. Env checkers -------------------------------------------------------------------------
 
 ALLOWED_WARNINGS = ("float32", "float64", "dtype", "different from the unwrapped")

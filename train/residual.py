@@ -206,6 +206,7 @@ class ResidualController(Controller):
         self.name = name
         self.composer: ResidualComposer | None = None
         self._reference: FloatArray | None = None
+        self._active = np.ones(0, dtype=bool)
 
     @property
     def beta0(self) -> FloatArray:
@@ -215,6 +216,7 @@ class ResidualController(Controller):
     def reset(self, num_arms: int = 1) -> None:
         """Reset the base controller and the holds of ``num_arms`` arms."""
         self.num_arms = num_arms
+        self._active = np.ones(num_arms, dtype=bool)
         self.composer = ResidualComposer(self.config, num_arms, self.dt, self.torque_limit)
         if self._reference is not None:
             self.composer.set_reference(self._reference)
@@ -224,6 +226,10 @@ class ResidualController(Controller):
         self._reference = np.array(rows, dtype=np.float64)
         if self.composer is not None:
             self.composer.set_reference(self._reference)
+
+    def set_active(self, active: Any) -> None:
+        """Ask the policy only for the arms in ``active``, (N,) bool (the others finished)."""
+        self._active = np.array(active, dtype=bool).reshape(self.num_arms)
 
     def reset_arms(self, mask: Any) -> None:
         """Reset the arms in ``mask``."""
@@ -239,7 +245,7 @@ class ResidualController(Controller):
             action = np.zeros((len(obs), 2))
             # One arm per call: a float32 network's batched matmul rounds differently at other
             # batch sizes, and an arm's result must not depend on who shares its batch.
-            for i in np.flatnonzero(due):
+            for i in np.flatnonzero(due & self._active):
                 out, _ = self.policy.predict(features[i : i + 1], deterministic=True)
                 action[i] = np.asarray(out, dtype=np.float64).reshape(2)
             composer.set_action(action, due)
