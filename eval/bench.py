@@ -1,171 +1,261 @@
-"""``dzarm bench``: env throughput and test-suite wall time, printed and written to markdown.
+"""``dzarm bench``: a roofline of the simulator and every figure against it, in one run.
 
-Three measurements, in one run:
+What one run measures (each figure the best of ``repeats`` timed runs after a warm-up, with
+:func:`time.perf_counter`, unless said otherwise):
 
-- **Single env**: steps/s of ``dzarm/DeadZoneArm-v0`` and of Gymnasium's ``Acrobot-v1``, both
-  through ``gym.make`` with its default wrappers, stepping pre-drawn random actions (uniform in
-  [-1, 1] N m for the arm: small torques keep it on a sane trajectory); best of a few repeats
-  after a warm-up. ``scripts/bench_single_env.py`` calls :func:`single_env_comparison`.
-- **Vector env**: arm-steps/s of the native vector env (``gym.make_vec(...,
-  vectorization_mode="vector_entry_point")``) for each batch size N, with pre-drawn random
-  actions (uniform in [-1, 1] N m) and in closed loop with ``hinf`` (obs -> ``act(obs)`` ->
-  step; the controller is reset for N arms once per repeat, before the clock starts).
-- **Test suite**: wall time of :func:`dzarm.eval.harness.evaluate` on every ``test`` scenario
-  x 5 seeds x every analytic controller of :data:`dzarm.controllers.CONTROLLERS` (those not marked
-  ``learned``), no plots, no files.
+- **Roofline**: arm-steps/s of :func:`dzarm.eval.roofline.plant_kernel` (dead-zone, RK4 under
+  zero-order hold and the reference in one compiled loop on one core) for each batch size N;
+  the best of them is the per-core limit, and every other step rate is given as a share of it.
+- **Vector env** for each N: ``gym.make_vec(..., vectorization_mode="vector_entry_point")``
+  stepped with pre-drawn random torques (uniform in [-1, 1] N m) and in closed loop with
+  ``hinf`` (obs -> ``act(obs)`` -> step), reset once per mode before the clock starts.
+- **Single env** (``gym.make`` with its default wrappers) under ``action_space.sample()`` and
+  under small torques, against ``Acrobot-v1`` under its ``action_space.sample()`` (its actions
+  are -1, 0 or 1 N m: small torques too). Actions are drawn before the clock starts; the env is
+  reset whenever an episode ends, and those resets are timed with the steps.
+- **Resets/s** of both envs, ``reset()`` and ``reset(seed=k)`` with a new k each time.
+- **Memory per arm**: the bytes of the vector env's per-arm arrays (``nbytes`` of every array
+  with a leading N axis, found by walking its attributes), and how much more of everything it
+  allocates (:mod:`tracemalloc`: construction, reset, one step) each extra arm costs.
+- **Test suite**: every ``test`` scenario x 5 seeds x every analytic controller, once one batch
+  per scenario (:func:`dzarm.eval.harness.run_batch` in a loop) and once through
+  :func:`dzarm.eval.harness.evaluate`; one timed run each.
+- **Residual training loop**: agent steps/s of a short PPO run with ``dzarm train``'s settings,
+  split into simulation (the vector env's ``step``), policy inference (the policy's
+  ``forward``) and gradient updates (``train()``), after one warm-up rollout. The model comes
+  from the caller (the CLI builds it with :mod:`dzarm.train`, which this layer must not
+  import); torch is imported only there.
 
-Timing uses :func:`time.perf_counter`; the numba kernels are warmed up before anything is timed.
+:func:`targets` turns a :class:`BenchResult` into pass/fail lines against the targets below.
 """
 
 from __future__ import annotations
 
 import os
 import platform
-import sys
 import time
-from collections.abc import Callable, Sequence
+import tracemalloc
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from dzarm.eval.files import write_text
+from dzarm.eval.files import atomic_path, write_text
 
-# gymnasium and numpy are imported where used, so that `dzarm --help` and the CLI's parser
-# (which reads the defaults below) stay fast.
+# gymnasium, numpy, numba and matplotlib are imported where used, so that `dzarm --help` and
+# the CLI's parser (which reads the defaults below) stay fast.
 
 ARM_ID = "dzarm/DeadZoneArm-v0"
 ACROBOT_ID = "Acrobot-v1"
-DEFAULT_STEPS = 20_000
-DEFAULT_SIZES = (1, 16, 256, 4096)
-DEFAULT_ARM_STEPS = 4_000_000
+DEFAULT_OUT = Path("results/BENCHMARKS.md")
+DEFAULT_STEPS = 10_000
+DEFAULT_RESETS = 1_000
+DEFAULT_SIZES = (1, 4, 16, 64, 256, 1024, 4096, 16384)
+DEFAULT_ARM_STEPS = 1_000_000
 DEFAULT_REPEATS = 3
-DEFAULT_OUT = Path("BENCHMARKS.md")
-MIN_VECTOR_STEPS = 200
+DEFAULT_TRAIN_ROLLOUTS = 1
+MIN_VECTOR_STEPS = 50
 """Fewest vector-env steps per measurement, whatever N."""
-MAX_VECTOR_STEPS = 20_000
-"""Most vector-env steps per measurement (one ``paper`` episode): keeps small N from taking
-minutes (4M arm-steps at N = 1 would be 4M Python-level steps)."""
+MAX_VECTOR_STEPS = 2_000
+"""Most vector-env steps per measurement: keeps small N (Python-bound) from taking long."""
+MIN_KERNEL_STEPS = 10
+MAX_KERNEL_STEPS = 200_000
 ACTION_LIMIT = 1.0
-"""Random actions are uniform in [-ACTION_LIMIT, ACTION_LIMIT] N m per joint."""
-WARMUP_STEPS = 1000
+"""Small torques are uniform in [-ACTION_LIMIT, ACTION_LIMIT] N m per joint."""
+WARMUP_STEPS = 500
 SUITE_SEEDS = tuple(range(5))
+MEMORY_ARMS = 512
+MEMORY_SCENARIOS = ("paper", "randomized")
+"""Scenarios whose memory per arm is measured (``randomized`` has sensor noise)."""
 
-TARGET_RATIO = 2.0
-"""Single-env steps/s of dzarm/DeadZoneArm-v0 over Acrobot-v1, at least."""
-TARGET_CLOSED_LOOP = 2_000_000.0
-"""Closed-loop (env + hinf) arm-steps/s at N = TARGET_N, at least."""
+TARGET_SAMPLE_RATIO = 3.0
+"""Single-env steps/s under ``action_space.sample()`` over Acrobot-v1's, at least."""
+TARGET_RESETS = 100_000.0
+"""Unseeded resets/s of the single env, at least."""
 TARGET_N = 4096
-TARGET_SUITE_SECONDS = 30.0
-"""Wall time of the whole test-suite evaluation, at most."""
+TARGET_ROOFLINE_SHARE = 0.5
+"""Closed-loop (vector env + hinf) arm-steps/s at N = TARGET_N over the roofline, at least."""
+TARGET_SUITE_SECONDS = 2.0
+"""Wall time of ``evaluate()`` on the test suite, at most."""
+TARGET_SUITE_SPEEDUP = 5.0
+"""One-batch-per-scenario wall time over ``evaluate()``'s, at least."""
+TARGET_RUN_SECONDS = 120.0
+"""Wall time of the whole default ``dzarm bench`` run, at most."""
+
+
+def _best_rate(work: float, run: Callable[[], object], repeats: int) -> float:
+    """Best ``work`` per second over ``repeats`` calls of ``run``."""
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        best = max(best, work / (time.perf_counter() - start))
+    return best
+
+
+def kernel_steps(num_arms: int, arm_steps: int) -> int:
+    """Steps per plant-kernel measurement: ``arm_steps / N`` clamped to [MIN, MAX]_KERNEL_STEPS."""
+    return min(MAX_KERNEL_STEPS, max(MIN_KERNEL_STEPS, arm_steps // num_arms))
+
+
+def vector_steps(num_envs: int, arm_steps: int) -> int:
+    """Vector-env steps per measurement: ``arm_steps / N`` clamped to [MIN, MAX]_VECTOR_STEPS."""
+    return min(MAX_VECTOR_STEPS, max(MIN_VECTOR_STEPS, arm_steps // num_envs))
 
 
 # --- single env ---------------------------------------------------------------------------
 
 
-def single_env_steps_per_second(env_id: str, steps: int, repeats: int = DEFAULT_REPEATS) -> float:
-    """Best steps/s over ``repeats`` runs of ``steps`` pre-drawn random actions, after a warm-up.
-
-    The env comes from ``gym.make(env_id)`` with its default wrappers and is reset (unseeded)
-    whenever it terminates or truncates. Box actions are uniform in [-1, 1] (small torques keep
-    the arm sane); other spaces use their seeded ``sample()``.
-    """
-    import gymnasium as gym
+def _actions(env: Any, steps: int, mode: str) -> list[Any]:
+    """Pre-drawn actions: ``"sample"`` (the seeded action space) or ``"small"`` torques."""
     import numpy as np
 
+    if mode == "small":
+        rng = np.random.default_rng(0)
+        return list(rng.uniform(-ACTION_LIMIT, ACTION_LIMIT, (steps, *env.action_space.shape)))
+    env.action_space.seed(0)
+    return [env.action_space.sample() for _ in range(steps)]
+
+
+def single_env_steps_per_second(
+    env_id: str, steps: int, repeats: int = DEFAULT_REPEATS, mode: str = "sample"
+) -> float:
+    """Best steps/s of ``gym.make(env_id)`` over ``repeats`` runs of ``steps`` pre-drawn actions.
+
+    ``mode`` is ``"sample"`` (``action_space.sample()``) or ``"small"`` (uniform in [-1, 1] per
+    joint). The env is reset (unseeded) whenever an episode ends, inside the timed loop.
+    """
+    import gymnasium as gym
+
+    if mode not in ("sample", "small"):
+        raise ValueError(f"mode must be 'sample' or 'small', got {mode!r}")
     env = gym.make(env_id)
     env.reset(seed=0)
-    env.action_space.seed(0)
-    actions: list[Any]
-    if isinstance(env.action_space, gym.spaces.Box):
-        rng = np.random.default_rng(0)
-        shape = (steps, *env.action_space.shape)
-        actions = list(rng.uniform(-ACTION_LIMIT, ACTION_LIMIT, shape))
-    else:
-        actions = [env.action_space.sample() for _ in range(steps)]
-    for a in actions[:WARMUP_STEPS]:  # warm-up (JIT, caches)
-        _, _, terminated, truncated, _ = env.step(a)
-        if terminated or truncated:
-            env.reset()
-    best = 0.0
-    for _ in range(repeats):
-        env.reset(seed=0)
-        start = time.perf_counter()
-        for a in actions:
+    actions = _actions(env, steps, mode)
+
+    def run(chunk: Sequence[Any]) -> None:
+        for a in chunk:
             _, _, terminated, truncated, _ = env.step(a)
             if terminated or truncated:
                 env.reset()
-        best = max(best, steps / (time.perf_counter() - start))
+
+    run(actions[:WARMUP_STEPS])
+    env.reset(seed=0)
+    best = _best_rate(steps, lambda: run(actions), repeats)
     env.close()
     return best
 
 
 @dataclass(frozen=True)
 class SingleEnvResult:
-    """Single-env steps/s of the arm and of Acrobot-v1, same method."""
+    """Single-env steps/s: the arm under sample() and small torques, Acrobot-v1 under sample()."""
 
     steps: int
     repeats: int
-    arm: float
+    arm_sample: float
+    arm_small: float
     acrobot: float
 
     @property
-    def ratio(self) -> float:
-        """Arm steps/s over Acrobot-v1 steps/s."""
-        return self.arm / self.acrobot
+    def sample_ratio(self) -> float:
+        """Arm steps/s under ``action_space.sample()`` over Acrobot-v1's."""
+        return self.arm_sample / self.acrobot
 
     @property
-    def met(self) -> bool:
-        """Whether the ratio reaches :data:`TARGET_RATIO`."""
-        return self.ratio >= TARGET_RATIO
+    def small_ratio(self) -> float:
+        """Arm steps/s under small torques over Acrobot-v1's."""
+        return self.arm_small / self.acrobot
 
 
 def single_env_comparison(
     steps: int = DEFAULT_STEPS, repeats: int = DEFAULT_REPEATS
 ) -> SingleEnvResult:
-    """Measure the arm and ``Acrobot-v1`` with :func:`single_env_steps_per_second`."""
+    """Measure the arm (both action modes) and ``Acrobot-v1`` the same way."""
     import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
 
-    arm = single_env_steps_per_second(ARM_ID, steps, repeats)
-    acrobot = single_env_steps_per_second(ACROBOT_ID, steps, repeats)
-    return SingleEnvResult(steps=steps, repeats=repeats, arm=arm, acrobot=acrobot)
-
-
-def format_single_env(result: SingleEnvResult) -> str:
-    """The single-env comparison as three aligned lines (the script's output)."""
-    return (
-        f"{ARM_ID:<15}: {result.arm:10.0f} steps/s\n"
-        f"{ACROBOT_ID:<15}: {result.acrobot:10.0f} steps/s\n"
-        f"{'ratio':<15}: {result.ratio:10.2f}x"
+    return SingleEnvResult(
+        steps=steps,
+        repeats=repeats,
+        arm_sample=single_env_steps_per_second(ARM_ID, steps, repeats, "sample"),
+        arm_small=single_env_steps_per_second(ARM_ID, steps, repeats, "small"),
+        acrobot=single_env_steps_per_second(ACROBOT_ID, steps, repeats, "sample"),
     )
 
 
-# --- vector env ---------------------------------------------------------------------------
+def format_single_env(result: SingleEnvResult) -> str:
+    """The single-env comparison as aligned lines (``scripts/bench_single_env.py``'s output)."""
+    return (
+        f"{ARM_ID + ', sample()':<36}: {result.arm_sample:10.0f} steps/s "
+        f"({result.sample_ratio:.2f}x)\n"
+        f"{ARM_ID + ', small torques':<36}: {result.arm_small:10.0f} steps/s "
+        f"({result.small_ratio:.2f}x)\n"
+        f"{ACROBOT_ID + ', sample()':<36}: {result.acrobot:10.0f} steps/s"
+    )
+
+
+# --- resets -------------------------------------------------------------------------------
+
+
+def resets_per_second(env_id: str, resets: int, repeats: int, seeded: bool) -> float:
+    """Best resets/s of ``gym.make(env_id)``: ``reset()``, or ``reset(seed=k)`` for new k."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    counter = iter(range(1, 1 << 62))
+
+    def run() -> None:
+        if seeded:
+            for _ in range(resets):
+                env.reset(seed=next(counter))
+        else:
+            for _ in range(resets):
+                env.reset()
+
+    best = _best_rate(resets, run, repeats)
+    env.close()
+    return best
 
 
 @dataclass(frozen=True)
-class VectorResult:
-    """Arm-steps/s of the vector env with N arms, random actions and closed loop."""
+class ResetResult:
+    """Resets/s of the arm and of Acrobot-v1, unseeded and seeded."""
+
+    resets: int
+    arm: float
+    arm_seeded: float
+    acrobot: float
+    acrobot_seeded: float
+
+
+def reset_comparison(resets: int, repeats: int) -> ResetResult:
+    """Measure :func:`resets_per_second` for both envs, with and without a seed."""
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+
+    return ResetResult(
+        resets=resets,
+        arm=resets_per_second(ARM_ID, resets, repeats, seeded=False),
+        arm_seeded=resets_per_second(ARM_ID, resets, repeats, seeded=True),
+        acrobot=resets_per_second(ACROBOT_ID, resets, repeats, seeded=False),
+        acrobot_seeded=resets_per_second(ACROBOT_ID, resets, repeats, seeded=True),
+    )
+
+
+# --- vector env and plant kernel against N ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SizeResult:
+    """Arm-steps/s at batch size N: plant kernel, vector env (random and closed loop)."""
 
     num_envs: int
+    kernel_steps: int
+    kernel: float
     steps: int
     random: float
     closed_loop: float
-
-    @property
-    def target(self) -> bool:
-        """Whether the closed-loop target applies to this row."""
-        return self.num_envs == TARGET_N
-
-    @property
-    def met(self) -> bool:
-        """Whether the closed-loop rate reaches :data:`TARGET_CLOSED_LOOP`."""
-        return self.closed_loop >= TARGET_CLOSED_LOOP
-
-
-def vector_steps(num_envs: int, arm_steps: int) -> int:
-    """Vector-env steps per measurement: ``arm_steps / N`` clamped to [MIN, MAX]_VECTOR_STEPS."""
-    return min(MAX_VECTOR_STEPS, max(MIN_VECTOR_STEPS, arm_steps // num_envs))
 
 
 def _make_vec(num_envs: int) -> Any:
@@ -182,38 +272,133 @@ def vector_arm_steps_per_second(
     """Best arm-steps/s over ``repeats`` runs of ``steps`` steps: (random actions, closed loop).
 
     Random actions are pre-drawn, uniform in [-1, 1] N m. Closed loop is obs ->
-    ``hinf.act(obs)`` -> step, with the controller reset for ``num_envs`` arms once per repeat.
-    Each repeat starts from ``reset(seed=0)``; the clock covers only the stepping loop.
+    ``hinf.act(obs)`` -> step. Each mode starts from ``reset(seed=0)`` (and a controller reset
+    for N arms) before its first repeat; later repeats continue the episodes.
     """
     import numpy as np
 
     from dzarm.controllers import make_controller
 
     env = _make_vec(num_envs)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-ACTION_LIMIT, ACTION_LIMIT, (steps, num_envs, 2))
+    actions = np.random.default_rng(0).uniform(-ACTION_LIMIT, ACTION_LIMIT, (steps, num_envs, 2))
     controller = make_controller("hinf", env.dt)
-    best_random = best_closed = 0.0
-    for _ in range(repeats):
-        env.reset(seed=0)
-        start = time.perf_counter()
+
+    def random_run() -> None:
         for a in actions:
             env.step(a)
-        best_random = max(best_random, steps * num_envs / (time.perf_counter() - start))
-    for _ in range(repeats):
-        obs, _ = env.reset(seed=0)
-        controller.reset(num_envs)
-        start = time.perf_counter()
+
+    env.reset(seed=0)
+    random = _best_rate(steps * num_envs, random_run, repeats)
+    obs = env.reset(seed=0)[0]
+    controller.reset(num_envs)
+
+    def closed_run() -> None:
+        nonlocal obs
         for _ in range(steps):
-            obs, _, _, _, _ = env.step(controller.act(obs))
-        best_closed = max(best_closed, steps * num_envs / (time.perf_counter() - start))
+            obs = env.step(controller.act(obs))[0]
+
+    closed = _best_rate(steps * num_envs, closed_run, repeats)
     env.close()
-    return best_random, best_closed
+    return random, closed
 
 
 def warm_up() -> None:
-    """One short closed-loop and random run so that numba's kernels are loaded before timing."""
+    """Short runs of every compiled kernel, so that none is loaded or compiled while timed."""
+    from dzarm.eval.roofline import kernel_arm_steps_per_second
+
     vector_arm_steps_per_second(2, 20, repeats=1)
+    vector_arm_steps_per_second(1024, 2, repeats=1)  # the parallel kernel
+    kernel_arm_steps_per_second(2, 20, repeats=1)
+
+
+# --- memory -------------------------------------------------------------------------------
+
+
+def per_arm_arrays(obj: Any, num_arms: int, prefix: str = "", depth: int = 3) -> dict[str, int]:
+    """``nbytes`` of every numpy array with a leading ``num_arms`` axis under ``obj``'s attributes.
+
+    Walks the attributes of project objects (``dzarm.*`` classes) ``depth`` levels down; an
+    array reached twice counts once.
+    """
+    import numpy as np
+
+    found: dict[str, int] = {}
+    seen: set[int] = set()
+
+    def walk(o: Any, path: str, left: int) -> None:
+        for name, value in getattr(o, "__dict__", {}).items():
+            key = f"{path}{name}"
+            if isinstance(value, np.ndarray):
+                if value.ndim and value.shape[0] == num_arms and id(value) not in seen:
+                    seen.add(id(value))
+                    found[key] = int(value.nbytes)
+            elif left > 0 and type(value).__module__.startswith("dzarm."):
+                walk(value, key + ".", left - 1)
+
+    walk(obj, prefix, depth)
+    return found
+
+
+@dataclass(frozen=True)
+class MemoryResult:
+    """Memory per arm of the vector env on ``scenario`` [bytes]."""
+
+    scenario: str
+    num_arms: int
+    arrays: dict[str, int]
+    """``nbytes`` of each per-arm array of an env of ``num_arms`` arms."""
+    traced_per_arm: float
+    """Growth of what tracemalloc sees with the number of arms, per arm."""
+
+    @property
+    def array_bytes(self) -> float:
+        """Bytes of the per-arm arrays, per arm."""
+        return sum(self.arrays.values()) / self.num_arms
+
+    def largest(self, count: int = 3) -> list[tuple[str, float]]:
+        """The ``count`` largest arrays, with their bytes per arm."""
+        top = sorted(self.arrays.items(), key=lambda kv: -kv[1])[:count]
+        return [(name, size / self.num_arms) for name, size in top]
+
+
+def _traced_env(scenario: str, num_arms: int) -> tuple[int, Any]:
+    """Bytes tracemalloc sees for building, resetting and stepping a vector env, and the env."""
+    import gymnasium as gym
+    import numpy as np
+
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        env = gym.make_vec(ARM_ID, num_envs=num_arms, vectorization_mode="vector_entry_point",
+                           scenario=scenario)  # fmt: skip
+        env.reset(seed=0)
+        env.step(np.zeros((num_arms, 2)))
+        return tracemalloc.get_traced_memory()[0] - before, env
+    finally:
+        tracemalloc.stop()
+
+
+def memory_per_arm(scenario: str, num_arms: int | None = None) -> MemoryResult:
+    """Memory per arm of the vector env on ``scenario``, at ``num_arms`` (:data:`MEMORY_ARMS`).
+
+    What tracemalloc sees (construction, ``reset(seed=0)``, one step) is measured at N / 4
+    and N arms; the difference over the 3N / 4 extra arms leaves out what does not grow with
+    N. Refused while something else is tracing.
+    """
+    if tracemalloc.is_tracing():
+        raise RuntimeError("memory_per_arm needs tracemalloc to itself; it is already tracing")
+    big = MEMORY_ARMS if num_arms is None else num_arms
+    small = max(1, big // 4)
+    if big <= small:
+        raise ValueError(f"num_arms must be >= 2, got {big!r}")
+    traced_small, env = _traced_env(scenario, small)
+    env.close()
+    traced_big, env = _traced_env(scenario, big)
+    arrays = per_arm_arrays(env.unwrapped, big)
+    env.close()
+    return MemoryResult(scenario, big, arrays, (traced_big - traced_small) / (big - small))
 
 
 # --- test suite ---------------------------------------------------------------------------
@@ -221,18 +406,23 @@ def warm_up() -> None:
 
 @dataclass(frozen=True)
 class SuiteResult:
-    """Wall time of one :func:`dzarm.eval.harness.evaluate` call."""
+    """Wall time of the test suite, one batch per scenario and through ``evaluate()``."""
 
     scenarios: list[str]
+    """Their names."""
     seeds: list[int]
     controllers: list[str]
     episodes: int
+    arm_steps: int
     seconds: float
+    per_scenario_seconds: float | None = None
 
     @property
-    def met(self) -> bool:
-        """Whether the wall time is within :data:`TARGET_SUITE_SECONDS`."""
-        return self.seconds <= TARGET_SUITE_SECONDS
+    def speedup(self) -> float | None:
+        """One-batch-per-scenario wall time over ``evaluate()``'s (None if not measured)."""
+        if self.per_scenario_seconds is None:
+            return None
+        return self.per_scenario_seconds / self.seconds
 
 
 def analytic_controllers() -> list[str]:
@@ -242,22 +432,136 @@ def analytic_controllers() -> list[str]:
     return [name for name, entry in CONTROLLERS.items() if not entry.learned]
 
 
-def suite_config() -> tuple[list[str], list[int], list[str]]:
-    """The timed suite: (every ``test`` scenario, seeds 0-4, every analytic controller)."""
+def suite_config() -> tuple[list[Any], list[int], list[str]]:
+    """The timed suite: (every ``test`` scenario, seeds 0-4, every analytic controller).
+
+    Scenarios are names or :class:`dzarm.envs.Scenario` objects.
+    """
     from dzarm.envs import TEST_SET
 
     return list(TEST_SET), list(SUITE_SEEDS), analytic_controllers()
 
 
-def time_test_suite() -> SuiteResult:
-    """Time ``evaluate(controllers, scenarios, seeds)`` on :func:`suite_config` (no sinks)."""
-    from dzarm.eval.harness import evaluate
+def time_test_suite(per_scenario: bool = True) -> SuiteResult:
+    """Time ``evaluate(controllers, scenarios, seeds)`` on :func:`suite_config` (no sinks).
+
+    With ``per_scenario``, first time the same work as one ``run_batch`` per scenario.
+    """
+    from dzarm.eval.harness import evaluate, run_batch, total_steps
 
     scenarios, seeds, controllers = suite_config()
+    old = None
+    if per_scenario:
+        start = time.perf_counter()
+        for scenario in scenarios:
+            run_batch(controllers, scenario, seeds)
+        old = time.perf_counter() - start
     start = time.perf_counter()
     evaluation = evaluate(controllers, scenarios, seeds)
     seconds = time.perf_counter() - start
-    return SuiteResult(scenarios, seeds, controllers, len(evaluation.episodes), seconds)
+    arm_steps = total_steps(scenarios) * len(seeds) * len(controllers)
+    names = [getattr(s, "name", s) for s in scenarios]
+    return SuiteResult(names, seeds, controllers, len(evaluation.episodes), arm_steps, seconds,
+                       old)  # fmt: skip
+
+
+# --- residual training loop ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainingResult:
+    """Timed PPO rollouts of the residual training loop, split by where the time goes [s]."""
+
+    num_envs: int
+    rollout_steps: int
+    hold: int
+    rollouts: int
+    agent_steps: int
+    seconds: float
+    simulation: float
+    inference: float
+    updates: float
+
+    @property
+    def other(self) -> float:
+        """Everything else: SB3's buffers, tensor conversions, callbacks."""
+        return max(self.seconds - self.simulation - self.inference - self.updates, 0.0)
+
+    @property
+    def agent_steps_per_second(self) -> float:
+        """Agent steps per second of the whole loop."""
+        return self.agent_steps / self.seconds
+
+    @property
+    def arm_steps(self) -> int:
+        """Control steps simulated (one agent step holds its action ``hold`` steps)."""
+        return self.agent_steps * self.hold
+
+    def parts(self) -> list[tuple[str, float]]:
+        """(name, seconds) of each part, in loop order."""
+        return [("simulation (vector env step)", self.simulation),
+                ("policy inference (forward)", self.inference),
+                ("gradient updates (train())", self.updates),
+                ("other (buffers, tensors, callbacks)", self.other)]  # fmt: skip
+
+    @property
+    def bottleneck(self) -> str:
+        """The part that takes the most time."""
+        return max(self.parts(), key=lambda part: part[1])[0]
+
+
+@contextmanager
+def _timed(obj: Any, name: str, totals: dict[str, float], key: str) -> Iterator[None]:
+    """Add the time spent in ``obj.name(...)`` to ``totals[key]`` while the block runs."""
+    original = getattr(obj, name)
+
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            totals[key] += time.perf_counter() - start
+
+    setattr(obj, name, wrapper)
+    try:
+        yield
+    finally:
+        try:
+            delattr(obj, name)  # the instance attribute we set; the class's method is back
+        except AttributeError:
+            setattr(obj, name, original)
+
+
+def time_training(model: Any, hold: int, rollouts: int = DEFAULT_TRAIN_ROLLOUTS) -> TrainingResult:
+    """Time ``rollouts`` PPO iterations (collect + ``train()``) of an SB3 on-policy ``model``.
+
+    One untimed iteration first warms everything up. The vector env's ``step``, the policy's
+    ``forward`` and the model's ``train`` are wrapped with timers for the timed iterations.
+    ``hold`` is the control steps per agent step (for the arm-steps figure).
+    """
+    if rollouts < 1:
+        raise ValueError(f"rollouts must be >= 1, got {rollouts!r}")
+    per_rollout = int(model.n_envs) * int(model.n_steps)
+    model.learn(per_rollout)  # warm-up
+    totals = {"simulation": 0.0, "inference": 0.0, "updates": 0.0}
+    before = int(model.num_timesteps)
+    with (
+        _timed(model.env, "step", totals, "simulation"),
+        _timed(model.policy, "forward", totals, "inference"),
+        _timed(model, "train", totals, "updates"),
+    ):
+        start = time.perf_counter()
+        model.learn(per_rollout * rollouts, reset_num_timesteps=False)
+        seconds = time.perf_counter() - start
+    return TrainingResult(
+        num_envs=int(model.n_envs), rollout_steps=int(model.n_steps), hold=int(hold),
+        rollouts=rollouts, agent_steps=int(model.num_timesteps) - before, seconds=seconds,
+        **totals,
+    )  # fmt: skip
+
+
+TrainingSetup = Callable[[], tuple[Any, int]]
+"""Builds the training model and returns it with its hold (the CLI's :mod:`dzarm.train` hook)."""
 
 
 # --- the whole run ------------------------------------------------------------------------
@@ -276,21 +580,31 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def machine_info() -> dict[str, str]:
-    """CPU, platform, core count and library versions, as display strings."""
-    import gymnasium as gym
-    import numba
-    import numpy as np
+def _version(package: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
 
-    return {
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def machine_info() -> dict[str, str]:
+    """CPU, platform, core count, load and library versions, as display strings."""
+    try:
+        load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover  (no load average on this platform)
+        load = "unknown"
+    info = {
         "cpu": cpu_model(),
         "platform": platform.platform(),
         "cores": str(os.cpu_count()),
+        "load": load,
         "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "gymnasium": gym.__version__,
     }
+    for package in ("numpy", "numba", "gymnasium", "torch", "stable-baselines3"):
+        info[package] = _version(package)
+    return info
 
 
 @dataclass
@@ -302,164 +616,429 @@ class BenchResult:
     machine: dict[str, str]
     arm_steps: int
     repeats: int
-    single: SingleEnvResult
-    vector: list[VectorResult] = field(default_factory=list)
+    sizes: list[SizeResult] = field(default_factory=list)
+    single: SingleEnvResult | None = None
+    resets: ResetResult | None = None
+    memory: list[MemoryResult] = field(default_factory=list)
     suite: SuiteResult | None = None
+    training: TrainingResult | None = None
+    seconds: float = 0.0
+    """Wall time of the whole run."""
+    default_run: bool = False
+    """Whether the run used the default settings (the wall-time target applies to those)."""
+
+    @property
+    def roofline(self) -> float:
+        """The per-core limit: the best plant-kernel arm-steps/s over N (0 if none)."""
+        return max((s.kernel for s in self.sizes), default=0.0)
+
+    @property
+    def roofline_at(self) -> str:
+        """`` at N = n`` for the size that set the roofline ('' if none)."""
+        best = max(self.sizes, key=lambda s: s.kernel, default=None)
+        return "" if best is None else f" at N = {best.num_envs}"
+
+    def share(self, rate: float) -> float | None:
+        """``rate`` [arm-steps/s] as a fraction of the roofline (None without a roofline)."""
+        return rate / self.roofline if self.roofline > 0 else None
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target of the issue: what it asks, what was measured, and whether it is met."""
+
+    name: str
+    goal: str
+    measured: str
+    met: bool | None
+    """None: not measured in this run."""
+
+
+def _ratio(x: float | None) -> str:
+    return "—" if x is None else f"{x:.2f}x"
+
+
+def targets(result: BenchResult) -> list[Target]:
+    """The targets' pass/fail lines for ``result`` (``met`` None where nothing was measured)."""
+    out: list[Target] = []
+    suite = result.suite
+    if suite is None:
+        out += [Target("test suite, evaluate()", f"<= {TARGET_SUITE_SECONDS:g} s", "—", None),
+                Target("test suite, speed-up over one batch per scenario",
+                       f">= {TARGET_SUITE_SPEEDUP:g}x", "—", None)]  # fmt: skip
+    else:
+        met = suite.seconds <= TARGET_SUITE_SECONDS
+        out.append(Target("test suite, evaluate()", f"<= {TARGET_SUITE_SECONDS:g} s",
+                          f"{suite.seconds:.2f} s", met))  # fmt: skip
+        speedup = suite.speedup
+        out.append(Target(
+            "test suite, speed-up over one batch per scenario", f">= {TARGET_SUITE_SPEEDUP:g}x",
+            _ratio(speedup), None if speedup is None else speedup >= TARGET_SUITE_SPEEDUP,
+        ))  # fmt: skip
+    single = result.single
+    out.append(Target(
+        f"single env under action_space.sample(), vs {ACROBOT_ID}",
+        f">= {TARGET_SAMPLE_RATIO:g}x", _ratio(single.sample_ratio if single else None),
+        None if single is None else single.sample_ratio >= TARGET_SAMPLE_RATIO,
+    ))  # fmt: skip
+    resets = result.resets
+    out.append(Target(
+        "single env resets/s (reset() without seed)", f">= {TARGET_RESETS:,.0f}/s",
+        "—" if resets is None else f"{resets.arm:,.0f}/s",
+        None if resets is None else resets.arm >= TARGET_RESETS,
+    ))  # fmt: skip
+    row = next((s for s in result.sizes if s.num_envs == TARGET_N), None)
+    share = None if row is None else result.share(row.closed_loop)
+    out.append(Target(
+        f"vector env + hinf at N = {TARGET_N}, share of the roofline",
+        f">= {TARGET_ROOFLINE_SHARE:.0%}", "—" if share is None else f"{share:.0%}",
+        None if share is None else share >= TARGET_ROOFLINE_SHARE,
+    ))  # fmt: skip
+    out.append(Target(
+        "whole dzarm bench run (default settings)", f"< {TARGET_RUN_SECONDS:g} s",
+        f"{result.seconds:.0f} s" + ("" if result.default_run else " (not the defaults)"),
+        result.seconds < TARGET_RUN_SECONDS if result.default_run else None,
+    ))  # fmt: skip
+    return out
 
 
 def run_benchmarks(
     *,
     steps: int = DEFAULT_STEPS,
+    resets: int = DEFAULT_RESETS,
     sizes: Sequence[int] = DEFAULT_SIZES,
     arm_steps: int = DEFAULT_ARM_STEPS,
     repeats: int = DEFAULT_REPEATS,
     skip_suite: bool = False,
+    training: TrainingSetup | None = None,
+    train_rollouts: int = DEFAULT_TRAIN_ROLLOUTS,
     command: str = "dzarm bench",
-    log: Callable[[str], object] | None = None,
+    default_run: bool = False,
+    progress: Callable[[str], object] | None = None,
 ) -> BenchResult:
-    """Run the three measurements; ``log`` gets one progress line before each."""
+    """Run every measurement; ``progress`` is called with a label before each one.
+
+    ``training`` builds the residual training model (skipped when None).
+    """
+    began = time.perf_counter()
 
     def say(text: str) -> None:
-        if log is not None:
-            log(text)
+        if progress is not None:
+            progress(text)
+
+    from dzarm.eval.roofline import kernel_arm_steps_per_second
 
     date = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    say("warming up the numba kernels")
+    result = BenchResult(command, date, machine_info(), arm_steps, repeats, default_run=default_run)
+    say("warm-up of the compiled kernels")
     warm_up()
-    say(f"single env: {ARM_ID} and {ACROBOT_ID}, {repeats} x {steps} steps")
-    single = single_env_comparison(steps, repeats)
-    result = BenchResult(command, date, machine_info(), arm_steps, repeats, single)
     for n in sizes:
-        k = vector_steps(n, arm_steps)
-        say(f"vector env: N = {n}, {k} steps")
-        random, closed = vector_arm_steps_per_second(n, k, repeats)
-        result.vector.append(VectorResult(n, k, random, closed))
+        k, v = kernel_steps(n, arm_steps), vector_steps(n, arm_steps)
+        say(f"N = {n}: plant kernel ({k} steps), vector env ({v} steps)")
+        kernel = kernel_arm_steps_per_second(n, k, repeats)
+        random, closed = vector_arm_steps_per_second(n, v, repeats)
+        result.sizes.append(SizeResult(n, k, kernel, v, random, closed))
+    say(f"single env: {ARM_ID} and {ACROBOT_ID}, {repeats} x {steps} steps")
+    result.single = single_env_comparison(steps, repeats)
+    say(f"resets: {repeats} x {resets}, with and without seed")
+    result.resets = reset_comparison(resets, repeats)
+    for scenario in MEMORY_SCENARIOS:
+        say(f"memory per arm: {MEMORY_ARMS // 4} and {MEMORY_ARMS} arms of {scenario}")
+        result.memory.append(memory_per_arm(scenario))
     if not skip_suite:
         scenarios, seeds, controllers = suite_config()
         say(f"test suite: {len(scenarios)} scenarios x {len(seeds)} seeds x "
-            f"{len(controllers)} controllers")  # fmt: skip
+            f"{len(controllers)} controllers, per scenario then evaluate()")  # fmt: skip
         result.suite = time_test_suite()
+    if training is not None:
+        say(f"residual training loop: 1 warm-up + {train_rollouts} timed PPO rollout(s)")
+        model, hold = training()
+        result.training = time_training(model, hold, train_rollouts)
+    result.seconds = time.perf_counter() - began
     return result
 
 
-def _yes(met: bool) -> str:
-    return "yes" if met else "no"
+def plan_size(sizes: Sequence[int], skip_suite: bool, train: bool) -> int:
+    """How many progress labels :func:`run_benchmarks` gives for these settings."""
+    return 3 + len(sizes) + len(MEMORY_SCENARIOS) + (not skip_suite) + train
 
 
-def _method(result: BenchResult) -> list[str]:
-    return [
-        f"Random actions are pre-drawn, uniform in [-{ACTION_LIMIT:g}, {ACTION_LIMIT:g}] N m per "
-        "joint (small torques keep the arms sane).",
-        f"Each figure is the best of {result.repeats} timed repeat(s) (time.perf_counter) after "
-        "a warm-up of the numba kernels.",
-    ]
+# --- output -------------------------------------------------------------------------------
 
 
-def format_markdown(result: BenchResult) -> str:
-    """BENCHMARKS.md: command, date, machine, then one table per measurement."""
-    m, s = result.machine, result.single
+def plot_path(out: Path) -> Path:
+    """Where the plot goes: beside the markdown, same name, ``.png``."""
+    return out.with_suffix(".png")
+
+
+def write_plot(result: BenchResult, path: Path) -> Path:
+    """Arm-steps/s against N, log-log, with the roofline as a horizontal line (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [s.num_envs for s in result.sizes]
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    ax.plot(n, [s.kernel for s in result.sizes], "o-", color="0.45",
+            label="plant kernel (1 core)")  # fmt: skip
+    ax.plot(n, [s.random for s in result.sizes], "s-", color="tab:blue",
+            label="vector env, random actions")  # fmt: skip
+    ax.plot(n, [s.closed_loop for s in result.sizes], "^-", color="tab:red",
+            label="vector env + hinf (closed loop)")  # fmt: skip
+    if result.roofline > 0:
+        ax.axhline(result.roofline, color="black", linestyle="--", linewidth=1.2,
+                   label=f"roofline {result.roofline / 1e6:.2f}M arm-steps/s")  # fmt: skip
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xticks(n, [str(x) for x in n])
+    ax.minorticks_off()
+    ax.set_xlabel("arms N")
+    ax.set_ylabel("arm-steps/s")
+    ax.set_title(f"dzarm bench, {result.date}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as temp:
+        fig.savefig(temp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+def _yes(met: bool | None) -> str:
+    return "—" if met is None else ("yes" if met else "**no**")
+
+
+def _pct(share: float | None) -> str:
+    return "—" if share is None else f"{share:.1%}"
+
+
+def _rate(x: float) -> str:
+    return f"{x:,.0f}"
+
+
+def format_markdown(result: BenchResult, plot: str | None = None) -> str:
+    """BENCHMARKS.md: command, machine, the targets, then one table per measurement."""
+    from dzarm.envs.batch import PARALLEL_FROM
+
+    m = result.machine
     lines = [
         "# Benchmarks",
         "",
-        f"- Command: `{result.command}`",
+        f"Regenerate with `{result.command}` (the whole run took {result.seconds:.0f} s).",
+        "",
         f"- Date: {result.date}",
-        f"- Machine: {m['cpu']}, {m['cores']} cores (os.cpu_count()), {m['platform']}",
+        f"- Machine: {m['cpu']}, {m['cores']} cores (os.cpu_count()), {m['platform']}; load "
+        f"average at the start {m['load']}. The machine may be shared: timings are noisy.",
         f"- Software: Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}, "
-        f"gymnasium {m['gymnasium']}",
-        *(f"- {line}" for line in _method(result)),
+        f"gymnasium {m['gymnasium']}, torch {m['torch']}, stable-baselines3 "
+        f"{m['stable-baselines3']}",
+        f"- Each rate is the best of {result.repeats} timed repeat(s) (time.perf_counter) after "
+        "a warm-up; the test suite and the training loop are timed once.",
+        "- Roofline: the best arm-steps/s of the plant-only kernel (`dzarm.eval.roofline`: "
+        "dead-zone, RK4 under zero-order hold and the reference in one compiled loop on one "
+        f"core) over the sizes N: **{_rate(result.roofline)} arm-steps/s**"
+        f'{result.roofline_at}. Each "share of roofline" is a rate over it.',
         "",
-        "## Single env (gym.make, default wrappers)",
-        "",
-        f"{s.steps} pre-drawn random actions per repeat; the env is reset when an episode ends.",
-        "",
-        f"| env | steps/s | ratio to {ACROBOT_ID} | target | met |",
-        "|---|---:|---:|---|---|",
-        f"| {ARM_ID} | {s.arm:.0f} | {s.ratio:.2f} | >= {TARGET_RATIO:g}x {ACROBOT_ID} "
-        f"| {_yes(s.met)} |",
-        f"| {ACROBOT_ID} | {s.acrobot:.0f} | 1.00 | | |",
-        "",
-        "## Vector env",
-        "",
-        f'`gym.make_vec("{ARM_ID}", num_envs=N, vectorization_mode="vector_entry_point")`. '
-        "Closed loop: obs -> hinf.act(obs) -> step, hinf reset for N arms once per repeat. "
-        f"Steps per measurement: {result.arm_steps} arm-steps / N, clamped to "
-        f"[{MIN_VECTOR_STEPS}, {MAX_VECTOR_STEPS}].",
-        "",
-        "| N | steps | random actions arm-steps/s | closed loop (hinf) arm-steps/s "
-        "| target | met |",
-        "|---:|---:|---:|---:|---|---|",
     ]
-    target = f"closed loop >= {TARGET_CLOSED_LOOP:.0f}"
-    for v in result.vector:
-        cells = f"{target} | {_yes(v.met)}" if v.target else " | "
-        lines.append(f"| {v.num_envs} | {v.steps} | {v.random:.0f} | {v.closed_loop:.0f} "
-                     f"| {cells} |")  # fmt: skip
-    if not any(v.target for v in result.vector):
-        lines += ["", f"The closed-loop target applies at N = {TARGET_N}, not measured here."]
+    if plot:
+        lines += [f"![arm-steps/s against N, log-log, with the roofline]({plot})", ""]
+    lines += ["## Targets", "", "| target | goal | measured | met |", "|---|---|---|---|"]
+    lines += [f"| {t.name} | {t.goal} | {t.measured} | {_yes(t.met)} |" for t in targets(result)]
+    lines += [
+        "",
+        "## Arm-steps/s against N",
+        "",
+        f'Vector env: `gym.make_vec("{ARM_ID}", num_envs=N, '
+        'vectorization_mode="vector_entry_point")`, random actions pre-drawn in '
+        f"[-{ACTION_LIMIT:g}, {ACTION_LIMIT:g}] N m, or closed loop obs -> hinf.act(obs) -> step. "
+        f"Vector steps per measurement: {result.arm_steps} / N clamped to "
+        f"[{MIN_VECTOR_STEPS}, {MAX_VECTOR_STEPS}]; kernel steps: {result.arm_steps} / N "
+        f"clamped to [{MIN_KERNEL_STEPS}, {MAX_KERNEL_STEPS}]. The vector env steps batches of "
+        f"{PARALLEL_FROM} arms or more on all cores; the plant kernel uses one.",
+        "",
+        "| N | plant kernel | vector env, random | share of roofline | vector env + hinf "
+        "| share of roofline |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in result.sizes:
+        lines.append(f"| {s.num_envs} | {_rate(s.kernel)} | {_rate(s.random)} "
+                     f"| {_pct(result.share(s.random))} | {_rate(s.closed_loop)} "
+                     f"| {_pct(result.share(s.closed_loop))} |")  # fmt: skip
+    single = result.single
+    if single is not None:
+        lines += [
+            "",
+            "## Single env",
+            "",
+            f"`gym.make` with default wrappers, {single.steps} pre-drawn actions per repeat; "
+            "the env is reset (inside the timed loop) whenever an episode ends. Under "
+            "`action_space.sample()` the arm's torques span +-1000 N m, so it diverges within a "
+            f"few steps and resets often. {ACROBOT_ID}'s sampled actions are -1, 0 or 1 N m.",
+            "",
+            f"| env | actions | steps/s | vs {ACROBOT_ID} | share of roofline |",
+            "|---|---|---:|---:|---:|",
+            f"| {ARM_ID} | action_space.sample() | {_rate(single.arm_sample)} "
+            f"| {single.sample_ratio:.2f}x | {_pct(result.share(single.arm_sample))} |",
+            f"| {ARM_ID} | uniform [-{ACTION_LIMIT:g}, {ACTION_LIMIT:g}] N m "
+            f"| {_rate(single.arm_small)} | {single.small_ratio:.2f}x "
+            f"| {_pct(result.share(single.arm_small))} |",
+            f"| {ACROBOT_ID} | action_space.sample() | {_rate(single.acrobot)} | 1.00x | |",
+        ]
+    resets = result.resets
+    if resets is not None:
+        lines += [
+            "",
+            "## Resets",
+            "",
+            f"`gym.make` with default wrappers, {resets.resets} resets per repeat; seeded: "
+            '`reset(seed=k)` with a new k each time. "steps per reset" is how many '
+            "roofline arm-steps one reset costs.",
+            "",
+            f"| env | seed | resets/s | vs {ACROBOT_ID} | steps per reset |",
+            "|---|---|---:|---:|---:|",
+        ]
+        for env, seed, rate, ref in (
+            (ARM_ID, "no", resets.arm, resets.acrobot),
+            (ARM_ID, "yes", resets.arm_seeded, resets.acrobot_seeded),
+            (ACROBOT_ID, "no", resets.acrobot, resets.acrobot),
+            (ACROBOT_ID, "yes", resets.acrobot_seeded, resets.acrobot_seeded),
+        ):
+            cost = _rate(result.roofline / rate) if result.roofline > 0 else "—"
+            lines.append(f"| {env} | {seed} | {_rate(rate)} | {rate / ref:.2f}x | {cost} |")
+    if result.memory:
+        lines += [
+            "",
+            "## Memory per arm",
+            "",
+            'The vector env: "arrays" sums the `nbytes` of its arrays with a leading N axis, '
+            'over N; "allocated" is what tracemalloc sees for its construction, `reset(seed=0)` '
+            "and one step (arrays, generators, episode objects), as the growth from N / 4 to N "
+            "arms per extra arm (what does not grow with N left out).",
+            "",
+            "| scenario | N | arrays [B/arm] | allocated [B/arm] | largest arrays [B/arm] |",
+            "|---|---:|---:|---:|---|",
+        ]
+        for mem in result.memory:
+            top = ", ".join(f"`{name}` {size:,.0f}" for name, size in mem.largest())
+            lines.append(f"| {mem.scenario} | {mem.num_arms} | {mem.array_bytes:,.0f} "
+                         f"| {mem.traced_per_arm:,.0f} | {top} |")  # fmt: skip
     lines += ["", "## Test-suite evaluation", ""]
     suite = result.suite
     if suite is None:
         lines.append("Skipped (--skip-suite).")
     else:
         lines += [
-            "`dzarm.eval.harness.evaluate(controllers, scenarios, seeds)`, no plots, no files. "
             f"Scenarios: {', '.join(suite.scenarios)}; seeds: "
-            f"{', '.join(map(str, suite.seeds))}; controllers: {', '.join(suite.controllers)}.",
+            f"{', '.join(map(str, suite.seeds))}; controllers: {', '.join(suite.controllers)} "
+            f"({suite.episodes} episodes, {suite.arm_steps:,} arm-steps); no plots, no files.",
             "",
-            "| scenarios | seeds | controllers | episodes | wall time s | target | met |",
-            "|---:|---:|---:|---:|---:|---|---|",
-            f"| {len(suite.scenarios)} | {len(suite.seeds)} | {len(suite.controllers)} "
-            f"| {suite.episodes} | {suite.seconds:.1f} | <= {TARGET_SUITE_SECONDS:g} s "
-            f"| {_yes(suite.met)} |",
+            "| path | wall time [s] | arm-steps/s | share of roofline |",
+            "|---|---:|---:|---:|",
         ]
+        if suite.per_scenario_seconds is not None:
+            rate = suite.arm_steps / suite.per_scenario_seconds
+            lines.append(f"| one batch per scenario (`run_batch` in a loop) "
+                         f"| {suite.per_scenario_seconds:.2f} | {_rate(rate)} "
+                         f"| {_pct(result.share(rate))} |")  # fmt: skip
+        rate = suite.arm_steps / suite.seconds
+        lines.append(f"| `evaluate(controllers, scenarios, seeds)` | {suite.seconds:.2f} "
+                     f"| {_rate(rate)} | {_pct(result.share(rate))} |")  # fmt: skip
+    lines += ["", "## Residual training loop", ""]
+    tr = result.training
+    if tr is None:
+        lines.append("Skipped (--skip-train).")
+    else:
+        lines += [
+            f"PPO with `dzarm train`'s settings: {tr.num_envs} arms, rollouts of "
+            f"{tr.rollout_steps} agent steps per arm, one agent step = {tr.hold} control steps. "
+            f"{tr.rollouts} timed iteration(s) (rollout + `train()`) after one warm-up: "
+            f"{tr.agent_steps} agent steps in {tr.seconds:.2f} s = "
+            f"**{tr.agent_steps_per_second:,.0f} agent steps/s** "
+            f"({_rate(tr.arm_steps / tr.seconds)} arm-steps/s, "
+            f"{_pct(result.share(tr.arm_steps / tr.seconds))} of the roofline). "
+            f"Bottleneck: {tr.bottleneck}.",
+            "",
+            "| part | time [s] | share | agent steps/s if only this |",
+            "|---|---:|---:|---:|",
+        ]
+        for name, seconds in tr.parts():
+            alone = _rate(tr.agent_steps / seconds) if seconds > 0 else "—"
+            lines.append(f"| {name} | {seconds:.2f} | {seconds / tr.seconds:.0%} | {alone} |")
     return "\n".join(lines) + "\n"
 
 
 def format_text(result: BenchResult) -> str:
-    """The compact console table: the same numbers as :func:`format_markdown`."""
-    s = result.single
-    lines = [
-        f"single env (gym.make, default wrappers), best of {s.repeats} x {s.steps} steps",
-        f"  {ARM_ID:<16}{s.arm:>12.0f} steps/s",
-        f"  {ACROBOT_ID:<16}{s.acrobot:>12.0f} steps/s",
-        f"  {'ratio':<16}{s.ratio:>12.2f}x   target >= {TARGET_RATIO:g}x: {_yes(s.met)}",
-        f"vector env arm-steps/s (random: pre-drawn U[-{ACTION_LIMIT:g}, {ACTION_LIMIT:g}] N m; "
-        "closed loop: hinf)",
-        f"  {'N':>6} {'steps':>7} {'random':>12} {'closed loop':>12}",
-    ]
-    for v in result.vector:
-        note = f"   target >= {TARGET_CLOSED_LOOP:.0f}: {_yes(v.met)}" if v.target else ""
-        lines.append(f"  {v.num_envs:>6} {v.steps:>7} {v.random:>12.0f} {v.closed_loop:>12.0f}"
-                     f"{note}")  # fmt: skip
+    """The console summary: the targets and the main rates."""
+    lines = [f"roofline (plant kernel, 1 core): {_rate(result.roofline)} arm-steps/s",
+             f"  {'N':>6} {'kernel':>12} {'random':>12} {'hinf':>12} {'hinf/roof':>9}"]  # fmt: skip
+    for s in result.sizes:
+        lines.append(f"  {s.num_envs:>6} {s.kernel:>12,.0f} {s.random:>12,.0f} "
+                     f"{s.closed_loop:>12,.0f} {_pct(result.share(s.closed_loop)):>9}")  # fmt: skip
+    if result.single is not None:
+        lines += ["single env:", *("  " + line for line in
+                                   format_single_env(result.single).splitlines())]  # fmt: skip
+    if result.resets is not None:
+        r = result.resets
+        lines.append(f"resets/s: {ARM_ID} {r.arm:,.0f} (seeded {r.arm_seeded:,.0f}), "
+                     f"{ACROBOT_ID} {r.acrobot:,.0f} (seeded {r.acrobot_seeded:,.0f})")  # fmt: skip
+    for mem in result.memory:
+        lines.append(f"memory per arm ({mem.scenario}): {mem.array_bytes:,.0f} B of arrays, "
+                     f"{mem.traced_per_arm:,.0f} B allocated")  # fmt: skip
     suite = result.suite
     if suite is None:
         lines.append("test suite: skipped")
     else:
-        lines.append(
-            f"test suite: {len(suite.scenarios)} scenarios x {len(suite.seeds)} seeds x "
-            f"{len(suite.controllers)} controllers = {suite.episodes} episodes in "
-            f"{suite.seconds:.1f} s   target <= {TARGET_SUITE_SECONDS:g} s: {_yes(suite.met)}"
-        )
+        old = ("" if suite.per_scenario_seconds is None
+               else f", one batch per scenario {suite.per_scenario_seconds:.2f} s")  # fmt: skip
+        lines.append(f"test suite: {len(suite.scenarios)} scenarios x {len(suite.seeds)} seeds x "
+                     f"{len(suite.controllers)} controllers = {suite.episodes} episodes: "
+                     f"evaluate() {suite.seconds:.2f} s{old}")  # fmt: skip
+    tr = result.training
+    if tr is None:
+        lines.append("training loop: skipped")
+    else:
+        split = ", ".join(f"{name.split(' (')[0]} {s / tr.seconds:.0%}" for name, s in tr.parts())
+        lines.append(f"training loop: {tr.agent_steps_per_second:,.0f} agent steps/s ({split})")
+    lines.append("targets:")
+    for t in targets(result):
+        lines.append(f"  {_yes(t.met).strip('*'):>4}  {t.name}: {t.measured} (goal {t.goal})")
     return "\n".join(lines)
 
 
 def run_bench(
     *,
-    steps: int,
-    sizes: Sequence[int],
-    arm_steps: int,
-    repeats: int,
-    skip_suite: bool,
     out: Path,
     command: str,
+    skip_suite: bool = False,
+    training: TrainingSetup | None = None,
+    default_run: bool = False,
+    **settings: Any,
 ) -> int:
-    """``dzarm bench``: measure, print the table, write the markdown to ``out``."""
-    start = time.perf_counter()
-    result = run_benchmarks(
-        steps=steps, sizes=sizes, arm_steps=arm_steps, repeats=repeats, skip_suite=skip_suite,
-        command=command, log=lambda text: print(f"[bench] {text}", file=sys.stderr, flush=True),
-    )  # fmt: skip
+    """``dzarm bench``: measure with progress, print the summary, write the markdown and plot.
+
+    ``settings`` are :func:`run_benchmarks`'s (steps, resets, sizes, arm_steps, repeats,
+    train_rollouts).
+    """
+    from dzarm.eval.progress import progress
+
+    total = plan_size(settings.get("sizes", DEFAULT_SIZES), skip_suite, training is not None)
+    with progress(total, "dzarm bench", unit="part") as bar:
+        first = True
+
+        def step(label: str) -> None:
+            nonlocal first
+            bar.set_postfix(now=label)
+            if not first:
+                bar.update(1)
+            first = False
+
+        result = run_benchmarks(skip_suite=skip_suite, training=training, command=command,
+                                default_run=default_run, progress=step, **settings)  # fmt: skip
+        bar.update(1)
     print(format_text(result))
-    write_text(out, format_markdown(result))
-    print(f"\nwrote {out} in {time.perf_counter() - start:.1f} s")
+    plot = write_plot(result, plot_path(out))
+    write_text(out, format_markdown(result, plot.name))
+    print(f"\nwrote {out} and {plot} ({result.seconds:.1f} s)")
     return 0

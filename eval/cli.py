@@ -3,8 +3,8 @@
 ``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
 hinf, case1, case1+v and hinf-proj, plus the hand-made hinf+dzi and the shipped residual
 policy, prints the table, and writes ``results.json`` and the
-figures to ``results/``. ``dzarm bench`` measures env throughput and the test-suite wall time
-and writes ``BENCHMARKS.md`` (see :mod:`dzarm.eval.bench`).
+figures to ``results/``. ``dzarm bench`` measures the simulator against its roofline and
+writes ``results/BENCHMARKS.md`` with a plot (see :mod:`dzarm.eval.bench`).
 """
 
 from __future__ import annotations
@@ -301,9 +301,12 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     sizes = ",".join(map(str, b.DEFAULT_SIZES))
     bench = sub.add_parser(
         "bench",
-        help="measure env steps/s and the test-suite wall time; print them, write BENCHMARKS.md",
-        description="Single-env steps/s vs Acrobot-v1, vector-env arm-steps/s (random and "
-        "closed loop with hinf) and the wall time of the test suite, against the targets.",
+        help="measure the simulator against its roofline; print it, write results/BENCHMARKS.md",
+        description="The plant-only roofline (one core), arm-steps/s against N of the plant "
+        "kernel and the vector env (random and closed loop with hinf), single-env steps/s and "
+        "resets/s against Acrobot-v1, memory per arm, the test-suite wall time (one batch per "
+        "scenario and evaluate()) and the residual training loop split by part, with pass/fail "
+        "against the targets. Writes the markdown and a log-log plot (.png) beside it.",
     )
     bench.add_argument(
         "--steps",
@@ -313,17 +316,26 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         help=f"single-env steps per timed repeat (default: {b.DEFAULT_STEPS})",
     )
     bench.add_argument(
+        "--resets",
+        type=_positive_int,
+        default=b.DEFAULT_RESETS,
+        metavar="N",
+        help=f"single-env resets per timed repeat (default: {b.DEFAULT_RESETS})",
+    )
+    bench.add_argument(
         "--sizes",
         type=parse_sizes,
         default=list(b.DEFAULT_SIZES),
-        help=f"comma list of vector-env sizes N (default: {sizes})",
+        help=f"comma list of batch sizes N (default: {sizes})",
     )
     bench.add_argument(
         "--arm-steps",
         type=_positive_int,
         default=b.DEFAULT_ARM_STEPS,
-        help=f"approximate arm-steps per vector measurement: each size N steps ARM_STEPS / N "
-        f"times, clamped to [{b.MIN_VECTOR_STEPS}, {b.MAX_VECTOR_STEPS}] "
+        help=f"approximate arm-steps per measurement at each N: the vector env steps "
+        f"ARM_STEPS / N times, clamped to [{b.MIN_VECTOR_STEPS}, {b.MAX_VECTOR_STEPS}], the "
+        f"plant kernel ARM_STEPS / N times, clamped to [{b.MIN_KERNEL_STEPS}, "
+        f"{b.MAX_KERNEL_STEPS}] "
         f"(default: {b.DEFAULT_ARM_STEPS})",
     )
     bench.add_argument(
@@ -333,13 +345,25 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         metavar="N",
         help=f"timed repeats per measurement, the best is kept (default: {b.DEFAULT_REPEATS})",
     )
+    bench.add_argument(
+        "--train-rollouts",
+        type=_positive_int,
+        default=b.DEFAULT_TRAIN_ROLLOUTS,
+        metavar="N",
+        help="timed PPO iterations of the training loop, after one warm-up "
+        f"(default: {b.DEFAULT_TRAIN_ROLLOUTS})",
+    )
     bench.add_argument("--skip-suite", action="store_true", help="skip the test-suite timing")
+    bench.add_argument(
+        "--skip-train", action="store_true", help="skip the training loop (no torch import)"
+    )
     bench.add_argument(
         "--out",
         type=Path,
         default=b.DEFAULT_OUT,
         metavar="PATH",
-        help=f"where to write the markdown (default: {b.DEFAULT_OUT})",
+        help=f"where to write the markdown, the plot beside it with suffix .png (default: "
+        f"{b.DEFAULT_OUT}; the tracked BENCHMARKS.md only when named)",
     )
 
 
@@ -512,18 +536,48 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    """``dzarm bench``: measure, print the table, write the markdown (:mod:`dzarm.eval.bench`)."""
-    from dzarm.eval.bench import run_bench as bench
+def residual_training(config: Any = None) -> tuple[Any, int]:
+    """The SB3 model ``dzarm train`` builds for ``config`` (its defaults), and the hold.
 
-    return bench(
+    ``dzarm bench`` times its training loop; this layer may import :mod:`dzarm.train`.
+    """
+    import torch
+
+    from dzarm.train.config import TrainConfig
+    from dzarm.train.residual_env import ResidualVectorEnv
+    from dzarm.train.train import _make_model
+    from dzarm.train.vec_env import SB3VecEnv
+
+    config = TrainConfig() if config is None else config
+    torch.set_num_threads(config.threads)
+    env = SB3VecEnv(ResidualVectorEnv(config.n_envs, config.scenario, config.residual))
+    env.seed(config.seed)
+    return _make_model(config, env, None), config.hold
+
+
+def run_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``dzarm bench``: measure, print the summary, write the markdown and the plot."""
+    from dzarm.eval import bench
+    from dzarm.eval.files import check_output_file
+
+    try:
+        check_output_file(bench.plot_path(args.out), "the plot beside --out")
+    except ValueError as exc:
+        print(f"dzarm bench: error: {exc}", file=sys.stderr)
+        return 2
+    defaults = build_parser().parse_args(["bench", "--out", str(args.out)])
+    return bench.run_bench(
+        out=args.out,
+        command=shlex.join(["dzarm", *argv]),
+        skip_suite=args.skip_suite,
+        training=None if args.skip_train else residual_training,
+        default_run=vars(args) == vars(defaults),
         steps=args.steps,
+        resets=args.resets,
         sizes=args.sizes,
         arm_steps=args.arm_steps,
         repeats=args.repeats,
-        skip_suite=args.skip_suite,
-        out=args.out,
-        command=shlex.join(["dzarm", *argv]),
+        train_rollouts=args.train_rollouts,
     )
 
 

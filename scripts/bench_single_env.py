@@ -1,8 +1,9 @@
 """Single-env steps per second: DeadZoneArm-v0 against Gymnasium's Acrobot-v1, same method.
 
-Both go through ``gym.make`` with its default wrappers and step pre-drawn random actions; the
-measurement is :func:`dzarm.eval.bench.single_env_comparison`, the one ``dzarm bench`` reports.
-Usage: ``python scripts/bench_single_env.py [--steps N] [--repeats N]``.
+Both go through ``gym.make`` with its default wrappers and step pre-drawn actions: the arm under
+``action_space.sample()`` and under small torques, Acrobot-v1 under its ``action_space.sample()``.
+The measurement is :func:`dzarm.eval.bench.single_env_comparison`, the one ``dzarm bench``
+reports. Usage: ``python scripts/bench_single_env.py [--steps N] [--repeats N]``.
 """
 
 from __future__ import annotations

@@ -1,15 +1,24 @@
-"""``dzarm bench``: a smoke run at tiny sizes, its markdown, and its one-line flag errors."""
+"""``dzarm bench``: the roofline kernel's physics, the targets, a tiny run, and flag errors."""
 
 from __future__ import annotations
 
+import hashlib
 import re
 import shlex
+import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from dzarm.eval import bench
 from dzarm.eval.cli import build_parser, main, parse_sizes
+from dzarm.eval.roofline import PlantArrays, torque_table
+
+TRACKED = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+TINY = ["--steps", "200", "--resets", "20", "--sizes", "1,8", "--arm-steps", "1000",
+        "--repeats", "1", "--skip-train"]  # fmt: skip
 
 
 def _table(md: str, section: str) -> list[list[str]]:
@@ -20,69 +29,238 @@ def _table(md: str, section: str) -> list[list[str]]:
     return [[cell.strip() for cell in row.strip("|").split("|")] for row in rows[2:]]
 
 
+def _number(cell: str) -> float:
+    return float(cell.replace(",", "").rstrip("%x s/"))
+
+
 def test_defaults() -> None:
     args = build_parser().parse_args(["bench"])
-    assert args.steps == 20_000 and args.sizes == [1, 16, 256, 4096]
-    assert args.arm_steps == 4_000_000 and args.repeats == 3
-    assert args.skip_suite is False and args.out == Path("BENCHMARKS.md")
+    assert args.out == Path("results/BENCHMARKS.md") == bench.DEFAULT_OUT
+    assert args.sizes == [1, 4, 16, 64, 256, 1024, 4096, 16384]
+    assert (args.steps, args.resets, args.arm_steps, args.repeats) == (10_000, 1_000, 10**6, 3)
+    assert args.train_rollouts == 1 and not args.skip_suite and not args.skip_train
     assert parse_sizes(" 4, 1,4") == [4, 1]
-    assert [bench.vector_steps(n, 4_000_000) for n in (1, 16, 256, 4096)] == [
-        20_000, 20_000, 15_625, 976
-    ]  # fmt: skip
+    assert [bench.vector_steps(n, 10**6) for n in (1, 256, 16384)] == [2000, 2000, 61]
     assert bench.vector_steps(10**6, 1000) == bench.MIN_VECTOR_STEPS
+    assert [bench.kernel_steps(n, 10**6) for n in (1, 16, 10**7)] == [200_000, 62_500, 10]
+    assert bench.plot_path(Path("a/B.md")) == Path("a/B.png")
 
 
-def test_suite_config_is_the_whole_test_set() -> None:
-    from dzarm.controllers import CONTROLLERS
-    from dzarm.envs import TEST_SET
-
-    analytic = [name for name, entry in CONTROLLERS.items() if not entry.learned]
-    assert "hinf" in analytic and "residual" not in analytic
-    assert bench.suite_config() == (list(TEST_SET), [0, 1, 2, 3, 4], analytic)
+KERNEL_CASES = [("paper", 1), ("wide-deadzone", 1), ("weak-actuator", 3), ("payload", 2)]
 
 
-def test_bench_smoke_writes_every_section(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize(("scenario", "substeps"), KERNEL_CASES)
+def test_roofline_kernel_matches_arm_batch(scenario: str, substeps: int) -> None:
+    """Same torques, same arms: the plant kernel and ArmBatch give the same states."""
+    from dzarm.envs.arm_env import resolve_scenario
+    from dzarm.envs.batch import ArmBatch
+    from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D
+
+    n, steps = 6, 300
+    sim = ArmBatch(n, resolve_scenario(scenario, None, substeps))
+    sim.restart(range(n), [10 + i for i in range(n)])
+    arrays = PlantArrays.from_batch(sim)
+    assert arrays.substeps == substeps
+    # +-3 N m: through and beyond the dead-zone, far inside the torque limit
+    torque = np.random.default_rng(1).uniform(-3.0, 3.0, (n, steps, 2))
+    expected = np.zeros(n)
+    for k in range(steps):
+        sim.step(np.ascontiguousarray(torque[:, k]))
+        e = sim.obs[:, THETA : THETA + 2] - sim.obs[:, THETA_D : THETA_D + 2]
+        de = sim.obs[:, DTHETA : DTHETA + 2] - sim.obs[:, DTHETA_D : DTHETA_D + 2]
+        expected += (e**2).sum(1) + (de**2).sum(1)
+    sq_error = arrays.run(torque, steps)
+    assert np.abs(sim.state).max() > 0.1  # the arms moved
+    np.testing.assert_allclose(arrays.state, sim.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(arrays.t, sim.t, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(sq_error, expected, rtol=1e-12)
+
+
+def test_roofline_kernel_cycles_a_shared_torque_table() -> None:
+    table = torque_table(2.0, period=7)
+    a, b = PlantArrays.seeded(3), PlantArrays.seeded(3)
+    a.run(table, 20)
+    b.run(np.broadcast_to(np.tile(table, (1, 3, 1))[:, :20], (3, 20, 2)), 20)
+    np.testing.assert_array_equal(a.state, b.state)
+    with pytest.raises(ValueError, match=r"torque must have shape \(1 or 3, T, 2\)"):
+        a.run(np.zeros((2, 5, 2)), 1)
+
+
+def _sizes(kernel: float, closed: float) -> list[bench.SizeResult]:
+    return [bench.SizeResult(bench.TARGET_N, 10, kernel, 50, closed, closed)]
+
+
+def _result(**fields: Any) -> bench.BenchResult:
+    return bench.BenchResult("dzarm bench", "today", {}, 1000, 1, **fields)
+
+
+def test_targets_pass_fail() -> None:
+    passing = _result(
+        sizes=_sizes(4e6, 2e6),  # exactly 50 %
+        single=bench.SingleEnvResult(1, 1, arm_sample=30.0, arm_small=1.0, acrobot=10.0),
+        resets=bench.ResetResult(1, arm=1e5, arm_seeded=1.0, acrobot=1.0, acrobot_seeded=1.0),
+        suite=bench.SuiteResult(
+            ["a"], [0], ["hinf"], 1, 10, seconds=2.0, per_scenario_seconds=10.0
+        ),
+        seconds=119.0,
+        default_run=True,
+    )
+    assert [t.met for t in bench.targets(passing)] == [True] * 6
+    failing = _result(
+        sizes=_sizes(4e6, 1.99e6),
+        single=bench.SingleEnvResult(1, 1, arm_sample=29.9, arm_small=1e9, acrobot=10.0),
+        resets=bench.ResetResult(1, arm=99_999, arm_seeded=1e9, acrobot=1.0, acrobot_seeded=1.0),
+        suite=bench.SuiteResult(
+            ["a"], [0], ["hinf"], 1, 10, seconds=2.01, per_scenario_seconds=10.0
+        ),
+        seconds=120.0,
+        default_run=True,
+    )
+    assert [t.met for t in bench.targets(failing)] == [False] * 6
+    slow_old = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=4.9)
+    assert [t.met for t in bench.targets(_result(suite=slow_old))[:2]] == [True, False]
+    # nothing measured, or not the default settings: no verdict, not a pass
+    empty = bench.targets(_result(seconds=5.0))
+    assert [t.met for t in empty] == [None] * 6
+    assert all(t.measured == "—" for t in empty[:5]) and "not the defaults" in empty[5].measured
+    no_target_size = _result(sizes=[bench.SizeResult(16, 10, 4e6, 50, 4e6, 4e6)])
+    assert bench.targets(no_target_size)[4].met is None
+
+
+class _FakeEnv:
+    def step(self, actions: Any) -> None:
+        time.sleep(0.002)
+
+
+class _FakePolicy:
+    def forward(self, obs: Any) -> None:
+        time.sleep(0.001)
+
+
+class _FakeModel:
+    """Just enough of an SB3 on-policy algorithm: learn() = rollouts of step + forward, train()."""
+
+    n_envs, n_steps = 2, 3
+
+    def __init__(self) -> None:
+        self.env, self.policy, self.num_timesteps = _FakeEnv(), _FakePolicy(), 0
+
+    def train(self) -> None:
+        time.sleep(0.003)
+
+    def learn(self, total: int, reset_num_timesteps: bool = True) -> None:
+        for _ in range(total // (self.n_envs * self.n_steps)):
+            for _ in range(self.n_steps):
+                self.policy.forward(None)
+                self.env.step(None)
+                self.num_timesteps += self.n_envs
+            self.train()
+
+
+def test_training_split_times_each_part_and_unwraps() -> None:
+    model = _FakeModel()
+    result = bench.time_training(model, hold=20, rollouts=2)
+    assert result.agent_steps == 12 and result.arm_steps == 240 and result.rollouts == 2
+    assert result.simulation >= 6 * 0.002 and result.inference >= 6 * 0.001
+    assert result.updates >= 2 * 0.003
+    assert result.simulation + result.inference + result.updates <= result.seconds
+    made = bench.TrainingResult(2, 3, 20, 1, 6, 1.0, simulation=0.2, inference=0.5, updates=0.1)
+    assert made.bottleneck.startswith("policy inference") and made.other == pytest.approx(0.2)
+    assert sum(s for _, s in result.parts()) == pytest.approx(result.seconds)
+    assert "train" not in vars(model) and "step" not in vars(model.env)  # wrappers removed
+    with pytest.raises(ValueError, match="rollouts must be >= 1"):
+        bench.time_training(model, hold=1, rollouts=0)
+
+
+def test_training_split_on_a_real_ppo_run() -> None:
+    from dzarm.eval.cli import residual_training
+    from dzarm.train.config import TrainConfig
+
+    config = TrainConfig(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, eval_every=0)
+    model, hold = residual_training(config)
+    result = bench.time_training(model, hold, rollouts=1)
+    assert result.agent_steps == 32 and hold == config.hold
+    assert min(result.simulation, result.inference, result.updates) > 0
+
+
+def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    # the real suite takes ~20 s: time one short scenario, one seed, one controller instead
-    from dzarm.envs import TEST_SET
+    # the real suite takes many seconds: time 0.2 s of one scenario, one seed, one controller
+    from dataclasses import replace
 
-    monkeypatch.setattr(bench, "suite_config", lambda: ([TEST_SET[0]], [0], ["hinf"]))
-    out = tmp_path / "sub" / "B.md"
-    argv = ["bench", "--steps", "300", "--sizes", "1,4096", "--arm-steps", "1000",
-            "--repeats", "1", "--out", str(out)]  # fmt: skip
+    from dzarm.envs import TEST_SET, get_scenario
+
+    short = replace(get_scenario(TEST_SET[0]), episode_seconds=0.2)
+    monkeypatch.setattr(bench, "suite_config", lambda: ([short], [0], ["hinf"]))
+    monkeypatch.setattr(bench, "MEMORY_ARMS", 8)
+    tracked = hashlib.sha256(TRACKED.read_bytes()).hexdigest()
+    monkeypatch.chdir(tmp_path)  # the default --out is relative: results/BENCHMARKS.md here
+    argv = ["bench", *TINY]
     assert main(argv) == 0
-    printed = capsys.readouterr().out
-    assert "dzarm/DeadZoneArm-v0" in printed and "Acrobot-v1" in printed and "ratio" in printed
-    assert "test suite: 1 scenarios x 1 seeds x 1 controllers = 1 episodes" in printed
-    assert f"wrote {out}" in printed
+    assert hashlib.sha256(TRACKED.read_bytes()).hexdigest() == tracked
+    out, png = tmp_path / "results" / "BENCHMARKS.md", tmp_path / "results" / "BENCHMARKS.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    captured = capsys.readouterr()
+    assert "roofline (plant kernel, 1 core)" in captured.out and "targets:" in captured.out
+    assert "wrote results/BENCHMARKS.md and results/BENCHMARKS.png" in captured.out
+    assert "dzarm bench:" in captured.err and "100%" in captured.err  # plain progress lines
 
     md = out.read_text()
     assert md.startswith("# Benchmarks\n")
-    assert f"- Command: `{shlex.join(['dzarm', *argv])}`\n" in md
+    assert f"Regenerate with `{shlex.join(['dzarm', *argv])}`" in md
+    assert "](BENCHMARKS.png)" in md
     assert re.search(r"^- Date: \d{4}-\d\d-\d\d \d\d:\d\d UTC$", md, re.M)
-    for word in ("Machine:", "cores", "Python", "numpy", "numba", "gymnasium", "[-1, 1] N m"):
+    for word in ("Machine:", "cores", "shared", "numba", "torch", "stable-baselines3"):
         assert word in md, word
 
-    single = _table(md, "Single env (gym.make, default wrappers)")
-    assert [row[0] for row in single] == ["dzarm/DeadZoneArm-v0", "Acrobot-v1"]
-    arm, acrobot = float(single[0][1]), float(single[1][1])
-    assert arm > 0 and acrobot > 0 and float(single[0][2]) == pytest.approx(arm / acrobot, 0.01)
-    assert single[0][3].startswith(">= 2x") and single[0][4] in ("yes", "no")
-    assert (single[0][4] == "yes") == (arm / acrobot >= 2.0)
+    goals = {row[0]: row for row in _table(md, "Targets")}
+    assert len(goals) == 6 and all(row[3] in ("yes", "**no**", "—") for row in goals.values())
+    assert goals["whole dzarm bench run (default settings)"][3] == "—"  # tiny, not the defaults
 
-    vector = _table(md, "Vector env")
-    assert [int(row[0]) for row in vector] == [1, 4096]
-    assert [int(row[1]) for row in vector] == [1000, 200]  # 1000 / N, at least 200 steps
-    for row in vector:
-        assert float(row[2]) > 0 and float(row[3]) > 0
-    assert vector[0][4:] == ["", ""]
-    assert vector[1][4] == "closed loop >= 2000000" and vector[1][5] in ("yes", "no")
-    assert (vector[1][5] == "yes") == (float(vector[1][3]) >= 2e6)
+    sizes = _table(md, "Arm-steps/s against N")
+    roofline = max(_number(row[1]) for row in sizes)
+    assert f"**{roofline:,.0f} arm-steps/s**" in md
+    assert [int(row[0]) for row in sizes] == [1, 8]
+    for row in sizes:
+        assert _number(row[3]) == pytest.approx(100 * _number(row[2]) / roofline, abs=0.06)
+        assert _number(row[5]) == pytest.approx(100 * _number(row[4]) / roofline, abs=0.06)
+    assert goals["vector env + hinf at N = 4096, share of the roofline"][3] == "—"  # not run
+
+    single = _table(md, "Single env")
+    assert [row[1] for row in single] == ["action_space.sample()", "uniform [-1, 1] N m",
+                                          "action_space.sample()"]  # fmt: skip
+    acrobot = _number(single[2][2])
+    for row in single[:2]:
+        assert _number(row[3]) == pytest.approx(_number(row[2]) / acrobot, abs=0.01)
+    resets = _table(md, "Resets")
+    assert [row[:2] for row in resets] == [["dzarm/DeadZoneArm-v0", "no"],
+                                           ["dzarm/DeadZoneArm-v0", "yes"],
+                                           ["Acrobot-v1", "no"], ["Acrobot-v1", "yes"]]  # fmt: skip
+    assert all(_number(row[2]) > 0 for row in resets)
+
+    memory = _table(md, "Memory per arm")
+    assert [row[0] for row in memory] == list(bench.MEMORY_SCENARIOS)
+    paper, randomized = (_number(row[2]) for row in memory)
+    assert paper >= 32 + 8 + 80  # at least state, time and observation
+    assert randomized - paper >= bench_noise_block_bytes()  # sensor noise has its blocks
 
     suite = _table(md, "Test-suite evaluation")
-    assert [int(cell) for cell in suite[0][:4]] == [1, 1, 1, 1]
-    assert float(suite[0][4]) > 0 and suite[0][5] == "<= 30 s" and suite[0][6] == "yes"
+    assert [row[0] for row in suite] == ["one batch per scenario (`run_batch` in a loop)",
+                                         "`evaluate(controllers, scenarios, seeds)`"]  # fmt: skip
+    assert all(_number(row[1]) > 0 for row in suite)
+    assert (
+        f"Scenarios: {TEST_SET[0]}; seeds: 0; controllers: hinf (1 episodes, 400 arm-steps)" in md
+    )
+    assert "Skipped (--skip-train)." in md
+
+
+def bench_noise_block_bytes() -> int:
+    from dzarm.envs.batch import NOISE_BLOCK
+
+    return NOISE_BLOCK * 4 * 8
 
 
 def test_skip_suite_still_writes_the_section(
@@ -92,14 +270,17 @@ def test_skip_suite_still_writes_the_section(
         raise AssertionError("the suite ran despite --skip-suite")
 
     monkeypatch.setattr(bench, "time_test_suite", no_suite)
+    monkeypatch.setattr(bench, "MEMORY_ARMS", 4)
     out = tmp_path / "B.md"
-    argv = ["bench", "--steps", "200", "--sizes", "2", "--arm-steps", "1",
-            "--repeats", "1", "--skip-suite", "--out", str(out)]  # fmt: skip
+    argv = ["bench", "--steps", "100", "--resets", "5", "--sizes", "2", "--arm-steps", "1",
+            "--repeats", "1", "--skip-suite", "--skip-train", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     assert "test suite: skipped" in capsys.readouterr().out
     md = out.read_text()
     assert "## Test-suite evaluation\n\nSkipped (--skip-suite)." in md
-    assert "not measured here" in md  # no N = 4096 row, so no closed-loop verdict
+    goals = {row[0]: row[3] for row in _table(md, "Targets")}
+    assert goals["vector env + hinf at N = 4096, share of the roofline"] == "—"  # no N = 4096
+    assert goals["test suite, evaluate()"] == "—"
 
 
 @pytest.mark.parametrize(
@@ -109,8 +290,10 @@ def test_skip_suite_still_writes_the_section(
         (["--sizes", "1,0"], "bad sizes '1,0'"),
         (["--sizes", ""], "bad sizes ''"),
         (["--steps", "0"], "integer >= 1"),
+        (["--resets", "1.5"], "integer >= 1"),
         (["--arm-steps", "lots"], "integer >= 1"),
         (["--repeats", "-1"], "integer >= 1"),
+        (["--train-rollouts", "0"], "integer >= 1"),
         (["--out"], "expected one argument"),
         (["--bogus"], "unrecognized arguments"),
     ],
@@ -133,3 +316,12 @@ def test_out_must_not_be_a_directory(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err
+
+
+def test_plot_path_must_not_be_a_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "B.png").mkdir()
+    assert main(["bench", "--out", str(tmp_path / "B.md")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "is a folder" in err and "plot" in err
