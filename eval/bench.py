@@ -499,7 +499,7 @@ class TrainingResult:
 
     def parts(self) -> list[tuple[str, float]]:
         """(name, seconds) of each part, in loop order."""
-        return [("simulation (vector env step)", self.simulation),
+        return [("simulation (vector env step, base controller included)", self.simulation),
                 ("policy inference (forward)", self.inference),
                 ("gradient updates (train())", self.updates),
                 ("other (buffers, tensors, callbacks)", self.other)]  # fmt: skip
@@ -589,17 +589,21 @@ def _version(package: str) -> str:
         return "not installed"
 
 
+def load_average() -> str:
+    """The 1, 5 and 15 min load averages, or 'unknown'."""
+    try:
+        return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover  (no load average on this platform)
+        return "unknown"
+
+
 def machine_info() -> dict[str, str]:
     """CPU, platform, core count, load and library versions, as display strings."""
-    try:
-        load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:  # pragma: no cover  (no load average on this platform)
-        load = "unknown"
     info = {
         "cpu": cpu_model(),
         "platform": platform.platform(),
         "cores": str(os.cpu_count()),
-        "load": load,
+        "load": load_average(),
         "python": platform.python_version(),
     }
     for package in ("numpy", "numba", "gymnasium", "torch", "stable-baselines3"):
@@ -624,6 +628,8 @@ class BenchResult:
     training: TrainingResult | None = None
     seconds: float = 0.0
     """Wall time of the whole run."""
+    cpu_seconds: float = 0.0
+    """CPU time of this process over the run (all its threads)."""
     default_run: bool = False
     """Whether the run used the default settings (the wall-time target applies to those)."""
 
@@ -720,7 +726,7 @@ def run_benchmarks(
 
     ``training`` builds the residual training model (skipped when None).
     """
-    began = time.perf_counter()
+    began, cpu_began = time.perf_counter(), time.process_time()
 
     def say(text: str) -> None:
         if progress is not None:
@@ -755,6 +761,8 @@ def run_benchmarks(
         model, hold = training()
         result.training = time_training(model, hold, train_rollouts)
     result.seconds = time.perf_counter() - began
+    result.cpu_seconds = time.process_time() - cpu_began
+    result.machine["load_end"] = load_average()
     return result
 
 
@@ -826,11 +834,13 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
     lines = [
         "# Benchmarks",
         "",
-        f"Regenerate with `{result.command}` (the whole run took {result.seconds:.0f} s).",
+        f"Regenerate with `{result.command}` (the whole run took {result.seconds:.0f} s of wall "
+        f"time and {result.cpu_seconds:.0f} s of this process's CPU time).",
         "",
         f"- Date: {result.date}",
         f"- Machine: {m['cpu']}, {m['cores']} cores (os.cpu_count()), {m['platform']}; load "
-        f"average at the start {m['load']}. The machine may be shared: timings are noisy.",
+        f"averages (1, 5, 15 min) {m['load']} at the start, {m.get('load_end', 'unknown')} at "
+        "the end. The machine may be shared: timings are noisy.",
         f"- Software: Python {m['python']}, numpy {m['numpy']}, numba {m['numba']}, "
         f"gymnasium {m['gymnasium']}, torch {m['torch']}, stable-baselines3 "
         f"{m['stable-baselines3']}",
@@ -1040,5 +1050,5 @@ def run_bench(
     print(format_text(result))
     plot = write_plot(result, plot_path(out))
     write_text(out, format_markdown(result, plot.name))
-    print(f"\nwrote {out} and {plot} ({result.seconds:.1f} s)")
+    print(f"\nwrote {out} and {plot} ({result.seconds:.1f} s, {result.cpu_seconds:.1f} s of CPU)")
     return 0
