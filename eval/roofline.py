@@ -24,6 +24,8 @@ FloatArray = NDArray[np.float64]
 
 TORQUE_PERIOD = 256
 """The timed kernel cycles through this many pre-drawn torques (one table for every arm)."""
+EPISODE_STEPS = 20_000
+"""One ``paper`` episode (10 s at 0.5 ms): the timed kernel restarts its arms this often."""
 
 
 @numba.njit(cache=True)
@@ -118,16 +120,23 @@ def torque_table(limit: float, period: int = TORQUE_PERIOD, seed: int = 0) -> Fl
 def kernel_arm_steps_per_second(
     num_arms: int, steps: int, repeats: int, limit: float = 1.0
 ) -> float:
-    """Best arm-steps/s of :func:`plant_kernel` over ``repeats`` runs (after one short warm-up).
+    """Best arm-steps/s of :func:`plant_kernel` over ``repeats`` runs of ``steps`` steps.
 
-    The arms are scenario ``paper``'s, seeded 0..N-1; each repeat continues from the last.
+    The arms are scenario ``paper``'s, seeded 0..N-1, driven by :func:`torque_table`. Every
+    :data:`EPISODE_STEPS` steps (and at each repeat) they restart from their initial state,
+    as the env's episodes do: free-spinning arms would reach angles the env never sees.
     """
+    initial = PlantArrays.seeded(num_arms)
     arrays = PlantArrays.seeded(num_arms)
     torque = torque_table(limit)
     arrays.run(torque, 1)  # compile or load from numba's cache before timing
+    chunks = [EPISODE_STEPS] * (steps // EPISODE_STEPS) + [steps % EPISODE_STEPS]
+    chunks = [c for c in chunks if c > 0]
     best = 0.0
     for _ in range(repeats):
         start = time.perf_counter()
-        arrays.run(torque, steps)
+        for chunk in chunks:
+            arrays.state[:], arrays.t[:] = initial.state, initial.t
+            arrays.run(torque, chunk)
         best = max(best, num_arms * steps / (time.perf_counter() - start))
     return best

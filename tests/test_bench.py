@@ -86,6 +86,22 @@ def test_roofline_kernel_cycles_a_shared_torque_table() -> None:
         a.run(np.zeros((2, 5, 2)), 1)
 
 
+def test_timed_kernel_restarts_its_arms_each_episode(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dzarm.eval import roofline
+
+    calls: list[tuple[float, int]] = []
+    run = roofline.PlantArrays.run
+
+    def spy(self: roofline.PlantArrays, torque: Any, steps: int) -> Any:
+        calls.append((float(self.t[0]), steps))
+        return run(self, torque, steps)
+
+    monkeypatch.setattr(roofline, "EPISODE_STEPS", 10)
+    monkeypatch.setattr(roofline.PlantArrays, "run", spy)
+    assert roofline.kernel_arm_steps_per_second(3, 25, repeats=2) > 0
+    assert calls[1:] == [(0.0, 10), (0.0, 10), (0.0, 5)] * 2  # after the warm-up call
+
+
 def _sizes(kernel: float, closed: float) -> list[bench.SizeResult]:
     return [bench.SizeResult(bench.TARGET_N, 10, kernel, 50, closed, closed)]
 
