@@ -315,28 +315,35 @@ def warm_up() -> None:
 
 
 def per_arm_arrays(obj: Any, num_arms: int, prefix: str = "", depth: int = 3) -> dict[str, int]:
-    """``nbytes`` of every numpy array with a leading ``num_arms`` axis under ``obj``'s attributes.
+    """Bytes of the numpy arrays with a leading ``num_arms`` axis under ``obj``'s attributes.
 
-    Walks the attributes of project objects (``dzarm.*`` classes) ``depth`` levels down; an
-    array reached twice counts once.
+    Walks the attributes of project objects (``dzarm.*`` classes) ``depth`` levels down. Views
+    count once, as the array that owns their memory, under that array's attribute name if it
+    has one (else the first view's).
     """
     import numpy as np
 
-    found: dict[str, int] = {}
-    seen: set[int] = set()
+    owners: dict[int, tuple[str, int, bool]] = {}  # id(owner) -> (name, nbytes, named itself)
+
+    def owner(a: np.ndarray) -> np.ndarray:
+        while isinstance(a.base, np.ndarray):
+            a = a.base
+        return a
 
     def walk(o: Any, path: str, left: int) -> None:
         for name, value in getattr(o, "__dict__", {}).items():
             key = f"{path}{name}"
             if isinstance(value, np.ndarray):
-                if value.ndim and value.shape[0] == num_arms and id(value) not in seen:
-                    seen.add(id(value))
-                    found[key] = int(value.nbytes)
+                if value.ndim and value.shape[0] == num_arms:
+                    root = owner(value)
+                    known = owners.get(id(root))
+                    if known is None or (value is root and not known[2]):
+                        owners[id(root)] = (key, int(root.nbytes), value is root)
             elif left > 0 and type(value).__module__.startswith("dzarm."):
                 walk(value, key + ".", left - 1)
 
     walk(obj, prefix, depth)
-    return found
+    return {name: size for name, size, _ in owners.values()}
 
 
 @dataclass(frozen=True)
@@ -361,20 +368,26 @@ class MemoryResult:
         return [(name, size / self.num_arms) for name, size in top]
 
 
-def _traced_env(scenario: str, num_arms: int) -> tuple[int, Any]:
-    """Bytes tracemalloc sees for building, resetting and stepping a vector env, and the env."""
+def _env_in_use(scenario: str, num_arms: int) -> Any:
+    """A vector env of ``num_arms`` on ``scenario``, built, reset and stepped once."""
     import gymnasium as gym
     import numpy as np
 
     import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
 
+    env = gym.make_vec(ARM_ID, num_envs=num_arms, vectorization_mode="vector_entry_point",
+                       scenario=scenario)  # fmt: skip
+    env.reset(seed=0)
+    env.step(np.zeros((num_arms, 2)))
+    return env
+
+
+def _traced_env(scenario: str, num_arms: int) -> tuple[int, Any]:
+    """Bytes tracemalloc sees for :func:`_env_in_use`, and the env."""
     tracemalloc.start()
     try:
         before = tracemalloc.get_traced_memory()[0]
-        env = gym.make_vec(ARM_ID, num_envs=num_arms, vectorization_mode="vector_entry_point",
-                           scenario=scenario)  # fmt: skip
-        env.reset(seed=0)
-        env.step(np.zeros((num_arms, 2)))
+        env = _env_in_use(scenario, num_arms)
         return tracemalloc.get_traced_memory()[0] - before, env
     finally:
         tracemalloc.stop()
@@ -384,8 +397,8 @@ def memory_per_arm(scenario: str, num_arms: int | None = None) -> MemoryResult:
     """Memory per arm of the vector env on ``scenario``, at ``num_arms`` (:data:`MEMORY_ARMS`).
 
     What tracemalloc sees (construction, ``reset(seed=0)``, one step) is measured at N / 4
-    and N arms; the difference over the 3N / 4 extra arms leaves out what does not grow with
-    N. Refused while something else is tracing.
+    and N arms, after an untraced warm-up; the difference over the 3N / 4 extra arms leaves out
+    what does not grow with N. Refused while something else is tracing.
     """
     if tracemalloc.is_tracing():
         raise RuntimeError("memory_per_arm needs tracemalloc to itself; it is already tracing")
@@ -393,6 +406,7 @@ def memory_per_arm(scenario: str, num_arms: int | None = None) -> MemoryResult:
     small = max(1, big // 4)
     if big <= small:
         raise ValueError(f"num_arms must be >= 2, got {big!r}")
+    _env_in_use(scenario, small).close()  # one-time allocations (caches) happen here
     traced_small, env = _traced_env(scenario, small)
     env.close()
     traced_big, env = _traced_env(scenario, big)

@@ -102,6 +102,23 @@ def test_timed_kernel_restarts_its_arms_each_episode(monkeypatch: pytest.MonkeyP
     assert calls[1:] == [(0.0, 10), (0.0, 10), (0.0, 5)] * 2  # after the warm-up call
 
 
+def test_per_arm_arrays_counts_shared_memory_once() -> None:
+    from types import SimpleNamespace
+
+    class Holder:  # stands for a project class: walked into
+        __module__ = "dzarm.fake"
+
+    packed = np.zeros((5, 6))
+    inner = Holder()
+    inner.__dict__.update(packed=packed, a=packed[:, :2], b=packed[:, 2:].reshape(5, 2, 2))
+    outer = Holder()
+    opaque = SimpleNamespace(x=np.zeros(5))  # not a project class: not walked into
+    outer.__dict__.update(inner=inner, state=np.zeros((5, 4)), other=np.zeros((4, 5)),
+                          view_only=np.zeros((5, 3))[:, :1], opaque=opaque)  # fmt: skip
+    found = bench.per_arm_arrays(outer, 5)
+    assert found == {"inner.packed": 240, "state": 160, "view_only": 120}
+
+
 def _sizes(kernel: float, closed: float) -> list[bench.SizeResult]:
     return [bench.SizeResult(bench.TARGET_N, 10, kernel, 50, closed, closed)]
 
