@@ -716,7 +716,8 @@ def targets(result: BenchResult) -> list[Target]:
     ))  # fmt: skip
     out.append(Target(
         "whole dzarm bench run (default settings)", f"< {TARGET_RUN_SECONDS:g} s",
-        f"{result.seconds:.0f} s" + ("" if result.default_run else " (not the defaults)"),
+        f"{result.seconds:.0f} s ({result.cpu_seconds:.0f} s of CPU)"
+        + ("" if result.default_run else ", not the defaults"),
         result.seconds < TARGET_RUN_SECONDS if result.default_run else None,
     ))  # fmt: skip
     return out
