@@ -226,11 +226,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         sim.step(tau.reshape(1, 2))
         if self.render_mode is not None:
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
-        book = self._book  # TimeLimit's rule, in seconds of the scenario
-        ended = book.advance if book.active[0] else book.standing
-        terminated, truncated = ended(sim.diverged)
-        reward = float(sim.reward[0])
-        return sim.obs[0].copy(), reward, bool(terminated[0]), bool(truncated[0]), self._info()
+        # TimeLimit's rule, in seconds of the scenario (EpisodeBook.advance, for one arm)
+        terminated, truncated = self._book.advance_one(0, bool(sim.diverged[0]))
+        return sim.obs[0].copy(), float(sim.reward[0]), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""

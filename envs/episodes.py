@@ -73,6 +73,23 @@ class EpisodeBook:
         self.active = stepped & ~(terminated | truncated)
         return terminated, truncated
 
+    def advance_one(self, i: int, diverged: bool) -> tuple[bool, bool]:
+        """:meth:`advance` (or :meth:`standing` once ended) for episode ``i`` alone.
+
+        The same rule on Python scalars, for the single env's per-step path (a dozen numpy
+        calls on length-1 arrays cost more than the simulation step). Returns
+        ``(terminated, truncated)``.
+        """
+        steps, limit = int(self.steps[i]), int(self.limit[i])
+        if not self.active[i]:
+            return bool(diverged), steps >= limit
+        steps += 1
+        self.steps[i] = steps
+        terminated, truncated = bool(diverged), steps >= limit
+        if terminated or truncated:
+            self.active[i] = False
+        return terminated, truncated
+
     def advance_arms(self, arms: NDArray[np.int64], diverged: BoolArray) -> int:
         """:meth:`advance` for the active episodes ``arms`` only (int64 indices), in place.
 

@@ -160,6 +160,22 @@ def test_advance_arms_is_advance() -> None:
         assert np.array_equal(truncated[arms], b.truncated[arms])
 
 
+def test_advance_one_is_advance_then_standing() -> None:
+    """The single env's scalar path: the same counts and flags as advance (while active) and
+    standing (stepped past the end), for each episode of a book on its own."""
+    rng = np.random.default_rng(1)
+    for limit in (1, 2, 5):
+        a, b = EpisodeBook(1, limit), EpisodeBook(1, limit)
+        a.start(0)
+        b.start(0)
+        for _ in range(8):
+            diverged = np.array([rng.random() < 0.2])
+            ended = a.advance if a.active[0] else a.standing
+            terminated, truncated = ended(diverged)
+            assert b.advance_one(0, bool(diverged[0])) == (bool(terminated[0]), bool(truncated[0]))
+            assert np.array_equal(a.active, b.active) and np.array_equal(a.steps, b.steps)
+
+
 def test_episodes_can_be_set_back(tmp_path: Any) -> None:
     """What a training snapshot does: read every episode, set the list back."""
     sim = ArmBatch(2, SCENARIOS["randomized"])
