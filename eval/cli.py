@@ -132,6 +132,29 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _figure_formats(text: str) -> list[str]:
+    from dzarm.eval.figures import check_formats
+
+    try:
+        return list(check_formats([part.strip() for part in text.split(",")]))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _dpi(text: str) -> int:
+    from dzarm.eval.figures import MAX_DPI, MIN_DPI
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not MIN_DPI <= value <= MAX_DPI:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer in [{MIN_DPI}, {MAX_DPI}] dots per inch, got {text!r}"
+        )
+    return value
+
+
 def parse_sizes(text: str) -> list[int]:
     """Parse a comma list of batch sizes like ``1,16,256`` (integers >= 1, de-duplicated)."""
     try:
@@ -201,6 +224,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to write the JSON (default: OUT/results.json)",
     )
     ev.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ev.add_argument(
+        "--figure-format",
+        type=_figure_formats,
+        default=["png"],
+        metavar="LIST",
+        help="comma list of figure formats among png, pdf, svg (default: png)",
+    )
+    ev.add_argument(
+        "--dpi",
+        type=_dpi,
+        default=None,
+        metavar="N",
+        help="resolution of PNG figures [dots per inch] (default: 200)",
+    )
     ev.add_argument("--baseline", type=_controller_name, default=None, metavar="NAME",
                     help="also print each controller's error ratio to this one's")  # fmt: skip
     ev.add_argument(
@@ -483,14 +520,15 @@ def run_eval(args: argparse.Namespace) -> int:
     manifest.add(json_path, args.out / "results.md")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
     if not args.no_plots:
-        from dzarm.eval.figures import paper_figures, rms_chart
+        from dzarm.eval.figures import DEFAULT_DPI, paper_figures, rms_chart
 
+        look = {"formats": args.figure_format, "dpi": args.dpi or DEFAULT_DPI}
         with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
             for scenario in evaluation.scenarios:
                 folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
-                manifest.add(*paper_figures(evaluation, scenario, folder))
+                manifest.add(*paper_figures(evaluation, scenario, folder, **look))
                 bar.update(1)
-            manifest.add(rms_chart(evaluation, args.out / "rms_errors.png"))
+            manifest.add(*rms_chart(evaluation, args.out / "rms_errors.png", **look))
             bar.update(1)
         print(f"wrote figures to {args.out}/")
     if rrd is not None:

@@ -1,13 +1,28 @@
-"""Figures from harness results: the paper's Figs. 3-8 and an RMS-error chart (PNG).
+"""Figures from harness results: the paper's Figs. 3-8, the adaptive estimates, RMS errors.
 
-Every figure overlays the run's controllers on one scenario (first seed), like the paper's
-case 1 / case 2 comparison. Nothing here simulates; it only plots :class:`EpisodeResult`.
+Nothing here simulates; it only plots :class:`EpisodeResult` (first seed of each controller).
+Figures are sized for a printed page (7 in wide, 8 pt text) and follow three rules:
+
+- **No overlay hides a trace.** Figs. 4, 5, 7 and 8 are small multiples, one row per
+  controller, with a common y-range (a row whose range is far larger, a diverging controller
+  say, gets its own and says so). Fig. 6 is a grid of panels, one per controller.
+- **Legends outside the data.** Each row is labelled at its right (name, RMS value); what
+  several rows share (the dead band, line styles) is a figure legend below the axes.
+- **Long runs stay readable.** An episode longer than ``zoom_after`` seconds is drawn as a
+  min/max envelope over time bins, between zoomed windows on its first and last seconds.
+
+``fig_estimates`` plots the adaptive estimates êβ (eq. 30) and β̂a (eq. 31) against time,
+with the projection bounds of ``hinf-proj`` (docs/model.md §3) and the ideal β̂a = k̄/μ − 1
+of the episode's true plant.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -15,156 +30,659 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, FigureBase
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
 from dzarm.eval.palette import mpl_color
 
+FORMATS = ("png", "pdf", "svg")
+"""Formats ``--figure-format`` accepts."""
+
+DEFAULT_DPI = 200
+"""Resolution of raster output [dots per inch]: enough to print at the figures' size."""
+
+MIN_DPI, MAX_DPI = 50, 1200
+
+ZOOM_AFTER = 20.0
+"""Episodes longer than this [s] get zoomed windows beside a min/max envelope."""
+
+ZOOM_SECONDS = 2.0
+"""Length of each zoomed window [s]: the first and the last seconds of the episode."""
+
+ENVELOPE_BINS = 600
+"""Time bins of the min/max envelope over a long episode."""
+
+OWN_SCALE = 5.0
+"""A row whose y-span exceeds this multiple of the median row's gets its own y-range."""
+
+WIDTH = 7.0
+"""Figure width [in]: the text width of a two-column paper."""
+
+STYLE = {
+    "font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "figure.titlesize": 9,
+    "legend.fontsize": 7, "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 0.8,
+    "axes.linewidth": 0.6, "legend.frameon": False, "savefig.dpi": DEFAULT_DPI,
+    "svg.hashsalt": "dzarm", "path.simplify_threshold": 0.5,
+}  # fmt: skip
+
+_METADATA: dict[str, dict[str, Any]] = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}
+"""No time stamps, so the same run writes the same vector files."""
+
+COMPONENT_STYLES = ("-", "-.", ":")
+"""Line styles of estimate components: joint 1 / a1, joint 2 / a2, a3."""
+
+
+def check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+    """Validate figure formats (see :data:`FORMATS`); return them de-duplicated, in order."""
+    valid = ", ".join(FORMATS)
+    if not formats or any(not f for f in formats):
+        raise ValueError(f"empty figure format in {','.join(formats)!r}; valid: {valid}")
+    unknown = [f for f in formats if f not in FORMATS]
+    if unknown:
+        raise ValueError(f"unknown figure format {unknown[0]!r}; valid: {valid}")
+    return tuple(dict.fromkeys(formats))
+
+
+def check_dpi(dpi: int) -> int:
+    """Validate a resolution in [MIN_DPI, MAX_DPI] dots per inch."""
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or not MIN_DPI <= dpi <= MAX_DPI:
+        raise ValueError(f"dpi must be an integer in [{MIN_DPI}, {MAX_DPI}], got {dpi!r}")
+    return dpi
+
 
 def save_figure(fig: Figure, path: Path, dpi: int) -> None:
     """Save ``fig`` atomically in the format of ``path``'s suffix, then close it."""
+    fmt = path.suffix.lstrip(".") or "png"
     with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(temp, dpi=dpi, format=fmt, metadata=_METADATA.get(fmt))
     plt.close(fig)
+
+
+def save_formats(fig: Figure, stem: Path, formats: Sequence[str], dpi: int) -> list[Path]:
+    """Save ``fig`` as ``stem.<format>`` for each format, then close it; return the paths."""
+    paths = _save(fig, stem, formats, dpi)[0]
+    return paths
+
+
+def _save(
+    fig: Figure, stem: Path, formats: Sequence[str], dpi: int
+) -> tuple[list[Path], np.ndarray | None]:
+    """Save and close ``fig``; also return its PNG pixels (RGBA) if PNG is among the formats.
+
+    The PNG is drawn once, on an Agg canvas, and written from that buffer, which the
+    overview then reuses instead of drawing every axes again.
+    """
+    paths, pixels = [], None
+    for fmt in formats:
+        path = stem.with_name(f"{stem.name}.{fmt}")
+        if fmt == "png":
+            pixels = _pixels(fig, dpi)
+            _write_png(pixels, path, dpi)
+        else:
+            with atomic_path(path) as temp:
+                fig.savefig(temp, dpi=dpi, format=fmt, metadata=_METADATA.get(fmt))
+        paths.append(path)
+    plt.close(fig)
+    return paths, pixels
+
+
+def _pixels(fig: Figure, dpi: int) -> np.ndarray:
+    """``fig`` drawn at ``dpi`` as an (H, W, 4) uint8 array."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba()).copy()
+
+
+def _write_png(pixels: np.ndarray, path: Path, dpi: int) -> None:
+    from PIL import Image
+
+    with atomic_path(path) as temp:
+        rgb = np.ascontiguousarray(pixels[..., :3])  # opaque: the alpha channel adds nothing
+        Image.fromarray(rgb).save(temp, format="png", dpi=(dpi, dpi), compress_level=3)
+
+
+def _tile(rows: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
+    """Images side by side in rows, on white, each row as tall as its tallest image."""
+    width = max(sum(im.shape[1] for im in row) for row in rows)
+    strips = []
+    for row in rows:
+        height = max(im.shape[0] for im in row)
+        strip = np.full((height, width, 4), 255, dtype=np.uint8)
+        x = 0
+        for im in row:
+            strip[: im.shape[0], x : x + im.shape[1]] = im
+            x += im.shape[1]
+        strips.append(strip)
+    return np.concatenate(strips, axis=0)
 
 
 def _color(name: str, i: int) -> tuple[float, float, float]:
     return mpl_color(name, i)
 
 
-def _label(ep: EpisodeResult) -> str:
-    if ep.metrics.diverged:
-        return f"{ep.controller} (diverged at {ep.metrics.diverged_at:.2f} s)"
+# --- time axes: whole episode, or zoom windows beside an envelope ---------------------------
+
+
+@dataclass(frozen=True)
+class Window:
+    """One column of a time plot: samples in [start, stop] s, drawn raw or as an envelope."""
+
+    start: float
+    stop: float
+    title: str
+    envelope: bool = False
+
+
+def time_windows(
+    episodes: Sequence[EpisodeResult], zoom_after: float = ZOOM_AFTER,
+    zoom_seconds: float = ZOOM_SECONDS,
+) -> list[Window]:  # fmt: skip
+    """The columns of a time plot: the whole run, or first / envelope / last for a long one."""
+    end = max(float(ep.t[-1] + ep.dt) for ep in episodes)
+    if end <= zoom_after:
+        return [Window(0.0, end, "")]
+    width = end / ENVELOPE_BINS
+    return [
+        Window(0.0, zoom_seconds, f"first {zoom_seconds:g} s"),
+        Window(0.0, end, f"whole run: min/max per {width:.2g} s", envelope=True),
+        Window(end - zoom_seconds, end, f"last {zoom_seconds:g} s"),
+    ]
+
+
+def envelope(
+    t: np.ndarray, y: np.ndarray, start: float, stop: float, bins: int = ENVELOPE_BINS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Min and max of ``y`` over ``bins`` equal time bins of [start, stop]: (centres, lo, hi).
+
+    Empty bins are left out; non-finite samples are ignored (a bin of them only is NaN).
+    """
+    edges = np.linspace(start, stop, bins + 1)
+    first = np.searchsorted(t, edges[:-1])
+    keep = np.searchsorted(t, edges[1:]) > first
+    first = first[keep]
+    if first.size == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    y = np.where(np.isfinite(y), y, np.nan)[: np.searchsorted(t, stop)]
+    centres = 0.5 * (edges[:-1] + edges[1:])[keep]
+    return centres, np.fmin.reduceat(y, first), np.fmax.reduceat(y, first)
+
+
+def _draw_series(ax: Axes, t: np.ndarray, y: np.ndarray, window: Window, **style: Any) -> None:
+    if window.envelope:
+        c, lo, hi = envelope(t, y, window.start, window.stop)
+        ax.fill_between(c, lo, hi, color=style.get("color"), lw=0.3, alpha=0.85, zorder=2)
+        return
+    a, b = np.searchsorted(t, [window.start, window.stop], side="left")
+    if b > a:
+        ax.plot(t[a : b + 1], y[a : b + 1], zorder=2, **style)
+
+
+def _time_grid(target: FigureBase, rows: int, windows: Sequence[Window]) -> np.ndarray:
+    """A rows x len(windows) grid of axes; columns share x, zoom windows are narrow."""
+    ratios = [3.0 if w.envelope else 1.0 for w in windows] if len(windows) > 1 else [1.0]
+    axes = target.subplots(rows, len(windows), sharex="col", squeeze=False,
+                           gridspec_kw={"width_ratios": ratios})  # fmt: skip
+    for j, window in enumerate(windows):
+        axes[0, j].set_xlim(window.start, window.stop)
+        if window.title:
+            axes[0, j].set_title(window.title)
+        axes[-1, j].set_xlabel("time [s]")
+        for ax in axes[:, j]:
+            ax.margins(x=0)
+            if j:
+                ax.tick_params(labelleft=False)
+    return axes
+
+
+def _robust_range(series: Sequence[np.ndarray]) -> tuple[float, float] | None:
+    """The 0.1-99.9 percentile range of the finite values, so one spike does not flatten all."""
+    finite = [s[np.isfinite(s)] for s in series]
+    finite = [s for s in finite if s.size]
+    if not finite:
+        return None
+    lo, hi = np.percentile(np.concatenate(finite), [0.1, 99.9])
+    return float(lo), float(hi)
+
+
+def row_limits(
+    rows: Sequence[Sequence[np.ndarray]],
+    extra: Sequence[tuple[float, float] | None] | None = None,
+) -> list[tuple[tuple[float, float], bool]]:
+    """Y-limits per row and whether the row has its own scale (see :data:`OWN_SCALE`).
+
+    Rows share one range, except those whose span exceeds OWN_SCALE x the median span.
+    ``extra`` adds a range a row must show (the dead band, a projection bound).
+    """
+    ranges: list[tuple[float, float] | None] = []
+    for i, series in enumerate(rows):
+        r = _robust_range(series)
+        more = extra[i] if extra is not None else None
+        if more is not None:
+            r = more if r is None else (min(r[0], more[0]), max(r[1], more[1]))
+        ranges.append(r)
+    spans = [hi - lo for lo, hi in (r for r in ranges if r is not None)]
+    typical = float(np.median(spans)) if spans else 0.0
+    own = [r is not None and typical > 0 and r[1] - r[0] > OWN_SCALE * typical for r in ranges]
+    shared = [r for r, o in zip(ranges, own, strict=True) if r is not None and not o]
+    common = (min(r[0] for r in shared), max(r[1] for r in shared)) if shared else (-1.0, 1.0)
+
+    def padded(r: tuple[float, float]) -> tuple[float, float]:
+        pad = 0.08 * max(r[1] - r[0], 1e-9 * max(1.0, abs(r[0])))
+        return r[0] - pad, r[1] + pad
+
+    return [(padded(r if o and r is not None else common), o)
+            for r, o in zip(ranges, own, strict=True)]  # fmt: skip
+
+
+def _row_label(ax: Axes, color: Any, text: str, **style: Any) -> None:
+    """The row's legend, at the right of its last axes: a line sample and the text."""
+    handle = Line2D([], [], color=color, lw=1.5, **style)
+    ax.legend([handle], [text], loc="center left", bbox_to_anchor=(1.02, 0.5),
+              handlelength=1.2, borderaxespad=0.0)  # fmt: skip
+
+
+def _name(ep: EpisodeResult) -> str:
+    if ep.metrics.diverged and ep.metrics.diverged_at is not None:
+        return f"{ep.controller}\ndiverged at {ep.metrics.diverged_at:.2f} s"
     return ep.controller
 
 
-def plot_reference(ax: Axes, ep: EpisodeResult) -> None:
-    """Fig. 3: the reference trajectories theta_d1, theta_d2."""
-    ax.plot(ep.t, ep.theta_d[:, 0], label=r"$\theta_{d1}$", color="k")
-    ax.plot(ep.t, ep.theta_d[:, 1], label=r"$\theta_{d2}$", color="k", ls="--")
-    ax.set(xlabel="time [s]", ylabel="angle [rad]", title="Fig. 3: reference trajectories")
-    ax.legend(loc="upper right")
+def _rms_text(value: float, unit: str) -> str:
+    """The RMS value for a row label (nothing if undefined, e.g. no steady state)."""
+    if not math.isfinite(value):
+        return ""
+    return f"\nRMS {value:.3f} {unit}" if abs(value) < 1000 else f"\nRMS {value:.3g} {unit}"
 
 
-def plot_error(ax: Axes, episodes: Sequence[EpisodeResult], joint: int) -> None:
-    """Figs. 4-5: the error angle of link ``joint`` (0 or 1) for each controller [mrad]."""
-    for i, ep in enumerate(episodes):
-        ax.plot(
-            ep.t, 1e3 * ep.error[:, joint], lw=0.8, label=_label(ep), color=_color(ep.controller, i)
-        )
-    ax.axhline(0.0, color="k", lw=0.5)
-    ax.set(xlabel="time [s]", ylabel=f"$e_{joint + 1}$ [mrad]",
-           title=f"Fig. {4 + joint}: error angle, link {joint + 1}")  # fmt: skip
-    _robust_ylim(ax, [1e3 * ep.error[:, joint] for ep in episodes])
-    ax.legend(loc="upper right", fontsize=8)
+# --- Figs. 3-8 --------------------------------------------------------------------------
 
 
-def plot_tip(ax: Axes, episodes: Sequence[EpisodeResult]) -> None:
-    """Fig. 6: tip position; y exaggerated in mm, the reference runs along y = 0."""
+def draw_reference(target: FigureBase, ep: EpisodeResult, windows: Sequence[Window]) -> None:
+    """Fig. 3: the reference trajectories θd1, θd2 (eq. 49)."""
+    axes = _time_grid(target, 1, windows)
+    for ax, window in zip(axes[0], windows, strict=True):
+        for joint, ls in enumerate(("-", "--")):
+            _draw_series(ax, ep.t, ep.theta_d[:, joint], window, color="k", ls=ls, lw=1.0)
+    axes[0, 0].set_ylabel("angle [rad]")
+    handles = [Line2D([], [], color="k", ls=ls) for ls in ("-", "--")]
+    axes[0, -1].legend(handles, [r"$\theta_{d1}$", r"$\theta_{d2}$"], loc="center left",
+                       bbox_to_anchor=(1.02, 0.5), borderaxespad=0.0)  # fmt: skip
+
+
+def draw_errors(
+    target: FigureBase, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
+) -> None:
+    """Figs. 4-5: the error angle e = θ − θd of link ``joint`` [mrad], one row per controller."""
+    axes = _time_grid(target, len(episodes), windows)
+    series = [1e3 * ep.error[:, joint] for ep in episodes]
+    limits = row_limits([[s] for s in series])
+    for i, (ep, y, (ylim, own)) in enumerate(zip(episodes, series, limits, strict=True)):
+        color = _color(ep.controller, i)
+        for ax, window in zip(axes[i], windows, strict=True):
+            ax.axhline(0.0, color="0.6", lw=0.5, zorder=1)
+            _draw_series(ax, ep.t, y, window, color=color, lw=0.7)
+            ax.set_ylim(*ylim)
+        axes[i, 0].set_ylabel(f"$e_{joint + 1}$ [mrad]")
+        rms = _rms_text(1e3 * ep.metrics.rms_error[joint], "mrad")
+        _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
+
+
+def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
+    """Fig. 6: tip paths, y exaggerated [mm]; the reference runs along y = 0. One panel each."""
+    n = len(episodes)
+    cols = min(3, n)
+    grid_rows = math.ceil(n / cols)
+    axes = target.subplots(grid_rows, cols, sharex=True, sharey=True, squeeze=False)
     ref = episodes[0].reference_tip
-    ax.plot(ref[:, 0], 1e3 * ref[:, 1], color="k", lw=2, label="reference")
+    ylim, _ = row_limits([[1e3 * ep.tip[:, 1] for ep in episodes]])[0]
     for i, ep in enumerate(episodes):
-        ax.plot(
-            ep.tip[:, 0],
-            1e3 * ep.tip[:, 1],
-            lw=0.7,
-            label=_label(ep),
-            color=_color(ep.controller, i),
-        )
-    ax.set(xlabel="tip x [m]", ylabel="tip y [mm]", title="Fig. 6: tip position")
-    _robust_ylim(ax, [1e3 * ep.tip[:, 1] for ep in episodes])
-    ax.legend(loc="upper right", fontsize=8)
+        ax = axes.flat[i]
+        ax.plot(ref[:, 0], 1e3 * ref[:, 1], color="k", lw=1.0, zorder=1)
+        ax.plot(ep.tip[:, 0], 1e3 * ep.tip[:, 1], color=_color(ep.controller, i), lw=0.6)
+        rms = _rms_text(1e3 * ep.metrics.rms_tip_error, "mm").replace("\n", ", ")
+        ax.set_title(_name(ep).replace("\n", ", ") + rms, color=_color(ep.controller, i))
+        ax.set_ylim(*ylim)
+    for ax in axes.flat[n:]:
+        ax.remove()
+    for ax in axes[:, 0]:
+        ax.set_ylabel("tip y [mm]")
+    for i in range(n):  # the lowest panel of each column carries the x label
+        if i + cols >= n:
+            axes.flat[i].set_xlabel("tip x [m]")
+            axes.flat[i].tick_params(labelbottom=True)
+    target.legend([Line2D([], [], color="k", lw=1.0)], ["reference (y = 0)"],
+                  loc="outside lower center")  # fmt: skip
 
 
-def plot_torque(ax: Axes, episodes: Sequence[EpisodeResult], joint: int) -> None:
-    """Figs. 7-8: commanded input torque of link ``joint``, with the true dead-zone shaded."""
-    dz = episodes[0].truth.deadzone
-    ax.axhspan(dz.b_l[joint], dz.b_r[joint], color="0.85", label="dead-zone (true)")
-    for i, ep in enumerate(episodes):
-        ax.plot(ep.t, ep.torque[:, joint], lw=0.8, label=_label(ep), color=_color(ep.controller, i))
-    ax.set(xlabel="time [s]", ylabel=rf"$\tau_{joint + 1}$ [N m]",
-           title=f"Fig. {7 + joint}: input torque, link {joint + 1}")  # fmt: skip
-    _robust_ylim(ax, [ep.torque[:, joint] for ep in episodes])
-    ax.legend(loc="upper right", fontsize=8)
+def draw_torques(
+    target: FigureBase, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
+) -> None:
+    """Figs. 7-8: commanded torque τ of link ``joint`` [N m], one row per controller.
+
+    The grey band is the true dead band [b_l, b_r] of the episode's plant (eq. 10), where the
+    command has no effect.
+    """
+    axes = _time_grid(target, len(episodes), windows)
+    bands = [(ep.truth.deadzone.b_l[joint], ep.truth.deadzone.b_r[joint]) for ep in episodes]
+    limits = row_limits([[ep.torque[:, joint]] for ep in episodes], bands)
+    for i, (ep, (ylim, own)) in enumerate(zip(episodes, limits, strict=True)):
+        color = _color(ep.controller, i)
+        for ax, window in zip(axes[i], windows, strict=True):
+            ax.axhspan(*bands[i], color="0.87", lw=0, zorder=0)
+            _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6)
+            ax.set_ylim(*ylim)
+        axes[i, 0].set_ylabel(rf"$\tau_{joint + 1}$ [N m]")
+        rms = _rms_text(ep.metrics.rms_torque[joint], "N m")
+        _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
+    lo, hi = bands[0]
+    same = all(b == bands[0] for b in bands)
+    text = f"true dead band [{lo:g}, {hi:g}] N m" if same else "true dead band of each plant"
+    target.legend([Patch(color="0.87")], [text], loc="outside lower center")
 
 
-def _robust_ylim(ax: Axes, series: Sequence[np.ndarray]) -> None:
-    """Clip the y-range to the 0.1-99.9 percentiles so one diverging trace does not flatten all."""
-    finite = [s[np.isfinite(s)] for s in series if np.isfinite(s).any()]
-    if not finite:
-        return
-    values = np.concatenate(finite)
-    lo, hi = np.percentile(values, [0.1, 99.9])
-    pad = 0.15 * max(hi - lo, 1e-9)
-    ax.set_ylim(lo - pad, hi + pad)
+# --- adaptive estimates -----------------------------------------------------------------
 
 
-def paper_figures(evaluation: Evaluation, scenario: str, out: Path) -> list[Path]:
-    """Write Figs. 3-8 and a combined overview for ``scenario`` into ``out``; return the paths."""
+def law_info(info: dict[str, Any], dt: float = 5e-4) -> dict[str, Any] | None:
+    """The ``describe()`` of the adaptive law inside a controller's ``describe()`` output.
+
+    The law itself has ``gains``; ``hinf+dzi`` nests it under ``base``; the residual names its
+    base controller in ``residual.base``, which is rebuilt here to read its settings.
+    """
+    if "gains" in info:
+        return info
+    if isinstance(info.get("base"), dict):
+        return law_info(info["base"], dt)
+    base = info.get("residual", {}).get("base") if isinstance(info.get("residual"), dict) else None
+    if isinstance(base, str):
+        from dzarm.controllers import make_controller
+
+        try:
+            rebuilt = make_controller(base, info.get("dt", dt))
+        except (ValueError, KeyError):
+            return None
+        describe = getattr(rebuilt, "describe", None)
+        return law_info(describe(), dt) if callable(describe) else None
+    return None
+
+
+def projection_bounds(info: dict[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The interval β̂a is projected onto (``hinf-proj``, docs/model.md §3), or None.
+
+    From the controller's A4 bounds and k̄: [k̄/μmax − 1, k̄/μmin − 1] per joint.
+    """
+    from dzarm.controllers.hinf import DeadZoneBounds
+
+    law = law_info(info)
+    if law is None or not law.get("bounds"):
+        return None
+    lo, hi = DeadZoneBounds(**law["bounds"]).beta_a_interval(tuple(law["gains"]["kbar"]))
+    return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+
+def ideal_beta_a(ep: EpisodeResult) -> np.ndarray | None:
+    """β̂a = k̄/μ − 1 of the episode's true slopes per joint (NaN where μl ≠ μr), or None."""
+    law = law_info(ep.controller_info)
+    if law is None:
+        return None
+    dz = ep.truth.deadzone
+    mu_r, mu_l = np.asarray(dz.mu_r, dtype=float), np.asarray(dz.left_slopes, dtype=float)
+    ideal = np.asarray(law["gains"]["kbar"], dtype=float) / mu_r - 1.0
+    return np.where(np.isclose(mu_r, mu_l), ideal, np.nan)
+
+
+ESTIMATES = (("beta_a", 0), ("beta_a", 1), ("e_beta", 0), ("e_beta", 1), ("e_beta", 2))
+"""The rows of the estimates figure: (key in ``EpisodeResult.estimates``, component)."""
+
+
+def estimate_rows(episodes: Sequence[EpisodeResult]) -> list[tuple[str, int]]:
+    """The rows of :data:`ESTIMATES` that at least one of ``episodes`` has."""
+    return [(key, k) for key, k in ESTIMATES if any(
+        key in ep.estimates and ep.estimates[key].shape[1] > k for ep in episodes)]  # fmt: skip
+
+
+def _estimate_label(key: str, k: int) -> str:
+    if key == "beta_a":
+        return rf"$\hat\beta_{{a,{k + 1}}}$ [–]"
+    return rf"$\hat e_{{\beta,{k + 1}}}$ [kg m$^2$]"
+
+
+def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
+    """The adaptive estimates against time: one column per adaptive controller, one row each.
+
+    Rows: β̂a per joint (eq. 31), with the projection bounds where the controller projects
+    (``hinf-proj`` and the controllers built on it) and the ideal k̄/μ − 1 of the true plant;
+    then êβ (eq. 30), the estimate of β − β0 = (a1, a2, a3) − β0 [kg m²]. Rows share y.
+    """
+    cols = [ep for ep in episodes if ep.estimates]
+    rows = estimate_rows(cols)
+    axes = target.subplots(len(rows), len(cols), sharex=True, squeeze=False)
+    end = max(float(ep.t[-1] + ep.dt) for ep in cols)
+    bounds = [projection_bounds(ep.controller_info) for ep in cols]
+    for i, (key, k) in enumerate(rows):
+        values = [ep.estimates[key][:, k] if key in ep.estimates else None for ep in cols]
+        extra = [None if b is None or key != "beta_a" else (float(b[0][k]), float(b[1][k]))
+                 for b in bounds]  # fmt: skip
+        limits = row_limits([[] if v is None else [v] for v in values], extra)
+        for j, (ep, v) in enumerate(zip(cols, values, strict=True)):
+            ax, color = axes[i, j], _color(ep.controller, episodes.index(ep))
+            ax.set_ylim(*limits[j][0])
+            ax.tick_params(labelleft=j == 0 or limits[j][1])
+            if v is None:
+                ax.text(0.5, 0.5, "not adapted\n(eq. 50)", transform=ax.transAxes,
+                        ha="center", va="center", color="0.4")  # fmt: skip
+                continue
+            if key == "beta_a":
+                _draw_beta_a_guides(ax, ep, None if bounds[j] is None else bounds[j], k)
+            ax.plot(ep.t, v, color=color, lw=0.9, zorder=2)
+        axes[i, 0].set_ylabel(_estimate_label(key, k))
+    for j, ep in enumerate(cols):
+        axes[0, j].set_xlim(0.0, end)
+        axes[0, j].set_title(_name(ep).replace("\n", ", "),
+                             color=_color(ep.controller, episodes.index(ep)))  # fmt: skip
+        axes[-1, j].set_xlabel("time [s]")
+    handles = [Line2D([], [], color="k", ls="--", lw=0.7),
+               Line2D([], [], color="0.55", lw=2.5, alpha=0.5)]  # fmt: skip
+    labels = [r"projection bounds of $\hat\beta_a$ (A4)", r"$\bar k/\mu - 1$ of the true plant"]
+    target.legend(handles, labels, loc="outside lower center", ncols=2)
+
+
+def _draw_beta_a_guides(
+    ax: Axes, ep: EpisodeResult, bounds: tuple[np.ndarray, np.ndarray] | None, joint: int
+) -> None:
+    ideal = ideal_beta_a(ep)
+    if ideal is not None and np.isfinite(ideal[joint]):
+        ax.axhline(ideal[joint], color="0.55", lw=2.5, alpha=0.5, zorder=1)
+    if bounds is not None:
+        for value in (bounds[0][joint], bounds[1][joint]):
+            ax.axhline(value, color="k", ls="--", lw=0.7, zorder=3, gid="projection-bound")
+
+
+# --- writing ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Plot:
+    name: str
+    title: str
+    height: float
+    """Height of the standalone figure [in]."""
+    draw: Callable[[FigureBase], None]
+
+
+def _rows_height(rows: int) -> float:
+    return 1.1 + 0.82 * rows
+
+
+def _plots(
+    episodes: Sequence[EpisodeResult], windows: Sequence[Window]
+) -> tuple[list[_Plot], _Plot | None]:
+    """Figs. 3-8 and, if any controller adapts, the estimates figure."""
+    n = len(episodes)
+    tip_rows = math.ceil(n / min(3, n))
+    plots = [
+        _Plot("fig3_reference", "Fig. 3: reference trajectories", 2.3,
+              lambda f: draw_reference(f, episodes[0], windows)),
+        _Plot("fig4_error_link1", "Fig. 4: error angle, link 1", _rows_height(n),
+              lambda f: draw_errors(f, episodes, 0, windows)),
+        _Plot("fig5_error_link2", "Fig. 5: error angle, link 2", _rows_height(n),
+              lambda f: draw_errors(f, episodes, 1, windows)),
+        _Plot("fig6_tip", "Fig. 6: tip position", 1.2 + 1.7 * tip_rows,
+              lambda f: draw_tip(f, episodes)),
+        _Plot("fig7_torque_link1", "Fig. 7: input torque, link 1", _rows_height(n) + 0.2,
+              lambda f: draw_torques(f, episodes, 0, windows)),
+        _Plot("fig8_torque_link2", "Fig. 8: input torque, link 2", _rows_height(n) + 0.2,
+              lambda f: draw_torques(f, episodes, 1, windows)),
+    ]  # fmt: skip
+    adaptive = [ep for ep in episodes if ep.estimates]
+    estimates = None
+    if adaptive:
+        rows = len(estimate_rows(adaptive))
+        estimates = _Plot("fig_estimates", "Adaptive estimates", 0.5 + _rows_height(rows),
+                          lambda f: draw_estimates(f, episodes))  # fmt: skip
+    return plots, estimates
+
+
+def paper_figures(
+    evaluation: Evaluation,
+    scenario: str,
+    out: Path,
+    *,
+    formats: Sequence[str] = ("png",),
+    dpi: int = DEFAULT_DPI,
+    zoom_after: float = ZOOM_AFTER,
+    zoom_seconds: float = ZOOM_SECONDS,
+) -> list[Path]:
+    """Write Figs. 3-8, ``fig_estimates`` and an overview of Figs. 3-8 for ``scenario``.
+
+    Each figure is written once per format (``out/<name>.<format>``); returns the paths.
+    """
+    formats, dpi = check_formats(formats), check_dpi(dpi)
     out.mkdir(parents=True, exist_ok=True)
     episodes = [evaluation.select(c, scenario)[0] for c in evaluation.controllers
                 if evaluation.select(c, scenario)]  # fmt: skip
     if not episodes:
         return []
-    plots = [
-        ("fig3_reference", lambda ax: plot_reference(ax, episodes[0])),
-        ("fig4_error_link1", lambda ax: plot_error(ax, episodes, 0)),
-        ("fig5_error_link2", lambda ax: plot_error(ax, episodes, 1)),
-        ("fig6_tip", lambda ax: plot_tip(ax, episodes)),
-        ("fig7_torque_link1", lambda ax: plot_torque(ax, episodes, 0)),
-        ("fig8_torque_link2", lambda ax: plot_torque(ax, episodes, 1)),
-    ]
-    paths = []
-    for name, draw in plots:
-        fig, ax = plt.subplots(figsize=(7, 3.6), layout="constrained")
-        draw(ax)
-        fig.suptitle(f"scenario {scenario}, seed {episodes[0].seed}", fontsize=9)
-        paths.append(out / f"{name}.png")
-        save_figure(fig, paths[-1], dpi=110)
-    fig, axes = plt.subplots(3, 2, figsize=(13, 10.5), layout="constrained")
-    for (_, draw), ax in zip(plots, axes.flat, strict=True):
-        draw(ax)
-    fig.suptitle(f"Paper Figs. 3-8 reproduced: scenario {scenario}, seed {episodes[0].seed}")
-    paths.append(out / "overview.png")
-    save_figure(fig, paths[-1], dpi=90)
+    windows = time_windows(episodes, zoom_after, zoom_seconds)
+    plots, estimates = _plots(episodes, windows)
+    caption = f"scenario {scenario}, seed {episodes[0].seed}"
+    paths: list[Path] = []
+    pixels: dict[str, np.ndarray] = {}
+    with plt.rc_context(STYLE):
+        for plot in [*plots, *([estimates] if estimates else [])]:
+            fig = plt.figure(figsize=(WIDTH, plot.height), layout="constrained")
+            plot.draw(fig)
+            fig.suptitle(f"{plot.title}: {caption}")
+            written, image = _save(fig, out / plot.name, formats, dpi)
+            paths += written
+            if image is not None:
+                pixels[plot.name] = image
+        paths += _overview(plots, pixels, out / "overview", formats, dpi, caption)
     return paths
 
 
-def rms_chart(evaluation: Evaluation, path: Path) -> Path:
+OVERVIEW = (("fig3_reference", "fig6_tip"), ("fig4_error_link1", "fig5_error_link2"),
+            ("fig7_torque_link1", "fig8_torque_link2"))  # fmt: skip
+"""The overview's grid of Figs. 3-8: the compact figures first."""
+
+
+def _overview(
+    plots: Sequence[_Plot], pixels: dict[str, np.ndarray], stem: Path, formats: Sequence[str],
+    dpi: int, caption: str,
+) -> list[Path]:  # fmt: skip
+    """Figs. 3-8 on one page: the PNG tiles the figures' own pixels; vector formats redraw."""
+    title = f"Paper Figs. 3-8 reproduced: {caption}"
+    paths = []
+    if "png" in formats:
+        head = plt.figure(figsize=(2 * WIDTH, 0.35))
+        head.text(0.5, 0.5, title, ha="center", va="center", fontsize=10)
+        banner = _pixels(head, dpi)
+        plt.close(head)
+        image = _tile([[banner], *[[pixels[name] for name in row] for row in OVERVIEW]])
+        paths.append(stem.with_name(f"{stem.name}.png"))
+        _write_png(image, paths[-1], dpi)
+    vector = [f for f in formats if f != "png"]
+    if vector:
+        by_name = {p.name: p for p in plots}
+        grid = [[by_name[name] for name in row] for row in OVERVIEW]
+        heights = [max(p.height for p in row) for row in grid]
+        fig = plt.figure(figsize=(2 * WIDTH, sum(heights) + 0.3), layout="constrained")
+        cells = fig.subfigures(len(grid), 2, height_ratios=heights).flat
+        for sub, plot in zip(cells, [p for row in grid for p in row], strict=True):
+            plot.draw(sub)
+            sub.suptitle(plot.title)
+        fig.suptitle(title, fontsize=10)
+        paths += _save(fig, stem, vector, dpi)[0]
+    return paths
+
+
+def rms_chart(
+    evaluation: Evaluation,
+    path: Path,
+    *,
+    formats: Sequence[str] | None = None,
+    dpi: int = DEFAULT_DPI,
+) -> list[Path]:
+    """Write :func:`rms_figure` as ``path`` with each format's suffix (default: ``path``'s own).
+
+    Returns the paths.
+    """
+    formats = check_formats(formats or [path.suffix.lstrip(".") or "png"])
+    dpi = check_dpi(dpi)
+    with plt.rc_context(STYLE):
+        return save_formats(rms_figure(evaluation), path.with_suffix(""), formats, dpi)
+
+
+def _minor_log_label(value: float, _: object) -> str:
+    """Label the minor ticks 2 and 5 of each decade of a log axis, as plain numbers."""
+    if value <= 0:
+        return ""
+    mantissa = round(value / 10 ** math.floor(math.log10(value)), 6)
+    return f"{value:g}" if mantissa in (2.0, 5.0) else ""
+
+
+def rms_figure(evaluation: Evaluation) -> Figure:
     """Grouped bars of steady-state RMS error [mrad], controllers x scenarios, one panel per link.
 
     Bars are means over the seeds that did not diverge, with std whiskers; "k div" marks a
     cell where k seeds diverged (no bar when all did).
     """
+    from matplotlib.ticker import FuncFormatter
+
     summary = {(r["controller"], r["scenario"]): r for r in evaluation.summary()}
     controllers, scenarios = evaluation.controllers, evaluation.scenarios
     width = 0.8 / len(controllers)
     x = np.arange(len(scenarios))
-    fig, axes = plt.subplots(
-        1, 2, figsize=(max(7, 1.6 * len(scenarios) + 4), 4), layout="constrained"
-    )
+    fig, axes = plt.subplots(1, 2, figsize=(max(WIDTH, 0.9 * len(scenarios) + 3), 3.4),
+                             layout="constrained")  # fmt: skip
     for joint, ax in enumerate(axes):
         for i, c in enumerate(controllers):
             means, stds, diverged = [], [], []
             for s in scenarios:
                 row = summary.get((c, s))
-                m = np.nan if row is None else row["rms_error_mean"][joint]
-                means.append(1e3 * m)
+                means.append(np.nan if row is None else 1e3 * row["rms_error_mean"][joint])
                 stds.append(
                     0.0 if row is None else 1e3 * np.nan_to_num(row["rms_error_std"][joint])
                 )
                 diverged.append(0 if row is None else int(row["n_diverged"]))
             pos = x - 0.4 + width * (i + 0.5)
-            ax.bar(pos, np.nan_to_num(means), width, yerr=stds, label=c, color=_color(c, i))
+            ax.bar(pos, np.nan_to_num(means), width, yerr=stds, label=c, color=_color(c, i),
+                   error_kw={"lw": 0.6})  # fmt: skip
             for p, d in zip(pos, diverged, strict=True):
                 if d:  # x in data units, y in axes fraction: just above the x axis
-                    ax.text(p, 0.02, f"{d} div", ha="center", va="bottom", fontsize=7,
+                    ax.text(p, 0.02, f"{d} div", ha="center", va="bottom", fontsize=6,
                             rotation=90, transform=ax.get_xaxis_transform())  # fmt: skip
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # 0.1, not 10^-1
+        ax.yaxis.set_minor_formatter(FuncFormatter(_minor_log_label))
         ax.set_xticks(x, scenarios, rotation=30, ha="right")
         ax.set(ylabel=f"steady-state RMS $e_{joint + 1}$ [mrad]", title=f"link {joint + 1}")
-    axes[0].legend(fontsize=8)
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper")
+    return fig
