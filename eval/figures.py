@@ -253,11 +253,12 @@ def _robust_range(series: Sequence[np.ndarray]) -> tuple[float, float] | None:
 def row_limits(
     rows: Sequence[Sequence[np.ndarray]],
     extra: Sequence[tuple[float, float] | None] | None = None,
+    own: Sequence[bool] | None = None,
 ) -> list[tuple[tuple[float, float], bool]]:
     """Y-limits per row and whether the row has its own scale (see :data:`OWN_SCALE`).
 
-    Rows share one range, except those whose span exceeds OWN_SCALE x the median span.
-    ``extra`` adds a range a row must show (the dead band, a projection bound).
+    Rows share one range, except those whose span exceeds OWN_SCALE x the median span (or
+    those ``own`` names). ``extra`` adds a range a row must show (the dead band, a bound).
     """
     ranges: list[tuple[float, float] | None] = []
     for i, series in enumerate(rows):
@@ -268,7 +269,9 @@ def row_limits(
         ranges.append(r)
     spans = [hi - lo for lo, hi in (r for r in ranges if r is not None)]
     typical = float(np.median(spans)) if spans else 0.0
-    own = [r is not None and typical > 0 and r[1] - r[0] > OWN_SCALE * typical for r in ranges]
+    if own is None:
+        own = [r is not None and typical > 0 and r[1] - r[0] > OWN_SCALE * typical
+               for r in ranges]  # fmt: skip
     shared = [r for r, o in zip(ranges, own, strict=True) if r is not None and not o]
     common = (min(r[0] for r in shared), max(r[1] for r in shared)) if shared else (-1.0, 1.0)
 
@@ -293,9 +296,9 @@ def _name(ep: EpisodeResult) -> str:
     return ep.controller
 
 
-def _rms_text(value: float, unit: str) -> str:
-    """The RMS value for a row label (nothing if undefined, e.g. no steady state)."""
-    if not math.isfinite(value):
+def _rms_text(value: float, unit: str, ep: EpisodeResult) -> str:
+    """The RMS value for a row label; nothing if undefined or diverged (as in the tables)."""
+    if ep.metrics.diverged or not math.isfinite(value):
         return ""
     return f"\nRMS {value:.3f} {unit}" if abs(value) < 1000 else f"\nRMS {value:.3g} {unit}"
 
@@ -329,33 +332,40 @@ def draw_errors(
             _draw_series(ax, ep.t, y, window, color=color, lw=0.7)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(f"$e_{joint + 1}$ [mrad]")
-        rms = _rms_text(1e3 * ep.metrics.rms_error[joint], "mrad")
+        rms = _rms_text(1e3 * ep.metrics.rms_error[joint], "mrad", ep)
         _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
 
 
 def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
-    """Fig. 6: tip paths, y exaggerated [mm]; the reference runs along y = 0. One panel each."""
+    """Fig. 6: tip paths, y exaggerated [mm]; the reference runs along y = 0. One panel each.
+
+    Panels share their axes, except a path far off the others (a diverging one), which gets
+    its own and says so.
+    """
     n = len(episodes)
     cols = min(3, n)
-    grid_rows = math.ceil(n / cols)
-    axes = target.subplots(grid_rows, cols, sharex=True, sharey=True, squeeze=False)
+    axes = target.subplots(math.ceil(n / cols), cols, squeeze=False)
     ref = episodes[0].reference_tip
-    ylim, _ = row_limits([[1e3 * ep.tip[:, 1] for ep in episodes]])[0]
+    ylims = row_limits([[1e3 * ep.tip[:, 1]] for ep in episodes])
+    own = [o for _, o in ylims]
+    ref_x = (float(ref[:, 0].min()), float(ref[:, 0].max()))
+    xlims = row_limits([[ep.tip[:, 0]] for ep in episodes], [ref_x] * n, own)
     for i, ep in enumerate(episodes):
-        ax = axes.flat[i]
+        ax, color = axes.flat[i], _color(ep.controller, i)
         ax.plot(ref[:, 0], 1e3 * ref[:, 1], color="k", lw=1.0, zorder=1)
-        ax.plot(ep.tip[:, 0], 1e3 * ep.tip[:, 1], color=_color(ep.controller, i), lw=0.6)
-        rms = _rms_text(1e3 * ep.metrics.rms_tip_error, "mm").replace("\n", ", ")
-        ax.set_title(_name(ep).replace("\n", ", ") + rms, color=_color(ep.controller, i))
-        ax.set_ylim(*ylim)
+        ax.plot(ep.tip[:, 0], 1e3 * ep.tip[:, 1], color=color, lw=0.6)
+        rms = _rms_text(1e3 * ep.metrics.rms_tip_error, "mm", ep)
+        ax.set_title(_name(ep) + rms + (" (own axes)" if own[i] else ""), color=color)
+        ax.set(xlim=xlims[i][0], ylim=ylims[i][0])
+        # Shared axes are labelled on the outer panels only; own axes everywhere.
+        ax.tick_params(labelleft=i % cols == 0 or any(own),
+                       labelbottom=i + cols >= n or any(own))  # fmt: skip
+        if i % cols == 0:
+            ax.set_ylabel("tip y [mm]")
+        if i + cols >= n:
+            ax.set_xlabel("tip x [m]")
     for ax in axes.flat[n:]:
         ax.remove()
-    for ax in axes[:, 0]:
-        ax.set_ylabel("tip y [mm]")
-    for i in range(n):  # the lowest panel of each column carries the x label
-        if i + cols >= n:
-            axes.flat[i].set_xlabel("tip x [m]")
-            axes.flat[i].tick_params(labelbottom=True)
     target.legend([Line2D([], [], color="k", lw=1.0)], ["reference (y = 0)"],
                   loc="outside lower center")  # fmt: skip
 
@@ -378,7 +388,7 @@ def draw_torques(
             _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(rf"$\tau_{joint + 1}$ [N m]")
-        rms = _rms_text(ep.metrics.rms_torque[joint], "N m")
+        rms = _rms_text(ep.metrics.rms_torque[joint], "N m", ep)
         _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
     lo, hi = bands[0]
     same = all(b == bands[0] for b in bands)
@@ -473,7 +483,8 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
         for j, (ep, v) in enumerate(zip(cols, values, strict=True)):
             ax, color = axes[i, j], _color(ep.controller, episodes.index(ep))
             ax.set_ylim(*limits[j][0])
-            ax.tick_params(labelleft=j == 0 or limits[j][1])
+            # Only the first column labels a shared range; any own range labels every column.
+            ax.tick_params(labelleft=j == 0 or any(own for _, own in limits))
             if v is None:
                 ax.text(0.5, 0.5, "not adapted\n(eq. 50)", transform=ax.transAxes,
                         ha="center", va="center", color="0.4")  # fmt: skip
@@ -484,8 +495,7 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
         axes[i, 0].set_ylabel(_estimate_label(key, k))
     for j, ep in enumerate(cols):
         axes[0, j].set_xlim(0.0, end)
-        axes[0, j].set_title(_name(ep).replace("\n", ", "),
-                             color=_color(ep.controller, episodes.index(ep)))  # fmt: skip
+        axes[0, j].set_title(_name(ep), color=_color(ep.controller, episodes.index(ep)))
         axes[-1, j].set_xlabel("time [s]")
     handles = [Line2D([], [], color="k", ls="--", lw=0.7),
                Line2D([], [], color="0.55", lw=2.5, alpha=0.5)]  # fmt: skip
@@ -678,9 +688,10 @@ def rms_figure(evaluation: Evaluation) -> Figure:
                 if d:  # x in data units, y in axes fraction: just above the x axis
                     ax.text(p, 0.02, f"{d} div", ha="center", va="bottom", fontsize=6,
                             rotation=90, transform=ax.get_xaxis_transform())  # fmt: skip
-        ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # 0.1, not 10^-1
-        ax.yaxis.set_minor_formatter(FuncFormatter(_minor_log_label))
+        if any(bar.get_height() > 0 for bar in ax.patches):  # else no steady state: linear
+            ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # 0.1, not 10^-1
+            ax.yaxis.set_minor_formatter(FuncFormatter(_minor_log_label))
         ax.set_xticks(x, scenarios, rotation=30, ha="right")
         ax.set(ylabel=f"steady-state RMS $e_{joint + 1}$ [mrad]", title=f"link {joint + 1}")
     handles, labels = axes[0].get_legend_handles_labels()
