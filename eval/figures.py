@@ -385,6 +385,8 @@ def draw_torques(
         color = _color(ep.controller, i)
         for ax, window in zip(axes[i], windows, strict=True):
             ax.axhspan(*bands[i], color="0.87", lw=0, zorder=0)
+            for edge in bands[i]:  # the band's edges stay visible over a dense trace
+                ax.axhline(edge, color="0.45", ls="--", lw=0.5, zorder=3)
             _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(rf"$\tau_{joint + 1}$ [N m]")
@@ -393,7 +395,8 @@ def draw_torques(
     lo, hi = bands[0]
     same = all(b == bands[0] for b in bands)
     text = f"true dead band [{lo:g}, {hi:g}] N m" if same else "true dead band of each plant"
-    target.legend([Patch(color="0.87")], [text], loc="outside lower center")
+    band = Patch(facecolor="0.87", edgecolor="0.45", ls="--", lw=0.5)
+    target.legend([band], [text], loc="outside lower center")
 
 
 # --- adaptive estimates -----------------------------------------------------------------
@@ -447,6 +450,16 @@ def ideal_beta_a(ep: EpisodeResult) -> np.ndarray | None:
     return np.where(np.isclose(mu_r, mu_l), ideal, np.nan)
 
 
+def ideal_estimate(ep: EpisodeResult, key: str) -> np.ndarray | None:
+    """What an estimate would be on the episode's true plant: β̂a* (above) or êβ* = β − β0."""
+    if key == "beta_a":
+        return ideal_beta_a(ep)
+    law = law_info(ep.controller_info)
+    if law is None or "beta0" not in law:
+        return None
+    return np.asarray(ep.truth.beta, dtype=float) - np.asarray(law["beta0"], dtype=float)
+
+
 ESTIMATES = (("beta_a", 0), ("beta_a", 1), ("e_beta", 0), ("e_beta", 1), ("e_beta", 2))
 """The rows of the estimates figure: (key in ``EpisodeResult.estimates``, component)."""
 
@@ -467,8 +480,10 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
     """The adaptive estimates against time: one column per adaptive controller, one row each.
 
     Rows: β̂a per joint (eq. 31), with the projection bounds where the controller projects
-    (``hinf-proj`` and the controllers built on it) and the ideal k̄/μ − 1 of the true plant;
-    then êβ (eq. 30), the estimate of β − β0 = (a1, a2, a3) − β0 [kg m²]. Rows share y.
+    (``hinf-proj`` and the controllers built on it); then êβ (eq. 30), the estimate of
+    β − β0 = (a1, a2, a3) − β0 [kg m²]. A grey line marks each estimate's value on the true
+    plant (k̄/μ − 1, β − β0); with the dead-zone the laws need not converge to it (docs/model.md
+    §4, drift). Rows share their y-range.
     """
     cols = [ep for ep in episodes if ep.estimates]
     rows = estimate_rows(cols)
@@ -477,8 +492,10 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
     bounds = [projection_bounds(ep.controller_info) for ep in cols]
     for i, (key, k) in enumerate(rows):
         values = [ep.estimates[key][:, k] if key in ep.estimates else None for ep in cols]
-        extra = [None if b is None or key != "beta_a" else (float(b[0][k]), float(b[1][k]))
-                 for b in bounds]  # fmt: skip
+        ideals = [ideal_estimate(ep, key) for ep in cols]
+        ideals = [None if d is None or not np.isfinite(d[k]) else float(d[k]) for d in ideals]
+        extra = [_span(b if key == "beta_a" else None, k, d)
+                 for b, d in zip(bounds, ideals, strict=True)]  # fmt: skip
         limits = row_limits([[] if v is None else [v] for v in values], extra)
         for j, (ep, v) in enumerate(zip(cols, values, strict=True)):
             ax, color = axes[i, j], _color(ep.controller, episodes.index(ep))
@@ -489,8 +506,11 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
                 ax.text(0.5, 0.5, "not adapted\n(eq. 50)", transform=ax.transAxes,
                         ha="center", va="center", color="0.4")  # fmt: skip
                 continue
-            if key == "beta_a":
-                _draw_beta_a_guides(ax, ep, None if bounds[j] is None else bounds[j], k)
+            if ideals[j] is not None:
+                ax.axhline(ideals[j], color="0.55", lw=2.5, alpha=0.5, zorder=1, gid="ideal")
+            if key == "beta_a" and bounds[j] is not None:
+                for value in (bounds[j][0][k], bounds[j][1][k]):
+                    ax.axhline(value, color="k", ls="--", lw=0.7, zorder=3, gid="projection-bound")
             ax.plot(ep.t, v, color=color, lw=0.9, zorder=2)
         axes[i, 0].set_ylabel(_estimate_label(key, k))
     for j, ep in enumerate(cols):
@@ -499,19 +519,18 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
         axes[-1, j].set_xlabel("time [s]")
     handles = [Line2D([], [], color="k", ls="--", lw=0.7),
                Line2D([], [], color="0.55", lw=2.5, alpha=0.5)]  # fmt: skip
-    labels = [r"projection bounds of $\hat\beta_a$ (A4)", r"$\bar k/\mu - 1$ of the true plant"]
+    labels = [r"projection bounds of $\hat\beta_a$ (A4)",
+              r"true plant's value: $\bar k/\mu - 1$ and $\beta - \beta_0$"]  # fmt: skip
     target.legend(handles, labels, loc="outside lower center", ncols=2)
 
 
-def _draw_beta_a_guides(
-    ax: Axes, ep: EpisodeResult, bounds: tuple[np.ndarray, np.ndarray] | None, joint: int
-) -> None:
-    ideal = ideal_beta_a(ep)
-    if ideal is not None and np.isfinite(ideal[joint]):
-        ax.axhline(ideal[joint], color="0.55", lw=2.5, alpha=0.5, zorder=1)
-    if bounds is not None:
-        for value in (bounds[0][joint], bounds[1][joint]):
-            ax.axhline(value, color="k", ls="--", lw=0.7, zorder=3, gid="projection-bound")
+def _span(
+    bounds: tuple[np.ndarray, np.ndarray] | None, k: int, ideal: float | None
+) -> tuple[float, float] | None:
+    """The range a panel must show besides its trace: projection bounds and ideal value."""
+    values = ([float(bounds[0][k]), float(bounds[1][k])] if bounds is not None else []) + (
+        [ideal] if ideal is not None else [])  # fmt: skip
+    return (min(values), max(values)) if values else None
 
 
 # --- writing ----------------------------------------------------------------------------

@@ -263,8 +263,10 @@ def test_estimates_show_the_projection_bounds_of_hinf_proj(
         assert _bound_values(axes[joint, proj]) == pytest.approx([lo[joint], hi[joint]])
         assert _bound_values(axes[joint, columns.index("hinf")]) == []  # hinf does not project
         assert axes[joint, columns.index("case1")].texts  # case 1 has no beta_a: said so
-    for row in range(2, 5):  # e_beta rows: no bounds
+    for row in range(2, 5):  # e_beta rows: no bounds, and the true value beta - beta0 = 0 here
         assert all(_bound_values(ax) == [] for ax in axes[row])
+        ideal = [line.get_ydata()[0] for line in axes[row, proj].lines if line.get_gid() == "ideal"]
+        assert ideal == pytest.approx([0.0], abs=1e-12)
     beta_a = short.select("hinf-proj")[0].estimates["beta_a"]
     trace = axes[0, proj].lines[-1].get_ydata()
     np.testing.assert_array_equal(trace, beta_a[:, 0])
