@@ -61,12 +61,18 @@ OWN_SCALE = 5.0
 WIDTH = 7.0
 """Figure width [in]: the text width of a two-column paper."""
 
-STYLE = {
+STYLE: dict[str, Any] = {
     "font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "figure.titlesize": 9,
     "legend.fontsize": 7, "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 0.8,
     "axes.linewidth": 0.6, "legend.frameon": False, "savefig.dpi": DEFAULT_DPI,
     "svg.hashsalt": "dzarm", "path.simplify_threshold": 0.5,
 }  # fmt: skip
+
+
+def style() -> Any:
+    """A context with :data:`STYLE` in force (matplotlib's rc_context)."""
+    return plt.rc_context(STYLE)  # type: ignore[arg-type]
+
 
 _METADATA: dict[str, dict[str, Any]] = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}
 """No time stamps, so the same run writes the same vector files."""
@@ -492,8 +498,8 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
     bounds = [projection_bounds(ep.controller_info) for ep in cols]
     for i, (key, k) in enumerate(rows):
         values = [ep.estimates[key][:, k] if key in ep.estimates else None for ep in cols]
-        ideals = [ideal_estimate(ep, key) for ep in cols]
-        ideals = [None if d is None or not np.isfinite(d[k]) else float(d[k]) for d in ideals]
+        truths = [ideal_estimate(ep, key) for ep in cols]
+        ideals = [None if d is None or not np.isfinite(d[k]) else float(d[k]) for d in truths]
         extra = [_span(b if key == "beta_a" else None, k, d)
                  for b, d in zip(bounds, ideals, strict=True)]  # fmt: skip
         limits = row_limits([[] if v is None else [v] for v in values], extra)
@@ -508,8 +514,9 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
                 continue
             if ideals[j] is not None:
                 ax.axhline(ideals[j], color="0.55", lw=2.5, alpha=0.5, zorder=1, gid="ideal")
-            if key == "beta_a" and bounds[j] is not None:
-                for value in (bounds[j][0][k], bounds[j][1][k]):
+            interval = bounds[j]
+            if key == "beta_a" and interval is not None:
+                for value in (interval[0][k], interval[1][k]):
                     ax.axhline(value, color="k", ls="--", lw=0.7, zorder=3, gid="projection-bound")
             ax.plot(ep.t, v, color=color, lw=0.9, zorder=2)
         axes[i, 0].set_ylabel(_estimate_label(key, k))
@@ -603,7 +610,7 @@ def paper_figures(
     caption = f"scenario {scenario}, seed {episodes[0].seed}"
     paths: list[Path] = []
     pixels: dict[str, np.ndarray] = {}
-    with plt.rc_context(STYLE):
+    with style():
         for plot in [*plots, *([estimates] if estimates else [])]:
             fig = plt.figure(figsize=(WIDTH, plot.height), layout="constrained")
             plot.draw(fig)
@@ -642,8 +649,9 @@ def _overview(
         grid = [[by_name[name] for name in row] for row in OVERVIEW]
         heights = [max(p.height for p in row) for row in grid]
         fig = plt.figure(figsize=(2 * WIDTH, sum(heights) + 0.3), layout="constrained")
-        cells = fig.subfigures(len(grid), 2, height_ratios=heights).flat
-        for sub, plot in zip(cells, [p for row in grid for p in row], strict=True):
+        cells = fig.subfigures(len(grid), 2, height_ratios=heights)
+        assert isinstance(cells, np.ndarray)
+        for sub, plot in zip(cells.flat, [p for row in grid for p in row], strict=True):
             plot.draw(sub)
             sub.suptitle(plot.title)
         fig.suptitle(title, fontsize=10)
@@ -664,7 +672,7 @@ def rms_chart(
     """
     formats = check_formats(formats or [path.suffix.lstrip(".") or "png"])
     dpi = check_dpi(dpi)
-    with plt.rc_context(STYLE):
+    with style():
         return save_formats(rms_figure(evaluation), path.with_suffix(""), formats, dpi)
 
 

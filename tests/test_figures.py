@@ -65,7 +65,7 @@ def _figures(episodes: list[EpisodeResult], **zoom: float) -> dict[str, Figure]:
     plots, estimates = figures._plots(episodes, windows)
     assert estimates is not None
     out = {}
-    with plt.rc_context(figures.STYLE):
+    with figures.style():
         for plot in [*plots, estimates]:
             fig = plt.figure(figsize=(figures.WIDTH, plot.height), layout="constrained", dpi=50)
             plot.draw(fig)
@@ -166,7 +166,7 @@ def test_legends_lie_outside_every_axes(
     short: Evaluation, drawn: dict[str, dict[str, Figure]], layout: str
 ) -> None:
     figs = dict(drawn[layout])
-    with plt.rc_context(figures.STYLE):
+    with figures.style():
         figs["rms_errors"] = figures.rms_figure(short)
     figs["rms_errors"].canvas.draw()
     for name, fig in figs.items():
