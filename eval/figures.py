@@ -699,6 +699,7 @@ def rms_figure(evaluation: Evaluation) -> Figure:
     fig, axes = plt.subplots(1, 2, figsize=(max(WIDTH, 0.9 * len(scenarios) + 3), 3.4),
                              layout="constrained")  # fmt: skip
     for joint, ax in enumerate(axes):
+        tops: list[float] = []
         for i, c in enumerate(controllers):
             means, stds, diverged = [], [], []
             for s in scenarios:
@@ -709,14 +710,18 @@ def rms_figure(evaluation: Evaluation) -> Figure:
                 )
                 diverged.append(0 if row is None else int(row["n_diverged"]))
             pos = x - 0.4 + width * (i + 0.5)
+            tops += [m + d for m, d in zip(means, stds, strict=True) if m > 0]
             ax.bar(pos, np.nan_to_num(means), width, yerr=stds, label=c, color=_color(c, i),
                    error_kw={"lw": 0.6})  # fmt: skip
             for p, d in zip(pos, diverged, strict=True):
                 if d:  # x in data units, y in axes fraction: just above the x axis
                     ax.text(p, 0.02, f"{d} div", ha="center", va="bottom", fontsize=6,
                             rotation=90, transform=ax.get_xaxis_transform())  # fmt: skip
-        if any(bar.get_height() > 0 for bar in ax.patches):  # else no steady state: linear
+        heights = [bar.get_height() for bar in ax.patches if bar.get_height() > 0]
+        if heights:  # else no steady state at all: a linear axis
             ax.set_yscale("log")
+            # Bars start below the smallest: on a log axis the bottom is arbitrary otherwise.
+            ax.set_ylim(min(heights) / 2.5, max(tops) * 1.6)
             ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # 0.1, not 10^-1
             ax.yaxis.set_minor_formatter(FuncFormatter(_minor_log_label))
         ax.set_xticks(x, scenarios, rotation=30, ha="right")
