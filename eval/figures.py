@@ -296,6 +296,11 @@ def _row_label(ax: Axes, color: Any, text: str, **style: Any) -> None:
               handlelength=1.2, borderaxespad=0.0)  # fmt: skip
 
 
+def _longest(episodes: Sequence[EpisodeResult]) -> EpisodeResult:
+    """The episode with the most samples: its reference covers the whole run."""
+    return max(episodes, key=lambda ep: ep.t.size)
+
+
 def _name(ep: EpisodeResult) -> str:
     if ep.metrics.diverged and ep.metrics.diverged_at is not None:
         return f"{ep.controller}\ndiverged at {ep.metrics.diverged_at:.2f} s"
@@ -351,7 +356,7 @@ def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
     n = len(episodes)
     cols = min(3, n)
     axes = target.subplots(math.ceil(n / cols), cols, squeeze=False)
-    ref = episodes[0].reference_tip
+    ref = _longest(episodes).reference_tip  # a diverged episode's reference stops early
     ylims = row_limits([[1e3 * ep.tip[:, 1]] for ep in episodes])
     own = [o for _, o in ylims]
     ref_x = (float(ref[:, 0].min()), float(ref[:, 0].max()))
@@ -400,7 +405,7 @@ def draw_torques(
         _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
     lo, hi = bands[0]
     same = all(b == bands[0] for b in bands)
-    text = f"true dead band [{lo:g}, {hi:g}] N m" if same else "true dead band of each plant"
+    text = f"true dead band [{lo:.3g}, {hi:.3g}] N m" if same else "true dead band of each plant"
     band = Patch(facecolor="0.87", edgecolor="0.45", ls="--", lw=0.5)
     target.legend([band], [text], loc="outside lower center")
 
@@ -564,7 +569,7 @@ def _plots(
     tip_rows = math.ceil(n / min(3, n))
     plots = [
         _Plot("fig3_reference", "Fig. 3: reference trajectories", 2.3,
-              lambda f: draw_reference(f, episodes[0], windows)),
+              lambda f: draw_reference(f, _longest(episodes), windows)),
         _Plot("fig4_error_link1", "Fig. 4: error angle, link 1", _rows_height(n),
               lambda f: draw_errors(f, episodes, 0, windows)),
         _Plot("fig5_error_link2", "Fig. 5: error angle, link 2", _rows_height(n),
