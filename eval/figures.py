@@ -229,11 +229,46 @@ def _draw_series(ax: Axes, t: np.ndarray, y: np.ndarray, window: Window, **style
         ax.plot(t[a : b + 1], y[a : b + 1], zorder=2, **style)
 
 
-def _time_grid(target: FigureBase, rows: int, windows: Sequence[Window]) -> np.ndarray:
+TITLE_IN, LINE_IN, XAXIS_IN, LEGEND_IN = 0.34, 0.16, 0.42, 0.26
+"""Fixed margins [in]: the suptitle, one line of 8 pt axes title, an x axis with its label, a
+figure legend below the axes. Laid out by hand: constrained layout cost as much as drawing."""
+
+LEFT_IN, LABELS_IN = 0.62, 1.38
+"""Left margin (y tick labels and label) and right margin for the row labels [in]."""
+
+
+def _grid(
+    target: FigureBase, rows: int, cols: int, *, top: float, bottom: float,
+    left: float = LEFT_IN, right: float = 0.15, hspace: float = 0.1, wspace: float = 0.1,
+    **kwargs: Any,
+) -> np.ndarray:  # fmt: skip
+    """A rows x cols grid of axes with margins and gaps given in inches."""
+    width = target.bbox.width / target.figure.dpi
+    height = target.bbox.height / target.figure.dpi
+    ax_w = (width - left - right - (cols - 1) * wspace) / cols
+    ax_h = (height - top - bottom - (rows - 1) * hspace) / rows
+    spec = {"left": left / width, "right": 1 - right / width, "top": 1 - top / height,
+            "bottom": bottom / height, "hspace": hspace / ax_h, "wspace": wspace / ax_w,
+            **kwargs.pop("gridspec_kw", {})}  # fmt: skip
+    return target.subplots(rows, cols, squeeze=False, gridspec_kw=spec, **kwargs)
+
+
+def _legend_below(target: FigureBase, handles: list[Any], labels: list[str], **kwargs: Any) -> None:
+    """A figure legend in the bottom margin, under every axes."""
+    target.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.01),
+                  bbox_transform=target.transSubfigure, **kwargs)  # fmt: skip
+
+
+def _time_grid(
+    target: FigureBase, rows: int, windows: Sequence[Window], *, right: float = LABELS_IN,
+    legend: bool = False,
+) -> np.ndarray:  # fmt: skip
     """A rows x len(windows) grid of axes; columns share x, zoom windows are narrow."""
     ratios = [3.0 if w.envelope else 1.0 for w in windows] if len(windows) > 1 else [1.0]
-    axes = target.subplots(rows, len(windows), sharex="col", squeeze=False,
-                           gridspec_kw={"width_ratios": ratios})  # fmt: skip
+    titled = any(w.title for w in windows)
+    axes = _grid(target, rows, len(windows), top=TITLE_IN + (LINE_IN + 0.06) * titled,
+                 bottom=XAXIS_IN + LEGEND_IN * legend, right=right, wspace=0.25 if titled else 0.12,
+                 sharex="col", gridspec_kw={"width_ratios": ratios})  # fmt: skip
     for j, window in enumerate(windows):
         axes[0, j].set_xlim(window.start, window.stop)
         if window.title:
@@ -319,7 +354,7 @@ def _rms_text(value: float, unit: str, ep: EpisodeResult) -> str:
 
 def draw_reference(target: FigureBase, ep: EpisodeResult, windows: Sequence[Window]) -> None:
     """Fig. 3: the reference trajectories θd1, θd2 (eq. 49)."""
-    axes = _time_grid(target, 1, windows)
+    axes = _time_grid(target, 1, windows, right=0.7)
     for ax, window in zip(axes[0], windows, strict=True):
         for joint, ls in enumerate(("-", "--")):
             _draw_series(ax, ep.t, ep.theta_d[:, joint], window, color="k", ls=ls, lw=1.0)
@@ -355,10 +390,15 @@ def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
     """
     n = len(episodes)
     cols = min(3, n)
-    axes = target.subplots(math.ceil(n / cols), cols, squeeze=False)
     ref = _longest(episodes).reference_tip  # a diverged episode's reference stops early
     ylims = row_limits([[1e3 * ep.tip[:, 1]] for ep in episodes])
     own = [o for _, o in ylims]
+    titles = 2 * LINE_IN + 0.1  # name and RMS
+    # An upper panel carries x ticks when axes are not shared, or when nothing is below it.
+    below = XAXIS_IN if any(own) or n % cols else 0.0
+    axes = _grid(target, math.ceil(n / cols), cols, top=TITLE_IN + titles,
+                 bottom=XAXIS_IN + LEGEND_IN, hspace=titles + below,
+                 wspace=0.45 if any(own) else 0.12)  # fmt: skip
     ref_x = (float(ref[:, 0].min()), float(ref[:, 0].max()))
     xlims = row_limits([[ep.tip[:, 0]] for ep in episodes], [ref_x] * n, own)
     for i, ep in enumerate(episodes):
@@ -377,8 +417,7 @@ def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
             ax.set_xlabel("tip x [m]")
     for ax in axes.flat[n:]:
         ax.remove()
-    target.legend([Line2D([], [], color="k", lw=1.0)], ["reference (y = 0)"],
-                  loc="outside lower center")  # fmt: skip
+    _legend_below(target, [Line2D([], [], color="k", lw=1.0)], ["reference (y = 0)"])
 
 
 def draw_torques(
@@ -389,7 +428,7 @@ def draw_torques(
     The grey band is the true dead band [b_l, b_r] of the episode's plant (eq. 10), where the
     command has no effect.
     """
-    axes = _time_grid(target, len(episodes), windows)
+    axes = _time_grid(target, len(episodes), windows, legend=True)
     bands = [(ep.truth.deadzone.b_l[joint], ep.truth.deadzone.b_r[joint]) for ep in episodes]
     limits = row_limits([[ep.torque[:, joint]] for ep in episodes], bands)
     for i, (ep, (ylim, own)) in enumerate(zip(episodes, limits, strict=True)):
@@ -407,7 +446,7 @@ def draw_torques(
     same = all(b == bands[0] for b in bands)
     text = f"true dead band [{lo:.3g}, {hi:.3g}] N m" if same else "true dead band of each plant"
     band = Patch(facecolor="0.87", edgecolor="0.45", ls="--", lw=0.5)
-    target.legend([band], [text], loc="outside lower center")
+    _legend_below(target, [band], [text])
 
 
 # --- adaptive estimates -----------------------------------------------------------------
@@ -498,16 +537,23 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
     """
     cols = [ep for ep in episodes if ep.estimates]
     rows = estimate_rows(cols)
-    axes = target.subplots(len(rows), len(cols), sharex=True, squeeze=False)
     end = max(float(ep.t[-1] + ep.dt) for ep in cols)
     bounds = [projection_bounds(ep.controller_info) for ep in cols]
-    for i, (key, k) in enumerate(rows):
+    panels = []  # per row: values, true values, limits
+    for key, k in rows:
         values = [ep.estimates[key][:, k] if key in ep.estimates else None for ep in cols]
         truths = [ideal_estimate(ep, key) for ep in cols]
         ideals = [None if d is None or not np.isfinite(d[k]) else float(d[k]) for d in truths]
         extra = [_span(b if key == "beta_a" else None, k, d)
                  for b, d in zip(bounds, ideals, strict=True)]  # fmt: skip
         limits = row_limits([[] if v is None else [v] for v in values], extra)
+        panels.append((values, ideals, limits))
+    own_any = any(own for _, _, limits in panels for _, own in limits)
+    lines = 2 if any(ep.metrics.diverged for ep in cols) else 1
+    axes = _grid(target, len(rows), len(cols), top=TITLE_IN + lines * LINE_IN + 0.08,
+                 bottom=XAXIS_IN + LEGEND_IN + 0.04, left=0.72, sharex=True,
+                 wspace=0.42 if own_any else 0.1, hspace=0.22 if own_any else 0.1)  # fmt: skip
+    for i, ((key, k), (values, ideals, limits)) in enumerate(zip(rows, panels, strict=True)):
         for j, (ep, v) in enumerate(zip(cols, values, strict=True)):
             ax, color = axes[i, j], _color(ep.controller, episodes.index(ep))
             ax.set_ylim(*limits[j][0])
@@ -533,7 +579,7 @@ def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> Non
                Line2D([], [], color="0.55", lw=2.5, alpha=0.5)]  # fmt: skip
     labels = [r"projection bounds of $\hat\beta_a$ (A4)",
               r"true plant's value: $\bar k/\mu - 1$ and $\beta - \beta_0$"]  # fmt: skip
-    target.legend(handles, labels, loc="outside lower center", ncols=2)
+    _legend_below(target, handles, labels, ncols=2)
 
 
 def _span(
@@ -617,7 +663,7 @@ def paper_figures(
     pixels: dict[str, np.ndarray] = {}
     with style():
         for plot in [*plots, *([estimates] if estimates else [])]:
-            fig = plt.figure(figsize=(WIDTH, plot.height), layout="constrained")
+            fig = plt.figure(figsize=(WIDTH, plot.height))
             plot.draw(fig)
             fig.suptitle(f"{plot.title}: {caption}")
             written, image = _save(fig, out / plot.name, formats, dpi)
@@ -653,13 +699,14 @@ def _overview(
         by_name = {p.name: p for p in plots}
         grid = [[by_name[name] for name in row] for row in OVERVIEW]
         heights = [max(p.height for p in row) for row in grid]
-        fig = plt.figure(figsize=(2 * WIDTH, sum(heights) + 0.3), layout="constrained")
-        cells = fig.subfigures(len(grid), 2, height_ratios=heights)
+        fig = plt.figure(figsize=(2 * WIDTH, sum(heights) + 0.3))
+        head, body = fig.subfigures(2, 1, height_ratios=[0.3, sum(heights)])
+        head.text(0.5, 0.5, title, ha="center", va="center", fontsize=10)
+        cells = body.subfigures(len(grid), 2, height_ratios=heights)
         assert isinstance(cells, np.ndarray)
         for sub, plot in zip(cells.flat, [p for row in grid for p in row], strict=True):
             plot.draw(sub)
             sub.suptitle(plot.title)
-        fig.suptitle(title, fontsize=10)
         paths += _save(fig, stem, vector, dpi)[0]
     return paths
 

@@ -67,7 +67,7 @@ def _figures(episodes: list[EpisodeResult], **zoom: float) -> dict[str, Figure]:
     out = {}
     with figures.style():
         for plot in [*plots, estimates]:
-            fig = plt.figure(figsize=(figures.WIDTH, plot.height), layout="constrained", dpi=50)
+            fig = plt.figure(figsize=(figures.WIDTH, plot.height), dpi=50)  # as paper_figures
             plot.draw(fig)
             fig.canvas.draw()
             out[plot.name] = fig
@@ -154,6 +154,11 @@ def test_the_library_refuses_bad_formats_and_dpi(single: Evaluation, tmp_path: P
 # --- layout rules --------------------------------------------------------------------------
 
 
+def _inside(a, b) -> bool:  # type: ignore[no-untyped-def]
+    """Whether box ``a`` lies within box ``b`` (1 px of slack)."""
+    return a.x0 >= b.x0 - 1 and a.y0 >= b.y0 - 1 and a.x1 <= b.x1 + 1 and a.y1 <= b.y1 + 1
+
+
 def _overlap(a, b) -> float:  # type: ignore[no-untyped-def]
     """Area of the intersection of two display-space boxes [px^2]."""
     w = min(a.x1, b.x1) - max(a.x0, b.x0)
@@ -162,7 +167,7 @@ def _overlap(a, b) -> float:  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("layout", ["short", "long"])
-def test_legends_lie_outside_every_axes(
+def test_legends_lie_outside_every_axes_and_labels_on_the_canvas(
     short: Evaluation, drawn: dict[str, dict[str, Figure]], layout: str
 ) -> None:
     figs = dict(drawn[layout])
@@ -177,6 +182,11 @@ def test_legends_lie_outside_every_axes(
             box = legend.get_window_extent(renderer)
             for ax in fig.axes:
                 assert _overlap(box, ax.get_window_extent(renderer)) < 1.0, (name, legend)
+            assert _inside(box, fig.bbox), (name, "legend off the canvas")
+        for ax in fig.axes:  # the margins are set by hand: nothing may fall off the canvas
+            for label in (ax.xaxis.label, ax.yaxis.label, ax.title):
+                if label.get_text():
+                    assert _inside(label.get_window_extent(renderer), fig.bbox), (name, label)
     plt.close(figs["rms_errors"])
 
 
