@@ -30,13 +30,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure, FigureBase
+from matplotlib.figure import Figure, SubFigure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
 from dzarm.eval.palette import mpl_color
+
+Target = Figure | SubFigure
+"""What a figure is drawn into: a figure of its own, or a cell of the overview."""
 
 FORMATS = ("png", "pdf", "svg")
 """Formats ``--figure-format`` accepts."""
@@ -238,7 +241,7 @@ LEFT_IN, LABELS_IN = 0.62, 1.38
 
 
 def _grid(
-    target: FigureBase, rows: int, cols: int, *, top: float, bottom: float,
+    target: Target, rows: int, cols: int, *, top: float, bottom: float,
     left: float = LEFT_IN, right: float = 0.15, hspace: float = 0.1, wspace: float = 0.1,
     **kwargs: Any,
 ) -> np.ndarray:  # fmt: skip
@@ -253,14 +256,14 @@ def _grid(
     return target.subplots(rows, cols, squeeze=False, gridspec_kw=spec, **kwargs)
 
 
-def _legend_below(target: FigureBase, handles: list[Any], labels: list[str], **kwargs: Any) -> None:
+def _legend_below(target: Target, handles: list[Any], labels: list[str], **kwargs: Any) -> None:
     """A figure legend in the bottom margin, under every axes."""
-    target.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.01),
-                  bbox_transform=target.transSubfigure, **kwargs)  # fmt: skip
+    kwargs |= {"loc": "lower center", "bbox_to_anchor": (0.5, 0.01)}
+    target.legend(handles, labels, bbox_transform=target.transSubfigure, **kwargs)
 
 
 def _time_grid(
-    target: FigureBase, rows: int, windows: Sequence[Window], *, right: float = LABELS_IN,
+    target: Target, rows: int, windows: Sequence[Window], *, right: float = LABELS_IN,
     legend: bool = False,
 ) -> np.ndarray:  # fmt: skip
     """A rows x len(windows) grid of axes; columns share x, zoom windows are narrow."""
@@ -352,7 +355,7 @@ def _rms_text(value: float, unit: str, ep: EpisodeResult) -> str:
 # --- Figs. 3-8 --------------------------------------------------------------------------
 
 
-def draw_reference(target: FigureBase, ep: EpisodeResult, windows: Sequence[Window]) -> None:
+def draw_reference(target: Target, ep: EpisodeResult, windows: Sequence[Window]) -> None:
     """Fig. 3: the reference trajectories θd1, θd2 (eq. 49)."""
     axes = _time_grid(target, 1, windows, right=0.7)
     for ax, window in zip(axes[0], windows, strict=True):
@@ -365,7 +368,7 @@ def draw_reference(target: FigureBase, ep: EpisodeResult, windows: Sequence[Wind
 
 
 def draw_errors(
-    target: FigureBase, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
+    target: Target, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
 ) -> None:
     """Figs. 4-5: the error angle e = θ − θd of link ``joint`` [mrad], one row per controller."""
     axes = _time_grid(target, len(episodes), windows)
@@ -382,7 +385,7 @@ def draw_errors(
         _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
 
 
-def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
+def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     """Fig. 6: tip paths, y exaggerated [mm]; the reference runs along y = 0. One panel each.
 
     Panels share their axes, except a path far off the others (a diverging one), which gets
@@ -421,7 +424,7 @@ def draw_tip(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
 
 
 def draw_torques(
-    target: FigureBase, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
+    target: Target, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
 ) -> None:
     """Figs. 7-8: commanded torque τ of link ``joint`` [N m], one row per controller.
 
@@ -526,7 +529,7 @@ def _estimate_label(key: str, k: int) -> str:
     return rf"$\hat e_{{\beta,{k + 1}}}$ [kg m$^2$]"
 
 
-def draw_estimates(target: FigureBase, episodes: Sequence[EpisodeResult]) -> None:
+def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     """The adaptive estimates against time: one column per adaptive controller, one row each.
 
     Rows: β̂a per joint (eq. 31), with the projection bounds where the controller projects
@@ -600,7 +603,7 @@ class _Plot:
     title: str
     height: float
     """Height of the standalone figure [in]."""
-    draw: Callable[[FigureBase], None]
+    draw: Callable[[Target], None]
 
 
 def _rows_height(rows: int) -> float:
@@ -700,7 +703,9 @@ def _overview(
         grid = [[by_name[name] for name in row] for row in OVERVIEW]
         heights = [max(p.height for p in row) for row in grid]
         fig = plt.figure(figsize=(2 * WIDTH, sum(heights) + 0.3))
-        head, body = fig.subfigures(2, 1, height_ratios=[0.3, sum(heights)])
+        parts = fig.subfigures(2, 1, height_ratios=[0.3, sum(heights)])
+        assert isinstance(parts, np.ndarray)
+        head, body = parts
         head.text(0.5, 0.5, title, ha="center", va="center", fontsize=10)
         cells = body.subfigures(len(grid), 2, height_ratios=heights)
         assert isinstance(cells, np.ndarray)
