@@ -11,9 +11,9 @@ Figures are sized for a printed page (7 in wide, 8 pt text) and follow three rul
 - **Long runs stay readable.** An episode longer than ``zoom_after`` seconds is drawn as a
   min/max envelope over time bins, between zoomed windows on its first and last seconds.
 
-``fig_estimates`` plots the adaptive estimates êβ (eq. 30) and β̂a (eq. 31) against time,
-with the projection bounds of ``hinf-proj`` (docs/model.md §3) and the ideal β̂a = k̄/μ − 1
-of the episode's true plant.
+``fig_estimates`` plots the adaptive estimates β̂a (eq. 31) and êβ (eq. 30) against time,
+with the projection bounds of ``hinf-proj`` (docs/model.md §3) and each estimate's value on
+the episode's true plant (k̄/μ − 1, β − β0). Margins are fixed in inches (:func:`_grid`).
 """
 
 from __future__ import annotations
@@ -80,9 +80,6 @@ def style() -> Any:
 _METADATA: dict[str, dict[str, Any]] = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}
 """No time stamps, so the same run writes the same vector files."""
 
-COMPONENT_STYLES = ("-", "-.", ":")
-"""Line styles of estimate components: joint 1 / a1, joint 2 / a2, a3."""
-
 
 def check_formats(formats: Sequence[str]) -> tuple[str, ...]:
     """Validate figure formats (see :data:`FORMATS`); return them de-duplicated, in order."""
@@ -112,8 +109,7 @@ def save_figure(fig: Figure, path: Path, dpi: int) -> None:
 
 def save_formats(fig: Figure, stem: Path, formats: Sequence[str], dpi: int) -> list[Path]:
     """Save ``fig`` as ``stem.<format>`` for each format, then close it; return the paths."""
-    paths = _save(fig, stem, formats, dpi)[0]
-    return paths
+    return _save(fig, stem, formats, dpi)[0]
 
 
 def _save(
