@@ -551,7 +551,7 @@ def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     lines = 2 if any(ep.metrics.diverged for ep in cols) else 1
     axes = _grid(target, len(rows), len(cols), top=TITLE_IN + lines * LINE_IN + 0.08,
                  bottom=XAXIS_IN + LEGEND_IN + 0.04, left=0.72, sharex=True,
-                 wspace=0.42 if own_any else 0.1, hspace=0.22 if own_any else 0.1)  # fmt: skip
+                 wspace=0.42 if own_any else 0.2, hspace=0.22 if own_any else 0.1)  # fmt: skip
     for i, ((key, k), (values, ideals, limits)) in enumerate(zip(rows, panels, strict=True)):
         for j, (ep, v) in enumerate(zip(cols, values, strict=True)):
             ax, color = axes[i, j], _color(ep.controller, episodes.index(ep))
