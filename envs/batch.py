@@ -11,6 +11,7 @@ formulas of :mod:`dzarm.envs.dynamics`, so there is a single implementation of t
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +24,6 @@ from numpy.typing import NDArray
 from dzarm.envs.dynamics import (
     dead_zone_terms,
     disturbance_terms,
-    reference_terms,
     rk4_terms,
     tip_terms,
 )
@@ -148,8 +148,10 @@ class PlantBatch:
 def observe_arm(i, state, t, plant, noise, obs, ref_tip):
     """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`) and reference tip."""
     w = plant[i, REFERENCE + 2]
+    sin, cos = np.sin(w * t[i]), np.cos(w * t[i])  # eq. 49, shared by both joints
     for j in range(2):
-        qd, dqd, ddqd = reference_terms(t[i], plant[i, REFERENCE + j], w)
+        a = plant[i, REFERENCE + j]  # the products of reference_terms, in its order
+        qd, dqd, ddqd = a * sin, a * w * cos, -a * w * w * sin
         obs[i, THETA + j] = state[i, j] + noise[i, j]
         obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
         obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
@@ -202,10 +204,12 @@ def _step_arms(
                 tau, plant[i, dz + j], plant[i, dz + 2 + j], plant[i, dz + 4 + j],
                 plant[i, dz + 6 + j],
             )  # fmt: skip
-            u = applied[i, j] + disturbance_terms(
-                t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2], plant[i, d + 5],
-                plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
-            )  # fmt: skip
+            u = applied[i, j]
+            if plant[i, d + j] != 0.0 or plant[i, d + 6 + j] != 0.0:  # else d(t) is exactly 0
+                u += disturbance_terms(
+                    t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2], plant[i, d + 5],
+                    plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
+                )  # fmt: skip
             if j == 0:
                 u1 = u
             else:
@@ -234,12 +238,17 @@ def _step_arms(
         reward[i] = -dt * (cost if cost < COST_CAP else COST_CAP)  # NaN -> cap
 
 
-step_kernel = numba.njit(cache=True)(_step_arms)
+# error_model="numpy": a division by zero gives inf / NaN (which the divergence check flags)
+# instead of a Python exception, and drops a branch per division (8% faster here).
+step_kernel = numba.njit(cache=True, error_model="numpy")(_step_arms)
 """The fused step, one thread (every arm is independent, so results do not depend on it)."""
-step_kernel_parallel = numba.njit(cache=True, parallel=True)(_step_arms)
+step_kernel_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(_step_arms)
 """The same step over the machine's cores, for large batches."""
-PARALLEL_FROM = 512
-"""Batches of at least this many arms use :data:`step_kernel_parallel`."""
+PARALLEL_FROM = int(os.environ.get("DZARM_PARALLEL_FROM", "0")) or None
+"""Batches of at least this many arms use :data:`step_kernel_parallel` (``DZARM_PARALLEL_FROM``
+arms; unset or 0: never). Off by default: on the 2-vCPU machine of BENCHMARKS.md the parallel
+kernel was slower than the serial one at every N from 1,024 to 16,384 (1.7-2.0M against
+2.0-2.2M arm-steps/s closed loop)."""
 
 
 @numba.njit(cache=True)
@@ -561,7 +570,8 @@ class ArmBatch:
             self._refill_full_blocks(None if arms is self._rows else arms)
             blocks = self._blocks
         p, r = self.plant, self.reward_params
-        kernel = step_kernel_parallel if len(arms) >= PARALLEL_FROM else step_kernel
+        parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
+        kernel = step_kernel_parallel if parallel else step_kernel
         kernel(
             arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
             self.dt, self.time.substeps, r.error_scale, r.torque_scale, r.torque_weight,

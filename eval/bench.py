@@ -880,8 +880,14 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
         f"[-{ACTION_LIMIT:g}, {ACTION_LIMIT:g}] N m, or closed loop obs -> hinf.act(obs) -> step. "
         f"Vector steps per measurement: {result.arm_steps} / N clamped to "
         f"[{MIN_VECTOR_STEPS}, {MAX_VECTOR_STEPS}]; kernel steps: {result.arm_steps} / N "
-        f"clamped to [{MIN_KERNEL_STEPS}, {MAX_KERNEL_STEPS}]. The vector env steps batches of "
-        f"{PARALLEL_FROM} arms or more on all cores; the plant kernel uses one.",
+        f"clamped to [{MIN_KERNEL_STEPS}, {MAX_KERNEL_STEPS}]. "
+        + (
+            f"The vector env steps batches of {PARALLEL_FROM} arms or more on all cores "
+            "(DZARM_PARALLEL_FROM); the plant kernel uses one."
+            if PARALLEL_FROM
+            else "The vector env and the plant kernel both run on one core (DZARM_PARALLEL_FROM "
+            "unset)."
+        ),
         "",
         "| N | plant kernel | vector env, random | share of roofline | vector env + hinf "
         "| share of roofline |",

@@ -873,30 +873,23 @@ def test_ppo_learns_a_few_steps_on_the_adapter() -> None:
     assert action.shape == (4, 2) and action in batch_space(venv.action_space, 4)
 
 
-def test_parallel_and_serial_kernels_agree_bit_for_bit() -> None:
-    """Large batches step on several threads; every arm is independent, so nothing changes."""
-    from dzarm.envs.batch import PARALLEL_FROM, ArmBatch
+def test_parallel_and_serial_kernels_agree_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Large batches may step on several threads (DZARM_PARALLEL_FROM); every arm is
+    independent, so nothing changes."""
+    import dzarm.envs.batch as b
 
     scenario = SCENARIOS["randomized"]
-    n = PARALLEL_FROM + 3
+    n = 64 + 3
     runs = []
-    for parallel in (True, False):
-        sim = ArmBatch(n, scenario)
+    for parallel_from in (64, None):
+        monkeypatch.setattr(b, "PARALLEL_FROM", parallel_from)
+        sim = b.ArmBatch(n, scenario)
         for i in range(n):
-            sim.reset_arm(i, ArmBatch.seeded_rng(scenario, i))
+            sim.reset_arm(i, b.ArmBatch.seeded_rng(scenario, i))
         actions = np.random.default_rng(0).uniform(-3, 3, (50, n, 2))
         states = []
         for a in actions:
-            if parallel:
-                sim.step(a)
-            else:
-                import dzarm.envs.batch as b
-
-                saved, b.PARALLEL_FROM = b.PARALLEL_FROM, 10**9
-                try:
-                    sim.step(a)
-                finally:
-                    b.PARALLEL_FROM = saved
+            sim.step(a)
             states.append((sim.state.copy(), sim.obs.copy(), sim.reward.copy()))
         runs.append(states)
     for (s1, o1, r1), (s2, o2, r2) in zip(*runs, strict=True):
