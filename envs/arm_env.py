@@ -213,8 +213,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         sim.reset_arm(0, self.np_random, initial)
         self._started = True
         self._book.start(0)
-        self._trail.clear()
-        self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
+        if self.render_mode is not None:  # the tip trail is drawn only when rendering
+            self._trail.clear()
+            self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
         return sim.obs[0].copy(), self._info()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
