@@ -295,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bench_parser(sub)
     _add_train_parser(sub)
+    _add_sweep_parser(sub)
     return parser
 
 
@@ -330,6 +331,91 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except KeyboardInterrupt:
         return 130
     return 0
+
+
+def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    sweep = sub.add_parser(
+        "sweep",
+        help="train and evaluate a manifest of runs (cells) on Ray; `sweep report DIR` sums up",
+        description="Run the cells of a sweep manifest (a TOML file, or --grid/--set flags): each "
+        "cell is one `dzarm train` run and its evaluation on the same seeds. Finished cells are "
+        "skipped and unfinished ones resume. `dzarm sweep report DIR` rewrites the report.",
+    )
+    sweep.add_argument("manifest", nargs="?", metavar="MANIFEST",
+                       help="the TOML manifest, or the word `report` followed by DIR")  # fmt: skip
+    sweep.add_argument("folder", nargs="?", metavar="DIR", help="after `report`: a sweep's --out")
+    sweep.add_argument("--out", type=Path, default=None, metavar="DIR",
+                       help="the sweep's folder (cells/, manifest.json, sweep.json)")  # fmt: skip
+    sweep.add_argument("--dry-run", action="store_true",
+                       help="list the cells (and their state in --out), run nothing")  # fmt: skip
+    sweep.add_argument("--address", default=None, metavar="ADDR",
+                       help="an existing Ray cluster, e.g. HEAD_IP:6379 (default: RAY_ADDRESS, "
+                       "else a local Ray instance on this machine's cores)")  # fmt: skip
+    sweep.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                       help="cells run at once (default: every core of the local instance; on a "
+                       "cluster: as many as it has CPUs)")  # fmt: skip
+    sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="fix a TrainConfig field for every cell (repeatable)")  # fmt: skip
+    sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                       help="an axis of the grid: values as a comma list, a range 0-4 or a TOML "
+                       "list (repeatable)")  # fmt: skip
+    sweep.add_argument("--eval-scenarios", default=None, metavar="LIST",
+                       help="evaluation scenarios of every cell (default: paper,test)")  # fmt: skip
+    sweep.add_argument("--eval-seeds", type=parse_seeds, default=None, metavar="SEEDS",
+                       help="evaluation seeds of every cell (default: 0-4)")  # fmt: skip
+    sweep.add_argument("--eval-seconds", type=_positive_float, default=None, metavar="SECONDS",
+                       help="evaluation episode length (default: each scenario's own)")  # fmt: skip
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """``dzarm sweep``: list, run or report a sweep (:mod:`dzarm.train.sweep`)."""
+    from dzarm.eval.files import check_output_dir
+    from dzarm.train import sweep as sw
+
+    def fail(message: str) -> int:
+        print(f"dzarm sweep: error: {message}", file=sys.stderr)
+        return 2
+
+    try:
+        if args.manifest == "report":
+            if args.folder is None:
+                return fail("`dzarm sweep report DIR` needs the sweep's folder")
+            from dzarm.train.sweep_report import write_report
+
+            for path in write_report(args.folder):
+                print(f"wrote {path}")
+            return 0
+        if args.folder is not None:
+            return fail(f"unexpected argument {args.folder!r} (one MANIFEST per sweep)")
+        if args.manifest is None and not (args.grid or args.set):
+            return fail("give a MANIFEST file, or the cells as --grid/--set flags")
+        raw = sw.read_manifest(args.manifest) if args.manifest else {}
+        if args.manifest is None and args.out is not None:
+            raw["sweep"] = {"name": args.out.name}
+        evaluation = {k: v for k, v in (
+            ("scenarios", args.eval_scenarios and args.eval_scenarios.split(",")),
+            ("seeds", args.eval_seeds), ("seconds", args.eval_seconds)) if v is not None}  # fmt: skip
+        raw = sw.merge_flags(raw, args.set, args.grid, evaluation)
+        manifest = sw.check_manifest(raw, args.manifest or "flags")
+        cells = manifest.cells()
+        if args.dry_run:
+            print(f"sweep {manifest.name}: {len(cells)} cells")
+            print(sw.describe_cells(cells, args.out))
+            return 0
+        if args.out is None:
+            return fail("--out DIR is required to run a sweep (or pass --dry-run)")
+        check_output_dir(args.out, "--out")
+        outcome = sw.run_sweep(manifest, args.out, address=args.address, workers=args.workers)
+    except (ValueError, sw.MissingDependency) as exc:
+        return fail(str(exc))
+    except KeyboardInterrupt:
+        print("\ndzarm sweep: interrupted; finished cells are intact, and the same command "
+              "resumes the others", file=sys.stderr)  # fmt: skip
+        return 130
+    failed = outcome.failed
+    print(f"done in {outcome.wall_time_s:.1f} s: {len(outcome.ran)} cell(s) ran, "
+          f"{len(outcome.skipped)} skipped, {len(failed)} failed")  # fmt: skip
+    return 1 if failed else 0
 
 
 def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
@@ -638,6 +724,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_view(args)
     if args.command == "train":
         return run_train(args, parser)
+    if args.command == "sweep":
+        return run_sweep(args)
     if args.command == "bench":
         from dzarm.eval.files import check_output_file
 

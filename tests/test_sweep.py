@@ -1,0 +1,288 @@
+"""``dzarm sweep``: manifests, cells on Ray (local and a two-node cluster), resume, the report."""
+
+from __future__ import annotations
+
+import json
+import secrets
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from dzarm.eval.cli import main
+from dzarm.train import sweep as sw
+from dzarm.train.sweep_report import mean_ci
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = ROOT / "sweeps" / "shipped-residual.toml"
+TOKEN = secrets.token_hex(32)
+"""One Ray token for the session (Ray caches it in the process): nothing is written to ~/.ray."""
+
+TINY = """
+[sweep]
+name = "tiny"
+
+[train]
+timesteps = 512
+n_steps = 64
+batch_size = 128
+n_epochs = 1
+eval_every = 256
+checkpoint_every = 256
+eval_seeds = [100000]
+eval_scenarios = ["paper"]
+eval_seconds = 2.1
+
+[grid]
+seed = [0, 1]
+n_envs = [2, 4]
+
+[evaluation]
+scenarios = ["paper", "test-payload"]
+seeds = [0]
+seconds = 2.1
+"""
+
+
+def _manifest(text: str, name: str = "m") -> sw.Manifest:
+    import tomllib
+
+    return sw.check_manifest(tomllib.loads(text), name)
+
+
+def _sleepers(n: int, seconds: float) -> sw.Manifest:
+    return _manifest(f'[sweep]\nkind = "sleep"\nsleep = {seconds}\n[grid]\nseed = '
+                     f"{list(range(n))}\n", "sleepers")  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def _ray_env(monkeypatch: pytest.MonkeyPatch) -> Any:
+    """No usage stats, a token in the environment (not ~/.ray), Ray shut down after each test."""
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    monkeypatch.setenv("RAY_AUTH_TOKEN", TOKEN)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    yield
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
+
+
+# --- manifests (no Ray) ---------------------------------------------------------------------
+
+
+def test_the_grid_product_makes_the_cells() -> None:
+    cells = _manifest(TINY).cells()
+    assert [c.settings for c in cells] == [{"seed": 0, "n_envs": 2}, {"seed": 0, "n_envs": 4},
+                                           {"seed": 1, "n_envs": 2}, {"seed": 1, "n_envs": 4}]  # fmt: skip
+    assert len({c.id for c in cells}) == 4 and cells[0].id.startswith("seed=0_n_envs=2-")
+    assert all(c.config["timesteps"] == 512 and c.config["threads"] == 1 for c in cells)
+    config = cells[0].train_config("/tmp/x")
+    assert config.eval_seeds == (100000,) and config.run_name == cells[0].id
+
+
+def test_flags_make_the_same_cells_as_the_toml() -> None:
+    import tomllib
+
+    raw = tomllib.loads(TINY)
+    flags = sw.merge_flags({"sweep": raw["sweep"], "evaluation": raw["evaluation"]},
+                           [f"{k}={json.dumps(v)}" for k, v in raw["train"].items()],
+                           ["seed=0-1", "n-envs=2,4"])  # fmt: skip
+    assert [c.id for c in sw.check_manifest(flags).cells()] == [
+        c.id for c in _manifest(TINY).cells()
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("[grid]\nsed = [0, 1]\n", "[grid] sed: unknown TrainConfig field 'sed'"),
+        ("[train]\ntimesteps = 'many'\n", "[train] timesteps: timesteps takes an integer"),
+        ("[train]\nlearning_rate = true\n", "[train] learning_rate: learning_rate takes a number"),
+        ("[grid]\nnet_arch = [64, 64]\n", "[grid] net_arch: net_arch takes a list of int"),
+        ("[grid]\nseed = []\n", "[grid] seed: an empty list makes an empty product"),
+        ("[grid]\nseed = 3\n", "[grid] seed: a list of values"),
+        ("[grid]\nseed = [1, 1]\n", "[grid] seed: 1 is listed twice"),
+        ("[train]\nout = 'x'\n", "[train] out: 'out' is set by the sweep"),
+        ("[train]\nseed = 0\n[grid]\nseed = [0]\n", "[grid] seed: also set in [train]"),
+        ("[trian]\nseed = 0\n", "unknown table [trian]"),
+        ("[sweep]\nkind = 'cook'\n", "[sweep] kind: one of train, sleep"),
+        ("[evaluation]\nscenarios = ['moon']\n", "[evaluation] scenarios: unknown scenario 'moon'"),
+        ("[evaluation]\nseeds = [-1]\n", "[evaluation] seeds: a non-empty list"),
+        ("[evaluation]\nseconds = 1.0\n", "[evaluation] seconds: a number of seconds above"),
+        ("[grid]\ntimesteps = [0]\n", "cell timesteps=0: timesteps must be an integer >= 1"),
+    ],
+)
+def test_a_bad_manifest_is_refused_naming_its_key(text: str, says: str) -> None:
+    with pytest.raises(sw.ManifestError, match=None) as info:
+        _manifest(text).cells()
+    assert says in str(info.value)
+
+
+def test_a_toml_syntax_error_names_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid\nseed = [0]\n")
+    assert main(["sweep", str(bad), "--dry-run"]) == 2
+    assert f"{bad}: not valid TOML" in capsys.readouterr().err
+
+
+def test_the_shipped_manifest_is_the_shipped_recipe_with_five_seeds(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    recipe = json.loads((ROOT / "train" / "policies" / "residual.json").read_text())["config"]
+    cells = sw.check_manifest(sw.read_manifest(SHIPPED), str(SHIPPED)).cells()
+    assert [c.config["seed"] for c in cells] == [0, 1, 2, 3, 4]
+    for cell in cells:
+        for name, value in cell.config.items():
+            if name not in ("seed", "tensorboard"):
+                assert recipe[name] == value, name
+        assert cell.evaluation.expanded[0] == "paper" and len(cell.evaluation.expanded) == 7
+        assert cell.evaluation.seeds == (0, 1, 2, 3, 4) and cell.evaluation.seconds is None
+    assert main(["sweep", str(SHIPPED), "--dry-run"]) == 0
+    assert "5 cells" in capsys.readouterr().out
+
+
+def test_without_ray_the_sweep_says_how_to_install_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    manifest = tmp_path / "tiny.toml"
+    manifest.write_text(TINY)
+    assert main(["sweep", str(manifest), "--dry-run"]) == 0  # listing needs no Ray
+    assert main(["sweep", str(manifest), "--out", str(tmp_path / "out")]) == 2
+    assert 'pip install "deadzone-arm[sweep]"' in capsys.readouterr().err
+    assert not (tmp_path / "out" / "cells").exists()
+
+
+def test_the_interval_is_scipys_bootstrap_and_deterministic() -> None:
+    values = [1.0, 2.0, 4.0, 3.0, 2.5]
+    a, b = mean_ci(values), mean_ci(values)
+    assert a == b and a["n"] == 5 and a["mean"] == pytest.approx(2.5)
+    assert a["low"] < a["mean"] < a["high"]
+    assert mean_ci([1.0])["low"] is None and mean_ci([])["mean"] is None
+
+
+# --- sweeps on Ray ----------------------------------------------------------------------------
+
+
+def _comparable(doc: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in doc.items() if k != "timing"}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, sw.SweepOutcome]:
+    """A 2 seeds x 2 settings sweep on a local Ray instance that the sweep starts (2 CPUs)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    mp.setenv("RAY_AUTH_TOKEN", TOKEN)
+    out = tmp_path_factory.mktemp("tiny") / "out"
+    try:
+        outcome = sw.run_sweep(_manifest(TINY, "tiny"), out, workers=2)
+    finally:
+        mp.undo()
+    return out, outcome
+
+
+def test_a_tiny_sweep_writes_every_cell_and_the_report(tiny: tuple[Path, Any]) -> None:
+    out, outcome = tiny
+    assert sorted(outcome.ran) == sorted(outcome.states) and len(outcome.states) == 4
+    assert set(outcome.states.values()) == {"done"}
+    for cell_id in outcome.states:
+        folder = out / "cells" / cell_id
+        for name in ("config.json", "evaluations.json", "final_model.safetensors",
+                     "final_model.json", "result.json"):  # fmt: skip
+            assert (folder / name).is_file(), (cell_id, name)
+        result = json.loads((folder / "result.json").read_text())
+        assert result["status"] == "done" and result["node"]["node_id"]
+        assert set(result["scores"]) == {"paper", "test-payload"}
+        assert json.loads((folder / "evaluations.json").read_text())[-1]["timesteps"] >= 512
+    doc = json.loads((out / "sweep.json").read_text())
+    assert [g["label"] for g in doc["groups"]] == ["n_envs=2", "n_envs=4"]
+    for group in doc["groups"]:
+        assert group["n_done"] == 2 and group["seeds"] == [0, 1]
+        for scenario in ("paper", "test-payload"):
+            for key in ("error", "ratio"):
+                stat = group["scenarios"][scenario][key]
+                assert stat["n"] == 2 and stat["low"] <= stat["mean"] <= stat["high"]
+        assert group["curve"]["timesteps"] == [256, 512]
+    table = (out / "sweep.md").read_text()
+    assert table.count("| paper | n_envs=") == 2 and table.count("| test-payload | n_envs=") == 2
+    assert (out / "learning_curves.png").stat().st_size > 10_000
+
+
+def test_a_rerun_skips_finished_cells_and_resumes_the_cut_one(
+    tiny: tuple[Path, Any], tmp_path: Path
+) -> None:
+    source, _ = tiny
+    out = tmp_path / "out"
+    shutil.copytree(source, out)
+    before = json.loads((out / "sweep.json").read_text())
+    cut = sorted(p.name for p in (out / "cells").iterdir())[0]
+    folder = out / "cells" / cut
+    original = json.loads((folder / "result.json").read_text())
+    # As if killed after the first checkpoint: no result, no final model, no later checkpoint.
+    for name in ("result.json", "final_model.safetensors", "final_model.json"):
+        (folder / name).unlink()
+    (folder / "checkpoints" / "checkpoint_512.safetensors").unlink()
+    others = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*/*")
+              if p.parent.name != cut}  # fmt: skip
+    outcome = sw.run_sweep(_manifest(TINY, "tiny"), out, workers=2)
+    assert outcome.ran == [cut] and len(outcome.skipped) == 3
+    assert {p: p.stat().st_mtime_ns for p in others} == others  # not retrained, not rewritten
+    assert "resuming from" in (folder / "cell.log").read_text()
+    again = json.loads((folder / "result.json").read_text())
+    assert again["evaluation"] == original["evaluation"]  # deterministic given the seeds
+    assert _comparable(json.loads((out / "sweep.json").read_text())) == _comparable(before)
+
+
+def test_a_cell_that_raises_is_recorded_and_the_others_finish(tmp_path: Path) -> None:
+    manifest = _manifest("[train]\ntimesteps = 128\nn_envs = 1\nbatch_size = 64\n"
+                         "n_epochs = 1\neval_every = 0\ncheckpoint_every = 0\neval_seconds = 2.1\n"
+                         "eval_seeds = [100000]\neval_scenarios = ['paper']\n"
+                         "[grid]\nn_steps = [1, 64]\n"
+                         "[evaluation]\nscenarios = ['paper']\nseeds = [0]\nseconds = 2.1\n",
+                         "failing")  # fmt: skip
+    out = tmp_path / "out"
+    outcome = sw.run_sweep(manifest, out, workers=2)
+    bad, good = (c.id for c in manifest.cells())  # n_steps * n_envs = 1: PPO refuses it
+    assert outcome.states == {bad: "error", good: "done"} and outcome.failed == [bad]
+    result = json.loads((out / "cells" / bad / "result.json").read_text())
+    assert result["error"].startswith("AssertionError: `n_steps * n_envs` must be greater")
+    assert (out / "cells" / good / "final_model.safetensors").is_file()
+    assert f"`{bad}` (error): AssertionError" in (out / "sweep.md").read_text()
+    assert sw.cell_state(manifest.cells()[0], out) == "error"  # run again next time
+
+
+def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path) -> None:
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True,
+                      head_node_args={"num_cpus": 1, "include_dashboard": False})  # fmt: skip
+    try:
+        cluster.add_node(num_cpus=1)
+        out, manifest = tmp_path / "out", tmp_path / "sleepers.toml"
+        manifest.write_text('[sweep]\nkind = "sleep"\nsleep = 1.0\n[grid]\nseed = [0, 1, 2, 3]\n')
+        assert main(["sweep", str(manifest), "--out", str(out), "--address", cluster.address]) == 0
+        results = [json.loads(p.read_text()) for p in (out / "cells").glob("*/result.json")]
+        assert len(results) == 4 and {r["status"] for r in results} == {"done"}
+        assert len({r["node"]["node_id"] for r in results}) == 2
+    finally:
+        sys.modules["ray"].shutdown()
+        cluster.shutdown()
+
+
+def test_two_workers_finish_waiting_cells_at_least_1_8x_faster(tmp_path: Path) -> None:
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    sw.run_sweep(_sleepers(2, 0.0), tmp_path / "warm", report=False)  # start both workers
+    times = {}
+    for workers in (1, 2):
+        began = time.perf_counter()
+        outcome = sw.run_sweep(_sleepers(4, 2.0), tmp_path / f"w{workers}", workers=workers,
+                               report=False)  # fmt: skip
+        times[workers] = time.perf_counter() - began
+        assert set(outcome.states.values()) == {"done"}
+    assert times[1] / times[2] >= 1.8, times
