@@ -341,30 +341,74 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         "cell is one `dzarm train` run and its evaluation on the same seeds. Finished cells are "
         "skipped and unfinished ones resume. `dzarm sweep report DIR` rewrites the report.",
     )
-    sweep.add_argument("manifest", nargs="?", metavar="MANIFEST",
-                       help="the TOML manifest, or the word `report` followed by DIR")  # fmt: skip
+    sweep.add_argument(
+        "manifest",
+        nargs="?",
+        metavar="MANIFEST",
+        help="the TOML manifest, or the word `report` followed by DIR",
+    )
     sweep.add_argument("folder", nargs="?", metavar="DIR", help="after `report`: a sweep's --out")
-    sweep.add_argument("--out", type=Path, default=None, metavar="DIR",
-                       help="the sweep's folder (cells/, manifest.json, sweep.json)")  # fmt: skip
-    sweep.add_argument("--dry-run", action="store_true",
-                       help="list the cells (and their state in --out), run nothing")  # fmt: skip
-    sweep.add_argument("--address", default=None, metavar="ADDR",
-                       help="an existing Ray cluster, e.g. HEAD_IP:6379 (default: RAY_ADDRESS, "
-                       "else a local Ray instance on this machine's cores)")  # fmt: skip
-    sweep.add_argument("--workers", type=_positive_int, default=None, metavar="N",
-                       help="cells run at once (default: every core of the local instance; on a "
-                       "cluster: as many as it has CPUs)")  # fmt: skip
-    sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="fix a TrainConfig field for every cell (repeatable)")  # fmt: skip
-    sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
-                       help="an axis of the grid: values as a comma list, a range 0-4 or a TOML "
-                       "list (repeatable)")  # fmt: skip
-    sweep.add_argument("--eval-scenarios", default=None, metavar="LIST",
-                       help="evaluation scenarios of every cell (default: paper,test)")  # fmt: skip
-    sweep.add_argument("--eval-seeds", type=parse_seeds, default=None, metavar="SEEDS",
-                       help="evaluation seeds of every cell (default: 0-4)")  # fmt: skip
-    sweep.add_argument("--eval-seconds", type=_positive_float, default=None, metavar="SECONDS",
-                       help="evaluation episode length (default: each scenario's own)")  # fmt: skip
+    sweep.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the sweep's folder (cells/, manifest.json, sweep.json)",
+    )
+    sweep.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="list the cells (and their state in --out), run nothing",
+    )
+    sweep.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="an existing Ray cluster, e.g. HEAD_IP:6379 (default: RAY_ADDRESS, "
+        "else a local Ray instance on this machine's cores)",
+    )
+    sweep.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="cells run at once (default: every core of the local instance; on a "
+        "cluster: as many as it has CPUs)",
+    )
+    sweep.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="fix a TrainConfig field for every cell (repeatable)",
+    )
+    sweep.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="an axis of the grid: values as a comma list, a range 0-4 or a TOML list (repeatable)",
+    )
+    sweep.add_argument(
+        "--eval-scenarios",
+        default=None,
+        metavar="LIST",
+        help="evaluation scenarios of every cell (default: paper,test)",
+    )
+    sweep.add_argument(
+        "--eval-seeds",
+        type=parse_seeds,
+        default=None,
+        metavar="SEEDS",
+        help="evaluation seeds of every cell (default: 0-4)",
+    )
+    sweep.add_argument(
+        "--eval-seconds",
+        type=_positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="evaluation episode length (default: each scenario's own)",
+    )
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -392,9 +436,15 @@ def run_sweep(args: argparse.Namespace) -> int:
         raw = sw.read_manifest(args.manifest) if args.manifest else {}
         if args.manifest is None and args.out is not None:
             raw["sweep"] = {"name": args.out.name}
-        evaluation = {k: v for k, v in (
-            ("scenarios", args.eval_scenarios and args.eval_scenarios.split(",")),
-            ("seeds", args.eval_seeds), ("seconds", args.eval_seconds)) if v is not None}  # fmt: skip
+        evaluation = {
+            k: v
+            for k, v in (
+                ("scenarios", args.eval_scenarios and args.eval_scenarios.split(",")),
+                ("seeds", args.eval_seeds),
+                ("seconds", args.eval_seconds),
+            )
+            if v is not None
+        }
         raw = sw.merge_flags(raw, args.set, args.grid, evaluation)
         manifest = sw.check_manifest(raw, args.manifest or "flags")
         cells = manifest.cells()
@@ -409,12 +459,17 @@ def run_sweep(args: argparse.Namespace) -> int:
     except (ValueError, sw.MissingDependency) as exc:
         return fail(str(exc))
     except KeyboardInterrupt:
-        print("\ndzarm sweep: interrupted; finished cells are intact, and the same command "
-              "resumes the others", file=sys.stderr)  # fmt: skip
+        print(
+            "\ndzarm sweep: interrupted; finished cells are intact, and the same command "
+            "resumes the others",
+            file=sys.stderr,
+        )
         return 130
     failed = outcome.failed
-    print(f"done in {outcome.wall_time_s:.1f} s: {len(outcome.ran)} cell(s) ran, "
-          f"{len(outcome.skipped)} skipped, {len(failed)} failed")  # fmt: skip
+    print(
+        f"done in {outcome.wall_time_s:.1f} s: {len(outcome.ran)} cell(s) ran, "
+        f"{len(outcome.skipped)} skipped, {len(failed)} failed"
+    )
     return 1 if failed else 0
 
 

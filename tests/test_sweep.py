@@ -54,20 +54,57 @@ def _manifest(text: str, name: str = "m") -> sw.Manifest:
 
 
 def _sleepers(n: int, seconds: float) -> sw.Manifest:
-    return _manifest(f'[sweep]\nkind = "sleep"\nsleep = {seconds}\n[grid]\nseed = '
-                     f"{list(range(n))}\n", "sleepers")  # fmt: skip
+    return _manifest(
+        f'[sweep]\nkind = "sleep"\nsleep = {seconds}\n[grid]\nseed = {list(range(n))}\n', "sleepers"
+    )
 
 
-@pytest.fixture(autouse=True)
-def _ray_env(monkeypatch: pytest.MonkeyPatch) -> Any:
-    """No usage stats, a token in the environment (not ~/.ray), Ray shut down after each test."""
-    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
-    monkeypatch.setenv("RAY_AUTH_TOKEN", TOKEN)
-    monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    yield
+def _init_env(mp: pytest.MonkeyPatch) -> None:
+    mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    mp.setenv("RAY_AUTH_TOKEN", TOKEN)
+    mp.delenv("RAY_ADDRESS", raising=False)
+
+
+def _shutdown() -> None:
     ray = sys.modules.get("ray")
     if ray is not None and ray.is_initialized():
         ray.shutdown()
+
+
+@pytest.fixture(autouse=True)
+def _ray_env(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest) -> Any:
+    """No usage stats, a token in the environment (not ~/.ray), Ray shut down after each test
+    (but the module's warm instance, which ``_module_ray`` shuts down)."""
+    _init_env(monkeypatch)
+    if "warm_ray" not in request.fixturenames:
+        _shutdown()
+    yield
+    if "warm_ray" not in request.fixturenames:
+        _shutdown()
+
+
+@pytest.fixture(scope="module")
+def _module_ray() -> Any:
+    mp = pytest.MonkeyPatch()
+    _init_env(mp)
+    yield
+    _shutdown()
+    mp.undo()
+
+
+@pytest.fixture
+def warm_ray(_module_ray: None) -> Any:
+    """A local 2-CPU Ray instance kept for this module's training tests: its workers have
+    torch and SB3 imported once (a sweep uses an instance that is already up)."""
+    import logging
+
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(
+            num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING
+        )
+    return ray
 
 
 # --- manifests (no Ray) ---------------------------------------------------------------------
@@ -75,8 +112,12 @@ def _ray_env(monkeypatch: pytest.MonkeyPatch) -> Any:
 
 def test_the_grid_product_makes_the_cells() -> None:
     cells = _manifest(TINY).cells()
-    assert [c.settings for c in cells] == [{"seed": 0, "n_envs": 2}, {"seed": 0, "n_envs": 4},
-                                           {"seed": 1, "n_envs": 2}, {"seed": 1, "n_envs": 4}]  # fmt: skip
+    assert [c.settings for c in cells] == [
+        {"seed": 0, "n_envs": 2},
+        {"seed": 0, "n_envs": 4},
+        {"seed": 1, "n_envs": 2},
+        {"seed": 1, "n_envs": 4},
+    ]
     assert len({c.id for c in cells}) == 4 and cells[0].id.startswith("seed=0_n_envs=2-")
     assert all(c.config["timesteps"] == 512 and c.config["threads"] == 1 for c in cells)
     config = cells[0].train_config("/tmp/x")
@@ -87,9 +128,11 @@ def test_flags_make_the_same_cells_as_the_toml() -> None:
     import tomllib
 
     raw = tomllib.loads(TINY)
-    flags = sw.merge_flags({"sweep": raw["sweep"], "evaluation": raw["evaluation"]},
-                           [f"{k}={json.dumps(v)}" for k, v in raw["train"].items()],
-                           ["seed=0-1", "n-envs=2,4"])  # fmt: skip
+    flags = sw.merge_flags(
+        {"sweep": raw["sweep"], "evaluation": raw["evaluation"]},
+        [f"{k}={json.dumps(v)}" for k, v in raw["train"].items()],
+        ["seed=0-1", "n-envs=2,4"],
+    )
     assert [c.id for c in sw.check_manifest(flags).cells()] == [
         c.id for c in _manifest(TINY).cells()
     ]
@@ -121,7 +164,9 @@ def test_a_bad_manifest_is_refused_naming_its_key(text: str, says: str) -> None:
     assert says in str(info.value)
 
 
-def test_a_toml_syntax_error_names_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_toml_syntax_error_names_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[grid\nseed = [0]\n")
     assert main(["sweep", str(bad), "--dry-run"]) == 2
@@ -167,22 +212,47 @@ def test_the_interval_is_scipys_bootstrap_and_deterministic() -> None:
 # --- sweeps on Ray ----------------------------------------------------------------------------
 
 
+def test_the_sweep_starts_its_own_local_ray_and_stops_it(tmp_path: Path) -> None:
+    import ray
+
+    outcome = sw.run_sweep(_sleepers(2, 0.0), tmp_path / "out", workers=2)
+    assert set(outcome.states.values()) == {"done"} and not ray.is_initialized()
+    assert (tmp_path / "out" / "sweep.json").is_file()
+
+
+def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path) -> None:
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False}
+    )
+    try:  # the sweep connects with --address and disconnects at the end
+        cluster.add_node(num_cpus=1)
+        out, manifest = tmp_path / "out", tmp_path / "sleepers.toml"
+        manifest.write_text('[sweep]\nkind = "sleep"\nsleep = 1.0\n[grid]\nseed = [0, 1, 2, 3]\n')
+        assert main(["sweep", str(manifest), "--out", str(out), "--address", cluster.address]) == 0
+        results = [json.loads(p.read_text()) for p in (out / "cells").glob("*/result.json")]
+        assert len(results) == 4 and {r["status"] for r in results} == {"done"}
+        assert len({r["node"]["node_id"] for r in results}) == 2
+    finally:
+        _shutdown()
+        cluster.shutdown()
+
+
 def _comparable(doc: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in doc.items() if k != "timing"}
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, sw.SweepOutcome]:
-    """A 2 seeds x 2 settings sweep on a local Ray instance that the sweep starts (2 CPUs)."""
-    mp = pytest.MonkeyPatch()
-    mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
-    mp.setenv("RAY_AUTH_TOKEN", TOKEN)
-    out = tmp_path_factory.mktemp("tiny") / "out"
-    try:
-        outcome = sw.run_sweep(_manifest(TINY, "tiny"), out, workers=2)
-    finally:
-        mp.undo()
-    return out, outcome
+_TINY: dict[str, Any] = {}
+
+
+@pytest.fixture
+def tiny(warm_ray: Any, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, sw.SweepOutcome]:
+    """A 2 seeds x 2 settings sweep on the warm local instance (2 CPUs), run once."""
+    if not _TINY:
+        out = tmp_path_factory.mktemp("tiny") / "out"
+        _TINY["run"] = out, sw.run_sweep(_manifest(TINY, "tiny"), out)
+    return _TINY["run"]
 
 
 def test_a_tiny_sweep_writes_every_cell_and_the_report(tiny: tuple[Path, Any]) -> None:
@@ -191,8 +261,13 @@ def test_a_tiny_sweep_writes_every_cell_and_the_report(tiny: tuple[Path, Any]) -
     assert set(outcome.states.values()) == {"done"}
     for cell_id in outcome.states:
         folder = out / "cells" / cell_id
-        for name in ("config.json", "evaluations.json", "final_model.safetensors",
-                     "final_model.json", "result.json"):  # fmt: skip
+        for name in (
+            "config.json",
+            "evaluations.json",
+            "final_model.safetensors",
+            "final_model.json",
+            "result.json",
+        ):
             assert (folder / name).is_file(), (cell_id, name)
         result = json.loads((folder / "result.json").read_text())
         assert result["status"] == "done" and result["node"]["node_id"]
@@ -226,9 +301,8 @@ def test_a_rerun_skips_finished_cells_and_resumes_the_cut_one(
     for name in ("result.json", "final_model.safetensors", "final_model.json"):
         (folder / name).unlink()
     (folder / "checkpoints" / "checkpoint_512.safetensors").unlink()
-    others = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*/*")
-              if p.parent.name != cut}  # fmt: skip
-    outcome = sw.run_sweep(_manifest(TINY, "tiny"), out, workers=2)
+    others = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*/*") if p.parent.name != cut}
+    outcome = sw.run_sweep(_manifest(TINY, "tiny"), out)
     assert outcome.ran == [cut] and len(outcome.skipped) == 3
     assert {p: p.stat().st_mtime_ns for p in others} == others  # not retrained, not rewritten
     assert "resuming from" in (folder / "cell.log").read_text()
@@ -237,15 +311,19 @@ def test_a_rerun_skips_finished_cells_and_resumes_the_cut_one(
     assert _comparable(json.loads((out / "sweep.json").read_text())) == _comparable(before)
 
 
-def test_a_cell_that_raises_is_recorded_and_the_others_finish(tmp_path: Path) -> None:
-    manifest = _manifest("[train]\ntimesteps = 128\nn_envs = 1\nbatch_size = 64\n"
-                         "n_epochs = 1\neval_every = 0\ncheckpoint_every = 0\neval_seconds = 2.1\n"
-                         "eval_seeds = [100000]\neval_scenarios = ['paper']\n"
-                         "[grid]\nn_steps = [1, 64]\n"
-                         "[evaluation]\nscenarios = ['paper']\nseeds = [0]\nseconds = 2.1\n",
-                         "failing")  # fmt: skip
+def test_a_cell_that_raises_is_recorded_and_the_others_finish(
+    warm_ray: Any, tmp_path: Path
+) -> None:
+    manifest = _manifest(
+        "[train]\ntimesteps = 128\nn_envs = 1\nbatch_size = 64\n"
+        "n_epochs = 1\neval_every = 0\ncheckpoint_every = 0\neval_seconds = 2.1\n"
+        "eval_seeds = [100000]\neval_scenarios = ['paper']\n"
+        "[grid]\nn_steps = [1, 64]\n"
+        "[evaluation]\nscenarios = ['paper']\nseeds = [0]\nseconds = 2.1\n",
+        "failing",
+    )
     out = tmp_path / "out"
-    outcome = sw.run_sweep(manifest, out, workers=2)
+    outcome = sw.run_sweep(manifest, out)
     bad, good = (c.id for c in manifest.cells())  # n_steps * n_envs = 1: PPO refuses it
     assert outcome.states == {bad: "error", good: "done"} and outcome.failed == [bad]
     result = json.loads((out / "cells" / bad / "result.json").read_text())
@@ -255,34 +333,16 @@ def test_a_cell_that_raises_is_recorded_and_the_others_finish(tmp_path: Path) ->
     assert sw.cell_state(manifest.cells()[0], out) == "error"  # run again next time
 
 
-def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path) -> None:
-    from ray.cluster_utils import Cluster
-
-    cluster = Cluster(initialize_head=True,
-                      head_node_args={"num_cpus": 1, "include_dashboard": False})  # fmt: skip
-    try:
-        cluster.add_node(num_cpus=1)
-        out, manifest = tmp_path / "out", tmp_path / "sleepers.toml"
-        manifest.write_text('[sweep]\nkind = "sleep"\nsleep = 1.0\n[grid]\nseed = [0, 1, 2, 3]\n')
-        assert main(["sweep", str(manifest), "--out", str(out), "--address", cluster.address]) == 0
-        results = [json.loads(p.read_text()) for p in (out / "cells").glob("*/result.json")]
-        assert len(results) == 4 and {r["status"] for r in results} == {"done"}
-        assert len({r["node"]["node_id"] for r in results}) == 2
-    finally:
-        sys.modules["ray"].shutdown()
-        cluster.shutdown()
-
-
-def test_two_workers_finish_waiting_cells_at_least_1_8x_faster(tmp_path: Path) -> None:
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    sw.run_sweep(_sleepers(2, 0.0), tmp_path / "warm", report=False)  # start both workers
+def test_two_workers_finish_waiting_cells_at_least_1_8x_faster(
+    warm_ray: Any, tmp_path: Path
+) -> None:
+    sw.run_sweep(_sleepers(2, 0.0), tmp_path / "warm", report=False)  # both workers up
     times = {}
     for workers in (1, 2):
         began = time.perf_counter()
-        outcome = sw.run_sweep(_sleepers(4, 2.0), tmp_path / f"w{workers}", workers=workers,
-                               report=False)  # fmt: skip
+        outcome = sw.run_sweep(
+            _sleepers(4, 2.0), tmp_path / f"w{workers}", workers=workers, report=False
+        )
         times[workers] = time.perf_counter() - began
         assert set(outcome.states.values()) == {"done"}
     assert times[1] / times[2] >= 1.8, times

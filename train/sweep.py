@@ -53,8 +53,15 @@ DEFAULT_EVAL_SCENARIOS = ("paper", "test")
 DEFAULT_EVAL_SEEDS = (0, 1, 2, 3, 4)
 FINISHED = ("done", "diverged")
 """Statuses of a finished cell (skipped on rerun); ``error`` cells are run again."""
-CELL_FILES = ("config.json", "evaluations.json", "best_model.safetensors", "best_model.json",
-              "final_model.safetensors", "final_model.json", "result.json")  # fmt: skip
+CELL_FILES = (
+    "config.json",
+    "evaluations.json",
+    "best_model.safetensors",
+    "best_model.json",
+    "final_model.safetensors",
+    "final_model.json",
+    "result.json",
+)
 """The files a cell sends back to the driver (checkpoints stay where the cell ran)."""
 INSTALL_HINT = 'pip install "deadzone-arm[sweep]"  (or: pip install "ray==2.61.*" scipy)'
 TRAIN_FIELDS = {f.name: f for f in fields(TrainConfig)}
@@ -66,6 +73,10 @@ class ManifestError(ValueError):
 
 class MissingDependency(RuntimeError):
     """An optional dependency of ``dzarm sweep`` is not installed."""
+
+
+class ClusterUnreachable(ValueError):
+    """``--address`` names no Ray cluster that answers."""
 
 
 def require_ray() -> Any:
@@ -125,8 +136,11 @@ def check_field(key: str, name: str, value: Any) -> Any:
             raise bad
         out = []
         for v in value:
-            ok = (isinstance(v, int | float) and not isinstance(v, bool) if item is float
-                  else isinstance(v, item) and not isinstance(v, bool))  # fmt: skip
+            ok = (
+                isinstance(v, int | float) and not isinstance(v, bool)
+                if item is float
+                else isinstance(v, item) and not isinstance(v, bool)
+            )
             if not ok:
                 raise bad
             out.append(float(v) if item is float else v)
@@ -165,8 +179,11 @@ class Evaluation:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON form."""
-        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds),
-                "seconds": self.seconds}  # fmt: skip
+        return {
+            "scenarios": list(self.scenarios),
+            "seeds": list(self.seeds),
+            "seconds": self.seconds,
+        }
 
 
 def check_evaluation(table: dict[str, Any], source: str) -> Evaluation:
@@ -176,30 +193,48 @@ def check_evaluation(table: dict[str, Any], source: str) -> Evaluation:
 
     unknown = sorted(set(table) - set(EVALUATION_KEYS))
     if unknown:
-        raise ManifestError(f"{source} [evaluation]: unknown key {unknown[0]!r}; valid: "
-                            f"{', '.join(EVALUATION_KEYS)}")  # fmt: skip
+        raise ManifestError(
+            f"{source} [evaluation]: unknown key {unknown[0]!r}; valid: "
+            f"{', '.join(EVALUATION_KEYS)}"
+        )
     scenarios = table.get("scenarios", list(DEFAULT_EVAL_SCENARIOS))
-    if (not isinstance(scenarios, list) or not scenarios
-            or not all(isinstance(s, str) for s in scenarios)):  # fmt: skip
-        raise ManifestError(f"{source} [evaluation] scenarios: a non-empty list of scenario "
-                            f"names, got {scenarios!r}")  # fmt: skip
+    if (
+        not isinstance(scenarios, list)
+        or not scenarios
+        or not all(isinstance(s, str) for s in scenarios)
+    ):
+        raise ManifestError(
+            f"{source} [evaluation] scenarios: a non-empty list of scenario "
+            f"names, got {scenarios!r}"
+        )
     for s in scenarios:
         if s not in SCENARIOS and s not in ("test", "all"):
-            raise ManifestError(f"{source} [evaluation] scenarios: unknown scenario {s!r}; "
-                                f"valid: {', '.join([*SCENARIOS, 'test', 'all'])}")  # fmt: skip
+            raise ManifestError(
+                f"{source} [evaluation] scenarios: unknown scenario {s!r}; "
+                f"valid: {', '.join([*SCENARIOS, 'test', 'all'])}"
+            )
     seeds = table.get("seeds", list(DEFAULT_EVAL_SEEDS))
-    if (not isinstance(seeds, list) or not seeds
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
-            or len(set(seeds)) != len(seeds)):  # fmt: skip
-        raise ManifestError(f"{source} [evaluation] seeds: a non-empty list of distinct integers "
-                            f">= 0, got {seeds!r}")  # fmt: skip
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+        or len(set(seeds)) != len(seeds)
+    ):
+        raise ManifestError(
+            f"{source} [evaluation] seeds: a non-empty list of distinct integers "
+            f">= 0, got {seeds!r}"
+        )
     seconds = table.get("seconds")
     if seconds is not None and (
-        not isinstance(seconds, int | float) or isinstance(seconds, bool)
-        or not math.isfinite(seconds) or seconds <= STEADY_STATE_START
-    ):  # fmt: skip
-        raise ManifestError(f"{source} [evaluation] seconds: a number of seconds above the "
-                            f"{STEADY_STATE_START} s transient, got {seconds!r}")  # fmt: skip
+        not isinstance(seconds, int | float)
+        or isinstance(seconds, bool)
+        or not math.isfinite(seconds)
+        or seconds <= STEADY_STATE_START
+    ):
+        raise ManifestError(
+            f"{source} [evaluation] seconds: a number of seconds above the "
+            f"{STEADY_STATE_START} s transient, got {seconds!r}"
+        )
     return Evaluation(tuple(scenarios), tuple(seeds), None if seconds is None else float(seconds))
 
 
@@ -225,7 +260,9 @@ class Cell:
 
     def train_config(self, cells_dir: str | Path, **flags: Any) -> TrainConfig:
         """The TrainConfig of this cell's run in ``cells_dir/<id>``."""
-        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in self.config.items()}
+        kwargs: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in self.config.items()
+        }
         return TrainConfig(**kwargs, out=str(cells_dir), run_name=self.id, **flags)
 
     @property
@@ -235,17 +272,28 @@ class Cell:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON form (what a Ray task receives)."""
-        return {"id": self.id, "settings": self.settings, "config": self.config,
-                "kind": self.kind, "evaluation": self.evaluation.to_json(),
-                "sleep": self.sleep}  # fmt: skip
+        return {
+            "id": self.id,
+            "settings": self.settings,
+            "config": self.config,
+            "kind": self.kind,
+            "evaluation": self.evaluation.to_json(),
+            "sleep": self.sleep,
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Cell:
         """Inverse of :meth:`to_json`."""
         ev = data["evaluation"]
         evaluation = Evaluation(tuple(ev["scenarios"]), tuple(ev["seeds"]), ev["seconds"])
-        return cls(data["id"], dict(data["settings"]), dict(data["config"]), data["kind"],
-                   evaluation, float(data["sleep"]))  # fmt: skip
+        return cls(
+            data["id"],
+            dict(data["settings"]),
+            dict(data["config"]),
+            data["kind"],
+            evaluation,
+            float(data["sleep"]),
+        )
 
 
 def _slug(value: Any) -> str:
@@ -259,8 +307,9 @@ def _slug(value: Any) -> str:
 def cell_id(settings: dict[str, Any], config: dict[str, Any], kind: str) -> str:
     """``key=value_key=value-<hash>``: readable grid values, and a hash of what is trained."""
     hashed = {k: v for k, v in config.items() if k not in NOT_HASHED}
-    digest = hashlib.sha256(json.dumps({"kind": kind, "config": hashed},
-                                       sort_keys=True).encode()).hexdigest()[:8]  # fmt: skip
+    digest = hashlib.sha256(
+        json.dumps({"kind": kind, "config": hashed}, sort_keys=True).encode()
+    ).hexdigest()[:8]
     label = "_".join(f"{k}={_slug(v)}" for k, v in settings.items())[:100]
     return f"{label}-{digest}" if label else f"cell-{digest}"
 
@@ -282,16 +331,25 @@ class Manifest:
         Raises:
             ManifestError: A cell whose settings TrainConfig refuses (names the cell).
         """
-        defaults = {n: f.default for n, f in TRAIN_FIELDS.items()
-                    if n not in SWEEP_MANAGED and f.default is not MISSING}  # fmt: skip
+        defaults = {
+            n: f.default
+            for n, f in TRAIN_FIELDS.items()
+            if n not in SWEEP_MANAGED and f.default is not MISSING
+        }
         defaults = json.loads(json.dumps(defaults))  # tuples as lists
         keys = list(self.grid)
         out = []
         for values in itertools.product(*(self.grid[k] for k in keys)):
             settings = dict(zip(keys, values, strict=True))
             config = {**defaults, **self.train, **settings}
-            cell = Cell(cell_id(settings, config, self.kind), settings, config, self.kind,
-                        self.evaluation, self.sleep)  # fmt: skip
+            cell = Cell(
+                cell_id(settings, config, self.kind),
+                settings,
+                config,
+                self.kind,
+                self.evaluation,
+                self.sleep,
+            )
             try:
                 cell.train_config("runs")
             except ValueError as exc:
@@ -302,9 +360,15 @@ class Manifest:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON form (``OUT/manifest.json``)."""
-        return {"version": MANIFEST_VERSION, "name": self.name, "kind": self.kind,
-                "sleep": self.sleep, "train": self.train, "grid": self.grid,
-                "evaluation": self.evaluation.to_json()}  # fmt: skip
+        return {
+            "version": MANIFEST_VERSION,
+            "name": self.name,
+            "kind": self.kind,
+            "sleep": self.sleep,
+            "train": self.train,
+            "grid": self.grid,
+            "evaluation": self.evaluation.to_json(),
+        }
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:
@@ -332,15 +396,17 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
     """
     for table in raw:
         if table not in TABLES:
-            raise ManifestError(f"{source}: unknown table [{table}]; valid: "
-                                f"{', '.join(f'[{t}]' for t in TABLES)}")  # fmt: skip
+            raise ManifestError(
+                f"{source}: unknown table [{table}]; valid: {', '.join(f'[{t}]' for t in TABLES)}"
+            )
         if not isinstance(raw[table], dict):
             raise ManifestError(f"{source}: {table!r} must be a table [{table}]")
     sweep = raw.get("sweep", {})
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
-        raise ManifestError(f"{source} [sweep]: unknown key {unknown[0]!r}; valid: "
-                            f"{', '.join(SWEEP_KEYS)}")  # fmt: skip
+        raise ManifestError(
+            f"{source} [sweep]: unknown key {unknown[0]!r}; valid: {', '.join(SWEEP_KEYS)}"
+        )
     name = sweep.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         raise ManifestError(f"{source} [sweep] name: a non-empty string, got {name!r}")
@@ -350,16 +416,16 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
     sleep = sweep.get("sleep", 0.0)
     if not isinstance(sleep, int | float) or isinstance(sleep, bool) or not 0 <= sleep < 3600:
         raise ManifestError(f"{source} [sweep] sleep: seconds in [0, 3600), got {sleep!r}")
-    train = {k: check_field(f"{source} [train] {k}", k, v)
-             for k, v in raw.get("train", {}).items()}  # fmt: skip
+    train = {k: check_field(f"{source} [train] {k}", k, v) for k, v in raw.get("train", {}).items()}
     grid: dict[str, list[Any]] = {}
     for k, values in raw.get("grid", {}).items():
         key = f"{source} [grid] {k}"
         if k in train:
             raise ManifestError(f"{key}: also set in [train]; give a field in one of them")
         if not isinstance(values, list):
-            raise ManifestError(f"{key}: a list of values, got {values!r}; put a single value "
-                                "in [train]")  # fmt: skip
+            raise ManifestError(
+                f"{key}: a list of values, got {values!r}; put a single value in [train]"
+            )
         if not values:
             raise ManifestError(f"{key}: an empty list makes an empty product (no cells)")
         checked = [check_field(key, k, v) for v in values]
@@ -478,8 +544,7 @@ def describe_cells(cells: Sequence[Cell], out: str | Path | None) -> str:
 
 
 def _node() -> dict[str, Any]:
-    info: dict[str, Any] = {"hostname": socket.gethostname(), "pid": os.getpid(),
-                            "node_id": None}  # fmt: skip
+    info: dict[str, Any] = {"hostname": socket.gethostname(), "pid": os.getpid(), "node_id": None}
     try:
         import ray
 
@@ -534,18 +599,26 @@ def _evaluate(cell: Cell, model: Path) -> dict[str, Any]:
         dt = resolve_scenario(scenario).time.control_period
         policy = load_residual_controller(model, dt=dt, name="residual")
         episodes += run_batch([policy, base], scenario, seeds, seconds=cell.evaluation.seconds)
-    evaluation = HarnessEvaluation(episodes, {
-        "controllers": ["residual", base], "scenarios": scenarios, "seeds": seeds,
-        "seconds": cell.evaluation.seconds,
-    })  # fmt: skip
+    evaluation = HarnessEvaluation(
+        episodes,
+        {
+            "controllers": ["residual", base],
+            "scenarios": scenarios,
+            "seeds": seeds,
+            "seconds": cell.evaluation.seconds,
+        },
+    )
     doc = to_json_dict(evaluation)
     doc.pop("created")  # wall clock: kept out so that results compare
     return doc
 
 
 def scores(evaluation: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Per scenario: the policy's and the base's steady-state RMS error (mean over joints and
-    the episodes that did not diverge) [rad], their ratio, and the policy's diverged count."""
+    """Per scenario: the policy's and the base's errors [rad], their ratio, divergences.
+
+    The error is the steady-state RMS joint error, mean over joints and the episodes that did
+    not diverge (as in the harness's ratio table).
+    """
     rows = {(r["controller"], r["scenario"]): r for r in evaluation["summary"]}
     base = evaluation["config"]["controllers"][1]
     out = {}
@@ -553,9 +626,14 @@ def scores(evaluation: dict[str, Any]) -> dict[str, dict[str, Any]]:
         mine, theirs = rows[("residual", scenario)], rows[(base, scenario)]
         error, base_error = _joint_mean(mine), _joint_mean(theirs)
         ratio = error / base_error if error is not None and base_error else None
-        out[scenario] = {"error": error, "base_error": base_error, "ratio": ratio,
-                         "diverged": mine["n_diverged"], "base_diverged": theirs["n_diverged"],
-                         "lost_tracking": mine["n_lost_tracking"]}  # fmt: skip
+        out[scenario] = {
+            "error": error,
+            "base_error": base_error,
+            "ratio": ratio,
+            "diverged": mine["n_diverged"],
+            "base_diverged": theirs["n_diverged"],
+            "lost_tracking": mine["n_lost_tracking"],
+        }
     return out
 
 
@@ -586,10 +664,16 @@ def run_cell(data: dict[str, Any], cells: str) -> dict[str, Any]:
     cell = Cell.from_json(data)
     folder = Path(cells) / cell.id
     started, clock = time.time(), time.perf_counter()
-    result: dict[str, Any] = {"version": RESULT_VERSION, "id": cell.id, "kind": cell.kind,
-                              "settings": cell.settings, "config": cell.config,
-                              "evaluation_spec": cell.evaluation.to_json(),
-                              "status": "done", "error": None}  # fmt: skip
+    result: dict[str, Any] = {
+        "version": RESULT_VERSION,
+        "id": cell.id,
+        "kind": cell.kind,
+        "settings": cell.settings,
+        "config": cell.config,
+        "evaluation_spec": cell.evaluation.to_json(),
+        "status": "done",
+        "error": None,
+    }
     node = _node()
     with _log_to(folder / "cell.log"):
         try:
@@ -610,8 +694,11 @@ def run_cell(data: dict[str, Any], cells: str) -> dict[str, Any]:
                         for s, n in diverged.items()
                     )
         except Exception as exc:
-            result.update(status="error", error=f"{type(exc).__name__}: {exc}",
-                          traceback=traceback.format_exc())  # fmt: skip
+            result.update(
+                status="error",
+                error=f"{type(exc).__name__}: {exc}",
+                traceback=traceback.format_exc(),
+            )
             traceback.print_exc()
     result["timing"] = {"started": started, "wall_time_s": time.perf_counter() - clock}
     result["node"] = node
@@ -650,11 +737,16 @@ def _start_ray(ray: Any, address: str | None, workers: int | None) -> bool:
 
     if ray.is_initialized():
         return False
-    common = {"log_to_driver": False, "logging_level": logging.WARNING,
-              "include_dashboard": False}  # fmt: skip
+    common = {"log_to_driver": False, "logging_level": logging.WARNING, "include_dashboard": False}
     if address:
         common.pop("include_dashboard")
-        ray.init(address=address, **common)
+        try:
+            ray.init(address=address, **common)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ClusterUnreachable(
+                f"cannot connect to the Ray cluster at {address}: {first}"
+            ) from None
     else:
         ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, **common)
     return True
@@ -681,8 +773,10 @@ def _line(i: int, n: int, cell: Cell, result: dict[str, Any], seconds: float) ->
         errors = [v["error"] for v in per.values() if v["error"] is not None]
         ratios = [v["ratio"] for v in per.values() if v["ratio"] is not None]
         if errors and ratios:
-            text += (f" (mean RMS error {1e3 * sum(errors) / len(errors):.3f} mrad, "
-                     f"{sum(ratios) / len(ratios):.3f}x the base)")  # fmt: skip
+            text += (
+                f" (mean RMS error {1e3 * sum(errors) / len(errors):.3f} mrad, "
+                f"{sum(ratios) / len(ratios):.3f}x the base)"
+            )
     elif result.get("error"):
         text += f": {result['error'].splitlines()[0][:200]}"
     return text
@@ -717,16 +811,26 @@ def run_sweep(
     from dzarm.eval.progress import progress
 
     ray = require_ray()
-    out = Path(out)
+    out = Path(out).absolute()  # the same path for every worker, whatever its cwd
     stream = sys.stdout if stream is None else stream
     cells = manifest.cells()
-    write_text(out / "manifest.json", json.dumps({**manifest.to_json(), "cells": [
-        {"id": c.id, "settings": c.settings} for c in cells]}, indent=2) + "\n")  # fmt: skip
+    write_text(
+        out / "manifest.json",
+        json.dumps(
+            {**manifest.to_json(), "cells": [{"id": c.id, "settings": c.settings} for c in cells]},
+            indent=2,
+        )
+        + "\n",
+    )
     states = {c.id: cell_state(c, out) for c in cells}
     todo = [c for c in cells if states[c.id] not in FINISHED]
     outcome = SweepOutcome(states, skipped=[c.id for c in cells if states[c.id] in FINISHED])
-    print(f"sweep {manifest.name}: {len(cells)} cells, {len(outcome.skipped)} finished "
-          f"(skipped), {len(todo)} to run", file=stream, flush=True)  # fmt: skip
+    print(
+        f"sweep {manifest.name}: {len(cells)} cells, {len(outcome.skipped)} finished "
+        f"(skipped), {len(todo)} to run",
+        file=stream,
+        flush=True,
+    )
     clock = time.perf_counter()
     if todo:
         address = address or os.environ.get("RAY_ADDRESS") or None
@@ -746,12 +850,19 @@ def run_sweep(
 
 
 def _run(
-    ray: Any, todo: list[Cell], out: Path, outcome: SweepOutcome, workers: int | None,
-    stream: TextIO, progress: Callable[..., Any], total: int, cancel_wait: float,
-) -> None:  # fmt: skip
+    ray: Any,
+    todo: list[Cell],
+    out: Path,
+    outcome: SweepOutcome,
+    workers: int | None,
+    stream: TextIO,
+    progress: Callable[..., Any],
+    total: int,
+    cancel_wait: float,
+) -> None:
     remote = ray.remote(run_cell)
     folder = cells_dir(out)
-    queue, pending = list(todo), {}
+    queue, pending = list(todo), dict[Any, Cell]()
     limit = workers or len(queue)
     submitted: dict[Any, float] = {}
     finished = total - len(todo)
@@ -760,8 +871,9 @@ def _run(
         while queue or pending:
             while queue and len(pending) < limit:
                 cell = queue.pop(0)
-                ref = remote.options(num_cpus=cell.cpus, max_retries=0,
-                                     name=f"cell {cell.id}").remote(cell.to_json(), str(folder))  # fmt: skip
+                ref = remote.options(
+                    num_cpus=cell.cpus, max_retries=0, name=f"cell {cell.id}"
+                ).remote(cell.to_json(), str(folder))
                 pending[ref], submitted[ref] = cell, time.perf_counter()
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -771,9 +883,14 @@ def _run(
                     _keep_files(folder / cell.id, reply["files"])
                     result = reply["result"]
                 except ray.exceptions.RayError as exc:  # the worker died: record it here
-                    result = {"version": RESULT_VERSION, "id": cell.id, "kind": cell.kind,
-                              "settings": cell.settings, "status": "error",
-                              "error": f"{type(exc).__name__}: {str(exc).splitlines()[0]}"}  # fmt: skip
+                    result = {
+                        "version": RESULT_VERSION,
+                        "id": cell.id,
+                        "kind": cell.kind,
+                        "settings": cell.settings,
+                        "status": "error",
+                        "error": f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
+                    }
                     write_text(folder / cell.id / "result.json", json.dumps(result, indent=2))
                 finished += 1
                 outcome.states[cell.id] = result["status"]
@@ -783,8 +900,12 @@ def _run(
                 (writer or (lambda s: print(s, file=stream, flush=True)))(line)
                 bar.update(1)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: stopping {len(pending)} running cell(s); each saves its "
-              "checkpoint, finished cells are intact", file=stream, flush=True)  # fmt: skip
+        print(
+            f"\ninterrupted: stopping {len(pending)} running cell(s); each saves its "
+            "checkpoint, finished cells are intact",
+            file=stream,
+            flush=True,
+        )
         for ref in pending:
             ray.cancel(ref, force=False)
         with contextlib.suppress(Exception):
@@ -800,10 +921,10 @@ def manifest_from_out(out: str | Path) -> Manifest:
         data = json.loads((Path(out) / "manifest.json").read_text())
     except (OSError, ValueError) as exc:
         raise ManifestError(f"{out}: no sweep here (manifest.json: {exc})") from None
-    raw: dict[str, Any] = {"sweep": {"name": data["name"], "kind": data["kind"],
-                                     "sleep": data["sleep"]},
-                           "train": data["train"], "grid": data["grid"],
-                           "evaluation": {k: v for k, v in data["evaluation"].items()
-                                          if v is not None}}  # fmt: skip
+    raw: dict[str, Any] = {
+        "sweep": {"name": data["name"], "kind": data["kind"], "sleep": data["sleep"]},
+        "train": data["train"],
+        "grid": data["grid"],
+        "evaluation": {k: v for k, v in data["evaluation"].items() if v is not None},
+    }
     return check_manifest(raw, str(out))
-

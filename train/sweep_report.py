@@ -56,8 +56,14 @@ def mean_ci(values: list[float]) -> dict[str, Any]:
         return {"n": 1, "mean": mean, "low": None, "high": None}
     if float(np.ptp(v)) == 0.0:
         return {"n": int(v.size), "mean": mean, "low": mean, "high": mean}
-    res = bootstrap((v,), np.mean, confidence_level=CONFIDENCE, n_resamples=RESAMPLES,
-                    method="percentile", rng=np.random.default_rng(BOOTSTRAP_SEED))  # fmt: skip
+    res = bootstrap(
+        (v,),
+        np.mean,
+        confidence_level=CONFIDENCE,
+        n_resamples=RESAMPLES,
+        method="percentile",
+        rng=np.random.default_rng(BOOTSTRAP_SEED),
+    )
     ci = res.confidence_interval
     return {"n": int(v.size), "mean": mean, "low": float(ci.low), "high": float(ci.high)}
 
@@ -92,10 +98,18 @@ def sweep_document(out: str | Path) -> dict[str, Any]:
         status = result.get("status", "not run")
         per = dict(result.get("scores") or {})
         if per and len(tests) > 1:
-            per[TEST_MEAN] = {k: _mean([per[s][k] for s in tests]) for k in ("error", "ratio",
-                                                                              "base_error")}  # fmt: skip
-        cell_docs.append({"id": cell.id, "settings": cell.settings, "status": status,
-                          "error": result.get("error"), "scores": per or None})  # fmt: skip
+            per[TEST_MEAN] = {
+                k: _mean([per[s][k] for s in tests]) for k in ("error", "ratio", "base_error")
+            }
+        cell_docs.append(
+            {
+                "id": cell.id,
+                "settings": cell.settings,
+                "status": status,
+                "error": result.get("error"),
+                "scores": per or None,
+            }
+        )
         timing_cells[cell.id] = {**(result.get("timing") or {}), **(result.get("node") or {})}
         setting = {k: v for k, v in cell.settings.items() if k != "seed"}
         group = groups.setdefault(_label(setting), {"setting": setting, "cells": []})
@@ -105,31 +119,44 @@ def sweep_document(out: str | Path) -> dict[str, Any]:
         done = [(c, per) for c, status, per in group["cells"] if status == "done"]
         table = {}
         for row in rows if manifest.kind == "train" else []:
-            table[row] = {key: mean_ci([per[row][key] for _, per in done if row in per])
-                          for key in ("error", "ratio", "base_error")}  # fmt: skip
+            table[row] = {
+                key: mean_ci([per[row][key] for _, per in done if row in per])
+                for key in ("error", "ratio", "base_error")
+            }
         curve, walls = _curve([cells_dir(out) / c.id for c, _ in done])
-        group_docs.append({
-            "label": label, "setting": group["setting"],
-            "cells": [c.id for c, _, _ in group["cells"]],
-            "seeds": [c.config["seed"] for c, _ in done],
-            "n_done": len(done), "n_failed": sum(s in ("error", "diverged")
-                                                 for _, s, _ in group["cells"]),
-            "scenarios": table, "curve": curve,
-        })  # fmt: skip
+        group_docs.append(
+            {
+                "label": label,
+                "setting": group["setting"],
+                "cells": [c.id for c, _, _ in group["cells"]],
+                "seeds": [c.config["seed"] for c, _ in done],
+                "n_done": len(done),
+                "n_failed": sum(s in ("error", "diverged") for _, s, _ in group["cells"]),
+                "scenarios": table,
+                "curve": curve,
+            }
+        )
         timing_curves[label] = walls
     return {
         "version": REPORT_VERSION,
         "name": manifest.name,
         "manifest": manifest.to_json(),
-        "statistics": {"interval": "bootstrap of the mean over training seeds",
-                       "library": "scipy.stats.bootstrap", "method": "percentile",
-                       "confidence": CONFIDENCE, "n_resamples": RESAMPLES,
-                       "seed": BOOTSTRAP_SEED},  # fmt: skip
+        "statistics": {
+            "interval": "bootstrap of the mean over training seeds",
+            "library": "scipy.stats.bootstrap",
+            "method": "percentile",
+            "confidence": CONFIDENCE,
+            "n_resamples": RESAMPLES,
+            "seed": BOOTSTRAP_SEED,
+        },
         "rows": rows,
         "cells": cell_docs,
         "groups": group_docs,
-        "timing": {"created": datetime.now(UTC).isoformat(timespec="seconds"),
-                   "cells": timing_cells, "curve_wall_time_s": timing_curves},  # fmt: skip
+        "timing": {
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "cells": timing_cells,
+            "curve_wall_time_s": timing_curves,
+        },
     }
 
 
@@ -171,19 +198,25 @@ def markdown(doc: dict[str, Any]) -> str:
         counts[cell["status"]] = counts.get(cell["status"], 0) + 1
     stats = doc["statistics"]
     lines = [
-        f"# Sweep {doc['name']}", "",
-        f"{len(doc['cells'])} cells: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
-        + ".", "",
+        f"# Sweep {doc['name']}",
+        "",
+        f"{len(doc['cells'])} cells: "
+        + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        + ".",
+        "",
         f"Mean over training seeds and its {stats['confidence']:.0%} bootstrap confidence "
         f"interval ({stats['library']}, {stats['method']}, {stats['n_resamples']} resamples, "
         f"seed {stats['seed']}). Error: steady-state RMS joint error of the final policy "
         "(both joints and every evaluation seed) [mrad]; error / base: that divided by the base "
-        "controller's on the same episodes (below 1: better than the base).", "",
-    ]  # fmt: skip
+        "controller's on the same episodes (below 1: better than the base).",
+        "",
+    ]
     if doc["manifest"]["kind"] == "train":
-        lines += ["| scenario | setting | seeds | RMS error [mrad] | 95% CI | error / base | "
-                  "95% CI | base RMS error [mrad] |",
-                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "| scenario | setting | seeds | RMS error [mrad] | 95% CI | error / base | "
+            "95% CI | base RMS error [mrad] |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for row in doc["rows"]:
             for group in doc["groups"]:
                 stat = group["scenarios"].get(row)
@@ -192,13 +225,17 @@ def markdown(doc: dict[str, Any]) -> str:
                 err, err_ci = _mrad(stat["error"])
                 ratio, ratio_ci = _plain(stat["ratio"])
                 base, _ = _mrad(stat["base_error"])
-                lines.append(f"| {row} | {group['label']} | {group['n_done']} | {err} | {err_ci} "
-                             f"| {ratio} | {ratio_ci} | {base} |")  # fmt: skip
+                lines.append(
+                    f"| {row} | {group['label']} | {group['n_done']} | {err} | {err_ci} "
+                    f"| {ratio} | {ratio_ci} | {base} |"
+                )
     failed = [c for c in doc["cells"] if c["status"] in ("error", "diverged")]
     if failed:
         lines += ["", "Failed cells (left out of the means):", ""]
-        lines += [f"- `{c['id']}` ({c['status']}): {(c['error'] or '').splitlines()[0][:300]}"
-                  for c in failed]  # fmt: skip
+        lines += [
+            f"- `{c['id']}` ({c['status']}): {(c['error'] or '').splitlines()[0][:300]}"
+            for c in failed
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -219,10 +256,18 @@ def learning_curves(doc: dict[str, Any], path: Path) -> Path | None:
         curve = group["curve"]
         walls = doc["timing"]["curve_wall_time_s"].get(group["label"], [])
         mean = np.array([np.nan if e["mean"] is None else 1e3 * e["mean"] for e in curve["error"]])
-        low = np.array([m if e["low"] is None else 1e3 * e["low"]
-                        for e, m in zip(curve["error"], mean, strict=True)])  # fmt: skip
-        high = np.array([m if e["high"] is None else 1e3 * e["high"]
-                         for e, m in zip(curve["error"], mean, strict=True)])  # fmt: skip
+        low = np.array(
+            [
+                m if e["low"] is None else 1e3 * e["low"]
+                for e, m in zip(curve["error"], mean, strict=True)
+            ]
+        )
+        high = np.array(
+            [
+                m if e["high"] is None else 1e3 * e["high"]
+                for e, m in zip(curve["error"], mean, strict=True)
+            ]
+        )
         label = f"{group['label']} ({group['n_done']} seeds)"
         for ax, x in ((axes[0], np.array(curve["timesteps"])), (axes[1], np.array(walls))):
             if len(x) != len(mean):
@@ -235,8 +280,10 @@ def learning_curves(doc: dict[str, Any], path: Path) -> Path | None:
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{doc['name']}: mean and {doc['statistics']['confidence']:.0%} bootstrap CI "
-                 "over training seeds")  # fmt: skip
+    fig.suptitle(
+        f"{doc['name']}: mean and {doc['statistics']['confidence']:.0%} bootstrap CI "
+        "over training seeds"
+    )
     fig.tight_layout()
     with atomic_path(path) as temp:
         fig.savefig(temp, format="png", dpi=110)
@@ -248,7 +295,9 @@ def write_report(out: str | Path) -> list[Path]:
     """Write ``sweep.json``, ``sweep.md`` and ``learning_curves.png`` into ``out``."""
     out = Path(out)
     doc = sweep_document(out)
-    paths = [write_text(out / "sweep.json", json.dumps(doc, indent=2, allow_nan=False) + "\n"),
-             write_text(out / "sweep.md", markdown(doc))]  # fmt: skip
+    paths = [
+        write_text(out / "sweep.json", json.dumps(doc, indent=2, allow_nan=False) + "\n"),
+        write_text(out / "sweep.md", markdown(doc)),
+    ]
     png = learning_curves(doc, out / "learning_curves.png")
     return paths + ([png] if png is not None else [])
