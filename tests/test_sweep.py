@@ -287,6 +287,19 @@ def test_a_tiny_sweep_writes_every_cell_and_the_report(tiny: tuple[Path, Any]) -
     assert (out / "learning_curves.png").stat().st_size > 10_000
 
 
+def test_sweep_report_rewrites_the_same_report(
+    tiny: tuple[Path, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(tiny[0], out)
+    before = json.loads((out / "sweep.json").read_text())
+    (out / "sweep.json").unlink()
+    assert main(["sweep", "report", str(out)]) == 0
+    assert f"wrote {out / 'sweep.json'}" in capsys.readouterr().out
+    assert _comparable(json.loads((out / "sweep.json").read_text())) == _comparable(before)
+    assert main(["sweep", "report"]) == 2
+
+
 def test_a_rerun_skips_finished_cells_and_resumes_the_cut_one(
     tiny: tuple[Path, Any], tmp_path: Path
 ) -> None:
