@@ -29,3 +29,18 @@ def test_the_readme_stands_alone() -> None:
     text = README.read_text()
     assert "shared/" not in text and "SPEC" not in text
     assert "(docs/model.md)" in text and (README.parent / "docs" / "model.md").is_file()
+
+
+def test_generated_blocks_are_up_to_date() -> None:
+    """The README's tables equal what scripts/update_readme.py makes of their sources
+    (scenario registry, docs/paper, docs/test-set, BENCHMARKS.md)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "update_readme", README.parent / "scripts" / "update_readme.py"
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    text = README.read_text()
+    assert module.render(text) == text, "run: python scripts/update_readme.py"
