@@ -247,8 +247,8 @@ step_kernel_parallel = numba.njit(cache=True, parallel=True, error_model="numpy"
 PARALLEL_FROM = int(os.environ.get("DZARM_PARALLEL_FROM", "0")) or None
 """Batches of at least this many arms use :data:`step_kernel_parallel` (``DZARM_PARALLEL_FROM``
 arms; unset or 0: never). Off by default: on the 2-vCPU machine of BENCHMARKS.md the parallel
-kernel was slower than the serial one at every N from 1,024 to 16,384 (1.7-2.0M against
-2.0-2.2M arm-steps/s closed loop)."""
+kernel was slower than the serial one at every N tried from 1,024 to 16,384 (README,
+"Benchmarks")."""
 
 
 @numba.njit(cache=True)
