@@ -13,7 +13,7 @@ Layout (``base = /<scenario>/<controller>``, plus ``/seed<k>`` when a run has se
   controller's gains and the episode's metrics.
 
 One timeline, ``sim_time`` (duration; a control step is ``sim_time / dt``; a ``step`` timeline
-made the files 13% larger). Everything is sent in bulk with
+made the files 15% larger). Everything is sent in bulk with
 ``send_columns``; no wall-clock time is logged and the recording id is derived from the run,
 so the same run gives the same content. Nothing here simulates: it reads ``EpisodeResult``.
 """
@@ -275,14 +275,19 @@ def write_recording(
                                  send_properties=False)  # fmt: skip
         rec.save(temp, default_blueprint=blueprint(evaluation, several_seeds))
         with rec:
-            seen: set[str] = set()
+            # A scenario's reference comes from its longest episode: one that diverged early
+            # would cut it short for every controller.
+            longest: dict[str, EpisodeResult] = {}
+            for ep in evaluation.episodes:
+                name = ep.scenario.name
+                if name not in longest or len(ep.t) > len(longest[name].t):
+                    longest[name] = ep
+            for ep in longest.values():
+                log_reference(rec, ep, logged_steps(len(ep.t), ep.dt, decimate, full_rate, False))
             for i, controller in enumerate(evaluation.controllers):
                 for ep in evaluation.select(controller=controller):
                     keep = logged_steps(len(ep.t), ep.dt, decimate, full_rate)
                     display = logged_steps(len(ep.t), ep.dt, decimate, full_rate, edges=False)
-                    if ep.scenario.name not in seen:
-                        log_reference(rec, ep, display)
-                        seen.add(ep.scenario.name)
                     base = entity_base(ep, several_seeds)
                     note = sampling_note(ep.dt, decimate, full_rate)
                     log_episode(rec, ep, base, color_of(controller, i), keep, note, display)

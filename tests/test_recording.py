@@ -275,3 +275,14 @@ def test_display_rate_recording_is_a_fraction_of_full_rate(tmp_path: Path) -> No
     display = write_recording(ev, tmp_path / "display.rrd").stat().st_size
     full = write_recording(ev, tmp_path / "full.rrd", full_rate=True).stat().st_size
     assert display < 1_000_000 and 5 * display < full, (display, full)
+
+
+def test_reference_spans_the_longest_episode_of_its_scenario(tmp_path: Path) -> None:
+    """The first controller's episode ends early (a shorter run stands in for a divergence):
+    the scenario's reference still covers the longest episode."""
+    short = run_episode("hinf", "paper", 0, seconds=0.3)
+    long = run_episode("case1", "paper", 0, seconds=0.6)
+    ev = Evaluation([short, long], {"test": "reference"})
+    cols = read_columns(write_recording(ev, tmp_path / "ref.rrd", full_rate=True))
+    steps = cols["/paper/reference/theta_d"]["step"].astype(int)
+    assert np.array_equal(steps, np.arange(len(long.t)))
