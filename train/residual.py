@@ -232,9 +232,11 @@ class ResidualController(Controller):
         self._active = np.array(active, dtype=bool).reshape(self.num_arms)
 
     def reset_arms(self, mask: Any) -> None:
-        """Reset the arms in ``mask``."""
+        """Reset the arms in ``mask`` (they are active again)."""
         assert self.composer is not None
-        self.composer.reset(np.asarray(mask, dtype=bool))
+        mask = np.asarray(mask, dtype=bool)
+        self.composer.reset(mask)
+        self._active[mask] = True
 
     def _act(self, obs: FloatArray) -> FloatArray:
         composer = self.composer
