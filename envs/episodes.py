@@ -74,11 +74,12 @@ class EpisodeBook:
         return terminated, truncated
 
     def advance_one(self, i: int, diverged: bool) -> tuple[bool, bool]:
-        """:meth:`advance` (or :meth:`standing` once ended) for episode ``i`` alone.
+        """:meth:`advance` for episode ``i`` alone, on Python scalars.
 
-        The same rule on Python scalars, for the single env's per-step path (a dozen numpy
-        calls on length-1 arrays cost more than the simulation step). Returns
-        ``(terminated, truncated)``.
+        The single env's per-step path: a dozen numpy calls on length-1 arrays cost more than
+        the simulation. An ended episode may be stepped on anyway, as Gymnasium's own envs
+        allow: it then reports what stands, diverged and at its limit, and counts no more
+        steps. Returns ``(terminated, truncated)``.
         """
         steps, limit = int(self.steps[i]), int(self.limit[i])
         if not self.active[i]:
@@ -100,14 +101,6 @@ class EpisodeBook:
         """
         return int(_advance_kernel(arms, diverged, self.steps, self.limit, self.active,
                                    self.terminated, self.truncated))  # fmt: skip
-
-    def standing(self, diverged: BoolArray) -> tuple[BoolArray, BoolArray]:
-        """``(terminated, truncated)`` of ended episodes that are stepped on anyway.
-
-        A single env may be stepped past its end, as Gymnasium's own envs allow: it then
-        reports what stands, diverged and at its limit, and counts no more steps.
-        """
-        return diverged.copy(), self.steps >= self.limit
 
 
 @numba.njit(cache=True)

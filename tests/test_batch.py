@@ -161,8 +161,8 @@ def test_advance_arms_is_advance() -> None:
 
 
 def test_advance_one_is_advance_then_standing() -> None:
-    """The single env's scalar path: the same counts and flags as advance (while active) and
-    standing (stepped past the end), for each episode of a book on its own."""
+    """The single env's scalar path: the same counts and flags as advance while active, and
+    what stands (diverged, at its limit; no more steps counted) once stepped past the end."""
     rng = np.random.default_rng(1)
     for limit in (1, 2, 5):
         a, b = EpisodeBook(1, limit), EpisodeBook(1, limit)
@@ -170,8 +170,10 @@ def test_advance_one_is_advance_then_standing() -> None:
         b.start(0)
         for _ in range(8):
             diverged = np.array([rng.random() < 0.2])
-            ended = a.advance if a.active[0] else a.standing
-            terminated, truncated = ended(diverged)
+            if a.active[0]:
+                terminated, truncated = a.advance(diverged)
+            else:
+                terminated, truncated = diverged.copy(), a.steps >= a.limit
             assert b.advance_one(0, bool(diverged[0])) == (bool(terminated[0]), bool(truncated[0]))
             assert np.array_equal(a.active, b.active) and np.array_equal(a.steps, b.steps)
 
@@ -184,3 +186,12 @@ def test_episodes_can_be_set_back(tmp_path: Any) -> None:
     sim.restart(np.arange(2), [2, 3])
     sim.episodes = episodes
     assert sim.episodes == episodes and sim.episode(1) is episodes[1]
+
+
+def test_parallel_from_reads_a_count_of_arms_or_refuses_clearly() -> None:
+    from dzarm.envs.batch import _parallel_from
+
+    assert _parallel_from("0") is None and _parallel_from("1024") == 1024
+    for bad in ("abc", "-1", "1.5", ""):
+        with pytest.raises(ValueError, match="DZARM_PARALLEL_FROM must be an integer >= 0"):
+            _parallel_from(bad)
