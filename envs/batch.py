@@ -244,7 +244,20 @@ step_kernel = numba.njit(cache=True, error_model="numpy")(_step_arms)
 """The fused step, one thread (every arm is independent, so results do not depend on it)."""
 step_kernel_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(_step_arms)
 """The same step over the machine's cores, for large batches."""
-PARALLEL_FROM = int(os.environ.get("DZARM_PARALLEL_FROM", "0")) or None
+
+
+def _parallel_from(raw: str) -> int | None:
+    """``DZARM_PARALLEL_FROM`` as a number of arms (None for 0: never), or a clear error."""
+    try:
+        arms = int(raw)
+    except ValueError:
+        arms = -1
+    if arms < 0:
+        raise ValueError(f"DZARM_PARALLEL_FROM must be an integer >= 0 (arms), got {raw!r}")
+    return arms or None
+
+
+PARALLEL_FROM = _parallel_from(os.environ.get("DZARM_PARALLEL_FROM", "0"))
 """Batches of at least this many arms use :data:`step_kernel_parallel` (``DZARM_PARALLEL_FROM``
 arms; unset or 0: never). Off by default: on the 2-vCPU machine of BENCHMARKS.md the parallel
 kernel was slower than the serial one at every N tried from 1,024 to 16,384 (README,
