@@ -25,7 +25,9 @@ from dzarm.envs.dynamics import (
     dead_zone_terms,
     disturbance_terms,
     rk4_terms,
+    rk4_trig_terms,
     tip_terms,
+    tip_trig_terms,
 )
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
 from dzarm.envs.params import Reference, Truth
@@ -145,8 +147,8 @@ class PlantBatch:
 
 
 @register_jitable
-def observe_arm(i, state, t, plant, noise, obs, ref_tip):
-    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`) and reference tip."""
+def observe_arm(i, state, t, plant, noise, obs):
+    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`)."""
     w = plant[i, REFERENCE + 2]
     sin, cos = np.sin(w * t[i]), np.cos(w * t[i])  # eq. 49, shared by both joints
     for j in range(2):
@@ -155,21 +157,20 @@ def observe_arm(i, state, t, plant, noise, obs, ref_tip):
         obs[i, THETA + j] = state[i, j] + noise[i, j]
         obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
         obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
+
+
+@register_jitable
+def reference_tip_arm(i, obs, plant, ref_tip):
+    """Arm i's reference tip [m], from the theta_d of its observation."""
     ref_tip[i, 0], ref_tip[i, 1] = tip_terms(
         obs[i, THETA_D], obs[i, THETA_D + 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
     )
 
 
-@numba.njit(cache=True)
-def observe_kernel(arms, state, t, plant, noise, obs, ref_tip):
-    """Observe the arms ``arms`` (int64 indices) at their time t (see :func:`observe_arm`)."""
-    for m in range(arms.shape[0]):
-        observe_arm(arms[m], state, t, plant, noise, obs, ref_tip)
-
-
 def _step_arms(
     arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, error_scale,
-    torque_scale, torque_weight, commanded, applied, obs, tip, ref_tip, reward, diverged,
+    torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
+    diverged,
 ):  # fmt: skip
     """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
@@ -180,7 +181,10 @@ def _step_arms(
     (N, NOISE_BLOCK, 4), scaled into ``noise``, and advances its ``cursor`` (the caller
     refills used-up blocks first); the others get zeros. Outputs:
     ``commanded`` (saturated torque), ``applied`` (after the dead-zone), ``obs`` (N, 10),
-    ``tip`` and ``ref_tip`` (N, 2) [m], ``reward`` (N,), ``diverged`` (N,) bool.
+    ``tip`` and ``ref_tip`` (N, 2) [m] (only if ``tips``), ``reward`` (N,), ``diverged`` (N,)
+    bool. ``trig`` (N, 3) caches ``[theta2, cos theta2, sin theta2]`` of the state from the
+    tip for the next step's first RK4 stage; it is keyed by the value of theta2, so a state
+    written elsewhere (a reset) just misses it.
     """
     h = dt / substeps
     for m in numba.prange(arms.shape[0]):
@@ -215,14 +219,24 @@ def _step_arms(
             else:
                 u2 = u
         q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
-        for _ in range(substeps):
-            q1, q2, dq1, dq2 = rk4_terms(
-                q1, q2, dq1, dq2, u1, u2, plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2], h
-            )
+        a1, a2, a3 = plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2]
+        if trig[i, 0] == q2 and q2 != 0.0:  # (+0 and -0 compare equal; their sines do not)
+            cos2, sin2 = trig[i, 1], trig[i, 2]
+        else:
+            cos2, sin2 = np.cos(q2), np.sin(q2)
+        q1, q2, dq1, dq2 = rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, cos2, sin2)
+        for _ in range(substeps - 1):
+            q1, q2, dq1, dq2 = rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h)
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
         t[i] += dt
-        tip[i, 0], tip[i, 1] = tip_terms(q1, q2, plant[i, LENGTHS], plant[i, LENGTHS + 1])
-        observe_arm(i, state, t, plant, noise, obs, ref_tip)
+        observe_arm(i, state, t, plant, noise, obs)
+        if tips:
+            cos2, sin2 = np.cos(q2), np.sin(q2)
+            trig[i, 0], trig[i, 1], trig[i, 2] = q2, cos2, sin2
+            tip[i, 0], tip[i, 1] = tip_trig_terms(
+                np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
+            )
+            reference_tip_arm(i, obs, plant, ref_tip)
         cost = 0.0
         for j in range(2):
             e = (state[i, j] - obs[i, THETA_D + j]) / error_scale  # true error
@@ -306,7 +320,8 @@ def start_kernel(
         for c in range(4):
             noise[i, c] = blocks[i, 0, c] * plant[i, NOISE_STD + c]
         cursor[i] = 1
-    observe_arm(i, state, t, plant, noise, obs, ref_tip)
+    observe_arm(i, state, t, plant, noise, obs)
+    reference_tip_arm(i, obs, plant, ref_tip)
     tip[i, 0], tip[i, 1] = tip_terms(state[i, 0], state[i, 1], plant[i, LENGTHS],
                                      plant[i, LENGTHS + 1])  # fmt: skip
 
@@ -372,6 +387,8 @@ def seeded_generator(salt: int, seed: int) -> np.random.Generator:
 
 
 NOISE_BLOCK = 256
+STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
+"""The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 
 
@@ -435,6 +452,11 @@ class ArmBatch:
         self.applied = np.zeros((n, 2))
         self.tip = np.zeros((n, 2))
         self.ref_tip = np.zeros((n, 2))
+        self.tips = True
+        """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
+        from the states afterwards, like the harness, turns it off: a quarter of the step's
+        transcendental calls)."""
+        self._trig = np.full((n, 3), np.nan)  # see step_kernel: no entry is valid yet
         self.reward = np.zeros(n)
         self.diverged = np.zeros(n, dtype=np.bool_)
         self._episodes: list[EpisodeSpec | None] = [None] * n
@@ -553,6 +575,18 @@ class ArmBatch:
             if std[i].any():  # a cursor restored from an older state may be anyone's
                 self._refill(int(i))
 
+    def detach_outputs(self, *, every_row: bool) -> None:
+        """Give :data:`STEP_OUTPUTS` new memory, so that arrays handed out are never rewritten.
+
+        A caller that returns these arrays without copying them (the vector env) calls it
+        before each step or reset. ``every_row``: the next step writes every arm's row, so the
+        new arrays start empty (no copy); otherwise they start as copies.
+        """
+        for name in STEP_OUTPUTS:
+            old = getattr(self, name)
+            fresh = every_row and (self.tips or name not in ("tip", "ref_tip"))
+            setattr(self, name, np.empty_like(old) if fresh else old.copy())
+
     def step(
         self,
         action: FloatArray,
@@ -588,6 +622,6 @@ class ArmBatch:
         kernel(
             arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
             self.dt, self.time.substeps, r.error_scale, r.torque_scale, r.torque_weight,
-            self.commanded, self.applied, self.obs, self.tip, self.ref_tip, self.reward,
-            self.diverged,
+            self.commanded, self.applied, self.obs, self.tips, self.tip, self.ref_tip,
+            self._trig, self.reward, self.diverged,
         )  # fmt: skip

@@ -74,7 +74,12 @@ def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):
 @register_jitable
 def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):
     """Joint accelerations solving M(theta) ddtheta = u - C(theta, dtheta) dtheta (g = 0)."""
-    cos2, sin2 = np.cos(q2), np.sin(q2)
+    return acceleration_trig_terms(a1, a2, a3, np.cos(q2), np.sin(q2), dq1, dq2, u1, u2)
+
+
+@register_jitable
+def acceleration_trig_terms(a1, a2, a3, cos2, sin2, dq1, dq2, u1, u2):
+    """:func:`acceleration_terms` given cos(theta2) and sin(theta2)."""
     m11, m12, m22 = inertia_terms(a1, a2, a3, cos2)
     c11, c12, c21, c22 = coriolis_terms(a3, sin2, dq1, dq2)
     r1 = u1 - (c11 * dq1 + c12 * dq2)
@@ -86,7 +91,17 @@ def acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2):
 @register_jitable
 def rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h):
     """One classical RK4 step of length ``h`` with the torque ``u`` held constant (ZOH)."""
-    k1a, k1b = acceleration_terms(a1, a2, a3, q2, dq1, dq2, u1, u2)
+    return rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, np.cos(q2), np.sin(q2))
+
+
+@register_jitable
+def rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, cos2, sin2):
+    """:func:`rk4_terms` given cos(theta2) and sin(theta2) of the start state (stage k1).
+
+    The fused step keeps them from the previous step's tip (:func:`tip_trig_terms`), which
+    saves two of the eight transcendental calls of a step; the result is bit-identical.
+    """
+    k1a, k1b = acceleration_trig_terms(a1, a2, a3, cos2, sin2, dq1, dq2, u1, u2)
     # No gravity: the accelerations depend on theta2 only, so theta1's stages are not needed.
     p2, v1, v2 = q2 + 0.5 * h * dq2, dq1 + 0.5 * h * k1a, dq2 + 0.5 * h * k1b
     k2a, k2b = acceleration_terms(a1, a2, a3, p2, v1, v2, u1, u2)
@@ -118,7 +133,14 @@ def disturbance_terms(t, a_l2, phase_l2, w_l2, decay, a_p, phase_p, w_p):
 @register_jitable
 def tip_terms(q1, q2, l1, l2):
     """Cartesian tip position (x, y) [m] of the planar arm."""
-    return l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
+    return tip_trig_terms(np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2), l1, l2)
+
+
+@register_jitable
+def tip_trig_terms(cos1, sin1, cos2, sin2, l1, l2):
+    """Tip (x, y) [m] from the joint angles' cosines and sines (angle-sum identities)."""
+    cos12, sin12 = cos1 * cos2 - sin1 * sin2, sin1 * cos2 + cos1 * sin2
+    return l1 * cos1 + l2 * cos12, l1 * sin1 + l2 * sin12
 
 
 # --- public, broadcasting API ----------------------------------------------------------------

@@ -159,13 +159,13 @@ def record_final(info: dict[str, Any], done: BoolArray, obs: NDArray[np.float64]
     """Add the ended episodes' last observation and info to ``info`` (SAME_STEP autoreset).
 
     ``info["final_obs"]`` is an object array holding a copy of ``obs[i]`` where ``done[i]``;
-    ``info["final_info"]`` is a copy of ``info`` whose masks are ``done``. Call it before the
-    ended episodes restart and their fresh values replace those in ``info``.
+    ``info["final_info"]`` is a copy of ``info`` (its arrays copied) whose masks are ``done``.
+    Call it before the ended episodes restart and their fresh values replace those in ``info``.
     """
     final_obs = np.full(len(done), None, dtype=object)
     for i in np.flatnonzero(done):
         final_obs[i] = obs[i].copy()
-    final_info = {key: value for key, value in info.items() if not key.startswith("_")}
+    final_info = {key: np.copy(value) for key, value in info.items() if not key.startswith("_")}
     for key in list(final_info):
         final_info[f"_{key}"] = done.copy()
     info["final_obs"], info["_final_obs"] = final_obs, done.copy()

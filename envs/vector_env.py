@@ -129,6 +129,10 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         self._sim.restart(arms, seeds)
         self._book.start(arms)
 
+    # Arrays returned by step and reset are the simulator's own outputs, not copies: before
+    # writing, the simulator moves to new memory (ArmBatch.detach_outputs), so what a caller
+    # holds is never rewritten. That saves a copy of every output on every step.
+
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
@@ -139,6 +143,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         """
         mask = reset_mask(options, self.num_envs, self._started)
         seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
+        self._sim.detach_outputs(every_row=False)
         self._reset_arms(np.flatnonzero(mask), seeds)
         self._started = True
         info = self._info()
@@ -146,7 +151,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         truths[:] = self.truths
         info["truth"] = truths
         info["_truth"] = self._mask.copy()
-        return self._sim.obs.copy(), info
+        return self._sim.obs, info
 
     def step(
         self, actions: Any
@@ -156,21 +161,22 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
             raise RuntimeError("call reset() before step()")
         tau = validation.float_array("actions", actions, (self.num_envs, 2), "N m")
         sim = self._sim
+        sim.detach_outputs(every_row=True)
         sim.step(np.ascontiguousarray(tau))
         terminated, truncated = self._book.advance(sim.diverged)
-        reward = sim.reward.copy()
-        info = self._info()
+        info, reward = self._info(), sim.reward
         done = terminated | truncated
         if done.any():
             record_final(info, done, sim.obs)
+            reward = reward.copy()  # the restart zeroes the ended arms' rewards
             self._reset_arms(np.flatnonzero(done), [None] * self.num_envs)
-            info.update(self._info())
-        return sim.obs.copy(), reward, terminated, truncated, info
+            info["time"] = sim.t.copy()  # the other entries are sim's arrays: already updated
+        return sim.obs, reward, terminated, truncated, info
 
     def _info(self) -> dict[str, Any]:
         sim = self._sim
-        values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged)
+        values = (sim.t.copy(), sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged)
         info: dict[str, Any] = {}
         for key, value in zip(INFO_KEYS, values, strict=True):
-            info[key], info[f"_{key}"] = value.copy(), self._mask.copy()
+            info[key], info[f"_{key}"] = value, self._mask.copy()
         return info

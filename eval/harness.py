@@ -501,6 +501,7 @@ def _run_jobs(
     arms = list(jobs) * len(controllers)
     scenarios = [job.scenario for job in arms]
     sim = ArmBatch(len(scenarios), scenarios)
+    sim.tips = False  # _results derives the tips from the recorded angles
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
     trace = _Trace.empty(np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64))

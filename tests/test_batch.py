@@ -16,6 +16,7 @@ import pytest
 import dzarm.envs  # noqa: F401  (registers the ids)
 from dzarm.envs import SCENARIOS, Range, Scenario
 from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
+from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.params import DeadZoneParams, SensorNoise, Truth
 from dzarm.envs.scenarios import EpisodeSpec
@@ -132,6 +133,31 @@ def test_a_batch_of_scenarios_needs_one_timing() -> None:
         mixed.step(action)
         alone.step(action[:1])
     assert np.array_equal(mixed.obs[1], alone.obs[0]) and mixed.t[0] == mixed.t[1] == alone.t[0]
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_cached_trig_and_skipped_tips_leave_the_step_bit_identical(substeps: int) -> None:
+    """The step reuses cos/sin(theta2) of the last tip; a cold cache or tips off change nothing."""
+    scenario = SCENARIOS["randomized"]
+    scenario = replace(scenario, time=replace(scenario.time, substeps=substeps))
+    runs = {}
+    for mode in ("cached", "cold", "no tips"):
+        sim = ArmBatch(4, scenario)
+        sim.restart(np.arange(4), [0, 1, 2, 3])
+        sim.tips = mode != "no tips"
+        rng = np.random.default_rng(5)
+        rows = []
+        for _ in range(200):
+            if mode == "cold":
+                sim._trig[:] = np.nan
+            sim.step(rng.uniform(-3.0, 3.0, (4, 2)))
+            rows.append(np.concatenate([sim.state, sim.obs, sim.reward[:, None]], axis=1))
+        runs[mode] = np.array(rows)
+        if sim.tips:
+            np.testing.assert_allclose(sim.tip, tip_position(sim.state[:, :2], sim.plant.lengths),
+                                       atol=1e-15)  # fmt: skip
+    assert np.array_equal(runs["cached"], runs["cold"])
+    assert np.array_equal(runs["cached"], runs["no tips"])
 
 
 def test_stepping_an_index_list_freezes_the_others() -> None:

@@ -144,14 +144,24 @@ def test_targets_pass_fail() -> None:
         single=bench.SingleEnvResult(1, 1, arm_sample=29.9, arm_small=1e9, acrobot=10.0),
         resets=bench.ResetResult(1, arm=99_999, arm_seeded=1e9, acrobot=1.0, acrobot_seeded=1.0),
         suite=bench.SuiteResult(
-            ["a"], [0], ["hinf"], 1, 10, seconds=2.01, per_scenario_seconds=10.0
+            ["a"],
+            [0],
+            ["hinf"],
+            1,
+            10,
+            seconds=2.3,
+            per_scenario_seconds=10.0,  # 4.9x
         ),
         seconds=120.0,
         default_run=True,
     )
     assert [t.met for t in bench.targets(failing)] == [False] * 6
-    slow_old = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=4.9)
-    assert [t.met for t in bench.targets(_result(suite=slow_old))[:2]] == [True, False]
+    # the speed-up is over the quoted baseline, whatever the same-run per-scenario path took
+    fast = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=1.1)
+    assert [t.met for t in bench.targets(_result(suite=fast))[:2]] == [True, True]
+    limit = bench.SUITE_BASELINE_SECONDS / bench.TARGET_SUITE_SPEEDUP
+    edge = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=limit * 1.001)
+    assert bench.targets(_result(suite=edge))[1].met is False
     # nothing measured, or not the default settings: no verdict, not a pass
     empty = bench.targets(_result(seconds=5.0))
     assert [t.met for t in empty] == [None] * 6

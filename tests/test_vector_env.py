@@ -235,6 +235,32 @@ def test_returned_data_is_not_reused() -> None:
     np.testing.assert_array_equal(reward2, ref_reward2)
 
 
+def test_arrays_handed_out_are_never_rewritten() -> None:
+    """step and reset return the simulator's arrays uncopied; later calls must not touch them."""
+    env = make_vec(3, scenario="sensor-noise", max_episode_steps=4)
+    held: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def hold(*values: Any) -> None:
+        for value in values:
+            if isinstance(value, dict):
+                hold(*value.values())
+            elif isinstance(value, np.ndarray) and value.dtype != object:
+                held.append((value, value.copy()))
+
+    hold(*env.reset(seed=0))
+    controller = make_controller("hinf")
+    obs = env.reset(seed=0)[0]
+    for k in range(11):  # two truncations with autoreset
+        obs, reward, *_, info = env.step(controller.act(obs))
+        hold(obs, reward, info)
+        if k == 5:
+            hold(*env.reset(options={"reset_mask": np.array([True, False, True])}))
+            controller.reset(3)
+    assert len(held) > 100
+    for value, snapshot in held:
+        np.testing.assert_array_equal(value, snapshot)
+
+
 def test_metadata_declares_same_step_autoreset() -> None:
     env = make_vec(2)
     assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
