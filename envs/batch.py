@@ -41,36 +41,49 @@ THETA_BOUND = 2.0 * np.pi
 DTHETA_BOUND = 50.0
 """|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
 
-COST_CAP = 1e8
-"""Cap on the per-second cost, reached only far from the reference (and for NaN states)."""
-
-
 @dataclass(frozen=True)
 class RewardParams:
-    """Per-step reward ``-dt * (|e|^2 / error_scale^2 + torque_weight |tau / torque_scale|^2)``.
+    """The per-control-step tracking reward, in [0, 1] (docs/model.md §7).
 
-    With the defaults a controller holding ~1 mrad RMS error earns about -1 per second.
+    ``r = mean_k 1 / (1 + e^2 / s_k^2) * (1 - torque_weight * min(1, u^2))`` with
+    ``e^2 = (e1^2 + e2^2) / 2`` the mean squared true joint error, ``s_k`` the
+    ``error_scales`` and ``u^2 = (tau1^2 + tau2^2) / (2 torque_scale^2)`` of the commanded
+    torque. One Cauchy tolerance per decade of error, so the reward moves by about 1 /
+    len(error_scales) per decade, from far off the reference (0.3 rad: 0.05) down to
+    sub-milliradian errors (1 mrad: 0.63, 0.1 mrad: 0.87). It is never negative, so no
+    episode scores more by ending early: a crash earns 0 for every step it skips.
 
     Attributes:
-        error_scale: Joint error that costs 1 per second [rad], > 0.
-        torque_scale: Torque normaliser [N m], > 0.
-        torque_weight: Weight of the torque penalty, >= 0.
+        error_scales: Joint errors at which each tolerance halves [rad], each > 0.
+        torque_scale: Torque normaliser [N m], > 0 (the Track task's actuator limit).
+        torque_weight: Weight of the torque factor, in [0, 1].
     """
 
-    error_scale: float = 1e-3
-    torque_scale: float = 10.0
-    torque_weight: float = 0.01
+    error_scales: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1)
+    torque_scale: float = 20.0
+    torque_weight: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("error_scale", "torque_scale"):
-            value = real_number(f"RewardParams.{name}", getattr(self, name), positive=True)
-            object.__setattr__(self, name, value)
-        weight = real_number("RewardParams.torque_weight", self.torque_weight)
-        if weight < 0.0:
+        scales = self.error_scales
+        if not isinstance(scales, (tuple, list)) or not 1 <= len(scales) <= 8:
             raise ValueError(
-                f"RewardParams.torque_weight must be >= 0, got {brief(self.torque_weight)}"
+                f"RewardParams.error_scales must be 1 to 8 errors [rad], got {brief(scales)}"
+            )
+        value = tuple(real_number("RewardParams.error_scales", s, positive=True) for s in scales)
+        object.__setattr__(self, "error_scales", value)
+        torque = real_number("RewardParams.torque_scale", self.torque_scale, positive=True)
+        object.__setattr__(self, "torque_scale", torque)
+        weight = real_number("RewardParams.torque_weight", self.torque_weight)
+        if not 0.0 <= weight <= 1.0:
+            raise ValueError(
+                f"RewardParams.torque_weight must be in [0, 1], got {brief(self.torque_weight)}"
             )
         object.__setattr__(self, "torque_weight", weight)
+
+    @property
+    def inverse_squares(self) -> FloatArray:
+        """``1 / s_k^2`` for the kernel."""
+        return np.array([1.0 / s**2 for s in self.error_scales])
 
 
 # Columns of PlantBatch.packed: one row of per-arm episode constants (the kernels read these).
@@ -168,7 +181,7 @@ def reference_tip_arm(i, obs, plant, ref_tip):
 
 
 def _step_arms(
-    arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, error_scale,
+    arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
     torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
     diverged,
 ):  # fmt: skip
@@ -237,11 +250,16 @@ def _step_arms(
                 np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
             )
             reference_tip_arm(i, obs, plant, ref_tip)
-        cost = 0.0
+        e_sq = u_sq = 0.0
         for j in range(2):
-            e = (state[i, j] - obs[i, THETA_D + j]) / error_scale  # true error
+            e = state[i, j] - obs[i, THETA_D + j]  # true error
             tn = commanded[i, j] / torque_scale
-            cost += e * e + torque_weight * tn * tn
+            e_sq += 0.5 * e * e
+            u_sq += 0.5 * tn * tn
+        tolerance = 0.0
+        for k in range(inverse_squares.shape[0]):
+            tolerance += 1.0 / (1.0 + e_sq * inverse_squares[k])
+        r = tolerance / inverse_squares.shape[0] * (1.0 - torque_weight * min(u_sq, 1.0))
         bad = False
         for j in range(4):
             x = state[i, j]
@@ -249,7 +267,7 @@ def _step_arms(
             if not (abs(x) <= bound):  # also catches NaN
                 bad = True
         diverged[i] = bad
-        reward[i] = -dt * (cost if cost < COST_CAP else COST_CAP)  # NaN -> cap
+        reward[i] = r if r >= 0.0 else 0.0  # a NaN state earns 0
 
 
 # error_model="numpy": a division by zero gives inf / NaN (which the divergence check flags)
@@ -442,6 +460,7 @@ class ArmBatch:
         self.scenario = scenarios[0]
         """Arm 0's scenario (the scenario of every arm when the batch has one)."""
         self.reward_params = reward or RewardParams()
+        self._inverse_squares = self.reward_params.inverse_squares
         self.time = self.scenario.time
         self.dt = self.time.control_period
         self.plant = PlantBatch.empty(n)
@@ -621,7 +640,7 @@ class ArmBatch:
         kernel = step_kernel_parallel if parallel else step_kernel
         kernel(
             arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
-            self.dt, self.time.substeps, r.error_scale, r.torque_scale, r.torque_weight,
+            self.dt, self.time.substeps, self._inverse_squares, r.torque_scale, r.torque_weight,
             self.commanded, self.applied, self.obs, self.tips, self.tip, self.ref_tip,
             self._trig, self.reward, self.diverged,
         )  # fmt: skip
