@@ -23,6 +23,12 @@ from dzarm.envs.params import (
 )
 from dzarm.envs.registration import ENV_ID, register_arm_envs, scenario_env_id
 from dzarm.envs.scenarios import SCENARIOS, TEST_SET, Range, Scenario, get_scenario
+from dzarm.envs.task import (
+    TRACK_ID,
+    DeadZoneArmTrackEnv,
+    DeadZoneArmTrackVectorEnv,
+    register_track_envs,
+)
 from dzarm.envs.vector_env import DeadZoneArmVectorEnv
 
 __all__ = [
@@ -31,8 +37,11 @@ __all__ = [
     "PAPER_DEADZONE",
     "SCENARIOS",
     "TEST_SET",
+    "TRACK_ID",
     "ArmParams",
     "DeadZoneArmEnv",
+    "DeadZoneArmTrackEnv",
+    "DeadZoneArmTrackVectorEnv",
     "DeadZoneArmVectorEnv",
     "DeadZoneParams",
     "Disturbance",
@@ -48,3 +57,4 @@ __all__ = [
 ]
 
 register_arm_envs(SCENARIOS)
+register_track_envs()
