@@ -208,16 +208,21 @@ class TaskBatch:
             truncated |= trunc
             if not book.active.any():
                 break
-        info = {
+        info = self.info(np.sqrt(sq / (2.0 * np.maximum(count, 1.0))))
+        return total / self.hold, terminated, truncated, info
+
+    def info(self, torque_rms: FloatArray | None = None) -> dict[str, Any]:
+        """:data:`INFO_KEYS` of every arm now (``torque_rms`` 0 unless given), arrays over arms."""
+        sim = self.sim
+        return {
             "time": sim.t.copy(),
             "tracking_error": self.tracking_error(),
             "commanded_torque": sim.commanded.copy(),
             "applied_torque": sim.applied.copy(),
-            "torque_rms": np.sqrt(sq / (2.0 * np.maximum(count, 1.0))),
+            "torque_rms": np.zeros(self.num_arms) if torque_rms is None else torque_rms,
             "diverged": sim.diverged.copy(),
             "lost_tracking": self.lost.copy(),
         }
-        return total / self.hold, terminated, truncated, info
 
     def run_actions(self, actions: FloatArray) -> HoldResult:
         """:meth:`run` holding normalised actions (N, 2), clipped to [-1, 1]."""
@@ -341,7 +346,7 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.render_mode is not None:
             self._trail.clear()
             self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
-        return batch.observe()[0], {"truth": self.truth}
+        return batch.observe()[0], self._info(batch.info())
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Hold ``action`` for one agent period (class docstring)."""
@@ -354,12 +359,16 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         reward, terminated, truncated, values = batch.run_actions(a.reshape(1, 2))
         if self.render_mode is not None:
             self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
+        info = self._info(values)
+        return batch.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def _info(self, values: dict[str, Any]) -> dict[str, Any]:
         info: dict[str, Any] = {key: value[0] for key, value in values.items()}
         info["time"], info["torque_rms"] = float(info["time"]), float(info["torque_rms"])
         for flag in ("diverged", "lost_tracking"):
             info[flag] = bool(info[flag])
         info["truth"] = self.truth
-        return batch.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        return info
 
     def render(self) -> np.ndarray | None:
         """The arm, its recent tip positions and the reference tip (RGB image)."""
@@ -456,7 +465,17 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
         seeds = expand_seeds(seed, self.num_envs)
         self.batch.restart(np.flatnonzero(mask), seeds)
         self._started = True
-        return self.batch.observe(), {}
+        info = self._with_masks(self.batch.info())
+        truths = np.empty(self.num_envs, dtype=object)
+        truths[:] = self.truths
+        info["truth"], info["_truth"] = truths, self._mask.copy()
+        return self.batch.observe(), info
+
+    def _with_masks(self, values: dict[str, Any]) -> dict[str, Any]:
+        info: dict[str, Any] = {}
+        for key, value in values.items():
+            info[key], info[f"_{key}"] = value, self._mask.copy()
+        return info
 
     def step(
         self, actions: Any
@@ -466,15 +485,16 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
             raise RuntimeError("call reset() before step()")
         a = _actions("actions", actions, (self.num_envs, 2))
         reward, terminated, truncated, values = self.batch.run_actions(a)
-        info: dict[str, Any] = {}
-        for key, value in values.items():
-            info[key], info[f"_{key}"] = value, self._mask.copy()
+        info = self._with_masks(values)
         obs = self.batch.observe()
         done = terminated | truncated
         if done.any():
             record_final(info, done, obs)
             self.batch.restart(np.flatnonzero(done), [None] * self.num_envs)
             obs[done] = self.batch.observe()[done]
+            fresh = self.batch.info()  # what a restarted sub-env's reset() would say
+            for key in INFO_KEYS:
+                info[key][done] = fresh[key][done]
         return obs, reward, terminated, truncated, info
 
 
