@@ -200,8 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controllers",
         type=_controller_arg,
         default=list(DEFAULT_CONTROLLERS),
-        help="comma list of controllers, or residual:PATH.safetensors for a saved policy "
-        f"(default: "
+        help="comma list of controllers, or residual:PATH.safetensors / track:PATH.safetensors "
+        "for a saved policy (dzarm train --task residual / track) (default: "
         f"{','.join(DEFAULT_CONTROLLERS)})",
     )
     ev.add_argument(
@@ -251,8 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--trust-pickle",
         action="store_true",
-        help="let residual:PATH load a Stable-Baselines3 .zip, which unpickles (runs) code "
-        "stored in the file: only for files from a source you trust",
+        help="let residual:PATH and track:PATH load a Stable-Baselines3 .zip, which unpickles "
+        "(runs) code stored in the file: only for files from a source you trust",
     )
     ev.add_argument(
         "--rerun-decimate",
@@ -304,9 +304,10 @@ def _add_train_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
 
     train = sub.add_parser(
         "train",
-        help="train a residual policy with SB3 on top of an analytic controller",
-        description="Train a residual RL policy (docs/model.md §5) with Stable-Baselines3. "
-        "Every flag is a field of dzarm.train.train.TrainConfig.",
+        help="train a policy with SB3: a residual on an analytic controller, or pure RL (--task)",
+        description="Train a policy with Stable-Baselines3: a residual on top of an analytic "
+        "controller (--task residual, docs/model.md §5) or pure RL on dzarm/DeadZoneArmTrack-v0 "
+        "(--task track). Every flag is a field of dzarm.train.config.TrainConfig.",
     )
     add_arguments(train)
 

@@ -1,4 +1,9 @@
-"""Saved residual policies: the safe format, the shipped policy, and loading any as a controller.
+"""Saved policies: the safe format, the shipped policy, and loading any as a controller.
+
+A policy is trained for one of two tasks (the recipe's ``config.task``): ``residual``, a
+residual on top of a base controller (:class:`dzarm.train.residual.ResidualController`), or
+``track``, pure RL on ``dzarm/DeadZoneArmTrack-v0`` (:class:`dzarm.train.track.TrackController`);
+a recipe written before tasks existed is a residual one.
 
 The project saves a policy as two files: ``<name>.safetensors`` (the SB3 policy network's
 ``state_dict``, a plain tensor table) and ``<name>.json`` (its recipe: the ``TrainConfig``, the
@@ -27,6 +32,7 @@ from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.eval.files import atomic_path, write_text
 from dzarm.eval.metrics import nan_to_none
 from dzarm.train.residual import ResidualConfig, ResidualController
+from dzarm.train.track import TrackController
 
 SHIPPED_POLICY = "residual.safetensors"
 """The pretrained residual policy in :mod:`dzarm.train.policies`; its recipe is beside it."""
@@ -35,6 +41,9 @@ POLICY_FORMAT = "dzarm-residual-policy"
 POLICY_FORMAT_VERSION = 1
 POLICY_KWARGS = ("net_arch", "log_std_init")
 """The only network settings a recipe may pass to the policy class (JSON values)."""
+TASKS = ("residual", "track")
+"""The tasks a policy can be trained for (``TrainConfig.task``)."""
+ENV_OF = {"residual": "the residual env", "track": "dzarm/DeadZoneArmTrack-v0"}
 
 _TRUST_PICKLE: ContextVar[bool] = ContextVar("dzarm_trust_pickle", default=False)
 
@@ -88,14 +97,33 @@ def _zero_schedule(_: float) -> float:
     return 0.0
 
 
-def policy_section(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The recipe's ``policy`` section: how to rebuild the network the weights belong to."""
+def task_spaces(task: str) -> tuple[Any, Any]:
+    """The agent's (observation, action) spaces of ``task`` (residual or track)."""
+    if task == "track":
+        from dzarm.envs.task import task_spaces as track_spaces
+
+        return track_spaces()
+    if task != "residual":
+        raise ValueError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
     from dzarm.train.residual_env import agent_spaces
 
-    obs_space, action_space = agent_spaces()
+    return agent_spaces()
+
+
+def recipe_task(recipe: dict[str, Any], source: str = "recipe") -> str:
+    """The task a recipe's policy was trained for (``residual`` for recipes older than tasks)."""
+    task = recipe.get("config", {}).get("task", "residual")
+    if task not in TASKS:
+        raise ValueError(f"{source}: unknown task {task!r}; valid: {', '.join(TASKS)}")
+    return str(task)
+
+
+def policy_section(algo: str, kwargs: dict[str, Any], task: str = "residual") -> dict[str, Any]:
+    """The recipe's ``policy`` section: how to rebuild the network the weights belong to."""
+    obs_space, action_space = task_spaces(task)
     cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
     return {"format": POLICY_FORMAT, "version": POLICY_FORMAT_VERSION, "algo": algo,
-            "class": cls.__name__, "policy_kwargs": kwargs,
+            "task": task, "class": cls.__name__, "policy_kwargs": kwargs,
             "observation_shape": list(obs_space.shape), "action_shape": list(action_space.shape),
             "dtype": "float32"}  # fmt: skip
 
@@ -135,24 +163,25 @@ def _read_recipe(path: Path) -> dict[str, Any]:
     return dict(doc)
 
 
-def build_policy(section: dict[str, Any], source: str = "recipe") -> Any:
+def build_policy(section: dict[str, Any], source: str = "recipe", task: str = "residual") -> Any:
     """The untrained SB3 policy network a recipe's ``policy`` section describes (eval mode).
 
     Raises:
-        ValueError: If the section is not this format, or its spaces are not the residual env's.
+        ValueError: If the section is not this format, or its spaces are not ``task``'s.
     """
-    from dzarm.train.residual_env import agent_spaces
-
     if section.get("format") != POLICY_FORMAT or section.get("version") != POLICY_FORMAT_VERSION:
         raise ValueError(f"{source}: no version-{POLICY_FORMAT_VERSION} 'policy' section")
     algo = section.get("algo")
     if algo not in ("ppo", "sac", "td3"):
         raise ValueError(f"{source}: unknown algo {algo!r}; valid: ppo, sac, td3")
-    obs_space, action_space = agent_spaces()
+    if section.get("task", task) != task:
+        raise ValueError(f"{source}: the policy section is of task {section.get('task')!r}, the "
+                         f"config of task {task!r}")  # fmt: skip
+    obs_space, action_space = task_spaces(task)
     for what, space in (("observation_shape", obs_space), ("action_shape", action_space)):
         if list(section.get(what, [])) != list(space.shape):
-            raise ValueError(f"{source}: {what} {section.get(what)} does not match the residual "
-                             f"env's {list(space.shape)}")  # fmt: skip
+            raise ValueError(f"{source}: {what} {section.get(what)} does not match "
+                             f"{ENV_OF[task]}'s {list(space.shape)}")  # fmt: skip
     kwargs = dict(section.get("policy_kwargs", {}))
     if set(kwargs) - set(POLICY_KWARGS):
         raise ValueError(
@@ -177,7 +206,8 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
 
     path = Path(path)
     recipe = _read_recipe(path)
-    policy = build_policy(recipe.get("policy", {}), source=str(recipe_path(path)))
+    source = str(recipe_path(path))
+    policy = build_policy(recipe.get("policy", {}), source, recipe_task(recipe, source))
     try:
         weights = load_file(str(path))
     except Exception as exc:  # safetensors raises its own error types
@@ -199,19 +229,39 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
     return policy, recipe
 
 
-def _load_sb3_zip(path: Path, algo: str) -> Any:
+def _load_sb3_zip(path: Path, algo: str, task: str = "residual") -> Any:
     """Unpickle an SB3 ``.zip`` (trusted callers only) and check its spaces."""
-    from dzarm.train.residual_env import agent_spaces
-
     model = algorithm_class(algo).load(path, device="cpu")
-    obs_space, action_space = agent_spaces()
+    obs_space, action_space = task_spaces(task)
     if (model.observation_space.shape != obs_space.shape
             or model.action_space.shape != action_space.shape):  # fmt: skip
         raise ValueError(
             f"{path}: spaces {model.observation_space.shape} -> {model.action_space.shape} do "
-            f"not match the residual env's {obs_space.shape} -> {action_space.shape}"
+            f"not match {ENV_OF[task]}'s {obs_space.shape} -> {action_space.shape}"
         )
     return model
+
+
+def _load_any(path: Path, want: str, trust_pickle: bool) -> tuple[Any, dict[str, Any]]:
+    """The policy and recipe at ``path`` (safetensors, or a trusted SB3 zip) of task ``want``."""
+    spec = {"residual": "residual:PATH", "track": "track:PATH"}
+    if not path.is_file():
+        raise ValueError(f"no {want} policy at {path}; train one with `dzarm train --task {want}`")
+    packed = zipfile.is_zipfile(path)
+    if packed and not (trust_pickle or pickle_trusted()):
+        raise ValueError(
+            f"{path} is a Stable-Baselines3 zip: loading it unpickles, and so runs, code "
+            "stored in the file; refused. Use the project's .safetensors policies, or pass "
+            "--trust-pickle (trust_pickle=True) only for a file from a source you trust"
+        )
+    recipe = _read_recipe(path)
+    task = recipe_task(recipe, str(recipe_path(path)))
+    if task != want:
+        raise ValueError(f"{path} is a {task} policy (its recipe's task); evaluate it as "
+                         f"{spec[task]}, not {spec[want]}")  # fmt: skip
+    if packed:
+        return _load_sb3_zip(path, recipe["config"]["algo"], task), recipe
+    return load_policy(path)
 
 
 def load_residual_controller(
@@ -234,22 +284,48 @@ def load_residual_controller(
         ValueError: A missing file or recipe, an untrusted SB3 zip, or weights that do not
             match the recipe.
     """
-    path = Path(model_path)
-    if not path.is_file():
-        raise ValueError(f"no residual policy at {path}; train one with `dzarm train`")
-    if zipfile.is_zipfile(path):
-        if not (trust_pickle or pickle_trusted()):
-            raise ValueError(
-                f"{path} is a Stable-Baselines3 zip: loading it unpickles, and so runs, code "
-                "stored in the file; refused. Use the project's .safetensors policies, or pass "
-                "--trust-pickle (trust_pickle=True) only for a file from a source you trust"
-            )
-        recipe = _read_recipe(path)
-        policy: Any = _load_sb3_zip(path, recipe["config"]["algo"])
-    else:
-        policy, recipe = load_policy(path)
+    policy, recipe = _load_any(Path(model_path), "residual", trust_pickle)
     config = recipe["config"]
     residual = ResidualConfig(
         base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"])
     )
     return ResidualController(policy, residual, dt=dt, name=name)
+
+
+def load_track_controller(
+    model_path: str | Path,
+    dt: float = DEFAULT_CONTROL_PERIOD,
+    name: str = "track",
+    trust_pickle: bool = False,
+) -> TrackController:
+    """Load a saved Track-task policy (``--task track``) as a controller, with its hold.
+
+    Args:
+        model_path: The policy weights ``.safetensors`` with its recipe ``.json`` beside it; or
+            a full SB3 ``.zip`` (with its recipe), which needs trust.
+        dt: Control period [s].
+        name: The controller's display name.
+        trust_pickle: Allow unpickling an SB3 ``.zip`` (as :func:`load_residual_controller`).
+
+    Raises:
+        ValueError: A missing file or recipe, a residual policy, an untrusted SB3 zip, or
+            weights that do not match the recipe.
+    """
+    policy, recipe = _load_any(Path(model_path), "track", trust_pickle)
+    return TrackController(policy, hold=int(recipe["config"]["hold"]), dt=dt, name=name)
+
+
+def load_controller(
+    model_path: str | Path,
+    dt: float = DEFAULT_CONTROL_PERIOD,
+    name: str | None = None,
+    trust_pickle: bool = False,
+) -> ResidualController | TrackController:
+    """Load a saved policy as the controller of the task its recipe names (residual or track)."""
+    path = Path(model_path)
+    if not path.is_file():
+        raise ValueError(f"no policy at {path}; train one with `dzarm train`")
+    task = recipe_task(_read_recipe(path), str(recipe_path(path)))
+    if task == "track":
+        return load_track_controller(path, dt, name or "track", trust_pickle)
+    return load_residual_controller(path, dt, name or "residual", trust_pickle)

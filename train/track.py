@@ -1,0 +1,140 @@
+"""Pure RL on ``dzarm/DeadZoneArmTrack-v0``: a trained policy as a controller for the harness.
+
+:class:`TrackController` replays the task's agent loop (:class:`dzarm.envs.task.TaskBatch`)
+inside the harness: every ``hold`` control steps it computes the task's 16 features
+(:func:`dzarm.envs.task.task_observation`) from the raw observations and the action it held,
+asks the policy for a new action, clips it to [-1, 1] and holds the torque
+``a * TASK_TORQUE_LIMIT``. So the harness evaluates a policy exactly as it was trained (a test
+checks the harness episode against the env's, bit for bit). The one difference is the end of an
+episode: the task ends one that loses tracking (a true joint error above 0.5 rad), the harness
+runs it to its length and counts it in its ``lost tracking`` column.
+
+Importing this module registers the controller ``track``: ``track:PATH.safetensors`` is a
+policy saved by ``dzarm train --task track``, its recipe ``PATH.json`` beside it. The
+``dzarm.controllers`` entry point ``track`` names this module, so ``make_controller`` imports
+it when the name is missing; it imports neither torch nor SB3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register_controller
+from dzarm.controllers.base import FloatArray
+from dzarm.envs import validation
+from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+from dzarm.envs.task import DEFAULT_HOLD, TASK_TORQUE_LIMIT, TRACK_ID, task_observation
+
+TRACK_CONTROLLER = "track"
+"""The registered name: ``track:PATH.safetensors``."""
+
+
+class TrackController(Controller):
+    """A policy trained on the Track task, as one batched controller (module docstring).
+
+    Args:
+        policy: An SB3 model or policy (anything with ``predict``) trained on the Track task.
+        hold: Control steps an action is held (the task's ``hold`` it was trained with).
+        dt: Control period [s].
+        name: Registry name.
+    """
+
+    def __init__(
+        self,
+        policy: Any,
+        hold: int = DEFAULT_HOLD,
+        dt: float = DEFAULT_CONTROL_PERIOD,
+        name: str = TRACK_CONTROLLER,
+    ) -> None:
+        super().__init__(dt)
+        self.policy = policy
+        self.hold = validation.integer("hold", hold, 1, 100_000)
+        self.name = name
+        self.limit = np.asarray(TASK_TORQUE_LIMIT, dtype=np.float64)
+        self.last_action = np.zeros((0, 2))
+        self._since_action = np.zeros(0, dtype=np.int64)
+        self._active = np.ones(0, dtype=bool)
+
+    def reset(self, num_arms: int = 1) -> None:
+        """Start ``num_arms`` arms afresh: no action held yet (the task's zero last action)."""
+        self.num_arms = num_arms
+        self.last_action = np.zeros((num_arms, 2))
+        self._since_action = np.zeros(num_arms, dtype=np.int64)
+        self._active = np.ones(num_arms, dtype=bool)
+
+    def set_active(self, active: Any) -> None:
+        """Ask the policy only for the arms in ``active``, (N,) bool (the others finished)."""
+        self._active = np.array(active, dtype=bool).reshape(self.num_arms)
+
+    def reset_arms(self, mask: Any) -> None:
+        """Start the arms in ``mask`` afresh (they are active again)."""
+        mask = np.asarray(mask, dtype=bool).reshape(self.num_arms)
+        self.last_action[mask] = 0.0
+        self._since_action[mask] = 0
+        self._active[mask] = True
+
+    def _act(self, obs: FloatArray) -> FloatArray:
+        due = self._since_action % self.hold == 0
+        ask = np.flatnonzero(due & self._active)
+        if len(ask):
+            features = task_observation(obs[ask], self.last_action[ask])
+            # One arm per call: a float32 network's batched matmul rounds differently at other
+            # batch sizes, and an arm's result must not depend on who shares its batch.
+            for row, i in enumerate(ask):
+                out, _ = self.policy.predict(features[row : row + 1], deterministic=True)
+                a = np.asarray(out, dtype=np.float64).reshape(2)
+                if not np.isfinite(a).all():
+                    raise ValueError(f"{self.name}: the policy returned a non-finite action {a}")
+                self.last_action[i] = np.clip(a, -1.0, 1.0)
+        self._since_action += 1
+        return self.last_action * self.limit
+
+    def describe(self) -> dict[str, Any]:
+        """The task, its hold and torque scale."""
+        return {**super().describe(), "task": TRACK_ID, "hold": self.hold,
+                "torque_limit": list(TASK_TORQUE_LIMIT)}  # fmt: skip
+
+
+def _check_policy(path: str) -> None:
+    from dzarm.train.policy import recipe_path
+
+    if Path(path).suffix == ".json":
+        weights = Path(path).with_suffix(".safetensors")
+        raise ValueError(f"track:PATH names the weights, not the recipe: try {str(weights)!r}")
+    if not Path(path).is_file():
+        raise ValueError(f"no track policy at {path!r}; train one with `dzarm train --task track`")
+    if not recipe_path(path).is_file():
+        raise ValueError(f"no recipe {recipe_path(path).name!r} beside {path!r}")
+
+
+def _track(dt: float, path: str | None) -> Controller:
+    from dzarm.train.policy import load_track_controller
+
+    if path is None:
+        raise ValueError(
+            "track needs a saved policy: track:PATH.safetensors (from `dzarm train --task track`)"
+        )
+    return load_track_controller(path, dt=dt, name=f"{TRACK_CONTROLLER}:{path}")
+
+
+def register() -> None:
+    """Register the controller ``track`` (once)."""
+    if TRACK_CONTROLLER not in CONTROLLERS:
+        register_controller(
+            TRACK_CONTROLLER,
+            ControllerEntry(
+                _track,
+                "A pure-RL policy of the Track task (dzarm/DeadZoneArmTrack-v0): "
+                "track:PATH.safetensors, from `dzarm train --task track` (recipe PATH.json "
+                "beside it)",
+                learned=True,
+                argument="PATH.safetensors",
+                check=_check_policy,
+            ),
+        )
+
+
+register()
