@@ -57,6 +57,7 @@ def test_wheel_holds_one_import_root_and_the_policy(wheel: Path) -> None:
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
     assert "dzarm = dzarm.eval.cli:main" in text and "residual = dzarm.train" in text
+    assert "track = dzarm.train.track" in text
 
 
 def test_installed_package_is_not_the_checkout(venv: Path, tmp_path: Path) -> None:

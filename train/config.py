@@ -16,10 +16,16 @@ from typing import Any
 from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig
 
 ALGORITHMS = ("ppo", "sac", "td3")
-POSITIVE_INTS = ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads")
+TASKS = ("residual", "track")
+"""``residual``: a residual on top of ``base`` (``dzarm/ResidualDeadZoneArm-v0``); ``track``:
+pure RL, the policy's action is the torque (``dzarm/DeadZoneArmTrack-v0``)."""
+POSITIVE_INTS = ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads",
+                 "buffer_size", "train_freq")  # fmt: skip
 """Integer fields that must be >= 1."""
-PERIODS = ("eval_every", "checkpoint_every")
+PERIODS = ("eval_every", "checkpoint_every", "learning_starts")
 """Integer fields that must be >= 0 (0: never)."""
+RESIDUAL_ONLY = ("base", "alpha")
+"""Fields of the residual composition: ``--task track`` refuses values other than the defaults."""
 MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
 
@@ -56,23 +62,51 @@ def _opt(default: Any, help: str) -> Any:
 class TrainConfig:
     """Settings of one training run (the CLI of ``dzarm train`` is generated from these)."""
 
+    task: str = _opt(
+        "residual",
+        "residual (a residual on top of --base) or track (pure RL on dzarm/DeadZoneArmTrack-v0: "
+        "the action is the torque; --base and --alpha do not apply)",
+    )
     algo: str = _opt("ppo", "SB3 algorithm: ppo (default: measured fastest here), sac or td3")
-    base: str = _opt("hinf-proj", "base controller the residual is added to")
+    base: str = _opt("hinf-proj", "base controller the residual is added to (task residual)")
     scenario: str = _opt("randomized", "training scenario")
     timesteps: int = _opt(
         3_000_000, "agent steps to train for (one agent step = hold control steps)"
     )
     n_envs: int = _opt(16, "arms simulated in parallel (native vector env)")
     seed: int = _opt(0, "seed of the policy, the env seeds and SB3")
-    hold: int = _opt(DEFAULT_HOLD, "control steps a residual action is held (20 = 10 ms)")
-    alpha: tuple[float, float] = _opt(ResidualConfig.alpha, "residual scale per joint [N m]")
+    hold: int = _opt(DEFAULT_HOLD, "control steps an agent action is held (20 = 10 ms)")
+    alpha: tuple[float, float] = _opt(
+        ResidualConfig.alpha, "residual scale per joint [N m] (task residual)"
+    )
     learning_rate: float = _opt(3e-4, "optimiser learning rate")
     gamma: float = _opt(0.98, "discount per agent step")
     n_steps: int = _opt(256, "PPO rollout length per env")
-    batch_size: int = _opt(1024, "minibatch size")
+    batch_size: int = _opt(1024, "minibatch size (PPO), or batch of each gradient step (SAC/TD3)")
     n_epochs: int = _opt(5, "PPO epochs per rollout")
     net_arch: tuple[int, ...] = _opt((64, 64), "hidden layer sizes of the policy and value nets")
     log_std_init: float = _opt(-1.0, "initial log std of the Gaussian policy (PPO)")
+    buffer_size: int = _opt(1_000_000, "SAC/TD3 replay buffer size [transitions] (SB3's default)")
+    learning_starts: int = _opt(
+        100, "SAC/TD3: agent steps of uniformly random actions before learning (SB3's default)"
+    )
+    train_freq: int = _opt(
+        1, "SAC/TD3: vector-env steps (n_envs agent steps each) between updates (SB3's default)"
+    )
+    gradient_steps: int = _opt(
+        1, "SAC/TD3 gradient steps per update; -1: one per agent step collected (SB3's default 1)"
+    )
+    tau: float = _opt(0.005, "SAC/TD3 soft update coefficient of the target networks, in (0, 1]")
+    ent_coef: str = _opt(
+        "auto",
+        "SAC entropy coefficient: auto (learned, from 1), auto_INIT (learned, from INIT) or a "
+        "fixed number",
+    )
+    action_noise: float = _opt(
+        0.0,
+        "TD3 exploration: std of Gaussian action noise, in units of the action range [-1, 1] "
+        "(0: none, SB3's default)",
+    )
     eval_every: int = _opt(200_000, "agent steps between validation runs (0: never)")
     eval_seeds: tuple[int, ...] = _opt((100_000, 100_001, 100_002), "validation seeds")
     eval_scenarios: tuple[str, ...] = _opt(("paper", "randomized"), "validation scenarios")
@@ -81,13 +115,17 @@ class TrainConfig:
         500_000, "agent steps between checkpoints (0: only at the end and on interruption)"
     )
     out: str = _opt("runs", "output folder of runs")
-    run_name: str = _opt("", "run folder name; default residual-<algo>-<scenario>-s<seed>")
+    run_name: str = _opt(
+        "", "run folder name; default <task>-<algo>-<scenario>-s<seed> (task residual or track)"
+    )
     tensorboard: bool = _opt(False, "write TensorBoard logs")
     resume: bool = _opt(False, "continue from the newest checkpoint of this run")
     overwrite: bool = _opt(False, "start afresh even if the run folder already has a model")
     threads: int = _opt(1, "torch CPU threads (the simulator uses the other core)")
 
     def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got {self.task!r}")
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}")
         for name in POSITIVE_INTS:
@@ -101,7 +139,8 @@ class TrainConfig:
         for name, seeds in (("seed", (self.seed,)), ("eval_seeds", self.eval_seeds)):
             if not all(_is_int(s) and 0 <= s <= MAX_SEED for s in seeds):
                 raise ValueError(f"{name} must be integers in [0, {MAX_SEED}], got {seeds!r}")
-        for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds"):
+        for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds", "tau",
+                     "action_noise"):  # fmt: skip
             value = getattr(self, name)
             if not _is_real(value) or not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -115,6 +154,7 @@ class TrainConfig:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
         if not self.learning_rate > 0.0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        self._check_off_policy()
         if not self.net_arch or any(not _is_int(n) or n < 1 for n in self.net_arch):
             raise ValueError(
                 f"net_arch must be one or more layer sizes >= 1, got {self.net_arch!r}"
@@ -137,6 +177,14 @@ class TrainConfig:
                     f"{label}: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}"
                 )
         ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha)
+        if self.task == "track":
+            now = {"base": self.base, "alpha": tuple(float(a) for a in self.alpha)}
+            changed = [n for n in RESIDUAL_ONLY if now[n] != _DEFAULTS[n]]
+            if changed:
+                raise ValueError(
+                    f"{' and '.join(changed)} apply to task residual only (the composition with "
+                    f"a base controller); task track has no base: leave them at their defaults"
+                )
         from dzarm.eval.metrics import STEADY_STATE_START
 
         if self.eval_seconds <= STEADY_STATE_START:
@@ -144,6 +192,26 @@ class TrainConfig:
                 f"eval_seconds must exceed the {STEADY_STATE_START} s transient the metrics skip,"
                 f" got {self.eval_seconds!r}"
             )
+
+    def _check_off_policy(self) -> None:
+        """The SAC/TD3 fields (checked whatever the algorithm, so a sweep fails early)."""
+        if not _is_int(self.gradient_steps) or not (
+            self.gradient_steps >= 1 or self.gradient_steps == -1
+        ):
+            raise ValueError(
+                f"gradient_steps must be an integer >= 1, or -1 (one per agent step collected), "
+                f"got {self.gradient_steps!r}"
+            )
+        if self.buffer_size < self.n_envs:
+            raise ValueError(
+                f"buffer_size must hold at least one row per env (n_envs = {self.n_envs}), got "
+                f"{self.buffer_size!r}"
+            )
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        if self.action_noise < 0.0:
+            raise ValueError(f"action_noise must be >= 0 (0: none), got {self.action_noise!r}")
+        parse_ent_coef(self.ent_coef)
 
     @property
     def residual(self) -> ResidualConfig:
@@ -153,7 +221,36 @@ class TrainConfig:
     @property
     def name(self) -> str:
         """The run folder name."""
-        return self.run_name or f"residual-{self.algo}-{self.scenario}-s{self.seed}"
+        return self.run_name or f"{self.task}-{self.algo}-{self.scenario}-s{self.seed}"
+
+
+def parse_ent_coef(value: Any) -> str | float:
+    """SAC's ``ent_coef`` from its text: ``auto``, ``auto_INIT`` (INIT > 0) or a number >= 0.
+
+    Raises:
+        ValueError: For anything else (one line, naming the valid forms).
+    """
+    bad = ValueError(
+        f"ent_coef must be auto, auto_INIT (INIT > 0, e.g. auto_0.1) or a number >= 0, "
+        f"got {value!r}"
+    )
+    if not isinstance(value, str):
+        raise bad
+    text = value.strip()
+    if text == "auto":
+        return text
+    learned = text.startswith("auto_")
+    try:
+        x = float(text[len("auto_") :] if learned else text)
+    except ValueError:
+        raise bad from None
+    if not math.isfinite(x) or x < 0.0 or (learned and x == 0.0):
+        raise bad
+    return text if learned else x
+
+
+_DEFAULTS: dict[str, Any] = {"base": "hinf-proj", "alpha": tuple(ResidualConfig.alpha)}
+"""The residual-only fields' defaults (what task track requires them to be)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

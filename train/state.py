@@ -5,10 +5,11 @@ optimiser states (and SAC's entropy coefficient), its counters (``num_timesteps`
 ``_n_updates``, learning-rate progress), ``_last_obs`` / ``_last_episode_starts``, the
 episode-info buffers, the off-policy replay buffer, every random generator (torch, numpy's
 global one, python's ``random``, the action space's, and each arm's generator, noise block
-and cursor in :class:`dzarm.envs.batch.ArmBatch`), the residual vector env (arm arrays,
-episodes, :class:`dzarm.envs.episodes.EpisodeBook`, the composer's held residuals, hold
-counters and the base controller's adaptive estimates), plus the caller's JSON state (the run's
-evaluations and schedule).
+and cursor in :class:`dzarm.envs.batch.ArmBatch`), the training vector env (arm arrays,
+episodes, :class:`dzarm.envs.episodes.EpisodeBook`; for the residual env the composer's held
+residuals, hold counters and the base controller's adaptive estimates, for the Track task's
+:class:`dzarm.envs.task.TaskBatch` its held actions and lost-tracking flags), plus the caller's
+JSON state (the run's evaluations and schedule).
 
 A snapshot is one ``.safetensors`` file: tensors and arrays in the tensor table, everything
 else as JSON in its metadata. Loading it runs no code from the file. The objects are read and
@@ -31,8 +32,12 @@ from dzarm.controllers import Controller
 from dzarm.envs.batch import PlantBatch
 from dzarm.envs.params import ArmParams, DeadZoneParams, Disturbance, SensorNoise, Truth
 from dzarm.envs.scenarios import EpisodeSpec
+from dzarm.envs.task import DeadZoneArmTrackVectorEnv, TaskBatch
 from dzarm.eval.files import atomic_path
 from dzarm.train.residual_env import ResidualVectorEnv
+
+TrainingEnv = ResidualVectorEnv | DeadZoneArmTrackVectorEnv
+"""The native vector envs ``dzarm train`` trains on (task residual, task track)."""
 
 FORMAT = "dzarm-training-state"
 FORMAT_VERSION = 1
@@ -41,6 +46,8 @@ ARM_ARRAYS = ("state", "t", "obs", "commanded", "applied", "tip", "ref_tip", "re
               "diverged", "_noise", "_cursor")  # fmt: skip
 """ArmBatch arrays that change while stepping (the episode constants are in ``plant``)."""
 COMPOSER_ARRAYS = ("residual", "reference", "_since_action")
+TASK_ARRAYS = ("last_action", "lost")
+"""TaskBatch arrays that change while stepping: the held actions, the lost-tracking flags."""
 BOOK_ARRAYS = ("limit", "steps", "active")
 REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining")
@@ -248,11 +255,11 @@ def _set_controller_state(ctrl: Controller, state: dict[str, Any]) -> None:
         _set_controller_state(getattr(ctrl, name), inner)
 
 
-def env_state(env: ResidualVectorEnv) -> dict[str, Any]:
-    """Everything that changes in a residual vector env (references, not yet copies)."""
+def env_state(env: TrainingEnv) -> dict[str, Any]:
+    """Everything that changes in a training vector env (references, not yet copies)."""
     batch = env.batch
-    sim, composer = batch.sim, batch.composer
-    return {
+    sim = batch.sim
+    state: dict[str, Any] = {
         "num_envs": env.num_envs,
         "started": bool(getattr(env, "_started")),  # noqa: B009
         "arm": {name: getattr(sim, name) for name in ARM_ARRAYS},
@@ -261,17 +268,30 @@ def env_state(env: ResidualVectorEnv) -> dict[str, Any]:
         "rngs": [None if r is None else _generator_state(r) for r in sim.rngs],
         "episodes": "[" + ",".join(_episode_json(e) for e in sim.episodes) + "]",
         "book": {name: getattr(batch.book, name) for name in BOOK_ARRAYS},
-        "composer": {name: getattr(composer, name) for name in COMPOSER_ARRAYS},
-        "base": _controller_state(composer.base),
     }
+    if isinstance(batch, TaskBatch):
+        state["task"] = {name: getattr(batch, name) for name in TASK_ARRAYS}
+    else:
+        composer = batch.composer
+        state["composer"] = {name: getattr(composer, name) for name in COMPOSER_ARRAYS}
+        state["base"] = _controller_state(composer.base)
+    return state
 
 
-def set_env_state(env: ResidualVectorEnv, state: dict[str, Any]) -> None:
-    """Restore :func:`env_state` into an env built with the same settings."""
+def set_env_state(env: TrainingEnv, state: dict[str, Any]) -> None:
+    """Restore :func:`env_state` into an env built with the same settings.
+
+    Raises:
+        ValueError: A state of another number of arms, or of the other kind of env.
+    """
     if state["num_envs"] != env.num_envs:
         raise ValueError(f"the state holds {state['num_envs']} arms, the env {env.num_envs}")
     batch = env.batch
-    sim, composer = batch.sim, batch.composer
+    track = isinstance(batch, TaskBatch)
+    if track != ("task" in state):
+        kinds = ("a residual env", "a Track-task env")
+        raise ValueError(f"the state is of {kinds['task' in state]}, the env {kinds[track]}")
+    sim = batch.sim
     for name, value in state["arm"].items():
         getattr(sim, name)[...] = value
     for name, value in state["plant"].items():
@@ -283,9 +303,14 @@ def set_env_state(env: ResidualVectorEnv, state: dict[str, Any]) -> None:
                     for e in json.loads(state["episodes"])]  # fmt: skip
     for name, value in state["book"].items():
         getattr(batch.book, name)[...] = value
-    for name, value in state["composer"].items():
-        getattr(composer, name)[...] = value
-    _set_controller_state(composer.base, state["base"])
+    if isinstance(batch, TaskBatch):
+        for name, value in state["task"].items():
+            getattr(batch, name)[...] = value
+    else:
+        composer = batch.composer
+        for name, value in state["composer"].items():
+            getattr(composer, name)[...] = value
+        _set_controller_state(composer.base, state["base"])
     env._started = bool(state["started"])
 
 

@@ -1,4 +1,11 @@
-"""``dzarm train``: train a residual policy on top of an analytic controller with SB3.
+"""``dzarm train``: train a policy with SB3, for one of two tasks (``TrainConfig.task``).
+
+- ``residual`` (the default): a residual on top of an analytic controller, on the residual
+  vector env (:class:`dzarm.train.residual_env.ResidualVectorEnv`), evaluated as
+  :class:`dzarm.train.residual.ResidualController`;
+- ``track``: pure RL on ``dzarm/DeadZoneArmTrack-v0``
+  (:class:`dzarm.envs.task.DeadZoneArmTrackVectorEnv`), evaluated as
+  :class:`dzarm.train.track.TrackController`.
 
 Settings are one typed dataclass, :class:`TrainConfig`; each field's ``help`` metadata is its
 CLI help. A run writes into ``<out>/<run_name>/``: ``config.json``, checkpoints
@@ -31,10 +38,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from dzarm.envs.task import DeadZoneArmTrackVectorEnv
 from dzarm.eval.files import TEMP_PREFIX, write_text
 from dzarm.eval.metrics import nan_to_none
 from dzarm.eval.progress import progress
-from dzarm.train.config import TrainConfig
+from dzarm.train.config import TrainConfig, parse_ent_coef
 from dzarm.train.policy import (
     algorithm_class,
     command_line,
@@ -47,12 +55,14 @@ from dzarm.train.residual_env import ResidualVectorEnv
 from dzarm.train.state import (
     CorruptSnapshot,
     Snapshot,
+    TrainingEnv,
     env_state,
     model_state,
     set_env_state,
     set_model_state,
     with_replay,
 )
+from dzarm.train.track import TrackController
 
 CHECKPOINT = "checkpoint_{steps}.safetensors"
 RESUME_MAY_CHANGE = ("timesteps", "resume", "overwrite", "tensorboard", "out", "run_name")
@@ -75,13 +85,46 @@ def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
     per: dict[str, float] = {}
     diverged = 0
     for scenario in config.eval_scenarios:
-        policy = ResidualController(model, config.residual)
+        policy = policy_controller(model, config)
         results = run_batch(
             [policy], scenario, list(config.eval_seeds), seconds=config.eval_seconds
         )
         diverged += sum(r.metrics.diverged for r in results)
         per[scenario] = float(np.nanmean([np.mean(r.metrics.rms_error) for r in results]))
     return {"score": float(np.mean(list(per.values()))), "per_scenario": per, "diverged": diverged}
+
+
+def policy_controller(model: Any, config: TrainConfig) -> ResidualController | TrackController:
+    """``model`` as the harness controller of its task, exactly as it is trained."""
+    if config.task == "track":
+        return TrackController(model, hold=config.hold)
+    return ResidualController(model, config.residual)
+
+
+def make_env(config: TrainConfig) -> TrainingEnv:
+    """The native vector env of ``config``'s task (seeded by SB3 through the adapter)."""
+    if config.task == "track":
+        return DeadZoneArmTrackVectorEnv(config.n_envs, config.scenario, config.hold)
+    return ResidualVectorEnv(config.n_envs, config.scenario, config.residual)
+
+
+def off_policy_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """The SAC / TD3 settings of ``config`` (SB3's defaults unless the config says otherwise)."""
+    kwargs: dict[str, Any] = {
+        "batch_size": config.batch_size,
+        "buffer_size": config.buffer_size,
+        "learning_starts": config.learning_starts,
+        "train_freq": (config.train_freq, "step"),
+        "gradient_steps": config.gradient_steps,
+        "tau": config.tau,
+    }
+    if config.algo == "sac":
+        kwargs["ent_coef"] = parse_ent_coef(config.ent_coef)
+    if config.algo == "td3" and config.action_noise > 0.0:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(2), np.full(2, config.action_noise))
+    return kwargs
 
 
 def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
@@ -97,7 +140,7 @@ def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
     if config.algo == "ppo":
         return algo("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
                     n_epochs=config.n_epochs, **common)  # fmt: skip
-    return algo("MlpPolicy", env, batch_size=config.batch_size, **common)
+    return algo("MlpPolicy", env, **off_policy_kwargs(config), **common)
 
 
 def checkpoints(run_dir: Path) -> list[Path]:
@@ -131,7 +174,8 @@ def save_model(model: Any, path: Path, config: TrainConfig, extra: dict[str, Any
     recipe = {"config": asdict(config), "command": command_line(),
               "timesteps": int(model.num_timesteps),
               "policy": policy_section(config.algo, policy_kwargs(config.algo, config.net_arch,
-                                                                  config.log_std_init)),
+                                                                  config.log_std_init),
+                                       config.task),
               **extra}  # fmt: skip
     return save_policy(model.policy, path, recipe)
 
@@ -305,7 +349,7 @@ class PeriodicCallback(BaseCallback):
         state = {
             "config": asdict(self.run.config),
             "model": model_state(model),
-            "env": env_state(_residual_env(model)),
+            "env": env_state(_training_env(model)),
             "run": {"evaluations": json.dumps(self.run.evaluations), "schedule": schedule},
         }
         self.last, self.last_steps = Snapshot.pack(state), int(model.num_timesteps)
@@ -345,23 +389,25 @@ class PeriodicCallback(BaseCallback):
             self.bar.close()
 
 
-def _residual_env(model: Any) -> ResidualVectorEnv:
-    """The residual vector env behind the model's SB3 adapter."""
+def _training_env(model: Any) -> TrainingEnv:
+    """The native vector env behind the model's SB3 adapter."""
     env = getattr(model.get_env(), "env", None)
-    assert isinstance(env, ResidualVectorEnv), "training runs on SB3VecEnv(ResidualVectorEnv)"
+    assert isinstance(env, ResidualVectorEnv | DeadZoneArmTrackVectorEnv), (
+        "training runs on SB3VecEnv(ResidualVectorEnv or DeadZoneArmTrackVectorEnv)"
+    )
     return env
 
 
 def _resume(model: Any, snapshot: Snapshot) -> dict[str, Any]:
     """Restore ``snapshot`` into a freshly built ``model`` (and its env); returns its state."""
     state = snapshot.unpack()
-    set_env_state(_residual_env(model), state["env"])
+    set_env_state(_training_env(model), state["env"])
     set_model_state(model, state["model"])  # the global generators last
     return state
 
 
 def train(config: TrainConfig, progress: bool = True) -> Path:
-    """Train a residual policy; returns the path of the final model (.safetensors)."""
+    """Train a policy for ``config.task``; returns the path of the final model (.safetensors)."""
     import torch
 
     from dzarm.train.vec_env import SB3VecEnv
@@ -369,7 +415,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     torch.set_num_threads(config.threads)
     run = TrainingRun(config)
     start = run.check_start()
-    env = SB3VecEnv(ResidualVectorEnv(config.n_envs, config.scenario, config.residual))
+    env = SB3VecEnv(make_env(config))
     env.seed(config.seed)
     log_dir = run.folder / "tb" if config.tensorboard else None
     model = _make_model(config, env, log_dir)
