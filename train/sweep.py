@@ -5,7 +5,10 @@ values of :class:`dzarm.train.config.TrainConfig` fields, ``[train]`` fixes othe
 ``[evaluation]`` says on which scenarios and seeds every cell is evaluated. The product of the
 grid is the cells. Each cell is one ``dzarm train`` run in ``OUT/cells/<id>/`` (the id is the
 grid values plus a hash of the whole training config), then one harness evaluation of its
-final model next to its base controller, with the same evaluation seeds for every cell.
+final model next to a reference controller, with the same evaluation seeds for every cell: a
+residual policy (``task = "residual"``) next to its base controller, a pure-RL policy of the
+Track task (``task = "track"``) next to :data:`TRACK_REFERENCE`, the analytic law it has to
+beat, so that both kinds of cell report an error ratio to the same kind of baseline.
 
 Cells run as plain Ray tasks (one CPU each, torch on one thread) on a local Ray instance that
 the sweep starts, or on an existing cluster (``address``). A cell writes ``result.json`` last,
@@ -63,6 +66,8 @@ CELL_FILES = (
     "result.json",
 )
 """The files a cell sends back to the driver (checkpoints stay where the cell ran)."""
+TRACK_REFERENCE = "hinf-proj"
+"""The controller a Track-task cell is evaluated next to (it has no base controller)."""
 INSTALL_HINT = 'pip install "deadzone-arm[sweep]"  (or: pip install "ray==2.61.*" scipy)'
 TRAIN_FIELDS = {f.name: f for f in fields(TrainConfig)}
 
@@ -584,25 +589,37 @@ def _train(cell: Cell, cells: Path) -> Path:
     return train(config, progress=False)
 
 
+def reference_controller(config: dict[str, Any]) -> str:
+    """What a cell's policy is compared with: its base (residual), or hinf-proj (track)."""
+    if config.get("task", "residual") == "track":
+        return TRACK_REFERENCE
+    return str(config["base"])
+
+
 def _evaluate(cell: Cell, model: Path) -> dict[str, Any]:
-    """The harness on the evaluation scenarios and seeds: the final model next to its base."""
+    """The harness on the evaluation scenarios and seeds: the final model next to its reference.
+
+    The policy is named after its task (``residual`` or ``track``); the reference is its base
+    controller, or :data:`TRACK_REFERENCE` for a Track-task policy.
+    """
     from dzarm.envs.arm_env import resolve_scenario
     from dzarm.eval.harness import Evaluation as HarnessEvaluation
     from dzarm.eval.harness import run_batch
     from dzarm.eval.report import to_json_dict
-    from dzarm.train.policy import load_residual_controller
+    from dzarm.train.policy import load_controller
 
-    base = str(cell.config["base"])
+    task = str(cell.config.get("task", "residual"))
+    reference = reference_controller(cell.config)
     scenarios, seeds = cell.evaluation.expanded, list(cell.evaluation.seeds)
     episodes = []
     for scenario in scenarios:
         dt = resolve_scenario(scenario).time.control_period
-        policy = load_residual_controller(model, dt=dt, name="residual")
-        episodes += run_batch([policy, base], scenario, seeds, seconds=cell.evaluation.seconds)
+        policy = load_controller(model, dt=dt, name=task)
+        episodes += run_batch([policy, reference], scenario, seeds, seconds=cell.evaluation.seconds)
     evaluation = HarnessEvaluation(
         episodes,
         {
-            "controllers": ["residual", base],
+            "controllers": [task, reference],
             "scenarios": scenarios,
             "seeds": seeds,
             "seconds": cell.evaluation.seconds,
@@ -614,16 +631,18 @@ def _evaluate(cell: Cell, model: Path) -> dict[str, Any]:
 
 
 def scores(evaluation: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Per scenario: the policy's and the base's errors [rad], their ratio, divergences.
+    """Per scenario: the policy's and the reference's errors [rad], their ratio, divergences.
 
-    The error is the steady-state RMS joint error, mean over joints and the episodes that did
-    not diverge (as in the harness's ratio table).
+    The policy is the evaluation's first controller, the reference (``base``: the residual's
+    base controller, or hinf-proj for a Track-task policy) its second. The error is the
+    steady-state RMS joint error, mean over joints and the episodes that did not diverge (as in
+    the harness's ratio table).
     """
     rows = {(r["controller"], r["scenario"]): r for r in evaluation["summary"]}
-    base = evaluation["config"]["controllers"][1]
+    policy, base = evaluation["config"]["controllers"][:2]
     out = {}
     for scenario in evaluation["config"]["scenarios"]:
-        mine, theirs = rows[("residual", scenario)], rows[(base, scenario)]
+        mine, theirs = rows[(policy, scenario)], rows[(base, scenario)]
         error, base_error = _joint_mean(mine), _joint_mean(theirs)
         ratio = error / base_error if error is not None and base_error else None
         out[scenario] = {

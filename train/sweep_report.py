@@ -4,7 +4,8 @@ Cells are grouped by their settings other than the training ``seed``; each group
 the mean over its finished seeds and a 95% bootstrap confidence interval of that mean
 (``scipy.stats.bootstrap``, percentile method, a fixed generator seed, so the file is the
 same for the same cells). Per evaluation scenario: the policy's steady-state RMS joint error
-and its ratio to the base controller's on the same episodes; per validation point of
+and its ratio to the reference controller's on the same episodes (a residual cell's base
+controller, hinf-proj for a Track-task cell); per validation point of
 ``evaluations.json``: the validation error (learning curves against agent steps and wall time).
 
 ``sweep.json`` keeps everything measured in wall-clock time under ``timing``, so two runs of
@@ -208,7 +209,8 @@ def markdown(doc: dict[str, Any]) -> str:
         f"interval ({stats['library']}, {stats['method']}, {stats['n_resamples']} resamples, "
         f"seed {stats['seed']}). Error: steady-state RMS joint error of the final policy "
         "(both joints and every evaluation seed) [mrad]; error / base: that divided by the base "
-        "controller's on the same episodes (below 1: better than the base).",
+        "controller's on the same episodes (a residual cell's base; hinf-proj for a pure-RL "
+        "track cell), below 1: better than the base.",
         "",
     ]
     if doc["manifest"]["kind"] == "train":
