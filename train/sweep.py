@@ -49,6 +49,10 @@ SWEEP_MANAGED = ("out", "run_name", "resume", "overwrite")
 """TrainConfig fields the sweep sets itself (a manifest may not)."""
 NOT_HASHED = ("out", "run_name", "resume", "overwrite", "tensorboard")
 """Fields that do not change what a run learns, so not part of a cell's id."""
+ADDED_FIELDS = ("task", "buffer_size", "learning_starts", "train_freq", "gradient_steps", "tau",
+                "ent_coef", "action_noise")  # fmt: skip
+"""TrainConfig fields added after the first sweeps: left out of a cell's hash while at their
+default (which trains what those sweeps trained), so earlier sweep folders keep their cells."""
 TABLES = ("sweep", "train", "grid", "evaluation")
 SWEEP_KEYS = ("name", "kind", "sleep")
 EVALUATION_KEYS = ("scenarios", "seeds", "seconds")
@@ -311,7 +315,8 @@ def _slug(value: Any) -> str:
 
 def cell_id(settings: dict[str, Any], config: dict[str, Any], kind: str) -> str:
     """``key=value_key=value-<hash>``: readable grid values, and a hash of what is trained."""
-    hashed = {k: v for k, v in config.items() if k not in NOT_HASHED}
+    hashed = {k: v for k, v in config.items() if k not in NOT_HASHED
+              and not (k in ADDED_FIELDS and v == TRAIN_FIELDS[k].default)}  # fmt: skip
     digest = hashlib.sha256(
         json.dumps({"kind": kind, "config": hashed}, sort_keys=True).encode()
     ).hexdigest()[:8]
