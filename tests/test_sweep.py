@@ -181,8 +181,8 @@ def test_the_shipped_manifest_is_the_shipped_recipe_with_five_seeds(
     assert [c.config["seed"] for c in cells] == [0, 1, 2, 3, 4]
     for cell in cells:
         for name, value in cell.config.items():
-            if name not in ("seed", "tensorboard"):
-                assert recipe[name] == value, name
+            if name not in ("seed", "tensorboard"):  # fields newer than the recipe: defaults
+                assert recipe.get(name, sw.TRAIN_FIELDS[name].default) == value, name
         assert cell.evaluation.expanded[0] == "paper" and len(cell.evaluation.expanded) == 7
         assert cell.evaluation.seeds == (0, 1, 2, 3, 4) and cell.evaluation.seconds is None
     assert main(["sweep", str(SHIPPED), "--dry-run"]) == 0
@@ -362,3 +362,119 @@ def test_two_workers_finish_waiting_cells_at_least_1_8x_faster(
     print(f"4 waiting cells: {times[1]:.2f} s with 1 worker, {times[2]:.2f} s with 2 "
           f"({times[1] / times[2]:.2f}x)")  # fmt: skip
     assert times[1] / times[2] >= 1.8, times
+
+
+# --- pure RL on the Track task -----------------------------------------------------------------
+
+BENCHMARKS = {algo: ROOT / "sweeps" / f"benchmark-{algo}.toml"
+              for algo in ("ppo", "sac", "td3", "residual")}  # fmt: skip
+
+TINY_TRACK = """
+[sweep]
+name = "tiny-track"
+
+[train]
+task = "track"
+algo = "td3"
+timesteps = 256
+n_envs = 2
+n_steps = 64
+batch_size = 64
+n_epochs = 1
+buffer_size = 2000
+learning_starts = 64
+action_noise = 0.1
+eval_every = 256
+checkpoint_every = 256
+eval_seeds = [100000]
+eval_scenarios = ["paper"]
+eval_seconds = 2.1
+
+[grid]
+seed = [0, 1]
+
+[evaluation]
+scenarios = ["paper"]
+seeds = [0]
+seconds = 2.1
+"""
+
+
+@pytest.mark.parametrize("name", list(BENCHMARKS))
+def test_the_benchmark_manifests_are_five_seeds_on_paper_and_the_test_set(
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = BENCHMARKS[name]
+    cells = sw.check_manifest(sw.read_manifest(path), str(path)).cells()
+    assert [c.config["seed"] for c in cells] == [0, 1, 2, 3, 4]
+    for cell in cells:
+        config = cell.train_config("/tmp/x")
+        if name == "residual":
+            assert config.task == "residual" and config.algo == "ppo"
+            assert config.base == "hinf-proj"
+        else:
+            assert config.task == "track" and config.algo == name
+        assert config.eval_scenarios == ("paper", "randomized")  # validation: not the test set
+        assert cell.evaluation.scenarios == ("paper", "test")
+        assert cell.evaluation.seeds == (0, 1, 2, 3, 4) and cell.evaluation.seconds is None
+    assert main(["sweep", str(path), "--dry-run"]) == 0
+    assert "5 cells" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_the_rl_zoo_hyperparameters_are_the_benchmark_manifests(algo: str) -> None:
+    """hyperparams/<algo>.yml (rl_zoo3's format) trains what sweeps/benchmark-<algo>.toml does."""
+    yaml = pytest.importorskip("yaml")
+    from dzarm.envs.task import TRACK_ID
+
+    zoo = yaml.safe_load((ROOT / "hyperparams" / f"{algo}.yml").read_text())[TRACK_ID]
+    train = sw.read_manifest(BENCHMARKS[algo])["train"]
+    kwargs = zoo.pop("policy_kwargs")
+    assert kwargs.startswith("dict(") and kwargs.endswith(")")
+    policy_kwargs = eval(kwargs, {"dict": dict})  # the format: a dict(...) expression
+    assert policy_kwargs["net_arch"] == train["net_arch"]
+    if algo == "ppo":
+        assert policy_kwargs["log_std_init"] == train["log_std_init"]
+    assert zoo.pop("policy") == "MlpPolicy"
+    assert zoo.pop("n_envs") == train["n_envs"]
+    assert zoo.pop("n_timesteps") == train["timesteps"]
+    if algo == "td3":
+        assert zoo.pop("noise_type") == "normal"
+        assert zoo.pop("noise_std") == train["action_noise"]
+    if algo == "sac":
+        from dzarm.train.config import parse_ent_coef
+
+        assert zoo.pop("ent_coef") == parse_ent_coef(train["ent_coef"])
+    for key, value in zoo.items():
+        assert train[key] == value, key
+
+
+def test_a_tiny_track_sweep_evaluates_each_policy_next_to_hinf_proj(
+    warm_ray: Any, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    outcome = sw.run_sweep(_manifest(TINY_TRACK, "tiny-track"), out)
+    assert len(outcome.states) == 2 and set(outcome.states.values()) <= {"done", "diverged"}
+    for cell_id in outcome.states:
+        result = json.loads((out / "cells" / cell_id / "result.json").read_text())
+        assert result["config"]["task"] == "track"
+        assert result["evaluation"]["config"]["controllers"] == ["track", "hinf-proj"]
+        paper = result["scores"]["paper"]
+        assert paper["base_error"] is not None and 0.0 < paper["base_error"] < 2e-3
+        recipe = json.loads((out / "cells" / cell_id / "final_model.json").read_text())
+        assert recipe["policy"]["task"] == "track" and recipe["timesteps"] == 256
+    doc = json.loads((out / "sweep.json").read_text())
+    assert len(doc["groups"]) == 1 and len(doc["groups"][0]["cells"]) == 2
+    assert "hinf-proj for a pure-RL track cell" in (out / "sweep.md").read_text()
+
+
+def test_new_train_fields_at_their_defaults_keep_earlier_cell_ids() -> None:
+    """The shipped sweep's report (run before task and the off-policy fields existed) names the
+    cells this manifest still makes, so rerunning it into that folder skips them."""
+    doc = json.loads((ROOT / "docs" / "sweeps" / "shipped-residual" / "sweep.json").read_text())
+    earlier = sorted(c["id"] for c in doc["cells"])
+    cells = sw.check_manifest(sw.read_manifest(SHIPPED), str(SHIPPED)).cells()
+    assert sorted(c.id for c in cells) == earlier
+    track = sw.check_manifest({"train": {"task": "track"}, "grid": {"seed": [0]}}).cells()[0]
+    residual = sw.check_manifest({"grid": {"seed": [0]}}).cells()[0]
+    assert track.id != residual.id
