@@ -41,6 +41,7 @@ THETA_BOUND = 2.0 * np.pi
 DTHETA_BOUND = 50.0
 """|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
 
+
 @dataclass(frozen=True)
 class RewardParams:
     """The per-control-step tracking reward, in [0, 1] (docs/model.md §7).
