@@ -40,6 +40,12 @@ THETA_BOUND = 2.0 * np.pi
 """|theta_i| above this [rad] counts as divergence (the reference stays within 1.8 rad)."""
 DTHETA_BOUND = 50.0
 """|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
+LOST_TRACKING = 0.5
+"""A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control
+step, is lost tracking: the task envs (the residual env, the Track task) end the episode there
+(terminated). Far below divergence (2 pi rad), far above any error a working controller
+makes (about 1 mrad on ``paper``); the reward there is below 0.02 a step (docs/model.md §7)."""
+
 
 @dataclass(frozen=True)
 class RewardParams:
