@@ -1,7 +1,7 @@
 """The dead-zone two-link arm: parameters, dynamics, scenarios and the Gymnasium env.
 
-Importing this package registers ``dzarm/DeadZoneArm-v0`` (scenario ``paper``) and one
-``dzarm/DeadZoneArm-<scenario>-v0`` per scenario; every env ends its episodes at the
+Importing this package registers ``dzarm/DeadZoneArm-v1`` (scenario ``paper``) and one
+``dzarm/DeadZoneArm-<scenario>-v1`` per scenario; every env ends its episodes at the
 scenario's length in seconds (:mod:`dzarm.envs.registration`). This is the lowest layer: it
 imports no other ``dzarm`` package.
 """

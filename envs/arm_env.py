@@ -68,10 +68,18 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     ## Rewards
 
-    ``r = -dt * (|e|^2 / e0^2 + w |tau / tau0|^2)`` with e = theta - theta_d (true state),
-    e0 = 1 mrad, tau0 = 10 N m, w = 0.01 (:class:`dzarm.envs.batch.RewardParams`). Summed over a
-    second, a controller with about 1 mrad RMS error earns about -1. Compare controllers with
-    the harness metrics (``eval``), not with the reward.
+    Per control step, in [0, 1], with the default :class:`dzarm.envs.batch.RewardParams`
+    (docs/model.md §7):
+
+    ``r = mean_k 1 / (1 + e^2 / s_k^2) * (1 - 0.1 min(1, u^2))``
+
+    with ``e^2 = (e1^2 + e2^2) / 2`` the mean squared error of the true joint angles
+    (e = theta - theta_d, no sensor noise), the tolerances s_k = 0.1, 1, 10, 100 mrad (one per
+    decade of error) and ``u^2 = (tau1^2 + tau2^2) / (2 (20 N m)^2)`` of the commanded torque.
+    A step on the reference with no torque earns 1; an RMS error of 1 mrad earns 0.625,
+    10 mrad 0.375, 0.3 rad 0.025; a NaN state earns 0. The reward is never negative, so no
+    episode scores more by ending early: a crash forfeits up to 1 per step it skips. Compare
+    controllers with the harness metrics (``eval``), not with the reward.
 
     ## Starting State
 
@@ -121,6 +129,11 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
 
     ## Version History
 
+    - v1: the reward above, in [0, 1] per step (issue 14). The v0 reward,
+      ``-dt (|e|^2 / (1 mrad)^2 + 0.01 |tau / 10 N m|^2)``, was negative: a 2-step crash
+      out-scored 10 s of tracking, and RL agents learned to crash. Dynamics, observation,
+      action, info and episode end are unchanged; ``dzarm/DeadZoneArm-v0`` is no longer
+      registered (``gym.make`` raises Gymnasium's ``DeprecatedEnv`` naming v1).
     - v0: initial release.
 
     ## References

@@ -1,7 +1,14 @@
 """Gymnasium ids of the arm, all in the ``dzarm/`` namespace.
 
-- ``dzarm/DeadZoneArm-v0``: scenario ``paper`` (any other with ``scenario=``);
-- ``dzarm/DeadZoneArm-<scenario>-v0``: one per scenario.
+- ``dzarm/DeadZoneArm-v1``: scenario ``paper`` (any other with ``scenario=``);
+- ``dzarm/DeadZoneArm-<scenario>-v1``: one per scenario.
+
+Version 1 changed the reward (issue 14): the v0 reward was negative, so a 2-step crash
+out-scored 10 s of tracking; the v1 reward is in [0, 1] per control step
+(:class:`dzarm.envs.batch.RewardParams`, docs/model.md §7). No v0 id is registered: no id
+keeps the old reward, and ``gym.make("dzarm/DeadZoneArm-v0")`` raises Gymnasium's
+``DeprecatedEnv`` ("Environment version v0 for `dzarm/DeadZoneArm` is deprecated. Please use
+`dzarm/DeadZoneArm-v1` instead.").
 
 The ids register no ``max_episode_steps``: a step count would hold for one control period
 only. The envs end each episode at its scenario's length in seconds themselves, whatever
@@ -12,50 +19,63 @@ only. The envs end each episode at its scenario's length in seconds themselves, 
 Both have a ``vector_entry_point``, so ``gym.make_vec(..., vectorization_mode=
 "vector_entry_point")`` builds :class:`dzarm.envs.DeadZoneArmVectorEnv`. Importing
 :mod:`dzarm.envs` registers them (Gymnasium 1.x loads no plugins by itself); from a fresh
-interpreter, ``gym.make("dzarm.envs:dzarm/DeadZoneArm-v0")`` imports and makes in one call.
-The un-namespaced ids of version 0.1 still work and warn (:func:`register_legacy`).
+interpreter, ``gym.make("dzarm.envs:dzarm/DeadZoneArm-v1")`` imports and makes in one call.
+The un-namespaced ids of version 0.1 are removed: making one raises a ``DeprecatedEnv`` that
+names the id to use (:func:`register_removed`).
 """
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Callable, Iterable
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, NoReturn
 
-from gymnasium.envs.registration import load_env_creator, register, registry
+from gymnasium.envs.registration import register, registry
+from gymnasium.error import DeprecatedEnv
 
 NAMESPACE = "dzarm"
-ENV_ID = f"{NAMESPACE}/DeadZoneArm-v0"
+VERSION = 1
+"""The version of every ``dzarm/`` id (v1: the reward of issue 14)."""
+ENV_ID = f"{NAMESPACE}/DeadZoneArm-v{VERSION}"
 """The default id: scenario ``paper``."""
 
 
-def scenario_env_id(name: str, namespace: str | None = NAMESPACE) -> str:
-    """The id of scenario ``name``: ``dzarm/DeadZoneArm-<name>-v0``."""
-    return f"{namespace}/DeadZoneArm-{name}-v0" if namespace else f"DeadZoneArm-{name}-v0"
+def scenario_env_id(name: str) -> str:
+    """The id of scenario ``name``: ``dzarm/DeadZoneArm-<name>-v1``."""
+    return f"{NAMESPACE}/DeadZoneArm-{name}-v{VERSION}"
 
 
-class DeprecatedId:
-    """Entry point of an old id: warns once per make, then builds what the new id builds.
+class RemovedId:
+    """Entry point of a removed id: making it raises ``DeprecatedEnv`` naming the new id.
 
     Args:
-        old: The deprecated id.
+        old: The removed id.
         new: The id to use instead.
-        entry_point: ``module:attr`` of the creator, loaded on first use.
+        why: What changed, for the message.
     """
 
-    def __init__(self, old: str, new: str, entry_point: str) -> None:
-        self.old, self.new, self.entry_point = old, new, entry_point
+    def __init__(self, old: str, new: str, why: str) -> None:
+        self.old, self.new, self.why = old, new, why
 
-    def __call__(self, **kwargs: Any) -> Any:
-        """Warn, then build the env (or vector env) with ``kwargs``."""
-        warnings.warn(
-            f"the env id {self.old!r} is deprecated and will be removed; use {self.new!r} "
-            f"(after `import dzarm.envs`)",
-            DeprecationWarning,
-            stacklevel=3,  # the caller of gym.make / gym.make_vec
+    @property
+    def message(self) -> str:
+        """The one-line error of :meth:`__call__`."""
+        return (
+            f"the env id {self.old!r} was removed: {self.why}; use {self.new!r} "
+            f"(after `import {self.new_package}`)"
         )
-        creator: Callable[..., Any] = load_env_creator(self.entry_point)
-        return creator(**kwargs)
+
+    @property
+    def new_package(self) -> str:
+        """The package whose import registers the new id."""
+        return "dzarm.train" if "Residual" in self.new else "dzarm.envs"
+
+    def __call__(self, **kwargs: Any) -> NoReturn:
+        """Raise ``DeprecatedEnv`` (``gym.make`` and ``gym.make_vec`` call this)."""
+        raise DeprecatedEnv(self.message)
+
+
+REWARD_CHANGE = "v1 has a new reward, in [0, 1] per step, under which crashing never pays"
+"""Why the v0 ids are gone, for the messages of the removed ids."""
 
 
 def register_once(env_id: str, **spec: Any) -> None:
@@ -65,7 +85,7 @@ def register_once(env_id: str, **spec: Any) -> None:
 
 
 def register_arm_envs(scenarios: Iterable[str]) -> None:
-    """Register the namespaced ids (and the legacy aliases) of the named scenarios.
+    """Register the namespaced ids of the named scenarios (and the removed ids of 0.1).
 
     No id carries ``max_episode_steps``: the envs end their episodes at the scenario's length
     in seconds (module docstring).
@@ -78,18 +98,18 @@ def register_arm_envs(scenarios: Iterable[str]) -> None:
         kwargs = {} if env_id == ENV_ID else {"scenario": name}
         register_once(env_id, entry_point=entry, vector_entry_point=vector, kwargs=kwargs)
     old_ids = {"DeadZoneArm-v0": ENV_ID} | {
-        scenario_env_id(name, None): scenario_env_id(name) for name in names
+        f"DeadZoneArm-{name}-v0": scenario_env_id(name) for name in names
     }
     for old, new in old_ids.items():
-        spec = registry[new]
-        register_legacy(old, new, entry, vector, max_episode_steps=spec.max_episode_steps,
-                        kwargs=spec.kwargs)  # fmt: skip
+        register_removed(old, new)
 
 
-def register_legacy(
-    old: str, new: str, entry_point: str, vector_entry_point: str | None = None, **spec: Any
-) -> None:
-    """Register the deprecated id ``old`` as an alias of ``new`` that warns when made."""
-    vector = None if vector_entry_point is None else DeprecatedId(old, new, vector_entry_point)
-    register_once(old, entry_point=DeprecatedId(old, new, entry_point),
-                  vector_entry_point=vector, **spec)  # fmt: skip
+def register_removed(old: str, new: str, why: str = REWARD_CHANGE) -> None:
+    """Register the un-namespaced id ``old`` of version 0.1 as removed in favour of ``new``.
+
+    ``gym.make(old)`` and ``gym.make_vec(old, ...)`` raise ``DeprecatedEnv`` with a message
+    that names ``new``. (Unregistered, ``old`` would only get Gymnasium's "Environment
+    `DeadZoneArm` doesn't exist."; pointing it at ``new`` would give a v0 id the v1 reward.)
+    """
+    removed = RemovedId(old, new, why)
+    register_once(old, entry_point=removed, vector_entry_point=removed)

@@ -1,6 +1,6 @@
 """``DeadZoneArmVectorEnv``: N arms in one native Gymnasium ``VectorEnv`` (no Python loop per arm).
 
-Made by ``gym.make_vec("dzarm/DeadZoneArm-v0", num_envs=N,
+Made by ``gym.make_vec("dzarm/DeadZoneArm-v1", num_envs=N,
 vectorization_mode="vector_entry_point")``. It steps all arms with the same compiled kernel as
 :class:`dzarm.envs.DeadZoneArmEnv` (:class:`dzarm.envs.batch.ArmBatch`), so sub-env i seeded
 with s gives bit-for-bit the episode of the single env seeded with s.

@@ -47,7 +47,7 @@ from dzarm.eval.files import atomic_path, write_text
 # gymnasium, numpy, numba and matplotlib are imported where used, so that `dzarm --help` and
 # the CLI's parser (which reads the defaults below) stay fast.
 
-ARM_ID = "dzarm/DeadZoneArm-v0"
+ARM_ID = "dzarm/DeadZoneArm-v1"
 ACROBOT_ID = "Acrobot-v1"
 DEFAULT_OUT = Path("results/BENCHMARKS.md")
 DEFAULT_STEPS = 10_000
@@ -178,7 +178,7 @@ def single_env_comparison(
     steps: int = DEFAULT_STEPS, repeats: int = DEFAULT_REPEATS
 ) -> SingleEnvResult:
     """Measure the arm (both action modes) and ``Acrobot-v1`` the same way."""
-    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v1)
 
     return SingleEnvResult(
         steps=steps,
@@ -237,7 +237,7 @@ class ResetResult:
 
 def reset_comparison(resets: int, repeats: int) -> ResetResult:
     """Measure :func:`resets_per_second` for both envs, with and without a seed."""
-    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v1)
 
     return ResetResult(
         resets=resets,
@@ -266,7 +266,7 @@ class SizeResult:
 def _make_vec(num_envs: int) -> Any:
     import gymnasium as gym
 
-    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v1)
 
     return gym.make_vec(ARM_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
 
@@ -378,7 +378,7 @@ def _env_in_use(scenario: str, num_arms: int) -> Any:
     import gymnasium as gym
     import numpy as np
 
-    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v0)
+    import dzarm.envs  # noqa: F401  (registers dzarm/DeadZoneArm-v1)
 
     env = gym.make_vec(ARM_ID, num_envs=num_arms, vectorization_mode="vector_entry_point",
                        scenario=scenario)  # fmt: skip

@@ -1,4 +1,4 @@
-"""Single-env steps per second: DeadZoneArm-v0 against Gymnasium's Acrobot-v1, same method.
+"""Single-env steps per second: dzarm/DeadZoneArm-v1 against Gymnasium's Acrobot-v1, same method.
 
 Both go through ``gym.make`` with its default wrappers and step pre-drawn actions: the arm under
 ``action_space.sample()`` and under small torques, Acrobot-v1 under its ``action_space.sample()``.

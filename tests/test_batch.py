@@ -105,7 +105,7 @@ def test_seeded_generator_is_the_seed_sequence_stream() -> None:
 
 
 def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:
-    env = gym.make("dzarm/DeadZoneArm-randomized-v0")
+    env = gym.make("dzarm/DeadZoneArm-randomized-v1")
     first, _ = env.reset(seed=3)
     follow, _ = env.reset()  # continues seed 3's stream
     again, info = env.reset(seed=3)

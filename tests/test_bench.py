@@ -279,8 +279,8 @@ def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
     for row in single[:2]:
         assert _number(row[3]) == pytest.approx(_number(row[2]) / acrobot, abs=0.01)
     resets = _table(md, "Resets")
-    assert [row[:2] for row in resets] == [["dzarm/DeadZoneArm-v0", "no"],
-                                           ["dzarm/DeadZoneArm-v0", "yes"],
+    assert [row[:2] for row in resets] == [["dzarm/DeadZoneArm-v1", "no"],
+                                           ["dzarm/DeadZoneArm-v1", "yes"],
                                            ["Acrobot-v1", "no"], ["Acrobot-v1", "yes"]]  # fmt: skip
     assert all(_number(row[2]) > 0 for row in resets)
 

@@ -10,6 +10,7 @@ import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -21,9 +22,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from dzarm import envs
 from dzarm.controllers import make_controller
 from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Reference, RewardParams, Truth, scenario_env_id
-from dzarm.envs.batch import COST_CAP
+from dzarm.envs.batch import ArmBatch
 from dzarm.envs.dynamics import dead_zone, tip_position
-from dzarm.envs.registration import DeprecatedId
+from dzarm.envs.registration import RemovedId
 
 INFO_KEYS = {
     "time",
@@ -101,7 +102,7 @@ def test_sb3_env_checker(name: str) -> None:
 
 
 def test_gymnasium_checker_on_wrapped_make() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0", render_mode="rgb_array")
+    env = gym.make("dzarm/DeadZoneArm-v1", render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the "wrapped env" advice; the checks still run
         gym_check_env(env)
@@ -113,7 +114,7 @@ def test_gymnasium_checker_on_wrapped_make() -> None:
 
 @pytest.mark.parametrize(
     ("prelude", "env_id"),
-    [("", "dzarm.envs:dzarm/DeadZoneArm-v0"), ("import dzarm.envs\n", "dzarm/DeadZoneArm-v0")],
+    [("", "dzarm.envs:dzarm/DeadZoneArm-v1"), ("import dzarm.envs\n", "dzarm/DeadZoneArm-v1")],
 )
 def test_make_in_fresh_process(tmp_path: Any, prelude: str, env_id: str) -> None:
     """From another folder (no checkout on sys.path): the module prefix, or an import first."""
@@ -135,32 +136,52 @@ def test_make_in_fresh_process(tmp_path: Any, prelude: str, env_id: str) -> None
     assert int(result.stdout.strip().splitlines()[-1]) == SCENARIOS["paper"].max_episode_steps
 
 
-@pytest.mark.parametrize("old", ["DeadZoneArm-v0", "DeadZoneArm-long-v0"])
-def test_legacy_ids_still_work_and_warn(old: str) -> None:
-    new = f"dzarm/{old}"
-    with pytest.warns(DeprecationWarning, match=re.escape(new)):
-        env = gym.make(old)
-    made = gym.make(new)
-    assert env.spec is not None and made.spec is not None
-    assert env.spec.max_episode_steps == made.spec.max_episode_steps
-    assert env.unwrapped.scenario.name == gym.make(new).unwrapped.scenario.name  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(env.reset(seed=3)[0], gym.make(new).reset(seed=3)[0])
-    with pytest.warns(DeprecationWarning, match=re.escape(new)):
-        vec = gym.make_vec(old, num_envs=2, vectorization_mode="vector_entry_point")
-    assert vec.num_envs == 2
+@pytest.mark.parametrize("old", ["dzarm/DeadZoneArm-v0", "dzarm/DeadZoneArm-long-v0"])
+def test_v0_ids_are_not_registered_and_gymnasium_names_v1(old: str) -> None:
+    """v1 changed the reward: no id keeps the v0 reward, and Gymnasium says what to use."""
+    new = old.replace("-v0", "-v1")
+    assert old not in gym.registry and new in gym.registry
+    for make in (
+        lambda: gym.make(old),
+        lambda: gym.make_vec(old, num_envs=2, vectorization_mode="vector_entry_point"),
+    ):
+        with warnings.catch_warnings(record=True), pytest.raises(gym.error.DeprecatedEnv) as info:
+            warnings.simplefilter("always")  # Gymnasium also warns "out of date"
+            make()
+        assert f"Please use `{new}` instead" in str(info.value)
 
 
-def test_every_id_is_namespaced_or_a_warning_alias() -> None:
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("DeadZoneArm-v0", "dzarm/DeadZoneArm-v1"),
+        ("DeadZoneArm-long-v0", "dzarm/DeadZoneArm-long-v1"),
+    ],
+)
+def test_removed_legacy_ids_raise_naming_the_new_id(old: str, new: str) -> None:
+    """The un-namespaced ids of 0.1 build nothing (a v0 id must not get the v1 reward)."""
+    for make in (
+        lambda: gym.make(old),
+        lambda: gym.make_vec(old, num_envs=2, vectorization_mode="vector_entry_point"),
+    ):
+        with pytest.raises(gym.error.DeprecatedEnv, match=re.escape(f"use {new!r}")) as info:
+            make()
+        assert "\n" not in str(info.value) and "reward" in str(info.value)
+
+
+def test_every_id_is_namespaced_v1_or_a_removed_alias() -> None:
     ours = [s for s in gym.registry.values() if "DeadZoneArm" in s.id]
     assert {s.namespace for s in ours} == {"dzarm", None}
     for spec in ours:
         if spec.namespace is None:
-            assert isinstance(spec.entry_point, DeprecatedId), spec.id
-            assert f"dzarm/{spec.id}" in gym.registry
+            assert isinstance(spec.entry_point, RemovedId), spec.id
+            assert spec.version == 0 and spec.entry_point.new in gym.registry
+        else:
+            assert spec.version == 1, spec.id
 
 
 def test_make_default_id_with_scenario_kwarg() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0", scenario="payload")
+    env = gym.make("dzarm/DeadZoneArm-v1", scenario="payload")
     _, info = env.reset(seed=0)
     assert env.unwrapped.scenario.name == "payload"  # type: ignore[attr-defined]
     assert info["truth"].payload == 1.0
@@ -172,7 +193,7 @@ def test_make_default_id_with_scenario_kwarg() -> None:
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_scenario_ids_have_matching_time_limit(name: str) -> None:
     spec = gym.spec(scenario_env_id(name))
-    assert spec.id == f"dzarm/DeadZoneArm-{name}-v0"
+    assert spec.id == f"dzarm/DeadZoneArm-{name}-v1"
     assert spec.max_episode_steps is None  # the env ends its episodes itself, in seconds
     assert spec.kwargs["scenario"] == name
     env = gym.make(spec.id)
@@ -196,7 +217,7 @@ def _run_to_truncation(env: gym.Env[Any, Any], limit: int) -> None:
     assert info["time"] == pytest.approx(limit * env.unwrapped.dt)  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("env_id", ["dzarm/DeadZoneArm-v0", "dzarm/DeadZoneArm-paper-v0"])
+@pytest.mark.parametrize("env_id", ["dzarm/DeadZoneArm-v1", "dzarm/DeadZoneArm-paper-v1"])
 def test_time_limit_truncates_exactly(env_id: str) -> None:
     env = gym.make(env_id, max_episode_steps=50)
     _run_to_truncation(env, 50)
@@ -207,7 +228,7 @@ def test_time_limit_of_short_custom_scenario() -> None:
     short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.0125)
     assert short.max_episode_steps == 25
     env = gym.make(
-        "dzarm/DeadZoneArm-v0", scenario=short, max_episode_steps=short.max_episode_steps
+        "dzarm/DeadZoneArm-v1", scenario=short, max_episode_steps=short.max_episode_steps
     )
     _run_to_truncation(env, 25)
     env.close()
@@ -415,13 +436,13 @@ def test_step_before_reset_raises() -> None:
 
 @pytest.mark.parametrize("x0", [[0.0, 0.0, 100.0, 0.0], [0.0, 0.0, 0.0, -60.0], [7.0, 0, 0, 0]])
 def test_divergence_from_initial_state_terminates(x0: list[float]) -> None:
-    env = gym.make("dzarm/DeadZoneArm-paper-v0")
+    env = gym.make("dzarm/DeadZoneArm-paper-v1")
     obs, _ = env.reset(seed=0, options={"initial_state": x0})
     np.testing.assert_array_equal(obs[:4], x0)
     _, reward, terminated, truncated, info = env.step(np.zeros(2))
     assert terminated is True and truncated is False
     assert info["diverged"] is True
-    assert np.isfinite(reward) and reward < 0.0
+    assert 0.0 <= reward < 1.0
     env.close()
 
 
@@ -439,12 +460,13 @@ def test_divergence_under_saturated_torque_is_flagged_not_raised() -> None:
             steps_to_divergence = k
             break
     assert steps_to_divergence is not None
-    # Stepping on past divergence (into inf/NaN states) still raises nothing, reward stays finite.
+    # Stepping on past divergence (thousands of rad off) still raises nothing; the reward stays
+    # in [0, 1] (0 for a non-finite state: test_reward_is_in_the_unit_interval_and_zero_...).
     for _ in range(3000):
         _, reward, terminated, _, info = env.step(push)
-        assert np.isfinite(reward)
-        assert reward >= -env.dt * COST_CAP
+        assert 0.0 <= reward <= 1.0
         assert terminated and info["diverged"]
+    assert np.abs(env.state[:2]).max() > 100.0 and reward < 1e-6
 
 
 # --- info, reset options, rendering, reward --------------------------------------------------
@@ -548,7 +570,7 @@ def test_render_rgb_array_changes_as_the_arm_moves() -> None:
 
 
 def test_render_through_make() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0", render_mode="rgb_array")
+    env = gym.make("dzarm/DeadZoneArm-v1", render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert isinstance(frame, np.ndarray) and frame.shape == (400, 400, 3)
@@ -568,36 +590,152 @@ def test_render_without_mode_warns_and_returns_none() -> None:
         assert env.render() is None
 
 
+def expected_reward(e: np.ndarray, tau: np.ndarray, params: RewardParams | None = None) -> float:
+    """The reward of docs/model.md §7, computed apart from the kernel (numpy, plain order)."""
+    p = params or RewardParams()
+    e_sq = float(np.mean(np.square(e)))
+    u_sq = float(np.mean(np.square(np.asarray(tau) / p.torque_scale)))
+    tolerance = np.mean([1.0 / (1.0 + e_sq / s**2) for s in p.error_scales])
+    r = float(tolerance * (1.0 - p.torque_weight * min(1.0, u_sq)))
+    return r if r >= 0.0 else 0.0  # NaN: 0
+
+
+def true_error(env: DeadZoneArmEnv, t: float) -> np.ndarray:
+    return env.state[:2] - Reference()(t)[0]
+
+
 @pytest.mark.parametrize("name", ["paper", "payload", "disturbance"])
 def test_reward_formula(name: str) -> None:
+    """Against the formula on the true state and the saturated command; torques up to 30 N m
+    cross the torque factor's clamp (u^2 = 1 at 20 N m on both joints)."""
     env = DeadZoneArmEnv(name)
     env.reset(seed=0, options={"initial_state": [0.002, -0.001, 3.5, -7.0]})
     rng = np.random.default_rng(5)
-    for _ in range(20):
-        action = rng.uniform(-15, 15, 2)
+    clamped = 0
+    for _ in range(40):
+        action = rng.uniform(-30, 30, 2)
         _, reward, _, _, info = env.step(action)
-        qd, _, _ = Reference()(info["time"])
-        e = env.state[:2] - qd
         tau = info["commanded_torque"]
-        expected = -env.dt * (np.sum(e**2) / 1e-3**2 + 0.01 * np.sum((tau / 10.0) ** 2))
-        assert reward == pytest.approx(expected, rel=1e-10)
+        clamped += np.mean((tau / 20.0) ** 2) >= 1.0
+        expected = expected_reward(true_error(env, info["time"]), tau)
+        assert reward == pytest.approx(expected, rel=1e-12, abs=0.0)
+    assert 0 < clamped < 40
 
 
-def test_reward_is_about_minus_one_per_second_at_one_mrad() -> None:
-    env = DeadZoneArmEnv("paper")
+def _one_step_rewards(x0s: list[np.ndarray], tau: np.ndarray, **kwargs: Any) -> np.ndarray:
+    """The reward of one step from each initial state, (N,), and their true errors, (N, 2)."""
+    n = len(x0s)
+    sim = ArmBatch(n, SCENARIOS["paper"], **kwargs)
+    for i, x0 in enumerate(x0s):
+        sim.restart([i], [0] * n, tuple(float(v) for v in x0))
+    sim.step(np.tile(np.asarray(tau, dtype=float), (n, 1)))
+    return sim.reward.copy(), sim.state[:, :2] - sim.obs[:, 4:6]
+
+
+def test_reward_defaults_and_one_on_the_reference_without_torque() -> None:
+    params = RewardParams()
+    assert params.error_scales == (1e-4, 1e-3, 1e-2, 1e-1)
+    assert (params.torque_scale, params.torque_weight) == (20.0, 0.1)
+    assert expected_reward(np.zeros(2), np.zeros(2)) == 1.0
     qd, dqd, _ = Reference()(0.0)
-    x0 = np.concatenate([qd + np.array([1e-3, 0.0]), dqd])  # 1 mrad off on joint 1
-    env.reset(seed=0, options={"initial_state": x0})
-    _, reward, *_ = env.step(np.zeros(2))
-    assert reward == pytest.approx(-env.dt, rel=0.05)
+    (r,), (e,) = _one_step_rewards([np.concatenate([qd, dqd])], np.zeros(2))
+    assert np.abs(e).max() < 1e-5 and 0.999 < r <= 1.0  # coasting on the reference for 0.5 ms
+
+
+def test_reward_decreases_monotonically_with_the_error() -> None:
+    """From 1 urad to 3 rad, both joints off: sorted by the true error after the step, the
+    rewards fall strictly; every one is in (0, 1]."""
+    qd, dqd, _ = Reference()(0.0)
+    sizes = np.geomspace(1e-6, 3.0, 40)
+    x0s = [np.concatenate([qd + np.array([e, -e]), dqd]) for e in sizes]
+    rewards, errors = _one_step_rewards(x0s, np.zeros(2))
+    order = np.argsort(np.mean(errors**2, axis=1))
+    assert np.all(np.diff(rewards[order]) < 0.0)
+    assert np.all((rewards > 0.0) & (rewards <= 1.0))
+    for r, e in zip(rewards, errors, strict=True):
+        assert r == pytest.approx(expected_reward(e, np.zeros(2)), rel=1e-12)
+
+
+def test_reward_is_in_the_unit_interval_and_zero_for_non_finite_states() -> None:
+    rng = np.random.default_rng(11)
+    x0s = [np.concatenate([rng.uniform(-6, 6, 2), rng.uniform(-49, 49, 2)]) for _ in range(50)]
+    for tau in (np.zeros(2), np.array([1000.0, -1000.0]), rng.uniform(-50, 50, 2)):
+        rewards, _ = _one_step_rewards(x0s, tau)
+        assert np.all((rewards >= 0.0) & (rewards <= 1.0))
+    sim = ArmBatch(3, SCENARIOS["paper"])
+    sim.restart(np.arange(3), [0, 1, 2])
+    sim.state[0] = [np.nan, 0.0, 0.0, 0.0]
+    sim.state[1] = [0.0, np.inf, 0.0, 0.0]
+    sim.step(np.zeros((3, 2)))
+    np.testing.assert_array_equal(sim.reward[:2], 0.0)
+    np.testing.assert_array_equal(sim.diverged, [True, True, False])
+    assert 0.0 < sim.reward[2] <= 1.0
+
+
+def test_torque_factor() -> None:
+    """With a tolerance that ignores the error (s = 1 km), r = 1 - w min(1, u^2) of the
+    commanded (saturated) torque."""
+    qd, dqd, _ = Reference()(0.0)
+    x0 = np.concatenate([qd, dqd])
+    wide = (1e3,)
+    for tau in ([0.0, 0.0], [10.0, 0.0], [20.0, -20.0], [5.0, 25.0], [40.0, 0.0], [2e3, 0.0]):
+        commanded = np.clip(tau, -1000.0, 1000.0)
+        u_sq = np.mean((commanded / 20.0) ** 2)
+        for weight in (0.0, 0.1, 1.0):
+            (r,), _ = _one_step_rewards(
+                [x0], np.array(tau), reward=RewardParams(error_scales=wide, torque_weight=weight)
+            )
+            assert r == pytest.approx(1.0 - weight * min(1.0, u_sq), rel=1e-9, abs=1e-12), tau
+    (r,), _ = _one_step_rewards([x0], np.array([40.0, 0.0]), reward=RewardParams(wide, 20.0, 1.0))
+    assert r == 0.0  # the full weight at the clamp: nothing left
 
 
 def test_custom_reward_params() -> None:
-    env = DeadZoneArmEnv("paper", reward=RewardParams(error_scale=1e-2, torque_weight=0.0))
+    params = RewardParams(error_scales=(1e-2,), torque_weight=0.0)
+    env = DeadZoneArmEnv("paper", reward=params)
     env.reset(seed=0, options={"initial_state": [0.01, 0.0, 3.6, -7.2]})
     _, reward, _, _, info = env.step(np.array([50.0, 0.0]))
-    e = env.state[:2] - Reference()(info["time"])[0]
-    assert reward == pytest.approx(-env.dt * np.sum(e**2) / 1e-2**2, rel=1e-10)
+    e = true_error(env, info["time"])
+    assert reward == pytest.approx(1.0 / (1.0 + np.mean(e**2) / 1e-2**2), rel=1e-12)
+    assert reward == pytest.approx(expected_reward(e, info["commanded_torque"], params), rel=1e-12)
+
+
+def test_model_md_reward_table_is_the_formula() -> None:
+    """docs/model.md §7 tabulates r(e) with no torque; each entry is the formula's value."""
+    text = (Path(__file__).resolve().parent.parent / "docs" / "model.md").read_text()
+    section = text.split("\n## 7.", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| ([0-9.]+) (mrad|rad) \| ([0-9.]+) \|", section, flags=re.M)
+    assert len(rows) == 7, rows
+    for size, unit, value in rows:
+        e = float(size) * (1e-3 if unit == "mrad" else 1.0)
+        expected = expected_reward(np.array([e, e]), np.zeros(2))
+        assert float(value) == pytest.approx(expected, abs=0.5 * 10 ** -len(value.split(".")[1]))
+
+
+def test_a_crash_never_beats_tracking() -> None:
+    """hinf-proj over a 10 s paper episode against the arm driven to diverge: each step earns
+    at most 1, so a crash after k steps earns at most k; tracking earns more than any episode
+    that ends before its last 40 %, and every one of its steps earns > 0, so ending it early
+    at any step would lose."""
+    from dzarm.eval.harness import run_episode
+
+    tracking = run_episode("hinf-proj", "paper", 0)
+    steps = SCENARIOS["paper"].max_episode_steps
+    assert not tracking.metrics.diverged and len(tracking.reward) == steps
+    assert np.all(tracking.reward > 0.0)
+    tracking_return = float(np.sum(tracking.reward))
+    assert tracking_return > 0.6 * steps
+
+    env = DeadZoneArmEnv("paper")
+    env.reset(seed=0)
+    crash_return, crash_steps, terminated = 0.0, 0, False
+    while not terminated:
+        _, reward, terminated, truncated, _ = env.step(env.action_space.high)
+        crash_return += reward
+        crash_steps += 1
+        assert not truncated
+    assert crash_steps < steps // 10
+    assert crash_return <= crash_steps < tracking_return
 
 
 # --- issue "Nothing lost, nothing run blindly": kwargs, seeds, options, the time limit ---------
@@ -617,7 +755,7 @@ def test_custom_reward_params() -> None:
         ({"substeps": True}, "substeps"),
         ({"substeps": "2"}, "substeps"),
         ({"reward": "bogus"}, "reward"),
-        ({"reward": {"error_scale": 1e-3}}, "reward"),
+        ({"reward": {"error_scales": (1e-3,)}}, "reward"),
         ({"scenario": 5}, "scenario"),
         ({"scenario": None}, "scenario"),
         ({"render_mode": 5}, "render_mode"),
@@ -633,7 +771,7 @@ def test_env_kwargs_raise_one_line_value_errors_naming_the_field(
     assert "\n" not in message and field in message, message
     if field != "render_mode":  # gym.make itself calls str methods on render_mode first
         with pytest.raises(ValueError, match=field):  # the same through gym.make
-            gym.make("dzarm/DeadZoneArm-v0", **kwargs)
+            gym.make("dzarm/DeadZoneArm-v1", **kwargs)
 
 
 def test_env_accepts_numpy_numbers_and_ints_for_timing() -> None:
@@ -661,16 +799,16 @@ def test_control_period_override_truncates_at_the_scenario_seconds(name: str) ->
 
 
 def test_default_id_with_a_scenario_kwarg_gets_that_scenario_length() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0", scenario="long")
+    env = gym.make("dzarm/DeadZoneArm-v1", scenario="long")
     assert env.spec is not None and env.spec.max_episode_steps == 120_000
     short = replace(SCENARIOS["paper"], name="short", episode_seconds=0.005)
-    env = gym.make("dzarm/DeadZoneArm-v0", scenario=short)
+    env = gym.make("dzarm/DeadZoneArm-v1", scenario=short)
     assert env.spec is not None and env.spec.max_episode_steps == 10
     _run_to_truncation(env, 10)
 
 
 def test_reset_option_scenario_gives_that_scenario_length() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0")
+    env = gym.make("dzarm/DeadZoneArm-v1")
     env.reset(seed=0, options={"scenario": "long"})
     assert env.unwrapped.max_episode_steps == 120_000  # type: ignore[attr-defined]
     assert env.unwrapped.spec is not None and env.unwrapped.spec.max_episode_steps == 120_000
@@ -684,10 +822,10 @@ def test_reset_option_scenario_gives_that_scenario_length() -> None:
 
 
 def test_make_max_episode_steps_still_shortens_and_is_the_spec() -> None:
-    env = gym.make("dzarm/DeadZoneArm-v0", control_period=1e-3, max_episode_steps=7)
+    env = gym.make("dzarm/DeadZoneArm-v1", control_period=1e-3, max_episode_steps=7)
     assert env.spec is not None and env.spec.max_episode_steps == 7
     _run_to_truncation(env, 7)
-    env = gym.make("dzarm/DeadZoneArm-v0", max_episode_steps=-1)  # Gymnasium's "no TimeLimit"
+    env = gym.make("dzarm/DeadZoneArm-v1", max_episode_steps=-1)  # Gymnasium's "no TimeLimit"
     assert env.spec is not None and env.spec.max_episode_steps == 20_000  # the env's own
 
 
@@ -704,7 +842,7 @@ def test_divergence_on_the_last_step_is_terminated_and_truncated() -> None:
     short = replace(SCENARIOS["paper"], name="short", episode_seconds=steps * 5e-4)
     for make in (
         lambda: DeadZoneArmEnv(short),
-        lambda: gym.make("dzarm/DeadZoneArm-v0", scenario=short),
+        lambda: gym.make("dzarm/DeadZoneArm-v1", scenario=short),
     ):
         env = make()
         env.reset(seed=0, options={"initial_state": [0.0, 0.0, 49.0, 0.0]})

@@ -248,7 +248,7 @@ KWARG_VALUES: dict[str, st.SearchStrategy[Any]] = {
     "substeps": mostly(
         st.one_of(st.integers(1, 4), st.just(np.int64(2))), st.sampled_from([0, -1, 2.0, 10**6])
     ),
-    "reward": mostly(st.just(RewardParams(torque_weight=0.0)), st.just({"error_scale": 1.0})),
+    "reward": mostly(st.just(RewardParams(torque_weight=0.0)), st.just({"error_scales": (1.0,)})),
     "render_mode": mostly(st.sampled_from([None, "rgb_array"]), st.sampled_from(["human", ""])),
     "num_envs": mostly(
         st.one_of(st.integers(1, 5), st.just(np.int64(3))), st.sampled_from([0, -1, 2.0])

@@ -357,13 +357,21 @@ def test_time_stores_a_float_period_and_an_int_substep_count() -> None:
 @pytest.mark.parametrize(
     ("name", "value"),
     [
-        ("error_scale", "1e-3"),
-        ("error_scale", math.inf),
+        ("error_scales", "1e-3"),
+        ("error_scales", 1e-3),
+        ("error_scales", ()),
+        ("error_scales", (1e-3,) * 9),
+        ("error_scales", (1e-3, math.inf)),
+        ("error_scales", (1e-3, 0.0)),
+        ("error_scales", (1e-3, -1e-2)),
+        ("error_scales", (1e-3, "1e-2")),
+        ("error_scales", (1e-3, True)),
         ("torque_scale", 0.0),
         ("torque_scale", None),
         ("torque_weight", "0"),
         ("torque_weight", -0.1),
         ("torque_weight", math.nan),
+        ("torque_weight", 1.5),
     ],
 )
 def test_reward_params_refuse_bad_values(name: str, value: object) -> None:
@@ -371,6 +379,18 @@ def test_reward_params_refuse_bad_values(name: str, value: object) -> None:
 
     with pytest.raises(ValueError, match=rf"RewardParams\.{name} must be"):
         RewardParams(**{name: value})  # type: ignore[arg-type]
+
+
+def test_reward_params_store_floats() -> None:
+    from dzarm.envs import RewardParams
+
+    params = RewardParams(error_scales=[np.float32(0.5), 2], torque_scale=np.int64(10),
+                          torque_weight=1)  # fmt: skip
+    assert params.error_scales == (0.5, 2.0) and type(params.error_scales[1]) is float
+    assert (params.torque_scale, params.torque_weight) == (10.0, 1.0)
+    assert type(params.torque_scale) is float and type(params.torque_weight) is float
+    np.testing.assert_array_equal(params.inverse_squares, [4.0, 0.25])
+    assert RewardParams(torque_weight=0).torque_weight == 0.0
 
 
 @pytest.mark.parametrize("seconds", [1e-5, 2e-4])

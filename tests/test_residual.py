@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -22,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v0)
+import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v1)
 from dzarm.controllers import DEFAULT_BOUNDS, make_controller
 from dzarm.envs import SCENARIOS, DeadZoneArmEnv
 from dzarm.eval.harness import EpisodeResult, run_batch, run_episode
@@ -114,7 +115,7 @@ def test_zero_residual_env_reproduces_base_controller_bit_for_bit() -> None:
     20n, it commanded the harness's torques, and its reward sums the harness's rewards."""
     seed, n_agent = 3, 40
     reference = run_episode("hinf-proj", "randomized", seed, seconds=(HOLD * n_agent + 1) * DT)
-    env = gym.make("dzarm/ResidualDeadZoneArm-v0", base="hinf-proj", scenario="randomized")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v1", base="hinf-proj", scenario="randomized")
     env.reset(seed=seed)
     for n in range(1, n_agent + 1):
         _, reward, terminated, truncated, info = env.step(np.zeros(2))
@@ -177,7 +178,7 @@ def _unexpected(caught: list[warnings.WarningMessage]) -> list[str]:
 def test_sb3_check_env_passes() -> None:
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v1")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env, warn=True)
@@ -187,7 +188,7 @@ def test_sb3_check_env_passes() -> None:
 def test_gymnasium_check_env_passes() -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v1")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env, skip_render_check=True)
@@ -195,7 +196,7 @@ def test_gymnasium_check_env_passes() -> None:
 
 
 def test_registered_env_spaces_and_episode_length() -> None:
-    env = gym.make("dzarm/ResidualDeadZoneArm-v0")
+    env = gym.make("dzarm/ResidualDeadZoneArm-v1")
     for e in (env, env.unwrapped):  # the agent's spaces all the way down
         assert e.observation_space.shape == (AGENT_OBS_DIM,)
         assert e.action_space.shape == (2,)
@@ -209,7 +210,7 @@ def test_registered_env_spaces_and_episode_length() -> None:
         ("paper", 50, 400),
         ("paper", 30, 667),
     ):
-        env = gym.make("dzarm/ResidualDeadZoneArm-v0", scenario=scenario, hold=hold)
+        env = gym.make("dzarm/ResidualDeadZoneArm-v1", scenario=scenario, hold=hold)
         env.reset(seed=0)
         steps, truncated = 0, False
         while not truncated and steps < agent_steps + 5:
@@ -762,13 +763,17 @@ def test_residual_registers_itself_under_its_namespaced_ids() -> None:
     from dzarm.controllers import CONTROLLERS
     from dzarm.train import RESIDUAL_ENV_ID
 
-    assert RESIDUAL_ENV_ID == "dzarm/ResidualDeadZoneArm-v0" and RESIDUAL_ENV_ID in gym.registry
+    assert RESIDUAL_ENV_ID == "dzarm/ResidualDeadZoneArm-v1" and RESIDUAL_ENV_ID in gym.registry
     assert (
         CONTROLLERS["residual"].learned and CONTROLLERS["residual"].argument == "PATH.safetensors"
     )
-    with pytest.warns(DeprecationWarning, match=RESIDUAL_ENV_ID):
-        env = gym.make("ResidualDeadZoneArm-v0")
-    assert isinstance(env.unwrapped, ResidualEnv)
+    # v1 changed the reward: the v0 ids build nothing, and say which id to use.
+    with pytest.raises(gym.error.DeprecatedEnv, match=re.escape(repr(RESIDUAL_ENV_ID))):
+        gym.make("ResidualDeadZoneArm-v0")
+    with warnings.catch_warnings(record=True), pytest.raises(gym.error.DeprecatedEnv) as info:
+        warnings.simplefilter("always")  # Gymnasium also warns "out of date"
+        gym.make("dzarm/ResidualDeadZoneArm-v0")
+    assert f"Please use `{RESIDUAL_ENV_ID}` instead" in str(info.value)
 
 
 def test_shipped_policy_is_found_as_package_data() -> None:

@@ -37,7 +37,7 @@ from dzarm.eval.harness import run_batch
 from dzarm.eval.metrics import episode_metrics
 from dzarm.train.vec_env import SB3VecEnv
 
-ENV_ID = "dzarm/DeadZoneArm-v0"
+ENV_ID = "dzarm/DeadZoneArm-v1"
 DT = 5e-4
 LIMIT = 1000.0  # the default torque limit [N m]
 BIG = np.array([LIMIT, -LIMIT])  # saturating torques that diverge an arm within a few steps

@@ -74,11 +74,11 @@ def test_installed_package_is_not_the_checkout(venv: Path, tmp_path: Path) -> No
 def test_gym_make_in_a_fresh_interpreter(venv: Path, tmp_path: Path) -> None:
     code = (
         "import sys, gymnasium as gym\n"
-        "env = gym.make('dzarm.envs:dzarm/DeadZoneArm-v0')\n"
+        "env = gym.make('dzarm.envs:dzarm/DeadZoneArm-v1')\n"
         "obs, _ = env.reset(seed=0)\n"
         "assert obs.shape == (10,)\n"
         "import dzarm.train\n"
-        "res = gym.make('dzarm/ResidualDeadZoneArm-v0')\n"
+        "res = gym.make('dzarm/ResidualDeadZoneArm-v1')\n"
         "assert res.reset(seed=0)[0].shape == (14,)\n"
         "assert 'envs' not in sys.modules and 'train' not in sys.modules\n"
     )

@@ -2,7 +2,7 @@
 
 Importing this package registers what it adds to the layers below: the controller
 ``residual`` (``residual`` is the shipped policy, ``residual:PATH.safetensors`` any saved one,
-its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v0``. The
+its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v1``. The
 ``dzarm.controllers`` entry point of this project names this package, so
 ``make_controller("residual")`` imports it when needed.
 """
@@ -12,10 +12,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register_controller
-from dzarm.envs.registration import NAMESPACE, register_legacy, register_once
+from dzarm.envs.registration import NAMESPACE, VERSION, register_once, register_removed
 
-RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v0"
-"""Residual RL on top of a controller; episodes last the scenario's length."""
+RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v{VERSION}"
+"""Residual RL on top of a controller; episodes last the scenario's length (v1: built on the
+env reward of issue 14; no v0 id is registered, so ``gym.make("dzarm/ResidualDeadZoneArm-v0")``
+raises Gymnasium's ``DeprecatedEnv`` naming v1)."""
 
 
 def _check_policy(path: str) -> None:
@@ -51,6 +53,8 @@ if "residual" not in CONTROLLERS:
             check=_check_policy,
         ),
     )
-_ENTRY = "dzarm.train.residual_env:make_residual_env"
-register_once(RESIDUAL_ENV_ID, entry_point=_ENTRY)
-register_legacy("ResidualDeadZoneArm-v0", RESIDUAL_ENV_ID, _ENTRY)
+register_once(
+    RESIDUAL_ENV_ID,
+    entry_point="dzarm.train.residual_env:make_residual_env",
+)
+register_removed("ResidualDeadZoneArm-v0", RESIDUAL_ENV_ID)

@@ -8,7 +8,7 @@ composer says the next is due (``hold`` control steps). Episodes end in the
 be short. An arm that ended within a hold is frozen until the hold ends.
 
 - :class:`ResidualEnv` is its N = 1 case, a ``gymnasium.Env``
-  (``gym.make("dzarm/ResidualDeadZoneArm-v0", base="hinf-proj", scenario="randomized")``);
+  (``gym.make("dzarm/ResidualDeadZoneArm-v1", base="hinf-proj", scenario="randomized")``);
 - :class:`ResidualVectorEnv` is its N case with SAME_STEP autoreset, for fast training.
 
 So sub-env i of the vector env seeded with s + i gives the single env's episode seeded s + i,
@@ -321,6 +321,6 @@ def make_residual_env(
     control_period: float | None = None,
     render_mode: str | None = None,
 ) -> ResidualEnv:
-    """Entry point of ``dzarm/ResidualDeadZoneArm-v0``: a :class:`ResidualEnv`."""
+    """Entry point of ``dzarm/ResidualDeadZoneArm-v1``: a :class:`ResidualEnv`."""
     config = ResidualConfig(base=base, hold=hold, alpha=alpha)
     return ResidualEnv(scenario, config, control_period=control_period, render_mode=render_mode)
