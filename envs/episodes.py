@@ -155,7 +155,7 @@ def reset_mask(options: dict[str, Any] | None, num_envs: int, started: bool) -> 
     return mask
 
 
-def record_final(info: dict[str, Any], done: BoolArray, obs: NDArray[np.float64]) -> None:
+def record_final(info: dict[str, Any], done: BoolArray, obs: NDArray[np.floating[Any]]) -> None:
     """Add the ended episodes' last observation and info to ``info`` (SAME_STEP autoreset).
 
     ``info["final_obs"]`` is an object array holding a copy of ``obs[i]`` where ``done[i]``;

@@ -124,7 +124,10 @@ def test_converted_policy_acts_like_the_sb3_original_bit_for_bit() -> None:
     obs = _observations()
     expected, _ = original.predict(obs, deterministic=True)
     actual, _ = policy.predict(obs, deterministic=True)
-    assert actual.dtype == expected.dtype and np.array_equal(actual, expected)
+    # The network's float32 actions, clipped to the action space: the original's float64 space
+    # (residual env v0) upcasts them, exactly; the float32 space of v1 keeps them.
+    assert (actual.dtype, expected.dtype) == (np.float32, np.float64)
+    assert np.array_equal(actual, expected)
     assert recipe["converted_from"]["file"] == "residual.zip"
     # And in closed loop, through the controller, against the trusted SB3 zip.
     trusted = load_residual_controller(SB3_ORIGINAL, trust_pickle=True)

@@ -22,10 +22,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 
 import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v1)
 from dzarm.controllers import DEFAULT_BOUNDS, make_controller
-from dzarm.envs import SCENARIOS, DeadZoneArmEnv
+from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Range, Reference
+from dzarm.envs.batch import LOST_TRACKING
+from dzarm.envs.scenarios import InitialState
 from dzarm.eval.harness import EpisodeResult, run_batch, run_episode
 from dzarm.train.config import TrainConfig
 from dzarm.train.policy import load_residual_controller
@@ -38,9 +41,10 @@ from dzarm.train.residual import (
     agent_observation,
 )
 from dzarm.train.residual_env import (
-    REWARD_FLOOR,
+    INFO_KEYS,
     ResidualEnv,
     ResidualVectorEnv,
+    lost_tracking_reward,
     make_residual_env,
 )
 from dzarm.train.train import latest_checkpoint, train
@@ -112,7 +116,8 @@ def _assert_same_arrays(a: EpisodeResult, b: EpisodeResult, estimates: tuple[str
 
 def test_zero_residual_env_reproduces_base_controller_bit_for_bit() -> None:
     """After agent step n the residual env's arm is in the state of the harness at control step
-    20n, it commanded the harness's torques, and its reward sums the harness's rewards."""
+    20n, it commanded the harness's torques, and its reward is the mean of the harness's
+    rewards over the hold."""
     seed, n_agent = 3, 40
     reference = run_episode("hinf-proj", "randomized", seed, seconds=(HOLD * n_agent + 1) * DT)
     env = gym.make("dzarm/ResidualDeadZoneArm-v1", base="hinf-proj", scenario="randomized")
@@ -129,8 +134,12 @@ def test_zero_residual_env_reproduces_base_controller_bit_for_bit() -> None:
         for j in range(k - HOLD, k):  # the same order of additions as the env
             total += reference.reward[j]
             sq += reference.torque[j] ** 2
-        assert reward == max(total / (HOLD * DT), -REWARD_FLOOR)
+        assert reward == total / HOLD and 0.0 < reward <= 1.0
         np.testing.assert_array_equal(info["torque_rms"], np.sqrt(sq / HOLD))
+        np.testing.assert_array_equal(
+            info["tracking_error"], reference.theta[k] - reference.theta_d[k]
+        )
+        assert info["lost_tracking"] is False and info["diverged"] is False
 
 
 def test_zero_residual_controller_reproduces_base_controller_in_harness() -> None:
@@ -165,9 +174,9 @@ def test_finished_arms_cost_no_policy_calls_when_episodes_differ_in_length() -> 
 
 # --- 2. Env checkers -------------------------------------------------------------------------
 
-ALLOWED_WARNINGS = ("float32", "float64", "dtype", "different from the unwrapped")
-"""The float64 spaces are deliberate (the simulator is float64); check_env on a wrapper warns
-that it differs from its unwrapped env."""
+ALLOWED_WARNINGS = ("different from the unwrapped",)
+"""check_env on a wrapper warns that it differs from its unwrapped env (the float32 spaces leave
+no dtype warning)."""
 
 
 def _unexpected(caught: list[warnings.WarningMessage]) -> list[str]:
@@ -197,12 +206,18 @@ def test_gymnasium_check_env_passes() -> None:
 
 def test_registered_env_spaces_and_episode_length() -> None:
     env = gym.make("dzarm/ResidualDeadZoneArm-v1")
+    assert isinstance(env.unwrapped, ResidualEnv)  # the residual env, not the arm env inside
     for e in (env, env.unwrapped):  # the agent's spaces all the way down
         assert e.observation_space.shape == (AGENT_OBS_DIM,)
         assert e.action_space.shape == (2,)
+        assert e.observation_space.dtype == e.action_space.dtype == np.float32
+        np.testing.assert_array_equal(e.observation_space.high, OBS_CLIP)
         np.testing.assert_array_equal(e.action_space.low, -1.0)
         np.testing.assert_array_equal(e.action_space.high, 1.0)
-    assert isinstance(env.unwrapped, ResidualEnv)
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert set(info) == {*INFO_KEYS, "truth"}  # a reset's info has a step's keys
+    assert info["time"] == 0.0 and not info["diverged"] and not info["lost_tracking"]
     # The episode ends at the scenario's own length whatever the hold; 20000 / 30 leaves a
     # last hold of 20 control steps.
     for scenario, hold, agent_steps in (
@@ -211,6 +226,7 @@ def test_registered_env_spaces_and_episode_length() -> None:
         ("paper", 30, 667),
     ):
         env = gym.make("dzarm/ResidualDeadZoneArm-v1", scenario=scenario, hold=hold)
+        assert env.spec is not None and env.spec.max_episode_steps == agent_steps  # not 20,000
         env.reset(seed=0)
         steps, truncated = 0, False
         while not truncated and steps < agent_steps + 5:
@@ -218,6 +234,34 @@ def test_registered_env_spaces_and_episode_length() -> None:
             assert not terminated
             steps += 1
         assert truncated and steps == agent_steps
+
+
+def test_make_and_make_vec_report_the_episode_in_agent_steps() -> None:
+    """``spec.max_episode_steps`` counts agent steps, for gym.make and gym.make_vec alike; the
+    vector entry point takes the single env's keyword arguments."""
+    short = gym.make("dzarm/ResidualDeadZoneArm-v1", scenario="paper", max_episode_steps=7)
+    assert short.spec is not None and short.spec.max_episode_steps == 7  # TimeLimit's own
+    kwargs = {"base": "hinf", "scenario": "paper", "hold": 50, "alpha": (2.0, 0.5),
+              "control_period": 2.5e-4}  # fmt: skip
+    single = gym.make("dzarm/ResidualDeadZoneArm-v1", **kwargs)
+    vec = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=3,
+                       vectorization_mode="vector_entry_point", **kwargs)  # fmt: skip
+    assert isinstance(vec, ResidualVectorEnv) and vec.num_envs == 3
+    for env in (single.unwrapped, vec):
+        assert env.config == ResidualConfig(base="hinf", hold=50, alpha=(2.0, 0.5))
+        assert env.scenario.time.control_period == 2.5e-4
+    assert single.spec is not None and vec.spec is not None
+    assert single.spec.max_episode_steps == vec.spec.max_episode_steps == 40_000 // 50
+    assert vec.spec.id == "dzarm/ResidualDeadZoneArm-v1"
+    default = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, scenario="paper",
+                           vectorization_mode="vector_entry_point")  # fmt: skip
+    assert default.spec is not None and default.spec.max_episode_steps == 1000
+    capped = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, max_episode_steps=5,
+                          vectorization_mode="vector_entry_point")  # fmt: skip
+    assert capped.spec is not None and capped.spec.max_episode_steps == 5
+    with pytest.raises(ValueError, match="render"):
+        gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, render_mode="rgb_array",
+                     vectorization_mode="vector_entry_point")  # fmt: skip
 
 
 # --- 3. The vector env is the single env, arm by arm -----------------------------------------
@@ -255,13 +299,18 @@ def _compare_sub_env_0(vec: ResidualVectorEnv, single: ResidualEnv, steps: int, 
         obs, reward, terminated, truncated, info = vec.step(actions)
         s_obs, s_reward, s_term, s_trunc, s_info = single.step(actions[0])
         assert (terminated[0], truncated[0], reward[0]) == (s_term, s_trunc, s_reward), step
-        for key in ("time", "commanded_torque", "applied_torque", "tip", "torque_rms"):
-            np.testing.assert_array_equal(info[key][0], s_info[key], err_msg=f"{key} {step}")
-        if terminated[0] or truncated[0]:
+        done = bool(terminated[0] or truncated[0])
+        # An arm that ended has restarted: its step's info is in final_info (SAME_STEP).
+        step_info = info["final_info"] if done else info
+        for key in INFO_KEYS:
+            np.testing.assert_array_equal(step_info[key][0], s_info[key], err_msg=f"{key} {step}")
+        if done:
             ended += 1
+            assert info["_final_obs"][0] and info["final_info"]["_time"][0]
             np.testing.assert_array_equal(info["final_obs"][0], s_obs)
-            np.testing.assert_array_equal(info["final_info"]["time"][0], s_info["time"])
-            s_obs, _ = single.reset()  # the vector env autoresets; its arm's stream goes on
+            s_obs, s_info = single.reset()  # the vector env autoresets; its arm's stream goes on
+            for key in INFO_KEYS:
+                np.testing.assert_array_equal(info[key][0], s_info[key], err_msg=f"reset {key}")
         np.testing.assert_array_equal(obs[0], s_obs, err_msg=f"step {step}")
     return ended
 
@@ -279,8 +328,9 @@ def test_single_env_is_sub_env_0_when_the_hold_does_not_divide_the_episode() -> 
     assert truncated and info["time"] == pytest.approx(100 * DT)
 
 
-def test_single_env_is_sub_env_0_when_the_arm_diverges_mid_hold() -> None:
-    """Paper-exact hinf at 1 kHz diverges (docs/model.md §4), here at a step inside a hold."""
+def test_single_env_is_sub_env_0_when_the_arm_loses_tracking_mid_hold() -> None:
+    """Paper-exact hinf at 1 kHz diverges (docs/model.md §4): it loses tracking first, here at a
+    step inside a hold."""
     config = ResidualConfig(base="hinf", hold=30)
     vec = ResidualVectorEnv(3, "randomized", config, control_period=1e-3)
     single = ResidualEnv("randomized", config, control_period=1e-3)
@@ -291,7 +341,9 @@ def test_single_env_is_sub_env_0_when_the_arm_diverges_mid_hold() -> None:
         steps += 1
         assert not truncated
     control_steps = round(info["time"] / 1e-3)
-    assert info["diverged"] and control_steps % 30 != 0 and control_steps < 30 * steps
+    assert info["lost_tracking"] and not info["diverged"]
+    assert np.abs(info["tracking_error"]).max() > LOST_TRACKING
+    assert control_steps % 30 != 0 and control_steps < 30 * steps
     with pytest.raises(RuntimeError, match="ended"):
         single.step(np.zeros(2))
     assert _compare_sub_env_0(vec, single, steps=3 * steps, seed=5) >= 2
@@ -321,10 +373,77 @@ def test_vector_env_reset_seed_list_and_truncation() -> None:
     assert info["_final_obs"].all() and info["final_obs"][0].shape == (AGENT_OBS_DIM,)
 
 
+WILD = dataclasses.replace(
+    SCENARIOS["randomized"], name="wild", episode_seconds=0.1,
+    initial=InitialState(theta_offset=Range(-0.6, 0.6), dtheta_offset=Range(-55.0, 55.0)),
+)  # fmt: skip
+"""Episodes of 200 control steps (7 agent steps at hold 30, the last of 20) that often start
+beyond LOST_TRACKING or the rate bound: every way an episode ends, within a few steps."""
+
+
+def _assert_infos_equal(a: dict[str, Any], b: dict[str, Any], where: str) -> None:
+    assert set(a) == set(b), (where, set(a) ^ set(b))
+    for key in a:
+        if key in ("truth", "final_obs", "final_info"):
+            continue
+        np.testing.assert_array_equal(a[key], b[key], err_msg=f"{where} {key}")
+        assert a[key].dtype == b[key].dtype, (where, key)
+    assert list(a["truth"]) == list(b["truth"]), where
+
+
+def test_vector_env_matches_gymnasium_sync_vector_env_with_same_step_autoreset() -> None:
+    """Gymnasium's reference SAME_STEP implementation over the single env is the oracle: obs,
+    rewards, flags and the whole info (masks, final_obs, final_info) agree, through ends by
+    divergence, lost tracking and truncation."""
+    n, steps = 3, 30
+    kwargs = {"scenario": WILD, "hold": 30}
+    native = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=n,
+                          vectorization_mode="vector_entry_point", **kwargs)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the passive checker's notes
+        reference = gym.make_vec(
+            "dzarm/ResidualDeadZoneArm-v1", num_envs=n, vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, **kwargs,
+        )  # fmt: skip
+        obs_a, info_a = native.reset(seed=17)
+        obs_b, info_b = reference.reset(seed=17)
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert obs_a.dtype == obs_b.dtype == np.float32
+        _assert_infos_equal(info_a, info_b, "reset")
+        rng = np.random.default_rng(0)
+        ends = {"diverged": 0, "lost_tracking": 0, "truncated": 0}
+        for k in range(steps):
+            actions = rng.uniform(-1.0, 1.0, (n, 2)).astype(np.float32)
+            a, b = native.step(actions), reference.step(actions)
+            for x, y, name in zip(a[:4], b[:4], ("obs", "reward", "terminated", "truncated"),
+                                  strict=True):  # fmt: skip
+                np.testing.assert_array_equal(x, y, err_msg=f"{k} {name}")
+                assert x.dtype == y.dtype, name
+            info_a, info_b = a[4], b[4]
+            _assert_infos_equal(info_a, info_b, f"step {k}")
+            if "final_obs" in info_a:
+                done = info_b["_final_obs"]
+                np.testing.assert_array_equal(info_a["_final_obs"], done)
+                for i in np.flatnonzero(done):
+                    np.testing.assert_array_equal(info_a["final_obs"][i], info_b["final_obs"][i])
+                final_a, final_b = info_a["final_info"], info_b["final_info"]
+                assert set(final_a) == set(final_b)
+                for key in (*INFO_KEYS, "truth"):
+                    np.testing.assert_array_equal(final_a[f"_{key}"], final_b[f"_{key}"])
+                    if key == "truth":
+                        assert list(final_a[key][done]) == list(final_b[key][done]), k
+                    else:
+                        np.testing.assert_array_equal(final_a[key][done], final_b[key][done])
+                ends["diverged"] += int(final_a["diverged"][done].sum())
+                ends["lost_tracking"] += int(final_a["lost_tracking"][done].sum())
+                ends["truncated"] += int(a[3].sum())
+    assert min(ends.values()) > 0, ends
+
+
 # --- 4. Reward, observation, action ----------------------------------------------------------
 
 
-def test_reward_is_inner_reward_per_second_of_hold() -> None:
+def test_reward_is_the_mean_of_the_inner_rewards_over_the_hold() -> None:
     """Manual loop: arm env + base controller + clip(tau_base + alpha a), same seed and actions."""
     seed = 4
     wrapped = make_residual_env(scenario="randomized")
@@ -333,7 +452,8 @@ def test_reward_is_inner_reward_per_second_of_hold() -> None:
     base.reset(1)
     obs, _ = wrapped.reset(seed=seed)
     arm_obs, _ = arm.reset(seed=seed)
-    np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], np.zeros((1, 2)))[0])
+    features = agent_observation(arm_obs[None], np.zeros((1, 2)))[0]
+    np.testing.assert_array_equal(obs, features.astype(np.float32))
     rng = np.random.default_rng(1)
     for _ in range(30):
         a = rng.uniform(-1.2, 1.2, 2)  # partly out of range: clipped
@@ -343,23 +463,106 @@ def test_reward_is_inner_reward_per_second_of_hold() -> None:
             tau = np.clip(base.act(arm_obs) + ALPHA * np.clip(a, -1, 1), -LIMIT, LIMIT)
             arm_obs, r, *_ = arm.step(tau)
             total += r
-        assert reward == max(total / (HOLD * DT), -REWARD_FLOOR)
+        assert reward == total / HOLD and 0.0 <= reward <= 1.0
         beta_a = base.estimates()["beta_a"]
-        np.testing.assert_array_equal(obs, agent_observation(arm_obs[None], beta_a)[0])
-        assert obs.shape == (AGENT_OBS_DIM,)
+        features = agent_observation(arm_obs[None], beta_a)[0]
+        np.testing.assert_array_equal(obs, features.astype(np.float32))  # rounded once
+        assert obs.shape == (AGENT_OBS_DIM,) and obs.dtype == np.float32
         assert np.all(np.abs(obs) <= OBS_CLIP)
 
 
-def test_reward_floor_and_observation_clip_far_off_reference() -> None:
+def test_observation_clip_and_a_small_reward_far_off_reference() -> None:
     env = make_residual_env(scenario="paper")
-    obs, _ = env.reset(seed=0, options={"initial_state": [0.5, -0.5, 0.0, 0.0]})
+    obs, _ = env.reset(seed=0, options={"initial_state": [0.3, -0.3, 0.0, 0.0]})
     assert obs.shape == (AGENT_OBS_DIM,)
-    np.testing.assert_array_equal(obs[:2], [OBS_CLIP, -OBS_CLIP])  # errors of 500 mrad
+    np.testing.assert_array_equal(obs[:2], [OBS_CLIP, -OBS_CLIP])  # errors of 300 mrad
     obs, reward, terminated, _, info = env.step(np.zeros(2))
-    assert reward == -REWARD_FLOOR
-    assert not terminated
+    assert 0.0 < reward < 0.05  # the reward at 0.3 rad is 0.025 (docs/model.md §7)
+    assert not terminated and not info["lost_tracking"]
     assert np.all(np.abs(obs) <= OBS_CLIP) and np.abs(obs).max() == OBS_CLIP
-    assert info["torque_rms"].shape == (2,)
+    assert info["torque_rms"].shape == info["tracking_error"].shape == (2,)
+
+
+def _first_control_step(x0: list[float]) -> tuple[float, dict[str, Any]]:
+    """The arm env's reward and info after one step of hinf-proj from ``x0`` (seed 0)."""
+    arm, base = DeadZoneArmEnv("paper"), make_controller("hinf-proj")
+    base.reset(1)
+    arm_obs, _ = arm.reset(seed=0, options={"initial_state": x0})
+    _, r, _, _, info = arm.step(np.clip(base.act(arm_obs), -LIMIT, LIMIT))
+    return r, info
+
+
+@pytest.mark.parametrize(
+    ("x0", "lost", "diverged"),
+    [([0.6, 0.0, 0.0, 0.0], True, False), ([0.0, -0.7, 0.0, 0.0], True, False),
+     ([0.0, 0.0, 60.0, 0.0], False, True), ([0.0, 1.2, 60.0, 0.0], True, True)],
+)  # fmt: skip
+def test_lost_tracking_and_divergence_end_the_episode_at_the_control_step(
+    x0: list[float], lost: bool, diverged: bool
+) -> None:
+    """An arm beyond LOST_TRACKING (0.5 rad) or the divergence bounds ends at the first control
+    step: terminated, flagged, and the one step's reward divided by the whole hold."""
+    env = make_residual_env(scenario="paper")
+    env.reset(seed=0, options={"initial_state": x0})
+    _, reward, terminated, truncated, info = env.step(np.zeros(2))
+    assert terminated and not truncated
+    assert (info["lost_tracking"], info["diverged"]) == (lost, diverged)
+    assert info["time"] == pytest.approx(DT)  # the arm stopped at its first control step
+    r, arm_info = _first_control_step(x0)
+    assert reward == r / HOLD  # a short hold earns less
+    np.testing.assert_array_equal(info["tracking_error"], env.state[:2] - Reference()(DT)[0])
+    assert (np.abs(info["tracking_error"]).max() > LOST_TRACKING) == lost
+    np.testing.assert_array_equal(info["commanded_torque"], arm_info["commanded_torque"])
+    with pytest.raises(RuntimeError, match="ended"):
+        env.step(np.zeros(2))
+
+
+def test_no_step_that_lost_tracking_earns_the_lost_tracking_reward_bound() -> None:
+    """The residual batch tests for lost tracking only on steps whose reward is below
+    ``lost_tracking_reward``: every step that lost tracking is, with the kernel's rounding,
+    whatever the torque and however the error splits between the joints."""
+    from dzarm.envs.batch import ArmBatch
+
+    n, rng = 400, np.random.default_rng(3)
+    qd, dqd, _ = Reference()(0.0)
+    sim = ArmBatch(n, SCENARIOS["paper"])
+    for i in range(n):
+        e = rng.uniform(0.49, 0.51) * rng.choice([-1.0, 1.0], 2) * [1.0, rng.uniform(0.0, 1.0)]
+        x0 = np.concatenate([qd + e[rng.permutation(2)], dqd])
+        sim.restart([i], [0] * n, tuple(float(v) for v in x0))
+    sim.step(rng.uniform(-30.0, 30.0, (n, 2)) * rng.choice([0.0, 1.0], (n, 1)))
+    error = np.abs(sim.state[:, :2] - sim.obs[:, 4:6]).max(axis=1)
+    lost = error > LOST_TRACKING
+    assert 0 < lost.sum() < n
+    assert np.all(sim.reward[lost] < lost_tracking_reward(sim.reward_params))
+    assert lost_tracking_reward(sim.reward_params) == pytest.approx(0.0187, abs=1e-4)
+
+
+def test_just_inside_lost_tracking_goes_on() -> None:
+    env = make_residual_env(scenario="paper")
+    env.reset(seed=0, options={"initial_state": [0.45, 0.0, 0.0, 0.0]})
+    _, reward, terminated, truncated, info = env.step(np.zeros(2))
+    assert not (terminated or truncated or info["lost_tracking"])
+    assert 0.0 < reward < 0.1 and np.abs(info["tracking_error"]).max() < LOST_TRACKING
+
+
+def test_a_crash_never_beats_tracking_for_the_agent() -> None:
+    """The agent's return over a 10 s paper episode with a zero residual (hinf-proj) exceeds
+    the agent steps of any episode that ends early, the most such an episode can earn."""
+    env = make_residual_env(scenario="paper")
+    env.reset(seed=0)
+    tracking, steps, done = 0.0, 0, False
+    while not done:
+        _, reward, terminated, truncated, _ = env.step(np.zeros(2))
+        assert 0.0 < reward <= 1.0
+        tracking += reward
+        steps += 1
+        done = terminated or truncated
+    assert truncated and not terminated and steps == env.max_episode_steps == 1000
+    assert tracking > 0.6 * steps  # so any episode shorter than 600 agent steps earns less
+    env.reset(seed=0, options={"initial_state": [0.0, 0.0, 60.0, 0.0]})
+    _, crash, terminated, _, _ = env.step(np.ones(2))
+    assert terminated and crash <= 1.0 / HOLD < tracking
 
 
 def test_out_of_range_action_is_clipped() -> None:

@@ -20,9 +20,10 @@ SLOW = replace(SCENARIOS["paper"], name="slow-reference", episode_seconds=0.5,
 def _reference_features(obs: np.ndarray, t: float, reference: Reference) -> None:
     """Entries 4-9: theta_d / |A|, dtheta_d / (|A| w), ddtheta_d / (|A| w^2)."""
     sign, wt = np.sign(reference.amplitude), reference.frequency * t
-    np.testing.assert_allclose(obs[4:6], sign * np.sin(wt), atol=1e-12)
-    np.testing.assert_allclose(obs[6:8], sign * np.cos(wt), atol=1e-12)
-    np.testing.assert_allclose(obs[8:10], -sign * np.sin(wt), atol=1e-12)
+    atol = 1e-12 if obs.dtype == np.float64 else 1e-7  # the env's float32: half an ulp of 1
+    np.testing.assert_allclose(obs[4:6], sign * np.sin(wt), atol=atol)
+    np.testing.assert_allclose(obs[6:8], sign * np.cos(wt), atol=atol)
+    np.testing.assert_allclose(obs[8:10], -sign * np.sin(wt), atol=atol)
 
 
 def test_env_features_use_the_episode_reference() -> None:

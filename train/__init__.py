@@ -2,7 +2,8 @@
 
 Importing this package registers what it adds to the layers below: the controller
 ``residual`` (``residual`` is the shipped policy, ``residual:PATH.safetensors`` any saved one,
-its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v1``. The
+its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v1`` (with a
+``vector_entry_point``: :class:`dzarm.train.residual_env.ResidualVectorEnv`). The
 ``dzarm.controllers`` entry point of this project names this package, so
 ``make_controller("residual")`` imports it when needed.
 """
@@ -15,9 +16,10 @@ from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register
 from dzarm.envs.registration import NAMESPACE, VERSION, register_once, register_removed
 
 RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v{VERSION}"
-"""Residual RL on top of a controller; episodes last the scenario's length (v1: built on the
-env reward of issue 14; no v0 id is registered, so ``gym.make("dzarm/ResidualDeadZoneArm-v0")``
-raises Gymnasium's ``DeprecatedEnv`` naming v1)."""
+"""Residual RL on top of a controller; episodes last at most the scenario's length. v1: the
+reward of issue 14, the mean over the hold in [0, 1], and the end on lost tracking; no v0 id
+is registered, so ``gym.make("dzarm/ResidualDeadZoneArm-v0")`` raises Gymnasium's
+``DeprecatedEnv`` naming v1."""
 
 
 def _check_policy(path: str) -> None:
@@ -56,5 +58,6 @@ if "residual" not in CONTROLLERS:
 register_once(
     RESIDUAL_ENV_ID,
     entry_point="dzarm.train.residual_env:make_residual_env",
+    vector_entry_point="dzarm.train.residual_env:make_residual_vector_env",
 )
 register_removed("ResidualDeadZoneArm-v0", RESIDUAL_ENV_ID)
