@@ -13,6 +13,7 @@ from dzarm.controllers.hinf import (
     DeadZoneBounds,
     HInfGains,
 )
+from dzarm.controllers.oracle import Oracle
 from dzarm.controllers.registry import (
     CONTROLLERS,
     ControllerEntry,
@@ -32,6 +33,7 @@ __all__ = [
     "ControllerEntry",
     "DeadZoneBounds",
     "HInfGains",
+    "Oracle",
     "controller_names",
     "make_controller",
     "parse_spec",

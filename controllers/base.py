@@ -4,7 +4,10 @@ A controller maps observations of :class:`dzarm.envs.DeadZoneArmEnv` to commande
 batched: it holds the adaptive state of N arms, and ``act`` takes ``(N, 10)`` observations
 (or one ``(10,)`` observation) and returns ``(N, 2)`` (or ``(2,)``) torques [N m], integrating
 its adaptation over one control period per call. It sees only the observation, the nominal
-model and its own gains, never the env's true parameters.
+model and its own gains, never the env's true parameters. The one exception is a controller
+that declares itself :attr:`Controller.privileged` (the ``oracle`` upper anchor): the harness
+hands it each episode's true plant through :meth:`Controller.set_truths`, and hands it to no
+other controller.
 
 Inputs are checked before any adaptive state moves: an observation of the wrong shape or of a
 non-real dtype, or one with a NaN or infinite entry, is a ``ValueError`` naming the offending
@@ -16,14 +19,15 @@ until the next reset). The finiteness check is one pass per call,
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.envs.observation import NAMES as OBS_NAMES
 from dzarm.envs.observation import OBS_DIM
-from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, Truth
 from dzarm.envs.validation import all_finite, brief, real_number
 
 FloatArray = NDArray[np.float64]
@@ -67,9 +71,13 @@ class Controller(ABC):
     Attributes:
         name: Registry name.
         dt: Control period over which ``act`` integrates the adaptation [s].
+        privileged: Whether it reads the episode's true plant (:meth:`set_truths`). Only a
+            privileged controller is told the truth; it is an upper anchor for scores, never a
+            baseline a learned controller can be asked to beat.
     """
 
     name: str = "controller"
+    privileged: ClassVar[bool] = False
 
     def __init__(self, dt: float = DEFAULT_CONTROL_PERIOD) -> None:
         self.dt = real_number(f"{type(self).__name__}.dt [s]", dt, positive=True)
@@ -112,6 +120,13 @@ class Controller(ABC):
 
         The task, not the plant: the harness calls it after ``reset``. The paper's laws read
         theta_d from the observation and ignore it; a learned controller may scale by it.
+        """
+
+    def set_truths(self, truths: Sequence[Truth]) -> None:  # noqa: B027  (optional hook)
+        """Tell a privileged controller each arm's true plant, one :class:`Truth` per arm.
+
+        The harness calls it after ``reset``, and only when :attr:`privileged` is True, so a
+        controller that is not privileged never sees the truth. The default ignores it.
         """
 
     def set_active(self, active: NDArray[np.bool_]) -> None:  # noqa: B027  (optional hook)
@@ -176,4 +191,7 @@ class Controller(ABC):
 
     def describe(self) -> dict[str, Any]:
         """Gains and settings as plain data, for logs and metadata."""
-        return {"name": self.name, "dt": self.dt}
+        info: dict[str, Any] = {"name": self.name, "dt": self.dt}
+        if self.privileged:
+            info["privileged"] = True
+        return info

@@ -17,6 +17,7 @@ from importlib.metadata import entry_points
 from dzarm.controllers.base import Controller
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
+from dzarm.controllers.oracle import make_oracle
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 
 PLUGIN_GROUP = "dzarm.controllers"
@@ -36,6 +37,8 @@ class ControllerEntry:
         learned: Whether it is a trained policy (the benchmarks time only the analytic ones).
         argument: What ``NAME:ARGUMENT`` means (e.g. ``"PATH.safetensors"``), or None.
         check: Raises ``ValueError`` for a bad argument before anything is built or run.
+        privileged: Whether it reads the episode's true plant (``oracle``): an upper anchor,
+            never a baseline. Must agree with the built controller's ``privileged``.
     """
 
     factory: Factory
@@ -43,6 +46,7 @@ class ControllerEntry:
     learned: bool = False
     argument: str | None = None
     check: Callable[[str], None] | None = None
+    privileged: bool = False
 
 
 def _law(**switches: object) -> Factory:
@@ -69,6 +73,13 @@ CONTROLLERS: dict[str, ControllerEntry] = {
     "hinf+dzi": ControllerEntry(
         lambda dt, _: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
         "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
+    ),
+    "oracle": ControllerEntry(
+        lambda dt, _: make_oracle(dt),
+        "PRIVILEGED (reads the true dead-zone): hinf-proj plus the exact inverse of the "
+        "episode's true dead-zone (beta_a pinned at its ideal value behind it); the score's "
+        "upper anchor, never a baseline to beat",
+        privileged=True,
     ),
 }
 """The registry. Entries of plugins appear once they are loaded (:func:`controller_names`)."""

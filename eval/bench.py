@@ -445,10 +445,14 @@ class SuiteResult:
 
 
 def analytic_controllers() -> list[str]:
-    """The registered controllers that are analytic laws (not marked ``learned``)."""
+    """The registered controllers that are analytic laws (not ``learned``, not ``privileged``).
+
+    The privileged ``oracle`` reads the truth: an anchor of the score, not one of the laws the
+    timed suite (and the targets of BENCHMARKS.md) was defined on.
+    """
     from dzarm.controllers import CONTROLLERS
 
-    return [name for name, entry in CONTROLLERS.items() if not entry.learned]
+    return [name for name, e in CONTROLLERS.items() if not (e.learned or e.privileged)]
 
 
 def suite_config() -> tuple[list[Any], list[int], list[str]]:

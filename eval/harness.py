@@ -3,7 +3,9 @@
 Every controller goes through the same path: an object with an SB3-style
 ``predict(obs, state, episode_start, deterministic)``. Registered names are built with
 :func:`dzarm.controllers.make_controller` at the env's control period. The harness is the one place
-where the env's truth and the controller meet, and only here, for the metrics (true errors).
+where the env's truth and the controller meet, and only here: for the metrics (true errors),
+and for the controllers that declare themselves ``privileged`` (the ``oracle`` anchor), which
+are told their arms' true plants after reset (``Controller.set_truths``).
 Sinks (tables, JSON, figures, recordings) consume :class:`EpisodeResult`; they never re-run
 the simulation.
 """
@@ -324,7 +326,8 @@ def _build_groups(
     """Build (names) and reset every controller for its ``per_controller`` contiguous arms.
 
     A controller object is reset once for all its arms, whatever their scenarios, and told
-    their references (``set_references``).
+    their references (``set_references``). A controller marked ``privileged`` (the ``oracle``
+    anchor) is also told its arms' true plants (``set_truths``); no other controller is.
     """
     groups = []
     for j, spec in enumerate(controllers):
@@ -336,6 +339,8 @@ def _build_groups(
         if isinstance(policy, Controller):
             policy.reset(per_controller)
             policy.set_references(sim.plant.reference[arms])
+            if policy.privileged:  # the truth goes to the declared upper anchors only
+                policy.set_truths([_truth(sim, i) for i in range(arms.start, arms.stop)])
         direct = is_controller and type(policy).predict is Controller.predict
         starts = np.full(per_controller, not is_controller)
         groups.append(_Group(controller_name(spec), policy, arms, starts, direct))
@@ -353,6 +358,12 @@ def _build_groups(
         group.offset, group.limit = offset, limit
         group.names, group.outs = tuple(group.estimates), tuple(group.estimates.values())
     return groups
+
+
+def _truth(sim: ArmBatch, i: int) -> Truth:
+    episode = sim.episode(i)
+    assert episode is not None  # every arm was reset before the controllers are built
+    return episode.truth
 
 
 def _record_estimates(group: _Group, k: int) -> None:
@@ -582,6 +593,14 @@ class Evaluation:
             if (controller is None or e.controller == controller)
             and (scenario is None or e.scenario.name == scenario)
         ]  # fmt: skip
+
+    def only(self, controllers: Iterable[str]) -> Evaluation:
+        """The episodes of ``controllers`` (names), with ``config["controllers"]`` to match."""
+        keep = set(controllers)
+        config = {**self.config}
+        if "controllers" in config:
+            config["controllers"] = [c for c in config["controllers"] if c in keep]
+        return Evaluation([e for e in self.episodes if e.controller in keep], config)
 
     @property
     def controllers(self) -> list[str]:

@@ -202,7 +202,8 @@ ANALYTIC = {*VARIANTS, "hinf+dzi"}
 
 
 def test_registry_builds_the_documented_configurations() -> None:
-    assert {n for n, e in CONTROLLERS.items() if not e.learned} == ANALYTIC
+    assert {n for n, e in CONTROLLERS.items() if not (e.learned or e.privileged)} == ANALYTIC
+    assert {n for n, e in CONTROLLERS.items() if e.privileged} == {"oracle"}  # tests/test_oracle
     dzi = make_controller("hinf+dzi", dt=2.5e-4)
     assert isinstance(dzi.base, AdaptiveLaw) and dzi.base.bounds == DEFAULT_BOUNDS  # type: ignore[attr-defined]
     assert dzi.dt == 2.5e-4 and dzi.name == "hinf+dzi"
