@@ -3,8 +3,11 @@
 ``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
 hinf, case1, case1+v and hinf-proj, plus the hand-made hinf+dzi and the shipped residual
 policy, prints the table, and writes ``results.json`` and the
-figures to ``results/``. ``dzarm bench`` measures the simulator against its roofline and
-writes ``results/BENCHMARKS.md`` with a plot (see :mod:`dzarm.eval.bench`).
+figures to ``results/``. The table has the normalised score (:mod:`dzarm.eval.score`) beside
+the raw errors; its anchors ``case1`` and the privileged ``oracle`` run too when they are not
+among the controllers (``--no-score``: neither). ``dzarm bench`` measures the simulator
+against its roofline and writes ``results/BENCHMARKS.md`` with a plot (see
+:mod:`dzarm.eval.bench`).
 """
 
 from __future__ import annotations
@@ -224,6 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to write the JSON (default: OUT/results.json)",
     )
     ev.add_argument("--no-plots", action="store_true", help="skip the figures")
+    ev.add_argument(
+        "--no-score",
+        action="store_true",
+        help="skip the normalised score (0 = case1, 100 = the privileged oracle) and the "
+        "anchors it runs when they are not among --controllers",
+    )
     ev.add_argument(
         "--figure-format",
         type=_figure_formats,
@@ -637,6 +646,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.progress import progress
     from dzarm.eval.report import format_ratio_table, format_table, write_json
+    from dzarm.eval.score import missing_anchors, score_rows
     from dzarm.train.policy import trusting_pickle  # the CLI composes every layer
 
     if args.baseline is not None and args.baseline not in args.controllers:
@@ -654,9 +664,10 @@ def run_eval(args: argparse.Namespace) -> int:
     except ValueError as exc:  # e.g. a control period longer than the episode
         print(f"dzarm eval: error: {exc}", file=sys.stderr)
         return 2
-    desc = (
-        f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
-    )
+    # The score's anchors run next to the controllers (cheap), unless already among them.
+    added = [] if args.no_score else missing_anchors(args.controllers)
+    count = f"{len(args.controllers)}" + (f" (+{len(added)} anchors)" if added else "")
+    desc = f"{len(args.scenarios)} scenario(s) x {count} x {len(args.seeds)} seed(s)"
     periods = {resolve_scenario(s, args.control_period).time.control_period
                for s in args.scenarios}  # fmt: skip
     with trusting_pickle(args.trust_pickle):
@@ -665,7 +676,7 @@ def run_eval(args: argparse.Namespace) -> int:
             print(f"dzarm eval: error: {built}", file=sys.stderr)
             return 2
         # Controllers are built for one period; scenarios of several periods rebuild per batch.
-        controllers = built if len(periods) == 1 else args.controllers
+        controllers = [*(built if len(periods) == 1 else args.controllers), *added]
         with progress(total, desc) as bar:
             evaluation = evaluate(
                 controllers,
@@ -674,13 +685,16 @@ def run_eval(args: argparse.Namespace) -> int:
                 control_period=args.control_period,
                 progress=bar.update,
             )
-    print(format_table(evaluation))
-    markdown = format_table(evaluation, markdown=True)
+    scores = None if args.no_score else score_rows(evaluation)
+    print(format_table(evaluation, scores=scores, added=added))
+    markdown = format_table(evaluation, markdown=True, scores=scores, added=added)
+    full, evaluation = evaluation, evaluation.only(c for c in evaluation.controllers
+                                                   if c not in added)  # fmt: skip
     if args.baseline is not None:
         print("\n" + format_ratio_table(evaluation, args.baseline))
         markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
     manifest = OutputManifest(args.out)
-    json_path = write_json(evaluation, json_out)
+    json_path = write_json(full, json_out, scores, added)
     write_text(args.out / "results.md", markdown + "\n")
     manifest.add(json_path, args.out / "results.md")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")

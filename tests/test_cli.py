@@ -105,7 +105,10 @@ def test_eval_in_process_writes_json_and_markdown(tmp_path: Path, capsys) -> Non
         ("hinf", "paper", False), ("case1", "paper", False)
     ]  # fmt: skip
     md = (out / "results.md").read_text().splitlines()
-    assert md[0].startswith("| scenario | controller |") and len(md) == 4
+    assert md[0].startswith("| scenario | controller |") and "| score |" in md[0]
+    rows = [line.split(" | ")[1] for line in md[2:] if line.startswith("| paper |")]
+    assert rows == ["hinf", "case1", "oracle (privileged, anchor)"]  # the score's upper anchor
+    assert "PRIVILEGED" in md[-1]
     assert not list(out.glob("*.png"))
 
 
@@ -116,7 +119,7 @@ def test_eval_in_process_writes_the_figures(tmp_path: Path, capsys) -> None:
         main(["eval", "--controllers", "case1", "--out", str(out), "--json", str(json_path)]) == 0
     )
     assert "wrote figures" in capsys.readouterr().out
-    assert json.loads(json_path.read_text())["version"] == 2
+    assert json.loads(json_path.read_text())["version"] == 3
     assert not (out / "results.json").exists() and (out / "results.md").exists()
     for name in FIGURES:
         data = (out / name).read_bytes()
@@ -255,7 +258,8 @@ def test_eval_in_a_log_prints_progress_lines_for_steps_figures_and_recording(
     proc = _run(["eval", "--controllers", "case1", "--out", "res"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "\r" not in proc.stderr
-    for what in ("1 scenario(s) x 1 x 1 seed(s): 100%", "figures: 100%", "recording: 100%"):
+    steps = "1 scenario(s) x 1 (+1 anchors) x 1 seed(s): 100%"  # case1 asked, oracle added
+    for what in (steps, "figures: 100%", "recording: 100%"):
         assert what in proc.stderr, proc.stderr
 
 

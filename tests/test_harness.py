@@ -250,9 +250,11 @@ def test_json_schema_and_round_trip(
 ) -> None:
     ev = Evaluation(episodes=[*short_eval.episodes, diverging], config=short_eval.config)
     doc = to_json_dict(ev)
-    assert set(doc) == {"version", "created", "config", "software", "episodes", "summary"}
+    assert set(doc) == {"version", "created", "config", "software", "episodes", "summary",
+                        "score"}  # fmt: skip
+    assert doc["score"] is None  # tests/test_score.py: the score's document
     assert doc["software"]["deadzone-arm"] and doc["software"]["numpy"] == np.__version__
-    assert doc["version"] == SCHEMA_VERSION == 2
+    assert doc["version"] == SCHEMA_VERSION == 3
     assert datetime.fromisoformat(doc["created"]).tzinfo is not None
     assert doc["config"] == short_eval.config
 
