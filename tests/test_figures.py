@@ -110,7 +110,8 @@ def test_eval_writes_the_requested_formats_at_the_requested_dpi(
     """The CLI flags reach the files (the simulation is replaced by the short evaluation)."""
     monkeypatch.setattr(harness, "evaluate", lambda *args, **kwargs: single)
     out = tmp_path / "res"
-    argv = ["eval", "--controllers", "hinf-proj", "--out", str(out), "--no-rerun",
+    # --no-score: the stub evaluation has no anchors to score against
+    argv = ["eval", "--controllers", "hinf-proj", "--out", str(out), "--no-rerun", "--no-score",
             "--figure-format", "pdf,png", "--dpi", "60"]  # fmt: skip
     assert main(argv) == 0
     assert _png_size(out / "fig4_error_link1.png")[0] == round(figures.WIDTH * 60)
