@@ -305,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench_parser(sub)
     _add_train_parser(sub)
     _add_sweep_parser(sub)
+    _add_benchmark_parser(sub)
     return parser
 
 
@@ -418,6 +419,70 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         metavar="SECONDS",
         help="evaluation episode length (default: each scenario's own)",
     )
+
+
+def _add_benchmark_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    bench = sub.add_parser(
+        "benchmark",
+        help="the RL benchmark's table and learning curves under a fixed protocol",
+        description="Report the RL benchmark (benchmarks/track-v1.toml): the fixed rows are "
+        "evaluated here, the learned rows come from their sweeps' finished cells (mean and 95%% "
+        "bootstrap interval over training seeds of the normalised score and the raw errors, "
+        "IQM over scenarios, budgets, learning curves). --run first runs (or resumes) every "
+        "learned row's sweep; --smoke runs all of it with tiny budgets and 2 seeds.",
+    )
+    bench.add_argument(
+        "--protocol",
+        type=Path,
+        default=Path("benchmarks/track-v1.toml"),
+        metavar="FILE",
+        help="the protocol (default: benchmarks/track-v1.toml)",
+    )
+    bench.add_argument("--out", type=Path, default=Path("results/benchmark"), metavar="DIR",
+                       help="where benchmark.md, .json and learning_curves.png go "
+                       "(default: results/benchmark)")  # fmt: skip
+    bench.add_argument(
+        "--run",
+        action="store_true",
+        help="run or resume every learned row's sweep first (hours: see README)",
+    )
+    bench.add_argument("--smoke", action="store_true",
+                       help="tiny budgets, 2 training seeds, one short evaluation episode; the "
+                       "sweeps go under --out (minutes; checks the whole pipeline)")  # fmt: skip
+    bench.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                       help="cells run at once (default: every core)")  # fmt: skip
+
+
+def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``dzarm benchmark``: check the protocol and manifests, run sweeps if asked, report."""
+    from dzarm.eval.files import check_output_dir
+    from dzarm.train import benchmark as bm
+    from dzarm.train.sweep import MissingDependency
+
+    try:
+        check_output_dir(args.out, "--out")
+        protocol = bm.read_protocol(args.protocol)
+        if args.smoke:
+            protocol = bm.smoke_protocol(protocol, args.out / "smoke-runs")
+        command = "dzarm " + " ".join(argv)
+        paths = bm.run_benchmark(
+            protocol,
+            args.out,
+            run_sweeps=args.run or args.smoke,
+            workers=args.workers,
+            smoke=args.smoke,
+            command=command,
+        )
+    except (ValueError, MissingDependency) as exc:
+        print(f"dzarm benchmark: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ndzarm benchmark: interrupted; finished cells are kept, rerun to resume",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -795,6 +860,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_train(args, parser)
     if args.command == "sweep":
         return run_sweep(args)
+    if args.command == "benchmark":
+        return run_benchmark(args, argv)
     if args.command == "bench":
         from dzarm.eval.files import check_output_file
 

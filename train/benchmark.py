@@ -1,0 +1,557 @@
+"""``dzarm benchmark``: the RL benchmark's results table and learning curves, under a protocol.
+
+A protocol file (``benchmarks/track-v1.toml``) fixes the training scenario, the evaluation
+scenarios and seeds, the minimum number of training seeds, the fixed rows (analytic laws, the
+hand-made inverse and the privileged ``oracle``) and the learned rows, each a ``dzarm sweep``
+manifest with its output folder. Every learned row's manifest must train on the protocol's
+scenario and evaluate on its scenarios and seeds; that is checked before anything runs.
+
+The report:
+
+- **Fixed rows** are evaluated here (deterministic, a few seconds) next to the score's anchors.
+- **Learned rows** come from the finished cells of their sweeps: one cell is one training
+  seed, and its evaluation (:mod:`dzarm.train.sweep`) has its policy's episodes on the same
+  scenarios and seeds. Per scenario a cell has an error (mean over the evaluation seeds of the
+  steady-state RMS joint error, mean over joints, diverged episodes capped,
+  :func:`dzarm.eval.score.scenario_error`) and a normalised score against the anchors'
+  errors on the same episodes. A row reports, over its training seeds, the mean and 95%
+  bootstrap interval of the score and of the error per scenario, and the interquartile mean
+  of the score over scenarios (:func:`dzarm.eval.stats.aggregate_scores`).
+- **Budget** of each learned row: agent steps and control steps (0.5 ms) per training run, and
+  its wall-clock time on the machine that ran it (from the cells' timing).
+- **Learning curves**: each cell's validation error (``evaluations.json``) against agent
+  steps, per row the median and the range over its seeds.
+
+Writes ``benchmark.md``, ``benchmark.json`` and ``learning_curves.png`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import tomllib
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dzarm.eval.files import write_text
+from dzarm.eval.metrics import EpisodeMetrics
+from dzarm.train.sweep import ManifestError, cells_dir, check_manifest, read_manifest, read_result
+
+REPORT_VERSION = 1
+PROTOCOL_KEYS = ("name", "version", "env_id", "train_scenario", "eval_scenarios", "eval_seeds",
+                 "min_training_seeds", "fixed")  # fmt: skip
+LEARNED_KEYS = ("label", "manifest", "out")
+DEFAULT_PROTOCOL = Path("benchmarks/track-v1.toml")
+
+
+class ProtocolError(ValueError):
+    """A protocol file, or a manifest it names, that does not hold together."""
+
+
+@dataclass(frozen=True)
+class LearnedRow:
+    """A learned row: a label, its sweep manifest and the sweep's folder."""
+
+    label: str
+    manifest: Path
+    out: Path
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A fixed, versioned benchmark protocol (module docstring)."""
+
+    name: str
+    version: int
+    env_id: str
+    train_scenario: str
+    eval_scenarios: tuple[str, ...]
+    eval_seeds: tuple[int, ...]
+    min_training_seeds: int
+    fixed: tuple[str, ...]
+    learned: tuple[LearnedRow, ...] = ()
+    source: str = ""
+    seconds: float | None = None
+    """Evaluation episode length [s]; None: each scenario's own (the protocol's; the smoke
+    run alone shortens it)."""
+
+    @property
+    def tag(self) -> str:
+        """``name-vN``."""
+        return f"{self.name}-v{self.version}"
+
+    @property
+    def expanded_scenarios(self) -> list[str]:
+        """The evaluation scenarios with ``test`` expanded to the held-out set."""
+        from dzarm.envs import TEST_SET
+
+        out: list[str] = []
+        for name in self.eval_scenarios:
+            out += list(TEST_SET) if name == "test" else [name]
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain data."""
+        return {
+            "name": self.name, "version": self.version, "env_id": self.env_id,
+            "train_scenario": self.train_scenario, "eval_scenarios": list(self.eval_scenarios),
+            "eval_seeds": list(self.eval_seeds), "min_training_seeds": self.min_training_seeds,
+            "fixed": list(self.fixed),
+            "learned": [{"label": r.label, "manifest": str(r.manifest), "out": str(r.out)}
+                        for r in self.learned],
+        }  # fmt: skip
+
+
+def read_protocol(path: str | Path = DEFAULT_PROTOCOL) -> Protocol:
+    """Read and check a protocol file; paths in it are relative to the current folder.
+
+    Raises:
+        ProtocolError: For a missing file, bad TOML, or a bad or missing key.
+    """
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ProtocolError(f"no protocol file {str(path)!r} (run from a clone of the project, "
+                            "or pass --protocol)") from None  # fmt: skip
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ProtocolError(f"{path}: not a readable TOML file: {exc}") from None
+    table = raw.get("protocol")
+    if not isinstance(table, dict):
+        raise ProtocolError(f"{path}: needs a [protocol] table")
+    unknown = sorted(set(raw) - {"protocol", "learned"}) + sorted(set(table) - set(PROTOCOL_KEYS))
+    missing = [k for k in PROTOCOL_KEYS if k not in table]
+    if unknown or missing:
+        raise ProtocolError(f"{path}: unknown keys {unknown} / missing keys {missing}")
+    from dzarm.controllers import controller_names
+    from dzarm.envs import SCENARIOS
+
+    scenarios = tuple(table["eval_scenarios"])
+    for name in (table["train_scenario"], *scenarios):
+        if name != "test" and name not in SCENARIOS:
+            raise ProtocolError(f"{path}: unknown scenario {name!r}")
+    seeds = tuple(table["eval_seeds"])
+    if not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        raise ProtocolError(f"{path}: eval_seeds must be integers >= 0, got {list(seeds)}")
+    names = set(controller_names())
+    for name in table["fixed"]:
+        if name not in names:
+            raise ProtocolError(f"{path}: unknown fixed controller {name!r}")
+    minimum = table["min_training_seeds"]
+    if not isinstance(minimum, int) or minimum < 2:
+        raise ProtocolError(f"{path}: min_training_seeds must be an integer >= 2")
+    rows = []
+    for entry in raw.get("learned", []):
+        if not isinstance(entry, dict) or sorted(entry) != sorted(LEARNED_KEYS):
+            raise ProtocolError(f"{path}: each [[learned]] needs exactly {list(LEARNED_KEYS)}")
+        rows.append(LearnedRow(str(entry["label"]), Path(entry["manifest"]), Path(entry["out"])))
+    return Protocol(
+        str(table["name"]), int(table["version"]), str(table["env_id"]),
+        str(table["train_scenario"]), scenarios, seeds, minimum, tuple(table["fixed"]),
+        tuple(rows), str(path),
+    )  # fmt: skip
+
+
+def row_manifest(
+    protocol: Protocol,
+    row: LearnedRow,
+    overrides: Sequence[str] = (),
+    grid: Sequence[str] = (),
+    evaluation: dict[str, Any] | None = None,
+) -> Any:
+    """The checked manifest of ``row`` (with ``--set``/``--grid`` style overrides).
+
+    Raises:
+        ProtocolError: If the manifest trains or evaluates other than the protocol says.
+    """
+    from dzarm.train.sweep import merge_flags
+
+    try:
+        raw = merge_flags(read_manifest(row.manifest), list(overrides), list(grid),
+                          evaluation or {})  # fmt: skip
+        manifest = check_manifest(raw, str(row.manifest))
+    except (ManifestError, ValueError) as exc:
+        raise ProtocolError(f"{row.label}: {exc}") from None
+    spec = manifest.evaluation
+    if (list(spec.scenarios) != list(protocol.eval_scenarios)
+            or list(spec.seeds) != list(protocol.eval_seeds)
+            or spec.seconds != protocol.seconds):  # fmt: skip
+        raise ProtocolError(
+            f"{row.label}: {row.manifest} evaluates on {list(spec.scenarios)} seeds "
+            f"{list(spec.seeds)}, the protocol on {list(protocol.eval_scenarios)} seeds "
+            f"{list(protocol.eval_seeds)} (full-length episodes)"
+        )
+    for cell in manifest.cells():
+        if cell.config.get("scenario") != protocol.train_scenario:
+            raise ProtocolError(
+                f"{row.label}: cell {cell.id} trains on {cell.config.get('scenario')!r}, the "
+                f"protocol on {protocol.train_scenario!r}"
+            )
+    return manifest
+
+
+# --- fixed rows ------------------------------------------------------------------------------
+
+
+def fixed_rows(protocol: Protocol) -> tuple[list[dict[str, Any]], dict[str, dict[str, float]]]:
+    """Evaluate the fixed controllers and the anchors; ``(rows, anchors)``.
+
+    ``anchors[scenario]`` holds the anchors' errors ``{"zero", "hundred"}`` [rad].
+    """
+    from dataclasses import replace
+
+    from dzarm.envs import get_scenario
+    from dzarm.eval.harness import evaluate
+    from dzarm.eval.score import ANCHORS, HUNDRED, score_rows
+
+    names = list(protocol.fixed) + [a for a in ANCHORS if a not in protocol.fixed]
+    scenarios = [get_scenario(s) for s in protocol.expanded_scenarios]
+    if protocol.seconds is not None:
+        scenarios = [replace(s, episode_seconds=protocol.seconds) for s in scenarios]
+    evaluation = evaluate(names, scenarios, list(protocol.eval_seeds))
+    scores = score_rows(evaluation)
+    anchors = {r.scenario: {"zero": r.zero_error, "hundred": r.hundred_error} for r in scores}
+    rows = []
+    for name in protocol.fixed:
+        per = {r.scenario: r for r in scores if r.controller == name}
+        rows.append({
+            "label": name, "kind": "privileged" if name == HUNDRED else "fixed",
+            "seeds": 1,
+            "scenarios": {s: {"score": _point(r.score), "error": _point(r.error),
+                              "capped": r.n_capped} for s, r in per.items()},
+            "iqm": _point(_iqm([r.score for r in per.values()])),
+        })  # fmt: skip
+    return rows, anchors
+
+
+def _mean(values: Sequence[float]) -> dict[str, Any]:
+    finite = [v for v in values if math.isfinite(v)]
+    mean = float(np.mean(finite)) if len(finite) == len(values) else math.nan
+    return {**_point(mean), "n": len(values), "low": None, "high": None}
+
+
+def _point(value: float) -> dict[str, Any]:
+    v = None if not math.isfinite(value) else float(value)
+    return {"n": 1, "mean": v, "low": v, "high": v}
+
+
+def _iqm(values: Sequence[float]) -> float:
+    from dzarm.eval.stats import iqm
+
+    finite = [v for v in values if math.isfinite(v)]
+    return float(iqm(finite)) if finite else math.nan
+
+
+# --- learned rows ----------------------------------------------------------------------------
+
+
+def _metrics(entry: dict[str, Any]) -> EpisodeMetrics:
+    def tup(key: str) -> tuple[float, float]:
+        value = entry.get(key) or [None, None]
+        return (_num(value[0]), _num(value[1]))
+
+    return EpisodeMetrics(
+        rms_error=tup("rms_error"), max_error=tup("max_error"),
+        rms_tip_error=_num(entry.get("rms_tip_error")), rms_torque=tup("rms_torque"),
+        max_torque=tup("max_torque"), diverged=bool(entry["diverged"]),
+        diverged_at=entry.get("diverged_at"), lost_tracking=bool(entry.get("lost_tracking")),
+    )  # fmt: skip
+
+
+def _num(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+@dataclass
+class CellNumbers:
+    """One finished cell (training seed): per scenario its error and score, and its budget."""
+
+    cell: str
+    seed: int
+    errors: dict[str, float]
+    scores: dict[str, float]
+    capped: dict[str, int]
+    agent_steps: int
+    control_steps: int
+    wall_time_s: float | None
+    curve: list[tuple[int, float]] = field(default_factory=list)
+
+
+def cell_numbers(result: dict[str, Any], folder: Path,
+                 anchors: dict[str, dict[str, float]]) -> CellNumbers:  # fmt: skip
+    """The numbers of one cell's ``result.json`` against the anchors."""
+    from dzarm.eval.score import normalised_score, scenario_error
+
+    evaluation = result["evaluation"]
+    policy = evaluation["config"]["controllers"][0]
+    errors, scores, capped = {}, {}, {}
+    for scenario in evaluation["config"]["scenarios"]:
+        episodes = [_metrics(e) for e in evaluation["episodes"]
+                    if e["controller"] == policy and e["scenario"] == scenario]  # fmt: skip
+        error, n_capped = scenario_error(episodes)
+        anchor = anchors[scenario]
+        errors[scenario], capped[scenario] = error, n_capped
+        scores[scenario] = normalised_score(error, anchor["zero"], anchor["hundred"])
+    config = result["config"]
+    curve = []
+    path = folder / "evaluations.json"
+    if path.is_file():
+        for point in json.loads(path.read_text()):
+            if point.get("score") is not None:
+                curve.append((int(point["timesteps"]), float(point["score"])))
+    return CellNumbers(
+        result["id"], int(config["seed"]), errors, scores, capped, int(config["timesteps"]),
+        int(config["timesteps"]) * int(config["hold"]),
+        (result.get("timing") or {}).get("wall_time_s"), curve,
+    )  # fmt: skip
+
+
+def learned_row(row: LearnedRow, manifest: Any, protocol: Protocol,
+                anchors: dict[str, dict[str, float]]) -> dict[str, Any]:  # fmt: skip
+    """The aggregate of a learned row's finished cells (module docstring)."""
+    from dzarm.eval.stats import aggregate_scores, mean_ci
+
+    folder = cells_dir(row.out)
+    cells, unfinished = [], []
+    for cell in manifest.cells():
+        result = read_result(folder / cell.id)
+        if result is None or result.get("status") not in ("done", "diverged"):
+            unfinished.append(cell.id)
+            continue
+        cells.append(cell_numbers(result, folder / cell.id, anchors))
+    scenarios = protocol.expanded_scenarios
+    out: dict[str, Any] = {
+        "label": row.label, "kind": "learned", "seeds": len(cells),
+        "unfinished": unfinished, "cells": [c.cell for c in cells],
+        "complete": len(cells) >= protocol.min_training_seeds,
+    }  # fmt: skip
+    if not cells:
+        out.update(scenarios={}, iqm=None, budget=None, curves=[])
+        return out
+    defined = all(math.isfinite(c.scores[s]) for c in cells for s in scenarios)
+    if len(cells) >= 2 and defined:
+        agg = aggregate_scores({s: [c.scores[s] for c in cells] for s in scenarios})
+        per_score = agg["scenarios"]
+        iqm = {"n": len(cells), "mean": agg["iqm"]["value"], "low": agg["iqm"]["low"],
+               "high": agg["iqm"]["high"]}  # fmt: skip
+    else:  # one seed, or a scenario whose anchors do not order: no interval
+        per_score = {s: _mean([c.scores[s] for c in cells]) for s in scenarios}
+        iqm = _mean([_iqm([c.scores[s] for s in scenarios]) for c in cells])
+    out["scenarios"] = {
+        s: {"score": per_score[s], "error": mean_ci([c.errors[s] for c in cells]),
+            "capped": sum(c.capped[s] for c in cells)}
+        for s in scenarios
+    }  # fmt: skip
+    out["iqm"] = iqm
+    walls = [c.wall_time_s for c in cells if c.wall_time_s is not None]
+    out["budget"] = {
+        "agent_steps": max(c.agent_steps for c in cells),
+        "control_steps": max(c.control_steps for c in cells),
+        "wall_time_s_mean": float(np.mean(walls)) if walls else None,
+        "wall_time_s_max": float(np.max(walls)) if walls else None,
+    }
+    out["curves"] = [{"seed": c.seed, "points": c.curve} for c in cells]
+    return out
+
+
+# --- the report ------------------------------------------------------------------------------
+
+
+def build_report(protocol: Protocol, manifests: dict[str, Any]) -> dict[str, Any]:
+    """Every row of the table, as plain data."""
+    from dzarm.eval.score import definition
+
+    fixed, anchors = fixed_rows(protocol)
+    learned = [learned_row(r, manifests[r.label], protocol, anchors) for r in protocol.learned]
+    return {
+        "version": REPORT_VERSION,
+        "protocol": protocol.to_json(),
+        "score": definition(),
+        "anchors": anchors,
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"{platform.platform()}",
+        "rows": learned + fixed,
+    }  # fmt: skip
+
+
+def _ci(entry: dict[str, Any] | None, scale: float = 1.0, digits: int = 0) -> str:
+    if not entry or entry.get("mean") is None:
+        return "—"
+    mean = entry["mean"] * scale
+    low, high = entry.get("low"), entry.get("high")
+    if low is None or high is None or entry.get("n", 1) < 2:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
+
+
+def _error(entry: dict[str, Any] | None) -> str:
+    if not entry or entry.get("mean") is None:
+        return "—"
+    return _ci(entry, 1e3, 3 if entry["mean"] < 1e-3 else 2)
+
+
+def render_markdown(report: dict[str, Any], command: str) -> str:
+    """``benchmark.md``: the score table, the raw-error table, budgets and notes."""
+    protocol = report["protocol"]
+    scenarios = list(report["anchors"])
+    head = "| row | seeds | IQM score | " + " | ".join(scenarios) + " |"
+    rule = "|---|---:|---:|" + "---:|" * len(scenarios)
+    lines = [
+        f"# Benchmark {protocol['name']}-v{protocol['version']} ({protocol['env_id']})",
+        "",
+        f"Regenerate with `{command}`. Train on `{protocol['train_scenario']}`; evaluated by the "
+        f"harness at 0.5 ms on {', '.join(f'`{s}`' for s in scenarios)}, seeds "
+        f"{', '.join(map(str, protocol['eval_seeds']))}, full-length episodes. Learned rows: "
+        "mean [95% bootstrap interval] over training seeds; IQM: the interquartile mean over "
+        "scenarios. Score: 0 = `case1`, 100 = `oracle` (PRIVILEGED: it reads the true "
+        "dead-zone; an upper anchor, never a baseline), linear in the log of the error.",
+        "",
+        "## Normalised score",
+        "",
+        head,
+        rule,
+    ]
+    for row in report["rows"]:
+        label = row["label"] + (" (privileged)" if row["kind"] == "privileged" else "")
+        if row["kind"] == "learned" and not row["complete"]:
+            label += f" (incomplete: {row['seeds']} of {protocol['min_training_seeds']} seeds)"
+        cells = [_ci(row["scenarios"].get(s, {}).get("score")) for s in scenarios]
+        seeds = str(row["seeds"]) if row["kind"] == "learned" else "—"
+        lines.append(f"| {label} | {seeds} | {_ci(row['iqm'])} | " + " | ".join(cells) + " |")
+    lines += ["", "## Raw error [mrad]", "",
+              "Steady-state RMS joint error, mean over both joints and the evaluation seeds "
+              "(a diverged episode counts as 500 mrad).", "",
+              "| row | " + " | ".join(scenarios) + " |",
+              "|---|" + "---:|" * len(scenarios)]  # fmt: skip
+    for row in report["rows"]:
+        cells = []
+        for s in scenarios:
+            entry = row["scenarios"].get(s, {})
+            text = _error(entry.get("error"))
+            if entry.get("capped"):
+                text += f" ({entry['capped']} capped)"
+            cells.append(text)
+        lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Budget", "", f"Machine: {report['machine']}.", "",
+              "| row | seeds | agent steps per run | control steps (0.5 ms) "
+              "| wall time per run [min] |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+    for row in report["rows"]:
+        budget = row.get("budget")
+        if row["kind"] != "learned" or not budget:
+            continue
+        wall = budget["wall_time_s_mean"]
+        wall_text = (
+            "—" if wall is None else f"{wall / 60:.1f} (max {budget['wall_time_s_max'] / 60:.1f})"
+        )
+        lines.append(f"| {row['label']} | {row['seeds']} | {budget['agent_steps']:,} | "
+                     f"{budget['control_steps']:,} | {wall_text} |")  # fmt: skip
+    lines += ["", "![learning curves](learning_curves.png)", ""]
+    return "\n".join(lines)
+
+
+def plot_curves(report: dict[str, Any], path: Path, dpi: int = 120) -> Path | None:
+    """Validation error against agent steps, per learned row: median and range over seeds."""
+    rows = [r for r in report["rows"] if r["kind"] == "learned" and r.get("curves")]
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for row in rows:
+        curves = [c["points"] for c in row["curves"] if c["points"]]
+        if not curves:
+            continue
+        steps = sorted({s for c in curves for s, _ in c})
+        table = np.full((len(curves), len(steps)), np.nan)
+        for i, c in enumerate(curves):
+            for s, e in c:
+                table[i, steps.index(s)] = e * 1e3
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a step only some seeds reached
+            median = np.nanmedian(table, axis=0)
+            low, high = np.nanmin(table, axis=0), np.nanmax(table, axis=0)
+        (line,) = ax.plot(steps, median, label=f"{row['label']} ({len(curves)} seeds)")
+        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_yscale("log")
+    ax.set_xlabel("agent steps")
+    ax.set_ylabel("validation error [mrad]")
+    ax.set_title("Validation error during training (median, range over seeds)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def write_report(report: dict[str, Any], out: str | Path, command: str) -> list[Path]:
+    """Write ``benchmark.json``, ``benchmark.md`` and ``learning_curves.png`` into ``out``."""
+    from dzarm.eval.metrics import nan_to_none
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [
+        write_text(out / "benchmark.json", json.dumps(nan_to_none(report), indent=2) + "\n"),
+        write_text(out / "benchmark.md", render_markdown(report, command)),
+    ]
+    curves = plot_curves(report, out / "learning_curves.png")
+    return paths + ([curves] if curves else [])
+
+
+# --- running ---------------------------------------------------------------------------------
+
+SMOKE_SEEDS = (0, 1)
+SMOKE_SETTINGS = ("timesteps=1024", "eval_every=0", "checkpoint_every=0", "n_envs=4",
+                  "n_steps=64", "batch_size=64")  # fmt: skip
+SMOKE_EVAL_SECONDS = 2.5
+"""The smoke run: 2 training seeds of 1024 agent steps, evaluated on seed 0 for 2.5 s."""
+
+
+def smoke_protocol(protocol: Protocol, folder: Path) -> Protocol:
+    """``protocol`` with tiny budgets: sweeps into ``folder``, one short evaluation episode."""
+    from dataclasses import replace
+
+    rows = tuple(replace(r, out=folder / r.out.name) for r in protocol.learned)
+    return replace(protocol, learned=rows, eval_seeds=(0,), seconds=SMOKE_EVAL_SECONDS)
+
+
+def manifests(protocol: Protocol, smoke: bool = False) -> dict[str, Any]:
+    """Each learned row's checked manifest (the smoke overrides applied if ``smoke``)."""
+    out = {}
+    for row in protocol.learned:
+        if smoke:
+            grid = [f"seed={','.join(map(str, SMOKE_SEEDS))}"]
+            evaluation = {"seeds": list(protocol.eval_seeds), "seconds": protocol.seconds}
+            out[row.label] = row_manifest(protocol, row, SMOKE_SETTINGS, grid, evaluation)
+        else:
+            out[row.label] = row_manifest(protocol, row)
+    return out
+
+
+def run_benchmark(
+    protocol: Protocol,
+    out: str | Path,
+    *,
+    run_sweeps: bool = False,
+    workers: int | None = None,
+    smoke: bool = False,
+    command: str = "dzarm benchmark",
+) -> list[Path]:
+    """Check every manifest, run the sweeps if asked (resumable), then write the report."""
+    from dzarm.train.sweep import run_sweep
+
+    checked = manifests(protocol, smoke)
+    if run_sweeps:
+        for row in protocol.learned:
+            print(f"benchmark: {row.label}: sweep {row.manifest} into {row.out}", flush=True)
+            run_sweep(checked[row.label], row.out, workers=workers)
+    return write_report(build_report(protocol, checked), out, command)
