@@ -1,0 +1,185 @@
+"""``dzarm benchmark``: the protocol file, manifest checks, the numbers of a row, the report."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dzarm.eval.score import normalised_score
+from dzarm.train import benchmark as bm
+
+PROTOCOL = Path(__file__).resolve().parents[1] / "benchmarks" / "track-v1.toml"
+
+
+def write_protocol(tmp_path: Path, **changes: Any) -> Path:
+    text = PROTOCOL.read_text()
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "protocol.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_shipped_protocol_reads() -> None:
+    protocol = bm.read_protocol(PROTOCOL)
+    assert protocol.tag == "dzarm-track-v1" and protocol.env_id == "dzarm/DeadZoneArmTrack-v0"
+    assert protocol.train_scenario == "randomized" and protocol.eval_seeds == (0, 1, 2, 3, 4)
+    assert protocol.expanded_scenarios[0] == "paper" and len(protocol.expanded_scenarios) == 7
+    assert protocol.min_training_seeds >= 5 and "oracle" in protocol.fixed
+    assert [r.label for r in protocol.learned][:3] == [
+        "PPO (pure RL)", "SAC (pure RL)", "TD3 (pure RL)",
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        ('train_scenario = "randomized"', 'train_scenario = "nope"', "unknown scenario"),
+        ('"hinf+dzi", "oracle"', '"hinf+dzi", "bogus"', "unknown fixed controller"),
+        ("min_training_seeds = 5", "min_training_seeds = 1", "min_training_seeds"),
+        ("eval_seeds = [0, 1, 2, 3, 4]", "eval_seeds = [-1]", "eval_seeds"),
+        ("version = 1", "version = 1\nextra = 2", "unknown keys"),
+        ('label = "PPO (pure RL)"', 'label = "PPO (pure RL)"\nwhat = 1', r"\[\[learned\]\]"),
+    ],
+)
+def test_a_bad_protocol_is_a_clear_error(tmp_path: Path, old: str, new: str, match: str) -> None:
+    with pytest.raises(bm.ProtocolError, match=match):
+        bm.read_protocol(write_protocol(tmp_path, **{old: new}))
+
+
+def test_a_missing_or_broken_protocol_file(tmp_path: Path) -> None:
+    with pytest.raises(bm.ProtocolError, match="no protocol file"):
+        bm.read_protocol(tmp_path / "none.toml")
+    (tmp_path / "bad.toml").write_text("[protocol\n")
+    with pytest.raises(bm.ProtocolError, match="TOML"):
+        bm.read_protocol(tmp_path / "bad.toml")
+
+
+def _manifest(tmp_path: Path, scenario: str = "randomized", seeds: str = "[0, 1, 2, 3, 4]") -> Path:
+    path = tmp_path / "m.toml"
+    path.write_text(
+        f'[sweep]\nname = "m"\n[train]\nscenario = "{scenario}"\ntimesteps = 1000\n'
+        f'[grid]\nseed = [0, 1]\n[evaluation]\nscenarios = ["paper", "test"]\nseeds = {seeds}\n'
+    )
+    return path
+
+
+def test_a_manifest_must_follow_the_protocol(tmp_path: Path) -> None:
+    protocol = bm.read_protocol(PROTOCOL)
+    ok = bm.LearnedRow("row", _manifest(tmp_path), tmp_path / "out")
+    assert len(bm.row_manifest(protocol, ok).cells()) == 2
+    wrong_train = bm.LearnedRow("row", _manifest(tmp_path, scenario="paper"), tmp_path / "o")
+    with pytest.raises(bm.ProtocolError, match="trains on 'paper'"):
+        bm.row_manifest(protocol, wrong_train)
+    wrong_eval = bm.LearnedRow("row", _manifest(tmp_path, seeds="[0, 1]"), tmp_path / "o")
+    with pytest.raises(bm.ProtocolError, match="evaluates on"):
+        bm.row_manifest(protocol, wrong_eval)
+
+
+def _episode(scenario: str, seed: int, error: float, diverged: bool = False) -> dict[str, Any]:
+    return {"controller": "track", "scenario": scenario, "seed": seed, "diverged": diverged,
+            "diverged_at": 1.0 if diverged else None, "lost_tracking": False,
+            "rms_error": [error, error], "max_error": [error, error], "rms_tip_error": error,
+            "rms_torque": [1.0, 1.0], "max_torque": [2.0, 2.0]}  # fmt: skip
+
+
+def _cell(folder: Path, seed: int, errors: dict[str, list[float]], wall: float) -> None:
+    episodes = [_episode(s, k, e) for s, row in errors.items() for k, e in enumerate(row)]
+    episodes += [{**e, "controller": "hinf-proj"} for e in episodes]  # the reference
+    result = {
+        "id": f"seed={seed}", "status": "done", "timing": {"wall_time_s": wall},
+        "config": {"seed": seed, "timesteps": 1000, "hold": 20},
+        "evaluation": {"config": {"controllers": ["track", "hinf-proj"],
+                                  "scenarios": list(errors)}, "episodes": episodes},
+    }  # fmt: skip
+    cell = folder / f"seed={seed}"
+    cell.mkdir(parents=True)
+    (cell / "result.json").write_text(json.dumps(result))
+    curve = [{"timesteps": 500, "score": 2e-3}, {"timesteps": 1000, "score": 1e-3 * (1 + seed)}]
+    (cell / "evaluations.json").write_text(json.dumps(curve))
+
+
+def test_cell_numbers_score_each_scenario_against_the_anchors(tmp_path: Path) -> None:
+    _cell(tmp_path, 3, {"paper": [1e-3, 3e-3], "test-mixed": [1e-4, 1e-4]}, 60.0)
+    anchors = {
+        "paper": {"zero": 4e-3, "hundred": 1e-5},
+        "test-mixed": {"zero": 1e-3, "hundred": 1e-4},
+    }
+    result = json.loads((tmp_path / "seed=3" / "result.json").read_text())
+    numbers = bm.cell_numbers(result, tmp_path / "seed=3", anchors)
+    assert numbers.errors["paper"] == pytest.approx(2e-3)  # mean over seeds of the joint mean
+    assert numbers.scores["paper"] == pytest.approx(normalised_score(2e-3, 4e-3, 1e-5))
+    assert numbers.scores["test-mixed"] == pytest.approx(100.0)
+    assert numbers.control_steps == 20_000 and numbers.curve == [(500, 2e-3), (1000, 4e-3)]
+
+
+class _FakeManifest:
+    def __init__(self, ids: list[str]) -> None:
+        self._ids = ids
+
+    def cells(self) -> list[Any]:
+        return [type("Cell", (), {"id": i})() for i in self._ids]
+
+
+def test_a_learned_row_aggregates_over_training_seeds(tmp_path: Path) -> None:
+    protocol = bm.Protocol("p", 1, "id", "randomized", ("paper",), (0, 1), 3, ("case1",))
+    cells = tmp_path / "out" / "cells"
+    for seed, error in ((0, 1e-3), (1, 2e-3), (2, 4e-3)):
+        _cell(cells, seed, {"paper": [error, error]}, 100.0 + seed)
+    row = bm.LearnedRow("PPO", tmp_path / "m.toml", tmp_path / "out")
+    manifest = _FakeManifest(["seed=0", "seed=1", "seed=2", "seed=3"])  # seed=3 unfinished
+    anchors = {"paper": {"zero": 1e-2, "hundred": 1e-4}}
+    out = bm.learned_row(row, manifest, protocol, anchors)
+    assert out["seeds"] == 3 and out["complete"] and out["unfinished"] == ["seed=3"]
+    scores = [normalised_score(e, 1e-2, 1e-4) for e in (1e-3, 2e-3, 4e-3)]
+    paper = out["scenarios"]["paper"]
+    assert paper["score"]["mean"] == pytest.approx(np.mean(scores))
+    assert paper["score"]["low"] <= paper["score"]["mean"] <= paper["score"]["high"]
+    assert paper["error"]["mean"] == pytest.approx(7e-3 / 3)
+    assert out["iqm"]["mean"] == pytest.approx(np.mean(scores))  # one scenario
+    assert out["budget"]["control_steps"] == 20_000
+    assert out["budget"]["wall_time_s_max"] == pytest.approx(102.0)
+    # fewer seeds than the protocol asks: reported, flagged incomplete
+    short = bm.learned_row(row, _FakeManifest(["seed=0"]), protocol, anchors)
+    assert short["seeds"] == 1 and not short["complete"] and short["scenarios"]["paper"][
+        "score"]["low"] is None  # fmt: skip
+
+
+def test_the_report_has_every_row_and_marks_the_oracle(tmp_path: Path) -> None:
+    protocol = bm.Protocol("p", 1, "id", "randomized", ("paper",), (0,), 5,
+                           ("case1", "hinf-proj", "oracle"), seconds=2.5)  # fmt: skip
+    rows, anchors = bm.fixed_rows(protocol)
+    assert [r["label"] for r in rows] == ["case1", "hinf-proj", "oracle"]
+    assert rows[0]["scenarios"]["paper"]["score"]["mean"] == 0.0
+    assert rows[2]["scenarios"]["paper"]["score"]["mean"] == pytest.approx(100.0)
+    assert rows[2]["kind"] == "privileged"
+    assert 0.0 < rows[1]["scenarios"]["paper"]["score"]["mean"] < 100.0
+    cells = tmp_path / "out" / "cells"
+    for seed in (0, 1):
+        _cell(cells, seed, {"paper": [2e-4]}, 30.0)
+    learned = bm.learned_row(bm.LearnedRow("PPO (pure RL)", tmp_path, tmp_path / "out"),
+                             _FakeManifest(["seed=0", "seed=1"]), protocol, anchors)  # fmt: skip
+    report = {"protocol": protocol.to_json(), "anchors": anchors, "machine": "test",
+              "rows": [learned, *rows], "score": {}}  # fmt: skip
+    paths = bm.write_report(report, tmp_path / "report", "dzarm benchmark --smoke")
+    text = (tmp_path / "report" / "benchmark.md").read_text()
+    assert "oracle (privileged)" in text and "PPO (pure RL) (incomplete: 2 of 5 seeds)" in text
+    assert "`dzarm benchmark --smoke`" in text and "## Budget" in text
+    assert (tmp_path / "report" / "learning_curves.png").stat().st_size > 10_000
+    data = json.loads((tmp_path / "report" / "benchmark.json").read_text())
+    assert len(data["rows"]) == 4 and len(paths) == 3
+    assert not any(isinstance(v, float) and math.isnan(v) for v in _leaves(data))
+
+
+def _leaves(value: Any) -> list[Any]:
+    if isinstance(value, dict):
+        return [x for v in value.values() for x in _leaves(v)]
+    if isinstance(value, list):
+        return [x for v in value for x in _leaves(v)]
+    return [value]
