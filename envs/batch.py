@@ -40,6 +40,12 @@ THETA_BOUND = 2.0 * np.pi
 """|theta_i| above this [rad] counts as divergence (the reference stays within 1.8 rad)."""
 DTHETA_BOUND = 50.0
 """|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
+LOST_TRACKING = 0.5
+"""A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control
+step, is lost tracking: the task envs (the residual env, the Track task) end the episode there
+(terminated). Far below divergence (2 pi rad), far above any error a working controller
+makes (about 1 mrad on ``paper``); the reward there is below 0.02 a step (docs/model.md §7)."""
+
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,7 @@ class RewardParams:
     ``e^2 = (e1^2 + e2^2) / 2`` the mean squared true joint error, ``s_k`` the
     ``error_scales`` and ``u^2 = (tau1^2 + tau2^2) / (2 torque_scale^2)`` of the commanded
     torque. One Cauchy tolerance per decade of error, so the reward moves by about 1 /
-    len(error_scales) per decade, from far off the reference (0.3 rad: 0.05) down to
+    len(error_scales) per decade, from far off the reference (0.3 rad: 0.025) down to
     sub-milliradian errors (1 mrad: 0.63, 0.1 mrad: 0.87). It is never negative, so no
     episode scores more by ending early: a crash earns 0 for every step it skips.
 

@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
-from dzarm.envs.batch import ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.batch import LOST_TRACKING, ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import FloatArray, Truth
@@ -57,8 +57,6 @@ from dzarm.envs.scenarios import Scenario
 TRACK_ID = "dzarm/DeadZoneArmTrack-v0"
 TASK_TORQUE_LIMIT = (20.0, 10.0)
 """Torque of a full action, per joint [N m] (module docstring)."""
-LOST_TRACKING = 0.5
-"""A true joint error above this [rad] ends the episode (terminated)."""
 DEFAULT_HOLD = 20
 """Control steps an action is held: 10 ms at the 0.5 ms control period."""
 TASK_OBS_DIM = 16

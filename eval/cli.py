@@ -3,8 +3,11 @@
 ``dzarm eval`` with no flags reproduces the paper's comparison on scenario ``paper`` with
 hinf, case1, case1+v and hinf-proj, plus the hand-made hinf+dzi and the shipped residual
 policy, prints the table, and writes ``results.json`` and the
-figures to ``results/``. ``dzarm bench`` measures the simulator against its roofline and
-writes ``results/BENCHMARKS.md`` with a plot (see :mod:`dzarm.eval.bench`).
+figures to ``results/``. The table has the normalised score (:mod:`dzarm.eval.score`) beside
+the raw errors; its anchors ``case1`` and the privileged ``oracle`` run too when they are not
+among the controllers (``--no-score``: neither). ``dzarm bench`` measures the simulator
+against its roofline and writes ``results/BENCHMARKS.md`` with a plot (see
+:mod:`dzarm.eval.bench`).
 """
 
 from __future__ import annotations
@@ -225,6 +228,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--no-plots", action="store_true", help="skip the figures")
     ev.add_argument(
+        "--no-score",
+        action="store_true",
+        help="skip the normalised score (0 = case1, 100 = the privileged oracle) and the "
+        "anchors it runs when they are not among --controllers",
+    )
+    ev.add_argument(
         "--figure-format",
         type=_figure_formats,
         default=["png"],
@@ -296,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench_parser(sub)
     _add_train_parser(sub)
     _add_sweep_parser(sub)
+    _add_benchmark_parser(sub)
     return parser
 
 
@@ -410,6 +420,70 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         metavar="SECONDS",
         help="evaluation episode length (default: each scenario's own)",
     )
+
+
+def _add_benchmark_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    bench = sub.add_parser(
+        "benchmark",
+        help="the RL benchmark's table and learning curves under a fixed protocol",
+        description="Report the RL benchmark (benchmarks/track-v1.toml): the fixed rows are "
+        "evaluated here, the learned rows come from their sweeps' finished cells (mean and 95%% "
+        "bootstrap interval over training seeds of the normalised score and the raw errors, "
+        "IQM over scenarios, budgets, learning curves). --run first runs (or resumes) every "
+        "learned row's sweep; --smoke runs all of it with tiny budgets and 2 seeds.",
+    )
+    bench.add_argument(
+        "--protocol",
+        type=Path,
+        default=Path("benchmarks/track-v1.toml"),
+        metavar="FILE",
+        help="the protocol (default: benchmarks/track-v1.toml)",
+    )
+    bench.add_argument("--out", type=Path, default=Path("results/benchmark"), metavar="DIR",
+                       help="where benchmark.md, .json and learning_curves.png go "
+                       "(default: results/benchmark)")  # fmt: skip
+    bench.add_argument(
+        "--run",
+        action="store_true",
+        help="run or resume every learned row's sweep first (hours: see README)",
+    )
+    bench.add_argument("--smoke", action="store_true",
+                       help="tiny budgets, 2 training seeds, one short evaluation episode; the "
+                       "sweeps go under --out (minutes; checks the whole pipeline)")  # fmt: skip
+    bench.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                       help="cells run at once (default: every core)")  # fmt: skip
+
+
+def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``dzarm benchmark``: check the protocol and manifests, run sweeps if asked, report."""
+    from dzarm.eval.files import check_output_dir
+    from dzarm.train import benchmark as bm
+    from dzarm.train.sweep import MissingDependency
+
+    try:
+        check_output_dir(args.out, "--out")
+        protocol = bm.read_protocol(args.protocol)
+        if args.smoke:
+            protocol = bm.smoke_protocol(protocol, args.out / "smoke-runs")
+        command = "dzarm " + " ".join(argv)
+        paths = bm.run_benchmark(
+            protocol,
+            args.out,
+            run_sweeps=args.run or args.smoke,
+            workers=args.workers,
+            smoke=args.smoke,
+            command=command,
+        )
+    except (ValueError, MissingDependency) as exc:
+        print(f"dzarm benchmark: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ndzarm benchmark: interrupted; finished cells are kept, rerun to resume",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -638,6 +712,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.progress import progress
     from dzarm.eval.report import format_ratio_table, format_table, write_json
+    from dzarm.eval.score import missing_anchors, score_rows
     from dzarm.train.policy import trusting_pickle  # the CLI composes every layer
 
     if args.baseline is not None and args.baseline not in args.controllers:
@@ -655,9 +730,10 @@ def run_eval(args: argparse.Namespace) -> int:
     except ValueError as exc:  # e.g. a control period longer than the episode
         print(f"dzarm eval: error: {exc}", file=sys.stderr)
         return 2
-    desc = (
-        f"{len(args.scenarios)} scenario(s) x {len(args.controllers)} x {len(args.seeds)} seed(s)"
-    )
+    # The score's anchors run next to the controllers (cheap), unless already among them.
+    added = [] if args.no_score else missing_anchors(args.controllers)
+    count = f"{len(args.controllers)}" + (f" (+{len(added)} anchors)" if added else "")
+    desc = f"{len(args.scenarios)} scenario(s) x {count} x {len(args.seeds)} seed(s)"
     periods = {resolve_scenario(s, args.control_period).time.control_period
                for s in args.scenarios}  # fmt: skip
     with trusting_pickle(args.trust_pickle):
@@ -666,7 +742,7 @@ def run_eval(args: argparse.Namespace) -> int:
             print(f"dzarm eval: error: {built}", file=sys.stderr)
             return 2
         # Controllers are built for one period; scenarios of several periods rebuild per batch.
-        controllers = built if len(periods) == 1 else args.controllers
+        controllers = [*(built if len(periods) == 1 else args.controllers), *added]
         with progress(total, desc) as bar:
             evaluation = evaluate(
                 controllers,
@@ -675,13 +751,16 @@ def run_eval(args: argparse.Namespace) -> int:
                 control_period=args.control_period,
                 progress=bar.update,
             )
-    print(format_table(evaluation))
-    markdown = format_table(evaluation, markdown=True)
+    scores = None if args.no_score else score_rows(evaluation)
+    print(format_table(evaluation, scores=scores, added=added))
+    markdown = format_table(evaluation, markdown=True, scores=scores, added=added)
+    full, evaluation = evaluation, evaluation.only(c for c in evaluation.controllers
+                                                   if c not in added)  # fmt: skip
     if args.baseline is not None:
         print("\n" + format_ratio_table(evaluation, args.baseline))
         markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
     manifest = OutputManifest(args.out)
-    json_path = write_json(evaluation, json_out)
+    json_path = write_json(full, json_out, scores, added)
     write_text(args.out / "results.md", markdown + "\n")
     manifest.add(json_path, args.out / "results.md")
     print(f"\nwrote {json_path} and {args.out / 'results.md'}")
@@ -782,6 +861,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_train(args, parser)
     if args.command == "sweep":
         return run_sweep(args)
+    if args.command == "benchmark":
+        return run_benchmark(args, argv)
     if args.command == "bench":
         from dzarm.eval.files import check_output_file
 
