@@ -47,7 +47,6 @@ step, is lost tracking: the task envs (the residual env, the Track task) end the
 makes (about 1 mrad on ``paper``); the reward there is below 0.02 a step (docs/model.md §7)."""
 
 
-
 @dataclass(frozen=True)
 class RewardParams:
     """The per-control-step tracking reward, in [0, 1] (docs/model.md §7).
