@@ -183,3 +183,25 @@ def _leaves(value: Any) -> list[Any]:
     if isinstance(value, list):
         return [x for v in value for x in _leaves(v)]
     return [value]
+
+
+def test_a_smoke_protocol_run_produces_the_full_table(tmp_path: Path, monkeypatch: Any) -> None:
+    """Tiny budgets, 2 training seeds: every learned and fixed row of the protocol is filled."""
+    from dzarm.eval.cli import main
+
+    monkeypatch.chdir(PROTOCOL.parents[1])  # the protocol names its manifests from the root
+    out = tmp_path / "bench"
+    assert main(["benchmark", "--smoke", "--out", str(out), "--workers", "1"]) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    protocol = bm.read_protocol(PROTOCOL)
+    labels = [r["label"] for r in data["rows"]]
+    assert labels == [r.label for r in protocol.learned] + list(protocol.fixed)
+    for row in data["rows"]:
+        assert set(row["scenarios"]) == set(protocol.expanded_scenarios), row["label"]
+        for entry in row["scenarios"].values():
+            assert entry["score"]["mean"] is not None and entry["error"]["mean"] > 0
+        if row["kind"] == "learned":
+            assert row["seeds"] == 2 and not row["complete"] and row["budget"]["agent_steps"]
+    text = (out / "benchmark.md").read_text()
+    assert "(incomplete: 2 of 5 seeds)" in text and "oracle (privileged)" in text
+    assert (out / "smoke-runs" / "benchmark-ppo" / "cells").is_dir()

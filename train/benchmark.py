@@ -452,15 +452,18 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
         )
         lines.append(f"| {row['label']} | {row['seeds']} | {budget['agent_steps']:,} | "
                      f"{budget['control_steps']:,} | {wall_text} |")  # fmt: skip
-    lines += ["", "![learning curves](learning_curves.png)", ""]
+    if any(c["points"] for r in report["rows"] for c in r.get("curves") or []):
+        lines += ["", "![learning curves](learning_curves.png)"]
+    lines.append("")
     return "\n".join(lines)
 
 
 def plot_curves(report: dict[str, Any], path: Path, dpi: int = 120) -> Path | None:
     """Validation error against agent steps, per learned row: median and range over seeds."""
-    rows = [r for r in report["rows"] if r["kind"] == "learned" and r.get("curves")]
+    rows = [r for r in report["rows"] if r["kind"] == "learned"
+            and any(c["points"] for c in r.get("curves") or [])]  # fmt: skip
     if not rows:
-        return None
+        return None  # no validation points (e.g. the smoke run validates never)
     import matplotlib
 
     matplotlib.use("Agg")
