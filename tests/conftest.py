@@ -1,8 +1,14 @@
-"""Session-wide test settings: keep the rerun CLI from writing analytics or config files."""
+"""Session-wide test settings: keep the rerun CLI from writing analytics or config files, and
+give every Ray instance of the session one auth token from the environment.
+
+Ray's driver caches the token it first loads; a test that starts Ray with another token later
+in the same process fails to connect. One session token (never ~/.ray/auth_token) avoids it.
+"""
 
 from __future__ import annotations
 
 import os
+import secrets
 import tempfile
 
 import pytest
@@ -14,3 +20,5 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["XDG_CONFIG_HOME"] = os.path.join(home, "config")
     os.environ["XDG_DATA_HOME"] = os.path.join(home, "data")
     os.environ.setdefault("MPLBACKEND", "Agg")
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"

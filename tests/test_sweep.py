@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import secrets
+import os
 import shutil
 import sys
 import time
@@ -18,7 +18,7 @@ from dzarm.train.sweep_report import mean_ci
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "sweeps" / "shipped-residual.toml"
-TOKEN = secrets.token_hex(32)
+TOKEN = os.environ["RAY_AUTH_TOKEN"]  # the session's (conftest.py)
 """One Ray token for the session (Ray caches it in the process): nothing is written to ~/.ray."""
 
 TINY = """
