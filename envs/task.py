@@ -121,7 +121,7 @@ class TaskBatch:
     """N task episodes of one scenario over one :class:`ArmBatch` (module docstring).
 
     An agent step holds a torque source for ``hold`` control steps. An arm that ends within
-    the hold is frozen until it ends; the reward of a hold is the sum of its control steps'
+    the hold is frozen for the rest of it; the reward of a hold is the sum of its control steps'
     rewards over ``hold``, so a short last hold earns less.
 
     Args:
