@@ -117,6 +117,10 @@ def test_cell_numbers_score_each_scenario_against_the_anchors(tmp_path: Path) ->
     assert numbers.scores["paper"] == pytest.approx(normalised_score(2e-3, 4e-3, 1e-5))
     assert numbers.scores["test-mixed"] == pytest.approx(100.0)
     assert numbers.control_steps == 20_000 and numbers.curve == [(500, 2e-3), (1000, 4e-3)]
+    assert numbers.wall_time_s == 60.0  # the cell's timing, without a recipe
+    # a resumed run: the recipe's training clock sums its parts, the cell saw only the last
+    (tmp_path / "seed=3" / "final_model.json").write_text(json.dumps({"wall_time_s": 480.0}))
+    assert bm.cell_numbers(result, tmp_path / "seed=3", anchors).wall_time_s == 480.0
 
 
 class _FakeManifest:

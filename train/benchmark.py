@@ -18,7 +18,8 @@ The report:
   bootstrap interval of the score and of the error per scenario, and the interquartile mean
   of the score over scenarios (:func:`dzarm.eval.stats.aggregate_scores`).
 - **Budget** of each learned row: agent steps and control steps (0.5 ms) per training run, and
-  its wall-clock time on the machine that ran it (from the cells' timing).
+  its training wall-clock time on the machine that ran it, summed over resumed parts (the
+  final model's recipe; the cell's timing if it has none).
 - **Learning curves**: each cell's validation error (``evaluations.json``) against agent
   steps, per row the median and the range over its seeds.
 
@@ -306,10 +307,15 @@ def cell_numbers(result: dict[str, Any], folder: Path,
         for point in json.loads(path.read_text()):
             if point.get("score") is not None:
                 curve.append((int(point["timesteps"]), float(point["score"])))
+    # The training's own clock counts every resumed part; the cell's timing only its last run
+    # (and the evaluation), so it is the fallback.
+    wall = (result.get("timing") or {}).get("wall_time_s")
+    recipe = folder / "final_model.json"
+    if recipe.is_file():
+        wall = json.loads(recipe.read_text()).get("wall_time_s", wall)
     return CellNumbers(
         result["id"], int(config["seed"]), errors, scores, capped, int(config["timesteps"]),
-        int(config["timesteps"]) * int(config["hold"]),
-        (result.get("timing") or {}).get("wall_time_s"), curve,
+        int(config["timesteps"]) * int(config["hold"]), wall, curve,
     )  # fmt: skip
 
 
@@ -441,7 +447,7 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
     lines += ["", "## Budget", "", f"Machine: {report['machine']}.", "",
               "| row | seeds | agent steps per run | control steps (0.5 ms) "
-              "| wall time per run [min] |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+              "| training wall time per run [min] |", "|---|---:|---:|---:|---:|"]  # fmt: skip
     for row in report["rows"]:
         budget = row.get("budget")
         if row["kind"] != "learned" or not budget:
