@@ -410,6 +410,19 @@ def seeded_generator(salt: int, seed: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(sequence))
 
 
+def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> float:
+    """A reward above which no step has lost tracking (an error above ``limit`` [rad]).
+
+    Lost tracking, |e_j| > ``limit`` on a joint, means a mean squared error
+    ``e^2 = (e1^2 + e2^2) / 2`` above ``limit^2 / 2``, so (the reward falls with the error and
+    the torque factor is at most 1) a reward below the error tolerance there; with a margin
+    for the kernel's rounding.
+    """
+    e_sq = limit**2 / 2.0
+    tolerance = np.mean([1.0 / (1.0 + e_sq / s**2) for s in params.error_scales])
+    return float(tolerance) * (1.0 + 1e-9)
+
+
 NOISE_BLOCK = 256
 STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
 """The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
@@ -467,6 +480,7 @@ class ArmBatch:
         """Arm 0's scenario (the scenario of every arm when the batch has one)."""
         self.reward_params = reward or RewardParams()
         self._inverse_squares = self.reward_params.inverse_squares
+        self._lost_rewards: dict[float, float] = {}  # limit -> lost_tracking_reward
         self.time = self.scenario.time
         self.dt = self.time.control_period
         self.plant = PlantBatch.empty(n)
@@ -599,6 +613,26 @@ class ArmBatch:
         for i in rows[cursor >= NOISE_BLOCK]:
             if std[i].any():  # a cursor restored from an older state may be anyone's
                 self._refill(int(i))
+
+    def tracking_error(self) -> FloatArray:
+        """The true joint errors theta - theta_d of every arm now, (N, 2) [rad]."""
+        return self.state[:, :2] - self.obs[:, THETA_D : THETA_D + 2]
+
+    def lost_tracking(
+        self, active: NDArray[np.bool_], limit: float = LOST_TRACKING
+    ) -> NDArray[np.bool_]:
+        """The ``active`` arms whose true error exceeds ``limit`` [rad] on a joint now, (N,).
+
+        A NaN error is not lost tracking (the divergence test catches it). Only a step whose
+        reward is below :func:`lost_tracking_reward` can have lost tracking, so the errors are
+        looked at only then: one reduction per step, not four.
+        """
+        bound = self._lost_rewards.get(limit)
+        if bound is None:
+            bound = self._lost_rewards[limit] = lost_tracking_reward(self.reward_params, limit)
+        if not self.reward.min() < bound:
+            return np.zeros(self.num_arms, dtype=np.bool_)
+        return active & (np.abs(self.tracking_error()).max(axis=1) > limit)
 
     def detach_outputs(self, *, every_row: bool) -> None:
         """Give :data:`STEP_OUTPUTS` new memory, so that arrays handed out are never rewritten.

@@ -176,11 +176,6 @@ class TaskBatch:
         """The agent observations of every arm now, (N, 16)."""
         return task_observation(self.sim.obs, self.last_action)
 
-    def tracking_error(self) -> FloatArray:
-        """The true joint errors theta - theta_d now, (N, 2) [rad]."""
-        sim = self.sim
-        return sim.state[:, :2] - sim.obs[:, THETA_D : THETA_D + 2]
-
     def run(self, torque: TorqueSource) -> HoldResult:
         """Step the active arms for one hold; returns ``(reward, terminated, truncated, info)``.
 
@@ -198,8 +193,7 @@ class TaskBatch:
             usq = (sim.commanded**2).sum(axis=1)
             sq += usq if everyone else np.where(active, usq, 0.0)
             count += active
-            err = np.abs(self.tracking_error())
-            lost = active & ((err[:, 0] > self.lost_tracking) | (err[:, 1] > self.lost_tracking))
+            lost = sim.lost_tracking(active, self.lost_tracking)
             self.lost |= lost
             term, trunc = book.advance(sim.diverged | lost)
             terminated |= term
@@ -214,7 +208,7 @@ class TaskBatch:
         sim = self.sim
         return {
             "time": sim.t.copy(),
-            "tracking_error": self.tracking_error(),
+            "tracking_error": sim.tracking_error(),
             "commanded_torque": sim.commanded.copy(),
             "applied_torque": sim.applied.copy(),
             "torque_rms": np.zeros(self.num_arms) if torque_rms is None else torque_rms,

@@ -27,7 +27,7 @@ from gymnasium.vector import AutoresetMode
 import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v1)
 from dzarm.controllers import DEFAULT_BOUNDS, make_controller
 from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Range, Reference
-from dzarm.envs.batch import LOST_TRACKING
+from dzarm.envs.batch import LOST_TRACKING, lost_tracking_reward
 from dzarm.envs.scenarios import InitialState
 from dzarm.eval.harness import EpisodeResult, run_batch, run_episode
 from dzarm.train.config import TrainConfig
@@ -44,7 +44,6 @@ from dzarm.train.residual_env import (
     INFO_KEYS,
     ResidualEnv,
     ResidualVectorEnv,
-    lost_tracking_reward,
     make_residual_env,
 )
 from dzarm.train.train import latest_checkpoint, train

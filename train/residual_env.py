@@ -39,9 +39,8 @@ from numpy.typing import NDArray
 from dzarm.controllers.base import FloatArray
 from dzarm.envs import Scenario, Truth, validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario
-from dzarm.envs.batch import LOST_TRACKING, ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.batch import ArmBatch, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
-from dzarm.envs.observation import THETA_D
 from dzarm.envs.rendering import render_first_arm
 from dzarm.train.residual import AGENT_OBS_DIM, OBS_CLIP, ResidualComposer, ResidualConfig
 
@@ -58,19 +57,6 @@ def agent_spaces() -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     """The agent's (observation, action) spaces: 14 clipped features, a residual in [-1, 1]^2."""
     obs = spaces.Box(-OBS_CLIP, OBS_CLIP, (AGENT_OBS_DIM,), dtype=np.float32)
     return obs, spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-
-
-def lost_tracking_reward(params: RewardParams) -> float:
-    """A reward above which no step has lost tracking, for the arm env's ``params``.
-
-    Lost tracking, |e_j| > :data:`LOST_TRACKING` on a joint, means a mean squared error
-    ``e^2 = (e1^2 + e2^2) / 2`` above ``LOST_TRACKING^2 / 2``, so (the reward falls with the
-    error and the torque factor is at most 1) a reward below the error tolerance there; with
-    a margin for the kernel's rounding.
-    """
-    e_sq = LOST_TRACKING**2 / 2.0
-    tolerance = np.mean([1.0 / (1.0 + e_sq / s**2) for s in params.error_scales])
-    return float(tolerance) * (1.0 + 1e-9)
 
 
 def _with_length(spec: EnvSpec | None, steps: int) -> EnvSpec | None:
@@ -103,7 +89,6 @@ class ResidualBatch:
         self.max_episode_steps = -(-control_steps // config.hold)
         self.book = EpisodeBook(num_arms, control_steps)
         self.composer = ResidualComposer(config, num_arms, self.sim.dt, scenario.torque_limit)
-        self._maybe_lost = lost_tracking_reward(self.sim.reward_params)
 
     @property
     def num_arms(self) -> int:
@@ -128,16 +113,11 @@ class ResidualBatch:
         """The agent observations of every arm now, (N, 14) float32."""
         return self.composer.observe(self.sim.obs).astype(np.float32)
 
-    def tracking_error(self) -> FloatArray:
-        """The true joint error theta - theta_d of every arm now, (N, 2) [rad]."""
-        sim = self.sim
-        return sim.state[:, :2] - sim.obs[:, THETA_D : THETA_D + 2]
-
     def start_info(self) -> dict[str, Any]:
         """:data:`INFO_KEYS` of every arm as it stands after a restart (fresh arrays)."""
         sim, n = self.sim, self.num_arms
         values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged,
-                  np.zeros((n, 2)), np.zeros(n, dtype=bool), self.tracking_error())  # fmt: skip
+                  np.zeros((n, 2)), np.zeros(n, dtype=bool), sim.tracking_error())  # fmt: skip
         return {key: np.array(value) for key, value in zip(INFO_KEYS, values, strict=True)}
 
     def step(self, actions: Any) -> tuple[Float32Array, FloatArray, NDArray[np.bool_],
@@ -167,14 +147,9 @@ class ResidualBatch:
             total += np.where(active, sim.reward, 0.0)
             sq += np.where(active[:, None], sim.commanded**2, 0.0)
             count += active
-            # Lost tracking (a NaN error is not: the divergence test catches it). Only a step
-            # whose reward is this low can have lost it: one reduction, not four, per step.
-            if sim.reward.min() < self._maybe_lost:
-                off = active & (np.abs(self.tracking_error()).max(axis=1) > LOST_TRACKING)
-                lost |= off
-                term, trunc = book.advance(sim.diverged | off)
-            else:
-                term, trunc = book.advance(sim.diverged)
+            off = sim.lost_tracking(active)
+            lost |= off
+            term, trunc = book.advance(sim.diverged | off)
             ended = term | trunc
             if ended.any():
                 final[ended] = composer.observe(np.nan_to_num(sim.obs))[ended]
@@ -187,7 +162,7 @@ class ResidualBatch:
         reward = total / self.config.hold
         values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged,
                   np.sqrt(sq / np.maximum(count, 1.0)[:, None]), lost,
-                  self.tracking_error())  # fmt: skip
+                  sim.tracking_error())  # fmt: skip
         info = {key: np.array(value) for key, value in zip(INFO_KEYS, values, strict=True)}
         return obs, reward, terminated, truncated, info
 
