@@ -12,7 +12,7 @@ from gymnasium.envs.registration import EnvSpec
 
 from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
-from dzarm.envs.episodes import EpisodeBook
+from dzarm.envs.episodes import EpisodeBook, spec_with_length
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, TimeParams, Truth
 from dzarm.envs.rendering import render_first_arm
@@ -188,10 +188,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         none: the env ends its episodes itself), so the length is filled in here, and follows
         a ``reset(options={"scenario": ...})``.
         """
-        spec = self._spec
-        if spec is None or spec.max_episode_steps is not None:
-            return spec
-        return replace(spec, max_episode_steps=self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:

@@ -16,10 +16,12 @@ One implementation serves the vector env, the residual envs and the evaluation h
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numba
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
@@ -170,3 +172,16 @@ def record_final(info: dict[str, Any], done: BoolArray, obs: NDArray[np.floating
         final_info[f"_{key}"] = done.copy()
     info["final_obs"], info["_final_obs"] = final_obs, done.copy()
     info["final_info"], info["_final_info"] = final_info, done.copy()
+
+
+def spec_with_length(spec: EnvSpec | None, steps: int, *, vector: bool) -> EnvSpec | None:
+    """``spec`` (as ``gym.make`` / ``gym.make_vec`` set it) reporting ``steps`` per episode.
+
+    The ids register no step count: each env ends its episodes itself and reports its length
+    here. A single env made with ``gym.make(..., max_episode_steps=N)`` keeps N, its
+    ``TimeLimit``'s; a vector env's ``steps`` already is the ``max_episode_steps`` it was made
+    with (``vector``).
+    """
+    if spec is None or (not vector and spec.max_episode_steps is not None):
+        return spec
+    return replace(spec, max_episode_steps=steps)

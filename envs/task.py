@@ -34,7 +34,6 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -48,7 +47,7 @@ from numpy.typing import NDArray
 from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
 from dzarm.envs.batch import LOST_TRACKING, ArmBatch, RewardParams, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
+from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import FloatArray, Truth
 from dzarm.envs.rendering import render_first_arm
@@ -308,10 +307,7 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @property
     def spec(self) -> EnvSpec | None:
         """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` = the episode length."""
-        spec = self._spec
-        if spec is None or spec.max_episode_steps is not None:
-            return spec
-        return replace(spec, max_episode_steps=self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
@@ -433,8 +429,7 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
     @property
     def spec(self) -> EnvSpec | None:
         """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the length."""
-        spec = self._spec
-        return None if spec is None else replace(spec, max_episode_steps=self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:

@@ -25,7 +25,6 @@ with s gives bit-for-bit the episode of the single env seeded with s.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +35,7 @@ from gymnasium.vector.utils import batch_space
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
 from dzarm.envs.batch import ArmBatch, RewardParams, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
+from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, Truth
 from dzarm.envs.scenarios import Scenario
@@ -102,10 +101,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
     @property
     def spec(self) -> EnvSpec | None:
         """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the limit."""
-        spec = self._spec
-        if spec is None:
-            return None
-        return replace(spec, max_episode_steps=self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:

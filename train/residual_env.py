@@ -25,7 +25,6 @@ as SB3's policies round them anyway).
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -40,7 +39,7 @@ from dzarm.controllers.base import FloatArray
 from dzarm.envs import Scenario, Truth, validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario
 from dzarm.envs.batch import ArmBatch, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask
+from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
 from dzarm.envs.rendering import render_first_arm
 from dzarm.train.residual import AGENT_OBS_DIM, OBS_CLIP, ResidualComposer, ResidualConfig
 
@@ -57,13 +56,6 @@ def agent_spaces() -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     """The agent's (observation, action) spaces: 14 clipped features, a residual in [-1, 1]^2."""
     obs = spaces.Box(-OBS_CLIP, OBS_CLIP, (AGENT_OBS_DIM,), dtype=np.float32)
     return obs, spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-
-
-def _with_length(spec: EnvSpec | None, steps: int) -> EnvSpec | None:
-    """``spec`` with ``max_episode_steps`` = ``steps`` unless it already has one (TimeLimit)."""
-    if spec is None or spec.max_episode_steps is not None:
-        return spec
-    return replace(spec, max_episode_steps=steps)
 
 
 class ResidualBatch:
@@ -250,7 +242,7 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         The id registers no step count (the env ends its episodes itself), so the episode's
         length is filled in here; ``gym.make(..., max_episode_steps=N)`` keeps its N.
         """
-        return _with_length(self._spec, self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
@@ -357,8 +349,7 @@ class ResidualVectorEnv(VectorEnv[Float32Array, Float32Array, FloatArray]):
     @property
     def spec(self) -> EnvSpec | None:
         """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` in agent steps."""
-        spec = self._spec
-        return None if spec is None else replace(spec, max_episode_steps=self.max_episode_steps)
+        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
 
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
