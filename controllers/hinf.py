@@ -131,16 +131,24 @@ mu_min = 0.6 (beta_a up to 0.667) the projected law diverges under the sensor-no
 at 2 kHz, because beta_a sits at its upper bound and the loop gain nears the sampling limit."""
 
 
+# Columns of a law's packed per-arm parameters (N, LAW_WIDTH): one row per arm, so that arms of
+# differently configured laws step in one call (:class:`dzarm.controllers.bank.LawBank`).
+P_BETA0, P_KBAR, P_LAM, P_B, P_GAMMA_BETA, P_GAMMA_A = 0, 3, 5, 6, 8, 11
+P_R, P_LO, P_HI, P_USE_V, P_ADAPT_A, P_PROJECT = 13, 15, 17, 19, 20, 21
+"""Switches, stored as 0.0 / 1.0: v of eq. 39; beta_a of eqs. 26, 31; beta_a's projection."""
+LAW_WIDTH = 22
+
+
 @numba.njit(cache=True)
-def law_kernel(
-    obs, beta0, e_beta, beta_a, kbar, lam, B, gamma_beta, gamma_a, R,
-    dt, use_v, adapt_a, project, lo, hi, tau,
-):  # fmt: skip
+def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
     """One control step of the shared law for every arm (see the module docstring).
 
+    ``p`` (N, LAW_WIDTH) holds each arm's parameters (columns ``P_*``): nominal beta0, kbar,
+    lambda, B, Gamma_beta, Gamma_a, R, beta_a's projection interval [lo, hi] and the switches.
     Writes ``tau`` (N, 2) and advances ``e_beta`` (N, 3) and ``beta_a`` (N, 2) in place.
     """
     for i in range(obs.shape[0]):
+        lam = p[i, P_LAM]
         q2, dq1, dq2 = obs[i, THETA + 1], obs[i, DTHETA], obs[i, DTHETA + 1]
         e1, e2 = obs[i, THETA] - obs[i, THETA_D], q2 - obs[i, THETA_D + 1]
         de1, de2 = dq1 - obs[i, DTHETA_D], dq2 - obs[i, DTHETA_D + 1]
@@ -150,27 +158,30 @@ def law_kernel(
             obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
             obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
         )  # fmt: skip
-        b1, b2, b3 = beta0[0] + e_beta[i, 0], beta0[1] + e_beta[i, 1], beta0[2] + e_beta[i, 2]
+        b1 = p[i, P_BETA0] + e_beta[i, 0]
+        b2 = p[i, P_BETA0 + 1] + e_beta[i, 1]
+        b3 = p[i, P_BETA0 + 2] + e_beta[i, 2]
         yb1 = y11 * b1 + y12 * b2 + y13 * b3
         yb2 = y22 * b2 + y23 * b3
-        v1 = -0.5 * s1 / R[0] if use_v else 0.0  # eq. 39
-        v2 = -0.5 * s2 / R[1] if use_v else 0.0
-        t01 = e1 + B[0] * s1 - yb1 - v1  # eq. 29
-        t02 = e2 + B[1] * s2 - yb2 - v2
-        if adapt_a:
-            tau[i, 0] = -(1.0 + beta_a[i, 0]) * t01 / kbar[0]  # eq. 26
-            tau[i, 1] = -(1.0 + beta_a[i, 1]) * t02 / kbar[1]
-            beta_a[i, 0] += dt * gamma_a[0] * t01 * s1  # eq. 31
-            beta_a[i, 1] += dt * gamma_a[1] * t02 * s2
-            if project:
-                beta_a[i, 0] = min(max(beta_a[i, 0], lo[0]), hi[0])
-                beta_a[i, 1] = min(max(beta_a[i, 1], lo[1]), hi[1])
+        use_v = p[i, P_USE_V] != 0.0
+        v1 = -0.5 * s1 / p[i, P_R] if use_v else 0.0  # eq. 39
+        v2 = -0.5 * s2 / p[i, P_R + 1] if use_v else 0.0
+        t01 = e1 + p[i, P_B] * s1 - yb1 - v1  # eq. 29
+        t02 = e2 + p[i, P_B + 1] * s2 - yb2 - v2
+        if p[i, P_ADAPT_A] != 0.0:
+            tau[i, 0] = -(1.0 + beta_a[i, 0]) * t01 / p[i, P_KBAR]  # eq. 26
+            tau[i, 1] = -(1.0 + beta_a[i, 1]) * t02 / p[i, P_KBAR + 1]
+            beta_a[i, 0] += dt * p[i, P_GAMMA_A] * t01 * s1  # eq. 31
+            beta_a[i, 1] += dt * p[i, P_GAMMA_A + 1] * t02 * s2
+            if p[i, P_PROJECT] != 0.0:
+                beta_a[i, 0] = min(max(beta_a[i, 0], p[i, P_LO]), p[i, P_HI])
+                beta_a[i, 1] = min(max(beta_a[i, 1], p[i, P_LO + 1]), p[i, P_HI + 1])
         else:
-            tau[i, 0] = -t01 / kbar[0]  # eq. 50
-            tau[i, 1] = -t02 / kbar[1]
-        e_beta[i, 0] -= dt * gamma_beta[0] * (y11 * s1)  # eq. 30
-        e_beta[i, 1] -= dt * gamma_beta[1] * (y12 * s1 + y22 * s2)
-        e_beta[i, 2] -= dt * gamma_beta[2] * (y13 * s1 + y23 * s2)
+            tau[i, 0] = -t01 / p[i, P_KBAR]  # eq. 50
+            tau[i, 1] = -t02 / p[i, P_KBAR + 1]
+        e_beta[i, 0] -= dt * p[i, P_GAMMA_BETA] * (y11 * s1)  # eq. 30
+        e_beta[i, 1] -= dt * p[i, P_GAMMA_BETA + 1] * (y12 * s1 + y22 * s2)
+        e_beta[i, 2] -= dt * p[i, P_GAMMA_BETA + 2] * (y13 * s1 + y23 * s2)
 
 
 class AdaptiveLaw(Controller):
@@ -212,9 +223,16 @@ class AdaptiveLaw(Controller):
             lo, hi = bounds.beta_a_interval(gains.kbar)
         else:
             lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
-        self._lo, self._hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        g = self._g
+        self.parameters = np.concatenate([
+            self.beta0, g["kbar"], g["lam"], g["B"], g["gamma_beta"], g["gamma_a"], g["R"],
+            lo, hi, [float(use_v), float(adapt_input_gain), float(bounds is not None)],
+        ])  # fmt: skip
+        """One arm's packed parameters, (LAW_WIDTH,) (columns ``P_*`` of :func:`law_kernel`)."""
+        assert self.parameters.shape == (LAW_WIDTH,)
         self.e_beta = np.zeros((0, 3))
         self.beta_a = np.zeros((0, 2))
+        self._p = np.zeros((0, LAW_WIDTH))
         self._tau = np.zeros((0, 2))
 
     def reset(self, num_arms: int = 1) -> None:
@@ -224,6 +242,7 @@ class AdaptiveLaw(Controller):
         self.num_arms = num_arms
         self.e_beta = np.zeros((num_arms, 3))
         self.beta_a = np.zeros((num_arms, 2))
+        self._p = np.tile(self.parameters, (num_arms, 1))
         self._tau = np.zeros((num_arms, 2))
 
     def reset_arms(self, mask: Any) -> None:
@@ -232,12 +251,7 @@ class AdaptiveLaw(Controller):
         self.beta_a[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        g = self._g
-        law_kernel(
-            obs, self.beta0, self.e_beta, self.beta_a, g["kbar"], g["lam"][0], g["B"],
-            g["gamma_beta"], g["gamma_a"], g["R"], self.dt, self.use_v, self.adapt_input_gain,
-            self.bounds is not None, self._lo, self._hi, self._tau,
-        )  # fmt: skip
+        law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
         return self._tau.copy()
 
     def estimates(self) -> dict[str, FloatArray]:

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.controllers import Controller, make_controller
+from dzarm.controllers.bank import fusable, fuse
 from dzarm.envs import Scenario, Truth, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch
@@ -320,9 +321,8 @@ class _Trace:
 
 
 def _build_groups(
-    controllers: Sequence[ControllerSpec], sim: ArmBatch, per_controller: int,
-    trace: _Trace,
-) -> list[_Group]:  # fmt: skip
+    controllers: Sequence[ControllerSpec], sim: ArmBatch, per_controller: int
+) -> list[_Group]:
     """Build (names) and reset every controller for its ``per_controller`` contiguous arms.
 
     A controller object is reset once for all its arms, whatever their scenarios, and told
@@ -344,7 +344,37 @@ def _build_groups(
         direct = is_controller and type(policy).predict is Controller.predict
         starts = np.full(per_controller, not is_controller)
         groups.append(_Group(controller_name(spec), policy, arms, starts, direct))
+    return groups
+
+
+def _runners(groups: Sequence[_Group], trace: _Trace) -> list[_Group]:
+    """The groups the loop calls, each with its estimate buffers.
+
+    A run of adjacent groups whose controllers :func:`fusable` accepts becomes one group of a
+    :class:`~dzarm.controllers.bank.LawBank`: one call per step instead of one per controller,
+    with the same numbers. The others are called as they are.
+    """
+    runners: list[_Group] = []
+    run: list[_Group] = []
+
+    def close() -> None:
+        bank = fuse([g.policy for g in run]) if len(run) >= 2 else None  # type: ignore[misc]
+        if bank is None:
+            runners.extend(run)
+        else:
+            arms = slice(run[0].arms.start, run[-1].arms.stop)
+            runners.append(_Group("+".join(g.name for g in run), bank, arms,
+                                  np.zeros(bank.num_arms, dtype=bool), direct=True))  # fmt: skip
+        run.clear()
+
     for group in groups:
+        if group.direct and fusable(group.policy):
+            run.append(group)
+        else:
+            close()
+            runners.append(group)
+    close()
+    for group in runners:
         limit = trace.limit[group.arms].copy()
         offset = trace.offset[group.arms] - trace.offset[group.arms.start]
         rows = int(limit.sum())
@@ -357,7 +387,23 @@ def _build_groups(
                           and v.flags.c_contiguous for v in first.values())  # fmt: skip
         group.offset, group.limit = offset, limit
         group.names, group.outs = tuple(group.estimates), tuple(group.estimates.values())
-    return groups
+    return runners
+
+
+def _share_estimates(groups: Sequence[_Group], runners: Sequence[_Group], trace: _Trace) -> None:
+    """Give each fused group its rows of its runner's estimate buffers (views).
+
+    Under the names its own controller reports: ``case1`` has no ``beta_a``.
+    """
+    for runner in runners:
+        for group in groups:
+            if group is runner or not (runner.arms.start <= group.arms.start < runner.arms.stop):
+                continue
+            first = int(trace.offset[group.arms.start] - trace.offset[runner.arms.start])
+            rows = slice(first, first + int(trace.limit[group.arms].sum()))
+            for name in group.read_estimates():
+                group.estimates[name] = runner.estimates[name][rows]
+                group.shapes[name] = runner.shapes[name]
 
 
 def _truth(sim: ArmBatch, i: int) -> Truth:
@@ -516,9 +562,11 @@ def _run_jobs(
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
     trace = _Trace.empty(np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64))
-    groups = _build_groups(controllers, sim, len(jobs), trace)
+    groups = _build_groups(controllers, sim, len(jobs))
+    runners = _runners(groups, trace)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)
-    book, diverged_at = _simulate(sim, groups, trace, parts, part_steps, progress)
+    book, diverged_at = _simulate(sim, runners, trace, parts, part_steps, progress)
+    _share_estimates(groups, runners, trace)
     return _results(jobs, groups, sim, trace, book, diverged_at)
 
 

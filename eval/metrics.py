@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -67,6 +68,36 @@ def _pair(x: FloatArray) -> tuple[float, float]:
     return (float(x[0]), float(x[1]))
 
 
+@numba.njit(cache=True)
+def _max(m, a):  # pragma: no cover
+    """max(m, a) that keeps a NaN once seen (m or a), as numpy's ``max`` does."""
+    return m if (m != m or a <= m) else a
+
+
+@numba.njit(cache=True)
+def _moments(t, error, tip_error, torque, start):  # pragma: no cover
+    """The sums and maxima of :func:`episode_metrics`, in one pass over an episode.
+
+    Returns (steady samples, sum e^2 (2), max |e| (2), sum |tip error|^2, sum tau^2 (2),
+    max |tau| (2)): errors over ``t >= start``, torques over every sample.
+
+    A NaN propagates into the sums and maxima, as in numpy's ``mean`` and ``max``.
+    """
+    out = np.zeros(10)
+    out[3] = out[4] = out[8] = out[9] = -np.inf
+    for k in range(t.shape[0]):
+        if t[k] >= start:
+            out[0] += 1.0
+            out[5] += tip_error[k, 0] ** 2 + tip_error[k, 1] ** 2
+            for j in range(2):
+                out[1 + j] += error[k, j] ** 2
+                out[3 + j] = _max(out[3 + j], abs(error[k, j]))
+        for j in range(2):
+            out[6 + j] += torque[k, j] ** 2
+            out[8 + j] = _max(out[8 + j], abs(torque[k, j]))
+    return out
+
+
 def episode_metrics(
     t: FloatArray,
     error: FloatArray,
@@ -87,18 +118,17 @@ def episode_metrics(
         diverged_at: Time of divergence [s].
         steady_state_start: Start of the steady-state window [s].
     """
-    steady = t >= steady_state_start - TIME_TOLERANCE
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (t, error, tip_error, torque)]
+    m = _moments(f64[0], f64[1], f64[2], f64[3], steady_state_start - TIME_TOLERANCE)
     nan2 = np.full(2, np.nan)
-    if steady.any():
-        e = error[steady]
-        rms_error, max_error = np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0)
-        rms_tip = float(np.sqrt(np.mean(np.sum(tip_error[steady] ** 2, axis=-1))))
+    n = m[0]
+    if n > 0:
+        rms_error, max_error = np.sqrt(m[1:3] / n), m[3:5]
+        rms_tip = float(np.sqrt(m[5] / n))
     else:
         rms_error, max_error, rms_tip = nan2, nan2, float("nan")
     if len(torque):
-        with np.errstate(over="ignore"):  # a blown-up arm's RMS torque is inf, not a warning
-            rms_torque = np.sqrt(np.mean(torque**2, axis=0))
-        max_torque = np.max(np.abs(torque), axis=0)
+        rms_torque, max_torque = np.sqrt(m[6:8] / len(torque)), m[8:10]
     else:
         rms_torque, max_torque = nan2, nan2
     lost = not diverged and not bool(np.all(rms_error <= LOST_TRACKING_RMS))  # NaN counts as lost

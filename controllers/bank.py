@@ -1,0 +1,137 @@
+"""One compiled call per control step for the arms of several configurations of the paper's law.
+
+An evaluation runs every controller on its own arms of one batch. Each controller call costs
+a few microseconds of Python whatever its number of arms, so five laws of 30 arms each spend
+more time being called than computing. :func:`fuse` stacks the packed per-arm parameters of
+:class:`~dzarm.controllers.AdaptiveLaw` configurations (``hinf``, ``hinf-proj``, ``case1``,
+``case1+v``) and of fixed dead-zone inverses over them (``hinf+dzi``) into one
+:class:`LawBank`, which steps them all with one :func:`~dzarm.controllers.hinf.law_kernel` and
+one :func:`~dzarm.controllers.deadzone_inverse.inverse_kernel` call. Every arm runs the same
+floating-point operations as under its own controller, so the torques and estimates are the
+same bit for bit (``tests/test_bank.py``).
+
+The members keep their state in the bank: after :func:`fuse`, each member's ``e_beta`` and
+``beta_a`` are views of the bank's arrays, so a member read after the run shows its arms'
+final estimates, as if it had run alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.deadzone_inverse import INVERSE_WIDTH, DeadZoneInverse, inverse_kernel
+from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+
+
+def _law(controller: Controller) -> AdaptiveLaw | None:
+    """The law a fusable controller runs, or None.
+
+    An exact AdaptiveLaw, alone or behind a fixed DeadZoneInverse; subclasses may change
+    ``_act``, so they are not fused.
+    """
+    if type(controller) is AdaptiveLaw:
+        return controller
+    if type(controller) is DeadZoneInverse and type(controller.base) is AdaptiveLaw:
+        return controller.base
+    return None
+
+
+def fusable(controller: object) -> bool:
+    """Whether :func:`fuse` can take ``controller``."""
+    return isinstance(controller, Controller) and _law(controller) is not None
+
+
+class LawBank(Controller):
+    """The arms of several fusable controllers, stepped together (build it with :func:`fuse`).
+
+    Arm order is the members' order, each member's arms contiguous. ``act`` takes all of them.
+
+    Args:
+        members: Reset controllers that :func:`fusable` accepts, of one control period.
+
+    Raises:
+        ValueError: For a member that is not fusable or not reset, or differing periods.
+    """
+
+    name = "bank"
+
+    def __init__(self, members: Sequence[Controller]) -> None:
+        members = list(members)
+        if not members:
+            raise ValueError("LawBank needs at least one member")
+        laws = []
+        for m in members:
+            law = _law(m)
+            if law is None:
+                raise ValueError(f"{m.name!r} ({type(m).__name__}) cannot be fused into a LawBank")
+            if m.num_arms < 1 or law.num_arms != m.num_arms:
+                raise ValueError(f"{m.name!r} must be reset before it is fused")
+            if m.dt != members[0].dt:
+                raise ValueError(f"members have different control periods: {m.dt} and "
+                                 f"{members[0].dt}")  # fmt: skip
+            laws.append(law)
+        super().__init__(members[0].dt)
+        self.members = members
+        self.sizes = [m.num_arms for m in members]
+        self.num_arms = sum(self.sizes)
+        self._p = np.concatenate([law._p for law in laws])
+        self.e_beta = np.concatenate([law.e_beta for law in laws])
+        self.beta_a = np.concatenate([law.beta_a for law in laws])
+        self._q = np.concatenate([
+            m._q if isinstance(m, DeadZoneInverse) else np.zeros((n, INVERSE_WIDTH))
+            for m, n in zip(members, self.sizes, strict=True)
+        ])  # fmt: skip
+        self._inverse = any(isinstance(m, DeadZoneInverse) for m in members)
+        self._tau = np.zeros((self.num_arms, 2))
+        start = 0
+        for law, n in zip(laws, self.sizes, strict=True):  # the members' state lives here now
+            law.e_beta, law.beta_a = self.e_beta[start : start + n], self.beta_a[start : start + n]
+            start += n
+
+    def reset(self, num_arms: int = 1) -> None:
+        """Zero every arm's estimates (``num_arms`` must be the bank's size)."""
+        if num_arms != self.num_arms:
+            raise ValueError(f"a LawBank has {self.num_arms} arms; it cannot be reset for "
+                             f"{num_arms} (fuse the members again)")  # fmt: skip
+        self.e_beta[:] = 0.0
+        self.beta_a[:] = 0.0
+
+    def reset_arms(self, mask: Any) -> None:
+        """Zero the estimates of the arms where ``mask`` is True."""
+        self.e_beta[mask] = 0.0
+        self.beta_a[mask] = 0.0
+
+    def _act(self, obs: FloatArray) -> FloatArray:
+        law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
+        if self._inverse:
+            inverse_kernel(self._tau, self._q)
+        return self._tau.copy()
+
+    def estimates(self) -> dict[str, FloatArray]:
+        """``e_beta`` (N, 3) and ``beta_a`` (N, 2) of every arm.
+
+        The live arrays, not copies: read them before the next ``act``. Arms of a law
+        without beta_a keep it at 0.
+        """
+        return {"e_beta": self.e_beta, "beta_a": self.beta_a}
+
+    def describe(self) -> dict[str, Any]:
+        """The members' descriptions and arm counts."""
+        return {**super().describe(), "members": [m.describe() for m in self.members],
+                "sizes": list(self.sizes)}  # fmt: skip
+
+
+def fuse(controllers: Sequence[Controller]) -> LawBank | None:
+    """A :class:`LawBank` of ``controllers`` (reset, in arm order), or None.
+
+    None if one of them is not :func:`fusable` or their control periods differ.
+    """
+    if not controllers or not all(fusable(c) for c in controllers):
+        return None
+    if len({c.dt for c in controllers}) != 1:
+        return None
+    return LawBank(controllers)
