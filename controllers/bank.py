@@ -5,10 +5,10 @@ a few microseconds of Python whatever its number of arms, so five laws of 30 arm
 more time being called than computing. :func:`fuse` stacks the packed per-arm parameters of
 :class:`~dzarm.controllers.AdaptiveLaw` configurations (``hinf``, ``hinf-proj``, ``case1``,
 ``case1+v``) and of fixed dead-zone inverses over them (``hinf+dzi``) into one
-:class:`LawBank`, which steps them all with one :func:`~dzarm.controllers.hinf.law_kernel` and
-one :func:`~dzarm.controllers.deadzone_inverse.inverse_kernel` call. Every arm runs the same
-floating-point operations as under its own controller, so the torques and estimates are the
-same bit for bit (``tests/test_bank.py``).
+:class:`LawBank`, which steps them all with one :func:`~dzarm.controllers.hinf.law_kernel` call
+(and one :func:`~dzarm.controllers.deadzone_inverse.pre_compensate` per inverse). Every arm
+runs the same floating-point operations as under its own controller, so the torques and
+estimates are the same bit for bit (``tests/test_bank.py``).
 
 The members keep their state in the bank: after :func:`fuse`, each member's ``e_beta`` and
 ``beta_a`` are views of the bank's arrays, so a member read after the run shows its arms'
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
-from dzarm.controllers.deadzone_inverse import INVERSE_WIDTH, DeadZoneInverse, inverse_kernel
+from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
 
 
@@ -81,15 +81,14 @@ class LawBank(Controller):
         self._p = np.concatenate([law._p for law in laws])
         self.e_beta = np.concatenate([law.e_beta for law in laws])
         self.beta_a = np.concatenate([law.beta_a for law in laws])
-        self._q = np.concatenate([
-            m._q if isinstance(m, DeadZoneInverse) else np.zeros((n, INVERSE_WIDTH))
-            for m, n in zip(members, self.sizes, strict=True)
-        ])  # fmt: skip
-        self._inverse = any(isinstance(m, DeadZoneInverse) for m in members)
         self._tau = np.zeros((self.num_arms, 2))
+        self._inverses: list[tuple[slice, DeadZoneInverse]] = []
         start = 0
-        for law, n in zip(laws, self.sizes, strict=True):  # the members' state lives here now
-            law.e_beta, law.beta_a = self.e_beta[start : start + n], self.beta_a[start : start + n]
+        for m, law, n in zip(members, laws, self.sizes, strict=True):
+            rows = slice(start, start + n)
+            law.e_beta, law.beta_a = self.e_beta[rows], self.beta_a[rows]  # their state lives here
+            if isinstance(m, DeadZoneInverse):
+                self._inverses.append((rows, m))
             start += n
 
     def reset(self, num_arms: int = 1) -> None:
@@ -107,9 +106,10 @@ class LawBank(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
-        if self._inverse:
-            inverse_kernel(self._tau, self._q)
-        return self._tau.copy()
+        tau = self._tau.copy()
+        for rows, inverse in self._inverses:
+            tau[rows] = pre_compensate(tau[rows], inverse.b_r, inverse.b_l, inverse.smoothing)
+        return tau
 
     def estimates(self) -> dict[str, FloatArray]:
         """``e_beta`` (N, 3) and ``beta_a`` (N, 2) of every arm.

@@ -11,37 +11,25 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
 
-Q_ON, Q_B_R, Q_B_L, Q_SMOOTHING = 0, 1, 3, 5
-"""Columns of the inverse's packed per-arm parameters (N, INVERSE_WIDTH): whether the arm has
-an inverse (0.0 / 1.0), its break points b_r (2) and b_l (2) [N m], its smoothing [N m]."""
-INVERSE_WIDTH = 6
 
+def pre_compensate(
+    tau: FloatArray, b_r: FloatArray, b_l: FloatArray, smoothing: float
+) -> FloatArray:
+    """The inverse's command for torques ``tau`` (N, 2).
 
-@numba.njit(cache=True)
-def inverse_kernel(tau, q):  # pragma: no cover
-    """Pre-compensate the torques ``tau`` (N, 2) in place, arm i by its parameters ``q[i]``.
-
-    ``tau + b_r`` for ``tau > 0``, ``tau + b_l`` for ``tau < 0`` (smoothing 0), else
-    ``tau + b tanh(tau / smoothing)`` with b = b_r or -b_l by the sign of the ramp. Arms with
-    ``q[i, Q_ON] == 0`` are left as they are.
+    ``tau + b_r`` (tau > 0), ``tau + b_l`` (tau < 0) for ``smoothing == 0``, else
+    ``tau + b tanh(tau / smoothing)`` with b = b_r or -b_l. numpy's tanh is element-wise: an
+    arm's command does not depend on the arms beside it.
     """
-    for i in range(tau.shape[0]):
-        if q[i, Q_ON] == 0.0:
-            continue
-        w = q[i, Q_SMOOTHING]
-        for j in range(2):
-            x, b_r, b_l = tau[i, j], q[i, Q_B_R + j], q[i, Q_B_L + j]
-            if w == 0.0:
-                tau[i, j] = x + (b_r if x > 0.0 else (b_l if x < 0.0 else 0.0))
-            else:
-                ramp = np.tanh(x / w)
-                tau[i, j] = x + (b_r if ramp > 0.0 else -b_l) * ramp
+    if smoothing == 0.0:
+        return tau + np.where(tau > 0.0, b_r, np.where(tau < 0.0, b_l, 0.0))
+    ramp = np.tanh(tau / smoothing)
+    return tau + np.where(ramp > 0.0, b_r, -b_l) * ramp
 
 
 class DeadZoneInverse(Controller):
@@ -65,9 +53,6 @@ class DeadZoneInverse(Controller):
         self.name = name
         self.b_r = 0.5 * (np.asarray(bounds.b_r_min) + np.asarray(bounds.b_r_max))
         self.b_l = 0.5 * (np.asarray(bounds.b_l_min) + np.asarray(bounds.b_l_max))
-        self.parameters = np.concatenate([[1.0], self.b_r, self.b_l, [self.smoothing]])
-        """One arm's packed parameters, (INVERSE_WIDTH,) (columns ``Q_*``)."""
-        self._q = np.zeros((0, INVERSE_WIDTH))
 
     @property
     def beta0(self) -> FloatArray:
@@ -78,16 +63,14 @@ class DeadZoneInverse(Controller):
         """Reset the base controller."""
         self.base.reset(num_arms)
         self.num_arms = num_arms
-        self._q = np.tile(self.parameters, (num_arms, 1))
 
     def reset_arms(self, mask: Any) -> None:
         """Reset the base controller's arms in ``mask``."""
         self.base.reset_arms(mask)
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        tau = np.array(self.base._act_checked(obs), dtype=np.float64)  # obs checked by act
-        inverse_kernel(tau, self._q)
-        return tau
+        tau = self.base._act_checked(obs)  # obs was checked by this controller's act
+        return pre_compensate(tau, self.b_r, self.b_l, self.smoothing)
 
     def estimates(self) -> dict[str, FloatArray]:
         """The base controller's estimates."""
