@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -371,3 +372,17 @@ def test_track_is_found_through_its_entry_point_without_torch() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+
+
+def test_training_leaves_no_logger_folder_in_the_temp_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SB3's default logger makes an empty ``SB3-<time>`` folder in the temp dir per run (1,588
+    of them had piled up here); without tensorboard, training installs a logger with none."""
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    config = dataclasses.replace(TINY, algo="ppo", timesteps=128, eval_every=128,
+                                 checkpoint_every=128, out=str(tmp_path / "out"))  # fmt: skip
+    assert train(config, progress=False).exists()
+    assert list(scratch.glob("SB3-*")) == []

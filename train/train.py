@@ -138,9 +138,15 @@ def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
         "policy_kwargs": policy_kwargs(config.algo, config.net_arch, config.log_std_init),
     }
     if config.algo == "ppo":
-        return algo("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
-                    n_epochs=config.n_epochs, **common)  # fmt: skip
-    return algo("MlpPolicy", env, **off_policy_kwargs(config), **common)
+        model = algo("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
+                     n_epochs=config.n_epochs, **common)  # fmt: skip
+    else:
+        model = algo("MlpPolicy", env, **off_policy_kwargs(config), **common)
+    if log_dir is None:  # SB3's default logger would leave an empty /tmp/SB3-<time> per run
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def checkpoints(run_dir: Path) -> list[Path]:
