@@ -4,6 +4,7 @@ This layer imports only :mod:`dzarm.envs` (the nominal model, the observation la
 controllers live in :mod:`dzarm.train` and add themselves through :func:`register_controller`.
 """
 
+from dzarm.controllers.adaptive_inverse import AdaptiveInverse, InverseGains
 from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import (
     BETA0,
@@ -28,11 +29,13 @@ __all__ = [
     "CONTROLLERS",
     "DEFAULT_BOUNDS",
     "PAPER_GAINS",
+    "AdaptiveInverse",
     "AdaptiveLaw",
     "Controller",
     "ControllerEntry",
     "DeadZoneBounds",
     "HInfGains",
+    "InverseGains",
     "Oracle",
     "controller_names",
     "make_controller",

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
+from dzarm.controllers.adaptive_inverse import AdaptiveInverse
 from dzarm.controllers.base import Controller
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
@@ -73,6 +74,11 @@ CONTROLLERS: dict[str, ControllerEntry] = {
     "hinf+dzi": ControllerEntry(
         lambda dt, _: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
         "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
+    ),
+    "hinf+adzi": ControllerEntry(
+        lambda dt, _: AdaptiveInverse(dt=dt),
+        "hinf-proj (beta_a pinned behind the inverse) plus an adaptive dead-zone inverse: slope "
+        "and break points estimated online, projected onto the A4 bounds",
     ),
     "oracle": ControllerEntry(
         lambda dt, _: make_oracle(dt),
