@@ -198,7 +198,7 @@ def test_adaptive_law_rejects_bad_settings() -> None:
 # --- the registry ------------------------------------------------------------------------
 
 
-ANALYTIC = {*VARIANTS, "hinf+dzi"}
+ANALYTIC = {*VARIANTS, "hinf+dzi", "hinf+adzi"}
 
 
 def test_registry_builds_the_documented_configurations() -> None:
