@@ -421,14 +421,25 @@ def test_the_benchmark_manifests_are_five_seeds_on_paper_and_the_test_set(
     assert "5 cells" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "residual"])
 def test_the_rl_zoo_hyperparameters_are_the_benchmark_manifests(algo: str) -> None:
-    """hyperparams/<algo>.yml (rl_zoo3's format) trains what sweeps/benchmark-<algo>.toml does."""
+    """hyperparams/<algo>.yml (rl_zoo3's format) trains what sweeps/benchmark-<algo>.toml does;
+    the residual task's entry is in ppo.yml, under the residual env id, whose defaults are the
+    manifest's base, hold, alpha and scenario."""
     yaml = pytest.importorskip("yaml")
     from dzarm.envs.task import TRACK_ID
+    from dzarm.train import RESIDUAL_ENV_ID
+    from dzarm.train.residual import ResidualConfig
 
-    zoo = yaml.safe_load((ROOT / "hyperparams" / f"{algo}.yml").read_text())[TRACK_ID]
     train = sw.read_manifest(BENCHMARKS[algo])["train"]
+    if algo == "residual":
+        zoo = yaml.safe_load((ROOT / "hyperparams" / "ppo.yml").read_text())[RESIDUAL_ENV_ID]
+        defaults = ResidualConfig()
+        assert (defaults.base, defaults.hold) == (train["base"], train["hold"])
+        assert list(defaults.alpha) == train["alpha"] and train["scenario"] == "randomized"
+        algo = "ppo"
+    else:
+        zoo = yaml.safe_load((ROOT / "hyperparams" / f"{algo}.yml").read_text())[TRACK_ID]
     kwargs = zoo.pop("policy_kwargs")
     assert kwargs.startswith("dict(") and kwargs.endswith(")")
     policy_kwargs = eval(kwargs, {"dict": dict})  # the format: a dict(...) expression
