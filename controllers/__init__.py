@@ -8,9 +8,11 @@ from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import (
     BETA0,
     DEFAULT_BOUNDS,
+    FAST_MODE_LIMIT,
     PAPER_GAINS,
     AdaptiveLaw,
     DeadZoneBounds,
+    FastModeLimit,
     HInfGains,
 )
 from dzarm.controllers.oracle import Oracle
@@ -27,11 +29,13 @@ __all__ = [
     "BETA0",
     "CONTROLLERS",
     "DEFAULT_BOUNDS",
+    "FAST_MODE_LIMIT",
     "PAPER_GAINS",
     "AdaptiveLaw",
     "Controller",
     "ControllerEntry",
     "DeadZoneBounds",
+    "FastModeLimit",
     "HInfGains",
     "Oracle",
     "controller_names",

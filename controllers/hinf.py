@@ -14,7 +14,9 @@ d/dt beta_a =  Gamma_a (tau0 * s)                        # eq. 31
 
 Case 1 (eq. 50) is ``tau = -Kbar^-1 tau0`` with ``v = 0`` and no ``beta_a``; ``case1+v`` keeps v.
 The adaptation is integrated by forward Euler over the control period. ``hinf-proj`` clips
-``beta_a`` to ``[kbar / mu_max - 1, kbar / mu_min - 1]`` after each update (docs/model.md §4).
+``beta_a`` to ``[kbar / mu_max - 1, kbar / mu_min - 1]`` after each update (docs/model.md §4),
+then clips ``beta_a2`` to the ceiling at which the sampled fast mode of the velocity loop stays
+inside the unit circle at the current theta2 (:class:`FastModeLimit`, docs/robust-adaptation.md).
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 from dzarm.controllers.base import Controller, FloatArray
-from dzarm.envs.dynamics import regressor_terms
+from dzarm.envs.dynamics import inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, NOMINAL_ARM, Pair
 
@@ -131,12 +134,77 @@ mu_min = 0.6 (beta_a up to 0.667) the projected law diverges under the sensor-no
 at 2 kHz, because beta_a sits at its upper bound and the loop gain nears the sampling limit."""
 
 
+@dataclass(frozen=True)
+class FastModeLimit:
+    """A ceiling on beta_a2 that keeps the sampled fast mode of the velocity loop stable.
+
+    Under a zero-order hold the velocity error obeys de_{k+1} ~ (I - dt M^-1 G Kd) de_k, with
+    G = diag(mu (1 + beta_a) / kbar) the loop gain and Kd = diag(B + R^-1 / 2) + lam M the
+    derivative gain of tau0 (docs/robust-adaptation.md, eqs. R2-R5). After each update,
+    ``beta_a2`` is clipped to the largest value at which every eigenvalue of dt M0^-1 G Kd is
+    at most ``1 + pole_radius`` at the measured theta2, for the nominal arm M0, ``beta_a1`` at
+    its projection's upper bound and the true slope at ``slope_max``. Near theta2 = 0 (where
+    M^-1 peaks) that is below the A4 interval's top; elsewhere the A4 bound binds.
+
+    Attributes:
+        pole_radius: Largest |z| of the fast discrete pole, in (0, 1).
+        slope_max: Largest true slope mu per joint the ceiling must hold for, > 0; None: the
+            A4 bound ``mu_max`` of the law's projection.
+    """
+
+    pole_radius: float = 0.95
+    slope_max: Pair | None = None
+
+    def __post_init__(self) -> None:
+        radius = float(self.pole_radius)
+        if not (0.0 < radius < 1.0):
+            raise ValueError(
+                f"FastModeLimit.pole_radius must be in (0, 1), got {self.pole_radius!r}"
+            )
+        object.__setattr__(self, "pole_radius", radius)
+        if self.slope_max is not None:
+            _positive_tuple(self, "slope_max", 2)
+
+
+FAST_MODE_LIMIT = FastModeLimit()
+"""The limit of ``hinf-proj``: |z| <= 0.95 for every slope up to the A4 bound mu_max."""
+
+
+@register_jitable
+def fast_mode_ceiling_terms(a1, a2, a3, cos2, kd1, kd2, lam, dt, g1, rho):  # pragma: no cover
+    """Largest loop gain g2 of joint 2 with every eigenvalue of dt M^-1 diag(g1, g2) Kd <= rho.
+
+    ``M = M(a, theta2)``, ``Kd = diag(kd) + lam M``. The eigenvalues are those of G N with
+    N = dt Kd M^-1, whose off-diagonal entries share a sign, so G N is similar to a
+    non-negative matrix and lambda_max <= rho iff rho I - G N is an M-matrix: both diagonal
+    entries and the determinant >= 0 (docs/robust-adaptation.md, eqs. R3-R4). Returns 0 where even
+    g2 = 0 fails (g1 n11 > rho).
+    """
+    m11, m12, m22 = inertia_terms(a1, a2, a3, cos2)
+    det = m11 * m22 - m12 * m12
+    n11 = dt * (kd1 * m22 / det + lam)
+    n12 = -dt * kd1 * m12 / det
+    n21 = -dt * kd2 * m12 / det
+    n22 = dt * (kd2 * m11 / det + lam)
+    if g1 * n11 > rho:
+        return 0.0
+    ceiling = rho / n22
+    # det(rho I - G N) = rho (rho - g1 n11) - g2 (rho n22 - g1 det N), linear in g2
+    det_slope = rho * n22 - g1 * (n11 * n22 - n12 * n21)
+    if det_slope > 0.0:
+        ceiling = min(ceiling, rho * (rho - g1 * n11) / det_slope)
+    return ceiling
+
+
 # Columns of a law's packed per-arm parameters (N, LAW_WIDTH): one row per arm, so that arms of
 # differently configured laws step in one call (:class:`dzarm.controllers.bank.LawBank`).
 P_BETA0, P_KBAR, P_LAM, P_B, P_GAMMA_BETA, P_GAMMA_A = 0, 3, 5, 6, 8, 11
 P_R, P_LO, P_HI, P_USE_V, P_ADAPT_A, P_PROJECT = 13, 15, 17, 19, 20, 21
 """Switches, stored as 0.0 / 1.0: v of eq. 39; beta_a of eqs. 26, 31; beta_a's projection."""
-LAW_WIDTH = 22
+P_FAST_RHO, P_FAST_G1, P_FAST_SCALE, P_FAST_MODE = 22, 23, 24, 25
+"""FastModeLimit: the eigenvalue bound 1 + pole_radius, joint 1's worst loop gain
+slope_max1 (1 + hi1) / kbar1, kbar2 / slope_max2 (g2 -> 1 + beta_a2), and its switch."""
+LAW_WIDTH = 26
 
 
 @numba.njit(cache=True)
@@ -176,6 +244,15 @@ def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
             if p[i, P_PROJECT] != 0.0:
                 beta_a[i, 0] = min(max(beta_a[i, 0], p[i, P_LO]), p[i, P_HI])
                 beta_a[i, 1] = min(max(beta_a[i, 1], p[i, P_LO + 1]), p[i, P_HI + 1])
+            if p[i, P_FAST_MODE] != 0.0:  # docs/robust-adaptation.md, eq. R5
+                kd1 = p[i, P_B] + (0.5 / p[i, P_R] if use_v else 0.0)
+                kd2 = p[i, P_B + 1] + (0.5 / p[i, P_R + 1] if use_v else 0.0)
+                g2 = fast_mode_ceiling_terms(
+                    p[i, P_BETA0], p[i, P_BETA0 + 1], p[i, P_BETA0 + 2], np.cos(q2),
+                    kd1, kd2, lam, dt, p[i, P_FAST_G1], p[i, P_FAST_RHO],
+                )  # fmt: skip
+                ceiling = max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
+                beta_a[i, 1] = min(beta_a[i, 1], ceiling)
         else:
             tau[i, 0] = -t01 / p[i, P_KBAR]  # eq. 50
             tau[i, 1] = -t02 / p[i, P_KBAR + 1]
@@ -192,6 +269,8 @@ class AdaptiveLaw(Controller):
         use_v: Include the H-infinity term v = -1/2 R^-1 s (eq. 39).
         adapt_input_gain: Adapt beta_a and scale tau0 by (1 + beta_a) (eqs. 26, 31).
         bounds: If given, project beta_a onto the interval these A4 bounds imply.
+        fast_mode: If given (with ``bounds``), also clip beta_a2 to the ceiling that keeps the
+            sampled fast mode stable at the current theta2 (docs/robust-adaptation.md).
         dt: Control period [s].
         beta0: Nominal base parameters (the unloaded arm by default).
     """
@@ -203,6 +282,7 @@ class AdaptiveLaw(Controller):
         use_v: bool = True,
         adapt_input_gain: bool = True,
         bounds: DeadZoneBounds | None = None,
+        fast_mode: FastModeLimit | None = None,
         dt: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str | None = None,
@@ -210,10 +290,13 @@ class AdaptiveLaw(Controller):
         super().__init__(dt)
         if bounds is not None and not adapt_input_gain:
             raise ValueError("bounds project beta_a, which needs adapt_input_gain=True")
+        if fast_mode is not None and bounds is None:
+            raise ValueError("fast_mode refines the projection of beta_a, which needs bounds")
         self.gains = gains
         self.use_v = use_v
         self.adapt_input_gain = adapt_input_gain
         self.bounds = bounds
+        self.fast_mode = fast_mode
         self.beta0 = np.array(BETA0 if beta0 is None else beta0, dtype=np.float64)
         if self.beta0.shape != (3,):
             raise ValueError(f"beta0 must have 3 entries (a1, a2, a3), got {self.beta0.shape}")
@@ -224,9 +307,14 @@ class AdaptiveLaw(Controller):
         else:
             lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
         g = self._g
+        fast = np.zeros(4)  # columns P_FAST_*
+        if fast_mode is not None and bounds is not None:
+            slope = np.asarray(fast_mode.slope_max or bounds.mu_max)
+            g1 = slope[0] * (1.0 + hi[0]) / g["kbar"][0]
+            fast = np.array([1.0 + fast_mode.pole_radius, g1, g["kbar"][1] / slope[1], 1.0])
         self.parameters = np.concatenate([
             self.beta0, g["kbar"], g["lam"], g["B"], g["gamma_beta"], g["gamma_a"], g["R"],
-            lo, hi, [float(use_v), float(adapt_input_gain), float(bounds is not None)],
+            lo, hi, [float(use_v), float(adapt_input_gain), float(bounds is not None)], fast,
         ])  # fmt: skip
         """One arm's packed parameters, (LAW_WIDTH,) (columns ``P_*`` of :func:`law_kernel`)."""
         assert self.parameters.shape == (LAW_WIDTH,)
@@ -254,6 +342,26 @@ class AdaptiveLaw(Controller):
         law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
         return self._tau.copy()
 
+    def beta_a_ceiling(self, theta2: Any) -> FloatArray:
+        """The upper bound the projection holds beta_a2 to at joint angle ``theta2`` [rad].
+
+        The A4 interval's top, lowered by the :class:`FastModeLimit` if the law has one (what
+        the kernel applies after each update, at the measured theta2); +inf without bounds.
+        """
+        theta2 = np.asarray(theta2, dtype=np.float64)
+        p = self.parameters
+        if p[P_FAST_MODE] == 0.0:
+            return np.full(theta2.shape, p[P_HI + 1])
+        kd = p[P_B : P_B + 2] + (0.5 / p[P_R : P_R + 2] if self.use_v else 0.0)
+        a1, a2, a3 = self.beta0
+        g2 = np.array([
+            fast_mode_ceiling_terms(a1, a2, a3, np.cos(q), kd[0], kd[1], p[P_LAM], self.dt,
+                                    p[P_FAST_G1], p[P_FAST_RHO])
+            for q in theta2.reshape(-1)
+        ]).reshape(theta2.shape)  # fmt: skip
+        ceiling = np.maximum(g2 * p[P_FAST_SCALE] - 1.0, p[P_LO + 1])
+        return np.minimum(ceiling, p[P_HI + 1])
+
     def estimates(self) -> dict[str, FloatArray]:
         """``e_beta`` (N, 3) and, when adapted, ``beta_a`` (N, 2)."""
         out = {"e_beta": self.e_beta.copy()}
@@ -269,5 +377,6 @@ class AdaptiveLaw(Controller):
             "use_v": self.use_v,
             "adapt_input_gain": self.adapt_input_gain,
             "bounds": None if self.bounds is None else asdict(self.bounds),
+            "fast_mode": None if self.fast_mode is None else asdict(self.fast_mode),
             "beta0": self.beta0.tolist(),
         }
