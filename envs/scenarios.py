@@ -470,6 +470,14 @@ _ALL = [
         noise=_NOISE,
         noise_scale=Range(0.8, 1.5),
     ),
+    # A healthy actuator: no dead band left to absorb the noise (docs/robust-adaptation.md).
+    _variant(
+        "test-healthy-noisy",
+        "Held-out: a healthy actuator, break points U(0.001, 0.1)x, noise std U(0.8, 1.5)x",
+        deadzone_scale=Range(0.001, 0.1),
+        noise=_NOISE,
+        noise_scale=Range(0.8, 1.5),
+    ),
     _variant(
         "test-mixed",
         "Held-out: everything at once, at ranges distinct from randomized",
