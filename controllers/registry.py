@@ -16,7 +16,7 @@ from importlib.metadata import entry_points
 
 from dzarm.controllers.base import Controller
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse
-from dzarm.controllers.hinf import DEFAULT_BOUNDS, AdaptiveLaw
+from dzarm.controllers.hinf import DEFAULT_BOUNDS, FAST_MODE_LIMIT, AdaptiveLaw
 from dzarm.controllers.oracle import make_oracle
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 
@@ -59,8 +59,9 @@ CONTROLLERS: dict[str, ControllerEntry] = {
         "Proposed adaptive H-inf law, case 2 (eqs. 26-31, v of eq. 39), paper-exact",
     ),
     "hinf-proj": ControllerEntry(
-        _law(bounds=DEFAULT_BOUNDS, name="hinf-proj"),
-        "Case 2 with beta_a projected onto the A4 interval [kbar/mu_max-1, kbar/mu_min-1]",
+        _law(bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, name="hinf-proj"),
+        "Case 2 with beta_a projected onto the A4 interval [kbar/mu_max-1, kbar/mu_min-1], "
+        "beta_a2 also below the ceiling that keeps the sampled fast mode stable",
     ),
     "case1": ControllerEntry(
         _law(use_v=False, adapt_input_gain=False, name="case1"),
@@ -71,7 +72,9 @@ CONTROLLERS: dict[str, ControllerEntry] = {
         "Ablation: case 1 plus v = -1/2 R^-1 s, without input-gain adaptation",
     ),
     "hinf+dzi": ControllerEntry(
-        lambda dt, _: DeadZoneInverse(AdaptiveLaw(bounds=DEFAULT_BOUNDS, dt=dt, name="hinf-proj")),
+        lambda dt, _: DeadZoneInverse(
+            AdaptiveLaw(bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, dt=dt, name="hinf-proj")
+        ),
         "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
     ),
     "oracle": ControllerEntry(

@@ -18,6 +18,7 @@ from dzarm.controllers import (
     BETA0,
     CONTROLLERS,
     DEFAULT_BOUNDS,
+    FAST_MODE_LIMIT,
     PAPER_GAINS,
     AdaptiveLaw,
     Controller,
@@ -45,7 +46,7 @@ CUSTOM_GAINS = HInfGains(
 
 VARIANTS: dict[str, dict[str, object]] = {
     "hinf": {},
-    "hinf-proj": {"bounds": DEFAULT_BOUNDS},
+    "hinf-proj": {"bounds": DEFAULT_BOUNDS, "fast_mode": FAST_MODE_LIMIT},
     "case1": {"use_v": False, "adapt_input_gain": False},
     "case1+v": {"use_v": True, "adapt_input_gain": False},
 }
@@ -75,7 +76,30 @@ def _near_reference_obs(rng: np.random.Generator, n: int, t: float) -> np.ndarra
     return np.concatenate([theta, dtheta, ref], axis=1)
 
 
-def spec_law(obs, e_beta, beta_a, gains, dt, *, use_v, adapt, bounds=None):
+def spec_fast_mode_ceiling(theta2, gains, dt, bounds, fast_mode, *, use_v=True):
+    """docs/robust-adaptation.md eq. R4 by bisection on numpy eigenvalues (not the closed form):
+    the largest beta_a2 in the A4 interval at which dt M0^-1 G Kd has no eigenvalue above
+    1 + pole_radius, with beta_a1 at its upper bound; the interval's bottom if none is."""
+    lo, hi = bounds.beta_a_interval(gains.kbar)
+    slope = np.array(fast_mode.slope_max or bounds.mu_max)
+    m = inertia(np.array([0.0, theta2]), NOMINAL_ARM.beta)
+    kd = np.diag(np.array(gains.B) + (0.5 / np.array(gains.R) if use_v else 0.0)) + gains.lam * m
+
+    def admissible(beta_a2: float) -> bool:
+        g = np.diag(slope * (1.0 + np.array([hi[0], beta_a2])) / np.array(gains.kbar))
+        return np.linalg.eigvals(dt * np.linalg.solve(m, g @ kd)).real.max() <= (
+            1.0 + fast_mode.pole_radius
+        )
+
+    if admissible(hi[1]) or not admissible(lo[1]):
+        return hi[1] if admissible(hi[1]) else lo[1]
+    a, b = lo[1], hi[1]
+    for _ in range(80):
+        a, b = ((a + b) / 2, b) if admissible((a + b) / 2) else (a, (a + b) / 2)
+    return a
+
+
+def spec_law(obs, e_beta, beta_a, gains, dt, *, use_v, adapt, bounds=None, fast_mode=None):
     """docs/model.md §3, written out with numpy matrices: returns (tau, e_beta', beta_a')."""
     theta, dtheta = obs[0:2], obs[2:4]
     qd, dqd, ddqd = obs[4:6], obs[6:8], obs[8:10]
@@ -101,6 +125,9 @@ def spec_law(obs, e_beta, beta_a, gains, dt, *, use_v, adapt, bounds=None):
         if bounds is not None:
             lo, hi = bounds.beta_a_interval(gains.kbar)
             beta_a_next = np.clip(beta_a_next, lo, hi)
+        if fast_mode is not None:  # docs/robust-adaptation.md eq. R4, at the measured theta2
+            ceiling = spec_fast_mode_ceiling(theta[1], gains, dt, bounds, fast_mode, use_v=use_v)
+            beta_a_next[1] = min(beta_a_next[1], ceiling)
     elif use_v:
         tau = -kbar_inv @ tau0  # case 1 + v
         beta_a_next = beta_a
@@ -214,6 +241,7 @@ def test_registry_builds_the_documented_configurations() -> None:
         assert c.use_v == config.get("use_v", True)
         assert c.adapt_input_gain == config.get("adapt_input_gain", True)
         assert c.bounds == config.get("bounds")
+        assert c.fast_mode == config.get("fast_mode")
         assert CONTROLLERS[name].description
         info = c.describe()
         assert info["name"] == name and info["dt"] == 2.5e-4 and info["beta0"] == list(BETA0)
@@ -315,7 +343,15 @@ def test_law_matches_spec_equations(name: str, gains: HInfGains) -> None:
         ctrl.beta_a[0] = beta_a
         tau = ctrl.act(obs)
         want_tau, want_e_beta, want_beta_a = spec_law(
-            obs, e_beta, beta_a, gains, dt, use_v=use_v, adapt=adapt, bounds=ctrl.bounds
+            obs,
+            e_beta,
+            beta_a,
+            gains,
+            dt,
+            use_v=use_v,
+            adapt=adapt,
+            bounds=ctrl.bounds,
+            fast_mode=ctrl.fast_mode,
         )
         assert tau.shape == (2,)
         np.testing.assert_allclose(tau, want_tau, rtol=1e-11, atol=1e-11)
@@ -344,6 +380,8 @@ def test_case1_plus_v_is_minus_kbar_inverse_tau0_with_v() -> None:
 
 
 def test_hinf_proj_clips_beta_a_to_the_a4_interval() -> None:
+    """The A4 interval, and below it the fast-mode ceiling of beta_a2 at the measured theta2
+    (docs/robust-adaptation.md; tests/test_robust_adaptation.py tests the ceiling itself)."""
     rng = np.random.default_rng(5)
     lo, hi = DEFAULT_BOUNDS.beta_a_interval(CUSTOM_GAINS.kbar)
     dt = 5e-4
@@ -359,7 +397,9 @@ def test_hinf_proj_clips_beta_a_to_the_a4_interval() -> None:
             c.beta_a[0] = beta_a
         t_proj, t_exact = proj.act(obs), exact.act(obs)
         np.testing.assert_array_equal(t_proj, t_exact)  # the torque uses the current estimate
-        np.testing.assert_array_equal(proj.beta_a[0], np.clip(exact.beta_a[0], lo, hi))
+        want = np.clip(exact.beta_a[0], lo, hi)
+        want[1] = min(want[1], proj.beta_a_ceiling(obs[1]))
+        np.testing.assert_array_equal(proj.beta_a[0], want)
         assert np.all(proj.beta_a[0] >= lo) and np.all(proj.beta_a[0] <= hi)
         clipped_low += int(np.sum(exact.beta_a[0] < lo))
         clipped_high += int(np.sum(exact.beta_a[0] > hi))
