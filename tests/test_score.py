@@ -68,7 +68,10 @@ def test_the_score_is_the_log_error_ratio_of_the_anchors(scored: Evaluation) -> 
         assert r.error == pytest.approx(e, rel=1e-12) and r.n_capped == 0
         z, h = r.zero_error, r.hundred_error
         assert r.score == pytest.approx(100 * math.log(z / e) / math.log(z / h), rel=1e-12)
-        assert 0.0 < r.score < 100.0, r.scenario
+        if r.scenario == "test-healthy-noisy":  # no dead-zone to compensate: case1 is better
+            assert r.score < 0.0  # (docs/robust-adaptation.md §6; measured -44 here)
+        else:
+            assert 0.0 < r.score < 100.0, r.scenario
 
 
 @settings(max_examples=300, deadline=None)
