@@ -9,9 +9,11 @@ from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import (
     BETA0,
     DEFAULT_BOUNDS,
+    FAST_MODE_LIMIT,
     PAPER_GAINS,
     AdaptiveLaw,
     DeadZoneBounds,
+    FastModeLimit,
     HInfGains,
 )
 from dzarm.controllers.oracle import Oracle
@@ -28,12 +30,14 @@ __all__ = [
     "BETA0",
     "CONTROLLERS",
     "DEFAULT_BOUNDS",
+    "FAST_MODE_LIMIT",
     "PAPER_GAINS",
     "AdaptiveInverse",
     "AdaptiveLaw",
     "Controller",
     "ControllerEntry",
     "DeadZoneBounds",
+    "FastModeLimit",
     "HInfGains",
     "InverseGains",
     "Oracle",
