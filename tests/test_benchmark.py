@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,10 @@ import pytest
 from dzarm.envs import TEST_SET
 from dzarm.eval.score import normalised_score
 from dzarm.train import benchmark as bm
+
+V1_TEST_SET = ("test-payload", "test-weak-actuator", "test-wide-deadzone", "test-disturbance",
+               "test-sensor-noise", "test-mixed")  # fmt: skip
+"""The `test` set when protocol dzarm-track-v1 was fixed."""
 
 PROTOCOL = Path(__file__).resolve().parents[1] / "benchmarks" / "track-v1.toml"
 
@@ -31,7 +36,9 @@ def test_the_shipped_protocol_reads() -> None:
     protocol = bm.read_protocol(PROTOCOL)
     assert protocol.tag == "dzarm-track-v1" and protocol.env_id == "dzarm/DeadZoneArmTrack-v0"
     assert protocol.train_scenario == "randomized" and protocol.eval_seeds == (0, 1, 2, 3, 4)
-    assert protocol.expanded_scenarios == ["paper", *TEST_SET]  # "test" is the whole held-out set
+    # v1 names its held-out scenarios: the test set of its day, whatever joins `test` later
+    assert protocol.expanded_scenarios == ["paper", *V1_TEST_SET]
+    assert set(V1_TEST_SET) < set(TEST_SET)
     assert protocol.min_training_seeds >= 5 and "oracle" in protocol.fixed
     assert [r.label for r in protocol.learned][:3] == [
         "PPO (pure RL)", "SAC (pure RL)", "TD3 (pure RL)",
@@ -62,11 +69,13 @@ def test_a_missing_or_broken_protocol_file(tmp_path: Path) -> None:
         bm.read_protocol(tmp_path / "bad.toml")
 
 
-def _manifest(tmp_path: Path, scenario: str = "randomized", seeds: str = "[0, 1, 2, 3, 4]") -> Path:
+def _manifest(tmp_path: Path, scenario: str = "randomized", seeds: str = "[0, 1, 2, 3, 4]",
+              evaluated: Sequence[str] = ("paper", *V1_TEST_SET)) -> Path:  # fmt: skip
     path = tmp_path / "m.toml"
     path.write_text(
         f'[sweep]\nname = "m"\n[train]\nscenario = "{scenario}"\ntimesteps = 1000\n'
-        f'[grid]\nseed = [0, 1]\n[evaluation]\nscenarios = ["paper", "test"]\nseeds = {seeds}\n'
+        f"[grid]\nseed = [0, 1]\n[evaluation]\nscenarios = {json.dumps(list(evaluated))}\n"
+        f"seeds = {seeds}\n"
     )
     return path
 
@@ -81,6 +90,9 @@ def test_a_manifest_must_follow_the_protocol(tmp_path: Path) -> None:
     wrong_eval = bm.LearnedRow("row", _manifest(tmp_path, seeds="[0, 1]"), tmp_path / "o")
     with pytest.raises(bm.ProtocolError, match="evaluates on"):
         bm.row_manifest(protocol, wrong_eval)
+    today = bm.LearnedRow("row", _manifest(tmp_path, evaluated=("paper", "test")), tmp_path / "o")
+    with pytest.raises(bm.ProtocolError, match="evaluates on"):  # `test` has grown since v1
+        bm.row_manifest(protocol, today)
 
 
 def _episode(scenario: str, seed: int, error: float, diverged: bool = False) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import pytest
 from dzarm.envs import TEST_SET
 from dzarm.eval.cli import main
 from dzarm.train import sweep as sw
+from dzarm.train.benchmark import read_protocol
 from dzarm.train.sweep_report import mean_ci
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -416,7 +417,8 @@ def test_the_benchmark_manifests_are_five_seeds_on_paper_and_the_test_set(
         else:
             assert config.task == "track" and config.algo == name
         assert config.eval_scenarios == ("paper", "randomized")  # validation: not the test set
-        assert cell.evaluation.scenarios == ("paper", "test")
+        protocol = read_protocol(ROOT / "benchmarks" / "track-v1.toml")
+        assert cell.evaluation.scenarios == protocol.eval_scenarios  # v1's names
         assert cell.evaluation.seeds == (0, 1, 2, 3, 4) and cell.evaluation.seconds is None
     assert main(["sweep", str(path), "--dry-run"]) == 0
     assert "5 cells" in capsys.readouterr().out
