@@ -38,6 +38,7 @@ __all__ = [
     "regressor",
     "rk4_step",
     "tip_position",
+    "trajectory",
 ]
 
 
@@ -122,6 +123,113 @@ def reference_terms(t, amplitude, frequency):
     """Eq. 49 reference: theta_d = A sin(w t) and its first two time derivatives."""
     sin, cos = np.sin(frequency * t), np.cos(frequency * t)
     return amplitude * sin, amplitude * frequency * cos, -amplitude * frequency * frequency * sin
+
+
+# The reference family (docs/model.md §2). A reference is a kind and a parameter row of
+# TRAJECTORY_WIDTH numbers; joint j of it is evaluated by trajectory_terms(kind, t, row, j).
+SINE_REFERENCE = 0
+"""Kind of eq. 49, theta_d = A sin(w t); row ``[A1, A2, w, 0, ...]``."""
+SINE_SUM_REFERENCE = 1
+"""Kind of a sum of sinusoids per joint; row ``[c1, c2]`` then, per component k,
+``[A1k, A2k, w1k, w2k, phi1k, phi2k]`` (see :func:`sine_sum_terms`)."""
+MINIMUM_JERK_REFERENCE = 2
+"""Kind of point-to-point minimum-jerk moves with rests; row ``[W, T_move, T_rest, q1_0, q2_0,
+q1_1, q2_1, ...]`` (see :func:`minimum_jerk_terms`)."""
+MAX_SINES = 3
+"""Most sinusoidal components per joint of a sum-of-sines reference."""
+MAX_WAYPOINTS = 6
+"""Most waypoints of a point-to-point reference."""
+TRAJECTORY_WIDTH = 2 + 6 * MAX_SINES
+"""Length of a reference's parameter row (the widest kind, the sum of sines: 20)."""
+
+
+@register_jitable
+def sine_sum_terms(t, row, j):
+    """theta_d_j = c_j + sum_k A_jk sin(w_jk t + phi_jk) and its first two time derivatives.
+
+    A component with A_jk = 0 is skipped (it adds exactly 0).
+    """
+    qd, dqd, ddqd = row[j], 0.0, 0.0
+    for k in range(MAX_SINES):
+        base = 2 + 6 * k
+        amplitude = row[base + j]
+        if amplitude != 0.0:
+            w = row[base + 2 + j]
+            angle = w * t + row[base + 4 + j]
+            sin, cos = np.sin(angle), np.cos(angle)
+            qd += amplitude * sin
+            dqd += amplitude * w * cos
+            ddqd -= amplitude * w * w * sin
+    return qd, dqd, ddqd
+
+
+@register_jitable
+def minimum_jerk_terms(t, row, j):
+    """Point-to-point moves with rests, cyclic over W waypoints q_0 ... q_{W-1}.
+
+    Each cycle of T_rest + T_move holds q_k for T_rest, then moves to q_{k+1} (q_0 after the
+    last) along the quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = (time in the move) /
+    T_move: theta_d = (1 - s) q_k + s q_{k+1}. s', s'' vanish at tau = 0 and 1, so theta_d,
+    its rate and its acceleration are continuous (the jerk is not). Returns theta_d_j and its
+    first two time derivatives.
+    """
+    count, move, rest = row[0], row[1], row[2]
+    cycle = rest + move
+    n = np.floor(t / cycle)
+    k = n - count * np.floor(n / count)  # n mod W
+    nxt = k + 1.0 if k + 1.0 < count else 0.0
+    start, end = row[3 + 2 * int(k) + j], row[3 + 2 * int(nxt) + j]
+    tau = min(max((t - n * cycle - rest) / move, 0.0), 1.0)  # 0 while resting
+    tau2 = tau * tau
+    s = tau2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    ds = 30.0 * tau2 * (1.0 - tau) * (1.0 - tau)  # ds / dtau
+    dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)  # d2s / dtau2
+    distance = end - start
+    return (1.0 - s) * start + s * end, distance * ds / move, distance * dds / (move * move)
+
+
+@register_jitable
+def trajectory_terms(kind, t, row, j):
+    """Joint j's (theta_d, dtheta_d, ddtheta_d) at time t of the reference (kind, row)."""
+    if kind == SINE_SUM_REFERENCE:
+        return sine_sum_terms(t, row, j)
+    if kind == MINIMUM_JERK_REFERENCE:
+        return minimum_jerk_terms(t, row, j)
+    return reference_terms(t, row[j], row[2])  # eq. 49
+
+
+@register_jitable
+def trajectory_scale_terms(kind, row):
+    """The reference's scale row (A1, A2, w) that controllers are given (``set_references``).
+
+    Eq. 49: exactly (A1, A2, w). Otherwise A_j bounds |theta_d_j| over all t and w is a
+    characteristic angular frequency: for a sum of sines A_j = |c_j| + sum_k |A_jk| and w the
+    largest over the joints of the amplitude-weighted mean frequency sum_k |A_jk| w_jk /
+    sum_k |A_jk| (1 rad/s if the reference is constant); for point-to-point moves
+    A_j = max_k |q_jk| and w = pi / T_move, the frequency of a half-sine move as long.
+    """
+    if kind == SINE_SUM_REFERENCE:
+        w, peak1, peak2 = 0.0, 0.0, 0.0
+        for j in range(2):
+            total = weighted = 0.0
+            for k in range(MAX_SINES):
+                amplitude = abs(row[2 + 6 * k + j])
+                total += amplitude
+                weighted += amplitude * row[4 + 6 * k + j]
+            if total > 0.0:
+                w = max(w, weighted / total)
+            if j == 0:
+                peak1 = abs(row[0]) + total
+            else:
+                peak2 = abs(row[1]) + total
+        return peak1, peak2, w if w > 0.0 else 1.0
+    if kind == MINIMUM_JERK_REFERENCE:
+        peak1 = peak2 = 0.0
+        for k in range(int(row[0])):
+            peak1 = max(peak1, abs(row[3 + 2 * k]))
+            peak2 = max(peak2, abs(row[4 + 2 * k]))
+        return peak1, peak2, np.pi / row[1]
+    return row[0], row[1], row[2]
 
 
 @register_jitable
@@ -295,6 +403,50 @@ def rk4_step(
     out = np.empty_like(flat[0])
     _rk4_kernel(flat[0], flat[1], flat[2], float(dt), int(substeps), out)
     return out.reshape(*batch, 4)
+
+
+@numba.njit(cache=True)
+def trajectory_start(kind, row):
+    """``(theta_d1, theta_d2, dtheta_d1, dtheta_d2)`` at t = 0 of the reference (kind, row).
+
+    Compiled as the env's start computes them; one call and no arrays, for a reset's budget.
+    """
+    q1, dq1, _ = trajectory_terms(kind, 0.0, row, 0)
+    q2, dq2, _ = trajectory_terms(kind, 0.0, row, 1)
+    return q1, q2, dq1, dq2
+
+
+@numba.njit(cache=True)
+def _trajectory_kernel(kind, row, t, out):
+    for n in range(t.shape[0]):
+        for j in range(2):
+            out[0, n, j], out[1, n, j], out[2, n, j] = trajectory_terms(kind, t[n], row, j)
+
+
+def trajectory(
+    kind: int, row: ArrayLike, t: float | ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A reference's (theta_d, dtheta_d, ddtheta_d) at time(s) ``t``, each ``t.shape + (2,)``.
+
+    Compiled from :func:`trajectory_terms`, as the env's step evaluates it: the numbers are the
+    env's, bit for bit.
+
+    Args:
+        kind: :data:`SINE_REFERENCE`, :data:`SINE_SUM_REFERENCE` or
+            :data:`MINIMUM_JERK_REFERENCE`.
+        row: The reference's parameters, shape ``(TRAJECTORY_WIDTH,)``.
+        t: Time(s) [s].
+    """
+    if kind not in (SINE_REFERENCE, SINE_SUM_REFERENCE, MINIMUM_JERK_REFERENCE):
+        raise ValueError(f"unknown reference kind {kind!r}")
+    params = np.ascontiguousarray(row, dtype=np.float64)
+    if params.shape != (TRAJECTORY_WIDTH,):
+        raise ValueError(f"a reference row has shape ({TRAJECTORY_WIDTH},), got {params.shape}")
+    times = _f64(t)
+    out = np.empty((3, times.size, 2))
+    _trajectory_kernel(float(kind), params, np.ascontiguousarray(times.reshape(-1)), out)
+    shape = (*times.shape, 2)
+    return out[0].reshape(shape), out[1].reshape(shape), out[2].reshape(shape)
 
 
 def tip_position(theta: ArrayLike, lengths: ArrayLike = (0.2, 0.2)) -> FloatArray:

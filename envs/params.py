@@ -4,19 +4,31 @@ Every dataclass checks itself in ``__post_init__`` and raises ``ValueError`` nam
 and the constraint it broke. Vectors are per joint and stored as tuples so the dataclasses are
 hashable; ``.array`` style properties give float64 numpy views for computation.
 
-References: docs/model.md §1 (plant, payload rule, dead-zone eq. 10, assumption A3).
+References: docs/model.md §1 (plant, payload rule, dead-zone eq. 10, assumption A3) and §2
+(the reference family: eq. 49, sums of sinusoids, point-to-point minimum-jerk moves).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dzarm.envs.dynamics import disturbance_terms, reference_terms
+from dzarm.envs.dynamics import (
+    MAX_SINES,
+    MAX_WAYPOINTS,
+    MINIMUM_JERK_REFERENCE,
+    SINE_REFERENCE,
+    SINE_SUM_REFERENCE,
+    TRAJECTORY_WIDTH,
+    disturbance_terms,
+    reference_terms,
+    trajectory,
+    trajectory_scale_terms,
+)
 from dzarm.envs.validation import integer, real_number
 
 FloatArray = NDArray[np.float64]
@@ -281,9 +293,28 @@ class SensorNoise:
         return self.theta_std > 0.0 or self.dtheta_std > 0.0
 
 
+def _as_pairs(owner: object, name: str, value: Any, low: int, high: int) -> tuple[Pair, ...]:
+    """``value`` as ``low`` to ``high`` pairs of finite floats (one pair per item, per joint)."""
+    where = f"{type(owner).__name__}.{name}"
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise ValueError(f"{where} must be a tuple of pairs, got {value!r}") from None
+    if not low <= len(items) <= high:
+        raise ValueError(f"{where} must have {low} to {high} pairs, got {len(items)}: {value!r}")
+    pairs = tuple(_as_pair(owner, f"{name}[{k}]", item) for k, item in enumerate(items))
+    for k, pair in enumerate(pairs):
+        for j, v in enumerate(pair):
+            _check_finite(owner, f"{name}[{k}][{j}]", v)
+    return pairs
+
+
 @dataclass(frozen=True)
 class Reference:
     """Desired joint trajectory theta_d(t) = amplitude * sin(frequency t) (eq. 49).
+
+    Kind :data:`~dzarm.envs.dynamics.SINE_REFERENCE` of the reference family (docs/model.md
+    §2); its scale row is exactly ``[A1, A2, w]``.
 
     Attributes:
         amplitude: Per-joint amplitude [rad].
@@ -292,6 +323,7 @@ class Reference:
 
     amplitude: Pair = (0.9, -1.8)
     frequency: float = 4.0
+    kind: ClassVar[int] = SINE_REFERENCE
 
     def __post_init__(self) -> None:
         _set_pairs(self, "amplitude")
@@ -304,6 +336,170 @@ class Reference:
         t = np.asarray(t, dtype=np.float64)[..., None]
         qd, dqd, ddqd = reference_terms(t, np.asarray(self.amplitude), self.frequency)
         return np.asarray(qd), np.asarray(dqd), np.asarray(ddqd)
+
+    def as_row(self) -> FloatArray:
+        """The parameter row the kernels read, ``[A1, A2, w, 0, ...]`` (TRAJECTORY_WIDTH,)."""
+        row = np.zeros(TRAJECTORY_WIDTH)
+        row[:3] = (*self.amplitude, self.frequency)
+        return row
+
+    @property
+    def scale(self) -> FloatArray:
+        """``[A1, A2, w]``, what controllers are given (``set_references``)."""
+        return np.array([*self.amplitude, self.frequency])
+
+    def __str__(self) -> str:
+        a1, a2 = self.amplitude
+        return f"eq. 49: ({a1:g}, {a2:g}) sin {self.frequency:g}t"
+
+
+@dataclass(frozen=True)
+class SineSum:
+    """Per joint an offset plus K sinusoids: theta_d_j = c_j + sum_k A_jk sin(w_jk t + phi_jk).
+
+    Kind :data:`~dzarm.envs.dynamics.SINE_SUM_REFERENCE` (docs/model.md §2). Component k of
+    joint j has its own amplitude, angular frequency and phase.
+
+    Attributes:
+        offset: The offset c_j per joint [rad].
+        amplitude: A_k per component, one value per joint [rad]: 1 to MAX_SINES (3) pairs.
+        frequency: w_k per component and joint [rad/s], each > 0; as many pairs.
+        phase: phi_k per component and joint [rad]; as many pairs.
+    """
+
+    offset: Pair = (0.0, 0.0)
+    amplitude: tuple[Pair, ...] = ((0.3, 0.6),)
+    frequency: tuple[Pair, ...] = ((2.0, 2.0),)
+    phase: tuple[Pair, ...] = ((0.0, 0.0),)
+    kind: ClassVar[int] = SINE_SUM_REFERENCE
+
+    def __post_init__(self) -> None:
+        _set_pairs(self, "offset")
+        for j, v in enumerate(self.offset):
+            _check_finite(self, f"offset[{j}]", v)
+        for name in ("amplitude", "frequency", "phase"):
+            object.__setattr__(self, name, _as_pairs(self, name, getattr(self, name), 1, MAX_SINES))
+        counts = {len(self.amplitude), len(self.frequency), len(self.phase)}
+        if len(counts) != 1:
+            raise ValueError(
+                "SineSum.amplitude, frequency and phase must have one pair per component each, "
+                f"got {len(self.amplitude)}, {len(self.frequency)} and {len(self.phase)}"
+            )
+        for k, pair in enumerate(self.frequency):
+            for j, w in enumerate(pair):
+                _check_positive(self, f"frequency[{k}][{j}]", w)
+
+    @property
+    def components(self) -> int:
+        """K, the number of sinusoids per joint."""
+        return len(self.amplitude)
+
+    def as_row(self) -> FloatArray:
+        """The parameter row: ``[c1, c2]``, then per component ``[A1, A2, w1, w2, phi1, phi2]``.
+
+        Components past K have A = 0 (and w = 1 rad/s, phi = 0): they add nothing.
+        """
+        row = np.zeros(TRAJECTORY_WIDTH)
+        row[:2] = self.offset
+        for k in range(MAX_SINES):
+            if k < self.components:
+                row[2 + 6 * k : 8 + 6 * k] = (*self.amplitude[k], *self.frequency[k],
+                                              *self.phase[k])  # fmt: skip
+            else:
+                row[4 + 6 * k : 6 + 6 * k] = 1.0
+        return row
+
+    @classmethod
+    def from_row(cls, row: FloatArray, components: int) -> SineSum:
+        """The reference of a parameter row (the inverse of :meth:`as_row`), checked."""
+        x = [float(v) for v in row]
+        blocks = [x[2 + 6 * k : 8 + 6 * k] for k in range(components)]
+        return cls(offset=(x[0], x[1]), amplitude=tuple((b[0], b[1]) for b in blocks),
+                   frequency=tuple((b[2], b[3]) for b in blocks),
+                   phase=tuple((b[4], b[5]) for b in blocks))  # fmt: skip
+
+    @property
+    def scale(self) -> FloatArray:
+        """The scale row ``[A1, A2, w]`` (docs/model.md §2).
+
+        A_j = |c_j| + sum_k |A_jk| bounds |theta_d_j|; w is the largest amplitude-weighted
+        mean frequency of a joint.
+        """
+        return np.array(trajectory_scale_terms(self.kind, self.as_row()), dtype=np.float64)
+
+    def __call__(self, t: float | FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return (theta_d, dtheta_d, ddtheta_d) at time(s) ``t``, each ``t.shape + (2,)``."""
+        return trajectory(self.kind, self.as_row(), t)
+
+    def __str__(self) -> str:
+        return f"{self.components} sinusoids per joint"
+
+
+@dataclass(frozen=True)
+class PointToPoint:
+    """Minimum-jerk moves between waypoints, with a rest at each (docs/model.md §2).
+
+    Kind :data:`~dzarm.envs.dynamics.MINIMUM_JERK_REFERENCE`. From t = 0 the arm rests at
+    waypoint 0 for ``rest_seconds``, then moves to waypoint 1 in ``move_seconds`` along the
+    quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, rests there, and so on; after the last
+    waypoint it moves back to the first, so the reference is defined for every t.
+
+    Attributes:
+        waypoints: Joint angles (q1, q2) of each waypoint [rad], 2 to MAX_WAYPOINTS (6) pairs.
+        move_seconds: Duration of each move [s], > 0.
+        rest_seconds: Duration of each rest [s], >= 0.
+    """
+
+    waypoints: tuple[Pair, ...] = ((0.0, 0.0), (0.5, -1.0))
+    move_seconds: float = 1.0
+    rest_seconds: float = 0.5
+    kind: ClassVar[int] = MINIMUM_JERK_REFERENCE
+
+    def __post_init__(self) -> None:
+        pairs = _as_pairs(self, "waypoints", self.waypoints, 2, MAX_WAYPOINTS)
+        object.__setattr__(self, "waypoints", pairs)
+        for name in ("move_seconds", "rest_seconds"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        _check_positive(self, "move_seconds", self.move_seconds)
+        _check_finite(self, "rest_seconds", self.rest_seconds)
+        if self.rest_seconds < 0.0:
+            raise ValueError(f"PointToPoint.rest_seconds must be >= 0, got {self.rest_seconds!r}")
+
+    def as_row(self) -> FloatArray:
+        """The parameter row ``[W, T_move, T_rest, q1_0, q2_0, q1_1, q2_1, ...]``."""
+        row = np.zeros(TRAJECTORY_WIDTH)
+        row[:3] = (len(self.waypoints), self.move_seconds, self.rest_seconds)
+        row[3 : 3 + 2 * len(self.waypoints)] = np.ravel(self.waypoints)
+        return row
+
+    @classmethod
+    def from_row(cls, row: FloatArray) -> PointToPoint:
+        """The reference of a parameter row (the inverse of :meth:`as_row`), checked."""
+        x = [float(v) for v in row]
+        count = int(x[0])
+        return cls(waypoints=tuple((x[3 + 2 * k], x[4 + 2 * k]) for k in range(count)),
+                   move_seconds=x[1], rest_seconds=x[2])  # fmt: skip
+
+    @property
+    def scale(self) -> FloatArray:
+        """``[A1, A2, w]``: A_j = max_k |q_jk| bounds |theta_d_j|; w = pi / T_move."""
+        return np.array(trajectory_scale_terms(self.kind, self.as_row()), dtype=np.float64)
+
+    @property
+    def cycle_seconds(self) -> float:
+        """The period of the reference: W (T_rest + T_move) [s]."""
+        return len(self.waypoints) * (self.rest_seconds + self.move_seconds)
+
+    def __call__(self, t: float | FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return (theta_d, dtheta_d, ddtheta_d) at time(s) ``t``, each ``t.shape + (2,)``."""
+        return trajectory(self.kind, self.as_row(), t)
+
+    def __str__(self) -> str:
+        return f"{len(self.waypoints)} minimum-jerk moves"
+
+
+TrackedReference = Reference | SineSum | PointToPoint
+"""One episode's reference: eq. 49, a sum of sinusoids or point-to-point moves."""
 
 
 @dataclass(frozen=True)
