@@ -17,13 +17,24 @@ from dzarm.envs.params import (
     ArmParams,
     DeadZoneParams,
     Disturbance,
+    PointToPoint,
     Reference,
     SensorNoise,
+    SineSum,
     TimeParams,
     Truth,
 )
 from dzarm.envs.registration import ENV_ID, register_arm_envs, scenario_env_id
-from dzarm.envs.scenarios import SCENARIOS, TEST_SET, Range, Scenario, get_scenario
+from dzarm.envs.scenarios import (
+    SCENARIOS,
+    TEST_SET,
+    PointToPointDraw,
+    Range,
+    ReferenceMix,
+    Scenario,
+    SineSumDraw,
+    get_scenario,
+)
 from dzarm.envs.task import (
     TRACK_ID,
     DeadZoneArmTrackEnv,
@@ -46,11 +57,16 @@ __all__ = [
     "DeadZoneArmVectorEnv",
     "DeadZoneParams",
     "Disturbance",
+    "PointToPoint",
+    "PointToPointDraw",
     "Range",
     "Reference",
+    "ReferenceMix",
     "RewardParams",
     "Scenario",
     "SensorNoise",
+    "SineSum",
+    "SineSumDraw",
     "TimeParams",
     "Truth",
     "get_scenario",

@@ -14,7 +14,7 @@ from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
 from dzarm.envs.episodes import EpisodeBook, spec_with_length
 from dzarm.envs.observation import action_space, observation_space
-from dzarm.envs.params import FloatArray, TimeParams, Truth
+from dzarm.envs.params import FloatArray, TimeParams, TrackedReference, Truth
 from dzarm.envs.rendering import render_first_arm
 from dzarm.envs.scenarios import Scenario, get_scenario
 
@@ -31,7 +31,10 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     in the horizontal plane (no gravity), driven through per-joint dead-zones (eq. 10) with
     unknown break points and slopes, optional external torque disturbances and sensor noise.
     The task is to track the reference theta_d(t) = (0.9 sin 4t, -1.8 sin 4t) rad (eq. 49),
-    along which the tip moves on the line y = 0. Plant and reference: docs/model.md §1-2.
+    along which the tip moves on the line y = 0, or the reference the scenario draws for each
+    episode (sums of sinusoids, point-to-point minimum-jerk moves with rests: ``test-reference``,
+    ``test-point-to-point``, ``test-slow``, ``randomized-references``). Plant and references:
+    docs/model.md §1-2.
 
     ## Action Space
 
@@ -64,7 +67,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     | 8   | ddtheta_d1                        | [-14.4, 14.4]     | rad/s^2 |
     | 9   | ddtheta_d2                        | [-28.8, 28.8]     | rad/s^2 |
 
-    Sensor noise, when the scenario has it, is added to entries 0-3 only.
+    The reference ranges are eq. 49's; the other references stay within 1.8 rad, and within
+    eq. 49's rates and accelerations per joint (docs/model.md §2). Sensor noise, when the
+    scenario has it, is added to entries 0-3 only.
 
     ## Rewards
 
@@ -84,7 +89,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     ## Starting State
 
     Set by the scenario's :class:`dzarm.envs.scenarios.InitialState`: on the reference by default
-    (theta = theta_d(0), dtheta = dtheta_d(0)); ``paper-rest`` starts with dtheta = 0.
+    (theta = theta_d(0), dtheta = dtheta_d(0), of the episode's own reference when the
+    scenario draws one); ``paper-rest`` starts with dtheta = 0.
 
     ## Episode End
 
@@ -133,7 +139,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
       ``-dt (|e|^2 / (1 mrad)^2 + 0.01 |tau / 10 N m|^2)``, was negative: a 2-step crash
       out-scored 10 s of tracking, and RL agents learned to crash. Dynamics, observation,
       action, info and episode end are unchanged; ``dzarm/DeadZoneArm-v0`` is no longer
-      registered (``gym.make`` raises Gymnasium's ``DeprecatedEnv`` naming v1).
+      registered (``gym.make`` raises Gymnasium's ``DeprecatedEnv`` naming v1). Issue 15 added
+      scenarios that draw their reference per episode (:attr:`reference`); every scenario
+      that existed before runs bit for bit as it did.
     - v0: initial release.
 
     ## References
@@ -254,6 +262,14 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         if episode is None:
             raise RuntimeError("call reset() first")
         return episode.truth
+
+    @property
+    def reference(self) -> TrackedReference:
+        """The current episode's reference (eq. 49 unless the scenario draws one)."""
+        episode = self._sim.episode(0)
+        if episode is None:
+            raise RuntimeError("call reset() first")
+        return episode.reference
 
     @property
     def state(self) -> FloatArray:

@@ -1,7 +1,8 @@
 """The batched simulator shared by the single env, the vector env and the harness.
 
 ``step_kernel`` advances N independent arms by one control period: saturation, dead-zone
-(eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49), the observation,
+(eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49 or another of the
+family of docs/model.md §2), the observation,
 the reward and the divergence test. It is compiled once with numba and calls the element-wise
 formulas of :mod:`dzarm.envs.dynamics`, so there is a single implementation of the physics.
 
@@ -22,24 +23,39 @@ from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from dzarm.envs.dynamics import (
+    SINE_REFERENCE,
+    TRAJECTORY_WIDTH,
     dead_zone_terms,
     disturbance_terms,
     rk4_terms,
     rk4_trig_terms,
     tip_terms,
     tip_trig_terms,
+    trajectory_scale_terms,
+    trajectory_terms,
 )
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
-from dzarm.envs.params import Reference, Truth
-from dzarm.envs.scenarios import NOISE_SCALE, EpisodeSampler, EpisodeSpec, Scenario
+from dzarm.envs.params import TrackedReference, Truth
+from dzarm.envs.scenarios import (
+    DTHETA_OFF,
+    NOISE_SCALE,
+    REFERENCE_BLOCKS,
+    REFERENCE_CHOICE,
+    THETA_OFF,
+    EpisodeSampler,
+    EpisodeSpec,
+    Scenario,
+)
 from dzarm.envs.validation import brief, real_number, seed_list
 
 FloatArray = NDArray[np.float64]
 
 THETA_BOUND = 2.0 * np.pi
-"""|theta_i| above this [rad] counts as divergence (the reference stays within 1.8 rad)."""
+"""|theta_i| above this [rad] counts as divergence (every registered reference stays within
+1.8 rad: tests/test_references.py)."""
 DTHETA_BOUND = 50.0
-"""|dtheta_i| above this [rad/s] counts as divergence (the reference peaks at 7.2 rad/s)."""
+"""|dtheta_i| above this [rad/s] counts as divergence (eq. 49 peaks at 7.2 rad/s, the other
+registered references below it)."""
 LOST_TRACKING = 0.5
 """A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control
 step, is lost tracking: the task envs (the residual env, the Track task) end the episode there
@@ -94,19 +110,21 @@ class RewardParams:
 
 # Columns of PlantBatch.packed: one row of per-arm episode constants (the kernels read these).
 BETA, LENGTHS, DEADZONE, DISTURBANCE, REFERENCE, TORQUE_LIMIT, NOISE_STD = 0, 3, 5, 13, 25, 28, 30
-PLANT_WIDTH = 34
+REFERENCE_KIND, TRAJECTORY = 34, 35
+PLANT_WIDTH = TRAJECTORY + TRAJECTORY_WIDTH
 _PLANT_COLUMNS = {"beta": (BETA, (3,)), "lengths": (LENGTHS, (2,)),
                   "deadzone": (DEADZONE, (4, 2)), "disturbance": (DISTURBANCE, (4, 3)),
                   "reference": (REFERENCE, (3,)), "torque_limit": (TORQUE_LIMIT, (2,)),
-                  "noise_std": (NOISE_STD, (4,))}  # fmt: skip
+                  "noise_std": (NOISE_STD, (4,)), "reference_kind": (REFERENCE_KIND, ()),
+                  "trajectory": (TRAJECTORY, (TRAJECTORY_WIDTH,))}  # fmt: skip
 
 
 @dataclass
 class PlantBatch:
     """Per-arm constants of N episodes, with a leading N axis.
 
-    The fields are views into one contiguous (N, 34) float64 array, :attr:`packed` (arm i's
-    constants are its row i, columns :data:`BETA` ... :data:`NOISE_STD`), which is what the
+    The fields are views into one contiguous (N, 55) float64 array, :attr:`packed` (arm i's
+    constants are its row i, columns :data:`BETA` ... :data:`TRAJECTORY`), which is what the
     kernels read and what a reset writes in one go. Arrays given to the constructor are
     copied in.
 
@@ -115,9 +133,14 @@ class PlantBatch:
         lengths: Link lengths, (N, 2) [m].
         deadzone: Packed dead-zones (rows b_r, b_l, mu_r, mu_l), (N, 4, 2).
         disturbance: Packed disturbances (see ``Disturbance.as_array``), (N, 4, 3).
-        reference: Reference amplitude and frequency, (N, 3): [A1, A2, w].
+        reference: The reference's scale row, (N, 3): [A1, A2, w], eq. 49's amplitudes and
+            frequency, else a bound on |theta_d_j| and a characteristic angular frequency
+            (:func:`dzarm.envs.dynamics.trajectory_scale_terms`); what controllers are given.
         torque_limit: Saturation per joint, (N, 2) [N m].
         noise_std: Measurement noise std, (N, 4): [theta1, theta2, dtheta1, dtheta2].
+        reference_kind: The reference's kind (:data:`dzarm.envs.dynamics.SINE_REFERENCE`, ...),
+            (N,).
+        trajectory: The reference's parameter row (its ``as_row()``), (N, TRAJECTORY_WIDTH).
     """
 
     beta: FloatArray
@@ -127,6 +150,8 @@ class PlantBatch:
     reference: FloatArray
     torque_limit: FloatArray
     noise_std: FloatArray
+    reference_kind: FloatArray
+    trajectory: FloatArray
 
     def __post_init__(self) -> None:
         n = len(self.beta)
@@ -145,13 +170,14 @@ class PlantBatch:
             beta=np.zeros((n, 3)), lengths=np.zeros((n, 2)), deadzone=np.zeros((n, 4, 2)),
             disturbance=np.zeros((n, 4, 3)), reference=np.zeros((n, 3)),
             torque_limit=np.zeros((n, 2)), noise_std=np.zeros((n, 4)),
+            reference_kind=np.zeros(n), trajectory=np.zeros((n, TRAJECTORY_WIDTH)),
         )  # fmt: skip
 
     def set(
         self,
         i: int,
         truth: Truth,
-        reference: Reference,
+        reference: TrackedReference,
         torque_limit: Sequence[float],
         noise_std: Sequence[float],
     ) -> None:
@@ -160,7 +186,9 @@ class PlantBatch:
         self.lengths[i] = truth.arm.lengths
         self.deadzone[i] = truth.deadzone.as_array()
         self.disturbance[i] = truth.disturbance.as_array()
-        self.reference[i] = (*reference.amplitude, reference.frequency)
+        self.reference_kind[i] = reference.kind
+        self.trajectory[i] = reference.as_row()
+        self.reference[i] = reference.scale
         self.torque_limit[i] = torque_limit
         self.noise_std[i] = noise_std
 
@@ -168,14 +196,22 @@ class PlantBatch:
 @register_jitable
 def observe_arm(i, state, t, plant, noise, obs):
     """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`)."""
-    w = plant[i, REFERENCE + 2]
-    sin, cos = np.sin(w * t[i]), np.cos(w * t[i])  # eq. 49, shared by both joints
+    kind = plant[i, REFERENCE_KIND]
+    if kind == SINE_REFERENCE:
+        w = plant[i, REFERENCE + 2]
+        sin, cos = np.sin(w * t[i]), np.cos(w * t[i])  # eq. 49, shared by both joints
+        for j in range(2):
+            a = plant[i, REFERENCE + j]  # the products of reference_terms, in its order
+            qd, dqd, ddqd = a * sin, a * w * cos, -a * w * w * sin
+            obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
+    else:  # the rest of the family (docs/model.md §2)
+        row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
+        for j in range(2):
+            qd, dqd, ddqd = trajectory_terms(kind, t[i], row, j)
+            obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
     for j in range(2):
-        a = plant[i, REFERENCE + j]  # the products of reference_terms, in its order
-        qd, dqd, ddqd = a * sin, a * w * cos, -a * w * w * sin
         obs[i, THETA + j] = state[i, j] + noise[i, j]
         obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
-        obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
 
 
 @register_jitable
@@ -302,6 +338,28 @@ kernel was slower than the serial one at every N tried from 1,024 to 16,384 (REA
 "Benchmarks")."""
 
 
+@register_jitable
+def start_reference(i, v, consts, plant):
+    """Write episode ``v``'s reference into arm i's plant row.
+
+    That is the option its choice uniform picks: the option's kind, its parameter row from
+    ``v`` and its scale row (:func:`dzarm.envs.dynamics.trajectory_scale_terms`).
+    """
+    table = PLANT_WIDTH + 21  # after the nominal constants and the option count
+    count = int(consts[table - 1])
+    option = 0
+    while option < count - 1 and not v[REFERENCE_CHOICE] < consts[table + 2 * option]:
+        option += 1
+    kind = consts[table + 2 * option + 1]
+    start = REFERENCE_BLOCKS + option * TRAJECTORY_WIDTH
+    plant[i, REFERENCE_KIND] = kind
+    for c in range(TRAJECTORY_WIDTH):
+        plant[i, TRAJECTORY + c] = v[start + c]
+    row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
+    a1, a2, w = trajectory_scale_terms(kind, row)
+    plant[i, REFERENCE], plant[i, REFERENCE + 1], plant[i, REFERENCE + 2] = a1, a2, w
+
+
 @numba.njit(cache=True)
 def start_kernel(
     i, v, beta, consts, x0, override, noisy, plant, state, t, obs, commanded, applied, tip,
@@ -313,13 +371,14 @@ def start_kernel(
     the episode's true base parameters; ``x0`` replaces the drawn initial state when
     ``override``. When ``noisy``, ``blocks[i]`` already holds the arm's first noise block.
     Sets the plant row (the arithmetic of ``PlantBatch.set`` on the sampled dataclasses), the
-    state, t = 0, zero torques, reward and flags, and observes the initial state.
+    state (on the episode's reference at t = 0, or at rest on it, plus the drawn offsets),
+    t = 0, zero torques, reward and flags, and observes the initial state.
     """
     for c in range(PLANT_WIDTH):
         plant[i, c] = consts[c]
     for c in range(3):
         plant[i, BETA + c] = beta[c]
-    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, then amplitudes, stds, x0
+    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, amplitudes, stds, flags, options
     for j in range(2):
         plant[i, DEADZONE + j] = consts[nominal + j] * v[2 + j]  # b_r * scale
         plant[i, DEADZONE + 2 + j] = consts[nominal + 2 + j] * v[4 + j]  # b_l * scale
@@ -332,8 +391,16 @@ def start_kernel(
         plant[i, DISTURBANCE + 9 + j] = v[11 + j]
     for c in range(4):
         plant[i, NOISE_STD + c] = consts[nominal + 12 + c] * v[13]
-        state[i, c] = x0[c] if override else consts[nominal + 16 + c] + v[14 + c]
         noise[i, c] = 0.0
+    start_reference(i, v, consts, plant)
+    rest_start = consts[nominal + 19] != 0.0
+    row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
+    for j in range(2):
+        qd, dqd, _ = trajectory_terms(plant[i, REFERENCE_KIND], 0.0, row, j)
+        if rest_start:
+            dqd = 0.0
+        state[i, j] = x0[j] if override else qd + v[THETA_OFF + j]
+        state[i, 2 + j] = x0[2 + j] if override else dqd + v[DTHETA_OFF + j]
     t[i] = 0.0
     for j in range(2):
         commanded[i, j] = applied[i, j] = 0.0

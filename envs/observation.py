@@ -1,9 +1,10 @@
 """The env's observation layout, in one place.
 
 ``obs = [theta (2), dtheta (2), theta_d (2), dtheta_d (2), ddtheta_d (2)]``: the measured
-state [rad, rad/s], then the reference of eq. 49 and its two time derivatives [rad, rad/s,
-rad/s^2]. Joint j of block B is entry ``B + j``. The integer offsets are plain module
-constants, so numba kernels compile them in; numpy code uses :func:`split`.
+state [rad, rad/s], then the reference (eq. 49, or the episode's own: docs/model.md §2) and
+its two time derivatives [rad, rad/s, rad/s^2]. Joint j of block B is entry ``B + j``. The
+integer offsets are plain module constants, so numba kernels compile them in; numpy code uses
+:func:`split`.
 """
 
 from __future__ import annotations

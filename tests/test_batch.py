@@ -18,8 +18,15 @@ from dzarm.envs import SCENARIOS, Range, Scenario
 from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
-from dzarm.envs.params import DeadZoneParams, SensorNoise, Truth
-from dzarm.envs.scenarios import EpisodeSpec
+from dzarm.envs.params import (
+    DeadZoneParams,
+    PointToPoint,
+    SensorNoise,
+    SineSum,
+    TrackedReference,
+    Truth,
+)
+from dzarm.envs.scenarios import EpisodeSpec, PointToPointDraw, ReferenceMix, SineSumDraw
 
 
 def per_field_sample(sc: Scenario, rng: np.random.Generator) -> EpisodeSpec:
@@ -44,14 +51,46 @@ def per_field_sample(sc: Scenario, rng: np.random.Generator) -> EpisodeSpec:
                               persistent_phase=tuple(phases[2:]))  # fmt: skip
     n = float(sc.noise_scale.sample(rng))
     noise = SensorNoise(sc.noise.theta_std * n, sc.noise.dtheta_std * n)
-    qd, dqd, _ = sc.reference(0.0)
+    theta_offset = sc.initial.theta_offset.sample(rng, 2)
+    dtheta_offset = sc.initial.dtheta_offset.sample(rng, 2)
+    reference = per_field_reference(sc.reference, rng)
+    qd, dqd, _ = reference(0.0)
     dq0 = dqd if sc.initial.rule == "reference" else np.zeros(2)
-    x0 = np.concatenate([qd + sc.initial.theta_offset.sample(rng, 2),
-                         dq0 + sc.initial.dtheta_offset.sample(rng, 2)])  # fmt: skip
+    x0 = np.concatenate([qd + theta_offset, dq0 + dtheta_offset])
     return EpisodeSpec(
         truth=Truth(arm=arm, deadzone=deadzone, disturbance=disturbance, payload=payload),
         noise=noise, initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
+        reference=reference,
     )  # fmt: skip
+
+
+def _one(r: Range, rng: np.random.Generator) -> float:
+    return float(r.sample(rng))
+
+
+def per_field_reference(source: Any, rng: np.random.Generator) -> TrackedReference:
+    """The reference draw field by field, after the plant's: a mix's choice, then every
+    option's draw (each option draws, the choice picks one), fixed references drawing nothing."""
+    if isinstance(source, ReferenceMix):
+        choice = _one(Range(0.0, 1.0), rng) if len(source.options) > 1 else 0.0
+        drawn = [per_field_reference(option, rng) for _, option in source.options]
+        weights = np.array([w for w, _ in source.options])
+        thresholds = np.cumsum(weights) / weights.sum()
+        return drawn[min(int(np.sum(choice >= thresholds)), len(drawn) - 1)]
+    if isinstance(source, SineSumDraw):
+        offset = (_one(source.offset[0], rng), _one(source.offset[1], rng))
+        parts = [[_one(r, rng) for r in (*source.amplitude, source.frequency, source.frequency,
+                                         source.phase, source.phase)]
+                 for _ in range(source.components)]  # fmt: skip
+        return SineSum(offset=offset, amplitude=tuple((p[0], p[1]) for p in parts),
+                       frequency=tuple((p[2], p[3]) for p in parts),
+                       phase=tuple((p[4], p[5]) for p in parts))  # fmt: skip
+    if isinstance(source, PointToPointDraw):
+        move, rest = _one(source.move_seconds, rng), _one(source.rest_seconds, rng)
+        waypoints = tuple((_one(source.position[0], rng), _one(source.position[1], rng))
+                          for _ in range(source.waypoints))  # fmt: skip
+        return PointToPoint(waypoints=waypoints, move_seconds=move, rest_seconds=rest)
+    return source
 
 
 EXTRA = [
@@ -82,11 +121,11 @@ def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
         assert episode == scenario.sample(ArmBatch.seeded_rng(scenario, 5 + i))
         ref = PlantBatch.empty(1)
         noise = episode.noise
-        ref.set(0, episode.truth, scenario.reference, scenario.torque_limit,
+        ref.set(0, episode.truth, episode.reference, scenario.torque_limit,
                 (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std))  # fmt: skip
         assert np.array_equal(sim.plant.packed[i], ref.packed[0])
         assert np.array_equal(sim.state[i], episode.initial_state)
-        assert np.array_equal(sim.obs[i, 4:6], scenario.reference(0.0)[0])
+        assert np.array_equal(sim.obs[i, 4:6], episode.reference(0.0)[0])
         assert (sim.obs[i, :4] != sim.state[i]).any() == noise.active
 
 

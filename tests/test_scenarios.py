@@ -213,9 +213,11 @@ def test_held_out_ranges_differ_from_randomized(name: str) -> None:
     random_fields = [
         f for f in RANGE_FIELDS if getattr(held_out, f).low != getattr(held_out, f).high
     ]
-    assert random_fields, f"{name} randomises nothing"
+    draws_reference = held_out.sampler.reference_drawn  # tests/test_references.py: its ranges
+    assert random_fields or draws_reference, f"{name} randomises nothing"
     for f in random_fields:
         assert getattr(held_out, f) != getattr(randomized, f), (name, f)
+    assert not draws_reference or held_out.reference != randomized.reference
     assert held_out.seed_salt != randomized.seed_salt
 
 
