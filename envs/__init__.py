@@ -28,6 +28,7 @@ from dzarm.envs.registration import ENV_ID, register_arm_envs, scenario_env_id
 from dzarm.envs.scenarios import (
     SCENARIOS,
     TEST_SET,
+    TRAINING_REFERENCES,
     PointToPointDraw,
     Range,
     ReferenceMix,
@@ -50,6 +51,7 @@ __all__ = [
     "SCENARIOS",
     "TEST_SET",
     "TRACK_ID",
+    "TRAINING_REFERENCES",
     "ArmParams",
     "DeadZoneArmEnv",
     "DeadZoneArmTrackEnv",

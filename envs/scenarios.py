@@ -706,6 +706,42 @@ def _variant(name: str, description: str, **changes: Any) -> Scenario:
     return replace(_PAPER, name=name, description=description, **changes)
 
 
+# Reference draws (docs/model.md §2). The held-out ranges are disjoint from the training ones
+# in every amplitude and frequency of the sums of sines (eq. 49's 4 rad/s and 0.9 / 1.8 rad
+# included) and in the number, duration and rest of the point-to-point moves; offsets and
+# waypoint boxes are shared. Peak demands stay within eq. 49's (tests/test_references.py).
+_OFFSET = (Range(-0.3, 0.3), Range(-0.3, 0.3))
+_HELD_OUT_AMPLITUDE = (Range(0.1, 0.25), Range(0.2, 0.45))  # rad
+_TRAINING_AMPLITUDE = (Range(0.3, 0.45), Range(0.5, 0.75))  # rad
+_WAYPOINT_BOX = (Range(-0.5, 0.5), Range(-1.0, 1.0))  # rad
+HELD_OUT_SINES = SineSumDraw(components=3, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE,
+                             frequency=Range(2.5, 3.8))  # fmt: skip
+"""``test-reference``: three sinusoids per joint at 2.5 to 3.8 rad/s."""
+HELD_OUT_MOVES = PointToPointDraw(
+    waypoints=5, position=_WAYPOINT_BOX, move_seconds=Range(0.7, 1.0), rest_seconds=Range(0.2, 0.5)
+)
+"""``test-point-to-point``: five waypoints, moves of 0.7 to 1 s, rests of 0.2 to 0.5 s."""
+HELD_OUT_SLOW = SineSumDraw(components=2, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE,
+                            frequency=Range(0.25, 0.5))  # fmt: skip
+"""``test-slow``: two sinusoids per joint at 0.25 to 0.5 rad/s, whose torque stays inside the
+dead band (tests/test_references.py measures how much)."""
+TRAINING_REFERENCES = ReferenceMix(
+    options=(
+        (1.0, Reference()),
+        (1.0, SineSumDraw(components=2, offset=_OFFSET, amplitude=_TRAINING_AMPLITUDE,
+                          frequency=Range(0.9, 2.3))),
+        (1.0, PointToPointDraw(waypoints=4, position=_WAYPOINT_BOX,
+                               move_seconds=Range(1.1, 1.8), rest_seconds=Range(0.6, 1.2))),
+        (1.0, SineSumDraw(components=2, offset=_OFFSET, amplitude=_TRAINING_AMPLITUDE,
+                          frequency=Range(0.55, 0.8))),
+    ),
+    label="training mix",
+)  # fmt: skip
+"""The training-range references: eq. 49, sums of sines, point-to-point moves and slow sines,
+each with probability 1/4, at ranges disjoint from the held-out ones (``reference=`` of a
+scenario; ``randomized-references`` is ``randomized`` with them)."""
+
+
 _ALL = [
     _PAPER,
     _variant(
@@ -781,6 +817,32 @@ _ALL = [
     ),
 ]
 
+# Held-out references on the paper's plant (the reference is the only factor that changes, as
+# each test-* scenario changes one, test-mixed aside), and the training-range references.
+_ALL += [
+    _variant(
+        "test-reference",
+        "Held-out: sums of 3 sinusoids per joint, 2.5-3.8 rad/s, drawn per episode",
+        reference=HELD_OUT_SINES,
+    ),
+    _variant(
+        "test-point-to-point",
+        "Held-out: minimum-jerk moves through 5 waypoints with rests, drawn per episode",
+        reference=HELD_OUT_MOVES,
+    ),
+    _variant(
+        "test-slow",
+        "Held-out: slow sines (0.25-0.5 rad/s) whose torque dwells inside the dead band",
+        reference=HELD_OUT_SLOW,
+    ),
+    replace(
+        next(s for s in _ALL if s.name == "randomized"),
+        name="randomized-references",
+        description="randomized, tracking the training-range references (eq. 49 in a quarter)",
+        reference=TRAINING_REFERENCES,
+    ),
+]
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in _ALL}
 """All registered scenarios by name."""
 
@@ -803,8 +865,8 @@ def scenario_table() -> str:
     """The scenario registry as a markdown table (README.md embeds this output)."""
     lines = [
         "| name | what it is | payload [kg] | mass scale | slope scale | dead-zone scale "
-        "| disturbance | noise | start | torque limit [N m] | length [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| disturbance | noise | reference | start | torque limit [N m] | length [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in SCENARIOS.values():
         dist = f"{s.disturbance_scale}x" if s.disturbance.active else "—"
@@ -817,11 +879,12 @@ def scenario_table() -> str:
             start += f" + {s.initial.theta_offset} rad, {s.initial.dtheta_offset} rad/s"
         lines.append(
             f"| `{s.name}` | {s.description} | {s.payload} | {s.mass_scale} | {s.slope_scale} | "
-            f"{s.deadzone_scale} | {dist} | {noise} | {start} | {limit} | "
-            f"{s.episode_seconds:g} |"
+            f"{s.deadzone_scale} | {dist} | {noise} | {describe_reference(s.reference)} | "
+            f"{start} | {limit} | {s.episode_seconds:g} |"
         )
     lines.append(
-        f"| `test` | The held-out set: {', '.join(f'`{n}`' for n in TEST_SET)} | | | | | | | | | |"
+        f"| `test` | The held-out set: {', '.join(f'`{n}`' for n in TEST_SET)} "
+        "| | | | | | | | | | |"
     )
     return "\n".join(lines)
 

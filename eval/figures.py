@@ -382,7 +382,7 @@ def draw_errors(
 
 
 def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
-    """Fig. 6: tip paths, y exaggerated [mm]; the reference runs along y = 0. One panel each.
+    """Fig. 6: tip paths, y exaggerated [mm]; eq. 49's reference runs along y = 0. One panel each.
 
     Panels share their axes, except a path far off the others (a diverging one), which gets
     its own and says so.
@@ -416,7 +416,9 @@ def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
             ax.set_xlabel("tip x [m]")
     for ax in axes.flat[n:]:
         ax.remove()
-    _legend_below(target, [Line2D([], [], color="k", lw=1.0)], ["reference (y = 0)"])
+    on_axis = bool(np.all(np.abs(ref[:, 1]) < 1e-9))  # eq. 49's tip runs along y = 0
+    label = "reference (y = 0)" if on_axis else "reference"
+    _legend_below(target, [Line2D([], [], color="k", lw=1.0)], [label])
 
 
 def draw_torques(

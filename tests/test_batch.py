@@ -111,7 +111,9 @@ def test_vector_draws_are_the_per_field_draws(scenario: Scenario) -> None:
         assert old_rng.random() == new_rng.random()
 
 
-@pytest.mark.parametrize("name", ["paper", "randomized", "test-mixed", "test-sensor-noise"])
+@pytest.mark.parametrize("name", ["paper", "randomized", "test-mixed", "test-sensor-noise",
+                                  "test-reference", "test-point-to-point",
+                                  "randomized-references"])  # fmt: skip
 def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
     """The compiled episode write gives the arrays PlantBatch.set and the old observation."""
     scenario = SCENARIOS[name]

@@ -194,7 +194,8 @@ def test_oracle_beats_hinf_proj_on_paper_by_two_orders_of_magnitude() -> None:
 def test_oracle_never_diverges_and_beats_hinf_proj_on_paper_and_test_seeds_0_to_4() -> None:
     """Measured errors [mrad], oracle / hinf-proj: paper 0.0029 / 0.445, test-payload 0.041 /
     0.477, test-weak-actuator 0.0029 / 0.439, test-wide-deadzone 0.0029 / 0.656,
-    test-disturbance 0.385 / 0.688, test-sensor-noise 0.033 / 0.383, test-mixed 0.261 / 0.687."""
+    test-disturbance 0.385 / 0.688, test-sensor-noise 0.033 / 0.383, test-mixed 0.261 / 0.687,
+    test-reference 0.0007 / 1.146, test-point-to-point 0.0018 / 1.545, test-slow 2e-6 / 2.530."""
     scenarios = ["paper", *TEST_SET]
     ev = evaluate(["oracle", "hinf-proj"], scenarios, range(5))
     for scenario in scenarios:
