@@ -345,8 +345,8 @@ def start_reference(i, v, consts, plant):
     That is the option its choice uniform picks: the option's kind, its parameter row from
     ``v`` and its scale row (:func:`dzarm.envs.dynamics.trajectory_scale_terms`).
     """
-    table = PLANT_WIDTH + 21  # after the nominal constants and the option count
-    count = int(consts[table - 1])
+    table = PLANT_WIDTH + 26  # the options' [threshold, kind] (EpisodeSampler.consts)
+    count = int(consts[table - 2])
     option = 0
     while option < count - 1 and not v[REFERENCE_CHOICE] < consts[table + 2 * option]:
         option += 1
@@ -378,7 +378,7 @@ def start_kernel(
         plant[i, c] = consts[c]
     for c in range(3):
         plant[i, BETA + c] = beta[c]
-    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, amplitudes, stds, flags, options
+    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, amplitudes, stds, flags, x0, options
     for j in range(2):
         plant[i, DEADZONE + j] = consts[nominal + j] * v[2 + j]  # b_r * scale
         plant[i, DEADZONE + 2 + j] = consts[nominal + 2 + j] * v[4 + j]  # b_l * scale
@@ -392,15 +392,19 @@ def start_kernel(
     for c in range(4):
         plant[i, NOISE_STD + c] = consts[nominal + 12 + c] * v[13]
         noise[i, c] = 0.0
-    start_reference(i, v, consts, plant)
-    rest_start = consts[nominal + 19] != 0.0
-    row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
-    for j in range(2):
-        qd, dqd, _ = trajectory_terms(plant[i, REFERENCE_KIND], 0.0, row, j)
-        if rest_start:
-            dqd = 0.0
-        state[i, j] = x0[j] if override else qd + v[THETA_OFF + j]
-        state[i, 2 + j] = x0[2 + j] if override else dqd + v[DTHETA_OFF + j]
+    if consts[nominal + 25] != 0.0:  # a reference drawn per episode: its rows and its start
+        start_reference(i, v, consts, plant)
+        rest_start = consts[nominal + 19] != 0.0
+        row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
+        for j in range(2):
+            qd, dqd, _ = trajectory_terms(plant[i, REFERENCE_KIND], 0.0, row, j)
+            if rest_start:
+                dqd = 0.0
+            state[i, j] = x0[j] if override else qd + v[THETA_OFF + j]
+            state[i, 2 + j] = x0[2 + j] if override else dqd + v[DTHETA_OFF + j]
+    else:  # a fixed one: its rows came with the plant row, its start (computed once) here
+        for c in range(4):
+            state[i, c] = x0[c] if override else consts[nominal + 20 + c] + v[THETA_OFF + c]
     t[i] = 0.0
     for j in range(2):
         commanded[i, j] = applied[i, j] = 0.0

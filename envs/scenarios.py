@@ -28,6 +28,7 @@ from dzarm.envs.dynamics import (
     MINIMUM_JERK_REFERENCE,
     SINE_SUM_REFERENCE,
     TRAJECTORY_WIDTH,
+    trajectory_scale_terms,
     trajectory_start,
 )
 from dzarm.envs.params import (
@@ -660,32 +661,40 @@ class EpisodeSampler:
     def consts(self) -> NDArray[np.float64]:
         """The scenario's constants for :func:`dzarm.envs.batch.start_kernel`, (CONSTS_WIDTH,).
 
-        Layout (:data:`CONSTS_WIDTH` = 84): the plant row of the base vector (55, the
-        columns of ``PlantBatch.packed``; the reference columns are written per episode), the
-        nominal dead-zone rows b_r, b_l, mu_r, mu_l (8), the disturbance amplitudes (l2 then
-        persistent, 4), the noise stds at scale 1 (4), [count, mass_varies, noisy,
-        rest_start] (4), the number of reference options (1) and, per option up to
-        MAX_REFERENCE_OPTIONS, [threshold, kind] (8).
+        Layout (:data:`CONSTS_WIDTH` = 89): the plant row of the base vector (55, the
+        columns of ``PlantBatch.packed``; a fixed reference's kind, parameter row and scale row
+        are in it), the nominal dead-zone rows b_r, b_l, mu_r, mu_l (8), the disturbance
+        amplitudes (l2 then persistent, 4), the noise stds at scale 1 (4), [count,
+        mass_varies, noisy, rest_start] (4), a fixed reference's initial state before offsets
+        (4, zeros if drawn), [number of reference options, reference_drawn] (2) and, per
+        option up to MAX_REFERENCE_OPTIONS, [threshold, kind] (8).
         """
         sc, dz, d = self.scenario, self.scenario.deadzone, self.scenario.disturbance
         std = (sc.noise.theta_std, sc.noise.theta_std, sc.noise.dtheta_std, sc.noise.dtheta_std)
+        kind, trajectory = self.reference_row(self.base)
+        if self.reference_drawn:  # start_kernel writes the rows per episode
+            kind, trajectory, scale = 0, np.zeros(TRAJECTORY_WIDTH), (0.0, 0.0, 0.0)
+        else:  # what start_kernel would compute, once
+            scale = trajectory_scale_terms(kind, trajectory)
         row = np.concatenate([
             self.beta, self.scenario.arm.lengths, np.zeros(8), np.zeros(12),
-            np.zeros(3), sc.torque_limit, np.zeros(4), np.zeros(1 + TRAJECTORY_WIDTH),
+            scale, sc.torque_limit, np.zeros(4), [kind], trajectory,
         ])  # fmt: skip
         row[13:25] = d.as_array().reshape(-1)  # amplitudes and phases are set per episode
         options = np.zeros(2 * MAX_REFERENCE_OPTIONS)
         for o, (_, source) in enumerate(self.options):
             options[2 * o : 2 * o + 2] = (self.thresholds[o], source.kind)
+        x0 = np.zeros(4) if self._x0 is None else self._x0
         return np.concatenate([
             row, [*dz.b_r, *dz.b_l, *dz.mu_r, *dz.left_slopes],
             [*d.l2_amplitude, *d.persistent_amplitude], std,
             [self.count, float(self.mass_varies), float(sc.noise.active),
-             float(self._rest_start)], [len(self.options)], options,
+             float(self._rest_start)], x0, [len(self.options), float(self.reference_drawn)],
+            options,
         ])  # fmt: skip
 
 
-CONSTS_WIDTH = 84
+CONSTS_WIDTH = 89
 """Width of :attr:`EpisodeSampler.consts`."""
 
 
