@@ -234,8 +234,9 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     The two-link arm with unknown actuator dead-zones of :class:`dzarm.envs.DeadZoneArmEnv`
     (same physics, scenarios and seeds), driven by a normalised torque held for 10 ms, to
-    track the scenario's reference (eq. 49). Training distribution: ``randomized`` (the
-    default); evaluation: ``paper`` and the held-out ``test`` scenarios.
+    track the scenario's reference (eq. 49, or the episode's drawn one). Training
+    distribution: ``randomized`` (the default); evaluation: ``paper`` and the held-out
+    ``test`` scenarios.
 
     ## Action Space
 
