@@ -572,3 +572,15 @@ def test_controllers_are_given_each_episodes_scale_row() -> None:
         env = DeadZoneArmEnv("test-point-to-point")
         env.reset(seed=ep.seed)
         np.testing.assert_array_equal(row, env.reference.scale)
+
+
+@pytest.mark.parametrize("name", ["paper", *DRAWN])
+def test_a_training_snapshot_keeps_the_episodes_reference(name: str) -> None:
+    """dzarm train's checkpoints store each arm's episode as JSON; the reference comes back."""
+    import json
+
+    from dzarm.train import state
+
+    episode = SCENARIOS[name].sample(np.random.default_rng(3))
+    restored = state._from_json_dataclass(json.loads(state._episode_json(episode)))
+    assert restored == episode and type(restored.reference) is type(episode.reference)

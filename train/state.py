@@ -30,7 +30,16 @@ import numpy as np
 
 from dzarm.controllers import Controller
 from dzarm.envs.batch import PlantBatch
-from dzarm.envs.params import ArmParams, DeadZoneParams, Disturbance, SensorNoise, Truth
+from dzarm.envs.params import (
+    ArmParams,
+    DeadZoneParams,
+    Disturbance,
+    PointToPoint,
+    Reference,
+    SensorNoise,
+    SineSum,
+    Truth,
+)
 from dzarm.envs.scenarios import EpisodeSpec
 from dzarm.envs.task import DeadZoneArmTrackVectorEnv, TaskBatch
 from dzarm.eval.files import atomic_path
@@ -53,8 +62,11 @@ REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "don
 MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining")
 """SB3 counters that shape training (``_num_timesteps_at_start`` only times a session)."""
 _DATACLASSES = {cls.__name__: cls for cls in (EpisodeSpec, Truth, ArmParams, DeadZoneParams,
-                                              Disturbance, SensorNoise)}  # fmt: skip
-"""The only classes a snapshot may rebuild (episodes), by name."""
+                                              Disturbance, SensorNoise, Reference, SineSum,
+                                              PointToPoint)}  # fmt: skip
+"""The only classes a snapshot may rebuild (episodes, with their references), by name. A
+snapshot from before episodes carried their reference rebuilds them on eq. 49, which is what
+they tracked."""
 
 
 class CorruptSnapshot(ValueError):
