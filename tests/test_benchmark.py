@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from dzarm.envs import TEST_SET
 from dzarm.eval.score import normalised_score
 from dzarm.train import benchmark as bm
 
@@ -30,7 +31,8 @@ def test_the_shipped_protocol_reads() -> None:
     protocol = bm.read_protocol(PROTOCOL)
     assert protocol.tag == "dzarm-track-v1" and protocol.env_id == "dzarm/DeadZoneArmTrack-v0"
     assert protocol.train_scenario == "randomized" and protocol.eval_seeds == (0, 1, 2, 3, 4)
-    assert protocol.expanded_scenarios[0] == "paper" and len(protocol.expanded_scenarios) == 7
+    # "test" expands to the held-out set as registered now (issue 15's references included)
+    assert protocol.expanded_scenarios == ["paper", *TEST_SET]
     assert protocol.min_training_seeds >= 5 and "oracle" in protocol.fixed
     assert [r.label for r in protocol.learned][:3] == [
         "PPO (pure RL)", "SAC (pure RL)", "TD3 (pure RL)",

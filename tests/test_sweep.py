@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from dzarm.envs import TEST_SET
 from dzarm.eval.cli import main
 from dzarm.train import sweep as sw
 from dzarm.train.sweep_report import mean_ci
@@ -183,7 +184,7 @@ def test_the_shipped_manifest_is_the_shipped_recipe_with_five_seeds(
         for name, value in cell.config.items():
             if name not in ("seed", "tensorboard"):  # fields newer than the recipe: defaults
                 assert recipe.get(name, sw.TRAIN_FIELDS[name].default) == value, name
-        assert cell.evaluation.expanded[0] == "paper" and len(cell.evaluation.expanded) == 7
+        assert cell.evaluation.expanded == ["paper", *TEST_SET]  # the held-out set as now
         assert cell.evaluation.seeds == (0, 1, 2, 3, 4) and cell.evaluation.seconds is None
     assert main(["sweep", str(SHIPPED), "--dry-run"]) == 0
     assert "5 cells" in capsys.readouterr().out
