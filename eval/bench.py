@@ -980,10 +980,10 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
         if suite.per_scenario_seconds is not None:
             rate = suite.arm_steps / suite.per_scenario_seconds
             lines.append(f"| one batch per scenario (`run_batch` in a loop) "
-                         f"| {suite.per_scenario_seconds:.2f} | {_rate(rate)} "
+                         f"| {suite.per_scenario_seconds:.3g} | {_rate(rate)} "
                          f"| {_pct(result.share(rate))} |")  # fmt: skip
         rate = suite.arm_steps / suite.seconds
-        lines.append(f"| `evaluate(controllers, scenarios, seeds)` | {suite.seconds:.2f} "
+        lines.append(f"| `evaluate(controllers, scenarios, seeds)` | {suite.seconds:.3g} "
                      f"| {_rate(rate)} | {_pct(result.share(rate))} |")  # fmt: skip
     lines += ["", "## Residual training loop", ""]
     tr = result.training
