@@ -301,12 +301,11 @@ class AdaptiveLaw(Controller):
         if self.beta0.shape != (3,):
             raise ValueError(f"beta0 must have 3 entries (a1, a2, a3), got {self.beta0.shape}")
         self.name = name or type(self).__name__
-        self._g = gains.arrays()
+        g = gains.arrays()
         if bounds is not None:
             lo, hi = bounds.beta_a_interval(gains.kbar)
         else:
             lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
-        g = self._g
         fast = np.zeros(4)  # columns P_FAST_*
         if fast_mode is not None and bounds is not None:
             slope = np.asarray(fast_mode.slope_max or bounds.mu_max)
