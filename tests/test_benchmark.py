@@ -136,6 +136,20 @@ def test_cell_numbers_score_each_scenario_against_the_anchors(tmp_path: Path) ->
     assert bm.cell_numbers(result, tmp_path / "seed=3", anchors).wall_time_s == 480.0
 
 
+def test_tracking_counts_episodes_and_averages_each_link_over_the_tracked_ones() -> None:
+    def metrics(e1: float, e2: float, diverged: bool = False, lost: bool = False) -> Any:
+        entry = {**_episode("paper", 0, 0.0, diverged), "lost_tracking": lost,
+                 "rms_error": [e1, e2]}  # fmt: skip
+        return bm._metrics(entry)
+
+    episodes = [metrics(1e-3, 3e-3), metrics(3e-3, 5e-3), metrics(float("nan"), 9.0, True),
+                metrics(2.0, 2.0, lost=True)]  # fmt: skip
+    out = bm.tracking(episodes)
+    assert (out["episodes"], out["diverged"], out["lost_tracking"]) == (4, 1, 1)
+    assert out["rms_link"] == pytest.approx([2e-3, 4e-3])  # the two tracked episodes only
+    assert bm.tracking([metrics(1.0, 1.0, True)])["rms_link"] == [None, None]
+
+
 class _FakeManifest:
     def __init__(self, ids: list[str]) -> None:
         self._ids = ids
@@ -162,6 +176,10 @@ def test_a_learned_row_aggregates_over_training_seeds(tmp_path: Path) -> None:
     assert out["iqm"]["mean"] == pytest.approx(np.mean(scores))  # one scenario
     assert out["budget"]["control_steps"] == 20_000
     assert out["budget"]["wall_time_s_max"] == pytest.approx(102.0)
+    track = out["tracking"]
+    assert (track["episodes"], track["diverged"], track["lost_tracking"]) == (6, 0, 0)
+    assert track["rms_link"][1]["mean"] == pytest.approx(7e-3 / 3)  # mean over the seeds
+    assert track["rms_link"][1]["low"] <= 7e-3 / 3 <= track["rms_link"][1]["high"]
     # fewer seeds than the protocol asks: reported, flagged incomplete
     short = bm.learned_row(row, _FakeManifest(["seed=0"]), protocol, anchors)
     assert short["seeds"] == 1 and not short["complete"] and short["scenarios"]["paper"][
@@ -188,6 +206,10 @@ def test_the_report_has_every_row_and_marks_the_oracle(tmp_path: Path) -> None:
     text = (tmp_path / "report" / "benchmark.md").read_text()
     assert "oracle (privileged)" in text and "PPO (pure RL) (incomplete: 2 of 5 seeds)" in text
     assert "`dzarm benchmark --smoke`" in text and "## Budget" in text
+    assert "| PPO (pure RL) (incomplete: 2 of 5 seeds) |" not in text.split("## Tracking")[1]
+    # 2 seeds x 1 episode; both seeds' errors equal: a point interval
+    assert "| PPO (pure RL) | 2 | 0 | 0 | 0.200 [0.200, 0.200] | 0.200 [0.200, 0.200] |" in text
+    assert rows[0]["tracking"]["episodes"] == 1 and rows[0]["tracking"]["rms_link"][0] > 0
     assert (tmp_path / "report" / "learning_curves.png").stat().st_size > 10_000
     data = json.loads((tmp_path / "report" / "benchmark.json").read_text())
     assert len(data["rows"]) == 4 and len(paths) == 3

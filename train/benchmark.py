@@ -228,6 +228,7 @@ def fixed_rows(protocol: Protocol) -> tuple[list[dict[str, Any]], dict[str, dict
             "scenarios": {s: {"score": _point(r.score), "error": _point(r.error),
                               "capped": r.n_capped} for s, r in per.items()},
             "iqm": _point(_iqm([r.score for r in per.values()])),
+            "tracking": tracking([e.metrics for e in evaluation.select(name)]),
         })  # fmt: skip
     return rows, anchors
 
@@ -270,6 +271,22 @@ def _num(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
+def tracking(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
+    """How many of a row's evaluation episodes diverged or lost tracking, and each link's error.
+
+    The error is the mean steady-state RMS error of each link [rad] over the episodes that did
+    neither (issue 14: "finishes every episode, <= 1 mrad on each link").
+    """
+    kept = [m for m in episodes if not m.diverged and not m.lost_tracking]
+    links = [[m.rms_error[j] for m in kept if math.isfinite(m.rms_error[j])] for j in (0, 1)]
+    return {
+        "episodes": len(episodes),
+        "diverged": sum(m.diverged for m in episodes),
+        "lost_tracking": sum(m.lost_tracking and not m.diverged for m in episodes),
+        "rms_link": [float(np.mean(v)) if v else None for v in links],
+    }
+
+
 @dataclass
 class CellNumbers:
     """One finished cell (training seed): per scenario its error and score, and its budget."""
@@ -283,6 +300,7 @@ class CellNumbers:
     control_steps: int
     wall_time_s: float | None
     curve: list[tuple[int, float]] = field(default_factory=list)
+    tracking: dict[str, Any] = field(default_factory=dict)
 
 
 def cell_numbers(result: dict[str, Any], folder: Path,
@@ -293,9 +311,11 @@ def cell_numbers(result: dict[str, Any], folder: Path,
     evaluation = result["evaluation"]
     policy = evaluation["config"]["controllers"][0]
     errors, scores, capped = {}, {}, {}
+    every = []
     for scenario in evaluation["config"]["scenarios"]:
         episodes = [_metrics(e) for e in evaluation["episodes"]
                     if e["controller"] == policy and e["scenario"] == scenario]  # fmt: skip
+        every += episodes
         error, n_capped = scenario_error(episodes)
         anchor = anchors[scenario]
         errors[scenario], capped[scenario] = error, n_capped
@@ -315,7 +335,7 @@ def cell_numbers(result: dict[str, Any], folder: Path,
         wall = json.loads(recipe.read_text()).get("wall_time_s", wall)
     return CellNumbers(
         result["id"], int(config["seed"]), errors, scores, capped, int(config["timesteps"]),
-        int(config["timesteps"]) * int(config["hold"]), wall, curve,
+        int(config["timesteps"]) * int(config["hold"]), wall, curve, tracking(every),
     )  # fmt: skip
 
 
@@ -364,7 +384,21 @@ def learned_row(row: LearnedRow, manifest: Any, protocol: Protocol,
         "wall_time_s_max": float(np.max(walls)) if walls else None,
     }
     out["curves"] = [{"seed": c.seed, "points": c.curve} for c in cells]
+    out["tracking"] = {
+        "episodes": sum(c.tracking["episodes"] for c in cells),
+        "diverged": sum(c.tracking["diverged"] for c in cells),
+        "lost_tracking": sum(c.tracking["lost_tracking"] for c in cells),
+        # per link: mean [CI] over training seeds of each seed's mean over its episodes
+        "rms_link": [_seed_mean([c.tracking["rms_link"][j] for c in cells]) for j in (0, 1)],
+    }
     return out
+
+
+def _seed_mean(values: Sequence[float | None]) -> dict[str, Any] | None:
+    from dzarm.eval.stats import mean_ci
+
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return mean_ci(finite) if finite else None
 
 
 # --- the report ------------------------------------------------------------------------------
@@ -401,6 +435,14 @@ def _error(entry: dict[str, Any] | None) -> str:
     if not entry or entry.get("mean") is None:
         return "—"
     return _ci(entry, 1e3, 3 if entry["mean"] < 1e-3 else 2)
+
+
+def _link(value: dict[str, Any] | float | None) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, dict):
+        return _ci(value, 1e3, 3)
+    return f"{value * 1e3:.3f}"
 
 
 def render_markdown(report: dict[str, Any], command: str) -> str:
@@ -445,6 +487,20 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
                 text += f" ({entry['capped']} capped)"
             cells.append(text)
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Tracking, per link", "",
+              "Every evaluation episode of the row (learned rows: every training seed's): how "
+              "many diverged or lost tracking, and the steady-state RMS error of each link "
+              "[mrad], the mean over the episodes that did neither (learned rows: mean [95% "
+              "bootstrap interval] over training seeds).", "",
+              "| row | episodes | diverged | lost tracking | RMS e1 [mrad] | RMS e2 [mrad] |",
+              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for row in report["rows"]:
+        track = row.get("tracking")
+        if not track:
+            continue
+        links = [_link(v) for v in track["rms_link"]]
+        lines.append(f"| {row['label']} | {track['episodes']} | {track['diverged']} | "
+                     f"{track['lost_tracking']} | {links[0]} | {links[1]} |")  # fmt: skip
     lines += ["", "## Budget", "", f"Machine: {report['machine']}.", "",
               "| row | seeds | agent steps per run | control steps (0.5 ms) "
               "| training wall time per run [min] |", "|---|---:|---:|---:|---:|"]  # fmt: skip
