@@ -17,9 +17,10 @@ What one run measures (each figure the best of ``repeats`` timed runs after a wa
 - **Memory per arm**: the bytes of the vector env's per-arm arrays (``nbytes`` of every array
   with a leading N axis, found by walking its attributes), and how much more of everything it
   allocates (:mod:`tracemalloc`: construction, reset, one step) each extra arm costs.
-- **Test suite**: every ``test`` scenario x 5 seeds x every analytic controller, once one batch
-  per scenario (:func:`dzarm.eval.harness.run_batch` in a loop) and once through
-  :func:`dzarm.eval.harness.evaluate`; one timed run each.
+- **Test suite**: every ``test`` scenario x 5 seeds x every analytic controller through
+  :func:`dzarm.eval.harness.evaluate` with ``traces=False`` (the metrics, as tables, scores and
+  sweeps use them: the timed target), then with the per-step arrays kept, then one batch per
+  scenario (:func:`dzarm.eval.harness.run_batch` in a loop, arrays kept); one timed run each.
 - **Residual training loop**: agent steps/s of a short PPO run with ``dzarm train``'s settings,
   split into simulation (the vector env's ``step``), policy inference (the policy's
   ``forward``) and gradient updates (``train()``), after one warm-up rollout. The model comes
@@ -434,7 +435,11 @@ class SuiteResult:
     episodes: int
     arm_steps: int
     seconds: float
+    """``evaluate(..., traces=False)``: every episode's metrics, no per-step arrays."""
     per_scenario_seconds: float | None = None
+    """``run_batch`` per scenario, arrays kept (None if not measured)."""
+    traced_seconds: float | None = None
+    """``evaluate()`` keeping every per-step array (None if not measured)."""
 
     @property
     def speedup(self) -> float | None:
@@ -465,27 +470,32 @@ def suite_config() -> tuple[list[Any], list[int], list[str]]:
     return list(TEST_SET), list(SUITE_SEEDS), analytic_controllers()
 
 
-def time_test_suite(per_scenario: bool = True) -> SuiteResult:
-    """Time ``evaluate(controllers, scenarios, seeds)`` on :func:`suite_config` (no sinks).
+def time_test_suite(per_scenario: bool = True, traced: bool = True) -> SuiteResult:
+    """Time ``evaluate(controllers, scenarios, seeds, traces=False)`` on :func:`suite_config`.
 
-    With ``per_scenario``, first time the same work as one ``run_batch`` per scenario.
+    Then, with ``traced``, the same keeping every per-step array, and with ``per_scenario``
+    one ``run_batch`` per scenario (arrays kept). No sinks.
     """
     from dzarm.eval.harness import evaluate, run_batch, total_steps
 
     scenarios, seeds, controllers = suite_config()
-    old = None
+    start = time.perf_counter()
+    evaluation = evaluate(controllers, scenarios, seeds, traces=False)
+    seconds = time.perf_counter() - start
+    with_arrays = old = None
+    if traced:
+        start = time.perf_counter()
+        evaluate(controllers, scenarios, seeds)
+        with_arrays = time.perf_counter() - start
     if per_scenario:
         start = time.perf_counter()
         for scenario in scenarios:
             run_batch(controllers, scenario, seeds)
         old = time.perf_counter() - start
-    start = time.perf_counter()
-    evaluation = evaluate(controllers, scenarios, seeds)
-    seconds = time.perf_counter() - start
     arm_steps = total_steps(scenarios) * len(seeds) * len(controllers)
     names = [getattr(s, "name", s) for s in scenarios]
     return SuiteResult(names, seeds, controllers, len(evaluation.episodes), arm_steps, seconds,
-                       old)  # fmt: skip
+                       old, with_arrays)  # fmt: skip
 
 
 # --- residual training loop ---------------------------------------------------------------
@@ -692,12 +702,13 @@ def targets(result: BenchResult) -> list[Target]:
     out: list[Target] = []
     suite = result.suite
     if suite is None:
-        out += [Target("test suite, evaluate()", f"<= {TARGET_SUITE_SECONDS:g} s", "—", None),
+        out += [Target("test suite, evaluate(traces=False)", f"<= {TARGET_SUITE_SECONDS:g} s",
+                       "—", None),
                 Target(f"test suite, speed-up over the {SUITE_BASELINE_SECONDS:g} s quoted "
                        "in issue 12", f">= {TARGET_SUITE_SPEEDUP:g}x", "—", None)]  # fmt: skip
     else:
         met = suite.seconds <= TARGET_SUITE_SECONDS
-        out.append(Target("test suite, evaluate()", f"<= {TARGET_SUITE_SECONDS:g} s",
+        out.append(Target("test suite, evaluate(traces=False)", f"<= {TARGET_SUITE_SECONDS:g} s",
                           f"{suite.seconds:.2f} s", met))  # fmt: skip
         speedup = SUITE_BASELINE_SECONDS / suite.seconds
         out.append(Target(
@@ -982,9 +993,15 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
             lines.append(f"| one batch per scenario (`run_batch` in a loop) "
                          f"| {suite.per_scenario_seconds:.3g} | {_rate(rate)} "
                          f"| {_pct(result.share(rate))} |")  # fmt: skip
+        if suite.traced_seconds is not None:
+            rate = suite.arm_steps / suite.traced_seconds
+            lines.append(f"| `evaluate(controllers, scenarios, seeds)`, every per-step array "
+                         f"kept | {suite.traced_seconds:.3g} | {_rate(rate)} "
+                         f"| {_pct(result.share(rate))} |")  # fmt: skip
         rate = suite.arm_steps / suite.seconds
-        lines.append(f"| `evaluate(controllers, scenarios, seeds)` | {suite.seconds:.3g} "
-                     f"| {_rate(rate)} | {_pct(result.share(rate))} |")  # fmt: skip
+        lines.append(f"| `evaluate(controllers, scenarios, seeds, traces=False)`: the metrics "
+                     f"(the target) | {suite.seconds:.3g} | {_rate(rate)} "
+                     f"| {_pct(result.share(rate))} |")  # fmt: skip
     lines += ["", "## Residual training loop", ""]
     tr = result.training
     if tr is None:
@@ -1032,9 +1049,11 @@ def format_text(result: BenchResult) -> str:
     else:
         old = ("" if suite.per_scenario_seconds is None
                else f", one batch per scenario {suite.per_scenario_seconds:.2f} s")  # fmt: skip
+        kept = ("" if suite.traced_seconds is None
+                else f", with every array {suite.traced_seconds:.2f} s")  # fmt: skip
         lines.append(f"test suite: {len(suite.scenarios)} scenarios x {len(suite.seeds)} seeds x "
                      f"{len(suite.controllers)} controllers = {suite.episodes} episodes: "
-                     f"evaluate() {suite.seconds:.2f} s{old}")  # fmt: skip
+                     f"evaluate(traces=False) {suite.seconds:.2f} s{kept}{old}")  # fmt: skip
     tr = result.training
     if tr is None:
         lines.append("training loop: skipped")

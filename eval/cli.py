@@ -750,6 +750,7 @@ def run_eval(args: argparse.Namespace) -> int:
                 args.seeds,
                 control_period=args.control_period,
                 progress=bar.update,
+                traces=not args.no_plots or rrd is not None,  # else only the tables: metrics
             )
     scores = None if args.no_score else score_rows(evaluation)
     print(format_table(evaluation, scores=scores, added=added))

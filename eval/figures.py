@@ -652,6 +652,7 @@ def paper_figures(
     Each figure is written once per format (``out/<name>.<format>``); returns the paths.
     """
     formats, dpi = check_formats(formats), check_dpi(dpi)
+    evaluation.require_traces("the figures")
     out.mkdir(parents=True, exist_ok=True)
     episodes = [evaluation.select(c, scenario)[0] for c in evaluation.controllers
                 if evaluation.select(c, scenario)]  # fmt: skip

@@ -25,10 +25,19 @@ from dzarm.controllers.bank import fusable, fuse
 from dzarm.envs import Scenario, Truth, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch
-from dzarm.envs.dynamics import tip_position
+from dzarm.envs.dynamics import tip_position, tip_terms
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import THETA_D
-from dzarm.eval.metrics import EpisodeMetrics, episode_metrics, summarize
+from dzarm.eval.metrics import (
+    STEADY_STATE_START,
+    TIME_TOLERANCE,
+    EpisodeMetrics,
+    add_sample,
+    empty_moments,
+    episode_metrics,
+    metrics_from_moments,
+    summarize,
+)
 
 FloatArray = NDArray[np.float64]
 PROGRESS_EVERY = 500  # control steps between progress updates
@@ -56,7 +65,9 @@ class EpisodeResult:
     """Per-step arrays and metrics of one episode.
 
     Sample k is the state at t_k = k dt, the estimates that computed torque k, and the torque
-    held over [t_k, t_k + dt].
+    held over [t_k, t_k + dt]. An untraced result (``traced`` False: ``evaluate(...,
+    traces=False)``) has its metrics only: its per-step arrays have no rows and ``estimates``
+    is empty.
 
     Attributes:
         controller: Controller name.
@@ -76,6 +87,7 @@ class EpisodeResult:
         truth: The episode's true plant.
         metrics: docs/model.md §6 metrics.
         controller_info: The controller's ``describe()`` output, if it has one.
+        traced: Whether the per-step arrays were kept.
     """
 
     controller: str
@@ -95,6 +107,7 @@ class EpisodeResult:
     truth: Truth
     metrics: EpisodeMetrics
     controller_info: dict[str, Any] = field(default_factory=dict)
+    traced: bool = True
 
     @property
     def error(self) -> FloatArray:
@@ -299,6 +312,8 @@ class _Trace:
     torque: FloatArray
     applied: FloatArray
     reward: FloatArray
+    _chunk: FloatArray = field(init=False, repr=False)
+    _r0: int = field(default=0, init=False, repr=False)
 
     @classmethod
     def empty(cls, limit: NDArray[np.int64]) -> _Trace:
@@ -318,6 +333,78 @@ class _Trace:
     def rows(self, i: int, steps: int) -> slice:
         """Arm i's first ``steps`` rows."""
         return slice(int(self.offset[i]), int(self.offset[i]) + steps)
+
+    def begin(self, sim: ArmBatch) -> None:
+        """Record every arm's sample 0."""
+        self._chunk = np.zeros((min(CHUNK, int(self.limit.max())), sim.num_arms, 12))
+        self._r0 = 0
+        _record_start(sim.t, sim.state, sim.obs, self._chunk)
+
+    def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
+        """Record control step k of ``arms`` (sample k's torque, sample k + 1's state)."""
+        self._r0 = _record_step(
+            k, self._r0, arms, book.active, book.steps, self.offset, self.limit, sim.t,
+            sim.state, sim.obs, sim.commanded, sim.applied, sim.reward, self._chunk,
+            *self.outputs,
+        )  # fmt: skip
+
+    def finish(self, book: EpisodeBook) -> None:
+        """Copy the last samples out of the chunk."""
+        _flush(self._r0, book.steps, self._chunk, self.offset, self.limit, *self.outputs)
+
+
+@numba.njit(cache=True)
+def _note_before(arms, t, state, obs, before):  # pragma: no cover
+    """Keep what sample k needs from the state that control step k starts from."""
+    for m in range(arms.shape[0]):
+        i = arms[m]
+        before[i, 0] = t[i]
+        for j in range(2):
+            before[i, 1 + j], before[i, 3 + j] = state[i, j], obs[i, THETA_D + j]
+
+
+@numba.njit(cache=True)
+def _accumulate(arms, before, commanded, lengths, start, moments):  # pragma: no cover
+    """Add sample k (``before`` and step k's commanded torque) to each arm's moments."""
+    for m in range(arms.shape[0]):
+        i = arms[m]
+        q1, q2, r1, r2 = before[i, 1], before[i, 2], before[i, 3], before[i, 4]
+        l1, l2 = lengths[i, 0], lengths[i, 1]
+        x, y = tip_terms(q1, q2, l1, l2)
+        xr, yr = tip_terms(r1, r2, l1, l2)
+        add_sample(moments[i], before[i, 0] >= start, q1 - r1, q2 - r2, x - xr, y - yr,
+                   commanded[i, 0], commanded[i, 1])  # fmt: skip
+
+
+@dataclass
+class _Moments:
+    """The untraced recorder: each arm's metric sums, added step by step, no per-step rows.
+
+    :func:`dzarm.eval.metrics.add_sample` does the arithmetic of ``episode_metrics`` on the
+    trace, sample by sample in the same order, so the metrics are the same numbers.
+    """
+
+    limit: NDArray[np.int64]
+    lengths: FloatArray
+    moments: FloatArray = field(init=False)
+    before: FloatArray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.limit)
+        self.moments = np.tile(empty_moments(), (n, 1))
+        self.before = np.zeros((n, 5))
+
+    def begin(self, sim: ArmBatch) -> None:
+        _note_before(np.arange(sim.num_arms, dtype=np.int64), sim.t, sim.state, sim.obs,
+                     self.before)  # fmt: skip
+
+    def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
+        _accumulate(arms, self.before, sim.commanded, self.lengths,
+                    STEADY_STATE_START - TIME_TOLERANCE, self.moments)  # fmt: skip
+        _note_before(arms, sim.t, sim.state, sim.obs, self.before)
+
+    def finish(self, book: EpisodeBook) -> None:
+        pass
 
 
 def _build_groups(
@@ -347,8 +434,8 @@ def _build_groups(
     return groups
 
 
-def _runners(groups: Sequence[_Group], trace: _Trace) -> list[_Group]:
-    """The groups the loop calls, each with its estimate buffers.
+def _runners(groups: Sequence[_Group], trace: _Trace | _Moments) -> list[_Group]:
+    """The groups the loop calls, each with its estimate buffers (a trace's only).
 
     A run of adjacent groups whose controllers :func:`fusable` accepts becomes one group of a
     :class:`~dzarm.controllers.bank.LawBank`: one call per step instead of one per controller,
@@ -374,6 +461,8 @@ def _runners(groups: Sequence[_Group], trace: _Trace) -> list[_Group]:
             close()
             runners.append(group)
     close()
+    if not isinstance(trace, _Trace):
+        return runners
     for group in runners:
         limit = trace.limit[group.arms].copy()
         offset = trace.offset[group.arms] - trace.offset[group.arms.start]
@@ -442,7 +531,7 @@ def _check_distinct(controllers: Sequence[ControllerSpec]) -> None:
 def _simulate(
     sim: ArmBatch,
     groups: Sequence[_Group],
-    trace: _Trace,
+    trace: _Trace | _Moments,
     parts: NDArray[np.int64],
     part_steps: Sequence[int],
     progress: Callable[[int], object] | None,
@@ -463,10 +552,7 @@ def _simulate(
     action = np.zeros((n, 2))
     arms = np.arange(n, dtype=np.int64)
     obs = sim.obs
-    offset, outputs = trace.offset, trace.outputs
-    chunk = np.zeros((min(CHUNK, int(limit.max())), n, 12))
-    _record_start(sim.t, sim.state, obs, chunk)
-    r0 = 0
+    trace.begin(sim)
     running = np.bincount(parts, minlength=len(part_steps))  # arms still running, per entry
     finished_steps, live_parts = 0, int((running > 0).sum())
     total = sum(steps for steps, count in zip(part_steps, running, strict=True) if count)
@@ -478,10 +564,7 @@ def _simulate(
                 _record_estimates(group, k)
             action[group.arms] = group.act(obs[group.arms])
         sim.step(action, arms=arms)
-        r0 = _record_step(
-            k, r0, arms, book.active, book.steps, offset, limit, sim.t, sim.state, obs,
-            sim.commanded, sim.applied, sim.reward, chunk, *outputs,
-        )  # fmt: skip
+        trace.record(k, arms, book, sim)
         if book.advance_arms(arms, sim.diverged):
             terminated = arms[book.terminated[arms]]
             ended = arms[book.terminated[arms] | book.truncated[arms]]
@@ -503,7 +586,7 @@ def _simulate(
             reported = done
         if len(arms) == 0:
             break
-    _flush(r0, book.steps, chunk, offset, limit, *outputs)
+    trace.finish(book)
     return book, diverged_at
 
 
@@ -544,16 +627,50 @@ def _results(
     return out
 
 
+_NO_ROWS = np.zeros(0)
+_NO_ROWS_2 = np.zeros((0, 2))
+
+
+def _untraced_results(
+    jobs: Sequence[_Job], groups: Sequence[_Group], sim: ArmBatch, moments: _Moments,
+    book: EpisodeBook, diverged_at: FloatArray,
+) -> list[list[EpisodeResult]]:  # fmt: skip
+    """The results of each controller (outer) and job (inner): metrics, no per-step rows."""
+    out = []
+    for j, group in enumerate(groups):
+        results = []
+        for k, job in enumerate(jobs):
+            i = j * len(jobs) + k
+            episode = sim.episodes[i]
+            assert episode is not None
+            hit = bool(np.isfinite(diverged_at[i]))
+            metrics = metrics_from_moments(
+                moments.moments[i], int(book.steps[i]), diverged=hit,
+                diverged_at=float(diverged_at[i]) if hit else None,
+            )  # fmt: skip
+            results.append(EpisodeResult(
+                controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
+                t=_NO_ROWS, theta=_NO_ROWS_2, dtheta=_NO_ROWS_2, theta_d=_NO_ROWS_2,
+                torque=_NO_ROWS_2, applied_torque=_NO_ROWS_2, tip=_NO_ROWS_2,
+                reference_tip=_NO_ROWS_2, reward=_NO_ROWS, estimates={}, truth=episode.truth,
+                metrics=metrics, controller_info=group.describe(), traced=False,
+            ))  # fmt: skip
+        out.append(results)
+    return out
+
+
 def _run_jobs(
     controllers: Sequence[ControllerSpec],
     jobs: Sequence[_Job],
     part_steps: Sequence[int],
     progress: Callable[[int], object] | None,
+    traces: bool = True,
 ) -> list[list[EpisodeResult]]:
     """Run every controller on every job in one :class:`ArmBatch` (the jobs share a ``time``).
 
     Arms are laid out controller-major, so each controller drives one contiguous slice; each
-    arm has its own scenario, seed and length. Returns results per controller, then per job.
+    arm has its own scenario, seed and length. Returns results per controller, then per job;
+    without ``traces``, metrics only (no per-step rows are kept).
     """
     arms = list(jobs) * len(controllers)
     scenarios = [job.scenario for job in arms]
@@ -561,13 +678,16 @@ def _run_jobs(
     sim.tips = False  # _results derives the tips from the recorded angles
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
-    trace = _Trace.empty(np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64))
+    limit = np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64)
+    recorder = _Trace.empty(limit) if traces else _Moments(limit, sim.plant.lengths.copy())
     groups = _build_groups(controllers, sim, len(jobs))
-    runners = _runners(groups, trace)
+    runners = _runners(groups, recorder)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)
-    book, diverged_at = _simulate(sim, runners, trace, parts, part_steps, progress)
-    _share_estimates(groups, runners, trace)
-    return _results(jobs, groups, sim, trace, book, diverged_at)
+    book, diverged_at = _simulate(sim, runners, recorder, parts, part_steps, progress)
+    if isinstance(recorder, _Moments):
+        return _untraced_results(jobs, groups, sim, recorder, book, diverged_at)
+    _share_estimates(groups, runners, recorder)
+    return _results(jobs, groups, sim, recorder, book, diverged_at)
 
 
 def _steps(scenario: Scenario, seconds: float | None) -> int:
@@ -588,6 +708,7 @@ def run_batch(
     control_period: float | None = None,
     seconds: float | None = None,
     progress: Callable[[int], object] | None = None,
+    traces: bool = True,
 ) -> list[EpisodeResult]:
     """Run every controller on every seed of one scenario as one batch of arms.
 
@@ -603,6 +724,8 @@ def run_batch(
         control_period: Overrides the scenario's control period [s].
         seconds: Overrides the episode length [s].
         progress: Called with the number of control steps done since its last call.
+        traces: Keep the per-step arrays and estimates; False keeps the metrics only (the
+            same numbers, without the memory: for tables, scores and sweeps).
     """
     _check_distinct(controllers)
     sc = resolve_scenario(scenario, control_period)
@@ -610,7 +733,7 @@ def run_batch(
     jobs = [_Job(sc, _seed(seed), steps, 0) for seed in seeds]
     if not jobs:
         return []
-    return [r for per in _run_jobs(controllers, jobs, [steps], progress) for r in per]
+    return [r for per in _run_jobs(controllers, jobs, [steps], progress, traces) for r in per]
 
 
 def _seed(seed: Any) -> int:
@@ -641,6 +764,14 @@ class Evaluation:
             if (controller is None or e.controller == controller)
             and (scenario is None or e.scenario.name == scenario)
         ]  # fmt: skip
+
+    def require_traces(self, what: str) -> None:
+        """Raise a clear error if an episode kept no per-step arrays (``traces=False``)."""
+        if any(not e.traced for e in self.episodes):
+            raise ValueError(
+                f"{what} needs the per-step arrays, but this evaluation kept the metrics only "
+                "(evaluate(..., traces=False)); evaluate again with traces=True"
+            )
 
     def only(self, controllers: Iterable[str]) -> Evaluation:
         """The episodes of ``controllers`` (names), with ``config["controllers"]`` to match."""
@@ -688,6 +819,7 @@ def evaluate(
     *,
     control_period: float | None = None,
     progress: Callable[[int], object] | None = None,
+    traces: bool = True,
 ) -> Evaluation:
     """Run every controller on every scenario and seed, in as few batches as possible.
 
@@ -706,6 +838,9 @@ def evaluate(
         control_period: Overrides every scenario's control period [s].
         progress: Called with the number of control steps just simulated (e.g.
             ``tqdm(total=total_steps(scenarios)).update``); the calls sum to that total.
+        traces: Keep every episode's per-step arrays and estimates (figures and recordings
+            need them). False keeps the metrics only: the same metrics, bit for bit, without
+            writing the rows (about 170 bytes per arm-step, 1 GB for the test suite).
     """
     seeds = [_seed(s) for s in seeds]
     _check_distinct(controllers)
@@ -719,7 +854,7 @@ def evaluate(
         if not jobs or not controllers:
             continue
         steps = [part_steps[p] if p in parts else 0 for p in range(len(resolved))]
-        per_controller = _run_jobs(controllers, jobs, steps, progress)
+        per_controller = _run_jobs(controllers, jobs, steps, progress, traces)
         for n, p in enumerate(parts):
             chunk = slice(n * len(seeds), (n + 1) * len(seeds))
             by_part[p] = [results[chunk] for results in per_controller]

@@ -83,19 +83,39 @@ def _moments(t, error, tip_error, torque, start):  # pragma: no cover
 
     A NaN propagates into the sums and maxima, as in numpy's ``mean`` and ``max``.
     """
+    out = empty_moments()
+    for k in range(t.shape[0]):
+        add_sample(out, t[k] >= start, error[k, 0], error[k, 1], tip_error[k, 0],
+                   tip_error[k, 1], torque[k, 0], torque[k, 1])  # fmt: skip
+    return out
+
+
+@numba.njit(cache=True)
+def empty_moments():  # pragma: no cover
+    """The sums and maxima of :func:`_moments` before any sample."""
     out = np.zeros(10)
     out[3] = out[4] = out[8] = out[9] = -np.inf
-    for k in range(t.shape[0]):
-        if t[k] >= start:
-            out[0] += 1.0
-            out[5] += tip_error[k, 0] ** 2 + tip_error[k, 1] ** 2
-            for j in range(2):
-                out[1 + j] += error[k, j] ** 2
-                out[3 + j] = _max(out[3 + j], abs(error[k, j]))
-        for j in range(2):
-            out[6 + j] += torque[k, j] ** 2
-            out[8 + j] = _max(out[8 + j], abs(torque[k, j]))
     return out
+
+
+@numba.njit(cache=True)
+def add_sample(out, steady, e1, e2, tip_x, tip_y, tau1, tau2):  # pragma: no cover
+    """Add one sample to the sums and maxima ``out`` of :func:`_moments` (in place).
+
+    The one definition of the arithmetic: the harness's untraced path calls it step by step,
+    so its metrics are those of the recorded arrays, bit for bit.
+    """
+    if steady:
+        out[0] += 1.0
+        out[5] += tip_x**2 + tip_y**2
+        out[1] += e1**2
+        out[3] = _max(out[3], abs(e1))
+        out[2] += e2**2
+        out[4] = _max(out[4], abs(e2))
+    out[6] += tau1**2
+    out[8] = _max(out[8], abs(tau1))
+    out[7] += tau2**2
+    out[9] = _max(out[9], abs(tau2))
 
 
 def episode_metrics(
@@ -120,6 +140,16 @@ def episode_metrics(
     """
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (t, error, tip_error, torque)]
     m = _moments(f64[0], f64[1], f64[2], f64[3], steady_state_start - TIME_TOLERANCE)
+    return metrics_from_moments(m, len(torque), diverged, diverged_at)
+
+
+def metrics_from_moments(
+    m: FloatArray, samples: int, diverged: bool = False, diverged_at: float | None = None
+) -> EpisodeMetrics:
+    """The metrics from the 10 sums and maxima of :func:`_moments` over ``samples`` samples.
+
+    The harness's untraced path accumulates the same sums step by step, in the same order.
+    """
     nan2 = np.full(2, np.nan)
     n = m[0]
     if n > 0:
@@ -127,8 +157,8 @@ def episode_metrics(
         rms_tip = float(np.sqrt(m[5] / n))
     else:
         rms_error, max_error, rms_tip = nan2, nan2, float("nan")
-    if len(torque):
-        rms_torque, max_torque = np.sqrt(m[6:8] / len(torque)), m[8:10]
+    if samples:
+        rms_torque, max_torque = np.sqrt(m[6:8] / samples), m[8:10]
     else:
         rms_torque, max_torque = nan2, nan2
     lost = not diverged and not bool(np.all(rms_error <= LOST_TRACKING_RMS))  # NaN counts as lost

@@ -267,6 +267,7 @@ def write_recording(
     """
     if decimate is not None and (int(decimate) != decimate or decimate < 1):
         raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
+    evaluation.require_traces("a recording")
     path = Path(path)
     several_seeds = len({e.seed for e in evaluation.episodes}) > 1
     # The file is renamed into place only after the `with rec:` block wrote its footer.

@@ -291,8 +291,11 @@ def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
     assert randomized - paper >= bench_noise_block_bytes()  # sensor noise has its blocks
 
     suite = _table(md, "Test-suite evaluation")
-    assert [row[0] for row in suite] == ["one batch per scenario (`run_batch` in a loop)",
-                                         "`evaluate(controllers, scenarios, seeds)`"]  # fmt: skip
+    assert [row[0] for row in suite] == [
+        "one batch per scenario (`run_batch` in a loop)",
+        "`evaluate(controllers, scenarios, seeds)`, every per-step array kept",
+        "`evaluate(controllers, scenarios, seeds, traces=False)`: the metrics (the target)",
+    ]
     assert all(_number(row[1]) > 0 for row in suite)
     assert (
         f"Scenarios: {TEST_SET[0]}; seeds: 0; controllers: hinf (1 episodes, 400 arm-steps)" in md
@@ -323,7 +326,7 @@ def test_skip_suite_still_writes_the_section(
     assert "## Test-suite evaluation\n\nSkipped (--skip-suite)." in md
     goals = {row[0]: row[3] for row in _table(md, "Targets")}
     assert goals["vector env + hinf at N = 4096, share of the roofline"] == "—"  # no N = 4096
-    assert goals["test suite, evaluate()"] == "—"
+    assert goals["test suite, evaluate(traces=False)"] == "—"
 
 
 @pytest.mark.parametrize(

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -483,3 +484,35 @@ def test_a_controller_object_drives_every_scenario_of_its_batch() -> None:
     _assert_same_episodes(together, alone)
     with pytest.raises(ValueError, match="twice"):
         evaluate([ctrl, ctrl], scenarios, [0])
+
+
+def test_an_untraced_evaluation_has_the_same_metrics_bit_for_bit(tmp_path: Path) -> None:
+    """evaluate(traces=False) keeps no per-step arrays, and its metrics are those computed from
+    the arrays (the same sums, in the same order): every field, NaN of an early divergence,
+    divergence times and sensor noise included. The sinks that need arrays refuse it."""
+    scenarios = [
+        _short("paper", 2.4),  # past the 2 s steady-state start
+        _short("paper", 0.9, period=1e-3),  # hinf diverges at 1 ms
+        _short("test-sensor-noise", 2.2),
+        _short("test-point-to-point", 2.1),
+    ]
+    controllers = ["hinf", "hinf-proj", "case1", "hinf+dzi", "hinf+adzi", "residual"]
+    traced = evaluate(controllers, scenarios, [0, 2])
+    untraced = evaluate(controllers, scenarios, [0, 2], traces=False)
+    diverged = 0
+    for old, new in zip(traced.episodes, untraced.episodes, strict=True):
+        assert (new.controller, new.scenario, new.seed) == (old.controller, old.scenario, old.seed)
+        assert repr(new.metrics) == repr(old.metrics), (new.controller, new.scenario.name)
+        assert old.traced and not new.traced
+        assert new.t.shape == (0,) and new.theta.shape == (0, 2) and len(old.t) > 0
+        assert new.estimates == {} and new.truth == old.truth
+        diverged += new.metrics.diverged
+    assert diverged >= 1 and repr(traced.summary()) == repr(untraced.summary())
+    from dzarm.eval.recording import write_recording
+
+    with pytest.raises(ValueError, match="traces=True"):
+        write_recording(untraced, tmp_path / "x.rrd")
+    from dzarm.eval.figures import paper_figures
+
+    with pytest.raises(ValueError, match="per-step arrays"):
+        paper_figures(untraced, "paper", tmp_path)

@@ -216,7 +216,7 @@ def fixed_rows(protocol: Protocol) -> tuple[list[dict[str, Any]], dict[str, dict
     scenarios = [get_scenario(s) for s in protocol.expanded_scenarios]
     if protocol.seconds is not None:
         scenarios = [replace(s, episode_seconds=protocol.seconds) for s in scenarios]
-    evaluation = evaluate(names, scenarios, list(protocol.eval_seeds))
+    evaluation = evaluate(names, scenarios, list(protocol.eval_seeds), traces=False)
     scores = score_rows(evaluation)
     anchors = {r.scenario: {"zero": r.zero_error, "hundred": r.hundred_error} for r in scores}
     rows = []
