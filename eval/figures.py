@@ -200,6 +200,22 @@ def time_windows(
     ]
 
 
+def period_window(episodes: Sequence[EpisodeResult]) -> Window:
+    """The time window of ``fig_period_link2``: the last period of the reference.
+
+    Eq. 49's period is 2 pi / w; a scenario whose reference is drawn per episode has no one
+    period, and gets the last ``ZOOM_SECONDS``.
+    """
+    from dzarm.envs import Reference
+
+    end = max(float(ep.t[-1] + ep.dt) for ep in episodes)
+    reference = episodes[0].scenario.reference
+    if isinstance(reference, Reference):
+        period = 2.0 * math.pi / reference.frequency
+        return Window(max(0.0, end - period), end, f"last reference period ({period:.3g} s)")
+    return Window(max(0.0, end - ZOOM_SECONDS), end, f"last {ZOOM_SECONDS:g} s")
+
+
 def envelope(
     t: np.ndarray, y: np.ndarray, start: float, stop: float, bins: int = ENVELOPE_BINS
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -628,6 +644,10 @@ def _plots(
         _Plot("fig8_torque_link2", "Fig. 8: input torque, link 2", _rows_height(n) + 0.2,
               lambda f: draw_torques(f, episodes, 1, windows)),
     ]  # fmt: skip
+    plots.append(_Plot(
+        "fig_period_link2", "Error angle of link 2 over the last reference period",
+        _rows_height(n), lambda f: draw_errors(f, episodes, 1, [period_window(episodes)]),
+    ))  # fmt: skip
     adaptive = [ep for ep in episodes if ep.estimates]
     estimates = None
     if adaptive:

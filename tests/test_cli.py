@@ -25,7 +25,8 @@ from dzarm.eval.cli import (
 
 FIGURES = (
     "fig3_reference.png", "fig4_error_link1.png", "fig5_error_link2.png", "fig6_tip.png",
-    "fig7_torque_link1.png", "fig8_torque_link2.png", "overview.png", "rms_errors.png",
+    "fig7_torque_link1.png", "fig8_torque_link2.png", "fig_period_link2.png", "overview.png",
+    "rms_errors.png",
 )  # fmt: skip
 
 

@@ -24,7 +24,8 @@ SECONDS = 0.6
 """Episode length of the test runs [s]: short, so the figures are fast to draw."""
 
 NAMES = ("fig3_reference", "fig4_error_link1", "fig5_error_link2", "fig6_tip",
-         "fig7_torque_link1", "fig8_torque_link2", "fig_estimates", "overview")  # fmt: skip
+         "fig7_torque_link1", "fig8_torque_link2", "fig_period_link2", "fig_estimates",
+         "overview")  # fmt: skip
 SIGNATURES = {"png": (b"\x89PNG\r\n\x1a\n",), "pdf": (b"%PDF",), "svg": (b"<?xml", b"<svg")}
 
 ZOOM = {"zoom_after": 0.3, "zoom_seconds": 0.1}
@@ -202,13 +203,25 @@ def test_every_axis_label_has_a_unit(drawn: dict[str, dict[str, Figure]]) -> Non
 def test_each_controller_gets_its_own_row(
     short: Evaluation, drawn: dict[str, dict[str, Figure]]
 ) -> None:
-    for name in ("fig4_error_link1", "fig5_error_link2", "fig7_torque_link1", "fig8_torque_link2"):
+    for name in ("fig4_error_link1", "fig5_error_link2", "fig7_torque_link1", "fig8_torque_link2",
+                 "fig_period_link2"):
         axes = drawn["short"][name].axes
         assert len(axes) == len(short.episodes), name
         colours = [tuple(ax.lines[-1].get_color()) for ax in axes]
         assert len(set(colours)) == len(axes), name  # one trace per panel
     tip = drawn["short"]["fig6_tip"].axes
     assert [ax.get_title().split("\n")[0] for ax in tip] == ["hinf", "hinf-proj", "case1"]
+
+
+def test_the_period_figure_shows_the_last_reference_period(short: Evaluation) -> None:
+    from dzarm.eval.figures import period_window
+
+    episodes = short.select(scenario=short.scenarios[0])
+    window = period_window(episodes)
+    end = float(episodes[0].t[-1] + episodes[0].dt)
+    frequency = episodes[0].scenario.reference.frequency  # eq. 49
+    assert window.stop == end
+    assert window.start == pytest.approx(max(0.0, end - 2 * np.pi / frequency))
 
 
 def test_a_long_episode_gets_zoom_panels_beside_an_envelope(
