@@ -203,8 +203,13 @@ def test_every_axis_label_has_a_unit(drawn: dict[str, dict[str, Figure]]) -> Non
 def test_each_controller_gets_its_own_row(
     short: Evaluation, drawn: dict[str, dict[str, Figure]]
 ) -> None:
-    for name in ("fig4_error_link1", "fig5_error_link2", "fig7_torque_link1", "fig8_torque_link2",
-                 "fig_period_link2"):
+    for name in (
+        "fig4_error_link1",
+        "fig5_error_link2",
+        "fig7_torque_link1",
+        "fig8_torque_link2",
+        "fig_period_link2",
+    ):
         axes = drawn["short"][name].axes
         assert len(axes) == len(short.episodes), name
         colours = [tuple(ax.lines[-1].get_color()) for ax in axes]
