@@ -51,3 +51,31 @@ def test_harness_gives_the_controller_each_arm_reference() -> None:
     assert len(spy.calls) == 2 * 5  # two arms, 100 steps, hold 20
     for k, call in enumerate(spy.calls):
         _reference_features(call[0], (k // 2) * 20 * 5e-4, SLOW.reference)
+
+
+def test_the_error_scale_sets_what_the_agent_reads_of_the_error() -> None:
+    """error_scale s: the error features are e / s and de / (10 s), clipped at 10; the other
+    features do not change. Bad scales are clear errors; recipes without it read 1 mrad."""
+    import pytest
+
+    from dzarm.train.residual import (
+        ERROR_SCALE,
+        OBS_CLIP,
+        ResidualConfig,
+        agent_observation,
+    )
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(6, 10))
+    obs[:, :4] = rng.normal(scale=1e-5, size=(6, 4))  # small errors: theta, dtheta near 0
+    obs[:, 4:8] = 0.0  # theta_d = dtheta_d = 0: the errors are theta and dtheta
+    beta = np.ones((6, 2))
+    coarse = agent_observation(obs, beta)
+    fine = agent_observation(obs, beta, error_scale=ERROR_SCALE / 100)
+    assert np.allclose(fine[:, :4], np.clip(100 * coarse[:, :4], -OBS_CLIP, OBS_CLIP))
+    assert np.array_equal(fine[:, 4:], coarse[:, 4:])
+    assert np.abs(coarse[:, :4]).max() < 0.1 < np.abs(fine[:, :4]).max()
+    for bad in (0.0, -1e-3, float("nan"), True, "1e-3"):
+        with pytest.raises(ValueError, match="error_scale"):
+            ResidualConfig(error_scale=bad)  # type: ignore[arg-type]
+    assert ResidualConfig().error_scale == ERROR_SCALE

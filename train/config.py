@@ -24,7 +24,7 @@ POSITIVE_INTS = ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epoc
 """Integer fields that must be >= 1."""
 PERIODS = ("eval_every", "checkpoint_every", "learning_starts")
 """Integer fields that must be >= 0 (0: never)."""
-RESIDUAL_ONLY = ("base", "alpha")
+RESIDUAL_ONLY = ("base", "alpha", "error_scale")
 """Fields of the residual composition: ``--task track`` refuses values other than the defaults."""
 MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
@@ -78,6 +78,10 @@ class TrainConfig:
     hold: int = _opt(DEFAULT_HOLD, "control steps an agent action is held (20 = 10 ms)")
     alpha: tuple[float, float] = _opt(
         ResidualConfig.alpha, "residual scale per joint [N m] (task residual)"
+    )
+    error_scale: float = _opt(
+        ResidualConfig.error_scale,
+        "joint error that reads 1 in the agent's observation [rad] (task residual)",
     )
     learning_rate: float = _opt(3e-4, "optimiser learning rate")
     gamma: float = _opt(0.98, "discount per agent step")
@@ -176,9 +180,11 @@ class TrainConfig:
                 raise ValueError(
                     f"{label}: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}"
                 )
-        ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha)
+        ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha,
+                       error_scale=self.error_scale)  # fmt: skip
         if self.task == "track":
-            now = {"base": self.base, "alpha": tuple(float(a) for a in self.alpha)}
+            now = {"base": self.base, "alpha": tuple(float(a) for a in self.alpha),
+                   "error_scale": self.error_scale}  # fmt: skip
             changed = [n for n in RESIDUAL_ONLY if now[n] != _DEFAULTS[n]]
             if changed:
                 raise ValueError(
@@ -216,7 +222,8 @@ class TrainConfig:
     @property
     def residual(self) -> ResidualConfig:
         """The residual composition of this run."""
-        return ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha)
+        return ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha,
+                              error_scale=self.error_scale)  # fmt: skip
 
     @property
     def name(self) -> str:
@@ -249,7 +256,8 @@ def parse_ent_coef(value: Any) -> str | float:
     return text if learned else x
 
 
-_DEFAULTS: dict[str, Any] = {"base": "hinf-proj", "alpha": tuple(ResidualConfig.alpha)}
+_DEFAULTS: dict[str, Any] = {"base": "hinf-proj", "alpha": tuple(ResidualConfig.alpha),
+                             "error_scale": ResidualConfig.error_scale}  # fmt: skip
 """The residual-only fields' defaults (what task track requires them to be)."""
 
 

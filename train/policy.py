@@ -31,7 +31,7 @@ from typing import Any
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.eval.files import atomic_path, write_text
 from dzarm.eval.metrics import nan_to_none
-from dzarm.train.residual import ResidualConfig, ResidualController
+from dzarm.train.residual import ERROR_SCALE, ResidualConfig, ResidualController
 from dzarm.train.track import TrackController
 
 SHIPPED_POLICY = "residual.safetensors"
@@ -287,8 +287,9 @@ def load_residual_controller(
     policy, recipe = _load_any(Path(model_path), "residual", trust_pickle)
     config = recipe["config"]
     residual = ResidualConfig(
-        base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"])
-    )
+        base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"]),
+        error_scale=config.get("error_scale", ERROR_SCALE),  # recipes before it: 1 mrad
+    )  # fmt: skip
     return ResidualController(policy, residual, dt=dt, name=name)
 
 

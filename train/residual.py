@@ -12,7 +12,8 @@ the control steps since each arm's last action and says when a new one is due. I
 - :class:`ResidualController`, a trained policy plus its base as a
   :class:`dzarm.controllers.Controller`, for the evaluation harness.
 
-Agent observation (14, float64, clipped to [-10, 10]): ``e / 1 mrad``, ``de / 10 mrad/s``,
+Agent observation (14, float64, clipped to [-10, 10]): ``e / s``, ``de / 10 s`` with the error
+scale s = ``ResidualConfig.error_scale`` (1 mrad by default),
 ``theta_d / |A|``, ``dtheta_d / (|A| w)``, ``ddtheta_d / (|A| w^2)`` with the amplitude A and
 frequency w of the episode's own reference (eq. 49), the nominal feed-forward torque
 ``M0 ddtheta_d + C0 dtheta_d`` divided by (5, 1) N m (its sign says which side of the
@@ -38,6 +39,8 @@ AGENT_OBS_DIM = 14
 OBS_CLIP = 10.0
 ERROR_SCALE = 1e-3  # rad
 RATE_ERROR_SCALE = 1e-2  # rad/s
+RATE_PER_ERROR = RATE_ERROR_SCALE / ERROR_SCALE
+"""The rate-error feature's scale per unit of the error's [1/s]: 10."""
 FEEDFORWARD_SCALE = (5.0, 1.0)  # N m
 DEFAULT_HOLD = 20
 """Control steps an agent action is held: 10 ms at the default 0.5 ms period."""
@@ -60,11 +63,15 @@ class ResidualConfig:
         base: Registered name of the base controller.
         hold: Control steps the agent's action is held (20 = 10 ms at 0.5 ms).
         alpha: Residual scale per joint [N m]; default the A4 upper break points (4, 1).
+        error_scale: The joint error that reads 1 in the agent's observation [rad] (the rate
+            error's is 10x it, per second); errors beyond 10x it saturate. 1 mrad suits a
+            base that tracks to a fraction of a milliradian; a finer base needs a finer scale.
     """
 
     base: str = "hinf-proj"
     hold: int = DEFAULT_HOLD
     alpha: tuple[float, float] = field(default=DEFAULT_BOUNDS.b_r_max)
+    error_scale: float = ERROR_SCALE
 
     def __post_init__(self) -> None:
         if int(self.hold) != self.hold or self.hold < 1:
@@ -73,10 +80,21 @@ class ResidualConfig:
         if len(alpha) != 2 or not all(np.isfinite(a) and a > 0 for a in alpha):
             raise ValueError(f"ResidualConfig.alpha must be two values > 0 [N m], got {alpha!r}")
         object.__setattr__(self, "alpha", alpha)
+        scale = self.error_scale
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not (
+            np.isfinite(scale) and scale > 0
+        ):
+            raise ValueError(
+                f"ResidualConfig.error_scale must be a number > 0 [rad], got {scale!r}"
+            )
+        object.__setattr__(self, "error_scale", float(scale))
 
 
 def agent_observation(
-    obs: FloatArray, beta_a: FloatArray, reference: FloatArray | None = None
+    obs: FloatArray,
+    beta_a: FloatArray,
+    reference: FloatArray | None = None,
+    error_scale: float = ERROR_SCALE,
 ) -> FloatArray:
     """The agent's normalised observation (N, 14) from env observations (N, 10).
 
@@ -84,6 +102,7 @@ def agent_observation(
         obs: Env observations, (N, 10).
         beta_a: The base controller's input-gain estimates, (N, 2).
         reference: Per-arm ``[A1, A2, w]`` of the tracked reference, (N, 3); eq. 49's if None.
+        error_scale: The error that reads 1 [rad] (``ResidualConfig.error_scale``).
     """
     o = split(obs)
     rows = np.broadcast_to(DEFAULT_REFERENCE_ROW if reference is None else reference,
@@ -94,8 +113,8 @@ def agent_observation(
     feedforward = regressor(o.theta_d, o.dtheta_d, o.dtheta_d, o.ddtheta_d) @ BETA0  # M0, C0
     out = np.concatenate(
         [
-            o.error / ERROR_SCALE,
-            o.rate_error / RATE_ERROR_SCALE,
+            o.error / error_scale,
+            o.rate_error / (RATE_PER_ERROR * error_scale),
             o.theta_d / amp,
             o.dtheta_d / (amp * w),
             o.ddtheta_d / (amp * w * w),
@@ -176,7 +195,7 @@ class ResidualComposer:
     def observe(self, obs: FloatArray) -> FloatArray:
         """The agent's observation (N, 14) of env observations (N, 10)."""
         beta_a = self.base.estimates().get("beta_a", np.zeros((obs.shape[0], 2)))
-        return agent_observation(obs, beta_a, self.reference)
+        return agent_observation(obs, beta_a, self.reference, self.config.error_scale)
 
 
 class ResidualController(Controller):

@@ -417,9 +417,10 @@ def make_residual_env(
     alpha: tuple[float, float] = ResidualConfig.alpha,
     control_period: float | None = None,
     render_mode: str | None = None,
+    error_scale: float = ResidualConfig.error_scale,
 ) -> ResidualEnv:
     """Entry point of ``dzarm/ResidualDeadZoneArm-v1``: a :class:`ResidualEnv`."""
-    config = ResidualConfig(base=base, hold=hold, alpha=alpha)
+    config = ResidualConfig(base=base, hold=hold, alpha=alpha, error_scale=error_scale)
     return ResidualEnv(scenario, config, control_period=control_period, render_mode=render_mode)
 
 
@@ -432,6 +433,7 @@ def make_residual_vector_env(
     control_period: float | None = None,
     max_episode_steps: int | None = None,
     render_mode: str | None = None,
+    error_scale: float = ResidualConfig.error_scale,
 ) -> ResidualVectorEnv:
     """Vector entry point of ``dzarm/ResidualDeadZoneArm-v1``: a :class:`ResidualVectorEnv`.
 
@@ -443,5 +445,5 @@ def make_residual_vector_env(
     """
     if render_mode is not None:
         raise ValueError(f"the residual vector env does not render; got {render_mode=}")
-    config = ResidualConfig(base=base, hold=hold, alpha=alpha)
+    config = ResidualConfig(base=base, hold=hold, alpha=alpha, error_scale=error_scale)
     return ResidualVectorEnv(num_envs, scenario, config, max_episode_steps, control_period)

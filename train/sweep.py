@@ -50,7 +50,7 @@ SWEEP_MANAGED = ("out", "run_name", "resume", "overwrite")
 NOT_HASHED = ("out", "run_name", "resume", "overwrite", "tensorboard")
 """Fields that do not change what a run learns, so not part of a cell's id."""
 ADDED_FIELDS = ("task", "buffer_size", "learning_starts", "train_freq", "gradient_steps", "tau",
-                "ent_coef", "action_noise")  # fmt: skip
+                "ent_coef", "action_noise", "error_scale")  # fmt: skip
 """TrainConfig fields added after the first sweeps: left out of a cell's hash while at their
 default (which trains what those sweeps trained), so earlier sweep folders keep their cells."""
 TABLES = ("sweep", "train", "grid", "evaluation")
