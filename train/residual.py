@@ -81,8 +81,10 @@ class ResidualConfig:
             raise ValueError(f"ResidualConfig.alpha must be two values > 0 [N m], got {alpha!r}")
         object.__setattr__(self, "alpha", alpha)
         scale = self.error_scale
-        if isinstance(scale, bool) or not isinstance(scale, int | float) or not (
-            np.isfinite(scale) and scale > 0
+        if (
+            isinstance(scale, bool)
+            or not isinstance(scale, int | float)
+            or not (np.isfinite(scale) and scale > 0)
         ):
             raise ValueError(
                 f"ResidualConfig.error_scale must be a number > 0 [rad], got {scale!r}"
