@@ -591,10 +591,10 @@ def _simulate(
 
 
 def _results(
-    jobs: Sequence[_Job], groups: Sequence[_Group], sim: ArmBatch, trace: _Trace,
+    jobs: Sequence[_Job], groups: Sequence[_Group], sim: ArmBatch, recorder: _Trace | _Moments,
     book: EpisodeBook, diverged_at: FloatArray,
 ) -> list[list[EpisodeResult]]:  # fmt: skip
-    """The results of each controller (outer) and job (inner), from the trace."""
+    """The results of each controller (outer) and job (inner), from the recorder."""
     out = []
     for j, group in enumerate(groups):
         results = []
@@ -602,27 +602,23 @@ def _results(
             i = j * len(jobs) + k
             episode = sim.episodes[i]
             assert episode is not None
-            T, truth = int(book.steps[i]), episode.truth
-            rows = trace.rows(i, T)
-            t, theta, theta_d = trace.t[rows], trace.theta[rows], trace.theta_d[rows]
-            tip = tip_position(theta, truth.arm.lengths)
-            reference_tip = tip_position(theta_d, truth.arm.lengths)
             hit = bool(np.isfinite(diverged_at[i]))
-            metrics = episode_metrics(
-                t, theta - theta_d, tip - reference_tip, trace.torque[rows],
-                diverged=hit, diverged_at=float(diverged_at[i]) if hit else None,
-            )  # fmt: skip
-            base = int(trace.offset[i] - trace.offset[group.arms.start])
-            estimates = {name: values[base : base + T].reshape(T, *group.shapes[name])
-                         for name, values in group.estimates.items()}  # fmt: skip
-            results.append(EpisodeResult(
-                controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
-                t=t, theta=theta, dtheta=trace.dtheta[rows], theta_d=theta_d,
-                torque=trace.torque[rows], applied_torque=trace.applied[rows], tip=tip,
-                reference_tip=reference_tip, reward=trace.reward[rows],
-                estimates=estimates, truth=truth, metrics=metrics,
-                controller_info=group.describe(),
-            ))  # fmt: skip
+            at = float(diverged_at[i]) if hit else None
+            steps = int(book.steps[i])
+            if isinstance(recorder, _Trace):
+                result = _traced_result(group, job, sim.dt, episode.truth, recorder, i, steps,
+                                        hit, at)  # fmt: skip
+            else:
+                metrics = metrics_from_moments(recorder.moments[i], steps, hit, at)
+                result = EpisodeResult(
+                    controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
+                    t=_NO_ROWS, theta=_NO_ROWS_2, dtheta=_NO_ROWS_2, theta_d=_NO_ROWS_2,
+                    torque=_NO_ROWS_2, applied_torque=_NO_ROWS_2, tip=_NO_ROWS_2,
+                    reference_tip=_NO_ROWS_2, reward=_NO_ROWS, estimates={},
+                    truth=episode.truth, metrics=metrics, controller_info=group.describe(),
+                    traced=False,
+                )  # fmt: skip
+            results.append(result)
         out.append(results)
     return out
 
@@ -631,32 +627,27 @@ _NO_ROWS = np.zeros(0)
 _NO_ROWS_2 = np.zeros((0, 2))
 
 
-def _untraced_results(
-    jobs: Sequence[_Job], groups: Sequence[_Group], sim: ArmBatch, moments: _Moments,
-    book: EpisodeBook, diverged_at: FloatArray,
-) -> list[list[EpisodeResult]]:  # fmt: skip
-    """The results of each controller (outer) and job (inner): metrics, no per-step rows."""
-    out = []
-    for j, group in enumerate(groups):
-        results = []
-        for k, job in enumerate(jobs):
-            i = j * len(jobs) + k
-            episode = sim.episodes[i]
-            assert episode is not None
-            hit = bool(np.isfinite(diverged_at[i]))
-            metrics = metrics_from_moments(
-                moments.moments[i], int(book.steps[i]), diverged=hit,
-                diverged_at=float(diverged_at[i]) if hit else None,
-            )  # fmt: skip
-            results.append(EpisodeResult(
-                controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
-                t=_NO_ROWS, theta=_NO_ROWS_2, dtheta=_NO_ROWS_2, theta_d=_NO_ROWS_2,
-                torque=_NO_ROWS_2, applied_torque=_NO_ROWS_2, tip=_NO_ROWS_2,
-                reference_tip=_NO_ROWS_2, reward=_NO_ROWS, estimates={}, truth=episode.truth,
-                metrics=metrics, controller_info=group.describe(), traced=False,
-            ))  # fmt: skip
-        out.append(results)
-    return out
+def _traced_result(
+    group: _Group, job: _Job, dt: float, truth: Truth, trace: _Trace, i: int, T: int,
+    hit: bool, diverged_at: float | None,
+) -> EpisodeResult:  # fmt: skip
+    """Arm i's episode, its arrays views of the trace, its metrics computed from them."""
+    rows = trace.rows(i, T)
+    t, theta, theta_d = trace.t[rows], trace.theta[rows], trace.theta_d[rows]
+    tip = tip_position(theta, truth.arm.lengths)
+    reference_tip = tip_position(theta_d, truth.arm.lengths)
+    metrics = episode_metrics(t, theta - theta_d, tip - reference_tip, trace.torque[rows],
+                              diverged=hit, diverged_at=diverged_at)  # fmt: skip
+    base = int(trace.offset[i] - trace.offset[group.arms.start])
+    estimates = {name: values[base : base + T].reshape(T, *group.shapes[name])
+                 for name, values in group.estimates.items()}  # fmt: skip
+    return EpisodeResult(
+        controller=group.name, scenario=job.scenario, seed=job.seed, dt=dt, t=t, theta=theta,
+        dtheta=trace.dtheta[rows], theta_d=theta_d, torque=trace.torque[rows],
+        applied_torque=trace.applied[rows], tip=tip, reference_tip=reference_tip,
+        reward=trace.reward[rows], estimates=estimates, truth=truth, metrics=metrics,
+        controller_info=group.describe(),
+    )  # fmt: skip
 
 
 def _run_jobs(
@@ -684,9 +675,8 @@ def _run_jobs(
     runners = _runners(groups, recorder)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)
     book, diverged_at = _simulate(sim, runners, recorder, parts, part_steps, progress)
-    if isinstance(recorder, _Moments):
-        return _untraced_results(jobs, groups, sim, recorder, book, diverged_at)
-    _share_estimates(groups, runners, recorder)
+    if isinstance(recorder, _Trace):
+        _share_estimates(groups, runners, recorder)
     return _results(jobs, groups, sim, recorder, book, diverged_at)
 
 
