@@ -517,17 +517,28 @@ def ideal_beta_a(ep: EpisodeResult) -> np.ndarray | None:
     return np.where(np.isclose(mu_r, mu_l), ideal, np.nan)
 
 
+INVERSE_KEYS = {"mu": "mu_r", "b_r": "b_r", "b_l": "b_l"}
+"""The adaptive inverse's estimates (``hinf+adzi``) and the true dead-zone fields they estimate."""
+
+
 def ideal_estimate(ep: EpisodeResult, key: str) -> np.ndarray | None:
-    """What an estimate would be on the episode's true plant: β̂a* (above) or êβ* = β − β0."""
+    """What an estimate would be on the episode's true plant.
+
+    β̂a* (above), êβ* = β − β0, or the true dead-zone's slope and break points for the adaptive
+    inverse's μ̂, b̂r and b̂l.
+    """
     if key == "beta_a":
         return ideal_beta_a(ep)
+    if key in INVERSE_KEYS:
+        return np.asarray(getattr(ep.truth.deadzone, INVERSE_KEYS[key]), dtype=float)
     law = law_info(ep.controller_info)
     if law is None or "beta0" not in law:
         return None
     return np.asarray(ep.truth.beta, dtype=float) - np.asarray(law["beta0"], dtype=float)
 
 
-ESTIMATES = (("beta_a", 0), ("beta_a", 1), ("e_beta", 0), ("e_beta", 1), ("e_beta", 2))
+ESTIMATES = (("beta_a", 0), ("beta_a", 1), ("e_beta", 0), ("e_beta", 1), ("e_beta", 2),
+             ("mu", 0), ("mu", 1), ("b_r", 0), ("b_r", 1), ("b_l", 0), ("b_l", 1))  # fmt: skip
 """The rows of the estimates figure: (key in ``EpisodeResult.estimates``, component)."""
 
 
@@ -540,6 +551,10 @@ def estimate_rows(episodes: Sequence[EpisodeResult]) -> list[tuple[str, int]]:
 def _estimate_label(key: str, k: int) -> str:
     if key == "beta_a":
         return rf"$\hat\beta_{{a,{k + 1}}}$ [–]"
+    if key == "mu":
+        return rf"$\hat\mu_{{{k + 1}}}$ [–]"
+    if key in ("b_r", "b_l"):
+        return rf"$\hat b_{{{key[-1]},{k + 1}}}$ [N m]"
     return rf"$\hat e_{{\beta,{k + 1}}}$ [kg m$^2$]"
 
 
@@ -577,8 +592,9 @@ def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
             # Only the first column labels a shared range; any own range labels every column.
             ax.tick_params(labelleft=j == 0 or any(own for _, own in limits))
             if v is None:
-                ax.text(0.5, 0.5, "not adapted\n(eq. 50)", transform=ax.transAxes,
-                        ha="center", va="center", color="0.4")  # fmt: skip
+                text = "no adaptive\ninverse" if key in INVERSE_KEYS else "not adapted\n(eq. 50)"
+                ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center",
+                        color="0.4")  # fmt: skip
                 continue
             if ideals[j] is not None:
                 ax.axhline(ideals[j], color="0.55", lw=2.5, alpha=0.5, zorder=1, gid="ideal")
@@ -595,7 +611,7 @@ def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     handles = [Line2D([], [], color="k", ls="--", lw=0.7),
                Line2D([], [], color="0.55", lw=2.5, alpha=0.5)]  # fmt: skip
     labels = [r"projection bounds of $\hat\beta_a$ (A4)",
-              r"true plant's value: $\bar k/\mu - 1$ and $\beta - \beta_0$"]  # fmt: skip
+              r"true value: $\bar k/\mu - 1$, $\beta - \beta_0$, the dead-zone's"]  # fmt: skip
     _legend_below(target, handles, labels, ncols=2)
 
 

@@ -284,7 +284,7 @@ def test_estimates_show_the_projection_bounds_of_hinf_proj(
     fig = drawn["short"]["fig_estimates"]
     columns = [ep.controller for ep in short.episodes]
     rows = figures.estimate_rows(short.episodes)
-    assert rows == list(figures.ESTIMATES)
+    assert rows == list(figures.ESTIMATES[:5])  # no adaptive inverse here: beta_a and e_beta
     axes = np.array(fig.axes).reshape(len(rows), len(columns))
     lo, hi = DEFAULT_BOUNDS.beta_a_interval((1.0, 1.0))
     proj = columns.index("hinf-proj")
@@ -300,6 +300,26 @@ def test_estimates_show_the_projection_bounds_of_hinf_proj(
     trace = axes[0, proj].lines[-1].get_ydata()
     np.testing.assert_array_equal(trace, beta_a[:, 0])
     assert beta_a.min() >= lo.min() - 1e-12 and beta_a.max() <= hi.max() + 1e-12
+
+
+def test_estimates_show_the_adaptive_inverse_against_the_true_dead_zone() -> None:
+    episodes = run_batch(["hinf-proj", "hinf+adzi"], "paper", [0], seconds=SECONDS)
+    rows = figures.estimate_rows(episodes)
+    assert rows == list(figures.ESTIMATES)  # hinf+adzi adds mu, b_r and b_l per joint
+    fig = plt.figure(figsize=(8, 12))
+    figures.draw_estimates(fig, episodes)
+    axes = np.array(fig.axes).reshape(len(rows), 2)
+    dz = episodes[1].truth.deadzone
+    for row, (key, k) in enumerate(rows):
+        if key not in figures.INVERSE_KEYS:
+            continue
+        assert axes[row, 0].texts[0].get_text() == "no adaptive\ninverse"  # hinf-proj
+        truth = getattr(dz, figures.INVERSE_KEYS[key])[k]
+        ideal = [line.get_ydata()[0] for line in axes[row, 1].lines if line.get_gid() == "ideal"]
+        assert ideal == pytest.approx([truth])
+        np.testing.assert_array_equal(axes[row, 1].lines[-1].get_ydata(),
+                                      episodes[1].estimates[key][:, k])  # fmt: skip
+    plt.close(fig)
 
 
 def test_projection_bounds_are_found_in_nested_descriptions(short: Evaluation) -> None:
