@@ -207,6 +207,22 @@ slope_max1 (1 + hi1) / kbar1, kbar2 / slope_max2 (g2 -> 1 + beta_a2), and its sw
 LAW_WIDTH = 26
 
 
+@register_jitable
+def fast_mode_beta_a2(p, i, cos2, use_v, dt):  # pragma: no cover
+    """Arm i's :class:`FastModeLimit` ceiling on beta_a2 at cos(theta2) = ``cos2``.
+
+    From its packed parameters ``p[i]`` (columns ``P_*``); never below the A4 interval's bottom.
+    The kernel and :meth:`AdaptiveLaw.beta_a_ceiling` both call it.
+    """
+    kd1 = p[i, P_B] + (0.5 / p[i, P_R] if use_v else 0.0)
+    kd2 = p[i, P_B + 1] + (0.5 / p[i, P_R + 1] if use_v else 0.0)
+    g2 = fast_mode_ceiling_terms(
+        p[i, P_BETA0], p[i, P_BETA0 + 1], p[i, P_BETA0 + 2], cos2, kd1, kd2, p[i, P_LAM], dt,
+        p[i, P_FAST_G1], p[i, P_FAST_RHO],
+    )  # fmt: skip
+    return max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
+
+
 @numba.njit(cache=True)
 def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
     """One control step of the shared law for every arm (see the module docstring).
@@ -221,8 +237,9 @@ def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
         e1, e2 = obs[i, THETA] - obs[i, THETA_D], q2 - obs[i, THETA_D + 1]
         de1, de2 = dq1 - obs[i, DTHETA_D], dq2 - obs[i, DTHETA_D + 1]
         s1, s2 = de1 + lam * e1, de2 + lam * e2
+        cos2 = np.cos(q2)
         y11, y12, y13, y22, y23 = regressor_terms(
-            np.cos(q2), np.sin(q2), dq1, dq2,
+            cos2, np.sin(q2), dq1, dq2,
             obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
             obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
         )  # fmt: skip
@@ -245,14 +262,7 @@ def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
                 beta_a[i, 0] = min(max(beta_a[i, 0], p[i, P_LO]), p[i, P_HI])
                 beta_a[i, 1] = min(max(beta_a[i, 1], p[i, P_LO + 1]), p[i, P_HI + 1])
             if p[i, P_FAST_MODE] != 0.0:  # docs/robust-adaptation.md, eq. R5
-                kd1 = p[i, P_B] + (0.5 / p[i, P_R] if use_v else 0.0)
-                kd2 = p[i, P_B + 1] + (0.5 / p[i, P_R + 1] if use_v else 0.0)
-                g2 = fast_mode_ceiling_terms(
-                    p[i, P_BETA0], p[i, P_BETA0 + 1], p[i, P_BETA0 + 2], np.cos(q2),
-                    kd1, kd2, lam, dt, p[i, P_FAST_G1], p[i, P_FAST_RHO],
-                )  # fmt: skip
-                ceiling = max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
-                beta_a[i, 1] = min(beta_a[i, 1], ceiling)
+                beta_a[i, 1] = min(beta_a[i, 1], fast_mode_beta_a2(p, i, cos2, use_v, dt))
         else:
             tau[i, 0] = -t01 / p[i, P_KBAR]  # eq. 50
             tau[i, 1] = -t02 / p[i, P_KBAR + 1]
@@ -348,18 +358,12 @@ class AdaptiveLaw(Controller):
         the kernel applies after each update, at the measured theta2); +inf without bounds.
         """
         theta2 = np.asarray(theta2, dtype=np.float64)
-        p = self.parameters
-        if p[P_FAST_MODE] == 0.0:
-            return np.full(theta2.shape, p[P_HI + 1])
-        kd = p[P_B : P_B + 2] + (0.5 / p[P_R : P_R + 2] if self.use_v else 0.0)
-        a1, a2, a3 = self.beta0
-        g2 = np.array([
-            fast_mode_ceiling_terms(a1, a2, a3, np.cos(q), kd[0], kd[1], p[P_LAM], self.dt,
-                                    p[P_FAST_G1], p[P_FAST_RHO])
-            for q in theta2.reshape(-1)
-        ]).reshape(theta2.shape)  # fmt: skip
-        ceiling = np.maximum(g2 * p[P_FAST_SCALE] - 1.0, p[P_LO + 1])
-        return np.minimum(ceiling, p[P_HI + 1])
+        p = self.parameters[None, :]
+        if p[0, P_FAST_MODE] == 0.0:
+            return np.full(theta2.shape, p[0, P_HI + 1])
+        ceiling = np.array([fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.dt)
+                            for q in theta2.reshape(-1)]).reshape(theta2.shape)  # fmt: skip
+        return np.minimum(ceiling, p[0, P_HI + 1])
 
     def estimates(self) -> dict[str, FloatArray]:
         """``e_beta`` (N, 3) and, when adapted, ``beta_a`` (N, 2)."""
