@@ -162,6 +162,8 @@ class PlantBatch:
             assert np.shares_memory(view, self.packed)
             view[...] = getattr(self, name)
             setattr(self, name, view)
+        self.bits = self.packed.view(np.int64)
+        """The same memory as int64: bit-for-bit comparisons of rows (the step's twins)."""
 
     @classmethod
     def empty(cls, n: int) -> PlantBatch:
@@ -194,8 +196,8 @@ class PlantBatch:
 
 
 @register_jitable
-def observe_arm(i, state, t, plant, noise, obs):
-    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`)."""
+def observe_reference(i, t, plant, obs):
+    """Fill arm i's theta_d, dtheta_d and ddtheta_d at its time ``t[i]``."""
     kind = plant[i, REFERENCE_KIND]
     if kind == SINE_REFERENCE:
         w = plant[i, REFERENCE + 2]
@@ -209,9 +211,36 @@ def observe_arm(i, state, t, plant, noise, obs):
         for j in range(2):
             qd, dqd, ddqd = trajectory_terms(kind, t[i], row, j)
             obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
+
+
+@register_jitable
+def observe_state(i, state, noise, obs):
+    """Fill arm i's measured theta and dtheta (its true state plus its noise sample)."""
     for j in range(2):
         obs[i, THETA + j] = state[i, j] + noise[i, j]
         obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
+
+
+@register_jitable
+def observe_arm(i, state, t, plant, noise, obs):
+    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`)."""
+    observe_reference(i, t, plant, obs)
+    observe_state(i, state, noise, obs)
+
+
+@register_jitable
+def same_columns(bits, i, p, start, stop):
+    """Arms i and p have bit-for-bit equal plant columns [start, stop) (``bits``: int64 view)."""
+    for c in range(start, stop):
+        if bits[i, c] != bits[p, c]:
+            return False
+    return True
+
+
+SHARED_T, SHARED_D, SHARED_REF, SHARED_WIDTH = 0, 1, 3, 9
+"""Columns of :class:`ArmBatch`'s scratch of each arm's time-only terms, which its twin may
+reuse (see :func:`_step_arms`): the step's start time, d(t) of each joint, then (theta_d,
+dtheta_d, ddtheta_d) of each joint."""
 
 
 @register_jitable
@@ -225,7 +254,7 @@ def reference_tip_arm(i, obs, plant, ref_tip):
 def _step_arms(
     arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
     torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
-    diverged,
+    diverged, twin, bits, stamp, sweep, shared,
 ):  # fmt: skip
     """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
@@ -240,10 +269,27 @@ def _step_arms(
     bool. ``trig`` (N, 3) caches ``[theta2, cos theta2, sin theta2]`` of the state from the
     tip for the next step's first RK4 stage; it is keyed by the value of theta2, so a state
     written elsewhere (a reset) just misses it.
+
+    Time-only terms are computed once per group of arms that share them. Arm i may copy, from
+    its ``twin[i]`` = p (an earlier arm, or -1), the disturbance d(t), the reference and the
+    reference tip, if p was stepped by this call (``stamp[p] == sweep``) from the same time and
+    the plant columns those terms read are bit-for-bit equal (``bits``, an int64 view of
+    ``plant``). The copy is then exactly what arm i would compute: the harness points the arms
+    of one episode under different controllers at each other, the vector env each arm at the
+    one before it (arms of a scenario that fixes its draws, in lockstep). ``shared`` (N,
+    SHARED_WIDTH) holds each arm's terms of this call; ``stamp`` (N,) int64 is set to ``sweep``.
     """
     h = dt / substeps
     for m in numba.prange(arms.shape[0]):
         i = arms[m]
+        p = twin[i]
+        share_d = share_r = False
+        if p >= 0 and stamp[p] == sweep and shared[p, SHARED_T] == t[i]:
+            share_d = same_columns(bits, i, p, DISTURBANCE, DISTURBANCE + 12)
+            share_r = same_columns(bits, i, p, REFERENCE, REFERENCE + 3) and same_columns(
+                bits, i, p, REFERENCE_KIND, PLANT_WIDTH
+            )
+        shared[i, SHARED_T], stamp[i] = t[i], sweep
         std = plant[i, NOISE_STD : NOISE_STD + 4]
         if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
             c = cursor[i]
@@ -265,10 +311,15 @@ def _step_arms(
             )  # fmt: skip
             u = applied[i, j]
             if plant[i, d + j] != 0.0 or plant[i, d + 6 + j] != 0.0:  # else d(t) is exactly 0
-                u += disturbance_terms(
-                    t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2], plant[i, d + 5],
-                    plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
-                )  # fmt: skip
+                if share_d:
+                    dist = shared[p, SHARED_D + j]
+                else:
+                    dist = disturbance_terms(
+                        t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2],
+                        plant[i, d + 5], plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
+                    )  # fmt: skip
+                shared[i, SHARED_D + j] = dist
+                u += dist
             if j == 0:
                 u1 = u
             else:
@@ -284,14 +335,29 @@ def _step_arms(
             q1, q2, dq1, dq2 = rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h)
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
         t[i] += dt
-        observe_arm(i, state, t, plant, noise, obs)
+        ref = SHARED_REF
+        if share_r:
+            for j in range(2):
+                obs[i, THETA_D + j] = shared[p, ref + 3 * j]
+                obs[i, DTHETA_D + j] = shared[p, ref + 3 * j + 1]
+                obs[i, DDTHETA_D + j] = shared[p, ref + 3 * j + 2]
+        else:
+            observe_reference(i, t, plant, obs)
+        for j in range(2):
+            shared[i, ref + 3 * j] = obs[i, THETA_D + j]
+            shared[i, ref + 3 * j + 1] = obs[i, DTHETA_D + j]
+            shared[i, ref + 3 * j + 2] = obs[i, DDTHETA_D + j]
+        observe_state(i, state, noise, obs)
         if tips:
             cos2, sin2 = np.cos(q2), np.sin(q2)
             trig[i, 0], trig[i, 1], trig[i, 2] = q2, cos2, sin2
             tip[i, 0], tip[i, 1] = tip_trig_terms(
                 np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
             )
-            reference_tip_arm(i, obs, plant, ref_tip)
+            if share_r and same_columns(bits, i, p, LENGTHS, LENGTHS + 2):
+                ref_tip[i, 0], ref_tip[i, 1] = ref_tip[p, 0], ref_tip[p, 1]
+            else:
+                reference_tip_arm(i, obs, plant, ref_tip)
         e_sq = u_sq = 0.0
         for j in range(2):
             e = state[i, j] - obs[i, THETA_D + j]  # true error
@@ -495,9 +561,9 @@ def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> 
 
 
 NOISE_BLOCK = 256
+"""Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
 """The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
-"""Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 
 
 class ArmBatch:
@@ -578,6 +644,34 @@ class ArmBatch:
         self._no_blocks = np.zeros((1, 1, 4))  # what the kernel reads when no arm is noisy
         self._cursor = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
+        self._twin = np.arange(-1, n - 1, dtype=np.int64)  # each arm's twin: the one before it
+        self._no_twins = np.full(n, -1, dtype=np.int64)  # for the parallel kernel
+        self._stamp = np.full(n, -1, dtype=np.int64)
+        self._sweep = 0
+        self._shared = np.zeros((n, SHARED_WIDTH))
+
+    @property
+    def twins(self) -> NDArray[np.int64]:
+        """Per arm i, the earlier arm whose time-only terms it may reuse (-1: none), (N,).
+
+        Only a hint for speed: the step reuses arm p's disturbance, reference and reference tip
+        only when they are bit for bit what arm i would compute (:func:`_step_arms`), so the
+        results never depend on it. By default each arm's twin is the arm before it.
+        """
+        return self._twin.copy()
+
+    @twins.setter
+    def twins(self, twins: Sequence[int] | NDArray[np.integer[Any]]) -> None:
+        n = self.num_arms
+        values = np.asarray(twins)
+        if values.shape != (n,) or not np.issubdtype(values.dtype, np.integer):
+            raise ValueError(f"ArmBatch.twins must be {n} integers, got {brief(twins)}")
+        bad = (values < -1) | (values >= np.arange(n))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"ArmBatch.twins[{i}] must be -1 or an earlier arm in [0, {i}), "
+                             f"got {int(values[i])}")  # fmt: skip
+        self._twin[:] = values
 
     @staticmethod
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
@@ -749,9 +843,12 @@ class ArmBatch:
         p, r = self.plant, self.reward_params
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
         kernel = step_kernel_parallel if parallel else step_kernel
+        self._sweep += 1
         kernel(
             arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
             self.dt, self.time.substeps, self._inverse_squares, r.torque_scale, r.torque_weight,
             self.commanded, self.applied, self.obs, self.tips, self.tip, self.ref_tip,
             self._trig, self.reward, self.diverged,
+            self._no_twins if parallel else self._twin,  # threads: no arm reads another's terms
+            p.bits, self._stamp, self._sweep, self._shared,
         )  # fmt: skip

@@ -67,6 +67,8 @@ ACTION_LIMIT = 1.0
 """Small torques are uniform in [-ACTION_LIMIT, ACTION_LIMIT] N m per joint."""
 WARMUP_STEPS = 500
 SUITE_SEEDS = tuple(range(5))
+SUITE_WARM_UP = 10
+"""Control steps of the untimed run before the timed suite."""
 MEMORY_ARMS = 512
 MEMORY_SCENARIOS = ("paper", "randomized")
 """Scenarios whose memory per arm is measured (``randomized`` has sensor noise)."""
@@ -473,12 +475,19 @@ def suite_config() -> tuple[list[Any], list[int], list[str]]:
 def time_test_suite(per_scenario: bool = True, traced: bool = True) -> SuiteResult:
     """Time ``evaluate(controllers, scenarios, seeds, traces=False)`` on :func:`suite_config`.
 
-    Then, with ``traced``, the same keeping every per-step array, and with ``per_scenario``
-    one ``run_batch`` per scenario (arrays kept). No sinks.
+    After a :data:`SUITE_WARM_UP`-step run of every controller (traced too if either later
+    path is timed), so that loading numba's cache of each kernel is not timed. Then, with
+    ``traced``, the same keeping every per-step array, and with ``per_scenario`` one
+    ``run_batch`` per scenario (arrays kept). No sinks.
     """
     from dzarm.eval.harness import evaluate, run_batch, total_steps
 
     scenarios, seeds, controllers = suite_config()
+    from dzarm.envs.arm_env import resolve_scenario
+
+    warm_up = SUITE_WARM_UP * resolve_scenario(scenarios[0]).time.control_period
+    for keep in (False, True) if traced or per_scenario else (False,):  # load numba's cache
+        run_batch(controllers, scenarios[0], seeds[:1], seconds=warm_up, traces=keep)
     start = time.perf_counter()
     evaluation = evaluate(controllers, scenarios, seeds, traces=False)
     seconds = time.perf_counter() - start
@@ -880,7 +889,8 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
         f"gymnasium {m['gymnasium']}, torch {m['torch']}, stable-baselines3 "
         f"{m['stable-baselines3']}",
         f"- Each rate is the best of {result.repeats} timed repeat(s) (time.perf_counter) after "
-        "a warm-up; the test suite and the training loop are timed once.",
+        "a warm-up; the test suite (after a 10-step run of every controller that loads its "
+        "compiled kernels) and the training loop are timed once.",
         "- Roofline: the best arm-steps/s of the plant-only kernel (`dzarm.eval.roofline`: "
         "dead-zone, RK4 under zero-order hold and the reference in one compiled loop on one "
         f"core) over the sizes N: **{_rate(result.roofline)} arm-steps/s**"

@@ -364,14 +364,30 @@ def _note_before(arms, t, state, obs, before):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _accumulate(arms, before, commanded, lengths, start, moments):  # pragma: no cover
-    """Add sample k (``before`` and step k's commanded torque) to each arm's moments."""
+def _accumulate(
+    arms, before, commanded, lengths, start, moments, twin, bits, k, stamp, ref_tip
+):  # pragma: no cover
+    """Add sample k (``before`` and step k's commanded torque) to each arm's moments.
+
+    Arm i copies the reference tip of its ``twin[i]`` = p when p's was computed for this k
+    (``stamp[p] == k``) from bit-for-bit the same reference angles and link lengths (``bits``:
+    int64 views ``(before, lengths)``), as the step kernel does with its time-only terms.
+    """
+    before_bits, length_bits = bits
     for m in range(arms.shape[0]):
         i = arms[m]
         q1, q2, r1, r2 = before[i, 1], before[i, 2], before[i, 3], before[i, 4]
         l1, l2 = lengths[i, 0], lengths[i, 1]
         x, y = tip_terms(q1, q2, l1, l2)
-        xr, yr = tip_terms(r1, r2, l1, l2)
+        p = twin[i]
+        if (p >= 0 and stamp[p] == k and before_bits[p, 3] == before_bits[i, 3]
+                and before_bits[p, 4] == before_bits[i, 4]
+                and length_bits[p, 0] == length_bits[i, 0]
+                and length_bits[p, 1] == length_bits[i, 1]):  # fmt: skip
+            xr, yr = ref_tip[p, 0], ref_tip[p, 1]
+        else:
+            xr, yr = tip_terms(r1, r2, l1, l2)
+        ref_tip[i, 0], ref_tip[i, 1], stamp[i] = xr, yr, k
         add_sample(moments[i], before[i, 0] >= start, q1 - r1, q2 - r2, x - xr, y - yr,
                    commanded[i, 0], commanded[i, 1])  # fmt: skip
 
@@ -386,6 +402,8 @@ class _Moments:
 
     limit: NDArray[np.int64]
     lengths: FloatArray
+    twins: NDArray[np.int64]
+    """The batch's :attr:`~dzarm.envs.batch.ArmBatch.twins` (reference tips are shared too)."""
     moments: FloatArray = field(init=False)
     before: FloatArray = field(init=False)
 
@@ -393,6 +411,9 @@ class _Moments:
         n = len(self.limit)
         self.moments = np.tile(empty_moments(), (n, 1))
         self.before = np.zeros((n, 5))
+        self._bits = (self.before.view(np.int64), self.lengths.view(np.int64))
+        self._stamp = np.full(n, -1, dtype=np.int64)
+        self._ref_tip = np.zeros((n, 2))
 
     def begin(self, sim: ArmBatch) -> None:
         _note_before(np.arange(sim.num_arms, dtype=np.int64), sim.t, sim.state, sim.obs,
@@ -400,7 +421,8 @@ class _Moments:
 
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
         _accumulate(arms, self.before, sim.commanded, self.lengths,
-                    STEADY_STATE_START - TIME_TOLERANCE, self.moments)  # fmt: skip
+                    STEADY_STATE_START - TIME_TOLERANCE, self.moments, self.twins, self._bits,
+                    k, self._stamp, self._ref_tip)  # fmt: skip
         _note_before(arms, sim.t, sim.state, sim.obs, self.before)
 
     def finish(self, book: EpisodeBook) -> None:
@@ -667,10 +689,16 @@ def _run_jobs(
     scenarios = [job.scenario for job in arms]
     sim = ArmBatch(len(scenarios), scenarios)
     sim.tips = False  # _results derives the tips from the recorded angles
+    # One episode under the next controller reuses its time-only terms (d(t), the reference);
+    # the first controller's arms try the previous job (a scenario that fixes its draws).
+    twins = np.arange(len(arms), dtype=np.int64) - len(jobs)
+    twins[: len(jobs)] = np.arange(-1, len(jobs) - 1)
+    sim.twins = twins
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
     limit = np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64)
-    recorder = _Trace.empty(limit) if traces else _Moments(limit, sim.plant.lengths.copy())
+    recorder = (_Trace.empty(limit) if traces
+                else _Moments(limit, sim.plant.lengths.copy(), twins))  # fmt: skip
     groups = _build_groups(controllers, sim, len(jobs))
     runners = _runners(groups, recorder)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)

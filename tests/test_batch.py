@@ -262,3 +262,46 @@ def test_parallel_from_reads_a_count_of_arms_or_refuses_clearly() -> None:
     for bad in ("abc", "-1", "1.5", ""):
         with pytest.raises(ValueError, match="DZARM_PARALLEL_FROM must be an integer >= 0"):
             _parallel_from(bad)
+
+
+def _twin_run(twins: Any) -> np.ndarray:
+    """Rows of every output over 300 steps of a batch whose arms share, or not, their terms."""
+    names = ["paper", "paper", "disturbance", "disturbance", "randomized", "test-reference",
+             "test-reference", "paper"]  # fmt: skip
+    sim = ArmBatch(len(names), [SCENARIOS[n] for n in names])
+    if twins is not None:
+        sim.twins = twins
+    sim.restart(np.arange(len(names)), [0, 0, 3, 3, 1, 2, 2, 5])
+    rng = np.random.default_rng(9)
+    rows = []
+    for k in range(300):
+        arms = np.arange(len(names)) if k % 7 else np.array([0, 2, 3, 5, 7])  # some frozen
+        if k == 100:
+            sim.restart([1], [None, 0] + [None] * 6)  # arm 0's episode again, 100 steps behind
+        sim.step(rng.uniform(-3.0, 3.0, (len(names), 2)), arms=arms)
+        rows.append(np.concatenate([sim.state, sim.obs, sim.applied, sim.tip, sim.ref_tip,
+                                    sim.reward[:, None]], axis=1))  # fmt: skip
+    return np.array(rows)
+
+
+def test_twins_are_a_hint_that_never_changes_a_number() -> None:
+    """Arms that reuse an earlier arm's d(t) and reference step bit for bit as if they did not.
+
+    The batch mixes arms with equal episodes (paper twice, the same seeds), equal scenarios with
+    other draws, arms frozen on some steps and one restarted behind its twin.
+    """
+    default = _twin_run(None)  # each arm's twin is the one before it
+    assert np.array_equal(default, _twin_run(np.full(8, -1)))  # nothing shared
+    assert np.array_equal(default, _twin_run([-1, 0, 0, 2, 0, 0, 5, 1]))  # other hints
+    assert np.isfinite(default).all()
+
+
+def test_twins_are_checked() -> None:
+    sim = ArmBatch(3, SCENARIOS["paper"])
+    assert sim.twins.tolist() == [-1, 0, 1]
+    for bad, match in [([0, 0, 1], r"twins\[0\]"), ([-1, 2, 1], r"twins\[1\]"),
+                       ([-1, 0, -2], r"twins\[2\]"), ([-1, 0], "3 integers"),
+                       ([-1.0, 0.0, 1.0], "3 integers")]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            sim.twins = bad
+    assert sim.twins.tolist() == [-1, 0, 1]
