@@ -11,10 +11,24 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
+
+
+@numba.njit(cache=True)
+def _add_break_points(tau, ramp, b_r, b_l, out):  # pragma: no cover
+    """``out = tau + where(ramp > 0, b_r, -b_l) * ramp``, element by element (N, 2).
+
+    The same two IEEE operations per entry as the numpy expression, without its temporaries.
+    """
+    for i in range(tau.shape[0]):
+        for j in range(2):
+            r = ramp[i, j]
+            b = b_r[j] if r > 0.0 else -b_l[j]
+            out[i, j] = tau[i, j] + b * r
 
 
 def pre_compensate(
@@ -28,8 +42,10 @@ def pre_compensate(
     """
     if smoothing == 0.0:
         return tau + np.where(tau > 0.0, b_r, np.where(tau < 0.0, b_l, 0.0))
-    ramp = np.tanh(tau / smoothing)
-    return tau + np.where(ramp > 0.0, b_r, -b_l) * ramp
+    ramp = np.tanh(tau / smoothing)  # numpy's tanh (numba's libm tanh rounds differently)
+    out = np.empty_like(ramp)
+    _add_break_points(np.ascontiguousarray(tau), ramp, b_r, b_l, out)
+    return out
 
 
 class DeadZoneInverse(Controller):
