@@ -26,6 +26,7 @@ import dzarm.train  # noqa: F401  (registers the controller "residual")
 from dzarm.controllers import make_controller, parse_spec
 from dzarm.eval.harness import run_batch
 from dzarm.train.policy import (
+    SHIPPED_ADZI_POLICY,
     SHIPPED_POLICY,
     load_policy,
     load_residual_controller,
@@ -107,6 +108,27 @@ def test_shipped_policy_loads_and_runs_without_unpickling(monkeypatch: pytest.Mo
     _forbid_unpickling(monkeypatch)
     controller = make_controller("residual")
     assert isinstance(controller, ResidualController)
+    (result,) = run_batch([controller], "paper", [0], seconds=2.5)
+    assert not result.metrics.diverged
+
+
+def test_the_residual_on_the_adaptive_inverse_ships_its_recipe_and_loads_safely(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``residual-adzi``: weights and recipe of seed 0 of sweeps/residual-adzi-hold5-small.toml."""
+    _forbid_unpickling(monkeypatch)
+    with shipped_policy(SHIPPED_ADZI_POLICY) as path:
+        assert path.suffix == ".safetensors" and not zipfile.is_zipfile(path)
+        recipe = json.loads(path.with_suffix(".json").read_text())
+    config = recipe["config"]
+    manifest = tomllib.loads((ROOT / "sweeps" / "residual-adzi-hold5-small.toml").read_text())
+    for key, value in manifest["train"].items():  # the manifest's recipe, seed 0 of its grid
+        assert config[key] == value, key
+    assert (config["seed"], config["alpha"]) == (0, [1.0, 0.25])
+    controller = make_controller("residual-adzi")
+    assert isinstance(controller, ResidualController) and controller.name == "residual-adzi"
+    assert (controller.config.base, controller.config.hold) == ("hinf+adzi", 5)
+    assert controller.config.alpha == (1.0, 0.25)
     (result,) = run_batch([controller], "paper", [0], seconds=2.5)
     assert not result.metrics.diverged
 

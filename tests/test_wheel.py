@@ -50,7 +50,8 @@ def test_wheel_holds_one_import_root_and_the_policy(wheel: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert roots == {"dzarm"}
-    for data in ("residual.safetensors", "residual.json"):
+    for data in ("residual.safetensors", "residual.json", "residual-adzi.safetensors",
+                 "residual-adzi.json"):  # fmt: skip
         assert f"dzarm/train/policies/{data}" in names
     for layer in ("envs", "controllers", "eval", "train"):
         assert f"dzarm/{layer}/py.typed" in names

@@ -1,8 +1,9 @@
 """Residual reinforcement learning on top of the analytic controllers (the top layer).
 
-Importing this package registers what it adds to the layers below: the controller
+Importing this package registers what it adds to the layers below: the controllers
 ``residual`` (``residual`` is the shipped policy, ``residual:PATH.safetensors`` any saved one,
-its recipe ``PATH.json`` beside it) and the env id ``dzarm/ResidualDeadZoneArm-v1`` (with a
+its recipe ``PATH.json`` beside it) and ``residual-adzi`` (the shipped residual on
+``hinf+adzi``), and the env id ``dzarm/ResidualDeadZoneArm-v1`` (with a
 ``vector_entry_point``: :class:`dzarm.train.residual_env.ResidualVectorEnv`). The
 ``dzarm.controllers`` entry point of this project names this package, so
 ``make_controller("residual")`` imports it when needed.
@@ -43,6 +44,13 @@ def _residual(dt: float, path: str | None) -> Controller:
         return load_residual_controller(shipped, dt=dt)
 
 
+def _residual_adzi(dt: float, _: str | None) -> Controller:
+    from dzarm.train.policy import SHIPPED_ADZI_POLICY, load_residual_controller, shipped_policy
+
+    with shipped_policy(SHIPPED_ADZI_POLICY) as shipped:
+        return load_residual_controller(shipped, dt=dt, name="residual-adzi")
+
+
 if "residual" not in CONTROLLERS:
     register_controller(
         "residual",
@@ -53,6 +61,16 @@ if "residual" not in CONTROLLERS:
             learned=True,
             argument="PATH.safetensors",
             check=_check_policy,
+        ),
+    )
+if "residual-adzi" not in CONTROLLERS:
+    register_controller(
+        "residual-adzi",
+        ControllerEntry(
+            _residual_adzi,
+            "The shipped residual PPO policy on top of hinf+adzi (2.5 ms hold, alpha (1, 0.25) "
+            "N m; train/policies/residual-adzi.json)",
+            learned=True,
         ),
     )
 register_once(

@@ -36,6 +36,8 @@ from dzarm.train.track import TrackController
 
 SHIPPED_POLICY = "residual.safetensors"
 """The pretrained residual policy in :mod:`dzarm.train.policies`; its recipe is beside it."""
+SHIPPED_ADZI_POLICY = "residual-adzi.safetensors"
+"""The pretrained residual on ``hinf+adzi`` (issue 15), beside :data:`SHIPPED_POLICY`."""
 WEIGHTS_SUFFIX = ".safetensors"
 POLICY_FORMAT = "dzarm-residual-policy"
 POLICY_FORMAT_VERSION = 1
@@ -67,9 +69,12 @@ def pickle_trusted() -> bool:
 
 
 @contextmanager
-def shipped_policy() -> Iterator[Path]:
-    """The path of the shipped policy weights, wherever the package is installed (a real file)."""
-    with resources.as_file(resources.files("dzarm.train.policies") / SHIPPED_POLICY) as path:
+def shipped_policy(name: str = SHIPPED_POLICY) -> Iterator[Path]:
+    """The path of a shipped policy's weights, wherever the package is installed (a real file).
+
+    ``name`` is its file in :mod:`dzarm.train.policies` (:data:`SHIPPED_POLICY` by default).
+    """
+    with resources.as_file(resources.files("dzarm.train.policies") / name) as path:
         yield path
 
 
