@@ -19,8 +19,9 @@ What one run measures (each figure the best of ``repeats`` timed runs after a wa
   allocates (:mod:`tracemalloc`: construction, reset, one step) each extra arm costs.
 - **Test suite**: every ``test`` scenario x 5 seeds x every analytic controller through
   :func:`dzarm.eval.harness.evaluate` with ``traces=False`` (the metrics, as tables, scores and
-  sweeps use them: the timed target), then with the per-step arrays kept, then one batch per
-  scenario (:func:`dzarm.eval.harness.run_batch` in a loop, arrays kept); one timed run each.
+  sweeps use them: the timed target, the best of ``repeats`` runs after a 10-step run that loads
+  the compiled kernels), then with the per-step arrays kept, then one batch per scenario
+  (:func:`dzarm.eval.harness.run_batch` in a loop, arrays kept), one timed run each.
 - **Residual training loop**: agent steps/s of a short PPO run with ``dzarm train``'s settings,
   split into simulation (the vector env's ``step``), policy inference (the policy's
   ``forward``) and gradient updates (``train()``), after one warm-up rollout. The model comes
@@ -32,6 +33,7 @@ What one run measures (each figure the best of ``repeats`` timed runs after a wa
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import time
@@ -472,25 +474,30 @@ def suite_config() -> tuple[list[Any], list[int], list[str]]:
     return list(TEST_SET), list(SUITE_SEEDS), analytic_controllers()
 
 
-def time_test_suite(per_scenario: bool = True, traced: bool = True) -> SuiteResult:
+def time_test_suite(
+    per_scenario: bool = True, traced: bool = True, repeats: int = 1
+) -> SuiteResult:
     """Time ``evaluate(controllers, scenarios, seeds, traces=False)`` on :func:`suite_config`.
+
+    Its time is the best of ``repeats`` runs (each gives the same metrics), as for the rates.
 
     After a :data:`SUITE_WARM_UP`-step run of every controller (traced too if either later
     path is timed), so that loading numba's cache of each kernel is not timed. Then, with
     ``traced``, the same keeping every per-step array, and with ``per_scenario`` one
     ``run_batch`` per scenario (arrays kept). No sinks.
     """
+    from dzarm.envs.arm_env import resolve_scenario
     from dzarm.eval.harness import evaluate, run_batch, total_steps
 
     scenarios, seeds, controllers = suite_config()
-    from dzarm.envs.arm_env import resolve_scenario
-
     warm_up = SUITE_WARM_UP * resolve_scenario(scenarios[0]).time.control_period
     for keep in (False, True) if traced or per_scenario else (False,):  # load numba's cache
         run_batch(controllers, scenarios[0], seeds[:1], seconds=warm_up, traces=keep)
-    start = time.perf_counter()
-    evaluation = evaluate(controllers, scenarios, seeds, traces=False)
-    seconds = time.perf_counter() - start
+    seconds = math.inf
+    for _ in range(max(1, repeats)):
+        start = time.perf_counter()
+        evaluation = evaluate(controllers, scenarios, seeds, traces=False)
+        seconds = min(seconds, time.perf_counter() - start)
     with_arrays = old = None
     if traced:
         start = time.perf_counter()
@@ -798,8 +805,9 @@ def run_benchmarks(
     if not skip_suite:
         scenarios, seeds, controllers = suite_config()
         say(f"test suite: {len(scenarios)} scenarios x {len(seeds)} seeds x "
-            f"{len(controllers)} controllers, per scenario then evaluate()")  # fmt: skip
-        result.suite = time_test_suite()
+            f"{len(controllers)} controllers, evaluate() x {repeats} untraced, then traced "
+            "and per scenario")  # fmt: skip
+        result.suite = time_test_suite(repeats=repeats)
     if training is not None:
         say(f"residual training loop: 1 warm-up + {train_rollouts} timed PPO rollout(s)")
         model, hold = training()
@@ -889,8 +897,9 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
         f"gymnasium {m['gymnasium']}, torch {m['torch']}, stable-baselines3 "
         f"{m['stable-baselines3']}",
         f"- Each rate is the best of {result.repeats} timed repeat(s) (time.perf_counter) after "
-        "a warm-up; the test suite (after a 10-step run of every controller that loads its "
-        "compiled kernels) and the training loop are timed once.",
+        "a warm-up; so is the test suite through evaluate(traces=False), after a 10-step run "
+        "of every controller that loads its compiled kernels. Its traced and per-scenario "
+        "paths and the training loop are timed once.",
         "- Roofline: the best arm-steps/s of the plant-only kernel (`dzarm.eval.roofline`: "
         "dead-zone, RK4 under zero-order hold and the reference in one compiled loop on one "
         f"core) over the sizes N: **{_rate(result.roofline)} arm-steps/s**"

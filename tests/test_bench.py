@@ -371,3 +371,27 @@ def test_plot_path_must_not_be_a_directory(
     assert main(["bench", "--out", str(tmp_path / "B.md")]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err and "plot" in err
+
+
+def test_the_timed_suite_is_the_best_of_its_repeats(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
+    import dzarm.eval.harness as harness
+    from dzarm.envs import TEST_SET, get_scenario
+
+    short = replace(get_scenario(TEST_SET[0]), episode_seconds=0.05)
+    monkeypatch.setattr(bench, "suite_config", lambda: ([short], [0], ["hinf"]))
+    calls: list[float] = []
+    real = harness.evaluate
+
+    def slower_each_time(*args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        out = real(*args, **kwargs)
+        time.sleep(0.05 * (2 - len(calls)))  # the first run is the slowest
+        calls.append(time.perf_counter() - start)
+        return out
+
+    monkeypatch.setattr(harness, "evaluate", slower_each_time)
+    result = bench.time_test_suite(per_scenario=False, traced=False, repeats=3)
+    assert len(calls) == 3 and result.episodes == 1
+    assert min(calls) <= result.seconds < calls[0]
