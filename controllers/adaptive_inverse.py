@@ -44,6 +44,7 @@ from dzarm.controllers.hinf import (
     AdaptiveLaw,
     DeadZoneBounds,
     HInfGains,
+    law_kernel,
 )
 from dzarm.controllers.oracle import INVERTED_BOUNDS
 from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D
@@ -129,6 +130,19 @@ def adaptive_inverse_kernel(obs, u, a, inv_mu, b_r, b_l, side, model, dt, v):  #
             model[i, j] = u_model
 
 
+@numba.njit(cache=True)
+def inverse_law_kernel(
+    obs, p, e_beta, beta_a, dt, tau, a, inv_mu, b_r, b_l, side, model, v
+):  # pragma: no cover
+    """One control step of ``hinf+adzi`` for every arm.
+
+    The base law (:func:`law_kernel`, into ``tau``), then the inverse
+    (:func:`adaptive_inverse_kernel`, into ``v``) on its torque.
+    """
+    law_kernel(obs, p, e_beta, beta_a, dt, tau)
+    adaptive_inverse_kernel(obs, tau, a, inv_mu, b_r, b_l, side, model, dt, v)
+
+
 class AdaptiveInverse(Controller):
     """``hinf-proj`` (beta_a pinned at kbar - 1) behind an adaptive dead-zone inverse.
 
@@ -209,10 +223,21 @@ class AdaptiveInverse(Controller):
         self._model[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        u = self.base._act_checked(obs)  # obs was checked by this controller's act
-        adaptive_inverse_kernel(obs, u, self._a, self.inv_mu, self.b_r, self.b_l, self._side,
-                                self._model, self.dt, self._v)  # fmt: skip
+        if self.base.num_arms != self.num_arms:
+            raise ValueError(f"{self.name}: its base law was reset for {self.base.num_arms} "
+                             f"arm(s), the inverse for {self.num_arms}")  # fmt: skip
+        inverse_law_kernel(obs, *self.kernel_arguments())
         return self._v.copy()
+
+    def kernel_arguments(self) -> tuple[Any, ...]:
+        """What :func:`inverse_law_kernel` takes after ``obs``.
+
+        The base law's and the inverse's own arrays: a compiled caller advances this
+        controller's state as :meth:`act` does.
+        """
+        b = self.base
+        return (b._p, b.e_beta, b.beta_a, float(self.dt), b._tau, self._a, self.inv_mu, self.b_r,
+                self.b_l, self._side, self._model, self._v)  # fmt: skip
 
     def estimates(self) -> dict[str, FloatArray]:
         """The base law's and the inverse's estimates, each with a leading arm axis.

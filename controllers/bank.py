@@ -6,7 +6,7 @@ more time being called than computing. :func:`fuse` stacks the packed per-arm pa
 :class:`~dzarm.controllers.AdaptiveLaw` configurations (``hinf``, ``hinf-proj``, ``case1``,
 ``case1+v``) and of fixed dead-zone inverses over them (``hinf+dzi``) into one
 :class:`LawBank`, which steps them all with one :func:`~dzarm.controllers.hinf.law_kernel` call
-(and one :func:`~dzarm.controllers.deadzone_inverse.pre_compensate` per inverse). Every arm
+and applies the fixed inverses in the same compiled call (:func:`bank_kernel`). Every arm
 runs the same floating-point operations as under its own controller, so the torques and
 estimates are the same bit for bit (``tests/test_bank.py``).
 
@@ -20,11 +20,33 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
-from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate
+from dzarm.controllers.deadzone_inverse import DeadZoneInverse, inverse_terms
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+
+
+@numba.njit(cache=True)
+def bank_kernel(
+    obs, p, e_beta, beta_a, dt, tau, out, inverse_rows, inverse_b, smoothing
+):  # pragma: no cover
+    """One control step of a :class:`LawBank` for every arm.
+
+    :func:`law_kernel` into ``tau``, then ``out`` = ``tau`` with the fixed inverses applied.
+
+    Inverse k covers the arms ``inverse_rows[k, 0] <= i < inverse_rows[k, 1]`` with break
+    points ``inverse_b[k]`` (rows b_r, b_l; (K, 2, 2)) and ``smoothing[k]``
+    (:func:`~dzarm.controllers.deadzone_inverse.inverse_terms`).
+    """
+    law_kernel(obs, p, e_beta, beta_a, dt, tau)
+    out[:] = tau
+    for k in range(inverse_rows.shape[0]):
+        for i in range(inverse_rows[k, 0], inverse_rows[k, 1]):
+            for j in range(2):
+                out[i, j] = inverse_terms(tau[i, j], inverse_b[k, 0, j], inverse_b[k, 1, j],
+                                          smoothing[k])  # fmt: skip
 
 
 def _law(controller: Controller) -> AdaptiveLaw | None:
@@ -82,14 +104,20 @@ class LawBank(Controller):
         self.e_beta = np.concatenate([law.e_beta for law in laws])
         self.beta_a = np.concatenate([law.beta_a for law in laws])
         self._tau = np.zeros((self.num_arms, 2))
-        self._inverses: list[tuple[slice, DeadZoneInverse]] = []
+        inverses: list[tuple[int, int, DeadZoneInverse]] = []
         start = 0
         for m, law, n in zip(members, laws, self.sizes, strict=True):
             rows = slice(start, start + n)
             law.e_beta, law.beta_a = self.e_beta[rows], self.beta_a[rows]  # their state lives here
             if isinstance(m, DeadZoneInverse):
-                self._inverses.append((rows, m))
+                inverses.append((start, start + n, m))
             start += n
+        rows_of = [[a, b] for a, b, _ in inverses]
+        self.inverse_rows = np.array(rows_of, dtype=np.int64).reshape(-1, 2)
+        """Per fixed inverse, its arms [start, stop) (K, 2)."""
+        self.inverse_b = np.array([[m.b_r, m.b_l] for _, _, m in inverses],
+                                  dtype=np.float64).reshape(-1, 2, 2)  # fmt: skip
+        self.smoothing = np.array([m.smoothing for _, _, m in inverses], dtype=np.float64)
 
     def reset(self, num_arms: int = 1) -> None:
         """Zero every arm's estimates (``num_arms`` must be the bank's size)."""
@@ -105,11 +133,28 @@ class LawBank(Controller):
         self.beta_a[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
-        tau = self._tau.copy()
-        for rows, inverse in self._inverses:
-            tau[rows] = pre_compensate(tau[rows], inverse.b_r, inverse.b_l, inverse.smoothing)
-        return tau
+        out = np.empty((self.num_arms, 2))
+        bank_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau, out,
+                    self.inverse_rows, self.inverse_b, self.smoothing)  # fmt: skip
+        return out
+
+    def kernel_arguments(self) -> tuple[Any, ...]:
+        """What :func:`bank_kernel` takes after ``obs`` (``out`` a buffer of the bank's size).
+
+        For a caller that steps the bank from compiled code (the harness's closed loop); the
+        arrays are the bank's own, so its estimates advance as under :meth:`act`.
+        """
+        return (
+            self._p,
+            self.e_beta,
+            self.beta_a,
+            float(self.dt),
+            self._tau,
+            np.empty((self.num_arms, 2)),
+            self.inverse_rows,
+            self.inverse_b,
+            self.smoothing,
+        )
 
     def estimates(self) -> dict[str, FloatArray]:
         """``e_beta`` (N, 3) and ``beta_a`` (N, 2) of every arm.

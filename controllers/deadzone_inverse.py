@@ -13,22 +13,35 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
 
 
-@numba.njit(cache=True)
-def _add_break_points(tau, ramp, b_r, b_l, out):  # pragma: no cover
-    """``out = tau + where(ramp > 0, b_r, -b_l) * ramp``, element by element (N, 2).
+@register_jitable
+def inverse_terms(tau, b_r, b_l, smoothing):
+    """One joint's command of the inverse (:func:`pre_compensate`).
 
-    The same two IEEE operations per entry as the numpy expression, without its temporaries.
+    ``tau + b_r`` (tau > 0), ``tau + b_l`` (tau < 0), ``tau`` at 0 for ``smoothing == 0``;
+    else ``tau + b tanh(tau / smoothing)`` with b = b_r or -b_l.
     """
+    if smoothing == 0.0:
+        if tau > 0.0:
+            return tau + b_r
+        if tau < 0.0:
+            return tau + b_l
+        return tau + 0.0
+    ramp = np.tanh(tau / smoothing)
+    return tau + (b_r if ramp > 0.0 else -b_l) * ramp
+
+
+@numba.njit(cache=True)
+def pre_compensate_kernel(tau, b_r, b_l, smoothing, out):  # pragma: no cover
+    """:func:`inverse_terms` of every entry of ``tau`` (N, 2) into ``out``."""
     for i in range(tau.shape[0]):
         for j in range(2):
-            r = ramp[i, j]
-            b = b_r[j] if r > 0.0 else -b_l[j]
-            out[i, j] = tau[i, j] + b * r
+            out[i, j] = inverse_terms(tau[i, j], b_r[j], b_l[j], smoothing)
 
 
 def pre_compensate(
@@ -37,14 +50,15 @@ def pre_compensate(
     """The inverse's command for torques ``tau`` (N, 2).
 
     ``tau + b_r`` (tau > 0), ``tau + b_l`` (tau < 0) for ``smoothing == 0``, else
-    ``tau + b tanh(tau / smoothing)`` with b = b_r or -b_l. numpy's tanh is element-wise: an
-    arm's command does not depend on the arms beside it.
+    ``tau + b tanh(tau / smoothing)`` with b = b_r or -b_l, entry by entry
+    (:func:`inverse_terms`, compiled: the C library's tanh, the same on every CPU, where numpy's
+    tanh takes a SIMD path that rounds differently on CPUs with AVX-512). An arm's command does
+    not depend on the arms beside it.
     """
-    if smoothing == 0.0:
-        return tau + np.where(tau > 0.0, b_r, np.where(tau < 0.0, b_l, 0.0))
-    ramp = np.tanh(tau / smoothing)  # numpy's tanh (numba's libm tanh rounds differently)
-    out = np.empty_like(ramp)
-    _add_break_points(np.ascontiguousarray(tau), ramp, b_r, b_l, out)
+    x = np.ascontiguousarray(tau, dtype=np.float64)
+    out = np.empty_like(x)
+    pre_compensate_kernel(x, np.asarray(b_r, dtype=np.float64), np.asarray(b_l, dtype=np.float64),
+                          float(smoothing), out)  # fmt: skip
     return out
 
 

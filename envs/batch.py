@@ -647,7 +647,8 @@ class ArmBatch:
         self._twin = np.arange(-1, n - 1, dtype=np.int64)  # each arm's twin: the one before it
         self._no_twins = np.full(n, -1, dtype=np.int64)  # for the parallel kernel
         self._stamp = np.full(n, -1, dtype=np.int64)
-        self._sweep = 0
+        self.sweep = 0
+        """Calls of the step kernel so far (each arm's twin stamp is the call it was stepped in)."""
         self._shared = np.zeros((n, SHARED_WIDTH))
 
     @property
@@ -765,6 +766,32 @@ class ArmBatch:
         self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
         self._cursor[i] = 0
 
+    def refill_noise(self, arms: NDArray[np.int64]) -> None:
+        """Draw a new sensor-noise block for each noisy arm of ``arms`` that used its last.
+
+        :meth:`step` does it before each step; a compiled caller of :func:`step_kernel`
+        (:meth:`kernel_arguments`) must do it whenever a noisy arm's cursor reaches
+        :data:`NOISE_BLOCK`.
+        """
+        self._refill_full_blocks(arms)
+
+    def kernel_arguments(self) -> tuple[Any, ...]:
+        """What :func:`step_kernel` takes besides ``arms``, ``action`` and ``sweep``, in order.
+
+        ``(state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
+        torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged,
+        twin, bits, stamp, shared)``: the batch's own arrays, so a compiled caller that steps
+        them (passing :attr:`sweep` + 1 each step and storing it back) leaves the batch as
+        :meth:`step` would. Valid until the next reset (a reset may allocate the noise blocks).
+        """
+        p, r = self.plant, self.reward_params
+        blocks = self._no_blocks if self._blocks is None else self._blocks
+        return (self.state, self.t, p.packed, blocks, self._cursor, self._noise, float(self.dt),
+                int(self.time.substeps), self._inverse_squares, float(r.torque_scale),
+                float(r.torque_weight), self.commanded, self.applied, self.obs, bool(self.tips),
+                self.tip, self.ref_tip, self._trig, self.reward, self.diverged, self._twin,
+                p.bits, self._stamp, self._shared)  # fmt: skip
+
     def _refill_full_blocks(self, arms: NDArray[np.int64] | None) -> None:
         """Draw a new block for each noisy arm of ``arms`` (all if None) that used its last.
 
@@ -843,12 +870,12 @@ class ArmBatch:
         p, r = self.plant, self.reward_params
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
         kernel = step_kernel_parallel if parallel else step_kernel
-        self._sweep += 1
+        self.sweep += 1
         kernel(
             arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
             self.dt, self.time.substeps, self._inverse_squares, r.torque_scale, r.torque_weight,
             self.commanded, self.applied, self.obs, self.tips, self.tip, self.ref_tip,
             self._trig, self.reward, self.diverged,
             self._no_twins if parallel else self._twin,  # threads: no arm reads another's terms
-            p.bits, self._stamp, self._sweep, self._shared,
+            p.bits, self._stamp, self.sweep, self._shared,
         )  # fmt: skip

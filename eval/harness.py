@@ -21,12 +21,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.controllers import Controller, make_controller
-from dzarm.controllers.bank import fusable, fuse
-from dzarm.envs import Scenario, Truth, get_scenario, validation
+from dzarm.controllers.adaptive_inverse import ADZI_WIDTH, AdaptiveInverse, inverse_law_kernel
+from dzarm.controllers.bank import LawBank, bank_kernel, fusable, fuse
+from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
+from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
-from dzarm.envs.batch import ArmBatch
+from dzarm.envs.batch import NOISE_STD, ArmBatch, step_kernel
 from dzarm.envs.dynamics import tip_position, tip_terms
-from dzarm.envs.episodes import EpisodeBook
+from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.observation import THETA_D
 from dzarm.eval.metrics import (
     STEADY_STATE_START,
@@ -550,6 +552,158 @@ def _check_distinct(controllers: Sequence[ControllerSpec]) -> None:
             seen.add(id(spec))
 
 
+LOOP_CHUNK, LOOP_REFILL, LOOP_ENDED = 0, 1, 2
+"""Why :func:`_closed_loop` returned: a progress chunk is done, a noisy arm needs its next noise
+block (before the step it returns at), or arms ended on the last step."""
+
+
+@numba.njit(cache=True)
+def _closed_loop(
+    k,
+    k_stop,
+    every,
+    arms,
+    action,
+    sim_args,
+    sweep,
+    bank,
+    bank_rows,
+    bank_live,
+    inverse,
+    inverse_rows,
+    inverse_live,
+    acc_args,
+    book_args,
+):  # pragma: no cover
+    """Control steps ``k`` ... of :func:`_simulate`'s loop, in one compiled call.
+
+    For a batch driven by a :class:`~dzarm.controllers.bank.LawBank` and an ``hinf+adzi``.
+
+    The same calls in the same order as the Python loop (the bank's kernel, the inverse's, the
+    step kernel, the recorder's, the book's), so the numbers are the same. Returns ``(k, sweep,
+    why)`` at the first of: ``k_stop``, a multiple of ``every``, a step on which arms ended
+    (:data:`LOOP_ENDED`), or a step a noisy arm cannot take without a new noise block
+    (:data:`LOOP_REFILL`, not taken).
+    """
+    (state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
+     torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged, twin,
+     bits, stamp, shared) = sim_args  # fmt: skip
+    p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
+    ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
+    before, lengths, start, moments, twins, acc_bits, acc_stamp, acc_ref_tip = acc_args
+    steps, limit, active, terminated, truncated = book_args
+    block = blocks.shape[1]
+    while k < k_stop:
+        for m in range(arms.shape[0]):
+            i = arms[m]
+            if cursor[i] >= block:
+                for c in range(4):
+                    if plant[i, NOISE_STD + c] != 0.0:
+                        return k, sweep, LOOP_REFILL
+        if bank_live:
+            s, e = bank_rows[0], bank_rows[1]
+            bank_kernel(obs[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing)
+            action[s:e] = out
+        if inverse_live:
+            s, e = inverse_rows[0], inverse_rows[1]
+            inverse_law_kernel(obs[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v)
+            action[s:e] = v
+        sweep += 1
+        step_kernel(
+            arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
+            torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig,
+            reward, diverged, twin, bits, stamp, sweep, shared,
+        )  # fmt: skip
+        _accumulate(arms, before, commanded, lengths, start, moments, twins, acc_bits, k,
+                    acc_stamp, acc_ref_tip)  # fmt: skip
+        _note_before(arms, t, state, obs, before)
+        ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
+        k += 1
+        if ended:
+            return k, sweep, LOOP_ENDED
+        if k % every == 0:
+            return k, sweep, LOOP_CHUNK
+    return k, sweep, LOOP_CHUNK
+
+
+def _no_bank() -> tuple[Any, ...]:
+    return (np.zeros((0, LAW_WIDTH)), np.zeros((0, 3)), np.zeros((0, 2)), 0.0, np.zeros((0, 2)),
+            np.zeros((0, 2)), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 2)),
+            np.zeros(0))  # fmt: skip
+
+
+def _no_inverse() -> tuple[Any, ...]:
+    return (np.zeros((0, LAW_WIDTH)), np.zeros((0, 3)), np.zeros((0, 2)), 0.0, np.zeros((0, 2)),
+            np.zeros((0, ADZI_WIDTH)), *(np.zeros((0, 2)) for _ in range(6)))  # fmt: skip
+
+
+class _CompiledLoop:
+    """:func:`_simulate`'s loop as :func:`_closed_loop` chunks, for the runs it can take.
+
+    Those without per-step rows (:class:`_Moments`), on the serial step kernel, whose
+    controllers are at most one :class:`~dzarm.controllers.bank.LawBank` and one ``hinf+adzi``
+    (:class:`~dzarm.controllers.AdaptiveInverse` on an exact ``AdaptiveLaw``): the analytic
+    laws of the paper, the fixed and the adaptive inverse. :meth:`plan` says None otherwise.
+    """
+
+    def __init__(self, sim: ArmBatch, book: EpisodeBook, trace: _Moments, bank: _Group | None,
+                 inverse: _Group | None) -> None:  # fmt: skip
+        self.sim, self.bank, self.inverse = sim, bank, inverse
+        self.sim_args = sim.kernel_arguments()
+        bank_policy = None if bank is None else bank.policy
+        inverse_policy = None if inverse is None else inverse.policy
+        assert bank_policy is None or isinstance(bank_policy, LawBank)
+        assert inverse_policy is None or isinstance(inverse_policy, AdaptiveInverse)
+        self.bank_args = _no_bank() if bank_policy is None else bank_policy.kernel_arguments()
+        self.inverse_args = (_no_inverse() if inverse_policy is None
+                             else inverse_policy.kernel_arguments())  # fmt: skip
+        self.bank_rows = _rows(bank)
+        self.inverse_rows = _rows(inverse)
+        self.live = np.array([bank is not None, inverse is not None])
+        self.acc_args = (trace.before, trace.lengths, STEADY_STATE_START - TIME_TOLERANCE,
+                         trace.moments, trace.twins, trace._bits, trace._stamp,
+                         trace._ref_tip)  # fmt: skip
+        self.book_args = (book.steps, book.limit, book.active, book.terminated, book.truncated)
+
+    @classmethod
+    def plan(cls, sim: ArmBatch, book: EpisodeBook, runners: Sequence[_Group],
+             trace: _Trace | _Moments) -> _CompiledLoop | None:  # fmt: skip
+        """The compiled loop for this run, or None if it cannot take it (see the class)."""
+        if not isinstance(trace, _Moments) or batch.PARALLEL_FROM is not None:
+            return None
+        banks = [g for g in runners if g.direct and type(g.policy) is LawBank]
+        inverses = [g for g in runners if g.direct and type(g.policy) is AdaptiveInverse
+                    and type(g.policy.base) is AdaptiveLaw]  # fmt: skip
+        if len(banks) > 1 or len(inverses) > 1 or len(banks) + len(inverses) != len(runners):
+            return None
+        return cls(sim, book, trace, banks[0] if banks else None,
+                   inverses[0] if inverses else None)  # fmt: skip
+
+    def set_live(self, active: NDArray[np.bool_]) -> None:
+        """Stop calling a controller whose arms have all ended (as the Python loop does)."""
+        for j, group in enumerate((self.bank, self.inverse)):
+            if group is not None:
+                self.live[j] = bool(active[group.arms].any())
+
+    def run(
+        self, k: int, k_stop: int, arms: NDArray[np.int64], action: FloatArray
+    ) -> tuple[int, int]:
+        """Steps from ``k`` on; returns the next ``k`` and why it stopped (``LOOP_*``)."""
+        k, sweep, why = _closed_loop(
+            k, k_stop, PROGRESS_EVERY, arms, action, self.sim_args, self.sim.sweep,
+            self.bank_args, self.bank_rows, bool(self.live[0]), self.inverse_args,
+            self.inverse_rows, bool(self.live[1]), self.acc_args, self.book_args,
+        )  # fmt: skip
+        self.sim.sweep = int(sweep)
+        return int(k), int(why)
+
+
+def _rows(group: _Group | None) -> NDArray[np.int64]:
+    if group is None:
+        return np.zeros(2, dtype=np.int64)
+    return np.array([group.arms.start, group.arms.stop], dtype=np.int64)
+
+
 def _simulate(
     sim: ArmBatch,
     groups: Sequence[_Group],
@@ -580,14 +734,25 @@ def _simulate(
     total = sum(steps for steps, count in zip(part_steps, running, strict=True) if count)
     reported = 0
     live = list(groups)
-    for k in range(int(limit.max())):
-        for group in live:
-            if group.outs:
-                _record_estimates(group, k)
-            action[group.arms] = group.act(obs[group.arms])
-        sim.step(action, arms=arms)
-        trace.record(k, arms, book, sim)
-        if book.advance_arms(arms, sim.diverged):
+    loop = _CompiledLoop.plan(sim, book, groups, trace)
+    k, k_max = 0, int(limit.max())
+    while k < k_max and len(arms):
+        if loop is None:
+            for group in live:
+                if group.outs:
+                    _record_estimates(group, k)
+                action[group.arms] = group.act(obs[group.arms])
+            sim.step(action, arms=arms)
+            trace.record(k, arms, book, sim)
+            ended_now = book.advance_arms(arms, sim.diverged) > 0
+            k += 1
+        else:
+            k, why = loop.run(k, k_max, arms, action)
+            if why == LOOP_REFILL:
+                sim.refill_noise(arms)
+                continue
+            ended_now = why == LOOP_ENDED
+        if ended_now:
             terminated = arms[book.terminated[arms]]
             ended = arms[book.terminated[arms] | book.truncated[arms]]
             diverged_at[terminated] = sim.t[terminated]
@@ -602,12 +767,12 @@ def _simulate(
             for group in live:  # finished arms of a running controller: skip their work
                 if isinstance(group.policy, Controller):
                     group.policy.set_active(book.active[group.arms])
-        done = finished_steps + live_parts * (k + 1)
+            if loop is not None:
+                loop.set_live(book.active)
+        done = finished_steps + live_parts * k
         if progress is not None and (done - reported >= PROGRESS_EVERY or done == total):
             progress(done - reported)
             reported = done
-        if len(arms) == 0:
-            break
     trace.finish(book)
     return book, diverged_at
 

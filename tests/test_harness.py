@@ -516,3 +516,40 @@ def test_an_untraced_evaluation_has_the_same_metrics_bit_for_bit(tmp_path: Path)
 
     with pytest.raises(ValueError, match="per-step arrays"):
         paper_figures(untraced, "paper", tmp_path)
+
+
+def test_the_compiled_loop_gives_the_python_loops_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Untraced runs of the analytic laws and inverses go through one compiled loop per chunk
+    of steps (eval.harness._closed_loop); their metrics equal the traced Python loop's, bit for
+    bit, across divergences (arms ending mid-run), sensor-noise refills and mixed lengths."""
+    import dzarm.eval.harness as harness
+
+    scenarios = [
+        _short("paper", 2.4),
+        _short("paper", 0.9, period=1e-3),  # hinf diverges at 1 ms
+        _short("test-sensor-noise", 2.2),  # 4,400 steps: noise blocks of 256 refill
+        _short("test-disturbance", 2.1),
+    ]
+    controllers = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi", "hinf+adzi"]
+    reasons: list[int] = []
+    real_run = harness._CompiledLoop.run
+
+    def counting(self: object, *args: object) -> tuple[int, int]:
+        k, why = real_run(self, *args)  # type: ignore[arg-type]
+        reasons.append(why)
+        return k, why
+
+    monkeypatch.setattr(harness._CompiledLoop, "run", counting)
+    traced = evaluate(controllers, scenarios, [0, 2])
+    assert reasons == []  # a traced run keeps the Python loop
+    untraced = evaluate(controllers, scenarios, [0, 2], traces=False)
+    assert {harness.LOOP_CHUNK, harness.LOOP_REFILL, harness.LOOP_ENDED} <= set(reasons)
+    diverged = 0
+    for old, new in zip(traced.episodes, untraced.episodes, strict=True):
+        assert (new.controller, new.scenario, new.seed) == (old.controller, old.scenario, old.seed)
+        assert repr(new.metrics) == repr(old.metrics), (new.controller, new.scenario.name)
+        diverged += new.metrics.diverged
+    assert diverged >= 1
+    reasons.clear()  # with a learned policy among them, the Python loop again
+    evaluate(["hinf-proj", "residual"], scenarios[:1], [0], traces=False)
+    assert reasons == []
