@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
-from dzarm.controllers.deadzone_inverse import DeadZoneInverse, inverse_terms
+from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
 
 
@@ -38,15 +38,13 @@ def bank_kernel(
 
     Inverse k covers the arms ``inverse_rows[k, 0] <= i < inverse_rows[k, 1]`` with break
     points ``inverse_b[k]`` (rows b_r, b_l; (K, 2, 2)) and ``smoothing[k]``
-    (:func:`~dzarm.controllers.deadzone_inverse.inverse_terms`).
+    (:func:`~dzarm.controllers.deadzone_inverse.pre_compensate_kernel`).
     """
     law_kernel(obs, p, e_beta, beta_a, dt, tau)
     out[:] = tau
     for k in range(inverse_rows.shape[0]):
-        for i in range(inverse_rows[k, 0], inverse_rows[k, 1]):
-            for j in range(2):
-                out[i, j] = inverse_terms(tau[i, j], inverse_b[k, 0, j], inverse_b[k, 1, j],
-                                          smoothing[k])  # fmt: skip
+        s, e = inverse_rows[k, 0], inverse_rows[k, 1]
+        pre_compensate_kernel(tau[s:e], inverse_b[k, 0], inverse_b[k, 1], smoothing[k], out[s:e])
 
 
 def _law(controller: Controller) -> AdaptiveLaw | None:

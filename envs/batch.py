@@ -562,6 +562,23 @@ def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> 
 
 NOISE_BLOCK = 256
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
+
+
+@register_jitable
+def noise_block_spent(i, cursor, plant):
+    """Arm i has read the last of its noise block and is noisy: it needs a new block to step.
+
+    Only noisy arms advance their cursor, but a cursor restored from an older state may be
+    anyone's, so the arm's noise std is checked too.
+    """
+    if cursor[i] < NOISE_BLOCK:
+        return False
+    for c in range(4):
+        if plant[i, NOISE_STD + c] != 0.0:
+            return True
+    return False
+
+
 STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
 """The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
 
@@ -766,15 +783,6 @@ class ArmBatch:
         self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
         self._cursor[i] = 0
 
-    def refill_noise(self, arms: NDArray[np.int64]) -> None:
-        """Draw a new sensor-noise block for each noisy arm of ``arms`` that used its last.
-
-        :meth:`step` does it before each step; a compiled caller of :func:`step_kernel`
-        (:meth:`kernel_arguments`) must do it whenever a noisy arm's cursor reaches
-        :data:`NOISE_BLOCK`.
-        """
-        self._refill_full_blocks(arms)
-
     def kernel_arguments(self) -> tuple[Any, ...]:
         """What :func:`step_kernel` takes besides ``arms``, ``action`` and ``sweep``, in order.
 
@@ -792,18 +800,21 @@ class ArmBatch:
                 self.tip, self.ref_tip, self._trig, self.reward, self.diverged, self._twin,
                 p.bits, self._stamp, self._shared)  # fmt: skip
 
-    def _refill_full_blocks(self, arms: NDArray[np.int64] | None) -> None:
-        """Draw a new block for each noisy arm of ``arms`` (all if None) that used its last.
+    def refill_noise(self, arms: NDArray[np.int64] | None = None) -> None:
+        """Draw a new noise block for each arm of ``arms`` (all if None) that spent its own.
 
-        Only noisy arms advance their cursor, so a full one is always a noisy arm's.
+        The rule is :func:`noise_block_spent`.
+
+        :meth:`step` does it before each step; a compiled caller of :func:`step_kernel`
+        (:meth:`kernel_arguments`) must do it before a step that an arm's spent block would
+        take.
         """
         cursor = self._cursor if arms is None else self._cursor[arms]
         if cursor.max() < NOISE_BLOCK:
             return
         rows = self._rows if arms is None else arms
-        std = self.plant.noise_std
         for i in rows[cursor >= NOISE_BLOCK]:
-            if std[i].any():  # a cursor restored from an older state may be anyone's
+            if noise_block_spent(int(i), self._cursor, self.plant.packed):
                 self._refill(int(i))
 
     def tracking_error(self) -> FloatArray:
@@ -865,7 +876,7 @@ class ArmBatch:
         if blocks is None:
             blocks = self._no_blocks
         else:
-            self._refill_full_blocks(None if arms is self._rows else arms)
+            self.refill_noise(None if arms is self._rows else arms)
             blocks = self._blocks
         p, r = self.plant, self.reward_params
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM

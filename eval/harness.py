@@ -26,7 +26,7 @@ from dzarm.controllers.bank import LawBank, bank_kernel, fusable, fuse
 from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
-from dzarm.envs.batch import NOISE_STD, ArmBatch, step_kernel
+from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
 from dzarm.envs.dynamics import tip_position, tip_terms
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.observation import THETA_D
@@ -367,9 +367,11 @@ def _note_before(arms, t, state, obs, before):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _accumulate(
-    arms, before, commanded, lengths, start, moments, twin, bits, k, stamp, ref_tip
+    arms, commanded, k, before, lengths, start, moments, twin, bits, stamp, ref_tip
 ):  # pragma: no cover
     """Add sample k (``before`` and step k's commanded torque) to each arm's moments.
+
+    The arguments after ``k`` are :attr:`_Moments.arguments`.
 
     Arm i copies the reference tip of its ``twin[i]`` = p when p's was computed for this k
     (``stamp[p] == k``) from bit-for-bit the same reference angles and link lengths (``bits``:
@@ -413,18 +415,18 @@ class _Moments:
         n = len(self.limit)
         self.moments = np.tile(empty_moments(), (n, 1))
         self.before = np.zeros((n, 5))
-        self._bits = (self.before.view(np.int64), self.lengths.view(np.int64))
-        self._stamp = np.full(n, -1, dtype=np.int64)
-        self._ref_tip = np.zeros((n, 2))
+        bits = (self.before.view(np.int64), self.lengths.view(np.int64))
+        self.arguments = (self.before, self.lengths, STEADY_STATE_START - TIME_TOLERANCE,
+                          self.moments, self.twins, bits, np.full(n, -1, dtype=np.int64),
+                          np.zeros((n, 2)))  # fmt: skip
+        """What :func:`_accumulate` takes after ``k``: the sums, the twins' shared tips."""
 
     def begin(self, sim: ArmBatch) -> None:
         _note_before(np.arange(sim.num_arms, dtype=np.int64), sim.t, sim.state, sim.obs,
                      self.before)  # fmt: skip
 
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
-        _accumulate(arms, self.before, sim.commanded, self.lengths,
-                    STEADY_STATE_START - TIME_TOLERANCE, self.moments, self.twins, self._bits,
-                    k, self._stamp, self._ref_tip)  # fmt: skip
+        _accumulate(arms, sim.commanded, k, *self.arguments)
         _note_before(arms, sim.t, sim.state, sim.obs, self.before)
 
     def finish(self, book: EpisodeBook) -> None:
@@ -590,16 +592,11 @@ def _closed_loop(
      bits, stamp, shared) = sim_args  # fmt: skip
     p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
     ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
-    before, lengths, start, moments, twins, acc_bits, acc_stamp, acc_ref_tip = acc_args
     steps, limit, active, terminated, truncated = book_args
-    block = blocks.shape[1]
     while k < k_stop:
         for m in range(arms.shape[0]):
-            i = arms[m]
-            if cursor[i] >= block:
-                for c in range(4):
-                    if plant[i, NOISE_STD + c] != 0.0:
-                        return k, sweep, LOOP_REFILL
+            if noise_block_spent(arms[m], cursor, plant):
+                return k, sweep, LOOP_REFILL
         if bank_live:
             s, e = bank_rows[0], bank_rows[1]
             bank_kernel(obs[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing)
@@ -614,9 +611,8 @@ def _closed_loop(
             torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig,
             reward, diverged, twin, bits, stamp, sweep, shared,
         )  # fmt: skip
-        _accumulate(arms, before, commanded, lengths, start, moments, twins, acc_bits, k,
-                    acc_stamp, acc_ref_tip)  # fmt: skip
-        _note_before(arms, t, state, obs, before)
+        _accumulate(arms, commanded, k, *acc_args)
+        _note_before(arms, t, state, obs, acc_args[0])
         ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
         k += 1
         if ended:
@@ -660,9 +656,7 @@ class _CompiledLoop:
         self.bank_rows = _rows(bank)
         self.inverse_rows = _rows(inverse)
         self.live = np.array([bank is not None, inverse is not None])
-        self.acc_args = (trace.before, trace.lengths, STEADY_STATE_START - TIME_TOLERANCE,
-                         trace.moments, trace.twins, trace._bits, trace._stamp,
-                         trace._ref_tip)  # fmt: skip
+        self.acc_args = trace.arguments
         self.book_args = (book.steps, book.limit, book.active, book.terminated, book.truncated)
 
     @classmethod
