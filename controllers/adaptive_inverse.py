@@ -47,6 +47,7 @@ from dzarm.controllers.hinf import (
     law_kernel,
 )
 from dzarm.controllers.oracle import INVERTED_BOUNDS
+from dzarm.envs.dynamics import NO_TRIG
 from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, Pair
 
@@ -132,14 +133,14 @@ def adaptive_inverse_kernel(obs, u, a, inv_mu, b_r, b_l, side, model, dt, v):  #
 
 @numba.njit(cache=True)
 def inverse_law_kernel(
-    obs, p, e_beta, beta_a, dt, tau, a, inv_mu, b_r, b_l, side, model, v
+    obs, trig, p, e_beta, beta_a, dt, tau, a, inv_mu, b_r, b_l, side, model, v
 ):  # pragma: no cover
     """One control step of ``hinf+adzi`` for every arm.
 
     The base law (:func:`law_kernel`, into ``tau``), then the inverse
     (:func:`adaptive_inverse_kernel`, into ``v``) on its torque.
     """
-    law_kernel(obs, p, e_beta, beta_a, dt, tau)
+    law_kernel(obs, trig, p, e_beta, beta_a, dt, tau)
     adaptive_inverse_kernel(obs, tau, a, inv_mu, b_r, b_l, side, model, dt, v)
 
 
@@ -226,11 +227,11 @@ class AdaptiveInverse(Controller):
         if self.base.num_arms != self.num_arms:
             raise ValueError(f"{self.name}: its base law was reset for {self.base.num_arms} "
                              f"arm(s), the inverse for {self.num_arms}")  # fmt: skip
-        inverse_law_kernel(obs, *self.kernel_arguments())
+        inverse_law_kernel(obs, NO_TRIG, *self.kernel_arguments())
         return self._v.copy()
 
     def kernel_arguments(self) -> tuple[Any, ...]:
-        """What :func:`inverse_law_kernel` takes after ``obs``.
+        """What :func:`inverse_law_kernel` takes after ``obs, trig``.
 
         The base law's and the inverse's own arrays: a compiled caller advances this
         controller's state as :meth:`act` does.

@@ -26,11 +26,12 @@ import numpy as np
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+from dzarm.envs.dynamics import NO_TRIG
 
 
 @numba.njit(cache=True)
 def bank_kernel(
-    obs, p, e_beta, beta_a, dt, tau, out, inverse_rows, inverse_b, smoothing
+    obs, trig, p, e_beta, beta_a, dt, tau, out, inverse_rows, inverse_b, smoothing
 ):  # pragma: no cover
     """One control step of a :class:`LawBank` for every arm.
 
@@ -40,7 +41,7 @@ def bank_kernel(
     points ``inverse_b[k]`` (rows b_r, b_l; (K, 2, 2)) and ``smoothing[k]``
     (:func:`~dzarm.controllers.deadzone_inverse.pre_compensate_kernel`).
     """
-    law_kernel(obs, p, e_beta, beta_a, dt, tau)
+    law_kernel(obs, trig, p, e_beta, beta_a, dt, tau)
     out[:] = tau
     for k in range(inverse_rows.shape[0]):
         s, e = inverse_rows[k, 0], inverse_rows[k, 1]
@@ -132,12 +133,12 @@ class LawBank(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         out = np.empty((self.num_arms, 2))
-        bank_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau, out,
+        bank_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau, out,
                     self.inverse_rows, self.inverse_b, self.smoothing)  # fmt: skip
         return out
 
     def kernel_arguments(self) -> tuple[Any, ...]:
-        """What :func:`bank_kernel` takes after ``obs`` (``out`` a buffer of the bank's size).
+        """What :func:`bank_kernel` takes after ``obs, trig`` (``out`` a buffer of the bank's size).
 
         For a caller that steps the bank from compiled code (the harness's closed loop); the
         arrays are the bank's own, so its estimates advance as under :meth:`act`.

@@ -29,7 +29,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from dzarm.controllers.base import Controller, FloatArray
-from dzarm.envs.dynamics import inertia_terms, regressor_terms
+from dzarm.envs.dynamics import NO_TRIG, cached_trig_terms, inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, NOMINAL_ARM, Pair
 
@@ -224,12 +224,14 @@ def fast_mode_beta_a2(p, i, cos2, use_v, dt):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
+def law_kernel(obs, trig, p, e_beta, beta_a, dt, tau):  # pragma: no cover
     """One control step of the shared law for every arm (see the module docstring).
 
     ``p`` (N, LAW_WIDTH) holds each arm's parameters (columns ``P_*``): nominal beta0, kbar,
     lambda, B, Gamma_beta, Gamma_a, R, beta_a's projection interval [lo, hi] and the switches.
     Writes ``tau`` (N, 2) and advances ``e_beta`` (N, 3) and ``beta_a`` (N, 2) in place.
+    ``trig`` is the arms' rows of the batch's trig cache (:func:`cached_trig_terms`), or
+    :data:`NO_TRIG`: a noise-free arm measures the theta2 whose cos and sin the step computed.
     """
     for i in range(obs.shape[0]):
         lam = p[i, P_LAM]
@@ -237,9 +239,9 @@ def law_kernel(obs, p, e_beta, beta_a, dt, tau):  # pragma: no cover
         e1, e2 = obs[i, THETA] - obs[i, THETA_D], q2 - obs[i, THETA_D + 1]
         de1, de2 = dq1 - obs[i, DTHETA_D], dq2 - obs[i, DTHETA_D + 1]
         s1, s2 = de1 + lam * e1, de2 + lam * e2
-        cos2 = np.cos(q2)
+        cos2, sin2 = cached_trig_terms(trig, i, q2)
         y11, y12, y13, y22, y23 = regressor_terms(
-            cos2, np.sin(q2), dq1, dq2,
+            cos2, sin2, dq1, dq2,
             obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
             obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
         )  # fmt: skip
@@ -348,7 +350,7 @@ class AdaptiveLaw(Controller):
         self.beta_a[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        law_kernel(obs, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
+        law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
         return self._tau.copy()
 
     def beta_a_ceiling(self, theta2: Any) -> FloatArray:

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from dzarm.envs.dynamics import (
     SINE_REFERENCE,
     TRAJECTORY_WIDTH,
+    cached_trig_terms,
     dead_zone_terms,
     disturbance_terms,
     rk4_terms,
@@ -326,10 +327,7 @@ def _step_arms(
                 u2 = u
         q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
         a1, a2, a3 = plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2]
-        if trig[i, 0] == q2 and q2 != 0.0:  # (+0 and -0 compare equal; their sines do not)
-            cos2, sin2 = trig[i, 1], trig[i, 2]
-        else:
-            cos2, sin2 = np.cos(q2), np.sin(q2)
+        cos2, sin2 = cached_trig_terms(trig, i, q2)
         q1, q2, dq1, dq2 = rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, cos2, sin2)
         for _ in range(substeps - 1):
             q1, q2, dq1, dq2 = rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h)
@@ -647,8 +645,8 @@ class ArmBatch:
         self.ref_tip = np.zeros((n, 2))
         self.tips = True
         """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
-        from the states afterwards, like the harness, turns it off: a quarter of the step's
-        transcendental calls)."""
+        from the states afterwards, like the harness's traced runs, turns it off: a quarter of
+        the step's transcendental calls; the trig cache of theta2 is then not filled)."""
         self._trig = np.full((n, 3), np.nan)  # see step_kernel: no entry is valid yet
         self.reward = np.zeros(n)
         self.diverged = np.zeros(n, dtype=np.bool_)
@@ -667,6 +665,10 @@ class ArmBatch:
         self.sweep = 0
         """Calls of the step kernel so far (each arm's twin stamp is the call it was stepped in)."""
         self._shared = np.zeros((n, SHARED_WIDTH))
+        self.share_noise = False
+        """Let an arm copy its :attr:`twins`' noise block when their generators are in the
+        same state (compared exactly; the same numbers either way). Three generator-state reads
+        per refill: worth it where twins share streams, as the harness's episodes do."""
 
     @property
     def twins(self) -> NDArray[np.int64]:
@@ -777,10 +779,28 @@ class ArmBatch:
             self._episodes[i], self._drawn[i] = sampler.episode(v, x0, arm), None
         return self._episodes[i]
 
-    def _refill(self, i: int) -> None:
+    def _refill(self, i: int, drawn: dict[int, tuple[Any, Any]] | None) -> None:
+        """Arm i's next noise block; with ``drawn``, its twin's if their generators agree.
+
+        ``drawn`` maps the arms refilled so far in this call to their generator's state before
+        and after. A twin whose state before was arm i's drew exactly the block arm i would, so
+        arm i copies it and takes the state after: the same numbers, one draw fewer.
+        """
         rng = self.rngs[i]
         assert rng is not None and self._blocks is not None
-        self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
+        if drawn is None:
+            self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
+        else:
+            bits = rng.bit_generator
+            before = bits.state
+            twin = drawn.get(int(self._twin[i]))
+            if twin is not None and twin[0] == before:
+                self._blocks[i] = self._blocks[self._twin[i]]
+                bits.state = twin[1]
+                drawn[i] = twin
+            else:
+                self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
+                drawn[i] = (before, bits.state)
         self._cursor[i] = 0
 
     def kernel_arguments(self) -> tuple[Any, ...]:
@@ -813,9 +833,10 @@ class ArmBatch:
         if cursor.max() < NOISE_BLOCK:
             return
         rows = self._rows if arms is None else arms
+        drawn: dict[int, tuple[Any, Any]] | None = {} if self.share_noise else None
         for i in rows[cursor >= NOISE_BLOCK]:
             if noise_block_spent(int(i), self._cursor, self.plant.packed):
-                self._refill(int(i))
+                self._refill(int(i), drawn)
 
     def tracking_error(self) -> FloatArray:
         """The true joint errors theta - theta_d of every arm now, (N, 2) [rad]."""

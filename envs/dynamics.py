@@ -238,6 +238,22 @@ def disturbance_terms(t, a_l2, phase_l2, w_l2, decay, a_p, phase_p, w_p):
     return a_l2 * np.exp(-t / decay) * np.sin(w_l2 * t + phase_l2) + a_p * np.sin(w_p * t + phase_p)
 
 
+NO_TRIG = np.zeros((0, 3))
+"""An empty trig cache (see :func:`cached_trig_terms`): every lookup misses."""
+
+
+@register_jitable
+def cached_trig_terms(trig, i, q):
+    """(cos q, sin q), from row i of ``trig`` (N, 3) ``[angle, cos, sin]`` if it holds q.
+
+    Keyed by the value, so a hit is exactly what the C library would return; 0 always misses
+    (+0 and -0 compare equal, their sines do not). ``trig`` may have no rows (:data:`NO_TRIG`).
+    """
+    if i < trig.shape[0] and trig[i, 0] == q and q != 0.0:
+        return trig[i, 1], trig[i, 2]
+    return np.cos(q), np.sin(q)
+
+
 @register_jitable
 def tip_terms(q1, q2, l1, l2):
     """Cartesian tip position (x, y) [m] of the planar arm."""

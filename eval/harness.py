@@ -27,7 +27,7 @@ from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
-from dzarm.envs.dynamics import tip_position, tip_terms
+from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.observation import THETA_D
 from dzarm.eval.metrics import (
@@ -356,42 +356,30 @@ class _Trace:
 
 
 @numba.njit(cache=True)
-def _note_before(arms, t, state, obs, before):  # pragma: no cover
-    """Keep what sample k needs from the state that control step k starts from."""
+def _note_before(arms, t, state, obs, tip, ref_tip, before):  # pragma: no cover
+    """Keep what sample k needs from the state that control step k starts from.
+
+    The tips are the batch's (its ``tips`` on): the step kernel computes them anyway, and keeps
+    the trig of theta2 for the next step's first RK4 stage.
+    """
     for m in range(arms.shape[0]):
         i = arms[m]
         before[i, 0] = t[i]
         for j in range(2):
             before[i, 1 + j], before[i, 3 + j] = state[i, j], obs[i, THETA_D + j]
+            before[i, 5 + j], before[i, 7 + j] = tip[i, j], ref_tip[i, j]
 
 
 @numba.njit(cache=True)
-def _accumulate(
-    arms, commanded, k, before, lengths, start, moments, twin, bits, stamp, ref_tip
-):  # pragma: no cover
+def _accumulate(arms, commanded, k, before, start, moments):  # pragma: no cover
     """Add sample k (``before`` and step k's commanded torque) to each arm's moments.
 
     The arguments after ``k`` are :attr:`_Moments.arguments`.
-
-    Arm i copies the reference tip of its ``twin[i]`` = p when p's was computed for this k
-    (``stamp[p] == k``) from bit-for-bit the same reference angles and link lengths (``bits``:
-    int64 views ``(before, lengths)``), as the step kernel does with its time-only terms.
     """
-    before_bits, length_bits = bits
     for m in range(arms.shape[0]):
         i = arms[m]
         q1, q2, r1, r2 = before[i, 1], before[i, 2], before[i, 3], before[i, 4]
-        l1, l2 = lengths[i, 0], lengths[i, 1]
-        x, y = tip_terms(q1, q2, l1, l2)
-        p = twin[i]
-        if (p >= 0 and stamp[p] == k and before_bits[p, 3] == before_bits[i, 3]
-                and before_bits[p, 4] == before_bits[i, 4]
-                and length_bits[p, 0] == length_bits[i, 0]
-                and length_bits[p, 1] == length_bits[i, 1]):  # fmt: skip
-            xr, yr = ref_tip[p, 0], ref_tip[p, 1]
-        else:
-            xr, yr = tip_terms(r1, r2, l1, l2)
-        ref_tip[i, 0], ref_tip[i, 1], stamp[i] = xr, yr, k
+        x, y, xr, yr = before[i, 5], before[i, 6], before[i, 7], before[i, 8]
         add_sample(moments[i], before[i, 0] >= start, q1 - r1, q2 - r2, x - xr, y - yr,
                    commanded[i, 0], commanded[i, 1])  # fmt: skip
 
@@ -405,29 +393,26 @@ class _Moments:
     """
 
     limit: NDArray[np.int64]
-    lengths: FloatArray
-    twins: NDArray[np.int64]
-    """The batch's :attr:`~dzarm.envs.batch.ArmBatch.twins` (reference tips are shared too)."""
     moments: FloatArray = field(init=False)
     before: FloatArray = field(init=False)
+    """Per arm, from the start of its step: t, theta, theta_d, the tip, the reference tip."""
 
     def __post_init__(self) -> None:
         n = len(self.limit)
         self.moments = np.tile(empty_moments(), (n, 1))
-        self.before = np.zeros((n, 5))
-        bits = (self.before.view(np.int64), self.lengths.view(np.int64))
-        self.arguments = (self.before, self.lengths, STEADY_STATE_START - TIME_TOLERANCE,
-                          self.moments, self.twins, bits, np.full(n, -1, dtype=np.int64),
-                          np.zeros((n, 2)))  # fmt: skip
-        """What :func:`_accumulate` takes after ``k``: the sums, the twins' shared tips."""
+        self.before = np.zeros((n, 9))
+        self.arguments = (self.before, STEADY_STATE_START - TIME_TOLERANCE, self.moments)
+        """What :func:`_accumulate` takes after ``k``."""
 
     def begin(self, sim: ArmBatch) -> None:
+        if not sim.tips:
+            raise ValueError("the untraced recorder reads the batch's tips: set sim.tips")
         _note_before(np.arange(sim.num_arms, dtype=np.int64), sim.t, sim.state, sim.obs,
-                     self.before)  # fmt: skip
+                     sim.tip, sim.ref_tip, self.before)  # fmt: skip
 
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
         _accumulate(arms, sim.commanded, k, *self.arguments)
-        _note_before(arms, sim.t, sim.state, sim.obs, self.before)
+        _note_before(arms, sim.t, sim.state, sim.obs, sim.tip, sim.ref_tip, self.before)
 
     def finish(self, book: EpisodeBook) -> None:
         pass
@@ -599,11 +584,13 @@ def _closed_loop(
                 return k, sweep, LOOP_REFILL
         if bank_live:
             s, e = bank_rows[0], bank_rows[1]
-            bank_kernel(obs[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing)
+            bank_kernel(obs[s:e], trig[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b,
+                        smoothing)  # fmt: skip
             action[s:e] = out
         if inverse_live:
             s, e = inverse_rows[0], inverse_rows[1]
-            inverse_law_kernel(obs[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v)
+            inverse_law_kernel(obs[s:e], trig[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l,
+                               side, model, v)  # fmt: skip
             action[s:e] = v
         sweep += 1
         step_kernel(
@@ -612,7 +599,7 @@ def _closed_loop(
             reward, diverged, twin, bits, stamp, sweep, shared,
         )  # fmt: skip
         _accumulate(arms, commanded, k, *acc_args)
-        _note_before(arms, t, state, obs, acc_args[0])
+        _note_before(arms, t, state, obs, tip, ref_tip, acc_args[0])
         ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
         k += 1
         if ended:
@@ -847,17 +834,18 @@ def _run_jobs(
     arms = list(jobs) * len(controllers)
     scenarios = [job.scenario for job in arms]
     sim = ArmBatch(len(scenarios), scenarios)
-    sim.tips = False  # _results derives the tips from the recorded angles
+    sim.tips = not traces  # a trace's tips come from its recorded angles (in _results)
     # One episode under the next controller reuses its time-only terms (d(t), the reference);
     # the first controller's arms try the previous job (a scenario that fixes its draws).
     twins = np.arange(len(arms), dtype=np.int64) - len(jobs)
     twins[: len(jobs)] = np.arange(-1, len(jobs) - 1)
     sim.twins = twins
+    sim.share_noise = True  # the twins' generators are seeded alike, so draw alike
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
     limit = np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64)
     recorder = (_Trace.empty(limit) if traces
-                else _Moments(limit, sim.plant.lengths.copy(), twins))  # fmt: skip
+                else _Moments(limit))  # fmt: skip
     groups = _build_groups(controllers, sim, len(jobs))
     runners = _runners(groups, recorder)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)

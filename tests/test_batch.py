@@ -305,3 +305,52 @@ def test_twins_are_checked() -> None:
         with pytest.raises(ValueError, match=match):
             sim.twins = bad
     assert sim.twins.tolist() == [-1, 0, 1]
+
+
+class _CountingRng:
+    """A generator that counts its noise-block draws (what ``ArmBatch._refill`` calls)."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng, self.blocks = rng, 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.rng, name)
+
+    def standard_normal(self, *args: Any, **kwargs: Any) -> Any:
+        self.blocks += 1
+        return self.rng.standard_normal(*args, **kwargs)
+
+
+def _noise_run(share: bool) -> tuple[np.ndarray, list[Any], int]:
+    """700 steps (three noise blocks) of noisy arms, some with equal streams, and the draws."""
+    names = ["test-sensor-noise"] * 4 + ["test-healthy-noisy", "paper"]
+    sim = ArmBatch(len(names), [SCENARIOS[n] for n in names])
+    sim.twins = [-1, 0, 1, 0, 3, 4]
+    sim.share_noise = share
+    sim.restart(np.arange(len(names)), [0, 0, 1, 0, 0, 0])
+    rngs = [_CountingRng(r) for r in sim.rngs]  # type: ignore[arg-type]
+    sim.rngs = rngs  # type: ignore[assignment]
+    rng = np.random.default_rng(4)
+    rows, draws = [], 0
+    for k in range(700):
+        if k == 300:  # arm 3 restarts on arm 0's stream, 300 steps (one block and a bit) behind
+            draws += rngs[3].blocks
+            sim.restart([3], [None, None, None, 0, None, None])
+            sim.rngs[3] = rngs[3] = _CountingRng(sim.rngs[3])  # type: ignore[arg-type]
+        sim.step(rng.uniform(-3.0, 3.0, (len(names), 2)))
+        rows.append(np.concatenate([sim.state, sim.obs, sim.reward[:, None]], axis=1))
+    states = [r.bit_generator.state for r in rngs]
+    return np.array(rows), states, draws + sum(r.blocks for r in rngs)
+
+
+def test_shared_noise_blocks_are_the_blocks_each_arm_would_draw() -> None:
+    """Twins on one stream copy a block instead of drawing it: same numbers, same streams after."""
+    alone, alone_states, alone_draws = _noise_run(share=False)
+    shared, shared_states, shared_draws = _noise_run(share=True)
+    assert np.array_equal(alone, shared) and np.isfinite(shared).all()
+    assert alone_states == shared_states  # each generator ends where drawing would leave it
+    # 10 refills: arms 0, 1, 2 and 4 at steps 256 and 512, arm 3 at 256 and (restarted) 556.
+    # Arm 1 copies both of arm 0's, arm 3 the first (then it is behind); arm 2 (seed 1) and
+    # arm 4 (another scenario: another salt) are on other streams.
+    assert (alone_draws, shared_draws) == (10, 7)
+    assert not np.array_equal(alone[:, 0, 4:8], alone[:, 2, 4:8])  # seed 1: other noise

@@ -898,3 +898,32 @@ def test_nan_check_is_one_pass_per_call(monkeypatch: pytest.MonkeyPatch) -> None
         x = obs.copy()
         x[7, 3] = bad
         assert not all_finite(x) and all_finite(obs)
+
+
+def test_the_law_reads_the_steps_trig_only_for_the_theta2_it_was_computed_for() -> None:
+    """law_kernel takes cos/sin(theta2) from a trig cache row keyed by that theta2, else computes.
+
+    The cache is the batch's (the step's theta2 after it); a noise-free arm measures that theta2.
+    """
+    from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+    from dzarm.envs.dynamics import NO_TRIG
+
+    obs = np.random.default_rng(3).uniform(-1.0, 1.0, (4, 10))
+    obs[3, 1] = 0.0  # theta2 = 0 is never looked up (+0 and -0 compare equal)
+
+    def torques(trig: np.ndarray) -> np.ndarray:
+        law = AdaptiveLaw(dt=5e-4)
+        law.reset(4)
+        law_kernel(obs, trig, law._p, law.e_beta, law.beta_a, law.dt, law._tau)
+        return np.concatenate([law._tau, law.e_beta, law.beta_a], axis=1)
+
+    computed = torques(NO_TRIG)
+    exact = np.stack([obs[:, 1], np.cos(obs[:, 1]), np.sin(obs[:, 1])], axis=1)
+    assert np.array_equal(torques(exact), computed)
+    wrong = exact.copy()
+    wrong[:, 1:] += 0.1  # a hit uses the cached values: wrong ones show it
+    moved = torques(wrong)
+    assert not np.array_equal(moved[:3], computed[:3])
+    assert np.array_equal(moved[3], computed[3])  # theta2 = 0 missed
+    wrong[:, 0] += 1e-12  # another theta2's entry: every arm misses
+    assert np.array_equal(torques(wrong), computed)
