@@ -177,9 +177,8 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         self.action_space = action_space(base.torque_limit)
         self.observation_space = observation_space()
 
-        self._sim = ArmBatch(1, base, self.reward_params)
+        self._use(base)
         self._started = False
-        self._book = EpisodeBook(1, base.max_episode_steps)
         self._spec: EnvSpec | None = None
         self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
 
@@ -220,8 +219,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         initial = None if x0 is None else initial_state_option(x0)
         if switch is not None:
             self.scenario = switch
-            self._sim = ArmBatch(1, switch, self.reward_params)
-            self._book = EpisodeBook(1, switch.max_episode_steps)
+            self._use(switch)
         if seed is not None:
             # What gym.Env.reset(seed=) does, with this env's salted generator (without
             # building Gymnasium's unsalted one first, which would be thrown away).
@@ -234,7 +232,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         if self.render_mode is not None:  # the tip trail is drawn only when rendering
             self._trail.clear()
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
-        return sim.obs[0].copy(), self._info()
+        return self._obs.copy(), self._info()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Apply one commanded torque for one control period (see the class docstring)."""
@@ -247,7 +245,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
         # TimeLimit's rule, in seconds of the scenario (EpisodeBook.advance, for one arm)
         terminated, truncated = self._book.advance_one(0, bool(sim.diverged[0]))
-        return sim.obs[0].copy(), float(sim.reward[0]), terminated, truncated, self._info()
+        return self._obs.copy(), sim.reward.item(0), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
         """Return an RGB image of the arm, its tip trail and the reference tip."""
@@ -294,15 +292,37 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             )
         return new
 
+    def _use(self, scenario: Scenario) -> None:
+        """Simulate ``scenario`` from now on: a one-arm batch and its book."""
+        self._sim = ArmBatch(1, scenario, self.reward_params)
+        self._book = EpisodeBook(1, scenario.max_episode_steps)
+        self._bind()
+
+    _ROWS = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip")
+
+    def _bind(self) -> None:
+        """Views of the arm's rows (the batch writes its arrays in place): no indexing per step."""
+        sim = self._sim
+        self._obs, self._commanded, self._applied = sim.obs[0], sim.commanded[0], sim.applied[0]
+        self._tip, self._ref_tip = sim.tip[0], sim.ref_tip[0]
+
+    # A copy (copy.deepcopy, pickle) would copy the views on their own: rebind them instead.
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in self._ROWS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind()
+
     def _info(self) -> dict[str, Any]:
         sim = self._sim
         return {
-            "time": float(sim.t[0]),
-            "commanded_torque": sim.commanded[0].copy(),
-            "applied_torque": sim.applied[0].copy(),
-            "tip": sim.tip[0].copy(),
-            "reference_tip": sim.ref_tip[0].copy(),
-            "diverged": bool(sim.diverged[0]),
+            "time": sim.t.item(0),
+            "commanded_torque": self._commanded.copy(),
+            "applied_torque": self._applied.copy(),
+            "tip": self._tip.copy(),
+            "reference_tip": self._ref_tip.copy(),
+            "diverged": sim.diverged.item(0),
             "truth": self.truth,
         }
 

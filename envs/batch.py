@@ -155,16 +155,29 @@ class PlantBatch:
     trajectory: FloatArray
 
     def __post_init__(self) -> None:
-        n = len(self.beta)
-        self.packed = np.zeros((n, PLANT_WIDTH))
+        values = {name: getattr(self, name) for name in _PLANT_COLUMNS}
+        self._bind(np.zeros((len(self.beta), PLANT_WIDTH)))
+        for name, value in values.items():
+            getattr(self, name)[...] = value
+
+    def _bind(self, packed: FloatArray) -> None:
+        """Make every field a view of ``packed``, and :attr:`bits` its int64 view."""
+        self.packed = packed
+        n = len(packed)
         for name, (start, shape) in _PLANT_COLUMNS.items():
             width = int(np.prod(shape))
-            view = self.packed[:, start : start + width].reshape(n, *shape)
-            assert np.shares_memory(view, self.packed)
-            view[...] = getattr(self, name)
+            view = packed[:, start : start + width].reshape(n, *shape)
+            assert np.shares_memory(view, packed)
             setattr(self, name, view)
-        self.bits = self.packed.view(np.int64)
+        self.bits = packed.view(np.int64)
         """The same memory as int64: bit-for-bit comparisons of rows (the step's twins)."""
+
+    # A copy (copy.deepcopy, pickle) would copy each view on its own: keep the one array.
+    def __getstate__(self) -> dict[str, Any]:
+        return {"packed": self.packed}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._bind(state["packed"])
 
     @classmethod
     def empty(cls, n: int) -> PlantBatch:
@@ -425,11 +438,13 @@ def start_reference(i, v, consts, plant):
 
 
 @numba.njit(cache=True)
-def start_kernel(
-    i, v, beta, consts, x0, override, noisy, plant, state, t, obs, commanded, applied, tip,
-    ref_tip, reward, diverged, noise, cursor, blocks,
-):  # fmt: skip
+def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t, reward, obs,
+                 diverged, cursor, blocks):  # fmt: skip
     """Write episode ``v`` (an :class:`dzarm.envs.scenarios.EpisodeSampler` vector) into arm i.
+
+    The batch's arrays of one shape come stacked: ``quads`` (state, noise) and ``pairs``
+    (commanded, applied, tip, ref_tip). Numba unboxes each array argument on every call, the
+    largest cost of a reset.
 
     ``consts`` is the sampler's :attr:`~dzarm.envs.scenarios.EpisodeSampler.consts`; ``beta``
     the episode's true base parameters; ``x0`` replaces the drawn initial state when
@@ -438,6 +453,8 @@ def start_kernel(
     state (on the episode's reference at t = 0, or at rest on it, plus the drawn offsets),
     t = 0, zero torques, reward and flags, and observes the initial state.
     """
+    state, noise = quads[0], quads[1]
+    commanded, applied, tip, ref_tip = pairs[0], pairs[1], pairs[2], pairs[3]
     for c in range(PLANT_WIDTH):
         plant[i, c] = consts[c]
     for c in range(3):
@@ -636,25 +653,22 @@ class ArmBatch:
         self.time = self.scenario.time
         self.dt = self.time.control_period
         self.plant = PlantBatch.empty(n)
-        self.state = np.zeros((n, 4))
+        self._stacks = (np.zeros((2, n, 4)), np.zeros((4, n, 2)))
+        """(state, noise) and (commanded, applied, tip, ref_tip): arrays of one shape stacked
+        (each a C-contiguous view), which :func:`start_kernel` takes as one argument each."""
         self.t = np.zeros(n)
+        self.reward = np.zeros(n)
         self.obs = np.zeros((n, OBS_DIM))
-        self.commanded = np.zeros((n, 2))
-        self.applied = np.zeros((n, 2))
-        self.tip = np.zeros((n, 2))
-        self.ref_tip = np.zeros((n, 2))
         self.tips = True
         """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
         from the states afterwards, like the harness's traced runs, turns it off: a quarter of
         the step's transcendental calls; the trig cache of theta2 is then not filled)."""
         self._trig = np.full((n, 3), np.nan)  # see step_kernel: no entry is valid yet
-        self.reward = np.zeros(n)
         self.diverged = np.zeros(n, dtype=np.bool_)
         self._episodes: list[EpisodeSpec | None] = [None] * n
         self._drawn: list[tuple[EpisodeSampler, FloatArray, Any, Any] | None] = [None] * n
         self._x0 = np.zeros(4)
         self.rngs: list[np.random.Generator | None] = [None] * n
-        self._noise = np.zeros((n, 4))
         self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
         self._no_blocks = np.zeros((1, 1, 4))  # what the kernel reads when no arm is noisy
         self._cursor = np.zeros(n, dtype=np.int64)
@@ -665,10 +679,33 @@ class ArmBatch:
         self.sweep = 0
         """Calls of the step kernel so far (each arm's twin stamp is the call it was stepped in)."""
         self._shared = np.zeros((n, SHARED_WIDTH))
+        self._bind()
         self.share_noise = False
         """Let an arm copy its :attr:`twins`' noise block when their generators are in the
         same state (compared exactly; the same numbers either way). Three generator-state reads
         per refill: worth it where twins share streams, as the harness's episodes do."""
+
+    _VIEWS = ("state", "_noise", "commanded", "applied", "tip", "ref_tip", "_start_arrays")
+
+    def _bind(self) -> None:
+        """Set the views of :attr:`_stacks` and :func:`start_kernel`'s array arguments.
+
+        Again whenever an array is replaced (:meth:`detach_outputs`, a copy).
+        """
+        quads, pairs = self._stacks
+        self.state, self._noise = quads
+        self.commanded, self.applied, self.tip, self.ref_tip = pairs
+        self._start_arrays = (self.plant.packed, quads, pairs, self.t, self.reward, self.obs,
+                              self.diverged, self._cursor)  # fmt: skip
+        """What :func:`start_kernel` writes after its scalars, in its order."""
+
+    # A copy (copy.deepcopy, pickle) would copy each view on its own: rebind them instead.
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind()
 
     @property
     def twins(self) -> NDArray[np.int64]:
@@ -748,13 +785,9 @@ class ArmBatch:
         override = initial_state is not None
         if override:
             self._x0[:] = initial_state
-        start_kernel(
-            i, v, sampler.beta if arm is None else arm.beta, sampler.consts, self._x0, override,
-            noisy,
-            self.plant.packed, self.state, self.t, self.obs, self.commanded, self.applied,
-            self.tip, self.ref_tip, self.reward, self.diverged, self._noise, self._cursor,
-            self._no_blocks if self._blocks is None else self._blocks,
-        )  # fmt: skip
+        start_kernel(i, v, sampler.beta if arm is None else arm.beta, sampler.consts, self._x0,
+                     override, noisy, *self._start_arrays,
+                     self._no_blocks if self._blocks is None else self._blocks)  # fmt: skip
 
     @property
     def episodes(self) -> list[EpisodeSpec | None]:
@@ -865,10 +898,13 @@ class ArmBatch:
         before each step or reset. ``every_row``: the next step writes every arm's row, so the
         new arrays start empty (no copy); otherwise they start as copies.
         """
+        quads, pairs = self._stacks  # commanded, applied, tip, ref_tip: tips only if self.tips
+        self._stacks = (quads, np.empty_like(pairs) if every_row and self.tips else pairs.copy())
         for name in STEP_OUTPUTS:
-            old = getattr(self, name)
-            fresh = every_row and (self.tips or name not in ("tip", "ref_tip"))
-            setattr(self, name, np.empty_like(old) if fresh else old.copy())
+            if name not in ("commanded", "applied", "tip", "ref_tip"):
+                old = getattr(self, name)
+                setattr(self, name, np.empty_like(old) if every_row else old.copy())
+        self._bind()
 
     def step(
         self,

@@ -354,3 +354,39 @@ def test_shared_noise_blocks_are_the_blocks_each_arm_would_draw() -> None:
     # arm 4 (another scenario: another salt) are on other streams.
     assert (alone_draws, shared_draws) == (10, 7)
     assert not np.array_equal(alone[:, 0, 4:8], alone[:, 2, 4:8])  # seed 1: other noise
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_batch_keeps_its_views_and_steps_as_the_original(how: str) -> None:
+    """The batch's arrays are views of stacks, the plant's fields and bits views of its row
+    array: a copy keeps those links, so its restarts and twin checks see its own numbers."""
+    import copy
+    import pickle
+
+    names = ["paper", "paper", "randomized", "test-mixed", "test-mixed"]
+    sim = ArmBatch(len(names), [SCENARIOS[n] for n in names])
+    sim.restart(np.arange(5), [0, 0, 1, 2, 2])
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        sim.step(rng.uniform(-3.0, 3.0, (5, 2)))
+    twin = copy.deepcopy(sim) if how == "deepcopy" else pickle.loads(pickle.dumps(sim))
+    assert np.shares_memory(twin.state, twin._stacks[0]) and np.shares_memory(
+        twin.tip, twin._stacks[1]
+    )
+    assert np.shares_memory(twin.plant.bits, twin.plant.packed)
+    assert np.shares_memory(twin.plant.beta, twin.plant.packed)
+    assert not np.shares_memory(twin.state, sim.state)
+
+    def run(batch: ArmBatch) -> np.ndarray:
+        actions = np.random.default_rng(5)
+        rows = []
+        for k in range(400):
+            if k == 50:  # new episodes: the plant rows change, and arm 1 stops twinning arm 0
+                batch.restart([1, 4], [None, 7, None, None, 2])
+            batch.step(actions.uniform(-3.0, 3.0, (5, 2)))
+            rows.append(np.concatenate([batch.state, batch.obs, batch.tip, batch.ref_tip,
+                                        batch.reward[:, None]], axis=1))  # fmt: skip
+        return np.array(rows)
+
+    expected = run(sim)
+    assert np.array_equal(run(twin), expected) and np.isfinite(expected).all()

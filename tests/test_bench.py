@@ -37,7 +37,7 @@ def test_defaults() -> None:
     args = build_parser().parse_args(["bench"])
     assert args.out == Path("results/BENCHMARKS.md") == bench.DEFAULT_OUT
     assert args.sizes == [1, 4, 16, 64, 256, 1024, 4096, 16384]
-    assert (args.steps, args.resets, args.arm_steps, args.repeats) == (10_000, 1_000, 10**6, 3)
+    assert (args.steps, args.resets, args.arm_steps, args.repeats) == (10_000, 10_000, 10**6, 3)
     assert args.train_rollouts == 1 and not args.skip_suite and not args.skip_train
     assert parse_sizes(" 4, 1,4") == [4, 1]
     assert [bench.vector_steps(n, 10**6) for n in (1, 256, 16384)] == [2000, 2000, 61]

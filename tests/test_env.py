@@ -906,3 +906,37 @@ def test_non_numeric_action_raises_value_error(action: Any) -> None:
     with pytest.raises(ValueError, match="action must"):
         env.step(action)
     assert env.time == 0.0
+
+
+def _rollout(env: Any, steps: int) -> list[Any]:
+    """Outputs of ``steps`` steps (resetting when an episode ends) and one unseeded reset."""
+    out: list[Any] = []
+    for k in range(steps):
+        obs, reward, terminated, truncated, info = env.step(np.array([np.sin(k), 2.0]))
+        out += [obs, reward, terminated, truncated, info["tip"], info["applied_torque"]]
+        if terminated or truncated:
+            out.append(env.reset()[0])
+    obs, info = env.reset()
+    return [*out, obs, info["tip"], info["reference_tip"], info["time"]]
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_env_continues_as_the_original(how: str) -> None:
+    """A deep copy or an unpickled env is independent and steps as the original does.
+
+    The env and its batch keep views of their arrays' rows; a copy must rebuild them on its own
+    arrays, or it would return the original's (or stale) values.
+    """
+    import copy
+    import pickle
+
+    env = gym.make("dzarm/DeadZoneArm-v1", scenario="test-mixed")
+    env.reset(seed=1)
+    _rollout(env, 40)
+    twin = copy.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+    expected = _rollout(env, 300)
+    _rollout(env, 50)  # the original moves on; the copy must not see it
+    got = _rollout(twin, 300)
+    assert len(got) == len(expected)
+    for a, b in zip(got, expected, strict=True):
+        assert np.array_equal(a, b)
