@@ -251,6 +251,20 @@ def same_columns(bits, i, p, start, stop):
     return True
 
 
+@register_jitable
+def same_reference(bits, plant, i, p):
+    """Arms i and p have bit-for-bit the reference :func:`observe_reference` reads.
+
+    Its kind, then a sine's scale row or another kind's parameter row: a sine arm's unread
+    trajectory row is not compared, and its memory not touched.
+    """
+    if bits[i, REFERENCE_KIND] != bits[p, REFERENCE_KIND]:
+        return False
+    if plant[i, REFERENCE_KIND] == SINE_REFERENCE:
+        return same_columns(bits, i, p, REFERENCE, REFERENCE + 3)
+    return same_columns(bits, i, p, TRAJECTORY, PLANT_WIDTH)
+
+
 SHARED_T, SHARED_D, SHARED_REF, SHARED_WIDTH = 0, 1, 3, 9
 """Columns of :class:`ArmBatch`'s scratch of each arm's time-only terms, which its twin may
 reuse (see :func:`_step_arms`): the step's start time, d(t) of each joint, then (theta_d,
@@ -300,9 +314,7 @@ def _step_arms(
         share_d = share_r = False
         if p >= 0 and stamp[p] == sweep and shared[p, SHARED_T] == t[i]:
             share_d = same_columns(bits, i, p, DISTURBANCE, DISTURBANCE + 12)
-            share_r = same_columns(bits, i, p, REFERENCE, REFERENCE + 3) and same_columns(
-                bits, i, p, REFERENCE_KIND, PLANT_WIDTH
-            )
+            share_r = same_reference(bits, plant, i, p)
         shared[i, SHARED_T], stamp[i] = t[i], sweep
         std = plant[i, NOISE_STD : NOISE_STD + 4]
         if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:

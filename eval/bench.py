@@ -8,7 +8,9 @@ What one run measures (each figure the best of ``repeats`` timed runs after a wa
   the best of them is the per-core limit, and every other step rate is given as a share of it.
 - **Vector env** for each N: ``gym.make_vec(..., vectorization_mode="vector_entry_point")``
   stepped with pre-drawn random torques (uniform in [-1, 1] N m) and in closed loop with
-  ``hinf`` (obs -> ``act(obs)`` -> step), reset once per mode before the clock starts.
+  ``hinf`` (obs -> ``act(obs)`` -> step), one env per mode, reset before the clock starts.
+  At each N the kernel and the two modes take turns, repeat by repeat
+  (:func:`interleaved_rates`): the host's speed drifts, and their ratio should not.
 - **Single env** (``gym.make`` with its default wrappers) under ``action_space.sample()`` and
   under small torques, against ``Acrobot-v1`` under its ``action_space.sample()`` (its actions
   are -1, 0 or 1 N m: small torques too). Actions are drawn before the clock starts; the env is
@@ -276,39 +278,63 @@ def _make_vec(num_envs: int) -> Any:
     return gym.make_vec(ARM_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
 
 
-def vector_arm_steps_per_second(
-    num_envs: int, steps: int, repeats: int = DEFAULT_REPEATS
-) -> tuple[float, float]:
-    """Best arm-steps/s over ``repeats`` runs of ``steps`` steps: (random actions, closed loop).
+def vector_runs(num_envs: int, steps: int) -> tuple[Callable[[], None], Callable[[], None]]:
+    """Runs of ``steps`` vector-env steps: (random actions, closed loop), each on its own env.
 
     Random actions are pre-drawn, uniform in [-1, 1] N m. Closed loop is obs ->
-    ``hinf.act(obs)`` -> step. Each mode starts from ``reset(seed=0)`` (and a controller reset
-    for N arms) before its first repeat; later repeats continue the episodes.
+    ``hinf.act(obs)`` -> step. Each env starts from ``reset(seed=0)`` (and the controller is
+    reset for N arms); later runs continue the episodes.
     """
     import numpy as np
 
     from dzarm.controllers import make_controller
 
-    env = _make_vec(num_envs)
+    random_env, closed_env = _make_vec(num_envs), _make_vec(num_envs)
     actions = np.random.default_rng(0).uniform(-ACTION_LIMIT, ACTION_LIMIT, (steps, num_envs, 2))
-    controller = make_controller("hinf", env.dt)
+    controller = make_controller("hinf", closed_env.dt)
+    random_env.reset(seed=0)
+    obs = closed_env.reset(seed=0)[0]
+    controller.reset(num_envs)
 
     def random_run() -> None:
         for a in actions:
-            env.step(a)
-
-    env.reset(seed=0)
-    random = _best_rate(steps * num_envs, random_run, repeats)
-    obs = env.reset(seed=0)[0]
-    controller.reset(num_envs)
+            random_env.step(a)
 
     def closed_run() -> None:
         nonlocal obs
         for _ in range(steps):
-            obs = env.step(controller.act(obs))[0]
+            obs = closed_env.step(controller.act(obs))[0]
 
-    closed = _best_rate(steps * num_envs, closed_run, repeats)
-    env.close()
+    return random_run, closed_run
+
+
+def interleaved_rates(
+    runs: Sequence[tuple[float, Callable[[], object]]], repeats: int
+) -> list[float]:
+    """Best work/s of each ``(work, run)``, the runs taking turns ``repeats`` times.
+
+    This host's speed drifts by up to 1.5x within seconds; in turns, each rate's best comes
+    from the same stretch of time as the others', so their ratios are not the drift's.
+    """
+    best = [0.0] * len(runs)
+    for _ in range(repeats):
+        for j, (work, run) in enumerate(runs):
+            start = time.perf_counter()
+            run()
+            best[j] = max(best[j], work / (time.perf_counter() - start))
+    return best
+
+
+def vector_arm_steps_per_second(
+    num_envs: int, steps: int, repeats: int = DEFAULT_REPEATS
+) -> tuple[float, float]:
+    """Best arm-steps/s over ``repeats`` runs of ``steps`` steps: (random actions, closed loop).
+
+    The two modes of :func:`vector_runs`, taking turns (:func:`interleaved_rates`).
+    """
+    random_run, closed_run = vector_runs(num_envs, steps)
+    work = float(steps * num_envs)
+    random, closed = interleaved_rates([(work, random_run), (work, closed_run)], repeats)
     return random, closed
 
 
@@ -783,7 +809,7 @@ def run_benchmarks(
         if progress is not None:
             progress(text)
 
-    from dzarm.eval.roofline import kernel_arm_steps_per_second
+    from dzarm.eval.roofline import kernel_run
 
     date = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     result = BenchResult(command, date, machine_info(), arm_steps, repeats, default_run=default_run)
@@ -792,8 +818,11 @@ def run_benchmarks(
     for n in sizes:
         k, v = kernel_steps(n, arm_steps), vector_steps(n, arm_steps)
         say(f"N = {n}: plant kernel ({k} steps), vector env ({v} steps)")
-        kernel = kernel_arm_steps_per_second(n, k, repeats)
-        random, closed = vector_arm_steps_per_second(n, v, repeats)
+        runs = [
+            (float(n * k), kernel_run(n, k)),
+            *((float(n * v), run) for run in vector_runs(n, v)),
+        ]
+        kernel, random, closed = interleaved_rates(runs, repeats)  # in turns: the same host
         result.sizes.append(SizeResult(n, k, kernel, v, random, closed))
     say(f"single env: {ARM_ID} and {ACROBOT_ID}, {repeats} x {steps} steps")
     result.single = single_env_comparison(steps, repeats)
@@ -897,9 +926,11 @@ def format_markdown(result: BenchResult, plot: str | None = None) -> str:
         f"gymnasium {m['gymnasium']}, torch {m['torch']}, stable-baselines3 "
         f"{m['stable-baselines3']}",
         f"- Each rate is the best of {result.repeats} timed repeat(s) (time.perf_counter) after "
-        "a warm-up; so is the test suite through evaluate(traces=False), after a 10-step run "
-        "of every controller that loads its compiled kernels. Its traced and per-scenario "
-        "paths and the training loop are timed once.",
+        "a warm-up; at each N the plant kernel and the two vector-env modes take turns, so "
+        "that their bests come from the same stretch of this host's drifting speed. So is the "
+        "test suite through evaluate(traces=False), after a 10-step run of every controller "
+        "that loads its compiled kernels. Its traced and per-scenario paths and the training "
+        "loop are timed once.",
         "- Roofline: the best arm-steps/s of the plant-only kernel (`dzarm.eval.roofline`: "
         "dead-zone, RK4 under zero-order hold and the reference in one compiled loop on one "
         f"core) over the sizes N: **{_rate(result.roofline)} arm-steps/s**"

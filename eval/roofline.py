@@ -11,6 +11,7 @@ same physics (``tests/test_bench.py`` checks it against :class:`dzarm.envs.batch
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -117,14 +118,12 @@ def torque_table(limit: float, period: int = TORQUE_PERIOD, seed: int = 0) -> Fl
     return np.random.default_rng(seed).uniform(-limit, limit, (1, period, 2))
 
 
-def kernel_arm_steps_per_second(
-    num_arms: int, steps: int, repeats: int, limit: float = 1.0
-) -> float:
-    """Best arm-steps/s of :func:`plant_kernel` over ``repeats`` runs of ``steps`` steps.
+def kernel_run(num_arms: int, steps: int, limit: float = 1.0) -> Callable[[], None]:
+    """One timed run of :func:`plant_kernel`: ``steps`` steps of ``num_arms`` arms, ready to go.
 
     The arms are scenario ``paper``'s, seeded 0..N-1, driven by :func:`torque_table`. Every
-    :data:`EPISODE_STEPS` steps (and at each repeat) they restart from their initial state,
-    as the env's episodes do: free-spinning arms would reach angles the env never sees.
+    :data:`EPISODE_STEPS` steps (and at each run) they restart from their initial state, as the
+    env's episodes do: free-spinning arms would reach angles the env never sees.
     """
     initial = PlantArrays.seeded(num_arms)
     arrays = PlantArrays.seeded(num_arms)
@@ -132,11 +131,23 @@ def kernel_arm_steps_per_second(
     arrays.run(torque, 1)  # compile or load from numba's cache before timing
     chunks = [EPISODE_STEPS] * (steps // EPISODE_STEPS) + [steps % EPISODE_STEPS]
     chunks = [c for c in chunks if c > 0]
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def run() -> None:
         for chunk in chunks:
             arrays.state[:], arrays.t[:] = initial.state, initial.t
             arrays.run(torque, chunk)
+
+    return run
+
+
+def kernel_arm_steps_per_second(
+    num_arms: int, steps: int, repeats: int, limit: float = 1.0
+) -> float:
+    """Best arm-steps/s of :func:`kernel_run` over ``repeats`` runs of ``steps`` steps."""
+    run = kernel_run(num_arms, steps, limit)
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
         best = max(best, num_arms * steps / (time.perf_counter() - start))
     return best

@@ -395,3 +395,20 @@ def test_the_timed_suite_is_the_best_of_its_repeats(monkeypatch: pytest.MonkeyPa
     result = bench.time_test_suite(per_scenario=False, traced=False, repeats=3)
     assert len(calls) == 3 and result.episodes == 1
     assert min(calls) <= result.seconds < calls[0]
+
+
+def test_interleaved_rates_take_turns_and_keep_each_best() -> None:
+    calls: list[str] = []
+    sleeps = iter([0.02, 0.01, 0.005, 0.03, 0.01, 0.02])  # a: 0.02, 0.005, 0.01; b: the rest
+
+    def run(name: str) -> Any:
+        def go() -> None:
+            calls.append(name)
+            time.sleep(next(sleeps))
+
+        return go
+
+    a, b = bench.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
+    assert calls == ["a", "b"] * 3
+    assert 50.0 < a <= 1 / 0.005 and 100.0 < b <= 2 / 0.01  # the fastest turn of each
+    assert bench.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
