@@ -766,16 +766,17 @@ def _results(
     out = []
     for j, group in enumerate(groups):
         results = []
+        described = group.describe()  # asdict is slow: once per controller, copied per episode
         for k, job in enumerate(jobs):
             i = j * len(jobs) + k
-            episode = sim.episodes[i]
+            episode = sim.episode(i)
             assert episode is not None
             hit = bool(np.isfinite(diverged_at[i]))
             at = float(diverged_at[i]) if hit else None
             steps = int(book.steps[i])
             if isinstance(recorder, _Trace):
                 result = _traced_result(group, job, sim.dt, episode.truth, recorder, i, steps,
-                                        hit, at)  # fmt: skip
+                                        hit, at, _plain_copy(described))  # fmt: skip
             else:
                 metrics = metrics_from_moments(recorder.moments[i], steps, hit, at)
                 result = EpisodeResult(
@@ -783,7 +784,7 @@ def _results(
                     t=_NO_ROWS, theta=_NO_ROWS_2, dtheta=_NO_ROWS_2, theta_d=_NO_ROWS_2,
                     torque=_NO_ROWS_2, applied_torque=_NO_ROWS_2, tip=_NO_ROWS_2,
                     reference_tip=_NO_ROWS_2, reward=_NO_ROWS, estimates={},
-                    truth=episode.truth, metrics=metrics, controller_info=group.describe(),
+                    truth=episode.truth, metrics=metrics, controller_info=_plain_copy(described),
                     traced=False,
                 )  # fmt: skip
             results.append(result)
@@ -795,9 +796,20 @@ _NO_ROWS = np.zeros(0)
 _NO_ROWS_2 = np.zeros((0, 2))
 
 
+def _plain_copy(value: Any) -> Any:
+    """A copy of plain data (dicts, lists, tuples of immutable leaves) sharing no container."""
+    if isinstance(value, dict):
+        return {k: _plain_copy(v) for k, v in value.items()}
+    if type(value) is list:
+        return [_plain_copy(v) for v in value]
+    if type(value) is tuple:
+        return tuple(_plain_copy(v) for v in value)
+    return value
+
+
 def _traced_result(
     group: _Group, job: _Job, dt: float, truth: Truth, trace: _Trace, i: int, T: int,
-    hit: bool, diverged_at: float | None,
+    hit: bool, diverged_at: float | None, described: dict[str, Any],
 ) -> EpisodeResult:  # fmt: skip
     """Arm i's episode, its arrays views of the trace, its metrics computed from them."""
     rows = trace.rows(i, T)
@@ -814,7 +826,7 @@ def _traced_result(
         dtheta=trace.dtheta[rows], theta_d=theta_d, torque=trace.torque[rows],
         applied_torque=trace.applied[rows], tip=tip, reference_tip=reference_tip,
         reward=trace.reward[rows], estimates=estimates, truth=truth, metrics=metrics,
-        controller_info=group.describe(),
+        controller_info=described,
     )  # fmt: skip
 
 

@@ -553,3 +553,15 @@ def test_the_compiled_loop_gives_the_python_loops_numbers(monkeypatch: pytest.Mo
     reasons.clear()  # with a learned policy among them, the Python loop again
     evaluate(["hinf-proj", "residual"], scenarios[:1], [0], traces=False)
     assert reasons == []
+
+
+def test_each_episode_gets_its_own_copy_of_the_controller_description() -> None:
+    """describe() runs once per controller; its episodes' copies share no container."""
+    from dzarm.eval.harness import run_batch
+
+    for traces in (True, False):
+        a, b = run_batch(["hinf-proj"], "paper", [0, 1], seconds=0.01, traces=traces)
+        assert a.controller_info == b.controller_info == make_controller("hinf-proj").describe()
+        a.controller_info["gains"]["lam"] = -1.0
+        a.controller_info["beta0"].append(0.0)
+        assert b.controller_info == make_controller("hinf-proj").describe()
