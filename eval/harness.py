@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from dzarm.controllers import Controller, make_controller
@@ -355,26 +356,34 @@ class _Trace:
         _flush(self._r0, book.steps, self._chunk, self.offset, self.limit, *self.outputs)
 
 
-@numba.njit(cache=True)
-def _note_before(arms, t, state, obs, tip, ref_tip, before):  # pragma: no cover
-    """Keep what sample k needs from the state that control step k starts from.
+@register_jitable
+def _note_arm(i, t, state, obs, tip, ref_tip, before):  # pragma: no cover
+    """Keep what arm i's next sample needs from the state its next control step starts from.
 
     The tips are the batch's (its ``tips`` on): the step kernel computes them anyway, and keeps
     the trig of theta2 for the next step's first RK4 stage.
     """
-    for m in range(arms.shape[0]):
-        i = arms[m]
-        before[i, 0] = t[i]
-        for j in range(2):
-            before[i, 1 + j], before[i, 3 + j] = state[i, j], obs[i, THETA_D + j]
-            before[i, 5 + j], before[i, 7 + j] = tip[i, j], ref_tip[i, j]
+    before[i, 0] = t[i]
+    for j in range(2):
+        before[i, 1 + j], before[i, 3 + j] = state[i, j], obs[i, THETA_D + j]
+        before[i, 5 + j], before[i, 7 + j] = tip[i, j], ref_tip[i, j]
 
 
 @numba.njit(cache=True)
-def _accumulate(arms, commanded, k, before, start, moments):  # pragma: no cover
-    """Add sample k (``before`` and step k's commanded torque) to each arm's moments.
+def _note_before(arms, t, state, obs, tip, ref_tip, before):  # pragma: no cover
+    """:func:`_note_arm` for each arm of ``arms`` (the first samples)."""
+    for m in range(arms.shape[0]):
+        _note_arm(arms[m], t, state, obs, tip, ref_tip, before)
 
-    The arguments after ``k`` are :attr:`_Moments.arguments`.
+
+@numba.njit(cache=True)
+def _accumulate(
+    arms, commanded, t, state, obs, tip, ref_tip, before, start, moments
+):  # pragma: no cover
+    """Add sample k to each arm's moments, then note sample k + 1, in one pass over the arms.
+
+    Sample k is ``before`` with step k's commanded torque; sample k + 1 is the state step k
+    ended in (:func:`_note_arm`). The arguments after ``ref_tip`` are :attr:`_Moments.arguments`.
     """
     for m in range(arms.shape[0]):
         i = arms[m]
@@ -382,6 +391,7 @@ def _accumulate(arms, commanded, k, before, start, moments):  # pragma: no cover
         x, y, xr, yr = before[i, 5], before[i, 6], before[i, 7], before[i, 8]
         add_sample(moments[i], before[i, 0] >= start, q1 - r1, q2 - r2, x - xr, y - yr,
                    commanded[i, 0], commanded[i, 1])  # fmt: skip
+        _note_arm(i, t, state, obs, tip, ref_tip, before)
 
 
 @dataclass
@@ -402,7 +412,7 @@ class _Moments:
         self.moments = np.tile(empty_moments(), (n, 1))
         self.before = np.zeros((n, 9))
         self.arguments = (self.before, STEADY_STATE_START - TIME_TOLERANCE, self.moments)
-        """What :func:`_accumulate` takes after ``k``."""
+        """What :func:`_accumulate` takes after the batch's arrays."""
 
     def begin(self, sim: ArmBatch) -> None:
         if not sim.tips:
@@ -411,8 +421,8 @@ class _Moments:
                      sim.tip, sim.ref_tip, self.before)  # fmt: skip
 
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
-        _accumulate(arms, sim.commanded, k, *self.arguments)
-        _note_before(arms, sim.t, sim.state, sim.obs, sim.tip, sim.ref_tip, self.before)
+        _accumulate(arms, sim.commanded, sim.t, sim.state, sim.obs, sim.tip, sim.ref_tip,
+                    *self.arguments)  # fmt: skip
 
     def finish(self, book: EpisodeBook) -> None:
         pass
@@ -598,8 +608,7 @@ def _closed_loop(
             torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig,
             reward, diverged, twin, bits, stamp, sweep, shared,
         )  # fmt: skip
-        _accumulate(arms, commanded, k, *acc_args)
-        _note_before(arms, t, state, obs, tip, ref_tip, acc_args[0])
+        _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
         ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
         k += 1
         if ended:
