@@ -280,9 +280,9 @@ def reference_tip_arm(i, obs, plant, ref_tip):
 
 
 def _step_arms(
-    arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
+    arms, action, sweep, state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
     torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
-    diverged, twin, bits, stamp, sweep, shared,
+    diverged, twin, bits, stamp, shared,
 ):  # fmt: skip
     """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
@@ -697,7 +697,16 @@ class ArmBatch:
         same state (compared exactly; the same numbers either way). Three generator-state reads
         per refill: worth it where twins share streams, as the harness's episodes do."""
 
-    _VIEWS = ("state", "_noise", "commanded", "applied", "tip", "ref_tip", "_start_arrays")
+    _QUADS = ("state", "_noise")
+    _PAIRS = ("commanded", "applied", "tip", "ref_tip")
+    """The arrays that are views of :attr:`_stacks`, in their order (set by :meth:`_bind`)."""
+    state: FloatArray
+    _noise: FloatArray
+    commanded: FloatArray
+    applied: FloatArray
+    tip: FloatArray
+    ref_tip: FloatArray
+    _VIEWS = (*_QUADS, *_PAIRS, "_start_arrays")
 
     def _bind(self) -> None:
         """Set the views of :attr:`_stacks` and :func:`start_kernel`'s array arguments.
@@ -705,8 +714,9 @@ class ArmBatch:
         Again whenever an array is replaced (:meth:`detach_outputs`, a copy).
         """
         quads, pairs = self._stacks
-        self.state, self._noise = quads
-        self.commanded, self.applied, self.tip, self.ref_tip = pairs
+        for names, stack in ((self._QUADS, quads), (self._PAIRS, pairs)):
+            for name, view in zip(names, stack, strict=True):
+                setattr(self, name, view)
         self._start_arrays = (self.plant.packed, quads, pairs, self.t, self.reward, self.obs,
                               self.diverged, self._cursor)  # fmt: skip
         """What :func:`start_kernel` writes after its scalars, in its order."""
@@ -848,22 +858,25 @@ class ArmBatch:
                 drawn[i] = (before, bits.state)
         self._cursor[i] = 0
 
-    def kernel_arguments(self) -> tuple[Any, ...]:
-        """What :func:`step_kernel` takes besides ``arms``, ``action`` and ``sweep``, in order.
+    def kernel_arguments(self, parallel: bool = False) -> tuple[Any, ...]:
+        """What :func:`step_kernel` takes after ``arms``, ``action`` and ``sweep``, in order.
 
         ``(state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
         torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged,
         twin, bits, stamp, shared)``: the batch's own arrays, so a compiled caller that steps
         them (passing :attr:`sweep` + 1 each step and storing it back) leaves the batch as
         :meth:`step` would. Valid until the next reset (a reset may allocate the noise blocks).
+        ``parallel``: for :data:`step_kernel_parallel`, whose threads must not read another
+        arm's terms (no twins).
         """
         p, r = self.plant, self.reward_params
         blocks = self._no_blocks if self._blocks is None else self._blocks
         return (self.state, self.t, p.packed, blocks, self._cursor, self._noise, float(self.dt),
                 int(self.time.substeps), self._inverse_squares, float(r.torque_scale),
                 float(r.torque_weight), self.commanded, self.applied, self.obs, bool(self.tips),
-                self.tip, self.ref_tip, self._trig, self.reward, self.diverged, self._twin,
-                p.bits, self._stamp, self._shared)  # fmt: skip
+                self.tip, self.ref_tip, self._trig, self.reward, self.diverged,
+                self._no_twins if parallel else self._twin, p.bits, self._stamp,
+                self._shared)  # fmt: skip
 
     def refill_noise(self, arms: NDArray[np.int64] | None = None) -> None:
         """Draw a new noise block for each arm of ``arms`` (all if None) that spent its own.
@@ -913,7 +926,7 @@ class ArmBatch:
         quads, pairs = self._stacks  # commanded, applied, tip, ref_tip: tips only if self.tips
         self._stacks = (quads, np.empty_like(pairs) if every_row and self.tips else pairs.copy())
         for name in STEP_OUTPUTS:
-            if name not in ("commanded", "applied", "tip", "ref_tip"):
+            if name not in self._PAIRS:
                 old = getattr(self, name)
                 setattr(self, name, np.empty_like(old) if every_row else old.copy())
         self._bind()
@@ -941,21 +954,9 @@ class ArmBatch:
             raise ValueError("pass either active or arms to ArmBatch.step, not both")
         if len(arms) == 0:
             return
-        blocks = self._blocks
-        if blocks is None:
-            blocks = self._no_blocks
-        else:
+        if self._blocks is not None:
             self.refill_noise(None if arms is self._rows else arms)
-            blocks = self._blocks
-        p, r = self.plant, self.reward_params
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
         kernel = step_kernel_parallel if parallel else step_kernel
         self.sweep += 1
-        kernel(
-            arms, self.state, self.t, action, p.packed, blocks, self._cursor, self._noise,
-            self.dt, self.time.substeps, self._inverse_squares, r.torque_scale, r.torque_weight,
-            self.commanded, self.applied, self.obs, self.tips, self.tip, self.ref_tip,
-            self._trig, self.reward, self.diverged,
-            self._no_twins if parallel else self._twin,  # threads: no arm reads another's terms
-            p.bits, self._stamp, self.sweep, self._shared,
-        )  # fmt: skip
+        kernel(arms, action, self.sweep, *self.kernel_arguments(parallel))

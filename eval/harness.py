@@ -582,9 +582,9 @@ def _closed_loop(
     (:data:`LOOP_ENDED`), or a step a noisy arm cannot take without a new noise block
     (:data:`LOOP_REFILL`, not taken).
     """
-    (state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
-     torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged, twin,
-     bits, stamp, shared) = sim_args  # fmt: skip
+    # what the loop reads of the step kernel's arguments (ArmBatch.kernel_arguments)
+    (state, t, plant, _, cursor, _, _, _, _, _, _, commanded, _, obs, _, tip, ref_tip, trig, _,
+     diverged, _, _, _, _) = sim_args  # fmt: skip
     p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
     ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
     steps, limit, active, terminated, truncated = book_args
@@ -603,11 +603,7 @@ def _closed_loop(
                                side, model, v)  # fmt: skip
             action[s:e] = v
         sweep += 1
-        step_kernel(
-            arms, state, t, action, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
-            torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig,
-            reward, diverged, twin, bits, stamp, sweep, shared,
-        )  # fmt: skip
+        step_kernel(arms, action, sweep, *sim_args)
         _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
         ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
         k += 1
