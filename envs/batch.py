@@ -160,24 +160,35 @@ class PlantBatch:
         for name, value in values.items():
             getattr(self, name)[...] = value
 
-    def _bind(self, packed: FloatArray) -> None:
+    def _bind(self, packed: FloatArray, locked: bool = False) -> None:
         """Make every field a view of ``packed``, and :attr:`bits` its int64 view."""
         self.packed = packed
+        self.locked = locked
         n = len(packed)
         for name, (start, shape) in _PLANT_COLUMNS.items():
             width = int(np.prod(shape))
             view = packed[:, start : start + width].reshape(n, *shape)
             assert np.shares_memory(view, packed)
+            view.flags.writeable = not locked
             setattr(self, name, view)
         self.bits = packed.view(np.int64)
         """The same memory as int64: bit-for-bit comparisons of rows (the step's twins)."""
 
+    def lock(self) -> None:
+        """Make the fields read-only: the rows are then written by the owner's kernels only.
+
+        :class:`ArmBatch` locks its plant: a reset writes a row (:func:`start_kernel`), and the
+        step relies on rows changing only then. Writing a field raises numpy's
+        ``ValueError: assignment destination is read-only``.
+        """
+        self._bind(self.packed, locked=True)
+
     # A copy (copy.deepcopy, pickle) would copy each view on its own: keep the one array.
     def __getstate__(self) -> dict[str, Any]:
-        return {"packed": self.packed}
+        return {"packed": self.packed, "locked": self.locked}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self._bind(state["packed"])
+        self._bind(state["packed"], state.get("locked", False))
 
     @classmethod
     def empty(cls, n: int) -> PlantBatch:
@@ -265,6 +276,29 @@ def same_reference(bits, plant, i, p):
     return same_columns(bits, i, p, TRAJECTORY, PLANT_WIDTH)
 
 
+LINK_STAMP, LINK_EPISODE, LINK_SEEN, LINK_FLAGS, LINK_WIDTH = 0, 1, 2, 3, 4
+"""Columns of :class:`ArmBatch`'s (N, LINK_WIDTH) int64 record of each arm's link to its twin:
+the step kernel call it was last stepped in, its episode count (a reset adds one), the twin's
+episode count when :data:`LINK_FLAGS` were found, and those flags (``SAME_*``; -1: unknown)."""
+SAME_DISTURBANCE, SAME_REFERENCE, SAME_LENGTHS = 1, 2, 4
+"""Bits of an arm's link flags: its plant columns that :func:`_step_arms` reads for d(t), the
+reference and the reference tip are bit-for-bit its twin's (:func:`twin_flags`)."""
+UNKNOWN_LINK = -1
+
+
+@register_jitable
+def twin_flags(bits, plant, i, p):
+    """The ``SAME_*`` bits of arms i and p: which of their time-only terms are equal."""
+    flags = 0
+    if same_columns(bits, i, p, DISTURBANCE, DISTURBANCE + 12):
+        flags |= SAME_DISTURBANCE
+    if same_reference(bits, plant, i, p):
+        flags |= SAME_REFERENCE
+    if same_columns(bits, i, p, LENGTHS, LENGTHS + 2):
+        flags |= SAME_LENGTHS
+    return flags
+
+
 SHARED_T, SHARED_D, SHARED_REF, SHARED_WIDTH = 0, 1, 3, 9
 """Columns of :class:`ArmBatch`'s scratch of each arm's time-only terms, which its twin may
 reuse (see :func:`_step_arms`): the step's start time, d(t) of each joint, then (theta_d,
@@ -282,7 +316,7 @@ def reference_tip_arm(i, obs, plant, ref_tip):
 def _step_arms(
     arms, action, sweep, state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
     torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
-    diverged, twin, bits, stamp, shared,
+    diverged, twin, bits, links, shared,
 ):  # fmt: skip
     """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
@@ -300,22 +334,30 @@ def _step_arms(
 
     Time-only terms are computed once per group of arms that share them. Arm i may copy, from
     its ``twin[i]`` = p (an earlier arm, or -1), the disturbance d(t), the reference and the
-    reference tip, if p was stepped by this call (``stamp[p] == sweep``) from the same time and
-    the plant columns those terms read are bit-for-bit equal (``bits``, an int64 view of
-    ``plant``). The copy is then exactly what arm i would compute: the harness points the arms
-    of one episode under different controllers at each other, the vector env each arm at the
-    one before it (arms of a scenario that fixes its draws, in lockstep). ``shared`` (N,
-    SHARED_WIDTH) holds each arm's terms of this call; ``stamp`` (N,) int64 is set to ``sweep``.
+    reference tip, if p was stepped by this call (its ``links[p, LINK_STAMP] == sweep``) from
+    the same time and the plant columns those terms read are bit-for-bit equal (``bits``, an
+    int64 view of ``plant``). The copy is then exactly what arm i would compute: the harness
+    points the arms of one episode under different controllers at each other, the vector env
+    each arm at the one before it (arms of a scenario that fixes its draws, in lockstep).
+    ``shared`` (N, SHARED_WIDTH) holds each arm's terms of this call. Plant rows change only at
+    a reset, so the columns are compared once per pair of episodes, not per step: ``links``
+    (N, LINK_WIDTH) keeps the result (:data:`LINK_FLAGS`) with the twin's episode count it
+    holds for; a reset of arm i (:func:`start_kernel`) makes it unknown.
     """
     h = dt / substeps
     for m in numba.prange(arms.shape[0]):
         i = arms[m]
         p = twin[i]
         share_d = share_r = False
-        if p >= 0 and stamp[p] == sweep and shared[p, SHARED_T] == t[i]:
-            share_d = same_columns(bits, i, p, DISTURBANCE, DISTURBANCE + 12)
-            share_r = same_reference(bits, plant, i, p)
-        shared[i, SHARED_T], stamp[i] = t[i], sweep
+        flags = 0
+        if p >= 0 and links[p, LINK_STAMP] == sweep and shared[p, SHARED_T] == t[i]:
+            flags = links[i, LINK_FLAGS]
+            if flags == UNKNOWN_LINK or links[i, LINK_SEEN] != links[p, LINK_EPISODE]:
+                flags = twin_flags(bits, plant, i, p)
+                links[i, LINK_FLAGS], links[i, LINK_SEEN] = flags, links[p, LINK_EPISODE]
+            share_d = (flags & SAME_DISTURBANCE) != 0
+            share_r = (flags & SAME_REFERENCE) != 0
+        shared[i, SHARED_T], links[i, LINK_STAMP] = t[i], sweep
         std = plant[i, NOISE_STD : NOISE_STD + 4]
         if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
             c = cursor[i]
@@ -377,7 +419,7 @@ def _step_arms(
             tip[i, 0], tip[i, 1] = tip_trig_terms(
                 np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
             )
-            if share_r and same_columns(bits, i, p, LENGTHS, LENGTHS + 2):
+            if share_r and (flags & SAME_LENGTHS) != 0:
                 ref_tip[i, 0], ref_tip[i, 1] = ref_tip[p, 0], ref_tip[p, 1]
             else:
                 reference_tip_arm(i, obs, plant, ref_tip)
@@ -451,7 +493,7 @@ def start_reference(i, v, consts, plant):
 
 @numba.njit(cache=True)
 def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t, reward, obs,
-                 diverged, cursor, blocks):  # fmt: skip
+                 diverged, cursor, links, blocks):  # fmt: skip
     """Write episode ``v`` (an :class:`dzarm.envs.scenarios.EpisodeSampler` vector) into arm i.
 
     The batch's arrays of one shape come stacked: ``quads`` (state, noise) and ``pairs``
@@ -463,7 +505,9 @@ def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t
     ``override``. When ``noisy``, ``blocks[i]`` already holds the arm's first noise block.
     Sets the plant row (the arithmetic of ``PlantBatch.set`` on the sampled dataclasses), the
     state (on the episode's reference at t = 0, or at rest on it, plus the drawn offsets),
-    t = 0, zero torques, reward and flags, and observes the initial state.
+    t = 0, zero torques, reward and flags, and observes the initial state. Counts the episode in
+    ``links`` (the twin links of :func:`_step_arms`: arm i's own is now unknown, and its
+    followers see the new count).
     """
     state, noise = quads[0], quads[1]
     commanded, applied, tip, ref_tip = pairs[0], pairs[1], pairs[2], pairs[3]
@@ -504,6 +548,8 @@ def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t
     reward[i] = 0.0
     diverged[i] = False
     cursor[i] = 0
+    links[i, LINK_EPISODE] += 1
+    links[i, LINK_FLAGS] = UNKNOWN_LINK
     if noisy:
         for c in range(4):
             noise[i, c] = blocks[i, 0, c] * plant[i, NOISE_STD + c]
@@ -627,7 +673,8 @@ class ArmBatch:
 
     After :meth:`reset_arm` or :meth:`step`, the public arrays hold the current values:
     ``state`` (N, 4), ``t`` (N,), ``obs`` (N, 10), ``commanded``, ``applied``, ``tip``,
-    ``ref_tip`` (N, 2), ``reward`` (N,) and ``diverged`` (N,).
+    ``ref_tip`` (N, 2), ``reward`` (N,) and ``diverged`` (N,). ``plant`` holds each arm's
+    episode constants, read-only (:meth:`PlantBatch.lock`): a new episode is a reset.
 
     Raises:
         ValueError: For ``num_arms`` < 1, a sequence of the wrong length, or scenarios whose
@@ -665,6 +712,7 @@ class ArmBatch:
         self.time = self.scenario.time
         self.dt = self.time.control_period
         self.plant = PlantBatch.empty(n)
+        self.plant.lock()  # rows change only at resets, which the twin links count
         self._stacks = (np.zeros((2, n, 4)), np.zeros((4, n, 2)))
         """(state, noise) and (commanded, applied, tip, ref_tip): arrays of one shape stacked
         (each a C-contiguous view), which :func:`start_kernel` takes as one argument each."""
@@ -687,9 +735,10 @@ class ArmBatch:
         self._rows = np.arange(n)
         self._twin = np.arange(-1, n - 1, dtype=np.int64)  # each arm's twin: the one before it
         self._no_twins = np.full(n, -1, dtype=np.int64)  # for the parallel kernel
-        self._stamp = np.full(n, -1, dtype=np.int64)
+        self._links = np.zeros((n, LINK_WIDTH), dtype=np.int64)
+        self._links[:, LINK_STAMP], self._links[:, LINK_FLAGS] = -1, UNKNOWN_LINK
         self.sweep = 0
-        """Calls of the step kernel so far (each arm's twin stamp is the call it was stepped in)."""
+        """Calls of the step kernel so far (each arm's link stamp is the call it was stepped in)."""
         self._shared = np.zeros((n, SHARED_WIDTH))
         self._bind()
         self.share_noise = False
@@ -718,7 +767,7 @@ class ArmBatch:
             for name, view in zip(names, stack, strict=True):
                 setattr(self, name, view)
         self._start_arrays = (self.plant.packed, quads, pairs, self.t, self.reward, self.obs,
-                              self.diverged, self._cursor)  # fmt: skip
+                              self.diverged, self._cursor, self._links)  # fmt: skip
         """What :func:`start_kernel` writes after its scalars, in its order."""
 
     # A copy (copy.deepcopy, pickle) would copy each view on its own: rebind them instead.
@@ -751,6 +800,19 @@ class ArmBatch:
             raise ValueError(f"ArmBatch.twins[{i}] must be -1 or an earlier arm in [0, {i}), "
                              f"got {int(values[i])}")  # fmt: skip
         self._twin[:] = values
+        self._links[:, LINK_FLAGS] = UNKNOWN_LINK
+
+    def restore_plant(self, fields: dict[str, Any]) -> None:
+        """Overwrite :attr:`plant` fields by name (a saved state), each of its full shape.
+
+        The one write of the plant besides a reset: every arm compares its twin's columns again.
+        """
+        packed = self.plant.packed
+        for name, value in fields.items():
+            start, shape = _PLANT_COLUMNS[name]
+            width = int(np.prod(shape))
+            packed[:, start : start + width] = np.reshape(value, (self.num_arms, width))
+        self._links[:, LINK_FLAGS] = UNKNOWN_LINK
 
     @staticmethod
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
@@ -863,7 +925,7 @@ class ArmBatch:
 
         ``(state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
         torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged,
-        twin, bits, stamp, shared)``: the batch's own arrays, so a compiled caller that steps
+        twin, bits, links, shared)``: the batch's own arrays, so a compiled caller that steps
         them (passing :attr:`sweep` + 1 each step and storing it back) leaves the batch as
         :meth:`step` would. Valid until the next reset (a reset may allocate the noise blocks).
         ``parallel``: for :data:`step_kernel_parallel`, whose threads must not read another
@@ -875,7 +937,7 @@ class ArmBatch:
                 int(self.time.substeps), self._inverse_squares, float(r.torque_scale),
                 float(r.torque_weight), self.commanded, self.applied, self.obs, bool(self.tips),
                 self.tip, self.ref_tip, self._trig, self.reward, self.diverged,
-                self._no_twins if parallel else self._twin, p.bits, self._stamp,
+                self._no_twins if parallel else self._twin, p.bits, self._links,
                 self._shared)  # fmt: skip
 
     def refill_noise(self, arms: NDArray[np.int64] | None = None) -> None:

@@ -15,6 +15,7 @@ import pytest
 
 import dzarm.envs  # noqa: F401  (registers the ids)
 from dzarm.envs import SCENARIOS, Range, Scenario
+from dzarm.envs import batch as batch_module
 from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
@@ -294,6 +295,82 @@ def test_twins_are_a_hint_that_never_changes_a_number() -> None:
     assert np.array_equal(default, _twin_run(np.full(8, -1)))  # nothing shared
     assert np.array_equal(default, _twin_run([-1, 0, 0, 2, 0, 0, 5, 1]))  # other hints
     assert np.isfinite(default).all()
+
+
+def _link_run(twins: list[int], forged: int | None = None) -> np.ndarray:
+    """Two ``test-disturbance`` arms on one episode, then arm 0 (the twin) alone on another.
+
+    Arm 0 restarts after one step and takes one step on its own, so both arms are again at
+    t = dt, on different disturbances, and arm 1 has not restarted. ``forged``: arm 1's link
+    flags are overwritten with it before each step.
+    """
+    sim = ArmBatch(2, SCENARIOS["test-disturbance"])
+    sim.twins = twins
+    sim.restart([0, 1], [3, 3])
+    rows = []
+    for k in range(40):
+        if k == 1:
+            sim.restart([0], [4, None])
+        if forged is not None:
+            sim._links[1, batch_module.LINK_FLAGS] = forged
+        sim.step(np.full((2, 2), 2.0), arms=np.array([0]) if k == 1 else None)
+        rows.append(np.concatenate([sim.state, sim.obs], axis=1))
+    return np.array(rows)
+
+
+def test_twin_links_are_found_once_per_pair_of_episodes() -> None:
+    """The plant columns of arm and twin are compared once per pair of episodes, not per step.
+
+    Equal episodes link on every shared term; when the twin starts another episode its
+    follower compares again (same numbers as with no twin); and the stored flags are what
+    the step uses: forged flags share the twin's d(t) and change the numbers.
+    """
+    sim = ArmBatch(2, SCENARIOS["test-disturbance"])
+    sim.restart([0, 1], [3, 3])
+    links = sim._links
+    assert links[1, batch_module.LINK_FLAGS] == batch_module.UNKNOWN_LINK
+    sim.step(np.zeros((2, 2)))
+    every = batch_module.SAME_DISTURBANCE | batch_module.SAME_REFERENCE | batch_module.SAME_LENGTHS
+    assert links[1, batch_module.LINK_FLAGS] == every
+    assert links[1, batch_module.LINK_SEEN] == links[0, batch_module.LINK_EPISODE] == 1
+    sim.twins = [-1, 0]  # a new hint forgets what was found
+    assert links[1, batch_module.LINK_FLAGS] == batch_module.UNKNOWN_LINK
+
+    alone = _link_run([-1, -1])
+    linked = _link_run([-1, 0])
+    assert np.array_equal(alone, linked) and np.isfinite(alone).all()
+    assert not np.array_equal(alone[:, 0], alone[:, 1])  # the two disturbances differ
+    assert not np.array_equal(_link_run([-1, 0], forged=every), alone)
+
+
+def _restored_run(twins: list[int]) -> np.ndarray:
+    sim = ArmBatch(2, SCENARIOS["test-disturbance"])
+    sim.twins = twins
+    sim.restart([0, 1], [3, 3])
+    sim.step(np.full((2, 2), 2.0))  # linked on every term
+    other = ArmBatch(2, SCENARIOS["test-disturbance"])
+    other.restart([0, 1], [4, 3])
+    sim.restore_plant({"disturbance": other.plant.disturbance})  # arm 0's changes
+    rows = []
+    for _ in range(20):
+        sim.step(np.full((2, 2), 2.0))
+        rows.append(np.concatenate([sim.state, sim.obs], axis=1))
+    return np.array(rows)
+
+
+def test_a_restored_plant_is_compared_again() -> None:
+    """The one plant write besides a reset (a resumed training state) forgets the links."""
+    assert np.array_equal(_restored_run([-1, 0]), _restored_run([-1, -1]))
+
+
+def test_the_plant_of_a_batch_is_written_by_resets_only() -> None:
+    sim = ArmBatch(2, SCENARIOS["paper"])
+    sim.restart([0, 1], [0, 0])
+    with pytest.raises(ValueError, match="read-only"):
+        sim.plant.disturbance[1, 0, 0] = 1.0
+    twin = __import__("copy").deepcopy(sim)
+    with pytest.raises(ValueError, match="read-only"):
+        twin.plant.beta[0] = 1.0
 
 
 def test_twins_are_checked() -> None:

@@ -306,8 +306,7 @@ def set_env_state(env: TrainingEnv, state: dict[str, Any]) -> None:
     sim = batch.sim
     for name, value in state["arm"].items():
         getattr(sim, name)[...] = value
-    for name, value in state["plant"].items():
-        getattr(sim.plant, name)[...] = value
+    sim.restore_plant(state["plant"])
     blocks = state["noise_blocks"]
     sim._blocks = None if blocks is None else np.array(blocks, copy=True)
     sim.rngs = [None if r is None else _generator(r) for r in state["rngs"]]
