@@ -90,7 +90,9 @@ def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
             [policy], scenario, list(config.eval_seeds), seconds=config.eval_seconds
         )
         diverged += sum(r.metrics.diverged for r in results)
-        per[scenario] = float(np.nanmean([np.mean(r.metrics.rms_error) for r in results]))
+        errors = [float(np.mean(r.metrics.rms_error)) for r in results]
+        finite = [e for e in errors if not np.isnan(e)]  # NaN: it ended before steady state
+        per[scenario] = float(np.mean(finite)) if finite else float("nan")
     return {"score": float(np.mean(list(per.values()))), "per_scenario": per, "diverged": diverged}
 
 
