@@ -364,11 +364,13 @@ def test_a_restored_plant_is_compared_again() -> None:
 
 
 def test_the_plant_of_a_batch_is_written_by_resets_only() -> None:
+    import copy
+
     sim = ArmBatch(2, SCENARIOS["paper"])
     sim.restart([0, 1], [0, 0])
     with pytest.raises(ValueError, match="read-only"):
         sim.plant.disturbance[1, 0, 0] = 1.0
-    twin = __import__("copy").deepcopy(sim)
+    twin = copy.deepcopy(sim)
     with pytest.raises(ValueError, match="read-only"):
         twin.plant.beta[0] = 1.0
 
