@@ -99,12 +99,7 @@ TARGET_RUN_SECONDS = 120.0
 
 def _best_rate(work: float, run: Callable[[], object], repeats: int) -> float:
     """Best ``work`` per second over ``repeats`` calls of ``run``."""
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        best = max(best, work / (time.perf_counter() - start))
-    return best
+    return interleaved_rates([(work, run)], repeats)[0]
 
 
 def kernel_steps(num_arms: int, arm_steps: int) -> int:
@@ -340,11 +335,11 @@ def vector_arm_steps_per_second(
 
 def warm_up() -> None:
     """Short runs of every compiled kernel, so that none is loaded or compiled while timed."""
-    from dzarm.eval.roofline import kernel_arm_steps_per_second
+    from dzarm.eval.roofline import kernel_run
 
     vector_arm_steps_per_second(2, 20, repeats=1)
     vector_arm_steps_per_second(1024, 2, repeats=1)  # the parallel kernel
-    kernel_arm_steps_per_second(2, 20, repeats=1)
+    kernel_run(2, 20)()
 
 
 # --- memory -------------------------------------------------------------------------------

@@ -10,7 +10,6 @@ same physics (``tests/test_bench.py`` checks it against :class:`dzarm.envs.batch
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -138,16 +137,3 @@ def kernel_run(num_arms: int, steps: int, limit: float = 1.0) -> Callable[[], No
             arrays.run(torque, chunk)
 
     return run
-
-
-def kernel_arm_steps_per_second(
-    num_arms: int, steps: int, repeats: int, limit: float = 1.0
-) -> float:
-    """Best arm-steps/s of :func:`kernel_run` over ``repeats`` runs of ``steps`` steps."""
-    run = kernel_run(num_arms, steps, limit)
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        best = max(best, num_arms * steps / (time.perf_counter() - start))
-    return best

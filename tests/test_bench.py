@@ -98,7 +98,7 @@ def test_timed_kernel_restarts_its_arms_each_episode(monkeypatch: pytest.MonkeyP
 
     monkeypatch.setattr(roofline, "EPISODE_STEPS", 10)
     monkeypatch.setattr(roofline.PlantArrays, "run", spy)
-    assert roofline.kernel_arm_steps_per_second(3, 25, repeats=2) > 0
+    assert bench.interleaved_rates([(3.0 * 25, roofline.kernel_run(3, 25))], repeats=2)[0] > 0
     assert calls[1:] == [(0.0, 10), (0.0, 10), (0.0, 5)] * 2  # after the warm-up call
 
 
