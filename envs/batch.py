@@ -160,14 +160,19 @@ class PlantBatch:
         for name, value in values.items():
             getattr(self, name)[...] = value
 
+    @staticmethod
+    def columns(name: str) -> slice:
+        """The columns of :attr:`packed` that hold field ``name``."""
+        start, shape = _PLANT_COLUMNS[name]
+        return slice(start, start + int(np.prod(shape)))
+
     def _bind(self, packed: FloatArray, locked: bool = False) -> None:
         """Make every field a view of ``packed``, and :attr:`bits` its int64 view."""
         self.packed = packed
         self.locked = locked
         n = len(packed)
-        for name, (start, shape) in _PLANT_COLUMNS.items():
-            width = int(np.prod(shape))
-            view = packed[:, start : start + width].reshape(n, *shape)
+        for name, (_, shape) in _PLANT_COLUMNS.items():
+            view = packed[:, self.columns(name)].reshape(n, *shape)
             assert np.shares_memory(view, packed)
             view.flags.writeable = not locked
             setattr(self, name, view)
@@ -348,15 +353,14 @@ def _step_arms(
     for m in numba.prange(arms.shape[0]):
         i = arms[m]
         p = twin[i]
-        share_d = share_r = False
-        flags = 0
+        flags = 0  # what arm i takes from p on this step (SAME_* bits)
         if p >= 0 and links[p, LINK_STAMP] == sweep and shared[p, SHARED_T] == t[i]:
             flags = links[i, LINK_FLAGS]
             if flags == UNKNOWN_LINK or links[i, LINK_SEEN] != links[p, LINK_EPISODE]:
                 flags = twin_flags(bits, plant, i, p)
                 links[i, LINK_FLAGS], links[i, LINK_SEEN] = flags, links[p, LINK_EPISODE]
-            share_d = (flags & SAME_DISTURBANCE) != 0
-            share_r = (flags & SAME_REFERENCE) != 0
+        share_d = (flags & SAME_DISTURBANCE) != 0
+        share_r = (flags & SAME_REFERENCE) != 0
         shared[i, SHARED_T], links[i, LINK_STAMP] = t[i], sweep
         std = plant[i, NOISE_STD : NOISE_STD + 4]
         if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
@@ -809,9 +813,8 @@ class ArmBatch:
         """
         packed = self.plant.packed
         for name, value in fields.items():
-            start, shape = _PLANT_COLUMNS[name]
-            width = int(np.prod(shape))
-            packed[:, start : start + width] = np.reshape(value, (self.num_arms, width))
+            columns = PlantBatch.columns(name)
+            packed[:, columns] = np.reshape(value, (self.num_arms, -1))
         self._links[:, LINK_FLAGS] = UNKNOWN_LINK
 
     @staticmethod
