@@ -162,7 +162,9 @@ class PlantBatch:
 
     @staticmethod
     def columns(name: str) -> slice:
-        """The columns of :attr:`packed` that hold field ``name``."""
+        """The columns of :attr:`packed` that hold field ``name`` (a ValueError if none)."""
+        if name not in _PLANT_COLUMNS:
+            raise ValueError(f"no plant field {name!r}; the fields are {', '.join(_PLANT_COLUMNS)}")
         start, shape = _PLANT_COLUMNS[name]
         return slice(start, start + int(np.prod(shape)))
 

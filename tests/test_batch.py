@@ -361,6 +361,8 @@ def _restored_run(twins: list[int]) -> np.ndarray:
 def test_a_restored_plant_is_compared_again() -> None:
     """The one plant write besides a reset (a resumed training state) forgets the links."""
     assert np.array_equal(_restored_run([-1, 0]), _restored_run([-1, -1]))
+    with pytest.raises(ValueError, match="no plant field 'mass'; the fields are beta, lengths"):
+        ArmBatch(1, SCENARIOS["paper"]).restore_plant({"mass": np.ones(1)})
 
 
 def test_the_plant_of_a_batch_is_written_by_resets_only() -> None:
