@@ -11,21 +11,23 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import warnings
+import shutil
+import struct
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 import dzarm.eval.files
 from dzarm.envs import SCENARIOS
 from dzarm.train.config import TrainConfig
 from dzarm.train.residual_env import ResidualVectorEnv
-from dzarm.train.state import Snapshot, env_state, set_env_state
-from dzarm.train.train import checkpoints, latest_checkpoint, train
+from dzarm.train.state import FORMAT, CorruptSnapshot, Snapshot, env_state, set_env_state
+from dzarm.train.train import checkpoints, latest_checkpoint, newest_intact_checkpoint, train
 
 TINY = TrainConfig(
     timesteps=1024,
@@ -194,42 +196,146 @@ def test_resume_of_a_finished_run_with_a_larger_budget_equals_a_longer_run(
     assert _strip(evals[0]) == _strip(evals[1])
 
 
-def test_corrupt_newest_checkpoint_falls_back_to_the_previous_one(
-    reference: Path, tmp_path: Path
+def _tensor_data_offset(path: Path, name_part: str) -> int:
+    """Where the bytes of the first tensor whose name holds ``name_part`` start in ``path``."""
+    data = path.read_bytes()
+    size = struct.unpack("<Q", data[:8])[0]
+    header = json.loads(data[8 : 8 + size])
+    name = next(k for k in header if name_part in k)
+    return int(8 + size + header[name]["data_offsets"][0])
+
+
+def _corrupt(path: Path, how: str) -> None:
+    """Damage a checkpoint as a disk, a crash or a stray write would."""
+    data = bytearray(path.read_bytes())
+    weights = _tensor_data_offset(path, "policy/mlp_extractor.policy_net.0.weight")
+    if how == "overwritten-64":  # 64 bytes of a weight matrix: they read as NaN weights
+        data[weights : weights + 64] = b"\xff" * 64
+    elif how == "flipped-weight-bit":
+        data[weights + 5] ^= 0x01
+    elif how == "flipped-state-digit":  # the JSON state stays valid JSON: a counter changes
+        at = data.index(b'\\"num_timesteps\\": ') + len(b'\\"num_timesteps\\": ')
+        data[at] = ord("9") if data[at] != ord("9") else ord("8")
+    elif how == "truncated-half":  # as by a crash mid-write elsewhere
+        data = data[: len(data) // 2]
+    elif how == "truncated-tail":
+        data = data[:-9]
+    else:
+        raise AssertionError(how)
+    path.write_bytes(bytes(data))
+
+
+CORRUPTIONS = ("overwritten-64", "flipped-weight-bit", "flipped-state-digit", "truncated-half",
+               "truncated-tail")  # fmt: skip
+
+
+@pytest.mark.parametrize("how", CORRUPTIONS)
+def test_a_damaged_checkpoint_is_corrupt_and_the_previous_one_is_chosen(
+    reference: Path, tmp_path: Path, how: str
 ) -> None:
     run = tmp_path / "reference"
-    import shutil
+    shutil.copytree(reference / "checkpoints", run / "checkpoints")
+    newest = run / "checkpoints" / "checkpoint_1024.safetensors"
+    _corrupt(newest, how)
+    with pytest.raises(CorruptSnapshot) as info:
+        Snapshot.read(newest)
+    assert str(newest) in str(info.value) and "\n" not in str(info.value)
+    found, skipped = newest_intact_checkpoint(run)
+    assert found is not None and found[0].name == "checkpoint_512.safetensors"
+    assert len(skipped) == 1 and skipped[0].startswith(str(newest))
 
+
+def test_overwritten_bytes_in_the_newest_checkpoint_resume_from_the_previous_one(
+    reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """64 overwritten bytes used to load as NaN weights; now: one warning, then checkpoint 512."""
+    run = tmp_path / "reference"
     shutil.copytree(reference, run)
     newest = run / "checkpoints" / "checkpoint_1024.safetensors"
-    data = newest.read_bytes()
-    newest.write_bytes(data[: len(data) // 2])  # truncated, as by a crash mid-write elsewhere
+    _corrupt(newest, "overwritten-64")
     for name in ("final_model.safetensors", "final_model.json"):
         (run / name).unlink()
-    config = dataclasses.replace(TINY, out=str(tmp_path), resume=True)
-    with pytest.warns(RuntimeWarning, match="corrupt checkpoint"):
-        train(config, progress=False)
+    train(dataclasses.replace(TINY, out=str(tmp_path), resume=True), progress=False)
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == [
+        f"warning: skipping corrupt checkpoint {newest}: checksum mismatch, the file changed "
+        "after it was written (overwritten or flipped bytes)"
+    ]
+    assert "at 512 steps" in captured.out
     assert_same_run(reference, run)  # resumed from 512 and redid the rest exactly
 
 
-def test_resume_with_every_checkpoint_corrupt_is_a_clear_error(tmp_path: Path) -> None:
-    run = tmp_path / "reference" / "checkpoints"
-    run.mkdir(parents=True)
-    (run / "checkpoint_512.safetensors").write_bytes(b"")
-    (run / "checkpoint_1024.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}")
+def test_resume_without_the_run_config_and_evaluations_uses_the_checkpoints_own(
+    reference: Path, tmp_path: Path
+) -> None:
+    """A checkpoint's companion files copy what it holds: without them, it still resumes."""
+    run = tmp_path / "reference"
+    shutil.copytree(reference, run)
+    for name in ("config.json", "evaluations.json", "final_model.safetensors", "final_model.json"):
+        (run / name).unlink()
+    (run / "checkpoints" / "checkpoint_1024.safetensors").unlink()
+    train(dataclasses.replace(TINY, out=str(tmp_path), resume=True), progress=False)
+    assert_same_run(reference, run)
+
+
+def test_resume_with_a_damaged_run_config_is_one_line(reference: Path, tmp_path: Path) -> None:
+    run = tmp_path / "reference"
+    shutil.copytree(reference, run)
+    (run / "config.json").write_text('{"seed": 0')
     config = dataclasses.replace(TINY, out=str(tmp_path), resume=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        with pytest.raises(FileNotFoundError, match=r"no checkpoint .*\(2 corrupt\)"):
-            train(config, progress=False)
+    with pytest.raises(ValueError, match=r"config.json is not a run config .*delete it") as info:
+        train(config, progress=False)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("damage", ["empty-and-invalid", "checksum"])
+def test_resume_with_every_checkpoint_corrupt_is_a_clear_error(
+    reference: Path, tmp_path: Path, damage: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "reference" / "checkpoints"
+    if damage == "checksum":
+        shutil.copytree(reference / "checkpoints", run)
+        for path in run.iterdir():
+            _corrupt(path, "overwritten-64")
+    else:
+        run.mkdir(parents=True)
+        (run / "checkpoint_512.safetensors").write_bytes(b"")
+        (run / "checkpoint_1024.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}")
+    config = dataclasses.replace(TINY, out=str(tmp_path), resume=True)
+    with pytest.raises(FileNotFoundError, match=r"no intact checkpoint .*\(2 corrupt; the newest: "
+                       r".*checkpoint_1024.safetensors: ") as info:  # fmt: skip
+        train(config, progress=False)
+    assert "\n" not in str(info.value)
+    assert capsys.readouterr().err == ""  # the error says it all
+
+
+def test_checkpoints_carry_a_checksum_and_version_1_files_still_read(
+    reference: Path, tmp_path: Path
+) -> None:
+    """Version 2 needs its checksum; a version-1 file (written before checksums) has none."""
+    path = latest_checkpoint(reference)
+    assert path is not None
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()[FORMAT])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    assert header["version"] == 2 and len(header["sha256"]) == 64
+    unsealed = {k: v for k, v in header.items() if k != "sha256"}
+    for version, readable in ((1, True), (2, False)):
+        copy = tmp_path / f"v{version}.safetensors"
+        save_file(
+            tensors, str(copy), metadata={FORMAT: json.dumps({**unsealed, "version": version})}
+        )
+        if readable:
+            assert Snapshot.read(copy).meta == header["state"]
+        else:
+            with pytest.raises(CorruptSnapshot, match="checksum mismatch"):
+                Snapshot.read(copy)
 
 
 # --- settings and folders ----------------------------------------------------------------------
 
 
 def test_resume_refuses_changed_settings_naming_them(reference: Path, tmp_path: Path) -> None:
-    import shutil
-
     shutil.copytree(reference, tmp_path / "reference")
     config = dataclasses.replace(TINY, out=str(tmp_path), resume=True, n_steps=64, seed=3)
     with pytest.raises(ValueError) as info:
@@ -249,8 +355,6 @@ def test_resume_refuses_changed_settings_naming_them(reference: Path, tmp_path: 
 def test_new_run_refuses_a_used_folder_and_overwrite_empties_it(
     reference: Path, tmp_path: Path
 ) -> None:
-    import shutil
-
     run = tmp_path / "reference"
     shutil.copytree(reference, run)
     (run / "checkpoints" / "checkpoint_99999.safetensors").write_bytes(b"stale")
@@ -351,8 +455,6 @@ def test_off_policy_resume_mid_training_equals_uninterrupted(
 def test_cli_resume_with_changed_settings_exits_2_with_one_line(
     reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import shutil
-
     from dzarm.eval.cli import main
 
     shutil.copytree(reference, tmp_path / "reference")

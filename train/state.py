@@ -15,6 +15,11 @@ A snapshot is one ``.safetensors`` file: tensors and arrays in the tensor table,
 else as JSON in its metadata. Loading it runs no code from the file. The objects are read and
 written through their public arrays (and the few private ones that carry state, listed here),
 so the lower layers need no hooks.
+
+The metadata also holds a checksum (version 2): the sha256 of the tensor table bound to the
+JSON state (:mod:`dzarm.train.checksum`). Reading recomputes it, so a file changed after it was
+written (overwritten bytes, a flipped bit) is a :class:`CorruptSnapshot` rather than a state
+with garbage weights. Version-1 files (before the checksum) are still read, unverified.
 """
 
 from __future__ import annotations
@@ -43,13 +48,16 @@ from dzarm.envs.params import (
 from dzarm.envs.scenarios import EpisodeSpec
 from dzarm.envs.task import DeadZoneArmTrackVectorEnv, TaskBatch
 from dzarm.eval.files import atomic_path
+from dzarm.train.checksum import ALGORITHM, bound_sha256, tensors_sha256
 from dzarm.train.residual_env import ResidualVectorEnv
 
 TrainingEnv = ResidualVectorEnv | DeadZoneArmTrackVectorEnv
 """The native vector envs ``dzarm train`` trains on (task residual, task track)."""
 
 FORMAT = "dzarm-training-state"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)
+"""Versions :meth:`Snapshot.read` accepts: 1 has no checksum, 2 carries one."""
 
 ARM_ARRAYS = ("state", "t", "obs", "commanded", "applied", "tip", "ref_tip", "reward",
               "diverged", "_noise", "_cursor")  # fmt: skip
@@ -70,7 +78,7 @@ they tracked."""
 
 
 class CorruptSnapshot(ValueError):
-    """A snapshot file that cannot be read (truncated, not a snapshot, wrong version)."""
+    """A snapshot file that cannot be read (truncated, changed since written, wrong version)."""
 
 
 # --- JSON + tensor table -----------------------------------------------------------------------
@@ -143,17 +151,23 @@ class Snapshot:
         """Write atomically (temp file beside ``path``, fsync, rename)."""
         from safetensors.torch import save_file
 
-        header = {"format": FORMAT, "version": FORMAT_VERSION, "state": self.meta}
+        header = {"format": FORMAT, "version": FORMAT_VERSION, "state": self.meta,
+                  ALGORITHM: self.checksum()}  # fmt: skip
         with atomic_path(path) as temp:
             save_file(self.tensors, str(temp), metadata={FORMAT: json.dumps(header)})
         return Path(path)
 
+    def checksum(self) -> str:
+        """The sha256 of the tensors bound to the JSON state (:func:`bound_sha256`)."""
+        return bound_sha256(tensors_sha256(self.tensors), self.meta)
+
     @classmethod
     def read(cls, path: str | Path) -> Snapshot:
-        """Read a snapshot; no code from the file runs.
+        """Read a snapshot and verify its checksum; no code from the file runs.
 
         Raises:
-            CorruptSnapshot: If the file is truncated, not a snapshot or of another version.
+            CorruptSnapshot: If the file is truncated, not a snapshot, of another version, or
+                its tensors or state differ from those its checksum was computed on.
         """
         from safetensors import safe_open
 
@@ -161,11 +175,18 @@ class Snapshot:
             with safe_open(str(path), framework="pt") as f:
                 header = json.loads((f.metadata() or {})[FORMAT])
                 tensors = {k: f.get_tensor(k) for k in f.keys()}
+            version, state = header.get("version"), header["state"]
         except Exception as exc:  # safetensors raises its own error types
-            raise CorruptSnapshot(f"{path}: unreadable training state ({exc})") from None
-        if header.get("format") != FORMAT or header.get("version") != FORMAT_VERSION:
-            raise CorruptSnapshot(f"{path}: not a version-{FORMAT_VERSION} training state")
-        return cls(header["state"], tensors)
+            reason = " ".join(str(exc).split())  # its messages may span lines
+            raise CorruptSnapshot(f"{path}: unreadable training state ({reason})") from None
+        if header.get("format") != FORMAT or version not in READ_VERSIONS:
+            versions = " or ".join(map(str, READ_VERSIONS))
+            raise CorruptSnapshot(f"{path}: not a version-{versions} training state")
+        snapshot = cls(state, tensors)
+        if (version != 1 or ALGORITHM in header) and header.get(ALGORITHM) != snapshot.checksum():
+            raise CorruptSnapshot(f"{path}: checksum mismatch, the file changed after it was "
+                                  "written (overwritten or flipped bytes)")  # fmt: skip
+        return snapshot
 
 
 # --- random generators ------------------------------------------------------------------------

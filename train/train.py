@@ -16,8 +16,9 @@ with ``--tensorboard``, TensorBoard logs. Every file is written atomically.
 A checkpoint is the exact training state at a rollout boundary (:mod:`dzarm.train.state`). The
 callback keeps the state of the last boundary in memory and writes it every
 ``checkpoint_every`` steps (at the first boundary past each multiple), when training ends, on
-Ctrl-C and on any exception. ``--resume`` continues from the newest intact checkpoint, and a
-PPO run resumed after any interruption ends with the same weights and evaluations, bit for
+Ctrl-C and on any exception. ``--resume`` continues from the newest intact checkpoint (one that
+reads and matches its checksum; each newer one is skipped with a one-line warning naming it),
+and a PPO run resumed after any interruption ends with the same weights and evaluations, bit for
 bit, as the run never interrupted.
 
 Validation uses the harness's metric (mean steady-state RMS joint error, docs/model.md §6) on
@@ -29,8 +30,8 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import sys
 import time
-import warnings
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -167,14 +168,23 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return found[0] if found else None
 
 
-def read_latest_checkpoint(run_dir: Path) -> tuple[Path, Snapshot] | None:
-    """The newest intact checkpoint; a corrupt newer one is skipped with a warning."""
+def newest_intact_checkpoint(run_dir: Path) -> tuple[tuple[Path, Snapshot] | None, list[str]]:
+    """The newest checkpoint that reads and matches its checksum, and why newer ones did not.
+
+    Returns ``((path, snapshot) or None, reasons)``: one line per skipped file, naming it.
+    """
+    skipped = []
     for path in checkpoints(run_dir):
         try:
-            return path, Snapshot.read(path)
+            return (path, Snapshot.read(path)), skipped
         except CorruptSnapshot as exc:
-            warnings.warn(f"skipping corrupt checkpoint: {exc}", RuntimeWarning, stacklevel=2)
-    return None
+            skipped.append(str(exc))
+    return None, skipped
+
+
+def read_latest_checkpoint(run_dir: Path) -> tuple[Path, Snapshot] | None:
+    """The newest intact checkpoint (see :func:`newest_intact_checkpoint`), or None."""
+    return newest_intact_checkpoint(run_dir)[0]
 
 
 def save_model(model: Any, path: Path, config: TrainConfig, extra: dict[str, Any]) -> Path:
@@ -192,6 +202,22 @@ def _config_json(config: TrainConfig | dict[str, Any]) -> dict[str, Any]:
     """A config as its JSON values (tuples as lists)."""
     data = asdict(config) if isinstance(config, TrainConfig) else config
     return dict(json.loads(json.dumps(data)))
+
+
+def _read_run_config(path: Path) -> dict[str, Any]:
+    """A run's config.json as a dict.
+
+    Raises:
+        RunConflict: If it is not a JSON object (damaged); the checkpoint holds the config too.
+    """
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        saved = f"unreadable ({' '.join(str(exc).split())})"
+    if not isinstance(saved, dict):
+        raise RunConflict(f"--resume: {path} is not a run config ({str(saved)[:80]}); delete it "
+                          "to resume with the checkpoint's own config")  # fmt: skip
+    return saved
 
 
 def config_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
@@ -248,17 +274,18 @@ class TrainingRun:
                     "--overwrite to start afresh, or --run-name for a new folder"
                 )
             return None
-        found = read_latest_checkpoint(self.folder)
+        found, skipped = newest_intact_checkpoint(self.folder)
         if found is None:
-            count = len(checkpoints(self.folder))
-            why = f" ({count} corrupt)" if count else ""
+            why = f" ({len(skipped)} corrupt; the newest: {skipped[0]})" if skipped else ""
             if list(self.checkpoints.glob("model_*_steps.zip")):
                 why += "; model_*_steps.zip files of an earlier version are pickles, not resumed"
-            raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoints}{why}")
+            raise FileNotFoundError(f"--resume: no intact checkpoint in {self.checkpoints}{why}")
+        for reason in skipped:
+            print(f"warning: skipping corrupt checkpoint {reason}", file=sys.stderr)
         path, snapshot = found
         saved_path = self.folder / "config.json"
-        saved = (json.loads(saved_path.read_text()) if saved_path.is_file()
-                 else snapshot.unpack()["config"])  # fmt: skip
+        saved = (_read_run_config(saved_path) if saved_path.is_file()
+                 else _config_json(snapshot.unpack()["config"]))  # fmt: skip
         differ = config_differences(saved, config)
         if differ:
             raise RunConflict(f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
