@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import contextvars
+import hashlib
 import json
 import pickle
 import shutil
@@ -26,14 +27,19 @@ import dzarm.train  # noqa: F401  (registers the controller "residual")
 from dzarm.controllers import make_controller, parse_spec
 from dzarm.eval.harness import run_batch
 from dzarm.train.policy import (
+    MAX_ABS_WEIGHT,
     SHIPPED_ADZI_POLICY,
     SHIPPED_POLICY,
     load_policy,
     load_residual_controller,
     pickle_trusted,
+    policy_checksum,
+    save_policy,
+    seal_policy,
     shipped_policy,
     trusting_pickle,
 )
+from dzarm.train.policy import main as policy_main
 from dzarm.train.residual import AGENT_OBS_DIM, OBS_CLIP, ResidualController
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -298,3 +304,186 @@ def test_cli_refuses_the_pickle_zip_in_one_line_and_runs_nothing(
     assert main(["eval", "--controllers", f"residual:{evil}", "--out", str(out),
                  "--trust-pickle"]) == 2  # fmt: skip
     assert marker.exists()
+
+
+# --- policy files that prove themselves --------------------------------------------------------
+
+
+def _reseal(path: Path, weights: dict[str, torch.Tensor]) -> None:
+    """Save ``weights`` at ``path`` with a recipe checksum that matches them (as training would)."""
+    save_file(weights, str(path))
+    _edit_recipe(path, lambda r: r.update(checksum=policy_checksum(weights, r)))
+
+
+def test_the_shipped_recipes_carry_the_documented_checksum_of_their_weights() -> None:
+    """sha256 over (sorted names) the header ["name","dtype",[shape]] then the bytes; then
+    sha256(tensor digest hex + canonical JSON of {config, policy}): train/policies/README.md."""
+    for name in (SHIPPED_POLICY, SHIPPED_ADZI_POLICY):
+        with shipped_policy(name) as path:
+            weights = load_file(str(path))
+            recipe = json.loads(path.with_suffix(".json").read_text())
+        digest = hashlib.sha256()
+        for key in sorted(weights):
+            tensor = weights[key]
+            header = [key, str(tensor.dtype).removeprefix("torch."), list(tensor.shape)]
+            digest.update(json.dumps(header, separators=(",", ":")).encode())
+            digest.update(tensor.numpy().tobytes())
+        sections = {"config": recipe["config"], "policy": recipe["policy"]}
+        canonical = json.dumps(sections, sort_keys=True, separators=(",", ":"))
+        bound = hashlib.sha256((digest.hexdigest() + canonical).encode()).hexdigest()
+        assert recipe["checksum"] == {"algorithm": "sha256", "tensors": digest.hexdigest(),
+                                      "recipe": bound}, name  # fmt: skip
+
+
+def test_a_flipped_byte_in_the_weights_is_refused_in_one_line(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    data = bytearray(path.read_bytes())
+    data[-3] ^= 0x01  # a low mantissa bit of the last weight: still finite, still small
+    path.write_bytes(bytes(data))
+    assert all(torch.isfinite(w).all() for w in load_file(str(path)).values())
+    with pytest.raises(ValueError, match=r"weights' sha256 differs .* damaged") as info:
+        load_residual_controller(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("section", "field", "value"),
+    [
+        ("config", "alpha", [400.0, 100.0]),  # x100
+        ("config", "hold", 1),
+        ("config", "base", "hinf"),
+        ("config", "error_scale", 1e-5),
+        ("policy", "dtype", "float64"),
+        ("policy", "policy_kwargs", {"net_arch": [64, 64], "log_std_init": 0.0}),
+    ],
+)
+def test_a_recipe_edited_after_training_no_longer_matches_its_weights(
+    tmp_path: Path, section: str, field: str, value: Any
+) -> None:
+    path = _copy_shipped(tmp_path)
+    _edit_recipe(path, lambda r: r[section].update({field: value}))
+    with pytest.raises(ValueError, match="recipe no longer matches the weights") as info:
+        load_policy(path)
+    assert "\n" not in str(info.value)
+
+
+def test_the_recipes_free_notes_may_change(tmp_path: Path) -> None:
+    """Only config and policy are bound: the command, validation and notes are documentation."""
+    path = _copy_shipped(tmp_path)
+    _edit_recipe(path, lambda r: r.update(command="dzarm train", validation={"note": "edited"}))
+    load_policy(path)
+
+
+@pytest.mark.parametrize(
+    ("damage", "match"),
+    [
+        ("inf", r"1 non-finite value\(s\) \(NaN or inf\)"),
+        ("nan-layer", r"mlp_extractor.policy_net.0.weight holds 896 non-finite"),
+        ("1e38", r"magnitude 1e\+38; .* within \+-10000"),
+        ("2e4", r"magnitude 2e\+04"),
+    ],
+)
+def test_weights_that_are_not_finite_or_absurd_are_refused_at_load(
+    tmp_path: Path, damage: str, match: str
+) -> None:
+    """Even with a matching checksum (a diverged run saves them so): refused in one line."""
+    path = _copy_shipped(tmp_path)
+    weights = load_file(str(path))
+    layer = weights["mlp_extractor.policy_net.0.weight"]  # 64 x 14
+    if damage == "inf":
+        layer[3, 4] = float("inf")
+    elif damage == "nan-layer":
+        layer[:] = float("nan")
+    else:
+        layer[0, 0] = float(damage)
+    _reseal(path, weights)
+    with pytest.raises(ValueError, match=match) as info:
+        load_residual_controller(path)  # refused here, not mid-evaluation
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+    assert MAX_ABS_WEIGHT == 1e4
+
+
+def test_the_bound_leaves_the_shipped_weights_3000_times_headroom() -> None:
+    for name in (SHIPPED_POLICY, SHIPPED_ADZI_POLICY):
+        with shipped_policy(name) as path:
+            peak = max(float(w.abs().max()) for w in load_file(str(path)).values())
+        assert 1.0 < peak < MAX_ABS_WEIGHT / 3000, name
+
+
+def test_an_all_nan_layer_is_one_line_in_the_cli_and_nothing_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from dzarm.eval.cli import main
+
+    path = _copy_shipped(tmp_path)
+    weights = load_file(str(path))
+    weights["action_net.weight"][:] = float("nan")
+    _reseal(path, weights)
+    out = tmp_path / "out"
+    assert main(["eval", "--controllers", f"residual:{path}", "--out", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "non-finite" in err[0] and "Traceback" not in err[0], err
+    assert not (out / "results.json").exists()
+
+
+def test_a_recipe_without_checksum_is_refused_naming_how_to_seal_it(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    _edit_recipe(path, lambda r: r.pop("checksum"))
+    with pytest.raises(
+        ValueError, match=r"no checksum.*`python -m dzarm.train.policy seal "
+    ) as info:
+        load_residual_controller(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+    assert policy_main(["seal", str(path)]) == 0  # the command the message names
+    load_residual_controller(path)
+    with shipped_policy() as shipped:
+        assert json.loads(path.with_suffix(".json").read_text()) == json.loads(
+            shipped.with_suffix(".json").read_text()
+        )
+    with pytest.raises(ValueError, match="already has a checksum"):
+        seal_policy(path)  # never replaced: it would bless an edited recipe
+
+
+def test_sealing_checks_the_weights_first(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    weights = load_file(str(path))
+    weights["log_std"][:] = float("inf")
+    save_file(weights, str(path))
+    _edit_recipe(path, lambda r: r.pop("checksum"))
+    with pytest.raises(ValueError, match="non-finite"):
+        seal_policy(path)
+    assert "checksum" not in json.loads(path.with_suffix(".json").read_text())
+
+
+def test_a_checksum_of_another_kind_is_refused_in_one_line(tmp_path: Path) -> None:
+    path = _copy_shipped(tmp_path)
+    _edit_recipe(path, lambda r: r.update(checksum={"algorithm": "md5", "tensors": "0"}))
+    with pytest.raises(ValueError, match="not a sha256 checksum") as info:
+        load_policy(path)
+    assert "\n" not in str(info.value)
+
+
+def test_save_policy_writes_the_checksum_load_policy_checks(tmp_path: Path) -> None:
+    with shipped_policy() as shipped:
+        policy, recipe = load_policy(shipped)
+    path = save_policy(policy, tmp_path / "saved.safetensors", {**recipe, "checksum": None})
+    loaded, again = load_policy(path)
+    assert again["checksum"] == recipe["checksum"]  # same weights, same bound sections
+    for key, value in policy.state_dict().items():
+        assert torch.equal(loaded.state_dict()[key], value)
+
+
+@pytest.mark.skipif(not SB3_ORIGINAL.is_file(), reason="the SB3 original is in the source tree")
+def test_a_trusted_sb3_zip_with_infinite_weights_is_refused(tmp_path: Path) -> None:
+    import stable_baselines3 as sb3
+
+    model = sb3.PPO.load(SB3_ORIGINAL, device="cpu")
+    with torch.no_grad():
+        model.policy.action_net.bias[0] = float("-inf")
+    copy = tmp_path / "model.zip"
+    model.save(copy)
+    with shipped_policy() as shipped:
+        shutil.copy(shipped.with_suffix(".json"), copy.with_suffix(".json"))
+    with pytest.raises(ValueError, match=r"action_net.bias holds 1 non-finite") as info:
+        load_residual_controller(copy, trust_pickle=True)
+    assert "\n" not in str(info.value)

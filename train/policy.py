@@ -11,6 +11,14 @@ budget, the validation, and a ``policy`` section with the algorithm, the network
 the spaces). Loading rebuilds the network from code and copies the weights in: nothing from
 the files is executed, and weights that do not fit the recipe are refused at load.
 
+The files prove themselves. The recipe's ``checksum`` holds the sha256 of the tensors (names,
+dtypes, shapes and bytes, :func:`dzarm.train.checksum.tensors_sha256`) and that digest bound to
+the recipe's ``config`` and ``policy`` sections (what the weights mean: task, algo, base, hold,
+alpha, error_scale, net_arch, spaces...). Loading refuses, each in one line: weights whose
+digest differs (a damaged or swapped file), a recipe whose bound sections changed since the
+weights were saved (an edited ``alpha`` or ``hold``), a recipe without a checksum (add one with
+:func:`seal_policy`), and weights that are not finite or exceed :data:`MAX_ABS_WEIGHT`.
+
 A full Stable-Baselines3 ``.zip`` (``model.save``) stores objects with pickle, and loading it
 runs code from the file. It is loaded only with explicit trust: ``trust_pickle=True`` or
 inside :func:`trusting_pickle` (what ``dzarm eval --trust-pickle`` wraps around a run).
@@ -31,6 +39,7 @@ from typing import Any
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.eval.files import atomic_path, write_text
 from dzarm.eval.metrics import nan_to_none
+from dzarm.train.checksum import ALGORITHM, bound_sha256, tensors_sha256
 from dzarm.train.residual import ERROR_SCALE, ResidualConfig, ResidualController
 from dzarm.train.track import TrackController
 
@@ -46,6 +55,15 @@ POLICY_KWARGS = ("net_arch", "log_std_init")
 TASKS = ("residual", "track")
 """The tasks a policy can be trained for (``TrainConfig.task``)."""
 ENV_OF = {"residual": "the residual env", "track": "dzarm/DeadZoneArmTrack-v0"}
+BOUND_SECTIONS = ("config", "policy")
+"""The recipe sections the checksum binds to the weights: they define what the weights mean."""
+MAX_ABS_WEIGHT = 1e4
+"""The largest magnitude a policy weight may have. The shipped policies' largest is 3.13
+(``residual-adzi``'s value head; the actor's stay below 1.2); a critic's bias may approach the
+discounted return, at most 1 / (1 - 0.995) = 200 for rewards in [0, 1]. 1e4 leaves 3,000x
+headroom while refusing saturating values such as 1e38."""
+SEAL_COMMAND = "python -m dzarm.train.policy seal"
+"""The command that adds a checksum to a trusted recipe written before checksums."""
 
 _TRUST_PICKLE: ContextVar[bool] = ContextVar("dzarm_trust_pickle", default=False)
 
@@ -133,11 +151,28 @@ def policy_section(algo: str, kwargs: dict[str, Any], task: str = "residual") ->
             "dtype": "float32"}  # fmt: skip
 
 
+def policy_checksum(weights: dict[str, Any], recipe: dict[str, Any]) -> dict[str, str]:
+    """The recipe's ``checksum`` of ``weights``: their sha256, and it bound to the sections.
+
+    The sections are the recipe's :data:`BOUND_SECTIONS`, as they read back from its JSON file.
+    """
+    tensors = tensors_sha256(weights)
+    bound = {name: recipe.get(name) for name in BOUND_SECTIONS}
+    return {"algorithm": ALGORITHM, "tensors": tensors, "recipe": bound_sha256(tensors, bound)}
+
+
+def _write_recipe(path: Path, recipe: dict[str, Any], weights: dict[str, Any]) -> None:
+    """Write ``recipe`` beside the weights ``path``, with its checksum of ``weights``."""
+    doc = json.loads(json.dumps(nan_to_none(recipe)))  # hashed as it will read back
+    doc["checksum"] = policy_checksum(weights, doc)
+    write_text(recipe_path(path), json.dumps(doc, indent=2) + "\n")
+
+
 def save_policy(policy: Any, path: str | Path, recipe: dict[str, Any]) -> Path:
     """Write the SB3 ``policy``'s weights to ``path`` (.safetensors) and ``recipe`` beside it.
 
-    Both files are written atomically. ``recipe`` must hold a ``policy`` section
-    (:func:`policy_section`).
+    Both files are written atomically; the recipe gets the weights' ``checksum``
+    (:func:`policy_checksum`). ``recipe`` must hold a ``policy`` section (:func:`policy_section`).
     """
     from safetensors.torch import save_file
 
@@ -147,8 +182,56 @@ def save_policy(policy: Any, path: str | Path, recipe: dict[str, Any]) -> Path:
     tensors = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
     with atomic_path(path) as temp:
         save_file(tensors, str(temp), metadata={"format": POLICY_FORMAT})
-    write_text(recipe_path(path), json.dumps(nan_to_none(recipe), indent=2) + "\n")
+    _write_recipe(path, recipe, tensors)
     return path
+
+
+def check_weights(weights: dict[str, Any], source: str) -> None:
+    """Refuse weights that are not finite or exceed :data:`MAX_ABS_WEIGHT` in magnitude.
+
+    Raises:
+        ValueError: One line naming the first offending tensor (in name order).
+    """
+    import torch
+
+    for name in sorted(weights):
+        tensor = weights[name].detach()
+        if not tensor.is_floating_point() or tensor.numel() == 0:
+            continue
+        bad = int((~torch.isfinite(tensor)).sum())
+        if bad:
+            raise ValueError(f"{source}: {name} holds {bad} non-finite value(s) (NaN or inf); "
+                             "a policy's weights must be finite")  # fmt: skip
+        peak = float(tensor.abs().max())
+        if peak > MAX_ABS_WEIGHT:
+            raise ValueError(f"{source}: {name} holds a weight of magnitude {peak:.3g}; a policy's "
+                             f"weights must lie within +-{MAX_ABS_WEIGHT:g}")  # fmt: skip
+
+
+def verify_checksum(path: Path, recipe: dict[str, Any], weights: dict[str, Any]) -> None:
+    """Check the recipe's ``checksum`` against ``weights`` and the recipe's bound sections.
+
+    Raises:
+        ValueError: One line: no checksum (and how to add one), another algorithm, weights
+            that are not the ones hashed, or a recipe edited since the weights were saved.
+    """
+    source = recipe_path(path)
+    stored = recipe.get("checksum")
+    if stored is None:
+        raise ValueError(f"{source}: no checksum, so nothing proves the weights are the ones it "
+                         f"describes; if you trust both files, add one with `{SEAL_COMMAND} "
+                         f"{path}`")  # fmt: skip
+    if not isinstance(stored, dict) or stored.get("algorithm") != ALGORITHM:
+        raise ValueError(f"{source}: the checksum is not a {ALGORITHM} checksum section "
+                         "(algorithm, tensors, recipe)")  # fmt: skip
+    expected = policy_checksum(weights, recipe)
+    if stored.get("tensors") != expected["tensors"]:
+        raise ValueError(f"{path}: the weights' sha256 differs from the recipe's checksum: the "
+                         "file is damaged or not the one its recipe was written for")  # fmt: skip
+    if stored.get("recipe") != expected["recipe"]:
+        raise ValueError(f"{source}: the recipe no longer matches the weights: its "
+                         f"{' or '.join(BOUND_SECTIONS)} section changed after they were saved "
+                         "(task, base, hold, alpha, ... define what the weights mean)")  # fmt: skip
 
 
 def command_line() -> str | None:
@@ -203,13 +286,25 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
     """Load safe-format weights and their recipe; returns ``(policy, recipe)``. Runs no pickle.
 
     Raises:
-        ValueError: Missing files, a recipe without ``policy`` section, or weights whose
-            names, shapes or dtypes differ from the network the recipe describes.
+        ValueError: Missing files, a recipe without ``policy`` section, weights whose names,
+            shapes or dtypes differ from the network the recipe describes, weights that are
+            not finite or too large (:func:`check_weights`), or a checksum that is missing or
+            does not match (:func:`verify_checksum`).
     """
     import torch
-    from safetensors.torch import load_file
 
     path = Path(path)
+    policy, recipe, weights = _checked_weights(path)
+    verify_checksum(path, recipe, weights)
+    with torch.no_grad():
+        policy.load_state_dict(weights, strict=True)
+    return policy, recipe
+
+
+def _checked_weights(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """The untrained network, the recipe and the weights, checked to fit and to be sane."""
+    from safetensors.torch import load_file
+
     recipe = _read_recipe(path)
     source = str(recipe_path(path))
     policy = build_policy(recipe.get("policy", {}), source, recipe_task(recipe, source))
@@ -229,14 +324,35 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
             f"; and {len(problems) - 3} more" if len(problems) > 3 else ""
         )
         raise ValueError(f"{path}: weights do not match the recipe's network ({shown})")
-    with torch.no_grad():
-        policy.load_state_dict(weights, strict=True)
-    return policy, recipe
+    check_weights(weights, str(path))
+    return policy, recipe, weights
+
+
+def seal_policy(path: str | Path) -> Path:
+    """Add the ``checksum`` to the recipe of a policy written before checksums (trusted files).
+
+    The weights are checked as at load (they fit the recipe's network, finite, bounded); the
+    recipe is rewritten with its checksum, the weights are not touched.
+
+    Raises:
+        ValueError: Weights that would be refused at load, or a recipe that has a checksum.
+    """
+    path = Path(path)
+    _, recipe, weights = _checked_weights(path)
+    if "checksum" in recipe:
+        raise ValueError(f"{recipe_path(path)} already has a checksum; it is never replaced")
+    _write_recipe(path, recipe, weights)
+    return recipe_path(path)
 
 
 def _load_sb3_zip(path: Path, algo: str, task: str = "residual") -> Any:
-    """Unpickle an SB3 ``.zip`` (trusted callers only) and check its spaces."""
+    """Unpickle an SB3 ``.zip`` (trusted callers only); check its spaces and its weights.
+
+    The recipe beside a zip has no checksum (SB3 writes the zip), but its weights must be
+    finite and bounded (:func:`check_weights`) like those of the safe format.
+    """
     model = algorithm_class(algo).load(path, device="cpu")
+    check_weights(model.policy.state_dict(), str(path))
     obs_space, action_space = task_spaces(task)
     if (model.observation_space.shape != obs_space.shape
             or model.action_space.shape != action_space.shape):  # fmt: skip
@@ -335,3 +451,29 @@ def load_controller(
     if task == "track":
         return load_track_controller(path, dt, name or "track", trust_pickle)
     return load_residual_controller(path, dt, name or "residual", trust_pickle)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dzarm.train.policy seal PATH.safetensors ...``: see :func:`seal_policy`."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog=SEAL_COMMAND.removesuffix(" seal"),
+        description="Add the checksum to the recipes of trusted policies written before "
+        "checksums (the weights are checked as at load, and not changed).",
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    seal = commands.add_parser("seal", help="add the checksum to PATH's recipe (PATH.json)")
+    seal.add_argument("paths", nargs="+", metavar="PATH", help="policy weights (.safetensors)")
+    args = parser.parse_args(argv)
+    for path in args.paths:
+        try:
+            print(f"wrote {seal_policy(path)}")
+        except ValueError as exc:
+            print(f"{parser.prog} seal: error: {exc}", file=sys.stderr)
+            return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
