@@ -279,7 +279,8 @@ class TrainingRun:
             why = f" ({len(skipped)} corrupt; the newest: {skipped[0]})" if skipped else ""
             if list(self.checkpoints.glob("model_*_steps.zip")):
                 why += "; model_*_steps.zip files of an earlier version are pickles, not resumed"
-            raise FileNotFoundError(f"--resume: no intact checkpoint in {self.checkpoints}{why}")
+            which = "intact checkpoint" if skipped else "checkpoint"
+            raise FileNotFoundError(f"--resume: no {which} in {self.checkpoints}{why}")
         for reason in skipped:
             print(f"warning: skipping corrupt checkpoint {reason}", file=sys.stderr)
         path, snapshot = found
