@@ -173,7 +173,7 @@ def newest_intact_checkpoint(run_dir: Path) -> tuple[tuple[Path, Snapshot] | Non
 
     Returns ``((path, snapshot) or None, reasons)``: one line per skipped file, naming it.
     """
-    skipped = []
+    skipped: list[str] = []
     for path in checkpoints(run_dir):
         try:
             return (path, Snapshot.read(path)), skipped
