@@ -444,7 +444,9 @@ def test_a_recipe_without_checksum_is_refused_naming_how_to_seal_it(tmp_path: Pa
         seal_policy(path)  # never replaced: it would bless an edited recipe
 
 
-def test_sealing_checks_the_weights_first(tmp_path: Path) -> None:
+def test_sealing_checks_the_weights_first(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = _copy_shipped(tmp_path)
     weights = load_file(str(path))
     weights["log_std"][:] = float("inf")
@@ -452,6 +454,9 @@ def test_sealing_checks_the_weights_first(tmp_path: Path) -> None:
     _edit_recipe(path, lambda r: r.pop("checksum"))
     with pytest.raises(ValueError, match="non-finite"):
         seal_policy(path)
+    assert policy_main(["seal", str(path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("python -m dzarm.train.policy seal: error: ")
     assert "checksum" not in json.loads(path.with_suffix(".json").read_text())
 
 
