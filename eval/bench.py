@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import sys
 import time
 import tracemalloc
 from collections.abc import Callable, Iterator, Sequence
@@ -47,7 +48,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from dzarm.eval.files import atomic_path, write_text
+from dzarm.eval.files import StagedOutputs, atomic_path, write_text
 
 # gymnasium, numpy, numba and matplotlib are imported where used, so that `dzarm --help` and
 # the CLI's parser (which reads the defaults below) stay fast.
@@ -1128,21 +1129,30 @@ def run_bench(
     from dzarm.eval.progress import progress
 
     total = plan_size(settings.get("sizes", DEFAULT_SIZES), skip_suite, training is not None)
-    with progress(total, "dzarm bench", unit="part") as bar:
-        first = True
+    plot = plot_path(out)
+    stage = StagedOutputs(out.parent)  # the markdown and its plot appear together
+    try:
+        with progress(total, "dzarm bench", unit="part") as bar:
+            first = True
 
-        def step(label: str) -> None:
-            nonlocal first
-            bar.set_postfix(now=label)
-            if not first:
-                bar.update(1)
-            first = False
+            def step(label: str) -> None:
+                nonlocal first
+                bar.set_postfix(now=label)
+                if not first:
+                    bar.update(1)
+                first = False
 
-        result = run_benchmarks(skip_suite=skip_suite, training=training, command=command,
-                                default_run=default_run, progress=step, **settings)  # fmt: skip
-        bar.update(1)
-    print(format_text(result))
-    plot = write_plot(result, plot_path(out))
-    write_text(out, format_markdown(result, plot.name))
-    print(f"\nwrote {out} and {plot} ({result.seconds:.1f} s, {result.cpu_seconds:.1f} s of CPU)")
+            result = run_benchmarks(skip_suite=skip_suite, training=training, command=command,
+                                    default_run=default_run, progress=step,
+                                    **settings)  # fmt: skip
+            bar.update(1)
+        print(format_text(result))
+        with stage:
+            write_plot(result, stage.path(plot))
+            write_text(stage.path(out), format_markdown(result, plot.name))
+        print(f"\nwrote {out} and {plot} ({result.seconds:.1f} s, "
+              f"{result.cpu_seconds:.1f} s of CPU)")  # fmt: skip
+    except KeyboardInterrupt:
+        print("\n" + stage.interrupted("dzarm bench"), file=sys.stderr)
+        return 130
     return 0

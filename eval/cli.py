@@ -22,7 +22,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    from dzarm.eval.files import StagedOutputs
+    from dzarm.eval.harness import Evaluation
+    from dzarm.eval.score import ScoreRow
 
 DEFAULT_CONTROLLERS = ("hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "residual")
 SCENARIO_SETS = ("test", "all")
@@ -171,6 +176,16 @@ def parse_sizes(text: str) -> list[int]:
     return list(dict.fromkeys(sizes))
 
 
+def _output_path(text: str) -> Path:
+    """An output path flag's value; the empty one is refused (it would mean this folder)."""
+    from dzarm.eval.files import output_path
+
+    try:
+        return output_path(text, "the path")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -215,13 +230,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--out",
-        type=Path,
+        type=_output_path,
         default=Path("results"),
         help="output folder for results.json and figures (default: results)",
     )
     ev.add_argument(
         "--json",
-        type=Path,
+        type=_output_path,
         default=None,
         metavar="PATH",
         help="where to write the JSON (default: OUT/results.json)",
@@ -251,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also print each controller's error ratio to this one's")  # fmt: skip
     ev.add_argument(
         "--rerun",
-        type=Path,
+        type=_output_path,
         default=None,
         metavar="PATH",
         help="where to write the Rerun recording (default: OUT/episodes.rrd)",
@@ -361,7 +376,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     sweep.add_argument("folder", nargs="?", metavar="DIR", help="after `report`: a sweep's --out")
     sweep.add_argument(
         "--out",
-        type=Path,
+        type=_output_path,
         default=None,
         metavar="DIR",
         help="the sweep's folder (cells/, manifest.json, sweep.json)",
@@ -439,8 +454,8 @@ def _add_benchmark_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         metavar="FILE",
         help="the protocol (default: benchmarks/track-v1.toml)",
     )
-    bench.add_argument("--out", type=Path, default=Path("results/benchmark"), metavar="DIR",
-                       help="where benchmark.md, .json and learning_curves.png go "
+    bench.add_argument("--out", type=_output_path, default=Path("results/benchmark"),
+                       metavar="DIR", help="where benchmark.md, .json and learning_curves.png go "
                        "(default: results/benchmark)")  # fmt: skip
     bench.add_argument(
         "--run",
@@ -456,7 +471,7 @@ def _add_benchmark_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
 
 def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """``dzarm benchmark``: check the protocol and manifests, run sweeps if asked, report."""
-    from dzarm.eval.files import check_output_dir
+    from dzarm.eval.files import check_output_dir, recover_staging
     from dzarm.train import benchmark as bm
     from dzarm.train.sweep import MissingDependency
 
@@ -465,6 +480,13 @@ def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
         protocol = bm.read_protocol(args.protocol)
         if args.smoke:
             protocol = bm.smoke_protocol(protocol, args.out / "smoke-runs")
+        for row in protocol.learned:  # its sweep's report has a learning_curves.png too
+            if row.out.resolve() == args.out.resolve():
+                raise ValueError(f"--out {str(args.out)!r} is the sweep folder of learned row "
+                                 f"{row.label!r}; give another folder")  # fmt: skip
+            if args.run or args.smoke:
+                check_output_dir(row.out, f"the sweep folder of {row.label!r}")
+        recover_staging(args.out)
         command = "dzarm " + " ".join(argv)
         paths = bm.run_benchmark(
             protocol,
@@ -488,7 +510,7 @@ def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def run_sweep(args: argparse.Namespace) -> int:
     """``dzarm sweep``: list, run or report a sweep (:mod:`dzarm.train.sweep`)."""
-    from dzarm.eval.files import check_output_dir
+    from dzarm.eval.files import check_output_dir, recover_staging
     from dzarm.train import sweep as sw
 
     def fail(message: str) -> int:
@@ -501,6 +523,7 @@ def run_sweep(args: argparse.Namespace) -> int:
                 return fail("`dzarm sweep report DIR` needs the sweep's folder")
             from dzarm.train.sweep_report import write_report
 
+            check_output_dir(args.folder, "DIR")
             for path in write_report(args.folder):
                 print(f"wrote {path}")
             return 0
@@ -530,6 +553,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         if args.out is None:
             return fail("--out DIR is required to run a sweep (or pass --dry-run)")
         check_output_dir(args.out, "--out")
+        recover_staging(args.out)
         outcome = sw.run_sweep(manifest, args.out, address=args.address, workers=args.workers)
     except (ValueError, sw.MissingDependency) as exc:
         return fail(str(exc))
@@ -612,7 +636,7 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     )
     bench.add_argument(
         "--out",
-        type=Path,
+        type=_output_path,
         default=b.DEFAULT_OUT,
         metavar="PATH",
         help=f"where to write the markdown, the plot beside it with suffix .png (default: "
@@ -663,28 +687,45 @@ def run_view(args: argparse.Namespace) -> int:
 
 
 def _preflight(args: argparse.Namespace) -> tuple[Path, Path | None] | str:
-    """Check every output path of ``dzarm eval`` before any work: (json, rrd) or an error."""
-    from dzarm.eval.files import check_output_dir, check_output_file
+    """Prove every output path of ``dzarm eval`` writable and distinct: (json, rrd) or an error.
 
+    Runs before any simulation; also finishes or drops what an interrupted run left in --out.
+    """
+    from dzarm.eval import files
+
+    out: Path = args.out
+    markdown = out / "results.md"
     try:
-        check_output_dir(args.out, "--out")
-        json_out = check_output_file(args.json or args.out / "results.json", "--json")
-        check_output_file(args.out / "results.md", "results.md in --out")
+        files.check_output_dir(out, "--out")
+        json_out = files.check_output_file(args.json or out / "results.json", "--json")
+        files.check_output_file(markdown, "results.md in --out")
         rrd = None
         if not args.no_rerun:
-            rrd = check_output_file(args.rerun or args.out / "episodes.rrd", "--rerun")
+            rrd = files.check_output_file(args.rerun or out / "episodes.rrd", "--rerun")
+        files.check_distinct(out, {"results.md": markdown, "--json": json_out, "--rerun": rrd})
+        for flag, path in (("--json", json_out), ("--rerun", rrd)):
+            if path is not None and not args.no_plots:
+                _check_clear_of_figures(flag, path, out, args.scenarios, args.figure_format)
+        files.recover_staging(out)
     except ValueError as exc:
         return str(exc)
-    files = {"--json": json_out, "--rerun": rrd, "results.md": args.out / "results.md"}
-    for flag, path in files.items():
-        if path is not None and path.resolve() == args.out.resolve():
-            return f"{flag} {str(path)!r} is the --out folder; give a file path"
-    if rrd is not None and rrd.resolve() in (
-        json_out.resolve(),
-        (args.out / "results.md").resolve(),
-    ):
-        return f"--rerun {str(rrd)!r} would overwrite another output"
     return json_out, rrd
+
+
+def _check_clear_of_figures(
+    flag: str, path: Path, out: Path, scenarios: Sequence[str], formats: Sequence[str]
+) -> None:
+    """Refuse a file inside --out where the figures go (a figure's suffix, a scenario's folder)."""
+    try:
+        inside = path.resolve().relative_to(out.resolve()).parts
+    except ValueError:
+        return
+    if path.suffix.lstrip(".") in formats:
+        raise ValueError(f"{flag} {str(path)!r}: a .{path.suffix.lstrip('.')} file in --out "
+                         "may be overwritten by a figure; give another name")  # fmt: skip
+    if len(scenarios) > 1 and inside[0] in scenarios:
+        raise ValueError(f"{flag} {str(path)!r} is inside the folder of scenario "
+                         f"{inside[0]!r}'s figures; give another path")  # fmt: skip
 
 
 def _load_controllers(specs: Sequence[str], dt: float) -> list[Any] | str:
@@ -708,10 +749,10 @@ def _load_controllers(specs: Sequence[str], dt: float) -> list[Any] | str:
 def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from dzarm.envs.arm_env import resolve_scenario
-    from dzarm.eval.files import OutputManifest, write_text
+    from dzarm.eval.files import StagedOutputs
     from dzarm.eval.harness import evaluate, total_steps
     from dzarm.eval.progress import progress
-    from dzarm.eval.report import format_ratio_table, format_table, write_json
+    from dzarm.eval.report import format_ratio_table, format_table
     from dzarm.eval.score import missing_anchors, score_rows
     from dzarm.train.policy import trusting_pickle  # the CLI composes every layer
 
@@ -760,11 +801,45 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.baseline is not None:
         print("\n" + format_ratio_table(evaluation, args.baseline))
         markdown += "\n\n" + format_ratio_table(evaluation, args.baseline, markdown=True)
-    manifest = OutputManifest(args.out)
-    json_path = write_json(full, json_out, scores, added)
-    write_text(args.out / "results.md", markdown + "\n")
-    manifest.add(json_path, args.out / "results.md")
-    print(f"\nwrote {json_path} and {args.out / 'results.md'}")
+    stage = StagedOutputs(args.out, manifest=True)
+    try:
+        with stage:
+            _write_eval_outputs(args, stage, full, evaluation, markdown, json_out, rrd, scores,
+                                added)  # fmt: skip
+        print(f"\nwrote {json_out} and {args.out / 'results.md'}")
+        if not args.no_plots:
+            print(f"wrote figures to {args.out}/")
+        if rrd is not None:
+            print(f"wrote {rrd} ({rrd.stat().st_size / 1e6:.1f} MB; open it with: "
+                  f"dzarm view {rrd})")  # fmt: skip
+        if stage.removed:
+            print(f"removed {len(stage.removed)} file(s) of the previous run in {args.out}/ "
+                  "that this run did not write again")  # fmt: skip
+    except KeyboardInterrupt:
+        print("\n" + stage.interrupted("dzarm eval"), file=sys.stderr)
+        return 130
+    print(f"done in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _write_eval_outputs(
+    args: argparse.Namespace,
+    stage: StagedOutputs,
+    full: Evaluation,
+    evaluation: Evaluation,
+    markdown: str,
+    json_out: Path,
+    rrd: Path | None,
+    scores: Sequence[ScoreRow] | None,
+    added: Sequence[str],
+) -> None:
+    """Write the JSON, the markdown, the figures and the recording into ``stage``."""
+    from dzarm.eval.files import write_text
+    from dzarm.eval.progress import progress
+    from dzarm.eval.report import write_json
+
+    write_json(full, stage.path(json_out), scores, added)
+    write_text(stage.path(args.out / "results.md"), markdown + "\n")
     if not args.no_plots:
         from dzarm.eval.figures import DEFAULT_DPI, paper_figures, rms_chart
 
@@ -772,28 +847,16 @@ def run_eval(args: argparse.Namespace) -> int:
         with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
             for scenario in evaluation.scenarios:
                 folder = args.out if len(evaluation.scenarios) == 1 else args.out / scenario
-                manifest.add(*paper_figures(evaluation, scenario, folder, **look))
+                paper_figures(evaluation, scenario, stage.path(folder), **look)
                 bar.update(1)
-            manifest.add(*rms_chart(evaluation, args.out / "rms_errors.png", **look))
+            rms_chart(evaluation, stage.path(args.out / "rms_errors.png"), **look)
             bar.update(1)
-        print(f"wrote figures to {args.out}/")
     if rrd is not None:
         from dzarm.eval.recording import write_recording
 
-        began = time.perf_counter()
         with progress(len(evaluation.episodes), "recording", unit="episode") as bar:
-            write_recording(evaluation, rrd, args.rerun_decimate, progress=bar.update,
-                            full_rate=args.rerun_full_rate)  # fmt: skip
-        manifest.add(rrd)
-        size = rrd.stat().st_size / 1e6
-        print(f"wrote {rrd} ({size:.1f} MB in {time.perf_counter() - began:.1f} s; "
-              f"open it with: dzarm view {rrd})")  # fmt: skip
-    stale = manifest.finish()
-    if stale:
-        print(f"removed {len(stale)} file(s) of the previous run in {args.out}/ that this run "
-              "did not write again")  # fmt: skip
-    print(f"done in {time.perf_counter() - start:.1f} s")
-    return 0
+            write_recording(evaluation, stage.path(rrd), args.rerun_decimate,
+                            progress=bar.update, full_rate=args.rerun_full_rate)  # fmt: skip
 
 
 def residual_training(config: Any = None) -> tuple[Any, int]:
@@ -818,10 +881,14 @@ def residual_training(config: Any = None) -> tuple[Any, int]:
 def run_bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """``dzarm bench``: measure, print the summary, write the markdown and the plot."""
     from dzarm.eval import bench
-    from dzarm.eval.files import check_output_file
+    from dzarm.eval.files import check_distinct, check_output_file, recover_staging
 
+    plot = bench.plot_path(args.out)
     try:
-        check_output_file(bench.plot_path(args.out), "the plot beside --out")
+        check_output_file(args.out, "--out")
+        check_output_file(plot, "the plot beside --out")
+        check_distinct(args.out.parent, {"the plot beside --out": plot, "--out": args.out})
+        recover_staging(args.out.parent)
     except ValueError as exc:
         print(f"dzarm bench: error: {exc}", file=sys.stderr)
         return 2
@@ -852,9 +919,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "eval":
         try:
             return run_eval(args)
-        except KeyboardInterrupt:
-            print("\ndzarm eval: interrupted; every file it wrote is complete (atomic writes)",
-                  file=sys.stderr)  # fmt: skip
+        except KeyboardInterrupt:  # before the outputs were staged: nothing was written
+            from dzarm.eval.files import StagedOutputs
+
+            print("\n" + StagedOutputs(args.out).interrupted("dzarm eval"), file=sys.stderr)
             return 130
     if args.command == "view":
         return run_view(args)
@@ -865,12 +933,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "benchmark":
         return run_benchmark(args, argv)
     if args.command == "bench":
-        from dzarm.eval.files import check_output_file
-
-        try:
-            check_output_file(args.out, "--out")
-        except ValueError as exc:
-            parser.error(str(exc))
         return run_bench(args, argv)
     raise AssertionError(args.command)  # pragma: no cover
 

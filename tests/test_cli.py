@@ -9,6 +9,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -203,7 +204,8 @@ def test_ctrl_c_during_eval_is_one_line_and_keeps_old_results(
     assert main(["eval", "--controllers", "case1", "--out", str(out)]) == 130
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip() and "%|" not in line]
-    assert lines == ["dzarm eval: interrupted; every file it wrote is complete (atomic writes)"]
+    assert lines == [f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held "
+                     "before"]  # fmt: skip
     assert json.loads((out / "results.json").read_text()) == {"old": True}
 
 
@@ -285,3 +287,217 @@ def test_a_second_run_leaves_no_stale_output_and_keeps_foreign_files(tmp_path: P
     assert {"overview.png", "results.json", "results.md", "episodes.rrd", MANIFEST} <= set(files)
     listed = json.loads((out / MANIFEST).read_text())["files"]
     assert "notes.txt" not in listed and "episodes.rrd" in listed and "overview.png" in listed
+
+
+# --- a run's outputs appear together or not at all -------------------------------------------
+
+LATER = ["eval", "--controllers", "case1", "--no-score", "--seeds", "1"]
+"""The interrupted run: seed 1 after the earlier run's seed 0, so a mix would show."""
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def earlier_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    """A complete earlier run (figures, recording, manifest) and the later run's evaluation."""
+    from dzarm.eval.harness import evaluate
+
+    out = tmp_path_factory.mktemp("earlier") / "res"
+    assert main(["eval", "--controllers", "case1", "--no-score", "--out", str(out)]) == 0
+    return out, evaluate(["case1"], ["paper"], [1])
+
+
+def _interrupted(*args: Any, **kwargs: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _interrupt_after_writing(path_arg: int) -> Any:
+    """A writer that writes half its file (argument ``path_arg``), then gets a Ctrl-C."""
+
+    def writer(*args: Any, **kwargs: Any) -> None:
+        path = Path(args[path_arg])
+        target = path / "fig3_reference.png" if path.is_dir() else path
+        target.write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    return writer
+
+
+@pytest.mark.parametrize(
+    ("where", "flags"),
+    [("simulation", []), ("json", []), ("figures", []), ("recording", ["--no-plots"])],
+)
+def test_ctrl_c_at_any_point_leaves_the_earlier_run_whole(
+    earlier_run: tuple[Path, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str], where: str, flags: list[str],
+) -> None:  # fmt: skip
+    import shutil
+
+    import dzarm.eval.figures as figures
+    import dzarm.eval.harness as harness
+    import dzarm.eval.recording as recording
+    import dzarm.eval.report as report
+
+    out = tmp_path / "res"
+    shutil.copytree(earlier_run[0], out)
+    (out / "notes.txt").write_text("mine")
+    before = _tree(out)
+    assert {"results.json", "episodes.rrd", "overview.png", ".dzarm-outputs.json"} <= set(before)
+    if where == "simulation":
+        monkeypatch.setattr(harness, "evaluate", _interrupted)
+    else:
+        monkeypatch.setattr(harness, "evaluate", lambda *a, **k: earlier_run[1])
+        module, name, arg = {"json": (report, "write_json", 1),
+                             "figures": (figures, "paper_figures", 2),
+                             "recording": (recording, "write_recording", 1)}[where]  # fmt: skip
+        monkeypatch.setattr(module, name, _interrupt_after_writing(arg))
+    capsys.readouterr()
+    assert main([*LATER, "--out", str(out), *flags]) == 130
+    lines = [line for line in capsys.readouterr().err.splitlines()
+             if line.strip() and "%" not in line]  # fmt: skip
+    assert lines == [f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held "
+                     "before"]  # fmt: skip
+    assert _tree(out) == before  # byte for byte, and no staging folder left
+    hidden = [p.name for p in out.iterdir() if p.name.startswith(".")]
+    assert hidden == [".dzarm-outputs.json"]
+
+
+def test_a_killed_runs_staging_is_never_read_as_results(
+    earlier_run: tuple[Path, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    import dzarm.eval.harness as harness
+    from dzarm.eval.files import STAGING_PREFIX
+
+    out = tmp_path / "res"
+    shutil.copytree(earlier_run[0], out)
+    left = out / (STAGING_PREFIX + "killed") / "files"
+    left.mkdir(parents=True)
+    (left / "results.json").write_text("half")  # a killed run, no commit journal
+    monkeypatch.setattr(harness, "evaluate", lambda *a, **k: earlier_run[1])
+    assert main([*LATER, "--out", str(out), "--no-plots", "--no-rerun"]) == 0
+    assert not (out / (STAGING_PREFIX + "killed")).exists()
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["config"]["seeds"] == [1] and not (out / "episodes.rrd").exists()
+    assert not (out / "overview.png").exists()  # the earlier run's; this one made none
+
+
+# --- the preflight: each bad output path is one line, before any work ------------------------
+
+
+def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make every subcommand's work fail loudly: a preflight must stop before it."""
+    import dzarm.eval.bench as bench
+    import dzarm.eval.harness as harness
+    import dzarm.train.benchmark as benchmark
+    import dzarm.train.sweep as sweep
+    import dzarm.train.train as train
+
+    def ran(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the work ran before the preflight refused the path")
+
+    for module, name in ((harness, "evaluate"), (bench, "run_benchmarks"), (sweep, "run_sweep"),
+                         (benchmark, "run_benchmark"), (train, "train")):  # fmt: skip
+        monkeypatch.setattr(module, name, ran)
+
+
+def _one_error_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, (argv, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"dzarm {argv[0]}: error: "), lines[0]
+    return lines[0]
+
+
+UNWRITABLE = [
+    (["eval", "--out", "/proc/no/such"], "cannot create '/proc/no'"),
+    (["eval", "--out", "/sys/x"], "cannot create '/sys/x'"),
+    (["eval", "--json", "/proc/r.json"], "cannot write in it"),
+    (["eval", "--rerun", "/sys/x.rrd"], "cannot write in it"),
+    (["bench", "--out", "/sys/x/B.md"], "cannot create '/sys/x'"),
+    (["benchmark", "--out", "/proc/no/such"], "cannot create '/proc/no'"),
+    (["sweep", "--grid", "seed=0", "--out", "/sys/x"], "cannot create '/sys/x'"),
+    (["train", "--out", "/sys/x"], "cannot create '/sys/x'"),
+]
+
+
+@pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs Linux's /proc and /sys")
+@pytest.mark.parametrize(("argv", "reason"), UNWRITABLE, ids=[" ".join(a) for a, _ in UNWRITABLE])
+def test_an_unwritable_output_is_one_line_before_any_work(
+    argv: list[str], reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """/proc and /sys refuse root too: a probe file, not os.access, tells."""
+    import time
+
+    _no_work(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    began = time.perf_counter()
+    assert reason in _one_error_line(argv, capsys)
+    if argv[0] != "train":  # its first import loads torch
+        assert time.perf_counter() - began < 1.0
+    assert not any(tmp_path.iterdir())  # the probes made nothing that stayed
+
+
+COLLIDING = [
+    (["--out", "D", "--json", "D/results.md"], "would overwrite results.md"),
+    (["--out", "D", "--json", "D/.dzarm-outputs.json"], "dzarm's own .dzarm-outputs.json"),
+    (["--out", "D", "--rerun", "D/.dzarm-outputs.json"], "dzarm's own .dzarm-outputs.json"),
+    (["--out", "D", "--rerun", "D/results.json"], "--rerun 'D/results.json' would overwrite"),
+    (["--out", "D", "--rerun", "D/results.md"], "would overwrite results.md"),
+    (["--json", "x.json", "--rerun", "x.json"], "would overwrite --json"),
+    (["--out", "D", "--json", "D"], "is the output folder"),
+    (["--out", "D", "--json", "D/overview.png"], "overwritten by a figure"),
+    (["--out", "D", "--scenarios", "paper,long", "--json", "D/long"], "scenario 'long'"),
+]
+
+
+@pytest.mark.parametrize(("flags", "reason"), COLLIDING, ids=[" ".join(f) for f, _ in COLLIDING])
+def test_outputs_that_would_overwrite_each_other_are_refused(
+    flags: list[str], reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    _no_work(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    assert reason in _one_error_line(["eval", "--controllers", "case1", *flags], capsys)
+    assert not any(tmp_path.iterdir())
+
+
+def test_other_subcommands_refuse_colliding_outputs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _no_work(monkeypatch)
+    root = Path(__file__).resolve().parent.parent
+    monkeypatch.chdir(root)  # the protocol names its manifests from the root
+    png = str(tmp_path / "B.png")
+    assert "would overwrite the plot" in _one_error_line(["bench", "--out", png], capsys)
+    assert "sweep folder of learned row" in _one_error_line(
+        ["benchmark", "--out", "runs/benchmark-ppo"], capsys
+    )
+
+
+EMPTY = [["eval", "--out", ""], ["eval", "--json", ""], ["eval", "--rerun", " "],
+         ["bench", "--out", ""], ["benchmark", "--out", ""], ["sweep", "x.toml", "--out", ""],
+         ["train", "--out", ""]]  # fmt: skip
+
+
+@pytest.mark.parametrize("argv", EMPTY, ids=[" ".join(map(repr, a)) for a in EMPTY])
+def test_an_empty_output_path_is_refused(
+    argv: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """``--out ""`` meant the current folder; now it is an error."""
+    _no_work(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    line = _one_error_line(argv, capsys)
+    assert "empty" in line or "must be a folder path, got ''" in line
+    assert not any(tmp_path.iterdir())

@@ -1,6 +1,8 @@
 """Outputs survive a full disk and a killed writer: the old file or the complete new one.
 
-Also the preflight: a bad output path is refused in one line before any work.
+Also staged runs (the old outputs or all the new ones, never a mix) and the preflight: a bad
+output path is refused in one line before any work, proved by a real write (root passes every
+``os.access``).
 """
 
 from __future__ import annotations
@@ -8,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -19,7 +22,19 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from dzarm.eval.files import TEMP_PREFIX, check_output_dir, check_output_file, write_text
+from dzarm.eval import files
+from dzarm.eval.files import (
+    MANIFEST,
+    STAGING_PREFIX,
+    TEMP_PREFIX,
+    StagedOutputs,
+    check_distinct,
+    check_output_dir,
+    check_output_file,
+    prove_writable,
+    recover_staging,
+    write_text,
+)
 
 
 @pytest.fixture
@@ -182,3 +197,185 @@ def test_new_files_get_the_umask_mode_and_old_files_keep_theirs(tmp_path: Path) 
         assert kept.stat().st_mode & 0o777 == 0o600 and kept.read_text() == "y"
     finally:
         os.umask(old)
+
+
+# --- the preflight proves writability by writing ----------------------------------------------
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_preflight_refuses_proc_even_as_root() -> None:
+    """``os.access`` says yes to root in /proc; the probe file says no."""
+    with pytest.raises(ValueError, match="cannot create '/proc/no'") as info:
+        check_output_dir("/proc/no/such", "--out")
+    assert str(info.value).startswith("--out '/proc/no/such'") and "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="cannot write in it"):
+        check_output_file(Path("/proc/results.json"), "--json")
+
+
+@pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs Linux's /sys")
+def test_preflight_refuses_sys_even_as_root() -> None:
+    with pytest.raises(ValueError, match=r"cannot create '/sys/x'|cannot write in it"):
+        check_output_dir(Path("/sys/x"), "--out")
+    with pytest.raises(ValueError, match="cannot write in it"):
+        check_output_file(Path("/sys/x.rrd"), "--rerun")
+
+
+def test_preflight_refuses_the_empty_path_and_a_device(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="empty"):
+        check_output_dir("", "--out")
+    with pytest.raises(ValueError, match="empty"):
+        check_output_file("  ", "--json")
+    with pytest.raises(ValueError, match="'/dev/null' is a special file, not a folder"):
+        check_output_dir(Path("/dev/null/x"))
+
+
+def test_the_probe_leaves_the_disk_as_it_found_it(tmp_path: Path) -> None:
+    (tmp_path / "old").mkdir()
+    assert prove_writable(tmp_path / "old") == tmp_path / "old"
+    prove_writable(tmp_path / "a" / "b" / "c")  # made, probed, removed again
+    assert [p.name for p in tmp_path.iterdir()] == ["old"] and not any((tmp_path / "old").iterdir())
+
+
+def test_preflight_removes_the_folders_it_made_when_the_probe_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(files.tempfile, "mkstemp", full)
+    with pytest.raises(ValueError, match="No space left on device"):
+        check_output_dir(tmp_path / "a" / "b", "--out")
+    assert not any(tmp_path.iterdir())
+
+
+def test_outputs_that_collide_are_refused(tmp_path: Path) -> None:
+    out = tmp_path / "D"
+    with pytest.raises(ValueError, match=r"--json '.*results\.md' would overwrite results\.md"):
+        check_distinct(out, {"results.md": out / "results.md", "--json": out / "results.md"})
+    with pytest.raises(ValueError, match=re.escape("dzarm's own .dzarm-outputs.json")):
+        check_distinct(out, {"--json": out / MANIFEST})
+    with pytest.raises(ValueError, match="is the output folder"):
+        check_distinct(out, {"--rerun": out / "sub" / ".."})
+    with pytest.raises(ValueError, match=r"--rerun .* would overwrite --json"):
+        check_distinct(out, {"--json": tmp_path / "x", "--rerun": out / ".." / "x"})
+    check_distinct(out, {"--json": out / "r.json", "--rerun": out / "e.rrd", "x": None})
+
+
+# --- staged runs: the old outputs or all the new ones ----------------------------------------
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def _run(folder: Path, files_: dict[str, str], *, manifest: bool = True) -> StagedOutputs:
+    with StagedOutputs(folder, manifest=manifest) as stage:
+        for name, text in files_.items():
+            write_text(stage.path(folder / name), text)
+    return stage
+
+
+def test_a_staged_run_replaces_its_files_together_and_keeps_foreign_ones(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _run(out, {"a.json": "1", "sub/fig.png": "1", "old.png": "1"})
+    (out / "mine.txt").write_text("user")
+    stage = _run(out, {"a.json": "2", "sub/fig.png": "2"})
+    assert _tree(out) == {MANIFEST: b'{\n "files": [\n  "a.json",\n  "sub/fig.png"\n ]\n}\n',
+                          "a.json": b"2", "mine.txt": b"user", "sub/fig.png": b"2"}  # fmt: skip
+    assert stage.removed == [(out / "old.png").resolve()] and stage.committed
+
+
+def test_an_interrupted_staged_run_leaves_the_old_files_and_no_trace(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _run(out, {"a.json": "1", "b.md": "1"})
+    before = _tree(out)
+    stage = StagedOutputs(out, manifest=True)
+    with pytest.raises(KeyboardInterrupt), stage:
+        write_text(stage.path(out / "a.json"), "2")
+        raise KeyboardInterrupt
+    assert _tree(out) == before
+    assert stage.interrupted("dzarm x") == (
+        f"dzarm x: interrupted; it wrote nothing, and {out} holds what it held before"
+    )
+    fresh = tmp_path / "new" / "deeper"
+    stage = StagedOutputs(fresh)
+    with pytest.raises(RuntimeError), stage:
+        write_text(stage.path(fresh / "a.json"), "2")
+        raise RuntimeError
+    assert not (tmp_path / "new").exists()  # the folders it made for the staging are gone
+
+
+def test_files_outside_the_folder_move_in_with_the_rest(tmp_path: Path) -> None:
+    out, elsewhere = tmp_path / "out", tmp_path / "json" / "r.json"
+    with StagedOutputs(out, manifest=True) as stage:
+        write_text(stage.path(elsewhere), "j")
+        write_text(stage.path(out / "results.md"), "m")
+        assert not elsewhere.exists() and not (out / "results.md").exists()
+    assert elsewhere.read_text() == "j" and (out / "results.md").read_text() == "m"
+    assert json.loads((out / MANIFEST).read_text())["files"] == ["results.md"]
+
+
+def test_owned_names_a_run_no_longer_writes_are_removed(tmp_path: Path) -> None:
+    (tmp_path / "learning_curves.png").write_text("old")
+    (tmp_path / "cells").mkdir()
+    with StagedOutputs(tmp_path, owned=("r.json", "learning_curves.png")) as stage:
+        write_text(stage.path(tmp_path / "r.json"), "new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cells", "r.json"]
+
+
+def test_a_kill_mid_commit_is_finished_by_the_next_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "out"
+    _run(out, {"a.json": "1", "b.md": "1", "c.png": "1"})
+    moves = []
+    real_move = files._move
+
+    def dies_after_one(staged: Path, target: Path) -> None:
+        if moves:
+            raise SystemExit("killed")  # not a Ctrl-C: nothing defers it, as with SIGKILL
+        moves.append(target)
+        real_move(staged, target)
+
+    monkeypatch.setattr(files, "_move", dies_after_one)
+    with pytest.raises(SystemExit):
+        _run(out, {"a.json": "2", "b.md": "2"})
+    monkeypatch.setattr(files, "_move", real_move)
+    assert [p.name for p in out.glob(STAGING_PREFIX + "*")]  # journaled: kept for the next run
+    recover_staging(out)
+    assert {k: v for k, v in _tree(out).items() if k != MANIFEST} == {"a.json": b"2", "b.md": b"2"}
+    assert not list(out.glob(STAGING_PREFIX + "*"))
+
+
+def test_leftover_staging_is_removed_unless_its_process_runs(tmp_path: Path) -> None:
+    dead = tmp_path / (STAGING_PREFIX + "dead")
+    (dead / "files").mkdir(parents=True)
+    (dead / "files" / "results.json").write_text("half")
+    (dead / "owner").write_text("999999999\n")
+    running = tmp_path / (STAGING_PREFIX + "running")
+    running.mkdir()
+    (running / "owner").write_text(f"{os.getppid()}\n")  # the process that started pytest
+    _run(tmp_path, {"results.json": "new"})
+    assert not dead.exists() and running.is_dir()
+    assert (tmp_path / "results.json").read_text() == "new"
+
+
+def test_ctrl_c_during_the_commit_waits_for_its_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_move = files._move
+
+    def interrupted(staged: Path, target: Path) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        real_move(staged, target)
+
+    monkeypatch.setattr(files, "_move", interrupted)
+    stage = StagedOutputs(tmp_path)
+    with pytest.raises(KeyboardInterrupt), stage:
+        for name in ("a", "b", "c"):
+            write_text(stage.path(tmp_path / name), name)
+    assert stage.committed and sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
+    assert stage.interrupted("dzarm x") == (
+        f"dzarm x: interrupted after its outputs in {tmp_path} were complete"
+    )

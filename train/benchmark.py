@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.eval.files import write_text
+from dzarm.eval.files import StagedOutputs, write_text
 from dzarm.eval.metrics import EpisodeMetrics
 from dzarm.train.sweep import ManifestError, cells_dir, check_manifest, read_manifest, read_result
 
@@ -558,18 +558,21 @@ def plot_curves(report: dict[str, Any], path: Path, dpi: int = 120) -> Path | No
     return path
 
 
+REPORT_FILES = ("benchmark.json", "benchmark.md", "learning_curves.png")
+"""The report's files in ``--out``; a report without curves removes an earlier plot."""
+
+
 def write_report(report: dict[str, Any], out: str | Path, command: str) -> list[Path]:
     """Write ``benchmark.json``, ``benchmark.md`` and ``learning_curves.png`` into ``out``."""
     from dzarm.eval.metrics import nan_to_none
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [
-        write_text(out / "benchmark.json", json.dumps(nan_to_none(report), indent=2) + "\n"),
-        write_text(out / "benchmark.md", render_markdown(report, command)),
-    ]
-    curves = plot_curves(report, out / "learning_curves.png")
-    return paths + ([curves] if curves else [])
+    paths = [out / name for name in REPORT_FILES]
+    with StagedOutputs(out, owned=REPORT_FILES) as stage:  # all three appear together
+        write_text(stage.path(paths[0]), json.dumps(nan_to_none(report), indent=2) + "\n")
+        write_text(stage.path(paths[1]), render_markdown(report, command))
+        curves = plot_curves(report, stage.path(paths[2]))
+    return paths[:2] + ([paths[2]] if curves else [])
 
 
 # --- running ---------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.eval.files import write_text
+from dzarm.eval.files import StagedOutputs, write_text
 from dzarm.train.sweep import (
     MissingDependency,
     cells_dir,
@@ -293,13 +293,17 @@ def learning_curves(doc: dict[str, Any], path: Path) -> Path | None:
     return path
 
 
+REPORT_FILES = ("sweep.json", "sweep.md", "learning_curves.png")
+"""The report's files in a sweep's folder; a report without curves removes an earlier plot."""
+
+
 def write_report(out: str | Path) -> list[Path]:
     """Write ``sweep.json``, ``sweep.md`` and ``learning_curves.png`` into ``out``."""
     out = Path(out)
     doc = sweep_document(out)
-    paths = [
-        write_text(out / "sweep.json", json.dumps(doc, indent=2, allow_nan=False) + "\n"),
-        write_text(out / "sweep.md", markdown(doc)),
-    ]
-    png = learning_curves(doc, out / "learning_curves.png")
-    return paths + ([png] if png is not None else [])
+    paths = [out / name for name in REPORT_FILES]
+    with StagedOutputs(out, owned=REPORT_FILES) as stage:  # all three appear together
+        write_text(stage.path(paths[0]), json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        write_text(stage.path(paths[1]), markdown(doc))
+        png = learning_curves(doc, stage.path(paths[2]))
+    return paths[:2] + ([paths[2]] if png is not None else [])
