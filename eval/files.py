@@ -341,7 +341,9 @@ def _sigint_deferred() -> Iterator[None]:
     finally:
         signal.signal(signal.SIGINT, previous)
     if caught and callable(previous):
-        previous(signal.SIGINT, None)
+        previous(signal.SIGINT, None)  # Python's handler: KeyboardInterrupt, now
+    elif caught and previous == signal.SIG_DFL:
+        signal.raise_signal(signal.SIGINT)
 
 
 class StagedOutputs:

@@ -357,11 +357,10 @@ def test_bad_flags_exit_2_with_one_line(
 
 
 def test_out_must_not_be_a_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["bench", "--out", str(tmp_path)])
-    assert exc.value.code == 2
+    assert main(["bench", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err
+    assert err.startswith("dzarm bench: error: --out")
 
 
 def test_plot_path_must_not_be_a_directory(
@@ -412,3 +411,25 @@ def test_interleaved_rates_take_turns_and_keep_each_best() -> None:
     assert calls == ["a", "b"] * 3
     assert 50.0 < a <= 1 / 0.005 and 100.0 < b <= 2 / 0.01  # the fastest turn of each
     assert bench.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
+
+
+def test_ctrl_c_while_writing_keeps_the_earlier_markdown_and_plot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The markdown and its plot appear together: a Ctrl-C in the plot keeps both old files."""
+    monkeypatch.setattr(bench, "MEMORY_ARMS", 4)
+    out = tmp_path / "B.md"
+    out.write_text("old markdown")
+    bench.plot_path(out).write_bytes(b"old plot")
+
+    def interrupted(result: object, path: Path) -> Path:
+        path.write_bytes(b"half a plot")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench, "write_plot", interrupted)
+    assert main(["bench", *TINY, "--skip-suite", "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"dzarm bench: interrupted; it wrote nothing, and {tmp_path} holds what it " \
+        "held before"  # fmt: skip
+    assert out.read_text() == "old markdown" and bench.plot_path(out).read_bytes() == b"old plot"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["B.md", "B.png"]

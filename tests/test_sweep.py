@@ -492,3 +492,30 @@ def test_new_train_fields_at_their_defaults_keep_earlier_cell_ids() -> None:
     track = sw.check_manifest({"train": {"task": "track"}, "grid": {"seed": [0]}}).cells()[0]
     residual = sw.check_manifest({"grid": {"seed": [0]}}).cells()[0]
     assert track.id != residual.id
+
+
+def test_the_sweep_report_appears_whole_or_not_at_all(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ctrl-C in the plot keeps the earlier report; a report without curves drops the old plot."""
+    import dzarm.train.sweep_report as report
+
+    for name in report.REPORT_FILES:
+        (tmp_path / name).write_text("old")
+    (tmp_path / "cells").mkdir()
+    monkeypatch.setattr(report, "sweep_document", lambda out: {"name": "s"})
+    monkeypatch.setattr(report, "markdown", lambda doc: "new\n")
+
+    def interrupted(doc: Any, path: Path) -> None:
+        path.write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "learning_curves", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        report.write_report(tmp_path)
+    assert {p.name: p.read_text() for p in tmp_path.iterdir() if p.is_file()} == dict.fromkeys(
+        report.REPORT_FILES, "old"
+    )
+    monkeypatch.setattr(report, "learning_curves", lambda doc, path: None)
+    assert report.write_report(tmp_path) == [tmp_path / "sweep.json", tmp_path / "sweep.md"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cells", "sweep.json", "sweep.md"]
