@@ -149,8 +149,10 @@ def test_preflight_names_the_bad_path(tmp_path: Path) -> None:
 def test_preflight_refuses_a_read_only_folder(tmp_path: Path) -> None:  # pragma: no cover
     folder = tmp_path / "ro"
     folder.mkdir(mode=0o500)
-    with pytest.raises(ValueError, match="no permission"):
+    with pytest.raises(ValueError, match=r"cannot create .*: Permission denied"):
         check_output_dir(folder / "out")
+    with pytest.raises(ValueError, match="cannot write in it: Permission denied"):
+        check_output_dir(folder)
 
 
 def _bad_path_cases(tmp_path: Path) -> list[list[str]]:
@@ -227,6 +229,22 @@ def test_preflight_refuses_the_empty_path_and_a_device(tmp_path: Path) -> None:
         check_output_file("  ", "--json")
     with pytest.raises(ValueError, match="'/dev/null' is a special file, not a folder"):
         check_output_dir(Path("/dev/null/x"))
+
+
+def test_preflight_refuses_a_read_only_mount(tmp_path: Path) -> None:
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mount)],
+                          capture_output=True, text=True)  # fmt: skip
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    try:
+        with pytest.raises(ValueError, match=r"cannot create .*: Read-only file system"):
+            check_output_dir(mount / "out", "--out")
+        with pytest.raises(ValueError, match="cannot write in it: Read-only file system"):
+            check_output_file(mount / "r.json", "--json")
+    finally:
+        subprocess.run(["umount", str(mount)], check=False)
 
 
 def test_the_probe_leaves_the_disk_as_it_found_it(tmp_path: Path) -> None:
@@ -314,6 +332,18 @@ def test_files_outside_the_folder_move_in_with_the_rest(tmp_path: Path) -> None:
         assert not elsewhere.exists() and not (out / "results.md").exists()
     assert elsewhere.read_text() == "j" and (out / "results.md").read_text() == "m"
     assert json.loads((out / MANIFEST).read_text())["files"] == ["results.md"]
+
+
+def test_a_file_on_another_file_system_is_copied_in_at_the_commit(
+    tmp_path: Path, tiny_disk: Path
+) -> None:
+    """``--json`` on another disk: a rename cannot cross, so the commit copies, then renames."""
+    out, elsewhere = tmp_path / "out", tiny_disk / "r.json"
+    with StagedOutputs(out) as stage:
+        write_text(stage.path(elsewhere), "j")
+        write_text(stage.path(out / "a.md"), "m")
+    assert elsewhere.read_text() == "j" and (out / "a.md").read_text() == "m"
+    assert [p.name for p in tiny_disk.iterdir()] == ["r.json"] and len(list(out.iterdir())) == 1
 
 
 def test_owned_names_a_run_no_longer_writes_are_removed(tmp_path: Path) -> None:
