@@ -216,9 +216,10 @@ def check_distinct(folder: str | Path, outputs: dict[str, Path | None]) -> None:
         resolved = path.resolve()
         if resolved == root:
             raise ValueError(f"{flag} {str(path)!r} is the output folder; give a file path")
-        if resolved.parent == root and resolved.name.startswith(RESERVED_PREFIX):
+        inside = resolved.relative_to(root).parts if root in resolved.parents else ()
+        if inside and inside[0].startswith(RESERVED_PREFIX):
             raise ValueError(f"{flag} {str(path)!r} would be overwritten by dzarm's own "
-                             f"{resolved.name} ({RESERVED_PREFIX}* names are dzarm's)")  # fmt: skip
+                             f"{inside[0]} ({RESERVED_PREFIX}* names are dzarm's)")  # fmt: skip
         if resolved in seen:
             raise ValueError(f"{flag} {str(path)!r} would overwrite {seen[resolved]}")
         seen[resolved] = f"{flag} {str(path)!r}"

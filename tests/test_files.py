@@ -272,6 +272,8 @@ def test_outputs_that_collide_are_refused(tmp_path: Path) -> None:
         check_distinct(out, {"results.md": out / "results.md", "--json": out / "results.md"})
     with pytest.raises(ValueError, match=re.escape("dzarm's own .dzarm-outputs.json")):
         check_distinct(out, {"--json": out / MANIFEST})
+    with pytest.raises(ValueError, match=re.escape("dzarm's own .dzarm-staging-x")):
+        check_distinct(out, {"--rerun": out / (STAGING_PREFIX + "x") / "e.rrd"})
     with pytest.raises(ValueError, match="is the output folder"):
         check_distinct(out, {"--rerun": out / "sub" / ".."})
     with pytest.raises(ValueError, match=r"--rerun .* would overwrite --json"):
