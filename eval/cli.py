@@ -341,7 +341,6 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``dzarm train``: validate the settings, then train."""
     from dzarm.eval.files import check_output_dir
     from dzarm.train.config import config_from_args
-    from dzarm.train.train import train
 
     try:
         config = config_from_args(args)
@@ -349,6 +348,8 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         print(f"dzarm train: error: {exc}", file=sys.stderr)
         return 2
+    from dzarm.train.train import train  # torch: seconds to import, only once the flags hold
+
     try:
         train(config)
     except (FileNotFoundError, FileExistsError, ValueError) as exc:

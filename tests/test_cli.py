@@ -443,8 +443,7 @@ def test_an_unwritable_output_is_one_line_before_any_work(
     monkeypatch.chdir(tmp_path)
     began = time.perf_counter()
     assert reason in _one_error_line(argv, capsys)
-    if argv[0] != "train":  # its first import loads torch
-        assert time.perf_counter() - began < 1.0
+    assert time.perf_counter() - began < 1.0  # the modules are imported: the preflight alone
     assert not any(tmp_path.iterdir())  # the probes made nothing that stayed
 
 
