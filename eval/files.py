@@ -329,7 +329,7 @@ def recover_staging(folder: str | Path) -> None:
         shutil.rmtree(staging, ignore_errors=True)
 
 
-@contextlib.contextmanager
+@contextmanager
 def _sigint_deferred() -> Iterator[None]:
     """Hold a Ctrl-C until the block ends, so that a commit never stops halfway."""
     if threading.current_thread() is not threading.main_thread():
