@@ -57,20 +57,74 @@ def is_integer(value: Any) -> bool:
     return isinstance(value, int | np.integer) and not _is_bool(value)
 
 
-def real_number(name: str, value: Any, *, positive: bool = False) -> float:
-    """``value`` as a finite float; ``positive`` also requires ``> 0``.
+def _real_range(positive: bool, high: float, unit: str) -> str:
+    """What :func:`real_number` accepts, in words: ``finite``, ``> 0 and finite``, ``in (0, 5]``."""
+    suffix = f" [{unit}]" if unit else ""
+    if math.isfinite(high):
+        return (f"in (0, {high:g}]" if positive else f"finite and <= {high:g}") + suffix
+    return ("> 0 and finite" if positive else "finite") + suffix
+
+
+def real_number(
+    name: str, value: Any, *, positive: bool = False, high: float = math.inf, unit: str = ""
+) -> float:
+    """``value`` as a finite float; ``positive`` also requires ``> 0``, ``high`` ``<= high``.
 
     Raises:
-        ValueError: For a non-number (``str``, ``bool``, ``None``, arrays), NaN, inf or, with
-            ``positive``, a value ``<= 0``.
+        ValueError: For a non-number (``str``, ``bool``, ``None``, arrays), NaN, inf or a value
+            outside the range.
     """
-    want = "> 0 and finite" if positive else "finite"
+    want = _real_range(positive, high, unit)
     if _is_bool(value) or not isinstance(value, int | float | np.integer | np.floating):
         raise ValueError(f"{name} must be {want} (an int or float), got {brief(value)}")
     number = float(value)
-    if not math.isfinite(number) or (positive and number <= 0.0):
+    if not math.isfinite(number) or (positive and number <= 0.0) or number > high:
         raise ValueError(f"{name} must be {want}, got {brief(value)}")
     return number
+
+
+def real_tuple(
+    name: str,
+    value: Any,
+    length: int,
+    *,
+    positive: bool = False,
+    high: float = math.inf,
+    unit: str = "",
+) -> tuple[float, ...]:
+    """``value`` as a tuple of ``length`` floats, each checked as :func:`real_number`.
+
+    A tuple, a list or a 1-D numeric array; a string (``"12"``), a mapping or a set is refused
+    rather than iterated.
+
+    Raises:
+        ValueError: For another container, another length, or an entry out of range.
+    """
+    want = f"{length} numbers {_real_range(positive, high, unit)} (a tuple or list)"
+    if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "iuf":
+        entries: list[Any] = list(value)
+    elif isinstance(value, list | tuple):
+        entries = list(value)
+    else:
+        raise ValueError(f"{name} must be {want}, got {brief(value)}")
+    if len(entries) != length:
+        raise ValueError(f"{name} must be {want}, got {len(entries)} of them: {brief(value)}")
+    return tuple(
+        real_number(f"{name}[{i}]", v, positive=positive, high=high, unit=unit)
+        for i, v in enumerate(entries)
+    )
+
+
+def text(name: str, value: Any, valid: Sequence[str] | None = None) -> str:
+    """``value`` as a non-empty ``str``; with ``valid``, one of those.
+
+    Raises:
+        ValueError: For a non-string, an empty string or a string not in ``valid``.
+    """
+    choices = f"one of {', '.join(map(repr, valid))}" if valid is not None else "a non-empty str"
+    if not isinstance(value, str) or not value or (valid is not None and value not in valid):
+        raise ValueError(f"{name} must be {choices}, got {brief(value)}")
+    return value
 
 
 def integer(name: str, value: Any, low: int = 1, high: int = MAX_INT64) -> int:
@@ -86,6 +140,15 @@ def integer(name: str, value: Any, low: int = 1, high: int = MAX_INT64) -> int:
     if not low <= number <= high:
         raise ValueError(f"{name} must be {want}, got {number}")
     return number
+
+
+def ascii_integer(text: str) -> int | None:
+    """``text`` (spaces around allowed) as an ``int`` if it is ASCII digits only, else None.
+
+    ``int()`` also takes ``+3``, ``1_0`` and other scripts' digits (``"٣"``); a flag does not.
+    """
+    text = text.strip()
+    return int(text) if text.isascii() and text.isdigit() else None
 
 
 def seed(name: str, value: Any) -> int | None:

@@ -61,6 +61,21 @@ DEFAULT_SIZES = (1, 4, 16, 64, 256, 1024, 4096, 16384)
 DEFAULT_ARM_STEPS = 1_000_000
 DEFAULT_REPEATS = 3
 DEFAULT_TRAIN_ROLLOUTS = 1
+MEMORY_BUDGET = 2**31  # bytes
+"""Memory one size measurement may take: 2 GiB."""
+BYTES_PER_ARM = 6_000
+"""Peak memory per arm of one size measurement (the plant kernel, two vector envs and their
+pre-drawn actions): 5,586 B measured as the growth of the peak RSS at N = 65,536 on paper."""
+MAX_SIZE = MEMORY_BUDGET // BYTES_PER_ARM
+"""Largest ``--sizes`` entry: 357,913 arms fit in :data:`MEMORY_BUDGET`."""
+MAX_SIZES = 32
+"""Most entries of ``--sizes``."""
+MAX_STEPS = 1_000_000
+"""Most single-env steps (and resets) per timed repeat: the steps' actions are drawn first."""
+MAX_ARM_STEPS = 10**9
+"""Most ``--arm-steps``: beyond it the step counts are clamped anyway."""
+MAX_REPEATS = 100
+"""Most timed repeats per measurement, and most timed training rollouts."""
 MIN_VECTOR_STEPS = 50
 """Fewest vector-env steps per measurement, whatever N."""
 MAX_VECTOR_STEPS = 2_000

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -54,27 +55,51 @@ def parse_names(
     return list(dict.fromkeys(names))
 
 
+MAX_SEEDS = 10_000
+"""Most seeds of one ``--seeds`` (episodes per scenario and controller): checked on the text,
+before the list is built."""
+MAX_SEED = 2**63 - 1
+"""Largest seed: an int64, what numpy's seeding and the kernels' counters hold."""
+_SEED_PART = re.compile(r"([0-9]{1,19})(?:-([0-9]{1,19}))?")
+"""One entry of ``--seeds``: ``N`` or ``LO-HI``, ASCII digits only (no sign, ``_`` or other
+scripts' digits, which ``int()`` would take), at most 19 of them (MAX_SEED has 19)."""
+
+
+def ascii_int(text: str) -> int | None:
+    """:func:`dzarm.envs.validation.ascii_integer`: ASCII digits only, else None."""
+    from dzarm.envs.validation import ascii_integer
+
+    return ascii_integer(text)
+
+
 def parse_seeds(text: str) -> list[int]:
-    """Parse ``0,1,2``, ``0-4`` or a mix like ``0-2,7`` into a list of distinct seeds."""
-    seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part[1:]:
-                lo, hi = part.split("-", 1) if not part.startswith("-") else (part, "")
-                a, b = int(lo), int(hi)
-                if b < a:
-                    raise ValueError
-                seeds.extend(range(a, b + 1))
-            else:
-                seeds.append(int(part))
-    except ValueError:
+    """Parse ``0,1,2``, ``0-4`` or a mix like ``0-2,7`` into a list of at most MAX_SEEDS seeds."""
+    ranges: list[tuple[int, int]] = []
+    for part in text.split(","):
+        match = _SEED_PART.fullmatch(part.strip())
+        if match is None:
+            if part.strip().startswith("-") and ascii_int(part.strip()[1:]) is not None:
+                raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
+            raise argparse.ArgumentTypeError(
+                f"bad seeds {text!r}; use a comma list and/or ranges of ASCII digits, "
+                "e.g. 0,1,2 or 0-4"
+            )
+        lo = int(match.group(1))
+        hi = lo if match.group(2) is None else int(match.group(2))
+        if hi < lo:
+            raise argparse.ArgumentTypeError(
+                f"bad seeds {text!r}: the range {part.strip()} runs backwards; write LO-HI "
+                "with LO <= HI"
+            )
+        if hi > MAX_SEED:
+            raise argparse.ArgumentTypeError(f"seeds must be in [0, {MAX_SEED}], got {text!r}")
+        ranges.append((lo, hi))
+    count = sum(hi - lo + 1 for lo, hi in ranges)
+    if count > MAX_SEEDS:
         raise argparse.ArgumentTypeError(
-            f"bad seeds {text!r}; use a comma list and/or ranges, e.g. 0,1,2 or 0-4"
-        ) from None
-    if any(s < 0 for s in seeds):
-        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
-    return list(dict.fromkeys(seeds))
+            f"at most {MAX_SEEDS} seeds per run, got {count} in {text!r}"
+        )
+    return list(dict.fromkeys(s for lo, hi in ranges for s in range(lo, hi + 1)))
 
 
 def _scenario_arg(text: str) -> list[str]:
@@ -123,6 +148,14 @@ def _control_period(text: str) -> float:
     return value
 
 
+MAX_DECIMATE = round(10.0 / MIN_PERIOD)
+"""Largest --rerun-decimate: the control steps of a 10 s episode at the shortest period."""
+
+
+def _decimation(text: str) -> int:
+    return int(int_in(1, MAX_DECIMATE, "control steps")(text))
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -147,28 +180,21 @@ def _figure_formats(text: str) -> list[str]:
 def _dpi(text: str) -> int:
     from dzarm.eval.figures import MAX_DPI, MIN_DPI
 
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if not MIN_DPI <= value <= MAX_DPI:
-        raise argparse.ArgumentTypeError(
-            f"expected an integer in [{MIN_DPI}, {MAX_DPI}] dots per inch, got {text!r}"
-        )
-    return value
+    return int(int_in(MIN_DPI, MAX_DPI, "dots per inch")(text))
 
 
 def parse_sizes(text: str) -> list[int]:
-    """Parse a comma list of batch sizes like ``1,16,256`` (integers >= 1, de-duplicated)."""
-    try:
-        sizes = [int(part) for part in text.split(",")]
-    except ValueError:
-        sizes = []
-    if not sizes or any(n < 1 for n in sizes):
+    """Parse a comma list of batch sizes like ``1,16,256`` (in [1, MAX_SIZE], de-duplicated)."""
+    from dzarm.eval.bench import MAX_SIZE, MAX_SIZES
+
+    sizes = [ascii_int(part) for part in text.split(",")]
+    if not sizes or len(sizes) > MAX_SIZES or any(n is None or not 1 <= n <= MAX_SIZE
+                                                 for n in sizes):  # fmt: skip
         raise argparse.ArgumentTypeError(
-            f"bad sizes {text!r}; use a comma list of integers >= 1, e.g. 1,16,256,4096"
+            f"bad sizes {text!r}; use a comma list of at most {MAX_SIZES} integers in "
+            f"[1, {MAX_SIZE}] (the arms that fit in 2 GiB), e.g. 1,16,256,4096"
         )
-    return list(dict.fromkeys(sizes))
+    return list(dict.fromkeys(n for n in sizes if n is not None))
 
 
 def _version() -> str:
@@ -211,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--seeds",
         type=parse_seeds,
         default=[0],
-        help="seeds as a comma list and/or ranges, e.g. 0,1,2 or 0-4 (default: 0)",
+        help=f"seeds as a comma list and/or ranges, e.g. 0,1,2 or 0-4: at most {MAX_SEEDS} "
+        f"seeds in [0, 2**63 - 1] (default: 0)",
     )
     ev.add_argument(
         "--out",
@@ -265,11 +292,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--rerun-decimate",
-        type=_positive_int,
+        type=_decimation,
         default=None,
         metavar="N",
-        help="log every N-th control step to the recording (default: one sample per 2 ms, "
-        "and every step in each episode's first and last second)",
+        help=f"log every N-th control step to the recording, N in [1, {MAX_DECIMATE}] (a 10 s "
+        "episode at the shortest --control-period) (default: one sample per 2 ms, and every "
+        "step in each episode's first and last second)",
     )
     ev.add_argument(
         "--rerun-full-rate",
@@ -380,11 +408,11 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     )
     sweep.add_argument(
         "--workers",
-        type=_positive_int,
+        type=int_in(1, MAX_WORKERS),
         default=None,
         metavar="N",
-        help="cells run at once (default: every core of the local instance; on a "
-        "cluster: as many as it has CPUs)",
+        help=f"cells run at once, at most {MAX_WORKERS} (default: every core of the local "
+        "instance; on a cluster: as many as it has CPUs)",
     )
     sweep.add_argument(
         "--set",
@@ -398,7 +426,8 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         action="append",
         default=[],
         metavar="KEY=V1,V2",
-        help="an axis of the grid: values as a comma list, a range 0-4 or a TOML list (repeatable)",
+        help="an axis of the grid: values as a comma list, a range 0-4 or a TOML list "
+        "(repeatable); at most 10000 cells in all",
     )
     sweep.add_argument(
         "--eval-scenarios",
@@ -450,8 +479,9 @@ def _add_benchmark_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     bench.add_argument("--smoke", action="store_true",
                        help="tiny budgets, 2 training seeds, one short evaluation episode; the "
                        "sweeps go under --out (minutes; checks the whole pipeline)")  # fmt: skip
-    bench.add_argument("--workers", type=_positive_int, default=None, metavar="N",
-                       help="cells run at once (default: every core)")  # fmt: skip
+    bench.add_argument("--workers", type=int_in(1, MAX_WORKERS), default=None, metavar="N",
+                       help=f"cells run at once, at most {MAX_WORKERS} (default: every "
+                       "core)")  # fmt: skip
 
 
 def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -520,8 +550,9 @@ def run_sweep(args: argparse.Namespace) -> int:
             )
             if v is not None
         }
-        raw = sw.merge_flags(raw, args.set, args.grid, evaluation)
-        manifest = sw.check_manifest(raw, args.manifest or "flags")
+        source = args.manifest or "flags"
+        raw = sw.merge_flags(raw, args.set, args.grid, evaluation, source)
+        manifest = sw.check_manifest(raw, source)
         cells = manifest.cells()
         if args.dry_run:
             print(f"sweep {manifest.name}: {len(cells)} cells")
@@ -563,48 +594,52 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     )
     bench.add_argument(
         "--steps",
-        type=_positive_int,
+        type=int_in(1, b.MAX_STEPS),
         default=b.DEFAULT_STEPS,
         metavar="N",
-        help=f"single-env steps per timed repeat (default: {b.DEFAULT_STEPS})",
+        help=f"single-env steps per timed repeat, at most {b.MAX_STEPS} (default: "
+        f"{b.DEFAULT_STEPS})",
     )
     bench.add_argument(
         "--resets",
-        type=_positive_int,
+        type=int_in(1, b.MAX_STEPS),
         default=b.DEFAULT_RESETS,
         metavar="N",
-        help=f"single-env resets per timed repeat (default: {b.DEFAULT_RESETS})",
+        help=f"single-env resets per timed repeat, at most {b.MAX_STEPS} (default: "
+        f"{b.DEFAULT_RESETS})",
     )
     bench.add_argument(
         "--sizes",
         type=parse_sizes,
         default=list(b.DEFAULT_SIZES),
-        help=f"comma list of batch sizes N (default: {sizes})",
+        help=f"comma list of at most {b.MAX_SIZES} batch sizes N, each in [1, {b.MAX_SIZE}]: "
+        f"one size measurement takes about {b.BYTES_PER_ARM} B per arm, and the limit keeps "
+        f"it within {b.MEMORY_BUDGET // 2**30} GiB (default: {sizes})",
     )
     bench.add_argument(
         "--arm-steps",
-        type=_positive_int,
+        type=int_in(1, b.MAX_ARM_STEPS),
         default=b.DEFAULT_ARM_STEPS,
         help=f"approximate arm-steps per measurement at each N: the vector env steps "
         f"ARM_STEPS / N times, clamped to [{b.MIN_VECTOR_STEPS}, {b.MAX_VECTOR_STEPS}], the "
         f"plant kernel ARM_STEPS / N times, clamped to [{b.MIN_KERNEL_STEPS}, "
-        f"{b.MAX_KERNEL_STEPS}] "
-        f"(default: {b.DEFAULT_ARM_STEPS})",
+        f"{b.MAX_KERNEL_STEPS}]; at most {b.MAX_ARM_STEPS} (default: {b.DEFAULT_ARM_STEPS})",
     )
     bench.add_argument(
         "--repeats",
-        type=_positive_int,
+        type=int_in(1, b.MAX_REPEATS),
         default=b.DEFAULT_REPEATS,
         metavar="N",
-        help=f"timed repeats per measurement, the best is kept (default: {b.DEFAULT_REPEATS})",
+        help=f"timed repeats per measurement, the best is kept, at most {b.MAX_REPEATS} "
+        f"(default: {b.DEFAULT_REPEATS})",
     )
     bench.add_argument(
         "--train-rollouts",
-        type=_positive_int,
+        type=int_in(1, b.MAX_REPEATS),
         default=b.DEFAULT_TRAIN_ROLLOUTS,
         metavar="N",
-        help="timed PPO iterations of the training loop, after one warm-up "
-        f"(default: {b.DEFAULT_TRAIN_ROLLOUTS})",
+        help=f"timed PPO iterations of the training loop, after one warm-up, at most "
+        f"{b.MAX_REPEATS} (default: {b.DEFAULT_TRAIN_ROLLOUTS})",
     )
     bench.add_argument("--skip-suite", action="store_true", help="skip the test-suite timing")
     bench.add_argument(
@@ -620,14 +655,23 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     )
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
+MAX_WORKERS = 4096
+"""Most --workers (cells run at once, each its own process)."""
+
+
+def int_in(low: int, high: int, what: str = "") -> Any:
+    """An argparse ``type`` for integers in ``[low, high]`` (ASCII digits), named in its errors."""
+
+    def parse(text: str) -> int:
+        value = ascii_int(text)
+        if value is None or not low <= value <= high:
+            unit = f" {what}" if what else ""
+            raise argparse.ArgumentTypeError(
+                f"expected an integer in [{low}, {high}]{unit}, got {text!r}"
+            )
+        return value
+
+    return parse
 
 
 def _has_display() -> bool:

@@ -31,6 +31,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from dzarm.envs import validation
 from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
 from dzarm.eval.palette import color_of
@@ -265,8 +266,8 @@ def write_recording(
         progress: Called with 1 after each episode is logged.
         full_rate: Log every control step (as ``decimate=1``).
     """
-    if decimate is not None and (int(decimate) != decimate or decimate < 1):
-        raise ValueError(f"decimate must be an integer >= 1, got {decimate!r}")
+    if decimate is not None:  # an int64: np.arange takes a larger step as a float
+        decimate = validation.integer("decimate", decimate)
     evaluation.require_traces("a recording")
     path = Path(path)
     several_seeds = len({e.seed for e in evaluation.episodes}) > 1

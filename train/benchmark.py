@@ -41,8 +41,11 @@ from typing import Any
 
 import numpy as np
 
+from dzarm.envs import validation
+from dzarm.envs.validation import brief
 from dzarm.eval.files import write_text
 from dzarm.eval.metrics import EpisodeMetrics
+from dzarm.train.config import MAX_SEED
 from dzarm.train.sweep import ManifestError, cells_dir, check_manifest, read_manifest, read_result
 
 REPORT_VERSION = 1
@@ -131,33 +134,56 @@ def read_protocol(path: str | Path = DEFAULT_PROTOCOL) -> Protocol:
     missing = [k for k in PROTOCOL_KEYS if k not in table]
     if unknown or missing:
         raise ProtocolError(f"{path}: unknown keys {unknown} / missing keys {missing}")
-    from dzarm.controllers import controller_names
-    from dzarm.envs import SCENARIOS
+    try:
+        return _checked_protocol(table, raw.get("learned", []), path)
+    except ValueError as exc:
+        raise ProtocolError(f"{path}: {exc}") from None
 
-    scenarios = tuple(table["eval_scenarios"])
-    for name in (table["train_scenario"], *scenarios):
-        if name != "test" and name not in SCENARIOS:
-            raise ProtocolError(f"{path}: unknown scenario {name!r}")
-    seeds = tuple(table["eval_seeds"])
-    if not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
-        raise ProtocolError(f"{path}: eval_seeds must be integers >= 0, got {list(seeds)}")
-    names = set(controller_names())
-    for name in table["fixed"]:
-        if name not in names:
-            raise ProtocolError(f"{path}: unknown fixed controller {name!r}")
-    minimum = table["min_training_seeds"]
-    if not isinstance(minimum, int) or minimum < 2:
-        raise ProtocolError(f"{path}: min_training_seeds must be an integer >= 2")
+
+def _names(key: str, value: Any, valid: Sequence[str]) -> tuple[str, ...]:
+    """A non-empty list of distinct names among ``valid``."""
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{key} must be a non-empty list of names, got {brief(value)}")
+    names = tuple(validation.text(f"{key}[{i}]", v, valid) for i, v in enumerate(value))
+    if len(set(names)) != len(names):
+        raise ValueError(f"{key} lists a name twice: {list(names)}")
+    return names
+
+
+def _checked_protocol(table: dict[str, Any], learned: Any, path: Path) -> Protocol:
+    """The protocol of the ``[protocol]`` table and the ``[[learned]]`` rows, each field checked.
+
+    Raises:
+        ValueError: One line naming the field and what it accepts.
+    """
+    from dzarm.controllers import controller_names
+    from dzarm.envs import SCENARIOS, TRACK_ID
+
+    name = validation.text("name", table["name"])
+    version = validation.integer("version", table["version"])
+    env_id = validation.text("env_id", table["env_id"], [TRACK_ID])  # the env it trains on
+    train_scenario = validation.text("train_scenario", table["train_scenario"], list(SCENARIOS))
+    scenarios = _names("eval_scenarios", table["eval_scenarios"], [*SCENARIOS, "test"])
+    seeds = table["eval_seeds"]
+    if not isinstance(seeds, list) or not seeds:
+        raise ValueError(f"eval_seeds must be a non-empty list of integers, got {brief(seeds)}")
+    seeds = tuple(validation.integer(f"eval_seeds[{i}]", s, 0, MAX_SEED)
+                  for i, s in enumerate(seeds))  # fmt: skip
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"eval_seeds lists a seed twice: {list(seeds)}")
+    fixed = _names("fixed", table["fixed"], controller_names())
+    minimum = validation.integer("min_training_seeds", table["min_training_seeds"], 2)
+    if not isinstance(learned, list):
+        raise ValueError(f"[[learned]] must be an array of tables, got {brief(learned)}")
     rows = []
-    for entry in raw.get("learned", []):
+    for entry in learned:
         if not isinstance(entry, dict) or sorted(entry) != sorted(LEARNED_KEYS):
-            raise ProtocolError(f"{path}: each [[learned]] needs exactly {list(LEARNED_KEYS)}")
-        rows.append(LearnedRow(str(entry["label"]), Path(entry["manifest"]), Path(entry["out"])))
-    return Protocol(
-        str(table["name"]), int(table["version"]), str(table["env_id"]),
-        str(table["train_scenario"]), scenarios, seeds, minimum, tuple(table["fixed"]),
-        tuple(rows), str(path),
-    )  # fmt: skip
+            raise ValueError(f"each [[learned]] needs exactly {list(LEARNED_KEYS)}")
+        label, manifest, out = (validation.text(f"[[learned]] {key}", entry[key])
+                                for key in LEARNED_KEYS)  # fmt: skip
+        rows.append(LearnedRow(label, Path(manifest), Path(out)))
+    return Protocol(name, version, env_id, train_scenario, scenarios, seeds, minimum, fixed,
+                    tuple(rows), str(path))  # fmt: skip
 
 
 def row_manifest(

@@ -13,7 +13,8 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import Any
 
-from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig
+from dzarm.envs import validation
+from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig, check_hold
 
 ALGORITHMS = ("ppo", "sac", "td3")
 TASKS = ("residual", "track")
@@ -26,6 +27,12 @@ PERIODS = ("eval_every", "checkpoint_every", "learning_starts")
 """Integer fields that must be >= 0 (0: never)."""
 RESIDUAL_ONLY = ("base", "alpha", "error_scale")
 """Fields of the residual composition: ``--task track`` refuses values other than the defaults."""
+MAX_INT64 = validation.MAX_INT64
+MAX_ROLLOUT = 10**7
+"""Most agent steps of one PPO rollout (n_steps * n_envs): about 1 GB of buffer."""
+SIZE_LIMITS = {"n_envs": 4096, "buffer_size": 10**7, "threads": 1024}
+"""Upper limits of the sizes that allocate: arms simulated at once; the SAC/TD3 replay buffer
+[transitions], about 1.3 GB at 10**7; torch threads."""
 MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
 
@@ -73,9 +80,13 @@ class TrainConfig:
     timesteps: int = _opt(
         3_000_000, "agent steps to train for (one agent step = hold control steps)"
     )
-    n_envs: int = _opt(16, "arms simulated in parallel (native vector env)")
+    n_envs: int = _opt(16, "arms simulated in parallel (native vector env), at most 4096")
     seed: int = _opt(0, "seed of the policy, the env seeds and SB3")
-    hold: int = _opt(DEFAULT_HOLD, "control steps an agent action is held (20 = 10 ms)")
+    hold: int = _opt(
+        DEFAULT_HOLD,
+        "control steps an agent action is held (20 = 10 ms), in [1, the training episode's "
+        "control steps] (20000 for 10 s at 0.5 ms)",
+    )
     alpha: tuple[float, float] = _opt(
         ResidualConfig.alpha, "residual scale per joint [N m] (task residual)"
     )
@@ -85,12 +96,14 @@ class TrainConfig:
     )
     learning_rate: float = _opt(3e-4, "optimiser learning rate")
     gamma: float = _opt(0.98, "discount per agent step")
-    n_steps: int = _opt(256, "PPO rollout length per env")
+    n_steps: int = _opt(256, "PPO rollout length per env; n_steps * n_envs at most 10**7")
     batch_size: int = _opt(1024, "minibatch size (PPO), or batch of each gradient step (SAC/TD3)")
     n_epochs: int = _opt(5, "PPO epochs per rollout")
     net_arch: tuple[int, ...] = _opt((64, 64), "hidden layer sizes of the policy and value nets")
     log_std_init: float = _opt(-1.0, "initial log std of the Gaussian policy (PPO)")
-    buffer_size: int = _opt(1_000_000, "SAC/TD3 replay buffer size [transitions] (SB3's default)")
+    buffer_size: int = _opt(
+        1_000_000, "SAC/TD3 replay buffer size [transitions], at most 10**7 (SB3's default)"
+    )
     learning_starts: int = _opt(
         100, "SAC/TD3: agent steps of uniformly random actions before learning (SB3's default)"
     )
@@ -133,13 +146,16 @@ class TrainConfig:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}")
         for name in POSITIVE_INTS:
-            value = getattr(self, name)
-            if not _is_int(value) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            validation.integer(name, getattr(self, name), 1, SIZE_LIMITS.get(name, MAX_INT64))
         for name in PERIODS:
             value = getattr(self, name)
-            if not _is_int(value) or value < 0:
+            if not _is_int(value) or not 0 <= value <= MAX_INT64:
                 raise ValueError(f"{name} must be an integer >= 0 (0: never), got {value!r}")
+        if self.n_steps * self.n_envs > MAX_ROLLOUT:
+            raise ValueError(
+                f"n_steps * n_envs (the PPO rollout) must be at most {MAX_ROLLOUT} agent steps, "
+                f"got {self.n_steps} * {self.n_envs}"
+            )
         for name, seeds in (("seed", (self.seed,)), ("eval_seeds", self.eval_seeds)):
             if not all(_is_int(s) and 0 <= s <= MAX_SEED for s in seeds):
                 raise ValueError(f"{name} must be integers in [0, {MAX_SEED}], got {seeds!r}")
@@ -167,21 +183,16 @@ class TrainConfig:
             raise ValueError("eval_seeds must name at least one validation seed")
         if not self.eval_scenarios:
             raise ValueError("eval_scenarios must name at least one validation scenario")
-        from dzarm.controllers import parse_spec
         from dzarm.envs import SCENARIOS
 
-        try:
-            parse_spec(self.base)
-        except ValueError as exc:
-            raise ValueError(f"base: {exc}") from None
+        residual = self.residual  # base, hold, alpha and error_scale, checked by ResidualConfig
         for label, name in (("scenario", self.scenario),
                             *(("eval_scenarios", n) for n in self.eval_scenarios)):  # fmt: skip
             if name not in SCENARIOS:
                 raise ValueError(
                     f"{label}: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}"
                 )
-        ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha,
-                       error_scale=self.error_scale)  # fmt: skip
+        check_hold(residual.hold, SCENARIOS[self.scenario])
         if self.task == "track":
             now = {"base": self.base, "alpha": tuple(float(a) for a in self.alpha),
                    "error_scale": self.error_scale}  # fmt: skip
@@ -274,18 +285,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, type=_tuple_of(kind), default=default, metavar="A,B",
                                 help=help_text)  # fmt: skip
         else:
-            parser.add_argument(flag, type=type(default), default=default, help=help_text)
+            parser.add_argument(flag, type=_scalar(type(default)), default=default,
+                                help=help_text)  # fmt: skip
 
 
 def _show(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
+def _scalar(kind: type) -> Any:
+    """A flag's parser for a field of type ``kind``: integers are ASCII digits (and ``-``)."""
+    if kind is not int:
+        return kind
+
+    def parse(text: str) -> int:
+        digits = text.strip()
+        value = validation.ascii_integer(digits.removeprefix("-"))
+        if value is None:
+            raise argparse.ArgumentTypeError(f"expected an integer (ASCII digits), got {text!r}")
+        return -value if digits.startswith("-") else value
+
+    return parse
+
+
 def _tuple_of(kind: type) -> Any:
+    item = _scalar(kind)
+
     def parse(text: str) -> tuple[Any, ...]:
         try:
-            return tuple(kind(v) for v in text.split(",") if v.strip())
-        except ValueError:
+            return tuple(item(v) for v in text.split(",") if v.strip())
+        except (ValueError, argparse.ArgumentTypeError):
             raise argparse.ArgumentTypeError(f"expected a comma list of {kind.__name__}") from None
 
     return parse

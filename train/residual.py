@@ -28,9 +28,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dzarm.controllers import BETA0, DEFAULT_BOUNDS, Controller, make_controller
+from dzarm.controllers import (
+    BETA0,
+    CONTROLLERS,
+    DEFAULT_BOUNDS,
+    Controller,
+    make_controller,
+    parse_spec,
+)
 from dzarm.controllers.base import FloatArray
-from dzarm.envs import Reference
+from dzarm.envs import Reference, Scenario, validation
 from dzarm.envs.dynamics import regressor
 from dzarm.envs.observation import split
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DEFAULT_TORQUE_LIMIT
@@ -44,6 +51,9 @@ RATE_PER_ERROR = RATE_ERROR_SCALE / ERROR_SCALE
 FEEDFORWARD_SCALE = (5.0, 1.0)  # N m
 DEFAULT_HOLD = 20
 """Control steps an agent action is held: 10 ms at the default 0.5 ms period."""
+MAX_ALPHA = 2000.0  # N m
+"""Largest residual scale: twice the largest torque limit of any scenario (1000 N m), the
+widest swing the saturation lets through."""
 
 
 def reference_rows(reference: Reference, num_arms: int = 1) -> FloatArray:
@@ -60,9 +70,12 @@ class ResidualConfig:
     """How the residual is composed with the base controller.
 
     Attributes:
-        base: Registered name of the base controller.
-        hold: Control steps the agent's action is held (20 = 10 ms at 0.5 ms).
-        alpha: Residual scale per joint [N m]; default the A4 upper break points (4, 1).
+        base: Registered name of the base controller; not a privileged one (``oracle``).
+        hold: Control steps the agent's action is held (20 = 10 ms at 0.5 ms), an integer
+            >= 1 (floats and bools are refused, as for seeds); the envs also require at most
+            one episode's control steps.
+        alpha: Residual scale per joint [N m], two numbers in (0, :data:`MAX_ALPHA`]; default
+            the A4 upper break points (4, 1).
         error_scale: The joint error that reads 1 in the agent's observation [rad] (the rate
             error's is 10x it, per second); errors beyond 10x it saturate. 1 mrad suits a
             base that tracks to a fraction of a milliradian; a finer base needs a finer scale.
@@ -74,22 +87,52 @@ class ResidualConfig:
     error_scale: float = ERROR_SCALE
 
     def __post_init__(self) -> None:
-        if int(self.hold) != self.hold or self.hold < 1:
-            raise ValueError(f"ResidualConfig.hold must be an integer >= 1, got {self.hold!r}")
-        alpha = tuple(float(a) for a in self.alpha)
-        if len(alpha) != 2 or not all(np.isfinite(a) and a > 0 for a in alpha):
-            raise ValueError(f"ResidualConfig.alpha must be two values > 0 [N m], got {alpha!r}")
+        object.__setattr__(self, "base", residual_base(self.base))
+        object.__setattr__(self, "hold", validation.integer("ResidualConfig.hold", self.hold))
+        alpha = validation.real_tuple("ResidualConfig.alpha", self.alpha, 2, positive=True,
+                                      high=MAX_ALPHA, unit="N m")  # fmt: skip
         object.__setattr__(self, "alpha", alpha)
-        scale = self.error_scale
-        if (
-            isinstance(scale, bool)
-            or not isinstance(scale, int | float)
-            or not (np.isfinite(scale) and scale > 0)
-        ):
-            raise ValueError(
-                f"ResidualConfig.error_scale must be a number > 0 [rad], got {scale!r}"
-            )
-        object.__setattr__(self, "error_scale", float(scale))
+        scale = validation.real_number("ResidualConfig.error_scale", self.error_scale,
+                                       positive=True, unit="rad")  # fmt: skip
+        object.__setattr__(self, "error_scale", scale)
+
+
+def residual_base(spec: Any) -> str:
+    """``spec`` if it names a controller a residual can be trained and run on.
+
+    A privileged controller (``oracle``) is refused: it needs each episode's true plant, which
+    only the evaluation harness hands out, so it could not run inside the residual env.
+
+    Raises:
+        ValueError: For a non-string, an unknown or a privileged controller (one line).
+    """
+    try:
+        name, _ = parse_spec(validation.text("ResidualConfig.base", spec))
+    except ValueError as exc:
+        raise ValueError(f"ResidualConfig.base: {exc}") from None
+    if CONTROLLERS[name].privileged:
+        usable = [n for n, entry in CONTROLLERS.items() if not entry.privileged]
+        raise ValueError(
+            f"ResidualConfig.base {spec!r} is PRIVILEGED (it reads the true plant, which only "
+            f"the evaluation harness provides); use one of {', '.join(usable)}"
+        )
+    return spec
+
+
+def check_hold(hold: int, scenario: Scenario) -> int:
+    """``hold`` if one held action fits in an episode of ``scenario``.
+
+    Raises:
+        ValueError: For a hold longer than the episode's control steps (one line).
+    """
+    steps, time = scenario.max_episode_steps, scenario.time
+    if hold > steps:
+        raise ValueError(
+            f"hold must be in [1, {steps}] control steps (one episode of scenario "
+            f"{scenario.name!r}: {scenario.episode_seconds:g} s at {time.control_period:g} s), "
+            f"got {hold}"
+        )
+    return hold
 
 
 def agent_observation(

@@ -41,7 +41,13 @@ from dzarm.envs.arm_env import initial_state_option, resolve_scenario
 from dzarm.envs.batch import ArmBatch, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
 from dzarm.envs.rendering import render_first_arm
-from dzarm.train.residual import AGENT_OBS_DIM, OBS_CLIP, ResidualComposer, ResidualConfig
+from dzarm.train.residual import (
+    AGENT_OBS_DIM,
+    OBS_CLIP,
+    ResidualComposer,
+    ResidualConfig,
+    check_hold,
+)
 
 Float32Array = NDArray[np.float32]
 INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged",
@@ -72,6 +78,7 @@ class ResidualBatch:
     def __init__(self, num_arms: int, scenario: Scenario, config: ResidualConfig,
                  max_episode_steps: int | None = None) -> None:  # fmt: skip
         num_arms = validation.integer("num_envs", num_arms)
+        check_hold(config.hold, scenario)
         self.config = config
         self.scenario = scenario
         self.sim = ArmBatch(num_arms, scenario)

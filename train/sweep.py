@@ -37,6 +37,7 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TextIO
 
+from dzarm.envs.validation import brief as _brief
 from dzarm.eval.files import write_bytes, write_text
 from dzarm.train.config import TrainConfig
 
@@ -54,6 +55,9 @@ ADDED_FIELDS = ("task", "buffer_size", "learning_starts", "train_freq", "gradien
 """TrainConfig fields added after the first sweeps: left out of a cell's hash while at their
 default (which trains what those sweeps trained), so earlier sweep folders keep their cells."""
 TABLES = ("sweep", "train", "grid", "evaluation")
+MAX_CELLS = 10_000
+"""Most cells of one sweep (each is a training run): the grid's product is checked before any
+cell is built, and a ``--grid`` range before its values are."""
 SWEEP_KEYS = ("name", "kind", "sleep")
 EVALUATION_KEYS = ("scenarios", "seeds", "seconds")
 DEFAULT_EVAL_SCENARIOS = ("paper", "test")
@@ -398,11 +402,11 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from None
 
 
-def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
-    """Check a manifest's tables (TOML values) and build the :class:`Manifest`.
+def check_tables(raw: dict[str, Any], source: str = "manifest") -> None:
+    """Refuse an unknown table, or a table given as another value (``train = 3``).
 
     Raises:
-        ManifestError: One line naming the offending table or key.
+        ManifestError: One line naming the table.
     """
     for table in raw:
         if table not in TABLES:
@@ -410,7 +414,23 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
                 f"{source}: unknown table [{table}]; valid: {', '.join(f'[{t}]' for t in TABLES)}"
             )
         if not isinstance(raw[table], dict):
-            raise ManifestError(f"{source}: {table!r} must be a table [{table}]")
+            raise ManifestError(
+                f"{source}: {table!r} must be a table [{table}], got {_brief(raw[table])}"
+            )
+
+
+def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
+    """Check a manifest's tables (TOML values) and build the :class:`Manifest`.
+
+    Raises:
+        ManifestError: One line naming the offending table or key.
+    """
+    check_tables(raw, source)
+    if not raw.get("train") and not raw.get("grid"):
+        raise ManifestError(
+            f"{source}: no [train] or [grid] fields, so its one cell would train every default "
+            "(3,000,000 steps); set or vary at least one TrainConfig field"
+        )
     sweep = raw.get("sweep", {})
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
@@ -438,11 +458,22 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
             )
         if not values:
             raise ManifestError(f"{key}: an empty list makes an empty product (no cells)")
+        if len(values) > MAX_CELLS:
+            raise ManifestError(f"{key}: {len(values)} values; a sweep has at most {MAX_CELLS} "
+                                "cells")  # fmt: skip
         checked = [check_field(key, k, v) for v in values]
-        dupes = [v for i, v in enumerate(checked) if v in checked[:i]]
-        if dupes:
-            raise ManifestError(f"{key}: {dupes[0]!r} is listed twice (two identical cells)")
+        seen: set[str] = set()
+        for v in checked:
+            if json.dumps(v) in seen:
+                raise ManifestError(f"{key}: {v!r} is listed twice (two identical cells)")
+            seen.add(json.dumps(v))
         grid[k] = checked
+    cells = math.prod(len(v) for v in grid.values())
+    if cells > MAX_CELLS:
+        raise ManifestError(
+            f"{source} [grid]: {' x '.join(str(len(v)) for v in grid.values())} = {cells} cells; "
+            f"a sweep has at most {MAX_CELLS}"
+        )
     evaluation = check_evaluation(raw.get("evaluation", {}), source)
     return Manifest(name, kind, train, grid, evaluation, float(sleep))
 
@@ -462,9 +493,15 @@ def parse_grid_values(text: str) -> list[Any]:
         value = parse_value(text)
         if isinstance(value, list):
             return value
-    match = re.fullmatch(r"(\d+)-(\d+)", text)
+    match = re.fullmatch(r"([0-9]{1,19})-([0-9]{1,19})", text)
     if match and int(match.group(1)) <= int(match.group(2)):
-        return list(range(int(match.group(1)), int(match.group(2)) + 1))
+        lo, hi = int(match.group(1)), int(match.group(2))
+        if hi - lo + 1 > MAX_CELLS:  # checked before the list is built
+            raise ManifestError(
+                f"--grid range {text!r} has {hi - lo + 1} values; a sweep has at most "
+                f"{MAX_CELLS} cells"
+            )
+        return list(range(lo, hi + 1))
     return [parse_value(v.strip()) for v in text.split(",") if v.strip()]
 
 
@@ -481,11 +518,13 @@ def merge_flags(
     sets: Sequence[str] = (),
     grids: Sequence[str] = (),
     evaluation: dict[str, Any] | None = None,
+    source: str = "manifest",
 ) -> dict[str, Any]:
     """The manifest tables with ``--set KEY=VALUE``, ``--grid KEY=V1,V2`` and evaluation flags.
 
     A flag replaces the manifest's entry for its key (in either table).
     """
+    check_tables(raw, source)
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
     train, grid = dict(out.get("train", {})), dict(out.get("grid", {}))
     for text in sets:
