@@ -74,6 +74,43 @@ class RemovedId:
         raise DeprecatedEnv(self.message)
 
 
+class EnvEntry:
+    """Entry point of an id: builds the env class ``target`` (``"module:Class"``).
+
+    Gymnasium's ``make()`` reads a class entry point's ``metadata`` and, for a ``render_mode``
+    outside its ``render_modes``, calls ``str`` methods on it before the env is built
+    (``AttributeError`` for ``render_mode=3``). An ``EnvEntry`` has no ``metadata``, so
+    ``make()`` passes every ``render_mode`` through and the env's own check refuses a bad one
+    in one line; ``"human"`` and ``"rgb_array_list"`` get the wrappers ``make()`` would add.
+
+    Args:
+        target: ``"module:Class"`` of the env.
+    """
+
+    def __init__(self, target: str) -> None:
+        self.target = target
+
+    def __repr__(self) -> str:
+        return f"EnvEntry({self.target!r})"
+
+    def __call__(self, **kwargs: Any) -> Any:
+        """Build the env (``gym.make`` calls this with the id's and the caller's kwargs)."""
+        from gymnasium.envs.registration import load_env_creator
+        from gymnasium.wrappers import HumanRendering, RenderCollection
+
+        env_class = load_env_creator(self.target)
+        mode = kwargs.get("render_mode")
+        modes = env_class.metadata.get("render_modes", [])
+        if isinstance(mode, str) and mode not in modes:
+            if mode == "human" and "rgb_array" in modes:
+                return HumanRendering(env_class(**{**kwargs, "render_mode": "rgb_array"}))
+            if mode.endswith("_list") and mode.removesuffix("_list") in modes:
+                return RenderCollection(
+                    env_class(**{**kwargs, "render_mode": mode.removesuffix("_list")})
+                )
+        return env_class(**kwargs)
+
+
 REWARD_CHANGE = "v1 has a new reward, in [0, 1] per step, under which crashing never pays"
 """Why the v0 ids are gone, for the messages of the removed ids."""
 
@@ -91,7 +128,7 @@ def register_arm_envs(scenarios: Iterable[str]) -> None:
     in seconds (module docstring).
     """
     names = list(scenarios)
-    entry = "dzarm.envs.arm_env:DeadZoneArmEnv"
+    entry = EnvEntry("dzarm.envs.arm_env:DeadZoneArmEnv")
     vector = "dzarm.envs.vector_env:DeadZoneArmVectorEnv"
     ids = {ENV_ID: "paper"} | {scenario_env_id(name): name for name in names}
     for env_id, name in ids.items():

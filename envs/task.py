@@ -488,7 +488,7 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
 
 def register_track_envs() -> None:
     """Register :data:`TRACK_ID` (scenario ``randomized``; any other with ``scenario=``)."""
-    from dzarm.envs.registration import register_once
+    from dzarm.envs.registration import EnvEntry, register_once
 
-    register_once(TRACK_ID, entry_point="dzarm.envs.task:DeadZoneArmTrackEnv",
+    register_once(TRACK_ID, entry_point=EnvEntry("dzarm.envs.task:DeadZoneArmTrackEnv"),
                   vector_entry_point="dzarm.envs.task:DeadZoneArmTrackVectorEnv")  # fmt: skip

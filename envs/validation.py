@@ -227,9 +227,15 @@ def float_array(name: str, value: Any, shape: tuple[int, ...], unit: str = "") -
     valid values are bit-identical.
 
     Raises:
-        ValueError: For a non-numeric or complex dtype, another shape, or NaN / inf entries.
+        ValueError: For a non-numeric or complex dtype, another shape, NaN / inf entries, or a
+            masked array with masked entries.
     """
     suffix = f" [{unit}]" if unit else ""
+    if isinstance(value, np.ma.MaskedArray) and np.ma.is_masked(value):
+        raise ValueError(
+            f"{name} has masked entries (a numpy masked array), whose mask would be ignored; "
+            "pass a plain array"
+        )
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError) as exc:  # e.g. ragged nested lists

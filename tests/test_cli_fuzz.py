@@ -181,3 +181,85 @@ def test_cases_were_generated_and_every_outcome_occurs() -> None:
     assert CASES.get("eval refused", 0) > 50 and CASES.get("eval reached", 0) > 20
     assert CASES.get("bench refused", 0) > 20 and CASES.get("bench reached", 0) > 5
     assert CASES.get("train refused", 0) > 50 and CASES.get("train reached", 0) > 5
+
+
+# --- every subcommand, the limits' edge values, one self-contained count ---------------------
+
+CLI_CASES = 1200
+"""Examples of :func:`test_no_flag_of_any_subcommand_ends_in_a_traceback` (derandomized)."""
+EDGE_INTS = ["1", "0", "-1", "+3", "1_0", "\u0663", "2.0", "1e3", "", " 7 ", "9" * 25,
+             "100000000", "100000000000000000000", "10000000", "357913", "357914"]  # fmt: skip
+EDGE_SEEDS = [*EDGE_INTS, "0-4", "0-100000000000", "0-9999", "0-10000", "4-2", "1,,2", "0-\u0663",
+              "9223372036854775807", "9223372036854775808"]  # fmt: skip
+SUBCOMMAND_FLAGS: dict[str, dict[str, list[str] | None]] = {
+    "eval": {"--seeds": EDGE_SEEDS, "--rerun-decimate": EDGE_INTS, "--dpi": EDGE_INTS,
+             "--control-period": NUMBERS, "--scenarios": NAMES, "--controllers": ["hinf", "nope"],
+             "--no-rerun": None, "--no-plots": None},
+    "bench": {"--sizes": [*EDGE_INTS, "1,16", "1," * 40 + "1"], "--steps": EDGE_INTS,
+              "--resets": EDGE_INTS, "--arm-steps": EDGE_INTS, "--repeats": EDGE_INTS,
+              "--train-rollouts": EDGE_INTS, "--skip-suite": None},
+    "train": {"--hold": [*EDGE_INTS, "20000", "20001"], "--n-envs": EDGE_INTS,
+              "--timesteps": EDGE_INTS, "--n-steps": EDGE_INTS, "--buffer-size": EDGE_INTS,
+              "--seed": EDGE_INTS, "--alpha": ["4,1", "1e308,1e308", "0,1", "12", "inf,1", "2000,1"],
+              "--base": ["hinf", "oracle", "3", "", "residual:x"], "--eval-seeds": EDGE_SEEDS,
+              "--error-scale": NUMBERS, "--task": ["residual", "track", "x"]},
+    "sweep": {"--grid": ["seed=0-3", "seed=0-20000000", "seed=0-10000", "seed=+3", "hold=1,2",
+                         "n_envs=1-101", "x=1", "seed", "seed=[]"],
+              "--set": ["hold=2.0", "hold=true", "base='oracle'", "alpha=[1e308, 1]", "seed=3",
+                        "train=3", "timesteps=0"],
+              "--eval-seeds": EDGE_SEEDS, "--workers": EDGE_INTS, "--dry-run": None},
+}  # fmt: skip
+"""Flags of each subcommand and the values to try, the edges of every limit among them."""
+
+
+@st.composite
+def any_argv(draw: st.DrawFn, root: Path) -> list[str]:
+    command = draw(st.sampled_from(sorted(SUBCOMMAND_FLAGS)))
+    flags = SUBCOMMAND_FLAGS[command]
+    argv = [command]
+    if command == "sweep":
+        argv += draw(st.sampled_from([[], ["--out", str(root / "sweep")]]))
+        argv += draw(st.sampled_from([[], [str(root / "empty.toml")], [str(root / "table.toml")]]))
+    elif command in ("train", "bench"):
+        argv += ["--out", str(root / ("runs" if command == "train" else "b.md"))]
+    else:  # hinf: the default controllers load torch policies (0.8 s a case)
+        argv += ["--out", str(root / "out"), "--controllers", "hinf"]
+    for flag in draw(st.lists(st.sampled_from(sorted(flags)), max_size=5)):
+        values = flags[flag]
+        argv.append(flag)
+        if values is not None:
+            argv.append(draw(st.sampled_from(values)))
+    return argv
+
+
+def test_no_flag_of_any_subcommand_ends_in_a_traceback(
+    root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """CLI_CASES command lines at every limit's edge: each is refused in one line or reached."""
+    import time
+    from collections import Counter
+
+    import dzarm.train.sweep as sw
+    import dzarm.train.train as training
+
+    for module, name in ((harness, "evaluate"), (bench, "run_benchmarks"),
+                         (training, "train"), (sw, "run_sweep")):  # fmt: skip
+        monkeypatch.setattr(module, name, _stub)
+    (root / "empty.toml").write_text("")
+    (root / "table.toml").write_text("train = 3\n")
+    outcomes: Counter[str] = Counter()
+
+    @settings(max_examples=CLI_CASES, derandomize=True, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @given(argv=any_argv(root))
+    def case(argv: list[str]) -> None:
+        outcomes[f"{argv[0]} {_outcome(argv)}"] += 1
+
+    began = time.perf_counter()
+    case()
+    seconds = time.perf_counter() - began
+    total = sum(outcomes.values())
+    print(f"\nCLI fuzz: {total} cases in {seconds:.1f} s: {dict(sorted(outcomes.items()))}")
+    assert total >= 1000
+    for command in SUBCOMMAND_FLAGS:
+        assert outcomes[f"{command} refused"] > 20, outcomes
