@@ -25,6 +25,7 @@ from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
+from dzarm.envs.scenarios import Scenario
 
 BoolArray = NDArray[np.bool_]
 
@@ -185,3 +186,19 @@ def spec_with_length(spec: EnvSpec | None, steps: int, *, vector: bool) -> EnvSp
     if spec is None or (not vector and spec.max_episode_steps is not None):
         return spec
     return replace(spec, max_episode_steps=steps)
+
+
+def check_hold(hold: int, scenario: Scenario) -> int:
+    """``hold`` if one held action fits in an episode of ``scenario``.
+
+    Raises:
+        ValueError: For a hold longer than the episode's control steps (one line).
+    """
+    steps, time = scenario.max_episode_steps, scenario.time
+    if hold > steps:
+        raise ValueError(
+            f"hold must be in [1, {steps}] control steps (one episode of scenario "
+            f"{scenario.name!r}: {scenario.episode_seconds:g} s at {time.control_period:g} s), "
+            f"got {hold}"
+        )
+    return hold

@@ -47,7 +47,13 @@ from numpy.typing import NDArray
 from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
 from dzarm.envs.batch import LOST_TRACKING, ArmBatch, RewardParams, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
+from dzarm.envs.episodes import (
+    EpisodeBook,
+    check_hold,
+    record_final,
+    reset_mask,
+    spec_with_length,
+)
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import FloatArray, Truth
 from dzarm.envs.rendering import render_first_arm
@@ -141,7 +147,7 @@ class TaskBatch:
         max_episode_steps: int | None = None,
         lost_tracking: float = LOST_TRACKING,
     ) -> None:
-        self.hold = validation.integer("hold", hold, 1, 100_000)
+        self.hold = check_hold(validation.integer("hold", hold), scenario)
         self.lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
         self.scenario = scenario
         self.sim = ArmBatch(validation.integer("num_envs", num_arms), scenario, reward)

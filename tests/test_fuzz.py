@@ -490,6 +490,80 @@ def test_fuzz_controller_inputs(name: str, calls: list[tuple[Any, Any, bool]]) -
         assert tau.shape == (*x.shape[:-1], 2) and tau.dtype == np.float64
 
 
+# --- gym.make of every id, with its kwargs at their limits' edges ---------------------------
+
+MAKE_CASES = 1200
+"""Examples of :func:`test_gym_make_with_fuzzed_kwargs_never_ends_in_a_traceback`."""
+RESIDUAL_ID = "dzarm/ResidualDeadZoneArm-v1"
+EDGE_NUMBERS = st.sampled_from([0, -1, 1, 2.0, True, None, "12", 1e308, float("nan"), 2**63,
+                                np.int64(3), np.float32(2.0), 20_000, 20_001])  # fmt: skip
+ALPHAS = st.one_of(
+    st.sampled_from([(4.0, 1.0), "12", {1: 2, 3: 4}, (1e308, 1e308), None, (1.0,), [2000, 1],
+                     (2000.5, 1.0), np.array([1.0, 2.0]), np.array(["a", "b"]), {1.0, 2.0}]),
+    st.tuples(FLOATS, FLOATS),
+)  # fmt: skip
+MAKE_KWARGS: dict[str, st.SearchStrategy[Any]] = {
+    "render_mode": mostly(st.sampled_from([None, "rgb_array", "rgb_array_list"]),
+                          st.sampled_from([3, 1.5, b"x", "nope", ["rgb_array"]])),
+    "scenario": KWARG_VALUES["scenario"],
+    "hold": mostly(st.integers(1, 40), EDGE_NUMBERS),
+    "alpha": mostly(st.just((4.0, 1.0)), ALPHAS),
+    "base": mostly(st.sampled_from(["hinf-proj", "hinf", "case1"]),
+                   st.sampled_from(["oracle", 3, "", "nope", None, "hinf:3"])),
+    "error_scale": mostly(st.floats(1e-4, 1e-2), EDGE_NUMBERS),
+    "control_period": KWARG_VALUES["control_period"],
+    "max_episode_steps": mostly(st.integers(1, 3), st.sampled_from([0, -1, 2.0])),
+}  # fmt: skip
+"""The kwargs of ``gym.make``; each id takes some of them and must refuse the others."""
+MAKE_IDS = {ENV_ID: ["render_mode", "scenario", "control_period", "max_episode_steps"],
+            "dzarm/DeadZoneArmTrack-v0": ["render_mode", "scenario", "hold", "max_episode_steps",
+                                          "base"],
+            RESIDUAL_ID: list(MAKE_KWARGS)}  # fmt: skip
+"""Per id, the kwargs drawn ("base" for the track env: an unknown kwarg it must refuse)."""
+
+
+@st.composite
+def make_calls(draw: st.DrawFn) -> tuple[str, dict[str, Any], Any]:
+    env_id = draw(st.sampled_from(sorted(MAKE_IDS)))
+    names = MAKE_IDS[env_id]
+    kwargs = draw(st.fixed_dictionaries({}, optional={k: MAKE_KWARGS[k] for k in names}))
+    return env_id, kwargs, draw(actions((2,)))
+
+
+def test_gym_make_with_fuzzed_kwargs_never_ends_in_a_traceback() -> None:
+    """MAKE_CASES ``gym.make`` calls (derandomized): each is refused in one line, or makes an
+    env whose reset and two steps (fuzzed action, then zeros) work or refuse in one line."""
+    import time
+
+    import dzarm.train  # noqa: F401  (registers RESIDUAL_ID)
+
+    outcomes: Counter[str] = Counter()
+
+    @settings(max_examples=MAKE_CASES, derandomize=True, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @given(make_calls())
+    def case(made: tuple[str, dict[str, Any], Any]) -> None:
+        env_id, kwargs, action = made
+        name = env_id.split("/")[1]
+        env, error = call(f"gym.make({name})", lambda: gym.make(env_id, **kwargs))
+        outcomes[f"{name} {'refused' if error else 'made'}"] += 1
+        if env is None:
+            return
+        _, error = call(f"{name}.reset", lambda: env.reset(seed=0))
+        assert error is None, error
+        call(f"{name}.step(fuzzed)", lambda: env.step(action))
+        _, error = call(f"{name}.step(zeros)", lambda: env.step(np.zeros(2)))
+        assert error is None or isinstance(error, RuntimeError), error  # a finished episode
+
+    began = time.perf_counter()
+    case()
+    seconds = time.perf_counter() - began
+    total = sum(outcomes.values())
+    print(f"\ngym.make fuzz: {total} cases in {seconds:.1f} s: {dict(sorted(outcomes.items()))}")
+    assert total >= 1000
+    assert all(outcomes[f"{n.split('/')[1]} {o}"] > 50 for n in MAKE_IDS for o in ("made", "refused"))
+
+
 def test_fuzz_case_count() -> None:
     """Report the cases of this module's fuzz tests; at least MIN_CASES in all."""
     if not CASES:

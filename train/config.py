@@ -14,7 +14,8 @@ from pathlib import PurePosixPath, PureWindowsPath
 from typing import Any
 
 from dzarm.envs import validation
-from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig, check_hold
+from dzarm.envs.episodes import check_hold
+from dzarm.train.residual import DEFAULT_HOLD, ResidualConfig
 
 ALGORITHMS = ("ppo", "sac", "td3")
 TASKS = ("residual", "track")

@@ -37,7 +37,7 @@ from dzarm.controllers import (
     parse_spec,
 )
 from dzarm.controllers.base import FloatArray
-from dzarm.envs import Reference, Scenario, validation
+from dzarm.envs import Reference, validation
 from dzarm.envs.dynamics import regressor
 from dzarm.envs.observation import split
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DEFAULT_TORQUE_LIMIT
@@ -117,22 +117,6 @@ def residual_base(spec: Any) -> str:
             f"the evaluation harness provides); use one of {', '.join(usable)}"
         )
     return spec
-
-
-def check_hold(hold: int, scenario: Scenario) -> int:
-    """``hold`` if one held action fits in an episode of ``scenario``.
-
-    Raises:
-        ValueError: For a hold longer than the episode's control steps (one line).
-    """
-    steps, time = scenario.max_episode_steps, scenario.time
-    if hold > steps:
-        raise ValueError(
-            f"hold must be in [1, {steps}] control steps (one episode of scenario "
-            f"{scenario.name!r}: {scenario.episode_seconds:g} s at {time.control_period:g} s), "
-            f"got {hold}"
-        )
-    return hold
 
 
 def agent_observation(

@@ -39,14 +39,19 @@ from dzarm.controllers.base import FloatArray
 from dzarm.envs import Scenario, Truth, validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario
 from dzarm.envs.batch import ArmBatch, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
+from dzarm.envs.episodes import (
+    EpisodeBook,
+    check_hold,
+    record_final,
+    reset_mask,
+    spec_with_length,
+)
 from dzarm.envs.rendering import render_first_arm
 from dzarm.train.residual import (
     AGENT_OBS_DIM,
     OBS_CLIP,
     ResidualComposer,
     ResidualConfig,
-    check_hold,
 )
 
 Float32Array = NDArray[np.float32]
