@@ -140,11 +140,19 @@ def read_protocol(path: str | Path = DEFAULT_PROTOCOL) -> Protocol:
         raise ProtocolError(f"{path}: {exc}") from None
 
 
-def _names(key: str, value: Any, valid: Sequence[str]) -> tuple[str, ...]:
+def _name(key: str, value: Any, valid: Sequence[str], kind: str) -> str:
+    """``value`` if it is one of the ``valid`` names of ``kind`` (a scenario, a controller)."""
+    name = validation.text(key, value)
+    if name not in valid:
+        raise ValueError(f"{key}: unknown {kind} {name!r}; valid: {', '.join(valid)}")
+    return name
+
+
+def _names(key: str, value: Any, valid: Sequence[str], kind: str) -> tuple[str, ...]:
     """A non-empty list of distinct names among ``valid``."""
     if not isinstance(value, list) or not value:
         raise ValueError(f"{key} must be a non-empty list of names, got {brief(value)}")
-    names = tuple(validation.text(f"{key}[{i}]", v, valid) for i, v in enumerate(value))
+    names = tuple(_name(f"{key}[{i}]", v, valid, kind) for i, v in enumerate(value))
     if len(set(names)) != len(names):
         raise ValueError(f"{key} lists a name twice: {list(names)}")
     return names
@@ -162,8 +170,9 @@ def _checked_protocol(table: dict[str, Any], learned: Any, path: Path) -> Protoc
     name = validation.text("name", table["name"])
     version = validation.integer("version", table["version"])
     env_id = validation.text("env_id", table["env_id"], [TRACK_ID])  # the env it trains on
-    train_scenario = validation.text("train_scenario", table["train_scenario"], list(SCENARIOS))
-    scenarios = _names("eval_scenarios", table["eval_scenarios"], [*SCENARIOS, "test"])
+    train_scenario = _name("train_scenario", table["train_scenario"], list(SCENARIOS), "scenario")
+    scenarios = _names("eval_scenarios", table["eval_scenarios"], [*SCENARIOS, "test"],
+                       "scenario")  # fmt: skip
     seeds = table["eval_seeds"]
     if not isinstance(seeds, list) or not seeds:
         raise ValueError(f"eval_seeds must be a non-empty list of integers, got {brief(seeds)}")
@@ -171,7 +180,7 @@ def _checked_protocol(table: dict[str, Any], learned: Any, path: Path) -> Protoc
                   for i, s in enumerate(seeds))  # fmt: skip
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"eval_seeds lists a seed twice: {list(seeds)}")
-    fixed = _names("fixed", table["fixed"], controller_names())
+    fixed = _names("fixed", table["fixed"], controller_names(), "fixed controller")
     minimum = validation.integer("min_training_seeds", table["min_training_seeds"], 2)
     if not isinstance(learned, list):
         raise ValueError(f"[[learned]] must be an array of tables, got {brief(learned)}")

@@ -426,11 +426,6 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
         ManifestError: One line naming the offending table or key.
     """
     check_tables(raw, source)
-    if not raw.get("train") and not raw.get("grid"):
-        raise ManifestError(
-            f"{source}: no [train] or [grid] fields, so its one cell would train every default "
-            "(3,000,000 steps); set or vary at least one TrainConfig field"
-        )
     sweep = raw.get("sweep", {})
     unknown = sorted(set(sweep) - set(SWEEP_KEYS))
     if unknown:
@@ -475,6 +470,11 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
             f"a sweep has at most {MAX_CELLS}"
         )
     evaluation = check_evaluation(raw.get("evaluation", {}), source)
+    if kind == "train" and not train and not grid:
+        raise ManifestError(
+            f"{source}: no [train] or [grid] fields, so its one cell would train every default "
+            "(3,000,000 steps); set or vary at least one TrainConfig field"
+        )
     return Manifest(name, kind, train, grid, evaluation, float(sleep))
 
 
