@@ -34,6 +34,10 @@ MAX_ROLLOUT = 10**7
 SIZE_LIMITS = {"n_envs": 4096, "buffer_size": 10**7, "threads": 1024}
 """Upper limits of the sizes that allocate: arms simulated at once; the SAC/TD3 replay buffer
 [transitions], about 1.3 GB at 10**7; torch threads."""
+MAX_LAYERS, MAX_LAYER = 16, 4096
+"""Most hidden layers of net_arch, and most units per layer (a 4096-wide layer pair is 64 MB)."""
+MAX_EVAL_SEEDS = 1000
+"""Most validation seeds (each an episode per scenario at every validation)."""
 MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
 
@@ -44,6 +48,18 @@ def _is_int(value: Any) -> bool:
 
 def _is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _int_tuple(name: str, value: Any, low: int, high: int, most: int,
+               distinct: bool = True) -> None:  # fmt: skip
+    """Refuse ``value`` unless it is 1 to ``most`` integers in [low, high] (``distinct`` ones)."""
+    if not isinstance(value, tuple | list) or not 1 <= len(value) <= most:
+        raise ValueError(
+            f"{name} must be 1 to {most} integers in [{low}, {high}], got {validation.brief(value)}"
+        )
+    entries = [validation.integer(f"{name}[{i}]", v, low, high) for i, v in enumerate(value)]
+    if distinct and len(set(entries)) != len(entries):
+        raise ValueError(f"{name} lists a value twice: {validation.brief(value)}")
 
 
 def check_run_name(name: str) -> None:
@@ -100,7 +116,9 @@ class TrainConfig:
     n_steps: int = _opt(256, "PPO rollout length per env; n_steps * n_envs at most 10**7")
     batch_size: int = _opt(1024, "minibatch size (PPO), or batch of each gradient step (SAC/TD3)")
     n_epochs: int = _opt(5, "PPO epochs per rollout")
-    net_arch: tuple[int, ...] = _opt((64, 64), "hidden layer sizes of the policy and value nets")
+    net_arch: tuple[int, ...] = _opt(
+        (64, 64), "hidden layer sizes of the policy and value nets (1 to 16 layers of 1 to 4096)"
+    )
     log_std_init: float = _opt(-1.0, "initial log std of the Gaussian policy (PPO)")
     buffer_size: int = _opt(
         1_000_000, "SAC/TD3 replay buffer size [transitions], at most 10**7 (SB3's default)"
@@ -126,7 +144,9 @@ class TrainConfig:
         "(0: none, SB3's default)",
     )
     eval_every: int = _opt(200_000, "agent steps between validation runs (0: never)")
-    eval_seeds: tuple[int, ...] = _opt((100_000, 100_001, 100_002), "validation seeds")
+    eval_seeds: tuple[int, ...] = _opt(
+        (100_000, 100_001, 100_002), "validation seeds: 1 to 1000 distinct, in [0, 2**32 - 1]"
+    )
     eval_scenarios: tuple[str, ...] = _opt(("paper", "randomized"), "validation scenarios")
     eval_seconds: float = _opt(4.0, "validation episode length [s]")
     checkpoint_every: int = _opt(
@@ -157,9 +177,8 @@ class TrainConfig:
                 f"n_steps * n_envs (the PPO rollout) must be at most {MAX_ROLLOUT} agent steps, "
                 f"got {self.n_steps} * {self.n_envs}"
             )
-        for name, seeds in (("seed", (self.seed,)), ("eval_seeds", self.eval_seeds)):
-            if not all(_is_int(s) and 0 <= s <= MAX_SEED for s in seeds):
-                raise ValueError(f"{name} must be integers in [0, {MAX_SEED}], got {seeds!r}")
+        validation.integer("seed", self.seed, 0, MAX_SEED)
+        _int_tuple("eval_seeds", self.eval_seeds, 0, MAX_SEED, MAX_EVAL_SEEDS)
         for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds", "tau",
                      "action_noise"):  # fmt: skip
             value = getattr(self, name)
@@ -176,12 +195,7 @@ class TrainConfig:
         if not self.learning_rate > 0.0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
         self._check_off_policy()
-        if not self.net_arch or any(not _is_int(n) or n < 1 for n in self.net_arch):
-            raise ValueError(
-                f"net_arch must be one or more layer sizes >= 1, got {self.net_arch!r}"
-            )
-        if not self.eval_seeds:
-            raise ValueError("eval_seeds must name at least one validation seed")
+        _int_tuple("net_arch", self.net_arch, 1, MAX_LAYER, MAX_LAYERS, distinct=False)
         if not self.eval_scenarios:
             raise ValueError("eval_scenarios must name at least one validation scenario")
         from dzarm.envs import SCENARIOS
