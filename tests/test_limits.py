@@ -224,3 +224,24 @@ def test_a_masked_action_is_refused_not_read_without_its_mask() -> None:
         env.reset(seed=0)
         assert "masked entries" in one_line_value_error(lambda e=env: e.step(masked))
         env.step(np.ma.array([0.0, 0.0]))  # nothing masked: a plain array
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"eval_seeds": {1: 2}}, "eval_seeds must be 1 to 1000 integers"),
+        ({"eval_seeds": (1, 1)}, "eval_seeds lists a value twice"),
+        ({"net_arch": (10**9,)}, "net_arch[0] must be an integer >= 1 and <= 4096"),
+        ({"n_steps": 10**6, "n_envs": 100}, "n_steps * n_envs (the PPO rollout) must be at most"),
+        ({"buffer_size": 10**8}, "buffer_size must be an integer >= 1 and <= 10000000"),
+        ({"task": "track", "hold": 20_001}, "hold must be in [1, 20000]"),
+    ],
+)
+def test_train_sizes_have_limits(kwargs: dict[str, Any], says: str) -> None:
+    assert says in one_line_value_error(lambda: TrainConfig(**kwargs))
+
+
+def test_the_track_env_holds_at_most_one_episode() -> None:
+    message = one_line_value_error(lambda: gym.make(TRACK_ID, hold=20_001))
+    assert "hold must be in [1, 20000] control steps" in message
+    gym.make(TRACK_ID, hold=20_000).reset(seed=0)
