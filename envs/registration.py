@@ -26,9 +26,11 @@ names the id to use (:func:`register_removed`).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Iterable
 from typing import Any, NoReturn
 
+import gymnasium as gym
 from gymnasium.envs.registration import register, registry
 from gymnasium.error import DeprecatedEnv
 
@@ -95,10 +97,10 @@ class EnvEntry:
 
     def __call__(self, **kwargs: Any) -> Any:
         """Build the env (``gym.make`` calls this with the id's and the caller's kwargs)."""
-        from gymnasium.envs.registration import load_env_creator
         from gymnasium.wrappers import HumanRendering, RenderCollection
 
-        env_class = load_env_creator(self.target)
+        module, _, name = self.target.partition(":")
+        env_class: type[gym.Env[Any, Any]] = getattr(importlib.import_module(module), name)
         mode = kwargs.get("render_mode")
         modes = env_class.metadata.get("render_modes", [])
         if isinstance(mode, str) and mode not in modes:

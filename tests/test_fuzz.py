@@ -561,7 +561,9 @@ def test_gym_make_with_fuzzed_kwargs_never_ends_in_a_traceback() -> None:
     total = sum(outcomes.values())
     print(f"\ngym.make fuzz: {total} cases in {seconds:.1f} s: {dict(sorted(outcomes.items()))}")
     assert total >= 1000
-    assert all(outcomes[f"{n.split('/')[1]} {o}"] > 50 for n in MAKE_IDS for o in ("made", "refused"))
+    for env_id in MAKE_IDS:
+        name = env_id.split("/")[1]
+        assert outcomes[f"{name} made"] > 50 and outcomes[f"{name} refused"] > 50, outcomes
 
 
 def test_fuzz_case_count() -> None:
