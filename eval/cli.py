@@ -13,6 +13,7 @@ against its roofline and writes ``results/BENCHMARKS.md`` with a plot (see
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import re
@@ -197,6 +198,7 @@ def parse_sizes(text: str) -> list[int]:
     return list(dict.fromkeys(n for n in sizes if n is not None))
 
 
+@functools.cache  # importlib.metadata reads the installed files: 20 ms a call
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 

@@ -22,3 +22,20 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.setdefault("MPLBACKEND", "Agg")
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+
+
+@pytest.fixture
+def every_dzarm_module() -> None:
+    """Import every ``dzarm`` module, for a derandomized Hypothesis fuzz.
+
+    Hypothesis also draws constants found in the loaded local modules, so the cases of a
+    derandomized test depend on what is imported when it starts; with every ``dzarm`` module
+    loaded they depend only on the test files collected, not on the tests that ran before.
+    """
+    import importlib
+    import pkgutil
+
+    for package in ("dzarm.envs", "dzarm.controllers", "dzarm.eval", "dzarm.train"):
+        module = importlib.import_module(package)
+        for info in pkgutil.walk_packages(module.__path__, f"{package}."):
+            importlib.import_module(info.name)

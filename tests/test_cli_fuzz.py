@@ -233,6 +233,7 @@ def any_argv(draw: st.DrawFn, root: Path) -> list[str]:
     return argv
 
 
+@pytest.mark.usefixtures("every_dzarm_module")
 def test_no_flag_of_any_subcommand_ends_in_a_traceback(
     root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -530,6 +530,7 @@ def make_calls(draw: st.DrawFn) -> tuple[str, dict[str, Any], Any]:
     return env_id, kwargs, draw(actions((2,)))
 
 
+@pytest.mark.usefixtures("every_dzarm_module")
 def test_gym_make_with_fuzzed_kwargs_never_ends_in_a_traceback() -> None:
     """MAKE_CASES ``gym.make`` calls (derandomized): each is refused in one line, or makes an
     env whose reset and two steps (fuzzed action, then zeros) work or refuse in one line."""
