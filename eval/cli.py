@@ -240,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=parse_seeds,
         default=[0],
         help=f"seeds as a comma list and/or ranges, e.g. 0,1,2 or 0-4: at most {MAX_SEEDS} "
-        f"seeds in [0, 2**63 - 1] (default: 0)",
+        "seeds in [0, 2**63 - 1], and a run's episodes (and traces) within 8 GiB (default: 0)",
     )
     ev.add_argument(
         "--out",
@@ -755,7 +755,7 @@ def run_eval(args: argparse.Namespace) -> int:
     """``dzarm eval``: evaluate, print the table, write the JSON and the figures."""
     from dzarm.envs.arm_env import resolve_scenario
     from dzarm.eval.files import OutputManifest, write_text
-    from dzarm.eval.harness import evaluate, total_steps
+    from dzarm.eval.harness import check_memory, evaluate, total_steps
     from dzarm.eval.progress import progress
     from dzarm.eval.report import format_ratio_table, format_table, write_json
     from dzarm.eval.score import missing_anchors, score_rows
@@ -778,6 +778,12 @@ def run_eval(args: argparse.Namespace) -> int:
         return 2
     # The score's anchors run next to the controllers (cheap), unless already among them.
     added = [] if args.no_score else missing_anchors(args.controllers)
+    try:
+        check_memory(len(args.controllers) + len(added), args.scenarios, len(args.seeds),
+                     args.control_period, traces=not args.no_plots or rrd is not None)  # fmt: skip
+    except ValueError as exc:
+        print(f"dzarm eval: error: {exc}", file=sys.stderr)
+        return 2
     count = f"{len(args.controllers)}" + (f" (+{len(added)} anchors)" if added else "")
     desc = f"{len(args.scenarios)} scenario(s) x {count} x {len(args.seeds)} seed(s)"
     periods = {resolve_scenario(s, args.control_period).time.control_period

@@ -994,6 +994,39 @@ def total_steps(scenarios: Sequence[str | Scenario], control_period: float | Non
     return sum(resolve_scenario(s, control_period).max_episode_steps for s in scenarios)
 
 
+MEMORY_BUDGET = 8 * 2**30  # bytes
+"""Memory an evaluation may plan to hold: 8 GiB."""
+ARM_BYTES = 16_000
+"""Memory per arm of a batch: 13,086 B allocated per arm on randomized (BENCHMARKS.md), and
+the controller's state."""
+TRACE_BYTES = 170
+"""Memory per traced arm-step: the per-step rows and estimates (``evaluate(traces=True)``)."""
+
+
+def check_memory(
+    num_controllers: int,
+    scenarios: Sequence[str | Scenario],
+    num_seeds: int,
+    control_period: float | None = None,
+    traces: bool = True,
+) -> None:
+    """Refuse an evaluation whose arms (and traces) would not fit in :data:`MEMORY_BUDGET`.
+
+    Raises:
+        ValueError: One line with the estimate, the budget and what to cut.
+    """
+    episodes = num_controllers * len(scenarios) * num_seeds
+    arm_steps = num_controllers * num_seeds * total_steps(scenarios, control_period)
+    need = episodes * ARM_BYTES + (arm_steps * TRACE_BYTES if traces else 0)
+    if need > MEMORY_BUDGET:
+        cut = "fewer seeds, or no traces (no figures, no recording)" if traces else "fewer seeds"
+        raise ValueError(
+            f"{episodes} episodes ({arm_steps:,} arm-steps{', traced' if traces else ''}) need "
+            f"about {need / 2**30:.1f} GiB, above the {MEMORY_BUDGET // 2**30} GiB an "
+            f"evaluation may take; run {cut}"
+        )
+
+
 def evaluate(
     controllers: Sequence[ControllerSpec],
     scenarios: Sequence[str | Scenario],

@@ -245,3 +245,18 @@ def test_the_track_env_holds_at_most_one_episode() -> None:
     message = one_line_value_error(lambda: gym.make(TRACK_ID, hold=20_001))
     assert "hold must be in [1, 20000] control steps" in message
     gym.make(TRACK_ID, hold=20_000).reset(seed=0)
+
+
+def test_an_evaluation_beyond_the_memory_budget_is_refused_before_it_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    began = time.perf_counter()
+    line = refused(["eval", "--seeds", "0-9999", "--out", str(tmp_path / "e")], capsys)
+    assert "70000 episodes" in line and "above the 8 GiB" in line and "no traces" in line
+    untraced = ["--no-plots", "--no-rerun", "--scenarios", "all"]
+    line = refused(["eval", "--seeds", "0-9999", "--out", str(tmp_path / "e"), *untraced], capsys)
+    assert "1400000 episodes" in line and "run fewer seeds" in line
+    assert time.perf_counter() - began < 10.0
+    from dzarm.eval.harness import check_memory
+
+    check_memory(8, ["test-payload"] * 10, 5)  # the test set of the README fits
