@@ -67,7 +67,8 @@ scripts' digits, which ``int()`` would take), at most 19 of them (MAX_SEED has 1
 
 
 def ascii_int(text: str) -> int | None:
-    """:func:`dzarm.envs.validation.ascii_integer`: ASCII digits only, else None."""
+    """:func:`dzarm.envs.validation.ascii_integer` (ASCII digits only, else None), imported on
+    first use: that module loads numba, which ``dzarm --help`` does not need."""
     from dzarm.envs.validation import ascii_integer
 
     return ascii_integer(text)
@@ -375,6 +376,8 @@ def run_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
+    from dzarm.train.sweep import MAX_CELLS
+
     sweep = sub.add_parser(
         "sweep",
         help="train and evaluate a manifest of runs (cells) on Ray; `sweep report DIR` sums up",
@@ -429,7 +432,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         default=[],
         metavar="KEY=V1,V2",
         help="an axis of the grid: values as a comma list, a range 0-4 or a TOML list "
-        "(repeatable); at most 10000 cells in all",
+        f"(repeatable); at most {MAX_CELLS} cells in all",
     )
     sweep.add_argument(
         "--eval-scenarios",

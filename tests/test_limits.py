@@ -260,3 +260,18 @@ def test_an_evaluation_beyond_the_memory_budget_is_refused_before_it_runs(
     from dzarm.eval.harness import check_memory
 
     check_memory(8, ["test-payload"] * 10, 5)  # the test set of the README fits
+
+
+def test_the_help_states_each_limit(capsys: pytest.CaptureFixture[str]) -> None:
+    from dzarm.eval.harness import MEMORY_BUDGET
+
+    for argv, limits in (
+        (["eval"], [f"at most {MAX_SEEDS}", f"{MEMORY_BUDGET // 2**30} GiB", "[1, 10000000]"]),
+        (["bench"], [f"[1, {bench.MAX_SIZE}]", f"at most {bench.MAX_STEPS}"]),
+        (["sweep"], [f"at most {sw.MAX_CELLS} cells"]),
+        (["train"], ["hold", "at most 4096", "at most 10**7"]),
+    ):
+        with pytest.raises(SystemExit):
+            main([*argv, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert all(limit in text for limit in limits), (argv, limits)
