@@ -67,8 +67,10 @@ scripts' digits, which ``int()`` would take), at most 19 of them (MAX_SEED has 1
 
 
 def ascii_int(text: str) -> int | None:
-    """:func:`dzarm.envs.validation.ascii_integer` (ASCII digits only, else None), imported on
-    first use: that module loads numba, which ``dzarm --help`` does not need."""
+    """:func:`dzarm.envs.validation.ascii_integer`: ASCII digits only, else None.
+
+    Imported on first use: that module loads numba, which ``dzarm --help`` does not need.
+    """
     from dzarm.envs.validation import ascii_integer
 
     return ascii_integer(text)
