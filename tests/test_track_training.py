@@ -31,6 +31,7 @@ from dzarm.envs.task import (
 from dzarm.eval.cli import main
 from dzarm.eval.harness import run_batch
 from dzarm.eval.metrics import nan_to_none
+from dzarm.train.actor import deterministic_actor
 from dzarm.train.config import TrainConfig, parse_ent_coef
 from dzarm.train.policy import (
     load_controller,
@@ -168,15 +169,19 @@ def test_track_controller_episode_equals_the_env_episode_bit_for_bit(
 
     A tiny trained policy loses tracking within a second or so, which ends the env's episode
     (the harness runs on): both are compared up to there, including the state the env ended
-    in. The scripted PD policy tracks the whole episode (1000 agent steps).
+    in. The scripted PD policy tracks the whole episode (1000 agent steps). The env's agent
+    asks what the controller asks: the float64 kernel for an SB3 policy, ``predict`` else.
     """
     policy = ScriptedPD() if algo == "pd" else load_policy(runs[algo])[0]
+    actor = deterministic_actor(policy)
+    assert (actor is None) == (algo == "pd")
     env = DeadZoneArmTrackEnv(scenario)
     obs, _ = env.reset(seed=seed)
     states, actions, rewards, done = [env.state], [], [], False
     info: dict[str, Any] = {}
     while not done:
-        action, _ = policy.predict(obs[None], deterministic=True)
+        action = (policy.predict(obs[None], deterministic=True)[0] if actor is None
+                  else actor.act(obs[None]))  # fmt: skip
         actions.append(np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0))
         obs, reward, terminated, truncated, info = env.step(action[0])
         states.append(env.state)

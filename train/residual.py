@@ -30,10 +30,12 @@ from numpy.typing import NDArray
 
 from dzarm.controllers import BETA0, DEFAULT_BOUNDS, Controller, make_controller
 from dzarm.controllers.base import FloatArray
+from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import Reference
 from dzarm.envs.dynamics import regressor
 from dzarm.envs.observation import split
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DEFAULT_TORQUE_LIMIT
+from dzarm.train.actor import deterministic_actor, policy_actions
 
 AGENT_OBS_DIM = 14
 OBS_CLIP = 10.0
@@ -204,9 +206,12 @@ class ResidualController(Controller):
     """A trained residual policy and its base controller, as one batched controller.
 
     When the composer says an arm's action is due (every ``hold`` control steps), it asks the
-    policy (anything with SB3's ``predict``) for a new residual from the agent observation;
-    in between the composer holds it. This is the composition the agent was trained on, so
-    the harness evaluates the policy exactly as it was trained.
+    policy for a new residual from the agent observation; in between the composer holds it.
+    This is the composition the agent was trained on, so the harness evaluates the policy as
+    it was trained. An SB3 ``MlpPolicy`` (PPO, SAC, TD3) is evaluated by the float64 kernel of
+    :mod:`dzarm.controllers.mlp`, all due arms in one call, from a copy of its weights taken
+    at ``reset`` (:func:`dzarm.train.actor.deterministic_actor`): the same bits on every CPU.
+    Anything else with SB3's ``predict`` is asked through it.
 
     Args:
         policy: An SB3 model (or any object with ``predict``) trained on the residual env.
@@ -228,6 +233,7 @@ class ResidualController(Controller):
         self.composer: ResidualComposer | None = None
         self._reference: FloatArray | None = None
         self._active = np.ones(0, dtype=bool)
+        self._actor: MlpActor | None = None
 
     @property
     def beta0(self) -> FloatArray:
@@ -235,8 +241,9 @@ class ResidualController(Controller):
         return np.asarray(getattr(make_controller(self.config.base, self.dt), "beta0"))  # noqa: B009
 
     def reset(self, num_arms: int = 1) -> None:
-        """Reset the base controller and the holds of ``num_arms`` arms."""
+        """Reset the base controller and the holds of ``num_arms`` arms; copy the weights."""
         self.num_arms = num_arms
+        self._actor = deterministic_actor(self.policy)
         self._active = np.ones(num_arms, dtype=bool)
         self.composer = ResidualComposer(self.config, num_arms, self.dt, self.torque_limit)
         if self._reference is not None:
@@ -265,13 +272,8 @@ class ResidualController(Controller):
         due = composer.due
         if due.any():
             features = composer.observe(obs)
-            action = np.zeros((len(obs), 2))
-            # One arm per call: a float32 network's batched matmul rounds differently at other
-            # batch sizes, and an arm's result must not depend on who shares its batch.
-            for i in np.flatnonzero(due & self._active):
-                out, _ = self.policy.predict(features[i : i + 1], deterministic=True)
-                action[i] = np.asarray(out, dtype=np.float64).reshape(2)
-            composer.set_action(action, due)
+            ask = np.flatnonzero(due & self._active)
+            composer.set_action(policy_actions(self.policy, self._actor, features, ask), due)
         return composer.torque(obs)
 
     def estimates(self) -> dict[str, FloatArray]:

@@ -24,9 +24,11 @@ import numpy as np
 
 from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register_controller
 from dzarm.controllers.base import FloatArray
+from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import validation
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.envs.task import DEFAULT_HOLD, TASK_TORQUE_LIMIT, TRACK_ID, task_observation
+from dzarm.train.actor import deterministic_actor, policy_actions
 
 TRACK_CONTROLLER = "track"
 """The registered name: ``track:PATH.safetensors``."""
@@ -36,7 +38,10 @@ class TrackController(Controller):
     """A policy trained on the Track task, as one batched controller (module docstring).
 
     Args:
-        policy: An SB3 model or policy (anything with ``predict``) trained on the Track task.
+        policy: An SB3 model or policy (anything with ``predict``) trained on the Track task;
+            an SB3 ``MlpPolicy`` is evaluated by the float64 kernel, all due arms in one call,
+            from a copy of its weights taken at ``reset``
+            (:func:`dzarm.train.actor.deterministic_actor`).
         hold: Control steps an action is held (the task's ``hold`` it was trained with).
         dt: Control period [s].
         name: Registry name.
@@ -57,10 +62,12 @@ class TrackController(Controller):
         self.last_action = np.zeros((0, 2))
         self._since_action = np.zeros(0, dtype=np.int64)
         self._active = np.ones(0, dtype=bool)
+        self._actor: MlpActor | None = None
 
     def reset(self, num_arms: int = 1) -> None:
-        """Start ``num_arms`` arms afresh: no action held yet (the task's zero last action)."""
+        """Start ``num_arms`` arms afresh (the task's zero last action); copy the weights."""
         self.num_arms = num_arms
+        self._actor = deterministic_actor(self.policy)
         self.last_action = np.zeros((num_arms, 2))
         self._since_action = np.zeros(num_arms, dtype=np.int64)
         self._active = np.ones(num_arms, dtype=bool)
@@ -81,14 +88,12 @@ class TrackController(Controller):
         ask = np.flatnonzero(due & self._active)
         if len(ask):
             features = task_observation(obs[ask], self.last_action[ask])
-            # One arm per call: a float32 network's batched matmul rounds differently at other
-            # batch sizes, and an arm's result must not depend on who shares its batch.
-            for row, i in enumerate(ask):
-                out, _ = self.policy.predict(features[row : row + 1], deterministic=True)
-                a = np.asarray(out, dtype=np.float64).reshape(2)
-                if not np.isfinite(a).all():
-                    raise ValueError(f"{self.name}: the policy returned a non-finite action {a}")
-                self.last_action[i] = np.clip(a, -1.0, 1.0)
+            rows = np.arange(len(ask), dtype=np.int64)
+            a = policy_actions(self.policy, self._actor, features, rows)
+            if not np.isfinite(a).all():
+                bad = a[~np.isfinite(a).all(axis=1)][0]
+                raise ValueError(f"{self.name}: the policy returned a non-finite action {bad}")
+            self.last_action[ask] = np.clip(a, -1.0, 1.0)
         self._since_action += 1
         return self.last_action * self.limit
 
