@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -213,6 +214,18 @@ class MlpActor:
     def out_dim(self) -> int:
         """Outputs of the last layer (the action's size)."""
         return int(self.layout[-1, 1])
+
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[FloatArray, Any]:
+        """SB3-style ``(actions, state)`` of a (d,) or (N, d) observation (always deterministic)."""
+        x = np.asarray(observation, dtype=np.float64)
+        actions = self.act(x.reshape(1, -1) if x.ndim == 1 else x)
+        return (actions[0] if x.ndim == 1 else actions), state
 
     def act(self, x: ArrayLike, rows: NDArray[np.int64] | None = None) -> FloatArray:
         """The actions (N, out_dim) of observations ``x`` (N, in_dim); zeros outside ``rows``.

@@ -9,6 +9,8 @@ function and contains no fused multiply-add.
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -22,11 +24,12 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 import dzarm.controllers.mlp as mlp
 from dzarm.controllers.mlp import Dense, MlpActor, expm1_nonnegative, tanh
 from dzarm.eval.harness import run_batch
-from dzarm.train.actor import deterministic_actor
+from dzarm.train.actor import actor_from_tensors, deterministic_actor, mlp_policy_shapes
 from dzarm.train.policy import (
     SHIPPED_ADZI_POLICY,
     SHIPPED_POLICY,
     algorithm_class,
+    load_actor,
     load_policy,
     shipped_policy,
 )
@@ -290,3 +293,40 @@ def test_the_controller_copies_the_weights_at_reset() -> None:
         policy.action_net.bias.add_(0.5)
     controller.reset(1)
     assert not np.array_equal(controller.act(np.zeros(10)), before)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize("net_arch", [[64, 64], [7], []])
+def test_the_tensor_table_is_the_network_sb3_builds(algo: str, net_arch: list[int]) -> None:
+    """What a policy file must hold, known without torch: the names and shapes SB3 makes."""
+    policy = random_policy(algo, net_arch, seed=1)
+    built = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
+    assert mlp_policy_shapes(algo, net_arch, 14, 2) == built
+    tensors = {k: v.numpy() for k, v in policy.state_dict().items()}
+    from_file = actor_from_tensors(algo, tensors, ACTIONS.low, ACTIONS.high)
+    from_torch = deterministic_actor(policy)
+    assert from_torch is not None
+    obs = observations(16)
+    np.testing.assert_array_equal(from_file.act(obs), from_torch.act(obs))
+
+
+@pytest.mark.parametrize("name", [SHIPPED_POLICY, SHIPPED_ADZI_POLICY])
+def test_a_policy_file_loads_as_the_kernel_actor_without_torch(name: str) -> None:
+    """``dzarm eval`` imports neither torch nor SB3 for the shipped policies (a subprocess)."""
+    code = (
+        "import sys\n"
+        "from dzarm.controllers import make_controller\n"
+        f"controller = make_controller({name.removesuffix('.safetensors')!r})\n"
+        "controller.reset(2)\n"
+        "controller.act([[0.1] * 10, [0.0] * 10])\n"
+        "assert type(controller.policy).__name__ == 'MlpActor'\n"
+        "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    with shipped_policy(name) as path:
+        actor, recipe = load_actor(path)
+        policy, same = load_policy(path)
+    assert recipe == same
+    obs = observations(64)
+    np.testing.assert_array_equal(actor.act(obs), deterministic_actor(policy).act(obs))

@@ -13,33 +13,131 @@ are the same bits on every CPU; training keeps torch. It reads what SB3's
 - **TD3** (``TD3Policy``): ``actor.mu(obs)``, whose last module is a tanh, unscaled likewise.
 
 Anything else (another class, a subclass, gSDE, another features extractor or activation, a
-``predict`` of its own) gives None, and the controller calls its ``predict``.
+``predict`` of its own) gives None, and the controller calls its ``predict``. The same layers
+come from a policy file without torch (:func:`actor_from_tensors`, what ``dzarm eval`` loads).
 """
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from dzarm.controllers.base import FloatArray
 from dzarm.controllers.mlp import Dense, MlpActor
 
 _ACTIVATION_NAMES = {"Tanh": "tanh", "ReLU": "relu"}
 """The torch activation modules the kernel evaluates, by class name (torch.nn)."""
+HIDDEN_ACTIVATION = {"ppo": "tanh", "sac": "relu", "td3": "relu"}
+"""The hidden layers' activation of each algorithm's ``MlpPolicy`` (SB3's ``activation_fn``
+defaults; a recipe cannot change it)."""
+ALGOS = tuple(HIDDEN_ACTIVATION)
+
+
+def _linear_shapes(prefix: str, dims: list[int]) -> dict[str, tuple[int, ...]]:
+    """The tensors of ``create_mlp``'s Sequential ``prefix`` through sizes ``dims``."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    for k in range(len(dims) - 1):
+        shapes[f"{prefix}.{2 * k}.weight"] = (dims[k + 1], dims[k])
+        shapes[f"{prefix}.{2 * k}.bias"] = (dims[k + 1],)
+    return shapes
+
+
+def mlp_policy_shapes(
+    algo: str, net_arch: list[int], obs_dim: int, act_dim: int
+) -> dict[str, tuple[int, ...]]:
+    """Every tensor of SB3's ``MlpPolicy`` ``state_dict`` for ``algo``, by name, with its shape.
+
+    What a policy file of the recipe must hold (``tests/test_mlp.py`` checks it against the
+    networks SB3 builds), known without torch.
+    """
+    last = net_arch[-1] if net_arch else obs_dim
+    if algo == "ppo":
+        return {
+            "log_std": (act_dim,),
+            **_linear_shapes("mlp_extractor.policy_net", [obs_dim, *net_arch]),
+            **_linear_shapes("mlp_extractor.value_net", [obs_dim, *net_arch]),
+            "action_net.weight": (act_dim, last), "action_net.bias": (act_dim,),
+            "value_net.weight": (1, last), "value_net.bias": (1,),
+        }  # fmt: skip
+    critics = {
+        name: shape
+        for critic in ("critic", "critic_target")
+        for q in ("qf0", "qf1")
+        for name, shape in _linear_shapes(
+            f"{critic}.{q}", [obs_dim + act_dim, *net_arch, 1]
+        ).items()
+    }
+    if algo == "sac":
+        return {
+            **_linear_shapes("actor.latent_pi", [obs_dim, *net_arch]),
+            "actor.mu.weight": (act_dim, last), "actor.mu.bias": (act_dim,),
+            "actor.log_std.weight": (act_dim, last), "actor.log_std.bias": (act_dim,),
+            **critics,
+        }  # fmt: skip
+    if algo == "td3":
+        mu = [obs_dim, *net_arch, act_dim]
+        return {**_linear_shapes("actor.mu", mu), **_linear_shapes("actor_target.mu", mu),
+                **critics}  # fmt: skip
+    raise ValueError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
+
+
+def actor_from_tensors(
+    algo: str,
+    tensors: Mapping[str, NDArray[np.floating]],
+    low: ArrayLike,
+    high: ArrayLike,
+    hidden: str | None = None,
+) -> MlpActor:
+    """The deterministic actor of an SB3 ``MlpPolicy`` from its ``state_dict`` (numpy arrays).
+
+    Args:
+        algo: ppo, sac or td3 (module docstring).
+        tensors: The policy's tensors by name (:func:`mlp_policy_shapes`'s names).
+        low: The action space's lower bounds.
+        high: Its upper bounds.
+        hidden: The hidden layers' activation (default :data:`HIDDEN_ACTIVATION`'s).
+    """
+    hidden = hidden or HIDDEN_ACTIVATION[algo]
+
+    def dense(prefix: str, activation: str) -> Dense:
+        weight, bias = tensors[f"{prefix}.weight"], tensors[f"{prefix}.bias"]
+        return Dense(np.asarray(weight, np.float64), np.asarray(bias, np.float64), activation)
+
+    def chain(prefix: str) -> list[Dense]:
+        count = sum(
+            1 for name in tensors if re.fullmatch(rf"{re.escape(prefix)}\.\d+\.weight", name)
+        )
+        return [dense(f"{prefix}.{2 * k}", hidden) for k in range(count)]
+
+    if algo == "ppo":  # the Gaussian's mean, clipped to the action space
+        return MlpActor([*chain("mlp_extractor.policy_net"), dense("action_net", "identity")],
+                        low, high, unscale=False)  # fmt: skip
+    if algo == "sac":  # the squashed Gaussian's mode tanh(mu), unscaled
+        return MlpActor([*chain("actor.latent_pi"), dense("actor.mu", "tanh")], low, high,
+                        unscale=True)  # fmt: skip
+    layers = chain("actor.mu")  # TD3: create_mlp's Sequential ends in a tanh
+    if not layers:
+        raise ValueError("a TD3 actor needs its actor.mu layers")
+    layers[-1] = Dense(layers[-1].weight, layers[-1].bias, "tanh")
+    return MlpActor(layers, low, high, unscale=True)
 
 
 def deterministic_actor(policy: Any) -> MlpActor | None:
     """``policy``'s deterministic actor as an :class:`MlpActor`, or None if it is not one.
 
     Args:
-        policy: An SB3 PPO, SAC or TD3 model or its ``policy`` (``MlpPolicy``), or anything
-            else with ``predict`` (None).
+        policy: An :class:`MlpActor` (itself); an SB3 PPO, SAC or TD3 model or its ``policy``
+            (``MlpPolicy``); or anything else with ``predict`` (None).
 
     Returns:
         A copy of the weights as they are now: build it again after they change.
     """
+    if isinstance(policy, MlpActor):
+        return policy
     if not type(policy).__module__.startswith("stable_baselines3."):
         return None  # not SB3's: neither torch nor SB3 is imported for it
     import torch
@@ -60,39 +158,38 @@ def deterministic_actor(policy: Any) -> MlpActor | None:
         if type(policy).predict is not BaseAlgorithm.predict:
             return None
         policy = policy.policy
-    if type(policy) not in (ActorCriticPolicy, SACPolicy, TD3Policy):
+    algos: dict[Any, str] = {ActorCriticPolicy: "ppo", SACPolicy: "sac", TD3Policy: "td3"}
+    algo = algos.get(type(policy))
+    if algo is None or type(policy).predict is not BasePolicy.predict:
         return None
-    if type(policy).predict is not BasePolicy.predict or not _plain_spaces(policy, spaces):
+    if not _plain_spaces(policy, spaces):
         return None
-    layers: list[Dense] | None
-    if type(policy) is ActorCriticPolicy:
-        if (type(policy.pi_features_extractor) is not FlattenExtractor
-                or type(policy.mlp_extractor) is not MlpExtractor
-                or type(policy.action_dist) is not DiagGaussianDistribution
-                or policy.squash_output):  # fmt: skip
-            return None
-        layers = _sequential(policy.mlp_extractor.policy_net, torch)
-        last = _dense(policy.action_net, "identity", torch)
-        if layers is None or last is None:
-            return None
-        return _actor([*layers, last], policy, unscale=False)
-    actor = policy.actor
-    if type(policy) is SACPolicy:
-        if (type(actor) is not SacActor or actor.use_sde
-                or type(actor.features_extractor) is not FlattenExtractor
-                or type(actor.action_dist) is not SquashedDiagGaussianDistribution):  # fmt: skip
-            return None
-        layers = _sequential(actor.latent_pi, torch)
-        last = _dense(actor.mu, "tanh", torch)  # the squashed Gaussian's mode: tanh(mu)
-        if layers is None or last is None:
-            return None
-        return _actor([*layers, last], policy, unscale=True)
-    if type(actor) is not Td3Actor or type(actor.features_extractor) is not FlattenExtractor:
+    if algo == "ppo":
+        plain = (type(policy.pi_features_extractor) is FlattenExtractor
+                 and type(policy.mlp_extractor) is MlpExtractor
+                 and type(policy.action_dist) is DiagGaussianDistribution
+                 and type(policy.action_net) is torch.nn.Linear
+                 and not policy.squash_output)  # fmt: skip
+        hidden = _hidden_activation(policy.mlp_extractor.policy_net, torch) if plain else None
+    elif algo == "sac":
+        actor = policy.actor
+        plain = (type(actor) is SacActor and not actor.use_sde
+                 and type(actor.features_extractor) is FlattenExtractor
+                 and type(actor.action_dist) is SquashedDiagGaussianDistribution
+                 and type(actor.mu) is torch.nn.Linear)  # fmt: skip
+        hidden = _hidden_activation(actor.latent_pi, torch) if plain else None
+    else:
+        actor = policy.actor
+        plain = type(actor) is Td3Actor and type(actor.features_extractor) is FlattenExtractor
+        modules = list(actor.mu) if plain and type(actor.mu) is torch.nn.Sequential else []
+        plain = (len(modules) >= 2 and type(modules[-2]) is torch.nn.Linear
+                 and type(modules[-1]) is torch.nn.Tanh)  # fmt: skip
+        hidden = _hidden_activation(torch.nn.Sequential(*modules[:-2]), torch) if plain else None
+    if not plain or hidden is None:
         return None
-    layers = _sequential(actor.mu, torch)  # its last module is create_mlp's tanh
-    if not layers or layers[-1].activation != "tanh":
-        return None
-    return _actor(layers, policy, unscale=True)
+    tensors = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
+    space = policy.action_space
+    return actor_from_tensors(algo, tensors, space.low, space.high, hidden or None)
 
 
 def _plain_spaces(policy: Any, spaces: Any) -> bool:
@@ -103,41 +200,22 @@ def _plain_spaces(policy: Any, spaces: Any) -> bool:
             and bool(np.isfinite(act.high).all()))  # fmt: skip
 
 
-def _dense(module: Any, activation: str, torch: Any) -> Dense | None:
-    """A ``torch.nn.Linear`` as a :class:`Dense` with ``activation`` (None if it is not one)."""
-    if type(module) is not torch.nn.Linear:
-        return None
-    weight = module.weight.detach().cpu().to(torch.float64).numpy().copy()
-    bias = (np.zeros(weight.shape[0]) if module.bias is None
-            else module.bias.detach().cpu().to(torch.float64).numpy().copy())  # fmt: skip
-    return Dense(weight, bias, activation)
+def _hidden_activation(net: Any, torch: Any) -> str | None:
+    """The one activation of a ``Sequential`` of (``Linear``, activation) pairs.
 
-
-def _sequential(net: Any, torch: Any) -> list[Dense] | None:
-    """The layers of a ``Sequential`` of ``Linear`` modules, each followed by one activation.
-
-    An empty ``Sequential`` (no hidden layers) has none. None for any other module.
+    ``""`` for an empty one (no hidden layer); None for any other module.
     """
-    if type(net) is not torch.nn.Sequential:
+    if type(net) is not torch.nn.Sequential or len(net) % 2:
         return None
-    modules = list(net)
-    if len(modules) % 2:
-        return None
-    layers = []
-    for linear, activation in zip(modules[::2], modules[1::2], strict=True):
+    names = set()
+    for linear, activation in zip(list(net)[::2], list(net)[1::2], strict=True):
         name = _ACTIVATION_NAMES.get(type(activation).__name__)
-        if name is None or type(activation) is not getattr(torch.nn, type(activation).__name__):
+        if type(linear) is not torch.nn.Linear or name is None:
             return None
-        layer = _dense(linear, name, torch)
-        if layer is None:
+        if type(activation) is not getattr(torch.nn, type(activation).__name__):
             return None
-        layers.append(layer)
-    return layers
-
-
-def _actor(layers: list[Dense], policy: Any, unscale: bool) -> MlpActor:
-    space = policy.action_space
-    return MlpActor(layers, space.low, space.high, unscale=unscale)
+        names.add(name)
+    return names.pop() if len(names) == 1 else ("" if not names else None)
 
 
 def policy_actions(

@@ -28,9 +28,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from dzarm.controllers.mlp import MlpActor
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.eval.files import atomic_path, write_text
 from dzarm.eval.metrics import nan_to_none
+from dzarm.train.actor import actor_from_tensors, mlp_policy_shapes
 from dzarm.train.residual import ERROR_SCALE, ResidualConfig, ResidualController
 from dzarm.train.track import TrackController
 
@@ -174,6 +176,16 @@ def build_policy(section: dict[str, Any], source: str = "recipe", task: str = "r
     Raises:
         ValueError: If the section is not this format, or its spaces are not ``task``'s.
     """
+    algo, kwargs = _checked_section(section, source, task)
+    obs_space, action_space = task_spaces(task)
+    cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
+    policy = cls(obs_space, action_space, _zero_schedule, **kwargs)
+    policy.set_training_mode(False)
+    return policy
+
+
+def _checked_section(section: dict[str, Any], source: str, task: str) -> tuple[str, dict[str, Any]]:
+    """The algorithm and ``policy_kwargs`` of a recipe's ``policy`` section, checked."""
     if section.get("format") != POLICY_FORMAT or section.get("version") != POLICY_FORMAT_VERSION:
         raise ValueError(f"{source}: no version-{POLICY_FORMAT_VERSION} 'policy' section")
     algo = section.get("algo")
@@ -192,11 +204,24 @@ def build_policy(section: dict[str, Any], source: str = "recipe", task: str = "r
         raise ValueError(
             f"{source}: unknown policy_kwargs {sorted(set(kwargs) - set(POLICY_KWARGS))}"
         )
-    kwargs = policy_kwargs(algo, kwargs.get("net_arch", ()), kwargs.get("log_std_init", 0.0))
-    cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
-    policy = cls(obs_space, action_space, _zero_schedule, **kwargs)
-    policy.set_training_mode(False)
-    return policy
+    return algo, policy_kwargs(algo, kwargs.get("net_arch", ()), kwargs.get("log_std_init", 0.0))
+
+
+def _check_weights(
+    path: Path, expected: dict[str, tuple[tuple[int, ...], str]], weights: dict[str, Any]
+) -> None:
+    """Refuse ``weights`` whose names, shapes or dtypes (by name) differ from ``expected``."""
+    found = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch.")) for k, v in weights.items()}
+    problems = [f"missing {k}" for k in expected if k not in found]
+    problems += [f"unexpected {k}" for k in found if k not in expected]
+    for k, (shape, dtype) in expected.items():
+        if k in found and found[k] != (shape, dtype):
+            problems.append(f"{k}: {found[k][0]} {found[k][1]}, expected {shape} {dtype}")
+    if problems:
+        shown = "; ".join(problems[:3]) + (
+            f"; and {len(problems) - 3} more" if len(problems) > 3 else ""
+        )
+        raise ValueError(f"{path}: weights do not match the recipe's network ({shown})")
 
 
 def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
@@ -217,21 +242,40 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
         weights = load_file(str(path))
     except Exception as exc:  # safetensors raises its own error types
         raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
-    expected = policy.state_dict()
-    problems = [f"missing {k}" for k in expected if k not in weights]
-    problems += [f"unexpected {k}" for k in weights if k not in expected]
-    for k, v in expected.items():
-        w = weights.get(k)
-        if w is not None and (w.shape != v.shape or w.dtype != v.dtype):
-            problems.append(f"{k}: {tuple(w.shape)} {w.dtype}, expected {tuple(v.shape)} {v.dtype}")
-    if problems:
-        shown = "; ".join(problems[:3]) + (
-            f"; and {len(problems) - 3} more" if len(problems) > 3 else ""
-        )
-        raise ValueError(f"{path}: weights do not match the recipe's network ({shown})")
+    expected = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch."))
+                for k, v in policy.state_dict().items()}  # fmt: skip
+    _check_weights(path, expected, weights)
     with torch.no_grad():
         policy.load_state_dict(weights, strict=True)
     return policy, recipe
+
+
+def load_actor(path: str | Path) -> tuple[MlpActor, dict[str, Any]]:
+    """Load safe-format weights as the float64 kernel's actor, and their recipe; no torch.
+
+    What the controllers evaluate (:mod:`dzarm.controllers.mlp`): the same checks as
+    :func:`load_policy`, against the tensors SB3's network of the recipe has
+    (:func:`dzarm.train.actor.mlp_policy_shapes`), without importing torch or SB3.
+
+    Raises:
+        ValueError: As :func:`load_policy`.
+    """
+    from safetensors.numpy import load_file
+
+    path = Path(path)
+    recipe = _read_recipe(path)
+    source = str(recipe_path(path))
+    task = recipe_task(recipe, source)
+    algo, kwargs = _checked_section(recipe.get("policy", {}), source, task)
+    obs_space, action_space = task_spaces(task)
+    try:
+        weights = load_file(str(path))
+    except Exception as exc:  # safetensors raises its own error types
+        raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
+    shapes = mlp_policy_shapes(algo, kwargs["net_arch"], obs_space.shape[0],
+                               action_space.shape[0])  # fmt: skip
+    _check_weights(path, {k: (shape, "float32") for k, shape in shapes.items()}, weights)
+    return actor_from_tensors(algo, weights, action_space.low, action_space.high), recipe
 
 
 def _load_sb3_zip(path: Path, algo: str, task: str = "residual") -> Any:
@@ -248,7 +292,11 @@ def _load_sb3_zip(path: Path, algo: str, task: str = "residual") -> Any:
 
 
 def _load_any(path: Path, want: str, trust_pickle: bool) -> tuple[Any, dict[str, Any]]:
-    """The policy and recipe at ``path`` (safetensors, or a trusted SB3 zip) of task ``want``."""
+    """The policy and recipe at ``path`` of task ``want``.
+
+    A safetensors file's kernel actor (:func:`load_actor`, no torch), or a trusted SB3 zip's
+    model.
+    """
     spec = {"residual": "residual:PATH", "track": "track:PATH"}
     if not path.is_file():
         raise ValueError(f"no {want} policy at {path}; train one with `dzarm train --task {want}`")
@@ -266,7 +314,7 @@ def _load_any(path: Path, want: str, trust_pickle: bool) -> tuple[Any, dict[str,
                          f"{spec[task]}, not {spec[want]}")  # fmt: skip
     if packed:
         return _load_sb3_zip(path, recipe["config"]["algo"], task), recipe
-    return load_policy(path)
+    return load_actor(path)
 
 
 def load_residual_controller(
