@@ -170,7 +170,13 @@ def test_flags_without_a_subcommand_exit_2() -> None:
 
 def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> None:
     """README's comparison table equals docs/paper/results.md, and a fresh `dzarm eval`
-    (the documented command, here without plots) reproduces it exactly."""
+    (the documented command, here without plots) reproduces it exactly.
+
+    Exactly, on any x86-64 CPU and thread count: the simulator and the laws are float64 numba
+    kernels without fastmath, and the learned rows run the float64 policy kernel, not torch
+    (docs/reproducibility.md; tests/test_reproducibility.py shows it under other instruction
+    sets). A difference means the code computes other numbers than when the table was made.
+    """
     import re
     from pathlib import Path
 
@@ -181,9 +187,13 @@ def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> N
     committed = (root / "docs/paper/results.md").read_text().strip()
     assert block.group(1).strip() == committed, "run: python scripts/update_readme.py"
     assert main(["eval", "--out", str(tmp_path), "--no-plots", "--no-rerun"]) == 0
-    assert (tmp_path / "results.md").read_text().strip() == committed, (
-        "docs/paper is stale; run: dzarm eval --out docs/paper --no-rerun && "
-        "python scripts/update_readme.py"
+    fresh = (tmp_path / "results.md").read_text().strip()
+    changed = sorted(set(fresh.splitlines()) ^ set(committed.splitlines()))
+    assert fresh == committed, (
+        "this code prints other numbers than docs/paper/results.md, which holds on any CPU "
+        "(docs/reproducibility.md): find which change moved them; only if it is meant to, "
+        "regenerate with `dzarm eval --out docs/paper --no-rerun` and "
+        f"`python scripts/update_readme.py`. Rows that differ: {changed}"
     )
 
 

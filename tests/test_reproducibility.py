@@ -57,6 +57,9 @@ GLIBC_NO_FMA = "glibc.cpu.hwcaps=-AVX2,-FMA"
 LIBM_TOLERANCE = 1e-9
 """Relative |RMS error| difference the simulator's libm variants may make in 3 s: 1.3e-13
 measured here (sin, cos and exp of glibc's FMA and SSE2 variants differ in the last bit)."""
+LIBM_TABLE_TOLERANCE = 1e-3
+"""Relative difference of an analytic row's printed numbers in the 20 s paper table under
+glibc's SSE2 libm: 4e-4 measured (``hinf+dzi``'s score error, through libm's tanh)."""
 
 
 def probe(**env: str) -> dict[str, Any]:
@@ -128,3 +131,39 @@ def test_glibc_without_fma_and_avx2_changes_the_simulator_not_the_policy(
     for name, rms in report["rms"].items():
         for ours, theirs in zip(rms, host["rms"][name], strict=True):
             assert ours == pytest.approx(theirs, rel=LIBM_TOLERANCE), name
+
+
+def _rows(markdown: str) -> dict[str, list[str]]:
+    """The table's rows by controller: their cells."""
+    rows = [line.split("|")[1:-1] for line in markdown.splitlines() if line.startswith("| paper")]
+    return {cells[1].strip(): [c.strip() for c in cells[2:]] for cells in rows}
+
+
+def test_the_paper_table_without_fma_and_avx2(tmp_path: Path) -> None:
+    """The README's table through the documented command under glibc's SSE2 libm.
+
+    The learned rows print the same digits. The analytic rows hold to
+    :data:`LIBM_TABLE_TOLERANCE`: ``hinf+dzi``'s smoothed inverse calls libm's tanh, and its
+    score error moved in the fourth digit here (0.07580 to 0.07577 mrad).
+    """
+    if not _glibc_features({}) or _glibc_features({"GLIBC_TUNABLES": GLIBC_NO_FMA}) == (
+        _glibc_features({})
+    ):
+        pytest.skip("needs glibc >= 2.33 and a CPU with FMA or AVX2 to turn off")
+    root = Path(__file__).resolve().parent.parent
+    command = [sys.executable, "-m", "dzarm.eval.cli", "eval", "--out", str(tmp_path),
+               "--no-plots", "--no-rerun"]  # fmt: skip
+    subprocess.run(command, env={**os.environ, "GLIBC_TUNABLES": GLIBC_NO_FMA}, check=True,
+                   capture_output=True, timeout=900)  # fmt: skip
+    committed = _rows((root / "docs" / "paper" / "results.md").read_text())
+    fresh = _rows((tmp_path / "results.md").read_text())
+    assert set(fresh) == set(committed)
+    for name, cells in committed.items():
+        if name in LEARNED:
+            assert fresh[name] == cells, name
+            continue
+        for ours, theirs in zip(fresh[name], cells, strict=True):
+            if re.fullmatch(r"[-\d.]+", theirs):
+                assert float(ours) == pytest.approx(float(theirs), rel=LIBM_TABLE_TOLERANCE)
+            else:
+                assert ours == theirs, name
