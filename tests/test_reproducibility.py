@@ -78,12 +78,17 @@ def host() -> dict[str, Any]:
 
 @pytest.mark.slow
 def test_numba_compiled_for_a_generic_x86_64_gives_the_same_bits(
-    host: dict[str, Any], tmp_path: Path
+    host: dict[str, Any], request: pytest.FixtureRequest, tmp_path: Path
 ) -> None:
-    """SSE2 only: no AVX, no AVX2, no FMA in any kernel (its own cache: it compiles anew)."""
+    """SSE2 only: no AVX, no AVX2, no FMA in any kernel.
+
+    Its own numba cache, kept in pytest's cache folder: the first run compiles every kernel
+    (44 s here), later ones load them.
+    """
     if not host["numba_avx2"]:
         pytest.skip("this CPU has no AVX2: generic code is what it runs already")
-    report = probe(NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(tmp_path))
+    cache = request.config.cache.mkdir("numba-generic") if request.config.cache else None
+    report = probe(NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(cache or tmp_path))
     assert (report["numba_cpu"], report["numba_avx2"]) == ("generic", False)
     assert report["loop"] == host["loop"]
     assert report["actions"] == host["actions"]
