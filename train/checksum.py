@@ -16,6 +16,8 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 ALGORITHM = "sha256"
 
 
@@ -24,16 +26,24 @@ def canonical_json(value: Any) -> bytes:
     return json.dumps(value, sort_keys=True, separators=(",", ":")).encode()
 
 
-def tensors_sha256(tensors: Mapping[str, Any]) -> str:
-    """The sha256 (hex) of a table of torch tensors: names, dtypes, shapes and bytes, in order."""
-    import torch
+def as_array(tensor: Any) -> np.ndarray:
+    """A torch tensor (on any device) or an array-like as a C-contiguous numpy array."""
+    if hasattr(tensor, "detach"):
+        tensor = tensor.detach().cpu().contiguous().numpy()
+    return np.ascontiguousarray(tensor)
 
+
+def tensors_sha256(tensors: Mapping[str, Any]) -> str:
+    """The sha256 (hex) of a table of tensors (torch or numpy): names, dtypes, shapes, bytes.
+
+    A torch tensor and the numpy array of the same values hash the same: dtype names agree
+    (``float32``, ``int64``, ...) and both are hashed as their row-major bytes.
+    """
     digest = hashlib.sha256()
     for name in sorted(tensors):
-        tensor = tensors[name].detach().cpu().contiguous()
-        dtype = str(tensor.dtype).removeprefix("torch.")
-        digest.update(canonical_json([name, dtype, list(tensor.shape)]))
-        digest.update(tensor.reshape(-1).view(torch.uint8).numpy())
+        values = as_array(tensors[name])
+        digest.update(canonical_json([name, values.dtype.name, list(values.shape)]))
+        digest.update(values.reshape(-1).view(np.uint8))
     return digest.hexdigest()
 
 
