@@ -47,7 +47,7 @@ from dzarm.envs.scenarios import (
     EpisodeSpec,
     Scenario,
 )
-from dzarm.envs.validation import brief, real_number, seed_list
+from dzarm.envs.validation import brief, integer, real_number, seed_list
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +57,10 @@ THETA_BOUND = 2.0 * np.pi
 DTHETA_BOUND = 50.0
 """|dtheta_i| above this [rad/s] counts as divergence (eq. 49 peaks at 7.2 rad/s, the other
 registered references below it)."""
+MAX_ARMS = 2**18
+"""Most arms of one batch (``num_envs``): 262,144. Peak memory per arm, measured at N = 65,536
+after a reset and a step: 3.4 kB for ``DeadZoneArm-v1``'s vector env, 14 kB for the Track
+task's (3.7 GB at this limit)."""
 LOST_TRACKING = 0.5
 """A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control
 step, is lost tracking: the task envs (the residual env, the Track task) end the episode there
@@ -693,9 +697,7 @@ class ArmBatch:
         scenario: Scenario | Sequence[Scenario],
         reward: RewardParams | None = None,
     ):
-        if num_arms < 1:
-            raise ValueError(f"num_arms must be >= 1, got {num_arms}")
-        n = num_arms
+        n = integer("num_arms", num_arms, 1, MAX_ARMS)
         scenarios = [scenario] * n if isinstance(scenario, Scenario) else list(scenario)
         if len(scenarios) != n:
             raise ValueError(f"ArmBatch needs {n} scenarios (one per arm), got {len(scenarios)}")

@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
-from dzarm.envs.batch import LOST_TRACKING, ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import (
     EpisodeBook,
     check_hold,
@@ -150,7 +150,7 @@ class TaskBatch:
         self.hold = check_hold(validation.integer("hold", hold), scenario)
         self.lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
         self.scenario = scenario
-        self.sim = ArmBatch(validation.integer("num_envs", num_arms), scenario, reward)
+        self.sim = ArmBatch(validation.integer("num_envs", num_arms, 1, MAX_ARMS), scenario, reward)
         self.sim.tips = False  # the task needs no tips; rendering turns them on
         control_steps = scenario.max_episode_steps
         if max_episode_steps is not None:

@@ -34,7 +34,7 @@ from gymnasium.vector.utils import batch_space
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
-from dzarm.envs.batch import ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.batch import MAX_ARMS, ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, Truth
@@ -75,7 +75,7 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        num_envs = validation.integer("num_envs", num_envs, 1)
+        num_envs = validation.integer("num_envs", num_envs, 1, MAX_ARMS)
         if render_mode is not None:
             raise ValueError(
                 f"the vector env does not render; got render_mode={validation.brief(render_mode)}"

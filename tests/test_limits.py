@@ -275,3 +275,13 @@ def test_the_help_states_each_limit(capsys: pytest.CaptureFixture[str]) -> None:
             main([*argv, "--help"])
         text = " ".join(capsys.readouterr().out.split())
         assert all(limit in text for limit in limits), (argv, limits)
+
+
+@pytest.mark.parametrize(
+    "env_id", ["dzarm/DeadZoneArm-v1", "dzarm/DeadZoneArmTrack-v0", "dzarm/ResidualDeadZoneArm-v1"]
+)
+def test_a_vector_env_beyond_the_arm_limit_is_one_line(env_id: str) -> None:
+    from dzarm.envs.batch import MAX_ARMS
+
+    with pytest.raises(ValueError, match=rf"^num_envs must be an integer >= 1 and <= {MAX_ARMS}"):
+        gym.make_vec(env_id, num_envs=MAX_ARMS + 1, vectorization_mode="vector_entry_point")

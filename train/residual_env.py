@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from dzarm.controllers.base import FloatArray
 from dzarm.envs import Scenario, Truth, validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario
-from dzarm.envs.batch import ArmBatch, expand_seeds
+from dzarm.envs.batch import MAX_ARMS, ArmBatch, expand_seeds
 from dzarm.envs.episodes import (
     EpisodeBook,
     check_hold,
@@ -82,7 +82,7 @@ class ResidualBatch:
 
     def __init__(self, num_arms: int, scenario: Scenario, config: ResidualConfig,
                  max_episode_steps: int | None = None) -> None:  # fmt: skip
-        num_arms = validation.integer("num_envs", num_arms)
+        num_arms = validation.integer("num_envs", num_arms, 1, MAX_ARMS)
         check_hold(config.hold, scenario)
         self.config = config
         self.scenario = scenario
