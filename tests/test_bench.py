@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import re
 import shlex
-import time
 from pathlib import Path
 from typing import Any
 
@@ -170,14 +169,45 @@ def test_targets_pass_fail() -> None:
     assert bench.targets(no_target_size)[4].met is None
 
 
+class FakeClock:
+    """The ``time`` of :mod:`dzarm.eval.bench` in a test: it moves only when the fake work says
+    it took time (``sleep``), so the timers' figures are exact and nothing sleeps."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+
+
+@pytest.fixture
+def clock(monkeypatch: pytest.MonkeyPatch) -> FakeClock:
+    fake = FakeClock()
+    monkeypatch.setattr(bench, "time", fake)
+    return fake
+
+
+STEP, FORWARD, UPDATE = 2.0**-9, 2.0**-10, 2.0**-8
+"""The fake model's parts [s]: powers of two, so that their sums are exact."""
+
+
 class _FakeEnv:
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock = clock
+
     def step(self, actions: Any) -> None:
-        time.sleep(0.002)
+        self.clock.sleep(STEP)
 
 
 class _FakePolicy:
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock = clock
+
     def forward(self, obs: Any) -> None:
-        time.sleep(0.001)
+        self.clock.sleep(FORWARD)
 
 
 class _FakeModel:
@@ -185,11 +215,12 @@ class _FakeModel:
 
     n_envs, n_steps = 2, 3
 
-    def __init__(self) -> None:
-        self.env, self.policy, self.num_timesteps = _FakeEnv(), _FakePolicy(), 0
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock, self.num_timesteps = clock, 0
+        self.env, self.policy = _FakeEnv(clock), _FakePolicy(clock)
 
     def train(self) -> None:
-        time.sleep(0.003)
+        self.clock.sleep(UPDATE)
 
     def learn(self, total: int, reset_num_timesteps: bool = True) -> None:
         for _ in range(total // (self.n_envs * self.n_steps)):
@@ -200,13 +231,13 @@ class _FakeModel:
             self.train()
 
 
-def test_training_split_times_each_part_and_unwraps() -> None:
-    model = _FakeModel()
+def test_training_split_times_each_part_and_unwraps(clock: FakeClock) -> None:
+    model = _FakeModel(clock)
     result = bench.time_training(model, hold=20, rollouts=2)
     assert result.agent_steps == 12 and result.arm_steps == 240 and result.rollouts == 2
-    assert result.simulation >= 6 * 0.002 and result.inference >= 6 * 0.001
-    assert result.updates >= 2 * 0.003
-    assert result.simulation + result.inference + result.updates <= result.seconds
+    assert result.simulation == 6 * STEP and result.inference == 6 * FORWARD  # the timed 2 only
+    assert result.updates == 2 * UPDATE
+    assert result.simulation + result.inference + result.updates == result.seconds
     made = bench.TrainingResult(2, 3, 20, 1, 6, 1.0, simulation=0.2, inference=0.5, updates=0.1)
     assert made.bottleneck.startswith("policy inference") and made.other == pytest.approx(0.2)
     assert sum(s for _, s in result.parts()) == pytest.approx(result.seconds)
@@ -373,7 +404,9 @@ def test_plot_path_must_not_be_a_directory(
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err and "plot" in err
 
 
-def test_the_timed_suite_is_the_best_of_its_repeats(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_timed_suite_is_the_best_of_its_repeats(
+    monkeypatch: pytest.MonkeyPatch, clock: FakeClock
+) -> None:
     from dataclasses import replace
 
     import dzarm.eval.harness as harness
@@ -385,30 +418,33 @@ def test_the_timed_suite_is_the_best_of_its_repeats(monkeypatch: pytest.MonkeyPa
     real = harness.evaluate
 
     def slower_each_time(*args: Any, **kwargs: Any) -> Any:
-        start = time.perf_counter()
+        start = clock.now
         out = real(*args, **kwargs)
-        time.sleep(0.05 * (2 - len(calls)))  # the first run is the slowest
-        calls.append(time.perf_counter() - start)
+        clock.sleep(0.0625 * (3 - len(calls)))  # the first run is the slowest
+        calls.append(clock.now - start)
         return out
 
     monkeypatch.setattr(harness, "evaluate", slower_each_time)
     result = bench.time_test_suite(per_scenario=False, traced=False, repeats=3)
     assert len(calls) == 3 and result.episodes == 1
-    assert min(calls) <= result.seconds < calls[0]
+    assert result.seconds == min(calls) == 0.0625 < calls[0]
 
 
-def test_interleaved_rates_take_turns_and_keep_each_best() -> None:
+def test_interleaved_rates_take_turns_and_keep_each_best(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[str] = []
     sleeps = iter([0.02, 0.01, 0.005, 0.03, 0.01, 0.02])  # a: 0.02, 0.005, 0.01; b: the rest
+    clock = FakeClock()
 
     def run(name: str) -> Any:
         def go() -> None:
             calls.append(name)
-            time.sleep(next(sleeps))
+            clock.sleep(next(sleeps))
 
         return go
 
-    a, b = bench.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
+    with monkeypatch.context() as mp:
+        mp.setattr(bench, "time", clock)
+        a, b = bench.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
     assert calls == ["a", "b"] * 3
-    assert 50.0 < a <= 1 / 0.005 and 100.0 < b <= 2 / 0.01  # the fastest turn of each
+    assert a == pytest.approx(1 / 0.005) and b == pytest.approx(2 / 0.01)  # each fastest turn
     assert bench.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
