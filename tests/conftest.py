@@ -1,5 +1,6 @@
-"""Session-wide test settings: keep the rerun CLI from writing analytics or config files, and
-give every Ray instance of the session one auth token from the environment.
+"""Session-wide test settings: keep the rerun CLI from writing analytics or config files, give
+every Ray instance of the session one auth token from the environment, and run each test marked
+``after_module`` after the other tests of its module, whatever order pytest-randomly drew.
 
 Ray's driver caches the token it first loads; a test that starts Ray with another token later
 in the same process fails to connect. One session token (never ~/.ray/auth_token) avoids it.
@@ -22,3 +23,17 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.setdefault("MPLBACKEND", "Agg")
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Move each ``after_module`` test behind the rest of its module (a stable sort: the order
+    pytest-randomly shuffled, which runs before this hook, is kept otherwise)."""
+    first_seen: dict[str, int] = {}
+    for item in items:
+        first_seen.setdefault(item.nodeid.split("::")[0], len(first_seen))
+
+    def key(item: pytest.Item) -> tuple[int, bool]:
+        module = first_seen[item.nodeid.split("::")[0]]
+        return module, item.get_closest_marker("after_module") is not None
+
+    items.sort(key=key)

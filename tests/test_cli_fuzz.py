@@ -173,8 +173,9 @@ def test_train_flags(root: Path, data: st.DataObject, monkeypatch: pytest.Monkey
     CASES[f"train {outcome}"] = CASES.get(f"train {outcome}", 0) + 1
 
 
+@pytest.mark.after_module
 def test_cases_were_generated_and_every_outcome_occurs() -> None:
-    """Runs after the fuzzers (file order): at least 900 cases, refused and reached alike."""
+    """Runs after the fuzzers (in any test order): at least 900 cases, refused and reached."""
     total = sum(CASES.values())
     print(f"\nCLI fuzz cases: {total} {dict(sorted(CASES.items()))}")
     assert total >= 900

@@ -7,10 +7,10 @@ either work or fail with a documented error: ``ValueError`` or ``TypeError`` wit
 message, or ``RuntimeError`` telling the caller to ``reset()``. Any other exception type fails
 the test. A rejected call must leave the env or controller as it was.
 
-Every case is counted in :data:`CASES` by category; ``test_fuzz_case_count`` (last in the file)
-prints the counts and asserts at least :data:`MIN_CASES` in all. The whole file runs in well
-under a minute (``max_examples`` per test, ``deadline=None``: the first calls compile numba
-kernels).
+Every case is counted in :data:`CASES` by category; ``test_fuzz_case_count`` (marked to run
+after the others) prints the counts and asserts at least :data:`MIN_CASES` in all. The whole
+file runs in well under a minute (``max_examples`` per test, ``deadline=None``: the first calls
+compile numba kernels).
 """
 
 from __future__ import annotations
@@ -490,6 +490,7 @@ def test_fuzz_controller_inputs(name: str, calls: list[tuple[Any, Any, bool]]) -
         assert tau.shape == (*x.shape[:-1], 2) and tau.dtype == np.float64
 
 
+@pytest.mark.after_module  # the counts of the fuzz tests above, in any test order
 def test_fuzz_case_count() -> None:
     """Report the cases of this module's fuzz tests; at least MIN_CASES in all."""
     if not CASES:
