@@ -224,10 +224,37 @@ def _leaves(value: Any) -> list[Any]:
     return [value]
 
 
-def test_a_smoke_protocol_run_produces_the_full_table(tmp_path: Path, monkeypatch: Any) -> None:
-    """Tiny budgets, 2 training seeds: every learned and fixed row of the protocol is filled."""
+@pytest.fixture
+def one_ray_worker(monkeypatch: pytest.MonkeyPatch) -> Any:
+    """A local Ray instance of 1 CPU, up for one test: every sweep in it reuses its worker."""
+    import logging
+
+    import ray
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
+             logging_level=logging.WARNING)  # fmt: skip
+    yield ray
+    ray.shutdown()
+
+
+def test_a_smoke_protocol_run_produces_the_full_table(
+    tmp_path: Path, monkeypatch: Any, one_ray_worker: Any
+) -> None:
+    """Tiny budgets, 2 training seeds: every learned and fixed row of the protocol is filled.
+
+    Smaller still than ``--smoke``'s budgets, and the four sweeps share one Ray instance: its
+    worker imports torch and SB3 once, not once per sweep.
+    """
     from dzarm.eval.cli import main
 
+    # one rollout of 4 arms x 64 steps, one final validation episode, episodes just past the 2 s
+    # that the error skips
+    tiny = ("timesteps=256", "eval_seeds=[100000]", 'eval_scenarios=["paper"]', "eval_seconds=2.1")
+    keys = {t.split("=")[0] for t in tiny}
+    settings = [s for s in bm.SMOKE_SETTINGS if s.split("=")[0] not in keys]
+    monkeypatch.setattr(bm, "SMOKE_SETTINGS", (*tiny, *settings))
+    monkeypatch.setattr(bm, "SMOKE_EVAL_SECONDS", 2.1)
     monkeypatch.chdir(PROTOCOL.parents[1])  # the protocol names its manifests from the root
     out = tmp_path / "bench"
     assert main(["benchmark", "--smoke", "--out", str(out), "--workers", "1"]) == 0

@@ -74,15 +74,19 @@ def _shutdown() -> None:
 
 
 @pytest.fixture(autouse=True)
-def _ray_env(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest) -> Any:
-    """No usage stats, a token in the environment (not ~/.ray), Ray shut down after each test
-    (but the module's warm instance, which ``_module_ray`` shuts down)."""
+def _ray_env(monkeypatch: pytest.MonkeyPatch) -> Any:
+    """No usage stats, a token in the environment (not ~/.ray)."""
     _init_env(monkeypatch)
-    if "warm_ray" not in request.fixturenames:
-        _shutdown()
+
+
+@pytest.fixture
+def no_ray() -> Any:
+    """No Ray instance before or after the test, which starts its own. Only these tests stop
+    the module's warm instance (``_module_ray`` stops it at the end): a restart costs its
+    workers' imports of torch and SB3 again, whatever the test order."""
+    _shutdown()
     yield
-    if "warm_ray" not in request.fixturenames:
-        _shutdown()
+    _shutdown()
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +218,7 @@ def test_the_interval_is_scipys_bootstrap_and_deterministic() -> None:
 # --- sweeps on Ray ----------------------------------------------------------------------------
 
 
-def test_the_sweep_starts_its_own_local_ray_and_stops_it(tmp_path: Path) -> None:
+def test_the_sweep_starts_its_own_local_ray_and_stops_it(tmp_path: Path, no_ray: None) -> None:
     import ray
 
     outcome = sw.run_sweep(_sleepers(2, 0.0), tmp_path / "out", workers=2)
@@ -222,7 +226,7 @@ def test_the_sweep_starts_its_own_local_ray_and_stops_it(tmp_path: Path) -> None
     assert (tmp_path / "out" / "sweep.json").is_file()
 
 
-def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path) -> None:
+def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path, no_ray: None) -> None:
     from ray.cluster_utils import Cluster
 
     cluster = Cluster(
