@@ -1,9 +1,9 @@
 """The project as a user installs it: a wheel in a fresh venv (not editable), used elsewhere.
 
-Builds the wheel from this checkout, installs it with its dependencies into a new virtual
-environment (the CPU torch of constraints.txt), and runs it from a folder that holds no
-checkout, so that nothing can come from the source tree. Slow (a full install): marked slow,
-run by ``make test``.
+Builds the wheel from this checkout, installs it into a new virtual environment that sees its
+dependencies and nothing else, and runs it from a folder that holds no checkout, so that nothing
+can come from the source tree. Slow (an install and a cold start): marked slow, run by
+``make test``.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import zipfile
+from email.parser import Parser
 from pathlib import Path
 
 import pytest
@@ -36,12 +37,53 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def _link_dependencies(requirements: list[str], into: Path) -> None:
+    """Link this interpreter's installed copies of ``requirements`` and of what they require in
+    turn (markers and extras honoured) into the folder ``into``: those, and nothing else."""
+    from importlib.metadata import distribution
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    into.mkdir()
+    todo, seen = [(Requirement(r), "") for r in requirements], set()
+    while todo:
+        requirement, extra = todo.pop()
+        if requirement.marker is not None and not requirement.marker.evaluate({"extra": extra}):
+            continue
+        name = canonicalize_name(requirement.name)
+        for wanted in ("", *sorted(requirement.extras)):
+            if (name, wanted) in seen:
+                continue
+            seen.add((name, wanted))
+            dist = distribution(name)
+            todo += [(Requirement(r), wanted) for r in dist.requires or []]
+            for top in {f.parts[0] for f in dist.files or []} - {"..", "__pycache__"}:
+                link = into / top
+                if not link.is_symlink():
+                    link.symlink_to(Path(str(dist.locate_file(top))))
+
+
 @pytest.fixture(scope="module")
 def venv(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A fresh venv with the wheel and its dependencies; returns its bin folder."""
+    """A fresh venv with the wheel; returns its bin folder.
+
+    Its dependencies are the ones installed here (the CPU torch of constraints.txt), linked
+    into one folder on the venv's path: exactly the closure of the wheel's Requires-Dist, not
+    the checkout's editable install nor the dev extras. pip finds them satisfied and installs
+    the wheel alone, instead of unpacking torch again (about 2 of this file's 4 minutes).
+    """
     folder = tmp_path_factory.mktemp("venv")
     _run([sys.executable, "-m", "venv", str(folder)], cwd=folder)
-    pip = [str(folder / "bin" / "python"), "-m", "pip", "install", "-q"]
+    python = str(folder / "bin" / "python")
+    purelib = "import sysconfig; print(sysconfig.get_path('purelib'))"
+    site = Path(_run([python, "-c", purelib], cwd=folder).stdout.strip())
+    with zipfile.ZipFile(wheel) as archive:
+        (metadata,) = [n for n in archive.namelist() if n.endswith(".dist-info/METADATA")]
+        requires = Parser().parsestr(archive.read(metadata).decode()).get_all("Requires-Dist")
+    _link_dependencies(requires or [], folder / "dependencies")
+    (site / "dependencies.pth").write_text(f"{folder / 'dependencies'}\n")
+    pip = [python, "-m", "pip", "install", "-q"]
     _run([*pip, "-c", str(ROOT / "constraints.txt"), str(wheel)], cwd=folder)
     return folder / "bin"
 
@@ -66,6 +108,8 @@ def test_installed_package_is_not_the_checkout(venv: Path, tmp_path: Path) -> No
         "import dzarm.envs, dzarm.train.policies as p, importlib.resources as r\n"
         "print(dzarm.envs.__file__)\n"
         "print(r.files(p) / 'residual.safetensors')\n"
+        "import importlib.util as u\n"  # the dev and sweep extras are not installed
+        "assert not [m for m in ('ray', 'scipy', 'pytest') if u.find_spec(m)]\n"
     )
     out = _run([str(venv / "python"), "-c", code], cwd=tmp_path).stdout.splitlines()
     for line in out:
