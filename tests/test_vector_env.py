@@ -890,7 +890,9 @@ def test_sb3_wrappers_vecnormalize_vecmonitor_veccheck_nan() -> None:
     assert venv.obs_rms.count > 2 * limit * n
 
 
-def test_ppo_learns_a_few_steps_on_the_adapter() -> None:
+def test_ppo_collects_and_updates_on_the_adapter_and_predicts_a_batch() -> None:
+    """PPO runs on the adapter: 512 agent steps (2 rollouts, 2 updates), then a batch of
+    actions in the space. It checks the plumbing, not that PPO learns."""
     venv = SB3VecEnv(make_vec(4, scenario="randomized", max_episode_steps=64))
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=512)
