@@ -32,7 +32,7 @@ from dzarm.controllers import (
 from dzarm.envs import NOMINAL_ARM, SCENARIOS, DeadZoneArmEnv, DeadZoneParams, Range
 from dzarm.envs.dynamics import inertia, regressor
 from dzarm.envs.scenarios import InitialState
-from dzarm.eval.harness import run_episode
+from dzarm.eval.harness import run_batch, run_episode
 
 CUSTOM_GAINS = HInfGains(
     kbar=(0.8, 1.3),
@@ -779,20 +779,19 @@ def test_paper_exact_hinf_runs_on_paper_rest_with_its_50nm_limit() -> None:
 @pytest.mark.slow
 def test_long_episode_hinf_drifts_and_diverges_while_hinf_proj_stays_stable() -> None:
     """Measured on 'long' (60 s): hinf diverges at t = 31.9 s; hinf-proj runs and beats case 1
-    (0.749 vs 1.498 mrad on link 1, 0.135 vs 0.251 mrad on link 2)."""
+    (0.749 vs 1.498 mrad on link 1, 0.135 vs 0.251 mrad on link 2). One batch of the three
+    (the harness steps them together: 2.5x faster than three episodes)."""
     assert SCENARIOS["long"].episode_seconds == 60.0
-    exact = run_episode("hinf", "long", 0)
+    exact, proj, case1 = run_batch(["hinf", "hinf-proj", "case1"], "long", [0])
     assert exact.metrics.diverged and exact.metrics.diverged_at is not None
     assert 10.0 < exact.metrics.diverged_at < 60.0
     lo, hi = DEFAULT_BOUNDS.beta_a_interval(PAPER_GAINS.kbar)
     assert np.any(exact.estimates["beta_a"] > hi)  # the unprojected estimate drifts out
 
-    proj = run_episode("hinf-proj", "long", 0)
     assert not proj.metrics.diverged and len(proj.t) == 120_000
     beta_a = proj.estimates["beta_a"]
     assert np.all(beta_a >= lo) and np.all(beta_a <= hi)
 
-    case1 = run_episode("case1", "long", 0)
     assert not case1.metrics.diverged
     assert all(p < c for p, c in zip(proj.metrics.rms_error, case1.metrics.rms_error, strict=True))
 
