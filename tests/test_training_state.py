@@ -177,14 +177,15 @@ def test_resumed_run_equals_uninterrupted_run_bit_for_bit(
 
 
 def test_resume_of_a_finished_run_with_a_larger_budget_equals_a_longer_run(
-    tmp_path: Path,
+    reference: Path, tmp_path: Path
 ) -> None:
-    """512 steps, then --resume --timesteps 1024, against 1024 at once (constant schedules)."""
+    """512 steps, then --resume --timesteps 1024, against 1024 at once (the reference run;
+    constant schedules)."""
     short = dataclasses.replace(TINY, out=str(tmp_path), run_name="a", timesteps=512)
     train(short, progress=False)
     train(dataclasses.replace(short, timesteps=1024, resume=True), progress=False)
-    train(dataclasses.replace(TINY, out=str(tmp_path), run_name="b"), progress=False)
-    a, b = tmp_path / "a", tmp_path / "b"
+    assert TINY.timesteps == 1024
+    a, b = tmp_path / "a", reference
     wa, wb = (
         load_file(str(a / "final_model.safetensors")),
         load_file(str(b / "final_model.safetensors")),
