@@ -1,5 +1,6 @@
-"""Session-wide test settings: keep the rerun CLI from writing analytics or config files, and
-give every Ray instance of the session one auth token from the environment.
+"""Session-wide test settings: keep the rerun CLI from writing analytics or config files, give
+every Ray instance of the session one auth token from the environment, and run each test marked
+``after_module`` after the other tests of its module, whatever order pytest-randomly drew.
 
 Ray's driver caches the token it first loads; a test that starts Ray with another token later
 in the same process fails to connect. One session token (never ~/.ray/auth_token) avoids it.
@@ -10,6 +11,7 @@ from __future__ import annotations
 import os
 import secrets
 import tempfile
+from typing import Any
 
 import pytest
 
@@ -39,3 +41,24 @@ def every_dzarm_module() -> None:
         module = importlib.import_module(package)
         for info in pkgutil.walk_packages(module.__path__, f"{package}."):
             importlib.import_module(info.name)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Move each ``after_module`` test behind the rest of its module (a stable sort: the order
+    pytest-randomly shuffled, which runs before this hook, is kept otherwise)."""
+    first_seen: dict[str, int] = {}
+    for item in items:
+        first_seen.setdefault(item.nodeid.split("::")[0], len(first_seen))
+
+    def key(item: pytest.Item) -> tuple[int, bool]:
+        module = first_seen[item.nodeid.split("::")[0]]
+        return module, item.get_closest_marker("after_module") is not None
+
+    items.sort(key=key)
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """Name the order's seed last (``-q`` hides pytest-randomly's header line with it)."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if config.pluginmanager.hasplugin("randomly") and isinstance(seed, int):
+        terminalreporter.write_line(f"test order: replay it with --randomly-seed={seed}")
