@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
@@ -47,6 +46,7 @@ from dzarm.controllers.hinf import (
     law_kernel,
 )
 from dzarm.controllers.oracle import INVERTED_BOUNDS
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG
 from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, Pair
@@ -94,7 +94,7 @@ b_l_hat of link 1 ended at -1.81 N m with 4x g_b, truth -2); lower ones leave th
 short of the truth after 10 s."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def adaptive_inverse_kernel(obs, u, a, inv_mu, b_r, b_l, side, model, dt, v):  # pragma: no cover
     """One control step of the adaptive inverse for every arm (see the module docstring).
 
@@ -131,7 +131,7 @@ def adaptive_inverse_kernel(obs, u, a, inv_mu, b_r, b_l, side, model, dt, v):  #
             model[i, j] = u_model
 
 
-@numba.njit(cache=True)
+@kernel()
 def inverse_law_kernel(
     obs, trig, p, e_beta, beta_a, dt, tau, a, inv_mu, b_r, b_l, side, model, v
 ):  # pragma: no cover

@@ -20,16 +20,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numba
 import numpy as np
 
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG
 
 
-@numba.njit(cache=True)
+@kernel()
 def bank_kernel(
     obs, trig, p, e_beta, beta_a, dt, tau, out, inverse_rows, inverse_b, smoothing
 ):  # pragma: no cover

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
 import numpy as np
 from numba.extending import register_jitable
 
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
+from dzarm.envs.compiled import kernel
 
 
 @register_jitable
@@ -36,7 +36,7 @@ def inverse_terms(tau, b_r, b_l, smoothing):
     return tau + (b_r if ramp > 0.0 else -b_l) * ramp
 
 
-@numba.njit(cache=True)
+@kernel()
 def pre_compensate_kernel(tau, b_r, b_l, smoothing, out):  # pragma: no cover
     """:func:`inverse_terms` of every entry of ``tau`` (N, 2) into ``out``."""
     for i in range(tau.shape[0]):

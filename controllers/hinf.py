@@ -24,11 +24,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-import numba
 import numpy as np
 from numba.extending import register_jitable
 
 from dzarm.controllers.base import Controller, FloatArray
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG, cached_trig_terms, inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, NOMINAL_ARM, Pair
@@ -223,7 +223,7 @@ def fast_mode_beta_a2(p, i, cos2, use_v, dt):  # pragma: no cover
     return max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
 
 
-@numba.njit(cache=True)
+@kernel()
 def law_kernel(obs, trig, p, e_beta, beta_a, dt, tau):  # pragma: no cover
     """One control step of the shared law for every arm (see the module docstring).
 

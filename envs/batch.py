@@ -22,6 +22,7 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import (
     SINE_REFERENCE,
     TRAJECTORY_WIDTH,
@@ -451,9 +452,9 @@ def _step_arms(
 
 # error_model="numpy": a division by zero gives inf / NaN (which the divergence check flags)
 # instead of a Python exception, and drops a branch per division (8% faster here).
-step_kernel = numba.njit(cache=True, error_model="numpy")(_step_arms)
+step_kernel = kernel(error_model="numpy")(_step_arms)
 """The fused step, one thread (every arm is independent, so results do not depend on it)."""
-step_kernel_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(_step_arms)
+step_kernel_parallel = kernel("parallel", parallel=True, error_model="numpy")(_step_arms)
 """The same step over the machine's cores, for large batches."""
 
 
@@ -497,7 +498,7 @@ def start_reference(i, v, consts, plant):
     plant[i, REFERENCE], plant[i, REFERENCE + 1], plant[i, REFERENCE + 2] = a1, a2, w
 
 
-@numba.njit(cache=True)
+@kernel()
 def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t, reward, obs,
                  diverged, cursor, links, blocks):  # fmt: skip
     """Write episode ``v`` (an :class:`dzarm.envs.scenarios.EpisodeSampler` vector) into arm i.

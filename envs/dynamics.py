@@ -16,10 +16,11 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-import numba
 import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
+
+from dzarm.envs.compiled import kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -380,7 +381,7 @@ def forward_dynamics(state: ArrayLike, torque: ArrayLike, beta: ArrayLike) -> Fl
     return np.stack(np.broadcast_arrays(x[..., 2], x[..., 3], dd1, dd2), -1)
 
 
-@numba.njit(cache=True)
+@kernel()
 def _rk4_kernel(state, torque, beta, dt, substeps, out):
     h = dt / substeps
     for i in range(state.shape[0]):
@@ -421,7 +422,7 @@ def rk4_step(
     return out.reshape(*batch, 4)
 
 
-@numba.njit(cache=True)
+@kernel()
 def trajectory_start(kind, row):
     """``(theta_d1, theta_d2, dtheta_d1, dtheta_d2)`` at t = 0 of the reference (kind, row).
 
@@ -432,7 +433,7 @@ def trajectory_start(kind, row):
     return q1, q2, dq1, dq2
 
 
-@numba.njit(cache=True)
+@kernel()
 def _trajectory_kernel(kind, row, t, out):
     for n in range(t.shape[0]):
         for j in range(2):

@@ -19,12 +19,12 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-import numba
 import numpy as np
 from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
+from dzarm.envs.compiled import kernel
 
 BoolArray = NDArray[np.bool_]
 
@@ -105,7 +105,7 @@ class EpisodeBook:
                                    self.terminated, self.truncated))  # fmt: skip
 
 
-@numba.njit(cache=True)
+@kernel()
 def _advance_kernel(
     arms, diverged, steps, limit, active, terminated, truncated
 ):  # pragma: no cover

@@ -12,9 +12,10 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from dzarm.envs.compiled import kernel
 
 MAX_INT64 = 2**63 - 1
 """Largest step count or seed-derived integer the compiled kernels and counters hold."""
@@ -22,7 +23,7 @@ EXPONENT_BITS = np.uint64(0x7FF0_0000_0000_0000)
 """The exponent field of an IEEE 754 double: all ones for inf and NaN, and only for them."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def _finite_bits(x: NDArray[np.float64]) -> bool:
     bad = False
     for bits in x.view(np.uint64).flat:  # no early exit: the loop vectorises

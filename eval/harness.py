@@ -16,7 +16,6 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import numba
 import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
@@ -28,6 +27,7 @@ from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.observation import THETA_D
@@ -218,7 +218,7 @@ CHUNK = 128
 writes are contiguous) before they are copied into each arm's rows."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def _flush(r0, done, chunk, offset, limit, t, theta, dtheta, theta_d, torque, applied, reward):
     """Copy samples r0 ... of the chunk into each arm's rows: those below ``done[i]``.
 
@@ -234,7 +234,7 @@ def _flush(r0, done, chunk, offset, limit, t, theta, dtheta, theta_d, torque, ap
                 torque[o, j], applied[o, j] = x[7 + j], x[9 + j]
 
 
-@numba.njit(cache=True)
+@kernel()
 def _record_before(c, i, t, state, obs, chunk):  # pragma: no cover
     chunk[c, i, 0] = t[i]
     for j in range(2):
@@ -242,14 +242,15 @@ def _record_before(c, i, t, state, obs, chunk):  # pragma: no cover
         chunk[c, i, 5 + j] = obs[i, THETA_D + j]
 
 
-@numba.njit(cache=True)
+@kernel()
 def _record_start(t, state, obs, chunk):  # pragma: no cover
     """Write every arm's sample 0 (the state its first control step starts from)."""
+    first = np.int64(0)  # typed as _record_step's sample index: one specialization, not two
     for i in range(t.shape[0]):
-        _record_before(0, i, t, state, obs, chunk)
+        _record_before(first, i, t, state, obs, chunk)
 
 
-@numba.njit(cache=True)
+@kernel()
 def _record_step(
     k, r0, arms, active, steps, offset, limit, t, state, obs, commanded, applied, reward,
     chunk, t_out, theta, dtheta, theta_d, torque, applied_out, reward_out,
@@ -278,7 +279,7 @@ def _record_step(
     return r0
 
 
-@numba.njit(cache=True)
+@kernel()
 def _record_rows(k, offset, limit, values, outs):  # pragma: no cover
     """Write sample k of one controller's estimates, one (arms, width) array per name.
 
@@ -369,14 +370,14 @@ def _note_arm(i, t, state, obs, tip, ref_tip, before):  # pragma: no cover
         before[i, 5 + j], before[i, 7 + j] = tip[i, j], ref_tip[i, j]
 
 
-@numba.njit(cache=True)
+@kernel()
 def _note_before(arms, t, state, obs, tip, ref_tip, before):  # pragma: no cover
     """:func:`_note_arm` for each arm of ``arms`` (the first samples)."""
     for m in range(arms.shape[0]):
         _note_arm(arms[m], t, state, obs, tip, ref_tip, before)
 
 
-@numba.njit(cache=True)
+@kernel()
 def _accumulate(
     arms, commanded, t, state, obs, tip, ref_tip, before, start, moments
 ):  # pragma: no cover
@@ -554,7 +555,7 @@ LOOP_CHUNK, LOOP_REFILL, LOOP_ENDED = 0, 1, 2
 block (before the step it returns at), or arms ended on the last step."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def _closed_loop(
     k,
     k_stop,

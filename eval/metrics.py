@@ -5,9 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from dzarm.envs.compiled import kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -68,13 +69,13 @@ def _pair(x: FloatArray) -> tuple[float, float]:
     return (float(x[0]), float(x[1]))
 
 
-@numba.njit(cache=True)
+@kernel()
 def _max(m, a):  # pragma: no cover
     """max(m, a) that keeps a NaN once seen (m or a), as numpy's ``max`` does."""
     return m if (m != m or a <= m) else a
 
 
-@numba.njit(cache=True)
+@kernel()
 def _moments(t, error, tip_error, torque, start):  # pragma: no cover
     """The sums and maxima of :func:`episode_metrics`, in one pass over an episode.
 
@@ -90,7 +91,7 @@ def _moments(t, error, tip_error, torque, start):  # pragma: no cover
     return out
 
 
-@numba.njit(cache=True)
+@kernel()
 def empty_moments():  # pragma: no cover
     """The sums and maxima of :func:`_moments` before any sample."""
     out = np.zeros(10)
@@ -98,7 +99,7 @@ def empty_moments():  # pragma: no cover
     return out
 
 
-@numba.njit(cache=True)
+@kernel()
 def add_sample(out, steady, e1, e2, tip_x, tip_y, tau1, tau2):  # pragma: no cover
     """Add one sample to the sums and maxima ``out`` of :func:`_moments` (in place).
 

@@ -13,11 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from dzarm.envs.batch import ArmBatch
+from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import dead_zone_terms, reference_terms, rk4_terms
 
 FloatArray = NDArray[np.float64]
@@ -28,7 +28,7 @@ EPISODE_STEPS = 20_000
 """One ``paper`` episode (10 s at 0.5 ms): the timed kernel restarts its arms this often."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def plant_kernel(state, t, torque, beta, deadzone, reference, dt, substeps, steps, sq_error):
     """Advance every arm ``steps`` control periods; ``state`` (N, 4) and ``t`` (N,) in place.
 

@@ -1,0 +1,62 @@
+"""How every numba kernel of dzarm is compiled: lazily, once, into numba's on-disk cache.
+
+Each kernel compiles at its first call (no signatures given, so importing a module compiles
+nothing) for the one set of argument types the code passes it, and keeps the machine code in
+numba's cache: ``__pycache__`` beside the installed source, or, where that folder is not
+writable (a read-only install), the user's cache (``~/.cache/numba``), or ``NUMBA_CACHE_DIR``
+when it is set. A fresh install compiles about 30 s of kernels on the first runs; ``python -m
+dzarm.eval.warmup`` (run by ``make install``) compiles them ahead. Where no cache folder is
+writable at all, the kernels still work, compiled anew in each process, with one warning.
+"""
+
+from __future__ import annotations
+
+import types
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numba
+
+_UNCACHEABLE = "cannot cache function"  # numba's RuntimeError when no cache folder is writable
+_warned: list[bool] = []  # the one warning is given
+
+
+def kernel(variant: str = "", **options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """``numba.njit(cache=True, **options)``, without the cache where no folder is writable.
+
+    Numba names a function's cache entry by its name and line, not by its options: a second
+    compilation of one function with other options (``parallel=True``) must be a ``variant``,
+    compiled from a copy of the function named ``<name>_<variant>``, or it would load the first
+    one's machine code from the cache.
+    """
+
+    def compile_lazily(function: Callable[..., Any]) -> Any:
+        if variant:
+            function = _renamed(function, f"{function.__name__}_{variant}")
+        try:
+            return numba.njit(cache=True, **options)(function)
+        except RuntimeError as error:
+            if _UNCACHEABLE not in str(error):
+                raise
+        if not _warned:
+            _warned.append(True)
+            warnings.warn(
+                f"numba has no writable cache folder for {function.__module__} (nor the user's "
+                "cache): dzarm's kernels compile again in every process; set NUMBA_CACHE_DIR to "
+                "a writable folder",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        return numba.njit(**options)(function)
+
+    return compile_lazily
+
+
+def _renamed(function: Any, name: str) -> types.FunctionType:
+    """A copy of the module-level ``function`` (same code, globals and source) named ``name``."""
+    copy = types.FunctionType(
+        function.__code__, function.__globals__, name, function.__defaults__, function.__closure__
+    )
+    copy.__qualname__, copy.__doc__ = name, function.__doc__
+    return copy
