@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint install bench clean
 
+# The install ends by compiling the numba kernels into numba's cache (dzarm.eval.warmup, ~30 s
+# of CPU), so that the first `make run` does not.
 $(STAMP): pyproject.toml constraints.txt
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "$(PYTHON) is Python %d.%d; the project needs >= 3.11: make PYTHON=python3.11" % sys.version_info[:2])'
 	@if [ -d $(VENV) ] && ! $(BIN)/python -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then \
@@ -15,6 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -qq --upgrade pip
 	$(BIN)/python -m pip install -qq -c constraints.txt -e ".[dev]"
 	@$(BIN)/python -c "import torch; assert not torch.version.cuda, 'CUDA torch installed'; print('torch', torch.__version__)"
+	$(BIN)/python -m dzarm.eval.warmup
 	touch $(STAMP)
 
 install: $(STAMP)
