@@ -1,11 +1,11 @@
 """Compile every numba kernel of the usual runs into numba's cache, ahead of the first run.
 
 ``python -m dzarm.eval.warmup`` (``make install`` runs it) takes the code paths of
-``gym.make("dzarm/DeadZoneArm-v1")``, of ``dzarm eval`` with and without figures or a
-recording, and of a run of analytic controllers only (one compiled loop), on episodes of a
-few steps: the kernels compile for the argument types of the full runs, which then load them
-from the cache. Without it the first runs after an install compile them (about 30 s of CPU
-here, :mod:`dzarm.envs.compiled`).
+``gym.make("dzarm/DeadZoneArm-v1")``, of ``dzarm eval`` of the shipped controllers with and
+without figures or a recording, and of a run of analytic controllers only (one compiled
+loop), on the scenario ``paper`` and the test set, with episodes of a few steps. The kernels
+compile for the argument types of the full runs, which then load them from the cache. Without
+it the first runs after an install compile them (:mod:`dzarm.envs.compiled`).
 """
 
 from __future__ import annotations
@@ -36,9 +36,12 @@ def warm_cache() -> None:
         dataclasses.replace(get_scenario(name), episode_seconds=WARMUP_SECONDS)
         for name in ("paper", *TEST_SET)
     ]
-    controllers = [*DEFAULT_CONTROLLERS, *missing_anchors(DEFAULT_CONTROLLERS)]
+    # the shipped controllers (a traced run compiles the estimates' recorder for the estimates
+    # of each), the score's anchors among them
+    shipped = [*DEFAULT_CONTROLLERS, "hinf+adzi", "residual-adzi"]
+    everything = [*shipped, *missing_anchors(shipped)]
     analytic = ["hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "hinf+adzi"]
-    for names, traces in ((controllers, True), (controllers, False), (analytic, False)):
+    for names, traces in ((everything, True), (everything, False), (analytic, False)):
         evaluate(names, scenarios, [0], traces=traces)
 
 
