@@ -20,8 +20,11 @@ ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.slow
 
 
-def _run(cmd: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess[str]:
+def _run(
+    cmd: list[str], cwd: Path, timeout: float = 900, **extra_env: str
+) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env.update(extra_env)
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
     assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc
@@ -94,3 +97,28 @@ def test_default_eval_runs_from_another_folder(venv: Path, tmp_path: Path) -> No
         assert f"paper     {controller} " in table
     for output in ("results.json", "results.md", "overview.png", "episodes.rrd"):
         assert (tmp_path / "results" / output).is_file(), output
+
+
+def test_after_the_warmup_the_first_runs_compile_nothing(venv: Path, tmp_path: Path) -> None:
+    # an empty cache of its own, whatever the other tests compiled into the venv's
+    cache = str(tmp_path / "numba-cache")
+    _run([str(venv / "python"), "-m", "dzarm.eval.warmup"], cwd=tmp_path, NUMBA_CACHE_DIR=cache)
+    code = (
+        "from numba.core import event\n"
+        "compiled = []\n"
+        "class Listener(event.Listener):\n"
+        "    def on_start(self, ev): compiled.append(ev.data['dispatcher'].py_func.__name__)\n"
+        "    def on_end(self, ev): pass\n"
+        "event.register('numba:compile', Listener())\n"
+        "import gymnasium as gym, dzarm.envs\n"
+        "env = gym.make('dzarm/DeadZoneArm-v1'); env.reset(seed=0)\n"
+        "env.step(env.action_space.sample())\n"
+        "from dzarm.eval.cli import main\n"
+        "quick = ['--scenarios', 'test', '--seeds', '0', '--no-plots', '--no-rerun']\n"
+        "analytic = ['--controllers', 'hinf,case1']\n"
+        "for argv in (['eval'], ['eval', *quick], ['eval', *analytic, *quick]):\n"
+        "    assert main(argv) == 0\n"
+        "print('compiled:', sorted(set(compiled)))\n"
+    )
+    out = _run([str(venv / "python"), "-c", code], cwd=tmp_path, NUMBA_CACHE_DIR=cache).stdout
+    assert "compiled: []" in out, out[-2000:]
