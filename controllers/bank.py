@@ -25,7 +25,7 @@ import numpy as np
 from dzarm.controllers.base import Controller, FloatArray
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
-from dzarm.envs.compiled import kernel
+from dzarm.envs.compiled import copy_rows, kernel
 from dzarm.envs.dynamics import NO_TRIG
 
 
@@ -42,7 +42,7 @@ def bank_kernel(
     (:func:`~dzarm.controllers.deadzone_inverse.pre_compensate_kernel`).
     """
     law_kernel(obs, trig, p, e_beta, beta_a, dt, tau)
-    out[:] = tau
+    copy_rows(tau, out, 0)
     for k in range(inverse_rows.shape[0]):
         s, e = inverse_rows[k, 0], inverse_rows[k, 1]
         pre_compensate_kernel(tau[s:e], inverse_b[k, 0], inverse_b[k, 1], smoothing[k], out[s:e])

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numba
+from numba.extending import register_jitable
 
 _UNCACHEABLE = "cannot cache function"  # numba's RuntimeError when no cache folder is writable
 _warned: list[bool] = []  # the one warning is given
@@ -51,6 +52,18 @@ def kernel(variant: str = "", **options: Any) -> Callable[[Callable[..., Any]], 
         return numba.njit(**options)(function)
 
     return compile_lazily
+
+
+@register_jitable
+def copy_rows(source, target, start):  # pragma: no cover
+    """``target[start : start + len(source)] = source``, element by element.
+
+    The slice assignment compiles numba's broadcasting and its shape error message: 3 s of
+    CPU here, for the first kernel that has one. The copy is the same bits.
+    """
+    for i in range(source.shape[0]):
+        for j in range(source.shape[1]):
+            target[start + i, j] = source[i, j]
 
 
 def _renamed(function: Any, name: str) -> types.FunctionType:

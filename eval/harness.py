@@ -27,7 +27,7 @@ from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
 from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
-from dzarm.envs.compiled import kernel
+from dzarm.envs.compiled import copy_rows, kernel
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.observation import THETA_D
@@ -268,7 +268,10 @@ def _record_step(
         for j in range(2):
             chunk[c, i, 7 + j], chunk[c, i, 9 + j] = commanded[i, j], applied[i, j]
     if k + 1 == r0 + chunk.shape[0]:
-        done = np.where(active, k + 1, steps)
+        done = steps.copy()  # a loop: numba compiles np.where's broadcasting for 1 s here
+        for a in range(done.shape[0]):
+            if active[a]:
+                done[a] = k + 1
         _flush(r0, done, chunk, offset, limit, t_out, theta, dtheta, theta_d, torque,
                applied_out, reward_out)  # fmt: skip
         r0 += chunk.shape[0]
@@ -597,12 +600,12 @@ def _closed_loop(
             s, e = bank_rows[0], bank_rows[1]
             bank_kernel(obs[s:e], trig[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b,
                         smoothing)  # fmt: skip
-            action[s:e] = out
+            copy_rows(out, action, s)
         if inverse_live:
             s, e = inverse_rows[0], inverse_rows[1]
             inverse_law_kernel(obs[s:e], trig[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l,
                                side, model, v)  # fmt: skip
-            action[s:e] = v
+            copy_rows(v, action, s)
         sweep += 1
         step_kernel(arms, action, sweep, *sim_args)
         _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
