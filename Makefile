@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint install bench clean
 
-# The install ends by compiling the numba kernels into numba's cache (dzarm.eval.warmup, ~30 s
+# The install ends by compiling the numba kernels into numba's cache (dzarm.eval.warmup, ~20 s
 # of CPU), so that the first `make run` does not.
 $(STAMP): pyproject.toml constraints.txt
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "$(PYTHON) is Python %d.%d; the project needs >= 3.11: make PYTHON=python3.11" % sys.version_info[:2])'

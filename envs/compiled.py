@@ -4,8 +4,8 @@ Each kernel compiles at its first call (no signatures given, so importing a modu
 nothing) for the one set of argument types the code passes it, and keeps the machine code in
 numba's cache: ``__pycache__`` beside the installed source, or, where that folder is not
 writable (a read-only install), the user's cache (``~/.cache/numba``), or ``NUMBA_CACHE_DIR``
-when it is set. A fresh install compiles about 30 s of kernels on the first runs; ``python -m
-dzarm.eval.warmup`` (run by ``make install``) compiles them ahead. Where no cache folder is
+when it is set. A fresh install compiles kernels for about 20 s of CPU on its first runs;
+``python -m dzarm.eval.warmup`` (run by ``make install``) compiles them ahead. Where no cache folder is
 writable at all, the kernels still work, compiled anew in each process, with one warning.
 """
 
@@ -43,9 +43,9 @@ def kernel(variant: str = "", **options: Any) -> Callable[[Callable[..., Any]], 
         if not _warned:
             _warned.append(True)
             warnings.warn(
-                f"numba has no writable cache folder for {function.__module__} (nor the user's "
-                "cache): dzarm's kernels compile again in every process; set NUMBA_CACHE_DIR to "
-                "a writable folder",
+                f"numba finds no writable cache folder (beside {function.__module__}'s source, "
+                "nor the user's cache): dzarm's kernels compile again in every process; set "
+                "NUMBA_CACHE_DIR to a writable folder",
                 RuntimeWarning,
                 stacklevel=2,
             )
