@@ -5,8 +5,9 @@ nothing) for the one set of argument types the code passes it, and keeps the mac
 numba's cache: ``__pycache__`` beside the installed source, or, where that folder is not
 writable (a read-only install), the user's cache (``~/.cache/numba``), or ``NUMBA_CACHE_DIR``
 when it is set. A fresh install compiles kernels for about 20 s of CPU on its first runs;
-``python -m dzarm.eval.warmup`` (run by ``make install``) compiles them ahead. Where no cache folder is
-writable at all, the kernels still work, compiled anew in each process, with one warning.
+``python -m dzarm.eval.warmup`` (run by ``make install``) compiles them ahead. Where no cache
+folder is writable at all, the kernels still work, compiled anew in each process, with one
+warning.
 """
 
 from __future__ import annotations
