@@ -28,11 +28,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dzarm.controllers.base import FloatArray
+from dzarm.envs.compiled import kernel
 
 ACTIVATIONS = ("identity", "tanh", "relu")
 """The activations a layer may apply after its affine map (their codes are their indices)."""
@@ -50,7 +50,7 @@ _INV_FACTORIAL = np.array([1.0 / float(np.prod(np.arange(1, n + 1))) for n in ra
 """1/n! for n = 1 ... 13: the Taylor series of expm1 on |r| <= ln(2)/2 (truncation < 2e-17)."""
 
 
-@numba.njit(cache=True)
+@kernel()
 def expm1_nonnegative(y):  # pragma: no cover
     """exp(y) - 1 for 0 <= y <= 2 * TANH_SATURATION, from +, -, *, / only.
 
@@ -67,7 +67,7 @@ def expm1_nonnegative(y):  # pragma: no cover
     return scale * p + (scale - 1.0)
 
 
-@numba.njit(cache=True)
+@kernel()
 def tanh(x):  # pragma: no cover
     """The hyperbolic tangent from IEEE +, -, *, / only: t / (t + 2), t = expm1(2|x|), signed.
 
@@ -83,7 +83,7 @@ def tanh(x):  # pragma: no cover
     return value if x > 0.0 else -value
 
 
-@numba.njit(cache=True)
+@kernel()
 def mlp_kernel(x, rows, weights, layout, low, high, unscale, out):  # pragma: no cover
     """The actor's output for rows ``rows`` of ``x`` (N, n_in), into the same rows of ``out``.
 

@@ -87,7 +87,8 @@ def test_numba_compiled_for_a_generic_x86_64_gives_the_same_bits(
     """
     if not host["numba_avx2"]:
         pytest.skip("this CPU has no AVX2: generic code is what it runs already")
-    cache = request.config.cache.mkdir("numba-generic") if request.config.cache else None
+    store = getattr(request.config, "cache", None)  # None under -p no:cacheprovider
+    cache = store.mkdir("numba-generic") if store is not None else None
     report = probe(NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(cache or tmp_path))
     assert (report["numba_cpu"], report["numba_avx2"]) == ("generic", False)
     assert report["loop"] == host["loop"]
