@@ -32,6 +32,7 @@ s + i giving the single env's episode seeded s + i.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -47,6 +48,7 @@ from numpy.typing import NDArray
 from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
 from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.compiled import kernel
 from dzarm.envs.episodes import (
     EpisodeBook,
     check_hold,
@@ -69,11 +71,25 @@ OBS_BOUND = 10.0
 """Observations are clipped to [-OBS_BOUND, OBS_BOUND]."""
 ERROR_UNIT, RATE_ERROR_UNIT = 1e-3, 1e-2
 """The symlog units of the error features [rad], [rad/s]."""
-_SYMLOG_NORM = float(np.log1p(1e3))  # symlog(1 rad / 1 mrad): 1 rad maps to 1
+_SYMLOG_NORM = math.log1p(1e3)  # symlog(1 rad / 1 mrad): 1 rad maps to 1
 INFO_KEYS = ("time", "tracking_error", "commanded_torque", "applied_torque", "torque_rms",
              "diverged", "lost_tracking")  # fmt: skip
 """Per-arm info of each agent step (the last control step's values; ``torque_rms`` over the
 hold)."""
+
+
+@kernel()
+def _symlog(x, unit, out):  # pragma: no cover  (compiled)
+    """``out = sign(x) ln(1 + |x| / unit) / ln(1 + 1000)``, NaN kept, (N, 2).
+
+    Compiled, so ``log1p`` is libm's like the simulator's functions: numpy's own ``log1p``
+    dispatches SIMD variants by CPU (AVX-512), which would make the features CPU-dependent.
+    """
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            v = x[i, j]
+            magnitude = math.log1p(abs(v) / unit) / _SYMLOG_NORM
+            out[i, j] = magnitude if v > 0.0 else (-magnitude if v < 0.0 else v)
 
 
 def task_observation(obs: FloatArray, last_action: FloatArray) -> NDArray[np.float32]:
@@ -97,8 +113,8 @@ def task_observation(obs: FloatArray, last_action: FloatArray) -> NDArray[np.flo
     e = obs[:, THETA : THETA + 2] - obs[:, THETA_D : THETA_D + 2]
     de = obs[:, DTHETA : DTHETA + 2] - obs[:, DTHETA_D : DTHETA_D + 2]
     out = np.empty((obs.shape[0], TASK_OBS_DIM))
-    out[:, 0:2] = np.sign(e) * np.log1p(np.abs(e) / ERROR_UNIT) / _SYMLOG_NORM
-    out[:, 2:4] = np.sign(de) * np.log1p(np.abs(de) / RATE_ERROR_UNIT) / _SYMLOG_NORM
+    _symlog(np.ascontiguousarray(e), ERROR_UNIT, out[:, 0:2])
+    _symlog(np.ascontiguousarray(de), RATE_ERROR_UNIT, out[:, 2:4])
     out[:, 4:6] = obs[:, THETA : THETA + 2] / np.pi
     out[:, 6:8] = obs[:, DTHETA : DTHETA + 2] / 10.0
     out[:, 8:10] = obs[:, THETA_D : THETA_D + 2] / 2.0

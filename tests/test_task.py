@@ -237,3 +237,26 @@ def test_rgb_array_rendering_draws_the_arm() -> None:
     env.step(np.zeros(2, dtype=np.float32))
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 0
+
+
+def test_symlog_features_are_libm_log1p_with_sign_zero_and_nan_kept() -> None:
+    """The error features of task_observation: sign(x) ln(1 + |x| / unit) / ln(1001), from a
+    compiled loop (libm's log1p, not numpy's CPU-dispatched one); 0 stays 0, NaN becomes 0."""
+    import math
+
+    from dzarm.envs.task import task_observation
+
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(500, 10)) * rng.choice([1e-7, 1e-3, 1.0], size=(500, 10))
+    obs[0] = 0.0
+    obs[1, 0] = np.nan
+    features = task_observation(obs, np.zeros((500, 2)))[:, :4].astype(np.float64)
+    e = obs[:, 0:2] - obs[:, 4:6]
+    de = obs[:, 2:4] - obs[:, 6:8]
+    for i in range(2, 500):
+        for j, (x, unit) in enumerate([(e[i, 0], 1e-3), (e[i, 1], 1e-3), (de[i, 0], 1e-2),
+                                       (de[i, 1], 1e-2)]):  # fmt: skip
+            want = math.copysign(math.log1p(abs(x) / unit) / math.log1p(1e3), x)
+            assert features[i, j] == np.float32(np.clip(want, -10, 10))
+    assert (features[0] == 0.0).all()
+    assert features[1, 0] == 0.0 and np.isfinite(features[1]).all()
