@@ -173,10 +173,12 @@ def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> N
     """README's comparison table equals docs/paper/results.md, and a fresh `dzarm eval`
     (the documented command, here without plots) reproduces it exactly.
 
-    Exactly, on any x86-64 CPU and thread count: the simulator and the laws are float64 numba
-    kernels without fastmath, and the learned rows run the float64 policy kernel, not torch
-    (docs/reproducibility.md; tests/test_reproducibility.py shows it under other instruction
-    sets). A difference means the code computes other numbers than when the table was made.
+    Exactly, at any thread count and on any x86-64 CPU with FMA and AVX2 (glibc then picks the
+    same libm variants): the simulator and the laws are float64 numba kernels without
+    fastmath, and the learned rows run the float64 policy kernel, not torch. On a CPU without
+    FMA, hinf+dzi's row moves in its fourth digit (libm's tanh) while the others hold
+    (docs/reproducibility.md; tests/test_reproducibility.py). A difference here means the code
+    computes other numbers than when the table was made.
     """
     import re
     from pathlib import Path
