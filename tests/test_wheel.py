@@ -134,16 +134,9 @@ def test_gym_make_in_a_fresh_interpreter(venv: Path, tmp_path: Path) -> None:
     _run([str(venv / "python"), "-c", code], cwd=tmp_path)
 
 
-def test_default_eval_runs_from_another_folder(venv: Path, tmp_path: Path) -> None:
-    proc = _run([str(venv / "dzarm"), "eval"], cwd=tmp_path)
-    table = proc.stdout
-    for controller in ("hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "residual"):
-        assert f"paper     {controller} " in table
-    for output in ("results.json", "results.md", "overview.png", "episodes.rrd"):
-        assert (tmp_path / "results" / output).is_file(), output
-
-
 def test_after_the_warmup_the_first_runs_compile_nothing(venv: Path, tmp_path: Path) -> None:
+    """The warm-up compiles what gym.make and the usual dzarm eval runs need; and the default
+    ``dzarm eval`` of the installed wheel runs from another folder, writing every output."""
     # an empty cache of its own, whatever the other tests compiled into the venv's
     cache = str(tmp_path / "numba-cache")
     _run([str(venv / "python"), "-m", "dzarm.eval.warmup"], cwd=tmp_path, NUMBA_CACHE_DIR=cache)
@@ -160,9 +153,14 @@ def test_after_the_warmup_the_first_runs_compile_nothing(venv: Path, tmp_path: P
         "from dzarm.eval.cli import main\n"
         "quick = ['--scenarios', 'test', '--seeds', '0', '--no-plots', '--no-rerun']\n"
         "analytic = ['--controllers', 'hinf,case1']\n"
-        "for argv in (['eval'], ['eval', *quick], ['eval', *analytic, *quick]):\n"
+        "for argv in (['eval'], ['eval', *quick, '--out', 'quick'],\n"
+        "             ['eval', *analytic, *quick, '--out', 'analytic']):\n"
         "    assert main(argv) == 0\n"
         "print('compiled:', sorted(set(compiled)))\n"
     )
     out = _run([str(venv / "python"), "-c", code], cwd=tmp_path, NUMBA_CACHE_DIR=cache).stdout
     assert "compiled: []" in out, out[-2000:]
+    for controller in ("hinf", "case1", "case1+v", "hinf-proj", "hinf+dzi", "residual"):
+        assert f"paper     {controller} " in out
+    for output in ("results.json", "results.md", "overview.png", "episodes.rrd"):
+        assert (tmp_path / "results" / output).is_file(), output
