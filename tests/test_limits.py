@@ -125,7 +125,7 @@ def test_the_longest_hold_is_one_episode() -> None:
         ({"alpha": None}, "alpha must be 2 numbers"),
         ({"alpha": (1.0, float("nan"))}, "alpha[1] must be in (0, 2000]"),
         ({"alpha": (1.0, 2.0, 3.0)}, "got 3 of them"),
-        ({"base": 3}, "base must be a non-empty str"),
+        ({"base": 3}, "ResidualConfig.base must be a non-empty str, got 3"),
         ({"base": "nope"}, "unknown controller 'nope'"),
         ({"base": "oracle"}, "'oracle' is PRIVILEGED"),
         ({"error_scale": "1e-3"}, "error_scale must be > 0 and finite [rad]"),
@@ -133,7 +133,7 @@ def test_the_longest_hold_is_one_episode() -> None:
 )
 def test_every_residual_field_is_checked_in_one_line(kwargs: dict[str, Any], says: str) -> None:
     message = one_line_value_error(lambda: ResidualConfig(**kwargs))
-    assert says in message
+    assert says in message and message.count("ResidualConfig.") == 1, message
     made = one_line_value_error(lambda: gym.make(RESIDUAL_ID, **kwargs))  # the env's kwargs too
     assert says in made
 

@@ -108,8 +108,9 @@ def residual_base(spec: Any) -> str:
     Raises:
         ValueError: For a non-string, an unknown or a privileged controller (one line).
     """
+    validation.text("ResidualConfig.base", spec)
     try:
-        name, _ = parse_spec(validation.text("ResidualConfig.base", spec))
+        name, _ = parse_spec(spec)
     except ValueError as exc:
         raise ValueError(f"ResidualConfig.base: {exc}") from None
     if CONTROLLERS[name].privileged:
