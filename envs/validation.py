@@ -128,6 +128,17 @@ def text(name: str, value: Any, valid: Sequence[str] | None = None) -> str:
     return value
 
 
+def boolean(name: str, value: Any) -> bool:
+    """``value`` as a ``bool`` (numpy's too); ``0``, ``1`` and strings are refused.
+
+    Raises:
+        ValueError: For anything but True or False.
+    """
+    if not _is_bool(value):
+        raise ValueError(f"{name} must be True or False, got {brief(value)}")
+    return bool(value)
+
+
 def integer(name: str, value: Any, low: int = 1, high: int = MAX_INT64) -> int:
     """``value`` as an ``int`` in ``[low, high]``; floats (even ``2.0``) and bools are refused.
 

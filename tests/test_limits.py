@@ -6,6 +6,7 @@ Each case here was once a traceback, a late failure, unbounded work or silently 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -235,6 +236,13 @@ def test_a_masked_action_is_refused_not_read_without_its_mask() -> None:
         ({"n_steps": 10**6, "n_envs": 100}, "n_steps * n_envs (the PPO rollout) must be at most"),
         ({"buffer_size": 10**8}, "buffer_size must be an integer >= 1 and <= 10000000"),
         ({"task": "track", "hold": 20_001}, "hold must be in [1, 20000]"),
+        ({"eval_every": -1}, "eval_every must be an integer >= 0, got -1"),
+        ({"checkpoint_every": 2.0}, "checkpoint_every must be an integer >= 0, got 2.0"),
+        ({"gamma": "0.99"}, "gamma must be finite (an int or float), got '0.99'"),
+        ({"learning_rate": True}, "learning_rate must be finite (an int or float), got True"),
+        ({"tau": math.inf}, "tau must be finite, got inf"),
+        ({"tensorboard": 1}, "tensorboard must be True or False, got 1"),
+        ({"resume": "yes"}, "resume must be True or False, got 'yes'"),
     ],
 )
 def test_train_sizes_have_limits(kwargs: dict[str, Any], says: str) -> None:

@@ -330,7 +330,7 @@ def test_a_resumed_track_run_equals_the_uninterrupted_one(
         ({"gradient_steps": 0}, "gradient_steps must be an integer >= 1, or -1"),
         ({"gradient_steps": 1.5}, "gradient_steps must be an integer >= 1, or -1"),
         ({"tau": 0.0}, "tau must be in (0, 1]"),
-        ({"tau": math.nan}, "tau must be a finite number"),
+        ({"tau": math.nan}, "tau must be finite"),
         ({"action_noise": -0.1}, "action_noise must be >= 0"),
         ({"ent_coef": "sometimes"}, "ent_coef must be auto, auto_INIT"),
         ({"ent_coef": "auto_0"}, "ent_coef must be auto, auto_INIT"),

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import numbers
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import Any
@@ -40,14 +39,6 @@ MAX_EVAL_SEEDS = 1000
 """Most validation seeds (each an episode per scenario at every validation)."""
 MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 def _int_tuple(name: str, value: Any, low: int, high: int, most: int,
@@ -168,10 +159,8 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {self.algo!r}")
         for name in POSITIVE_INTS:
             validation.integer(name, getattr(self, name), 1, SIZE_LIMITS.get(name, MAX_INT64))
-        for name in PERIODS:
-            value = getattr(self, name)
-            if not _is_int(value) or not 0 <= value <= MAX_INT64:
-                raise ValueError(f"{name} must be an integer >= 0 (0: never), got {value!r}")
+        for name in PERIODS:  # 0: never
+            validation.integer(name, getattr(self, name), 0)
         if self.n_steps * self.n_envs > MAX_ROLLOUT:
             raise ValueError(
                 f"n_steps * n_envs (the PPO rollout) must be at most {MAX_ROLLOUT} agent steps, "
@@ -181,12 +170,9 @@ class TrainConfig:
         _int_tuple("eval_seeds", self.eval_seeds, 0, MAX_SEED, MAX_EVAL_SEEDS)
         for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds", "tau",
                      "action_noise"):  # fmt: skip
-            value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            validation.real_number(name, getattr(self, name))
         for name in ("tensorboard", "resume", "overwrite"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            validation.boolean(name, getattr(self, name))
         check_run_name(self.run_name)
         if not isinstance(self.out, str) or not self.out:
             raise ValueError(f"out must be a folder path, got {self.out!r}")
@@ -227,7 +213,7 @@ class TrainConfig:
 
     def _check_off_policy(self) -> None:
         """The SAC/TD3 fields (checked whatever the algorithm, so a sweep fails early)."""
-        if not _is_int(self.gradient_steps) or not (
+        if not validation.is_integer(self.gradient_steps) or not (
             self.gradient_steps >= 1 or self.gradient_steps == -1
         ):
             raise ValueError(
