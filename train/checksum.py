@@ -43,7 +43,7 @@ def tensors_sha256(tensors: Mapping[str, Any]) -> str:
     for name in sorted(tensors):
         values = as_array(tensors[name])
         digest.update(canonical_json([name, values.dtype.name, list(values.shape)]))
-        digest.update(values.reshape(-1).view(np.uint8).tobytes())
+        digest.update(values.reshape(-1).view(np.uint8).data)  # in place: checkpoints are large
     return digest.hexdigest()
 
 
