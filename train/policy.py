@@ -328,6 +328,18 @@ def load_policy(path: str | Path) -> tuple[Any, dict[str, Any]]:
     return policy, recipe
 
 
+def _read_tensors(path: Path, load_file: Any) -> dict[str, Any]:
+    """The tensor table of the weights file ``path``, read by safetensors' ``load_file``.
+
+    Raises:
+        ValueError: One line, for a file safetensors cannot read.
+    """
+    try:
+        return dict(load_file(str(path)))
+    except Exception as exc:  # safetensors raises its own error types
+        raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
+
+
 def _checked_weights(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """The untrained network, the recipe and the weights, checked to fit and to be sane."""
     from safetensors.torch import load_file
@@ -335,10 +347,7 @@ def _checked_weights(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     recipe = _read_recipe(path)
     source = str(recipe_path(path))
     policy = build_policy(recipe.get("policy", {}), source, recipe_task(recipe, source))
-    try:
-        weights = load_file(str(path))
-    except Exception as exc:  # safetensors raises its own error types
-        raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
+    weights = _read_tensors(path, load_file)
     expected = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch."))
                 for k, v in policy.state_dict().items()}  # fmt: skip
     _check_weights(path, expected, weights)
@@ -381,10 +390,7 @@ def load_actor(path: str | Path) -> tuple[MlpActor, dict[str, Any]]:
     task = recipe_task(recipe, source)
     algo, kwargs = _checked_section(recipe.get("policy", {}), source, task)
     obs_space, action_space = task_spaces(task)
-    try:
-        weights = load_file(str(path))
-    except Exception as exc:  # safetensors raises its own error types
-        raise ValueError(f"{path}: unreadable policy weights ({exc})") from None
+    weights = _read_tensors(path, load_file)
     shapes = mlp_policy_shapes(algo, kwargs["net_arch"], obs_space.shape[0],
                                action_space.shape[0])  # fmt: skip
     _check_weights(path, {k: (shape, "float32") for k, shape in shapes.items()}, weights)
