@@ -23,7 +23,7 @@ import shutil
 import signal
 import tempfile
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
@@ -126,6 +126,15 @@ def output_path(text: str, what: str = "output path") -> Path:
     return Path(text)
 
 
+def _missing_folders(folder: Path) -> list[Path]:
+    """``folder`` and those of its ancestors that do not exist, innermost first."""
+    missing: list[Path] = []
+    while not os.path.lexists(folder) and folder.parent != folder:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
 def prove_writable(folder: str | Path, what: str = "output folder") -> Path:
     """Prove that ``folder`` can take new files: create what is missing of it and a probe file.
 
@@ -137,11 +146,8 @@ def prove_writable(folder: str | Path, what: str = "output folder") -> Path:
         ValueError: A one-line reason naming the path.
     """
     folder = Path(folder)
-    missing: list[Path] = []
-    existing = folder
-    while not os.path.lexists(existing) and existing.parent != existing:
-        missing.append(existing)
-        existing = existing.parent
+    missing = _missing_folders(folder)
+    existing = missing[-1].parent if missing else folder
     if not existing.is_dir():
         kind = "a file" if existing.is_file() else "a special file"
         where = f"{what} {str(folder)!r}" + ("" if existing == folder else f": {str(existing)!r}")
@@ -391,12 +397,7 @@ class StagedOutputs:
 
     def _files(self) -> Path:
         if self.staging is None:
-            missing = []
-            folder = self.folder
-            while not folder.exists():
-                missing.append(folder)
-                folder = folder.parent
-            for path in reversed(missing):
+            for path in reversed(_missing_folders(self.folder)):
                 path.mkdir()
                 self._created.append(path)
             self.staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.folder))
@@ -462,3 +463,24 @@ class StagedOutputs:
             return f"{command}: interrupted after its outputs in {self._named} were complete"
         return (f"{command}: interrupted; it wrote nothing, and {self._named} holds what it "
                 "held before")  # fmt: skip
+
+
+def write_report(
+    out: Path,
+    names: tuple[str, str, str],
+    json_text: str,
+    markdown: str,
+    plot: Callable[[Path], Path | None],
+) -> list[Path]:
+    """A report's JSON, markdown and plot (``names``, in that order) into ``out``, together.
+
+    ``plot(path)`` draws into ``path``, or returns None when there is nothing to draw; an
+    earlier run's plot is then removed, so it never stands beside the new numbers. Returns the
+    files written.
+    """
+    paths = [out / name for name in names]
+    with StagedOutputs(out, owned=names) as stage:
+        write_text(stage.path(paths[0]), json_text)
+        write_text(stage.path(paths[1]), markdown)
+        drawn = plot(stage.path(paths[2]))
+    return paths[:2] + ([paths[2]] if drawn is not None else [])

@@ -43,7 +43,7 @@ import numpy as np
 
 from dzarm.envs import validation
 from dzarm.envs.validation import brief
-from dzarm.eval.files import StagedOutputs, write_text
+from dzarm.eval import files
 from dzarm.eval.metrics import EpisodeMetrics
 from dzarm.train.config import MAX_SEED
 from dzarm.train.sweep import ManifestError, cells_dir, check_manifest, read_manifest, read_result
@@ -601,13 +601,10 @@ def write_report(report: dict[str, Any], out: str | Path, command: str) -> list[
     """Write ``benchmark.json``, ``benchmark.md`` and ``learning_curves.png`` into ``out``."""
     from dzarm.eval.metrics import nan_to_none
 
-    out = Path(out)
-    paths = [out / name for name in REPORT_FILES]
-    with StagedOutputs(out, owned=REPORT_FILES) as stage:  # all three appear together
-        write_text(stage.path(paths[0]), json.dumps(nan_to_none(report), indent=2) + "\n")
-        write_text(stage.path(paths[1]), render_markdown(report, command))
-        curves = plot_curves(report, stage.path(paths[2]))
-    return paths[:2] + ([paths[2]] if curves else [])
+    return files.write_report(Path(out), REPORT_FILES,
+                              json.dumps(nan_to_none(report), indent=2) + "\n",
+                              render_markdown(report, command),
+                              lambda path: plot_curves(report, path))  # fmt: skip
 
 
 # --- running ---------------------------------------------------------------------------------

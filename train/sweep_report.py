@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.eval.files import StagedOutputs, write_text
+from dzarm.eval import files
 from dzarm.train.sweep import (
     MissingDependency,
     cells_dir,
@@ -301,9 +301,6 @@ def write_report(out: str | Path) -> list[Path]:
     """Write ``sweep.json``, ``sweep.md`` and ``learning_curves.png`` into ``out``."""
     out = Path(out)
     doc = sweep_document(out)
-    paths = [out / name for name in REPORT_FILES]
-    with StagedOutputs(out, owned=REPORT_FILES) as stage:  # all three appear together
-        write_text(stage.path(paths[0]), json.dumps(doc, indent=2, allow_nan=False) + "\n")
-        write_text(stage.path(paths[1]), markdown(doc))
-        png = learning_curves(doc, stage.path(paths[2]))
-    return paths[:2] + ([paths[2]] if png is not None else [])
+    return files.write_report(out, REPORT_FILES,
+                              json.dumps(doc, indent=2, allow_nan=False) + "\n", markdown(doc),
+                              lambda path: learning_curves(doc, path))  # fmt: skip
