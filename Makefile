@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint install bench clean
+.PHONY: run test lint install speed bench clean
 
 # The install ends by compiling the numba kernels into numba's cache (dzarm.eval.warmup, ~20 s
 # of CPU), so that the first `make run` does not.
@@ -39,8 +39,12 @@ lint: $(STAMP)
 test: lint
 	CI=1 $(BIN)/python -m pytest -q
 
-bench: $(STAMP)
-	$(BIN)/python scripts/bench_single_env.py
+# The single-env comparison of `dzarm speed` alone (against Acrobot-v1).
+speed: $(STAMP)
+	$(BIN)/python scripts/speed_single_env.py
+
+bench: speed
+	@echo "make bench is the old name of make speed"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

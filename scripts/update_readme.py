@@ -4,7 +4,8 @@
 - the paper comparison table, from ``docs/paper/results.md`` (written by
   ``dzarm eval --out docs/paper --no-rerun``);
 - the test-set table, from ``docs/test-set/results.md`` (the command is in README.md);
-- the benchmark targets, from ``BENCHMARKS.md`` (written by ``dzarm bench --out BENCHMARKS.md``);
+- the simulator's speed targets, from ``docs/speed.md`` (written by
+  ``dzarm speed --out docs/speed.md``);
 - the RL benchmark's tables and learning curves, from ``docs/benchmark/benchmark.md`` (written
   by ``dzarm benchmark --out docs/benchmark``).
 """
@@ -29,14 +30,14 @@ def replace_block(text: str, name: str, content: str) -> str:
     return re.sub(pattern, lambda _: f"{start}\n{content.strip()}\n{end}", text, flags=re.S)
 
 
-def bench_targets(markdown: str) -> str:
-    """The Targets table of BENCHMARKS.md and the line saying when and how it was measured."""
+def speed_targets(markdown: str) -> str:
+    """The Targets table of docs/speed.md and the line saying when and how it was measured."""
     table = markdown.split("## Targets", 1)[1].split("\n## ", 1)[0].strip()
     date = re.search(r"^- Date: (.+)$", markdown, flags=re.M)
     roofline = re.search(r"\*\*([\d,]+) arm-steps/s\*\*", markdown)
     when = date.group(1) if date else "(no date)"
     roof = f"; roofline {roofline.group(1)} arm-steps/s on one core" if roofline else ""
-    return f"{table}\n\nMeasured {when} by `dzarm bench --out BENCHMARKS.md`{roof}."
+    return f"{table}\n\nMeasured {when} by `dzarm speed --out docs/speed.md`{roof}."
 
 
 def benchmark_tables(markdown: str) -> str:
@@ -52,7 +53,7 @@ def render(text: str) -> str:
     new = replace_block(text, "scenario-table", scenario_table())
     new = replace_block(new, "paper-table", (ROOT / "docs/paper/results.md").read_text())
     new = replace_block(new, "test-table", (ROOT / "docs/test-set/results.md").read_text())
-    new = replace_block(new, "bench-targets", bench_targets((ROOT / "BENCHMARKS.md").read_text()))
+    new = replace_block(new, "speed-targets", speed_targets((ROOT / "docs/speed.md").read_text()))
     report = (ROOT / "docs/benchmark/benchmark.md").read_text()
     return replace_block(new, "benchmark-tables", benchmark_tables(report))
 

@@ -1,4 +1,4 @@
-"""``dzarm bench``: the roofline kernel's physics, the targets, a tiny run, and flag errors."""
+"""``dzarm speed``: the roofline kernel's physics, the targets, a tiny run, and flag errors."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dzarm.eval import bench
-from dzarm.eval.cli import build_parser, main, parse_sizes
+from dzarm.eval import speed, speed_envs, speed_suite
+from dzarm.train.cli import build_parser, main, parse_sizes
 from dzarm.eval.roofline import PlantArrays, torque_table
 
-TRACKED = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+TRACKED = Path(__file__).resolve().parent.parent / "docs" / "speed.md"
 TINY = ["--steps", "200", "--resets", "20", "--sizes", "1,8", "--arm-steps", "1000",
         "--repeats", "1", "--skip-train"]  # fmt: skip
 
@@ -33,16 +33,16 @@ def _number(cell: str) -> float:
 
 
 def test_defaults() -> None:
-    args = build_parser().parse_args(["bench"])
-    assert args.out == Path("results/BENCHMARKS.md") == bench.DEFAULT_OUT
+    args = build_parser().parse_args(["speed"])
+    assert args.out == Path("results/SPEED.md") == speed.DEFAULT_OUT
     assert args.sizes == [1, 4, 16, 64, 256, 1024, 4096, 16384]
     assert (args.steps, args.resets, args.arm_steps, args.repeats) == (10_000, 10_000, 10**6, 3)
     assert args.train_rollouts == 1 and not args.skip_suite and not args.skip_train
     assert parse_sizes(" 4, 1,4") == [4, 1]
-    assert [bench.vector_steps(n, 10**6) for n in (1, 256, 16384)] == [2000, 2000, 61]
-    assert bench.vector_steps(10**6, 1000) == bench.MIN_VECTOR_STEPS
-    assert [bench.kernel_steps(n, 10**6) for n in (1, 16, 10**7)] == [200_000, 62_500, 10]
-    assert bench.plot_path(Path("a/B.md")) == Path("a/B.png")
+    assert [speed.vector_steps(n, 10**6) for n in (1, 256, 16384)] == [2000, 2000, 61]
+    assert speed.vector_steps(10**6, 1000) == speed.MIN_VECTOR_STEPS
+    assert [speed.kernel_steps(n, 10**6) for n in (1, 16, 10**7)] == [200_000, 62_500, 10]
+    assert speed.plot_path(Path("a/B.md")) == Path("a/B.png")
 
 
 KERNEL_CASES = [("paper", 1), ("wide-deadzone", 1), ("weak-actuator", 3), ("payload", 2)]
@@ -97,7 +97,7 @@ def test_timed_kernel_restarts_its_arms_each_episode(monkeypatch: pytest.MonkeyP
 
     monkeypatch.setattr(roofline, "EPISODE_STEPS", 10)
     monkeypatch.setattr(roofline.PlantArrays, "run", spy)
-    assert bench.interleaved_rates([(3.0 * 25, roofline.kernel_run(3, 25))], repeats=2)[0] > 0
+    assert speed.interleaved_rates([(3.0 * 25, roofline.kernel_run(3, 25))], repeats=2)[0] > 0
     assert calls[1:] == [(0.0, 10), (0.0, 10), (0.0, 5)] * 2  # after the warm-up call
 
 
@@ -114,35 +114,35 @@ def test_per_arm_arrays_counts_shared_memory_once() -> None:
     opaque = SimpleNamespace(x=np.zeros(5))  # not a project class: not walked into
     outer.__dict__.update(inner=inner, state=np.zeros((5, 4)), other=np.zeros((4, 5)),
                           view_only=np.zeros((5, 3))[:, :1], opaque=opaque)  # fmt: skip
-    found = bench.per_arm_arrays(outer, 5)
+    found = speed.per_arm_arrays(outer, 5)
     assert found == {"inner.packed": 240, "state": 160, "view_only": 120}
 
 
-def _sizes(kernel: float, closed: float) -> list[bench.SizeResult]:
-    return [bench.SizeResult(bench.TARGET_N, 10, kernel, 50, closed, closed)]
+def _sizes(kernel: float, closed: float) -> list[speed.SizeResult]:
+    return [speed.SizeResult(speed.TARGET_N, 10, kernel, 50, closed, closed)]
 
 
-def _result(**fields: Any) -> bench.BenchResult:
-    return bench.BenchResult("dzarm bench", "today", {}, 1000, 1, **fields)
+def _result(**fields: Any) -> speed.SpeedResult:
+    return speed.SpeedResult("dzarm speed", "today", {}, 1000, 1, **fields)
 
 
 def test_targets_pass_fail() -> None:
     passing = _result(
         sizes=_sizes(4e6, 2e6),  # exactly 50 %
-        single=bench.SingleEnvResult(1, 1, arm_sample=30.0, arm_small=1.0, acrobot=10.0),
-        resets=bench.ResetResult(1, arm=1e5, arm_seeded=1.0, acrobot=1.0, acrobot_seeded=1.0),
-        suite=bench.SuiteResult(
+        single=speed.SingleEnvResult(1, 1, arm_sample=30.0, arm_small=1.0, acrobot=10.0),
+        resets=speed.ResetResult(1, arm=1e5, arm_seeded=1.0, acrobot=1.0, acrobot_seeded=1.0),
+        suite=speed.SuiteResult(
             ["a"], [0], ["hinf"], 1, 10, seconds=2.0, per_scenario_seconds=10.0
         ),
         seconds=119.0,
         default_run=True,
     )
-    assert [t.met for t in bench.targets(passing)] == [True] * 6
+    assert [t.met for t in speed.targets(passing)] == [True] * 6
     failing = _result(
         sizes=_sizes(4e6, 1.99e6),
-        single=bench.SingleEnvResult(1, 1, arm_sample=29.9, arm_small=1e9, acrobot=10.0),
-        resets=bench.ResetResult(1, arm=99_999, arm_seeded=1e9, acrobot=1.0, acrobot_seeded=1.0),
-        suite=bench.SuiteResult(
+        single=speed.SingleEnvResult(1, 1, arm_sample=29.9, arm_small=1e9, acrobot=10.0),
+        resets=speed.ResetResult(1, arm=99_999, arm_seeded=1e9, acrobot=1.0, acrobot_seeded=1.0),
+        suite=speed.SuiteResult(
             ["a"],
             [0],
             ["hinf"],
@@ -154,23 +154,23 @@ def test_targets_pass_fail() -> None:
         seconds=120.0,
         default_run=True,
     )
-    assert [t.met for t in bench.targets(failing)] == [False] * 6
+    assert [t.met for t in speed.targets(failing)] == [False] * 6
     # the speed-up is over the quoted baseline, whatever the same-run per-scenario path took
-    fast = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=1.1)
-    assert [t.met for t in bench.targets(_result(suite=fast))[:2]] == [True, True]
-    limit = bench.SUITE_BASELINE_SECONDS / bench.TARGET_SUITE_SPEEDUP
-    edge = bench.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=limit * 1.001)
-    assert bench.targets(_result(suite=edge))[1].met is False
+    fast = speed.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=1.1)
+    assert [t.met for t in speed.targets(_result(suite=fast))[:2]] == [True, True]
+    limit = speed.SUITE_BASELINE_SECONDS / speed.TARGET_SUITE_SPEEDUP
+    edge = speed.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=limit * 1.001)
+    assert speed.targets(_result(suite=edge))[1].met is False
     # nothing measured, or not the default settings: no verdict, not a pass
-    empty = bench.targets(_result(seconds=5.0))
+    empty = speed.targets(_result(seconds=5.0))
     assert [t.met for t in empty] == [None] * 6
     assert all(t.measured == "—" for t in empty[:5]) and "not the defaults" in empty[5].measured
-    no_target_size = _result(sizes=[bench.SizeResult(16, 10, 4e6, 50, 4e6, 4e6)])
-    assert bench.targets(no_target_size)[4].met is None
+    no_target_size = _result(sizes=[speed.SizeResult(16, 10, 4e6, 50, 4e6, 4e6)])
+    assert speed.targets(no_target_size)[4].met is None
 
 
 class FakeClock:
-    """The ``time`` of :mod:`dzarm.eval.bench` in a test: it moves only when the fake work says
+    """The ``time`` of ``dzarm speed``'s timers in a test: it moves only when the fake work says
     it took time (``sleep``), so the timers' figures are exact and nothing sleeps."""
 
     def __init__(self) -> None:
@@ -186,7 +186,8 @@ class FakeClock:
 @pytest.fixture
 def clock(monkeypatch: pytest.MonkeyPatch) -> FakeClock:
     fake = FakeClock()
-    monkeypatch.setattr(bench, "time", fake)
+    monkeypatch.setattr(speed_suite, "time", fake)
+    monkeypatch.setattr(speed_envs, "time", fake)
     return fake
 
 
@@ -233,26 +234,26 @@ class _FakeModel:
 
 def test_training_split_times_each_part_and_unwraps(clock: FakeClock) -> None:
     model = _FakeModel(clock)
-    result = bench.time_training(model, hold=20, rollouts=2)
+    result = speed.time_training(model, hold=20, rollouts=2)
     assert result.agent_steps == 12 and result.arm_steps == 240 and result.rollouts == 2
     assert result.simulation == 6 * STEP and result.inference == 6 * FORWARD  # the timed 2 only
     assert result.updates == 2 * UPDATE
     assert result.simulation + result.inference + result.updates == result.seconds
-    made = bench.TrainingResult(2, 3, 20, 1, 6, 1.0, simulation=0.2, inference=0.5, updates=0.1)
+    made = speed.TrainingResult(2, 3, 20, 1, 6, 1.0, simulation=0.2, inference=0.5, updates=0.1)
     assert made.bottleneck.startswith("policy inference") and made.other == pytest.approx(0.2)
     assert sum(s for _, s in result.parts()) == pytest.approx(result.seconds)
     assert "train" not in vars(model) and "step" not in vars(model.env)  # wrappers removed
     with pytest.raises(ValueError, match="rollouts must be >= 1"):
-        bench.time_training(model, hold=1, rollouts=0)
+        speed.time_training(model, hold=1, rollouts=0)
 
 
 def test_training_split_on_a_real_ppo_run() -> None:
-    from dzarm.eval.cli import residual_training
+    from dzarm.train.train import residual_training
     from dzarm.train.config import TrainConfig
 
     config = TrainConfig(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, eval_every=0)
     model, hold = residual_training(config)
-    result = bench.time_training(model, hold, rollouts=1)
+    result = speed.time_training(model, hold, rollouts=1)
     assert result.agent_steps == 32 and hold == config.hold
     assert min(result.simulation, result.inference, result.updates) > 0
 
@@ -268,31 +269,31 @@ def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
     from dzarm.envs import TEST_SET, get_scenario
 
     short = replace(get_scenario(TEST_SET[0]), episode_seconds=0.2)
-    monkeypatch.setattr(bench, "suite_config", lambda: ([short], [0], ["hinf"]))
-    monkeypatch.setattr(bench, "MEMORY_ARMS", 8)
+    monkeypatch.setattr(speed_suite, "suite_config", lambda: ([short], [0], ["hinf"]))
+    monkeypatch.setattr(speed_envs, "MEMORY_ARMS", 8)
     tracked = hashlib.sha256(TRACKED.read_bytes()).hexdigest()
-    monkeypatch.chdir(tmp_path)  # the default --out is relative: results/BENCHMARKS.md here
-    argv = ["bench", *TINY]
+    monkeypatch.chdir(tmp_path)  # the default --out is relative: results/SPEED.md here
+    argv = ["speed", *TINY]
     assert main(argv) == 0
     assert hashlib.sha256(TRACKED.read_bytes()).hexdigest() == tracked
-    out, png = tmp_path / "results" / "BENCHMARKS.md", tmp_path / "results" / "BENCHMARKS.png"
+    out, png = tmp_path / "results" / "SPEED.md", tmp_path / "results" / "SPEED.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     captured = capsys.readouterr()
     assert "roofline (plant kernel, 1 core)" in captured.out and "targets:" in captured.out
-    assert "wrote results/BENCHMARKS.md and results/BENCHMARKS.png" in captured.out
-    assert "dzarm bench:" in captured.err and "100%" in captured.err  # plain progress lines
+    assert "wrote results/SPEED.md and results/SPEED.png" in captured.out
+    assert "dzarm speed:" in captured.err and "100%" in captured.err  # plain progress lines
 
     md = out.read_text()
-    assert md.startswith("# Benchmarks\n")
+    assert md.startswith("# Simulator speed\n")
     assert f"Regenerate with `{shlex.join(['dzarm', *argv])}`" in md
-    assert "](BENCHMARKS.png)" in md
+    assert "](SPEED.png)" in md
     assert re.search(r"^- Date: \d{4}-\d\d-\d\d \d\d:\d\d UTC$", md, re.M)
     for word in ("Machine:", "cores", "shared", "numba", "torch", "stable-baselines3"):
         assert word in md, word
 
     goals = {row[0]: row for row in _table(md, "Targets")}
     assert len(goals) == 6 and all(row[3] in ("yes", "**no**", "—") for row in goals.values())
-    assert goals["whole dzarm bench run (default settings)"][3] == "—"  # tiny, not the defaults
+    assert goals["whole dzarm speed run (default settings)"][3] == "—"  # tiny, not the defaults
 
     sizes = _table(md, "Arm-steps/s against N")
     roofline = max(_number(row[1]) for row in sizes)
@@ -316,7 +317,7 @@ def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
     assert all(_number(row[2]) > 0 for row in resets)
 
     memory = _table(md, "Memory per arm")
-    assert [row[0] for row in memory] == list(bench.MEMORY_SCENARIOS)
+    assert [row[0] for row in memory] == list(speed.MEMORY_SCENARIOS)
     paper, randomized = (_number(row[2]) for row in memory)
     assert paper >= 32 + 8 + 80  # at least state, time and observation
     assert randomized - paper >= bench_noise_block_bytes()  # sensor noise has its blocks
@@ -346,10 +347,10 @@ def test_skip_suite_still_writes_the_section(
     def no_suite() -> None:
         raise AssertionError("the suite ran despite --skip-suite")
 
-    monkeypatch.setattr(bench, "time_test_suite", no_suite)
-    monkeypatch.setattr(bench, "MEMORY_ARMS", 4)
+    monkeypatch.setattr(speed, "time_test_suite", no_suite)
+    monkeypatch.setattr(speed_envs, "MEMORY_ARMS", 4)
     out = tmp_path / "B.md"
-    argv = ["bench", "--steps", "100", "--resets", "5", "--sizes", "2", "--arm-steps", "1",
+    argv = ["speed", "--steps", "100", "--resets", "5", "--sizes", "2", "--arm-steps", "1",
             "--repeats", "1", "--skip-suite", "--skip-train", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     assert "test suite: skipped" in capsys.readouterr().out
@@ -379,7 +380,7 @@ def test_bad_flags_exit_2_with_one_line(
     flags: list[str], expect: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     with pytest.raises(SystemExit) as exc:
-        main(["bench", *flags])
+        main(["speed", *flags])
     assert exc.value.code == 2
     captured = capsys.readouterr()
     assert captured.out == "" and len(captured.err.strip().splitlines()) == 1, captured.err
@@ -388,17 +389,17 @@ def test_bad_flags_exit_2_with_one_line(
 
 
 def test_out_must_not_be_a_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "--out", str(tmp_path)]) == 2
+    assert main(["speed", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err
-    assert err.startswith("dzarm bench: error: --out")
+    assert err.startswith("dzarm speed: error: --out")
 
 
 def test_plot_path_must_not_be_a_directory(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     (tmp_path / "B.png").mkdir()
-    assert main(["bench", "--out", str(tmp_path / "B.md")]) == 2
+    assert main(["speed", "--out", str(tmp_path / "B.md")]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "is a folder" in err and "plot" in err
 
@@ -412,7 +413,7 @@ def test_the_timed_suite_is_the_best_of_its_repeats(
     from dzarm.envs import TEST_SET, get_scenario
 
     short = replace(get_scenario(TEST_SET[0]), episode_seconds=0.05)
-    monkeypatch.setattr(bench, "suite_config", lambda: ([short], [0], ["hinf"]))
+    monkeypatch.setattr(speed_suite, "suite_config", lambda: ([short], [0], ["hinf"]))
     calls: list[float] = []
     real = harness.evaluate
 
@@ -424,7 +425,7 @@ def test_the_timed_suite_is_the_best_of_its_repeats(
         return out
 
     monkeypatch.setattr(harness, "evaluate", slower_each_time)
-    result = bench.time_test_suite(per_scenario=False, traced=False, repeats=3)
+    result = speed.time_test_suite(per_scenario=False, traced=False, repeats=3)
     assert len(calls) == 3 and result.episodes == 1
     assert result.seconds == min(calls) == 0.0625 < calls[0]
 
@@ -442,30 +443,30 @@ def test_interleaved_rates_take_turns_and_keep_each_best(monkeypatch: pytest.Mon
         return go
 
     with monkeypatch.context() as mp:
-        mp.setattr(bench, "time", clock)
-        a, b = bench.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
+        mp.setattr(speed_envs, "time", clock)
+        a, b = speed.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
     assert calls == ["a", "b"] * 3
     assert a == pytest.approx(1 / 0.005) and b == pytest.approx(2 / 0.01)  # each fastest turn
-    assert bench.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
+    assert speed.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
 
 
 def test_ctrl_c_while_writing_keeps_the_earlier_markdown_and_plot(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The markdown and its plot appear together: a Ctrl-C in the plot keeps both old files."""
-    monkeypatch.setattr(bench, "MEMORY_ARMS", 4)
+    monkeypatch.setattr(speed_envs, "MEMORY_ARMS", 4)
     out = tmp_path / "B.md"
     out.write_text("old markdown")
-    bench.plot_path(out).write_bytes(b"old plot")
+    speed.plot_path(out).write_bytes(b"old plot")
 
     def interrupted(result: object, path: Path) -> Path:
         path.write_bytes(b"half a plot")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(bench, "write_plot", interrupted)
-    assert main(["bench", *TINY, "--skip-suite", "--out", str(out)]) == 130
+    monkeypatch.setattr(speed, "write_plot", interrupted)
+    assert main(["speed", *TINY, "--skip-suite", "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1] == f"dzarm bench: interrupted; it wrote nothing, and {tmp_path} holds what it " \
+    assert err[-1] == f"dzarm speed: interrupted; it wrote nothing, and {tmp_path} holds what it " \
         "held before"  # fmt: skip
-    assert out.read_text() == "old markdown" and bench.plot_path(out).read_bytes() == b"old plot"
+    assert out.read_text() == "old markdown" and speed.plot_path(out).read_bytes() == b"old plot"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["B.md", "B.png"]

@@ -246,7 +246,7 @@ def test_a_smoke_protocol_run_produces_the_full_table(
     Smaller still than ``--smoke``'s budgets, and the four sweeps share one Ray instance: its
     worker imports torch and SB3 once, not once per sweep.
     """
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     # one rollout of 4 arms x 64 steps, one final validation episode, episodes just past the 2 s
     # that the error skips

@@ -15,10 +15,10 @@ import pytest
 
 from dzarm.controllers import CONTROLLERS
 from dzarm.envs import SCENARIOS, TEST_SET
-from dzarm.eval.cli import (
+from dzarm.train.cli import (
     DEFAULT_CONTROLLERS,
-    _controller_arg,
-    _scenario_arg,
+    controller_list,
+    scenario_list,
     build_parser,
     main,
     parse_seeds,
@@ -33,7 +33,7 @@ FIGURES = (
 
 def _console_script() -> list[str]:
     script = Path(sys.executable).with_name("dzarm")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "dzarm.eval.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "dzarm.train.cli"]
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -62,23 +62,23 @@ def test_parse_seeds_rejects_bad_input(text: str) -> None:
 
 
 def test_scenario_sets_expand() -> None:
-    assert _scenario_arg("test") == list(TEST_SET)
+    assert scenario_list("test") == list(TEST_SET)
     assert len(TEST_SET) > 0 and all(name.startswith("test-") for name in TEST_SET)
-    assert _scenario_arg("all") == list(SCENARIOS)
-    assert _scenario_arg("paper,test") == ["paper", *TEST_SET]
-    assert _scenario_arg("paper, long,paper") == ["paper", "long"]  # stripped, de-duplicated
+    assert scenario_list("all") == list(SCENARIOS)
+    assert scenario_list("paper,test") == ["paper", *TEST_SET]
+    assert scenario_list("paper, long,paper") == ["paper", "long"]  # stripped, de-duplicated
     with pytest.raises(argparse.ArgumentTypeError, match="valid: paper"):
-        _scenario_arg("paper,nope")
+        scenario_list("paper,nope")
     with pytest.raises(argparse.ArgumentTypeError, match="empty"):
-        _scenario_arg("paper,,long")
+        scenario_list("paper,,long")
 
 
 def test_controller_names() -> None:
-    assert _controller_arg("hinf,case1+v") == ["hinf", "case1+v"]
+    assert controller_list("hinf,case1+v") == ["hinf", "case1+v"]
     with pytest.raises(
         argparse.ArgumentTypeError, match=re.escape("valid: " + ", ".join(CONTROLLERS))
     ):
-        _controller_arg("nope")
+        controller_list("nope")
 
 
 def test_defaults_are_the_paper_comparison() -> None:
@@ -224,7 +224,7 @@ def test_ctrl_c_during_eval_is_one_line_and_keeps_old_results(
 def test_view_web_serves_on_localhost_unless_told(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import dzarm.eval.cli as cli
+    import dzarm.train.cli as cli
 
     rrd = tmp_path / "x.rrd"
     rrd.write_bytes(b"")
@@ -403,7 +403,7 @@ def test_a_killed_runs_staging_is_never_read_as_results(
 
 def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     """Make every subcommand's work fail loudly: a preflight must stop before it."""
-    import dzarm.eval.bench as bench
+    import dzarm.eval.speed as speed
     import dzarm.eval.harness as harness
     import dzarm.train.benchmark as benchmark
     import dzarm.train.sweep as sweep
@@ -412,7 +412,7 @@ def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     def ran(*args: object, **kwargs: object) -> None:
         raise AssertionError("the work ran before the preflight refused the path")
 
-    for module, name in ((harness, "evaluate"), (bench, "run_benchmarks"), (sweep, "run_sweep"),
+    for module, name in ((harness, "evaluate"), (speed, "measure"), (sweep, "run_sweep"),
                          (benchmark, "run_benchmark"), (train, "train")):  # fmt: skip
         monkeypatch.setattr(module, name, ran)
 
@@ -435,7 +435,7 @@ UNWRITABLE = [
     (["eval", "--out", "/sys/x"], "cannot create '/sys/x'"),
     (["eval", "--json", "/proc/r.json"], "cannot write in it"),
     (["eval", "--rerun", "/sys/x.rrd"], "cannot write in it"),
-    (["bench", "--out", "/sys/x/B.md"], "cannot create '/sys/x'"),
+    (["speed", "--out", "/sys/x/B.md"], "cannot create '/sys/x'"),
     (["benchmark", "--out", "/proc/no/such"], "cannot create '/proc/no'"),
     (["sweep", "--grid", "seed=0", "--out", "/sys/x"], "cannot create '/sys/x'"),
     (["train", "--out", "/sys/x"], "cannot create '/sys/x'"),
@@ -490,14 +490,14 @@ def test_other_subcommands_refuse_colliding_outputs(
     root = Path(__file__).resolve().parent.parent
     monkeypatch.chdir(root)  # the protocol names its manifests from the root
     png = str(tmp_path / "B.png")
-    assert "would overwrite the plot" in _one_error_line(["bench", "--out", png], capsys)
+    assert "would overwrite the plot" in _one_error_line(["speed", "--out", png], capsys)
     assert "sweep folder of learned row" in _one_error_line(
         ["benchmark", "--out", "runs/benchmark-ppo"], capsys
     )
 
 
 EMPTY = [["eval", "--out", ""], ["eval", "--json", ""], ["eval", "--rerun", " "],
-         ["bench", "--out", ""], ["benchmark", "--out", ""], ["sweep", "x.toml", "--out", ""],
+         ["speed", "--out", ""], ["benchmark", "--out", ""], ["sweep", "x.toml", "--out", ""],
          ["train", "--out", ""]]  # fmt: skip
 
 

@@ -15,9 +15,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import dzarm.eval.bench as bench
+import dzarm.eval.speed as speed
 import dzarm.eval.harness as harness
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 
 CASES: dict[str, int] = {}
 """Generated cases per command and outcome; the last test checks the total."""
@@ -124,8 +124,8 @@ def test_eval_flags(root: Path, data: st.DataObject, monkeypatch: pytest.MonkeyP
 def test_bench_flags(
     root: Path, flags: list[tuple[str, Any]], data: st.DataObject, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(bench, "run_benchmarks", _stub)
-    argv = ["bench"]
+    monkeypatch.setattr(speed, "measure", _stub)
+    argv = ["speed"]
     for flag, values in flags:
         argv.append(flag)
         if values is None:
@@ -134,7 +134,7 @@ def test_bench_flags(
         elif values:
             argv.append(data.draw(st.sampled_from(values)))
     outcome = _outcome(argv)
-    CASES[f"bench {outcome}"] = CASES.get(f"bench {outcome}", 0) + 1
+    CASES[f"speed {outcome}"] = CASES.get(f"speed {outcome}", 0) + 1
 
 
 TRAIN_VALUES = {
@@ -180,7 +180,7 @@ def test_cases_were_generated_and_every_outcome_occurs() -> None:
     print(f"\nCLI fuzz cases: {total} {dict(sorted(CASES.items()))}")
     assert total >= 900
     assert CASES.get("eval refused", 0) > 50 and CASES.get("eval reached", 0) > 20
-    assert CASES.get("bench refused", 0) > 20 and CASES.get("bench reached", 0) > 5
+    assert CASES.get("speed refused", 0) > 20 and CASES.get("speed reached", 0) > 5
     assert CASES.get("train refused", 0) > 50 and CASES.get("train reached", 0) > 5
 
 
@@ -245,7 +245,7 @@ def test_no_flag_of_any_subcommand_ends_in_a_traceback(
     import dzarm.train.sweep as sw
     import dzarm.train.train as training
 
-    for module, name in ((harness, "evaluate"), (bench, "run_benchmarks"),
+    for module, name in ((harness, "evaluate"), (speed, "measure"),
                          (training, "train"), (sw, "run_sweep")):  # fmt: skip
         monkeypatch.setattr(module, name, _stub)
     (root / "empty.toml").write_text("")

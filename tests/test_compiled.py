@@ -51,7 +51,7 @@ def test_importing_the_packages_compiles_nothing() -> None:
     code = (
         "import importlib, pkgutil\n"
         "from numba.core.registry import CPUDispatcher\n"
-        "import dzarm.eval.cli, dzarm.eval.warmup, dzarm.train\n"
+        "import dzarm.train.cli, dzarm.eval.warmup, dzarm.train\n"
         f"for package in {PACKAGES!r}:\n"
         "    root = importlib.import_module(package)\n"
         "    for info in pkgutil.walk_packages(root.__path__, package + '.'):\n"

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 import dzarm.eval.figures as figures
 import dzarm.eval.harness as harness
 from dzarm.controllers import DEFAULT_BOUNDS
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 from dzarm.eval.harness import EpisodeResult, Evaluation, run_batch
 
 SECONDS = 0.6

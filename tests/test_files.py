@@ -177,7 +177,7 @@ def test_cli_refuses_bad_output_paths_before_running(tmp_path: Path) -> None:
             def boom(*a, **k):
                 raise SystemExit("evaluate ran")
             h.evaluate = boom
-            from dzarm.eval.cli import main
+            from dzarm.train.cli import main
             sys.exit(main(["eval", "--controllers", "case1", *{flags!r}]))
         """)
         done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -291,7 +291,7 @@ def test_cli_refuses_the_pickle_zip_in_one_line_and_runs_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Through ``dzarm eval``: without --trust-pickle the payload never runs, nor the eval."""
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     marker = tmp_path / "pwned"
     evil = _malicious_zip(tmp_path, marker)
@@ -413,7 +413,7 @@ def test_the_bound_leaves_the_shipped_weights_3000_times_headroom() -> None:
 def test_an_all_nan_layer_is_one_line_in_the_cli_and_nothing_runs(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     path = _copy_shipped(tmp_path)
     weights = load_file(str(path))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 from dzarm.eval.harness import Evaluation, run_episode
 from dzarm.eval.recording import CHUNK_ROWS, recording_id, write_recording
 

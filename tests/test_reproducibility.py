@@ -157,7 +157,7 @@ def test_the_paper_table_without_fma_and_avx2(tmp_path: Path) -> None:
     ):
         pytest.skip("needs glibc >= 2.33 and a CPU with FMA or AVX2 to turn off")
     root = Path(__file__).resolve().parent.parent
-    command = [sys.executable, "-m", "dzarm.eval.cli", "eval", "--out", str(tmp_path),
+    command = [sys.executable, "-m", "dzarm.train.cli", "eval", "--out", str(tmp_path),
                "--no-plots", "--no-rerun"]  # fmt: skip
     subprocess.run(command, env={**os.environ, "GLIBC_TUNABLES": GLIBC_NO_FMA}, check=True,
                    capture_output=True, timeout=900)  # fmt: skip

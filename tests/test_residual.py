@@ -855,7 +855,7 @@ def test_train_config_defaults_are_valid() -> None:
 
 def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
     # Safety flags: should validation ever let this through, the run is tiny and in tmp_path.
-    cmd = [sys.executable, "-m", "dzarm.eval.cli", "train", "--algo", "nope",
+    cmd = [sys.executable, "-m", "dzarm.train.cli", "train", "--algo", "nope",
            "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1", "--n-steps", "64",
            "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
@@ -870,7 +870,7 @@ def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
 def test_cli_resume_without_checkpoint_exits_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     argv = ["train", "--resume", "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1",
             "--n-steps", "64", "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
@@ -882,7 +882,7 @@ def test_cli_resume_without_checkpoint_exits_2(
 def test_cli_help_lists_every_train_config_field(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     monkeypatch.setenv("COLUMNS", "200")
     with pytest.raises(SystemExit) as exit_info:
@@ -928,7 +928,7 @@ def test_shipped_policy_loads_and_runs() -> None:
 def test_cli_evaluates_a_saved_policy_by_path(
     smoke_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     model = smoke_run / "final_model.safetensors"
     spec = f"residual:{model}"
@@ -948,7 +948,7 @@ def test_cli_evaluates_a_saved_policy_by_path(
 def test_cli_rejects_a_bad_policy_path_before_running(
     tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     path = tmp_path / suffix
     if suffix.startswith("no-recipe"):

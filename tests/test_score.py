@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dzarm.envs import SCENARIOS, TEST_SET
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 from dzarm.eval.harness import Evaluation, evaluate
 from dzarm.eval.metrics import EpisodeMetrics
 from dzarm.eval.report import format_table, to_json_dict

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from dzarm.envs import TEST_SET
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 from dzarm.train import sweep as sw
 from dzarm.train.benchmark import read_protocol
 from dzarm.train.sweep_report import mean_ci

@@ -28,7 +28,7 @@ from dzarm.envs.task import (
     DeadZoneArmTrackEnv,
     DeadZoneArmTrackVectorEnv,
 )
-from dzarm.eval.cli import main
+from dzarm.train.cli import main
 from dzarm.eval.harness import run_batch
 from dzarm.eval.metrics import nan_to_none
 from dzarm.train.actor import deterministic_actor

@@ -456,7 +456,7 @@ def test_off_policy_resume_mid_training_equals_uninterrupted(
 def test_cli_resume_with_changed_settings_exits_2_with_one_line(
     reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from dzarm.eval.cli import main
+    from dzarm.train.cli import main
 
     shutil.copytree(reference, tmp_path / "reference")
     argv = ["train", "--resume", "--out", str(tmp_path), "--run-name", "reference",

@@ -102,7 +102,7 @@ def test_wheel_holds_one_import_root_and_the_policy(wheel: Path) -> None:
         assert f"dzarm/{layer}/py.typed" in names
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
-    assert "dzarm = dzarm.eval.cli:main" in text and "residual = dzarm.train" in text
+    assert "dzarm = dzarm.train.cli:main" in text and "residual = dzarm.train" in text
     assert "track = dzarm.train.track" in text
 
 
@@ -150,7 +150,7 @@ def test_after_the_warmup_the_first_runs_compile_nothing(venv: Path, tmp_path: P
         "import gymnasium as gym, dzarm.envs\n"
         "env = gym.make('dzarm/DeadZoneArm-v1'); env.reset(seed=0)\n"
         "env.step(env.action_space.sample())\n"
-        "from dzarm.eval.cli import main\n"
+        "from dzarm.train.cli import main\n"
         "quick = ['--scenarios', 'test', '--seeds', '0', '--no-plots', '--no-rerun']\n"
         "analytic = ['--controllers', 'hinf,case1']\n"
         "for argv in (['eval'], ['eval', *quick, '--out', 'quick'],\n"

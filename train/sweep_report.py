@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from dzarm.eval import files
-from dzarm.train.sweep import (
+from dzarm.train.sweep_manifest import (
     MissingDependency,
     cells_dir,
     manifest_from_out,

@@ -482,3 +482,19 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     save_model(model, final, config, summary)
     print(f"wrote {final} ({summary['wall_time_s']:.0f} s)")
     return final
+
+
+def residual_training(config: TrainConfig | None = None) -> tuple[Any, int]:
+    """The SB3 model ``dzarm train`` builds for ``config`` (its defaults), and the hold.
+
+    ``dzarm speed`` times its training loop (:func:`dzarm.eval.speed_suite.time_training`).
+    """
+    import torch
+
+    from dzarm.train.vec_env import SB3VecEnv
+
+    config = TrainConfig() if config is None else config
+    torch.set_num_threads(config.threads)
+    env = SB3VecEnv(ResidualVectorEnv(config.n_envs, config.scenario, config.residual))
+    env.seed(config.seed)
+    return _make_model(config, env, None), config.hold

@@ -2,20 +2,16 @@
 
 Both go through ``gym.make`` with its default wrappers and step pre-drawn actions: the arm under
 ``action_space.sample()`` and under small torques, Acrobot-v1 under its ``action_space.sample()``.
-The measurement is :func:`dzarm.eval.bench.single_env_comparison`, the one ``dzarm bench``
-reports. Usage: ``python scripts/bench_single_env.py [--steps N] [--repeats N]``.
+The measurement is :func:`dzarm.eval.speed_envs.single_env_comparison`, the one ``dzarm speed``
+reports. Usage: ``python scripts/speed_single_env.py [--steps N] [--repeats N]``.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from dzarm.eval.bench import (
-    DEFAULT_REPEATS,
-    DEFAULT_STEPS,
-    format_single_env,
-    single_env_comparison,
-)
+from dzarm.eval.speed_envs import format_single_env, single_env_comparison
+from dzarm.eval.speed_settings import DEFAULT_REPEATS, DEFAULT_STEPS
 
 
 def main() -> None:
