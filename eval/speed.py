@@ -57,7 +57,7 @@ from dzarm.eval.speed_envs import (
     vector_steps,
     warm_up,
 )
-from dzarm.eval.speed_report import format_markdown, plot_path, write_plot
+from dzarm.eval.speed_report import format_markdown, format_text, plot_path, write_plot
 from dzarm.eval.speed_settings import (
     ACROBOT_ID,
     ARM_ID,
@@ -116,6 +116,7 @@ __all__ = [
     "MIN_KERNEL_STEPS",
     "MIN_VECTOR_STEPS",
     "SpeedResult",
+    "format_text",
     "measure",
     "plot_path",
     "speed",

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from dzarm.envs import ENV_ID, TEST_SET, get_scenario
-from dzarm.eval.cli import DEFAULT_CONTROLLERS
+from dzarm.eval.comparison import DEFAULT_CONTROLLERS
 from dzarm.eval.harness import evaluate
 from dzarm.eval.score import missing_anchors
 

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dzarm.eval import speed, speed_envs, speed_suite
-from dzarm.train.cli import build_parser, main, parse_sizes
+from dzarm.eval import speed, speed_envs, speed_report, speed_settings, speed_suite
 from dzarm.eval.roofline import PlantArrays, torque_table
+from dzarm.train.cli import build_parser, main, parse_sizes
 
 TRACKED = Path(__file__).resolve().parent.parent / "docs" / "speed.md"
 TINY = ["--steps", "200", "--resets", "20", "--sizes", "1,8", "--arm-steps", "1000",
@@ -114,12 +114,12 @@ def test_per_arm_arrays_counts_shared_memory_once() -> None:
     opaque = SimpleNamespace(x=np.zeros(5))  # not a project class: not walked into
     outer.__dict__.update(inner=inner, state=np.zeros((5, 4)), other=np.zeros((4, 5)),
                           view_only=np.zeros((5, 3))[:, :1], opaque=opaque)  # fmt: skip
-    found = speed.per_arm_arrays(outer, 5)
+    found = speed_envs.per_arm_arrays(outer, 5)
     assert found == {"inner.packed": 240, "state": 160, "view_only": 120}
 
 
 def _sizes(kernel: float, closed: float) -> list[speed.SizeResult]:
-    return [speed.SizeResult(speed.TARGET_N, 10, kernel, 50, closed, closed)]
+    return [speed.SizeResult(speed_settings.TARGET_N, 10, kernel, 50, closed, closed)]
 
 
 def _result(**fields: Any) -> speed.SpeedResult:
@@ -137,7 +137,7 @@ def test_targets_pass_fail() -> None:
         seconds=119.0,
         default_run=True,
     )
-    assert [t.met for t in speed.targets(passing)] == [True] * 6
+    assert [t.met for t in speed_report.targets(passing)] == [True] * 6
     failing = _result(
         sizes=_sizes(4e6, 1.99e6),
         single=speed.SingleEnvResult(1, 1, arm_sample=29.9, arm_small=1e9, acrobot=10.0),
@@ -154,19 +154,19 @@ def test_targets_pass_fail() -> None:
         seconds=120.0,
         default_run=True,
     )
-    assert [t.met for t in speed.targets(failing)] == [False] * 6
+    assert [t.met for t in speed_report.targets(failing)] == [False] * 6
     # the speed-up is over the quoted baseline, whatever the same-run per-scenario path took
     fast = speed.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=1.0, per_scenario_seconds=1.1)
-    assert [t.met for t in speed.targets(_result(suite=fast))[:2]] == [True, True]
-    limit = speed.SUITE_BASELINE_SECONDS / speed.TARGET_SUITE_SPEEDUP
+    assert [t.met for t in speed_report.targets(_result(suite=fast))[:2]] == [True, True]
+    limit = speed_settings.SUITE_BASELINE_SECONDS / speed_settings.TARGET_SUITE_SPEEDUP
     edge = speed.SuiteResult(["a"], [0], ["hinf"], 1, 10, seconds=limit * 1.001)
-    assert speed.targets(_result(suite=edge))[1].met is False
+    assert speed_report.targets(_result(suite=edge))[1].met is False
     # nothing measured, or not the default settings: no verdict, not a pass
-    empty = speed.targets(_result(seconds=5.0))
+    empty = speed_report.targets(_result(seconds=5.0))
     assert [t.met for t in empty] == [None] * 6
     assert all(t.measured == "—" for t in empty[:5]) and "not the defaults" in empty[5].measured
     no_target_size = _result(sizes=[speed.SizeResult(16, 10, 4e6, 50, 4e6, 4e6)])
-    assert speed.targets(no_target_size)[4].met is None
+    assert speed_report.targets(no_target_size)[4].met is None
 
 
 class FakeClock:
@@ -248,8 +248,8 @@ def test_training_split_times_each_part_and_unwraps(clock: FakeClock) -> None:
 
 
 def test_training_split_on_a_real_ppo_run() -> None:
-    from dzarm.train.train import residual_training
     from dzarm.train.config import TrainConfig
+    from dzarm.train.train import residual_training
 
     config = TrainConfig(n_envs=2, n_steps=16, batch_size=16, n_epochs=1, eval_every=0)
     model, hold = residual_training(config)
@@ -447,7 +447,7 @@ def test_interleaved_rates_take_turns_and_keep_each_best(monkeypatch: pytest.Mon
         a, b = speed.interleaved_rates([(1.0, run("a")), (2.0, run("b"))], repeats=3)
     assert calls == ["a", "b"] * 3
     assert a == pytest.approx(1 / 0.005) and b == pytest.approx(2 / 0.01)  # each fastest turn
-    assert speed.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
+    assert speed_envs.vector_arm_steps_per_second(2, 3, repeats=2) > (0.0, 0.0)
 
 
 def test_ctrl_c_while_writing_keeps_the_earlier_markdown_and_plot(

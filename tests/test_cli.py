@@ -17,11 +17,11 @@ from dzarm.controllers import CONTROLLERS
 from dzarm.envs import SCENARIOS, TEST_SET
 from dzarm.train.cli import (
     DEFAULT_CONTROLLERS,
-    controller_list,
-    scenario_list,
     build_parser,
+    controller_list,
     main,
     parse_seeds,
+    scenario_list,
 )
 
 FIGURES = (
@@ -224,12 +224,12 @@ def test_ctrl_c_during_eval_is_one_line_and_keeps_old_results(
 def test_view_web_serves_on_localhost_unless_told(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import dzarm.train.cli as cli
+    import dzarm.eval.viewer as viewer
 
     rrd = tmp_path / "x.rrd"
     rrd.write_bytes(b"")
     calls: list[list[str]] = []
-    monkeypatch.setattr(cli.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    monkeypatch.setattr(viewer.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
     assert main(["view", str(rrd), "--web"]) == 0
     assert main(["view", str(rrd), "--web", "--bind", "0.0.0.0"]) == 0
     assert [c[1:4] for c in calls] == [["--serve-web", "--bind", "127.0.0.1"],
@@ -403,8 +403,8 @@ def test_a_killed_runs_staging_is_never_read_as_results(
 
 def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     """Make every subcommand's work fail loudly: a preflight must stop before it."""
-    import dzarm.eval.speed as speed
     import dzarm.eval.harness as harness
+    import dzarm.eval.speed as speed
     import dzarm.train.benchmark as benchmark
     import dzarm.train.sweep as sweep
     import dzarm.train.train as train

@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import dzarm.eval.speed as speed
 import dzarm.eval.harness as harness
+import dzarm.eval.speed as speed
 from dzarm.train.cli import main
 
 CASES: dict[str, int] = {}

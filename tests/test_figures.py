@@ -17,8 +17,8 @@ from matplotlib.figure import Figure
 import dzarm.eval.figures as figures
 import dzarm.eval.harness as harness
 from dzarm.controllers import DEFAULT_BOUNDS
-from dzarm.train.cli import main
 from dzarm.eval.harness import EpisodeResult, Evaluation, run_batch
+from dzarm.train.cli import main
 
 SECONDS = 0.6
 """Episode length of the test runs [s]: short, so the figures are fast to draw."""

@@ -18,9 +18,9 @@ import pytest
 import dzarm.train  # noqa: F401  (registers the residual ids)
 from dzarm.envs import ENV_ID, TRACK_ID
 from dzarm.eval import speed as bench
-from dzarm.train.cli import MAX_SEEDS, main, parse_seeds, parse_sizes
 from dzarm.train import benchmark as bm
 from dzarm.train import sweep as sw
+from dzarm.train.cli import MAX_SEEDS, main, parse_seeds, parse_sizes
 from dzarm.train.config import TrainConfig
 from dzarm.train.residual import MAX_ALPHA, ResidualConfig
 from dzarm.train.residual_env import ResidualEnv, make_residual_env

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from dzarm.train.cli import main
 from dzarm.eval.harness import Evaluation, run_episode
 from dzarm.eval.recording import CHUNK_ROWS, recording_id, write_recording
+from dzarm.train.cli import main
 
 SECONDS = 0.6  # 1200 steps: more than two CHUNK_ROWS chunks
 

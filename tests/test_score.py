@@ -13,7 +13,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dzarm.envs import SCENARIOS, TEST_SET
-from dzarm.train.cli import main
 from dzarm.eval.harness import Evaluation, evaluate
 from dzarm.eval.metrics import EpisodeMetrics
 from dzarm.eval.report import format_table, to_json_dict
@@ -29,6 +28,7 @@ from dzarm.eval.score import (
     score_rows,
 )
 from dzarm.eval.stats import aggregate_scores, iqm, mean_ci
+from dzarm.train.cli import main
 
 # Every scenario of the protocol, cut to 2.5 s (the steady state starts at 2 s): cheap anchors.
 SHORT = [dataclasses.replace(SCENARIOS[n], episode_seconds=2.5) for n in ("paper", *TEST_SET)]

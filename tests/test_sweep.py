@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 
 from dzarm.envs import TEST_SET
-from dzarm.train.cli import main
 from dzarm.train import sweep as sw
 from dzarm.train.benchmark import read_protocol
+from dzarm.train.cli import main
 from dzarm.train.sweep_report import mean_ci
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -28,10 +28,10 @@ from dzarm.envs.task import (
     DeadZoneArmTrackEnv,
     DeadZoneArmTrackVectorEnv,
 )
-from dzarm.train.cli import main
 from dzarm.eval.harness import run_batch
 from dzarm.eval.metrics import nan_to_none
 from dzarm.train.actor import deterministic_actor
+from dzarm.train.cli import main
 from dzarm.train.config import TrainConfig, parse_ent_coef
 from dzarm.train.policy import (
     load_controller,
