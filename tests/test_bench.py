@@ -470,3 +470,67 @@ def test_ctrl_c_while_writing_keeps_the_earlier_markdown_and_plot(
         "held before"  # fmt: skip
     assert out.read_text() == "old markdown" and speed.plot_path(out).read_bytes() == b"old plot"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["B.md", "B.png"]
+
+
+# --- dzarm speed --against: this tree and a git revision side by side ------------------------
+
+
+def _git_or_skip() -> None:
+    import shutil
+
+    from dzarm.eval.speed_against import THIS_TREE
+
+    if shutil.which("git") is None or not (THIS_TREE / ".git").exists():
+        pytest.skip("needs git and a checkout")
+
+
+def test_against_head_times_both_trees_in_turns_and_prints_the_ratios(tmp_path: Path) -> None:
+    """Tiny sizes against HEAD: both rates and their ratio, in the text and the markdown."""
+    from dzarm.eval.speed_against import OtherTree
+
+    _git_or_skip()
+    other = OtherTree("HEAD")
+    try:
+        assert (other.folder / "tree" / "envs" / "__init__.py").is_file()
+        result = other.compare([4], arm_steps=200, repeats=2, suite=True)
+    finally:
+        other.close()
+    assert not other.folder.exists()  # the extracted tree is removed
+    assert result.num_envs == 4 and result.steps == speed_envs.vector_steps(4, 200)
+    assert result.suite is not None
+    for rates in (result.closed_loop, result.suite):
+        assert rates.new > 0 and rates.old > 0 and rates.ratio == rates.new / rates.old
+    text = "\n".join(speed_report.against_lines(result))
+    pattern = r"this tree [\d,]+ arm-steps/s, HEAD [\d,]+, ratio (\d+\.\d\d)x"
+    ratios = [float(r) for r in re.findall(pattern, text)]
+    assert len(ratios) == 2 and all(0.2 < r < 5 for r in ratios)  # the same code: near 1
+    md = "\n".join(speed_report.against_lines(result, markdown=True))
+    assert "## Side by side with HEAD (" in md
+    rows = _table(md + "\n", "Side by side with HEAD (" + result.commit + ")")
+    assert [row[0].split(",")[0] for row in rows] == ["closed loop", "test suite"]
+
+
+def test_against_refuses_an_unknown_revision_or_a_foreign_tree_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import subprocess
+
+    from dzarm.eval.speed_against import THIS_TREE, OtherTree
+
+    _git_or_skip()
+    assert main(["speed", "--against", "no-such-rev-xyz", "--out", str(tmp_path / "S.md")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dzarm speed: error: --against 'no-such-rev-xyz': unknown revision in "
+                   f"{THIS_TREE}"]  # fmt: skip
+    assert not (tmp_path / "S.md").exists()
+    with pytest.raises(ValueError, match="needs a git checkout"):
+        OtherTree("HEAD", repo=tmp_path)
+    repo = tmp_path / "other"
+    repo.mkdir()
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-C", str(repo)]
+    subprocess.run([*git, "init", "-q"], check=True)
+    (repo / "README").write_text("not dzarm")
+    subprocess.run([*git, "add", "README"], check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], check=True)
+    with pytest.raises(ValueError, match="is not a dzarm tree"):
+        OtherTree("HEAD", repo=repo)
