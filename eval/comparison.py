@@ -188,7 +188,12 @@ def compare(
             f"--baseline {baseline!r} is not among --controllers ({','.join(controllers)})"
         )
     json_out, rrd = preflight(
-        out, json_path and Path(json_path), rerun_path, scenarios, plots, looks.figure_formats
+        out,
+        Path(json_path) if json_path else None,
+        rerun_path,
+        scenarios,
+        plots,
+        looks.figure_formats,
     )
     total = harness.total_steps(scenarios, control_period)  # e.g. a period > the episode
     added = missing_anchors(controllers) if score else []
@@ -280,13 +285,17 @@ def _write(
     report.write_json(full, stage.path(json_out), scores, added)
     write_text(stage.path(out / "results.md"), markdown + "\n")
     if plots:
-        look = {"formats": looks.figure_formats, "dpi": looks.dpi or figures.DEFAULT_DPI}
+        formats, dpi = looks.figure_formats, looks.dpi or figures.DEFAULT_DPI
         with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
             for scenario in evaluation.scenarios:
                 folder = out if len(evaluation.scenarios) == 1 else out / scenario
-                figures.paper_figures(evaluation, scenario, stage.path(folder), **look)
+                figures.paper_figures(
+                    evaluation, scenario, stage.path(folder), formats=formats, dpi=dpi
+                )
                 bar.update(1)
-            figures.rms_chart(evaluation, stage.path(out / "rms_errors.png"), **look)
+            figures.rms_chart(
+                evaluation, stage.path(out / "rms_errors.png"), formats=formats, dpi=dpi
+            )
             bar.update(1)
     if rrd is not None:
         with progress(len(evaluation.episodes), "recording", unit="episode") as bar:

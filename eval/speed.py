@@ -37,16 +37,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dzarm.eval.files import StagedOutputs, write_text
 from dzarm.eval.speed_envs import (
-    MemoryResult,
-    ResetResult,
-    SingleEnvResult,
     SizeResult,
     interleaved_rates,
     kernel_steps,
@@ -57,7 +53,7 @@ from dzarm.eval.speed_envs import (
     vector_steps,
     warm_up,
 )
-from dzarm.eval.speed_report import format_markdown, format_text, plot_path, write_plot
+from dzarm.eval.speed_report import SpeedResult, format_markdown, format_text, plot_path, write_plot
 from dzarm.eval.speed_settings import (
     ACROBOT_ID,
     ARM_ID,
@@ -83,8 +79,6 @@ from dzarm.eval.speed_settings import (
     MIN_VECTOR_STEPS,
 )
 from dzarm.eval.speed_suite import (
-    SuiteResult,
-    TrainingResult,
     TrainingSetup,
     load_average,
     machine_info,
@@ -94,7 +88,7 @@ from dzarm.eval.speed_suite import (
 )
 
 if TYPE_CHECKING:
-    from dzarm.eval.speed_against import AgainstResult, OtherTree
+    from dzarm.eval.speed_against import OtherTree
 
 __all__ = [
     "BYTES_PER_ARM",
@@ -121,46 +115,6 @@ __all__ = [
     "plot_path",
     "speed",
 ]
-
-
-@dataclass
-class SpeedResult:
-    """Everything ``dzarm speed`` measured, with how and where."""
-
-    command: str
-    date: str
-    machine: dict[str, str]
-    arm_steps: int
-    repeats: int
-    sizes: list[SizeResult] = field(default_factory=list)
-    single: SingleEnvResult | None = None
-    resets: ResetResult | None = None
-    memory: list[MemoryResult] = field(default_factory=list)
-    suite: SuiteResult | None = None
-    training: TrainingResult | None = None
-    seconds: float = 0.0
-    """Wall time of the whole run."""
-    cpu_seconds: float = 0.0
-    """CPU time of this process over the run (all its threads)."""
-    default_run: bool = False
-    """Whether the run used the default settings (the wall-time target applies to those)."""
-    against: AgainstResult | None = None
-    """The side-by-side rates of this tree and another revision (``--against``)."""
-
-    @property
-    def roofline(self) -> float:
-        """The per-core limit: the best plant-kernel arm-steps/s over N (0 if none)."""
-        return max((s.kernel for s in self.sizes), default=0.0)
-
-    @property
-    def roofline_at(self) -> str:
-        """`` at N = n`` for the size that set the roofline ('' if none)."""
-        best = max(self.sizes, key=lambda s: s.kernel, default=None)
-        return "" if best is None else f" at N = {best.num_envs}"
-
-    def share(self, rate: float) -> float | None:
-        """``rate`` [arm-steps/s] as a fraction of the roofline (None without a roofline)."""
-        return rate / self.roofline if self.roofline > 0 else None
 
 
 def measure(

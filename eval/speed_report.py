@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,8 +27,49 @@ from dzarm.eval.speed_settings import (
 )
 
 if TYPE_CHECKING:
-    from dzarm.eval.speed import SpeedResult
     from dzarm.eval.speed_against import AgainstResult
+    from dzarm.eval.speed_envs import MemoryResult, ResetResult, SingleEnvResult, SizeResult
+    from dzarm.eval.speed_suite import SuiteResult, TrainingResult
+
+
+@dataclass
+class SpeedResult:
+    """Everything ``dzarm speed`` measured, with how and where."""
+
+    command: str
+    date: str
+    machine: dict[str, str]
+    arm_steps: int
+    repeats: int
+    sizes: list[SizeResult] = field(default_factory=list)
+    single: SingleEnvResult | None = None
+    resets: ResetResult | None = None
+    memory: list[MemoryResult] = field(default_factory=list)
+    suite: SuiteResult | None = None
+    training: TrainingResult | None = None
+    seconds: float = 0.0
+    """Wall time of the whole run."""
+    cpu_seconds: float = 0.0
+    """CPU time of this process over the run (all its threads)."""
+    default_run: bool = False
+    """Whether the run used the default settings (the wall-time target applies to those)."""
+    against: AgainstResult | None = None
+    """The side-by-side rates of this tree and another revision (``--against``)."""
+
+    @property
+    def roofline(self) -> float:
+        """The per-core limit: the best plant-kernel arm-steps/s over N (0 if none)."""
+        return max((s.kernel for s in self.sizes), default=0.0)
+
+    @property
+    def roofline_at(self) -> str:
+        """`` at N = n`` for the size that set the roofline ('' if none)."""
+        best = max(self.sizes, key=lambda s: s.kernel, default=None)
+        return "" if best is None else f" at N = {best.num_envs}"
+
+    def share(self, rate: float) -> float | None:
+        """``rate`` [arm-steps/s] as a fraction of the roofline (None without a roofline)."""
+        return rate / self.roofline if self.roofline > 0 else None
 
 
 @dataclass(frozen=True)

@@ -207,9 +207,12 @@ def test_without_ray_the_sweep_says_how_to_install_it(
     assert not (tmp_path / "out" / "cells").exists()
 
 
-def test_the_interval_is_scipys_bootstrap_and_deterministic() -> None:
+def test_the_interval_is_the_one_bootstrap_and_deterministic() -> None:
+    from dzarm.eval import stats
+
     values = [1.0, 2.0, 4.0, 3.0, 2.5]
     a, b = mean_ci(values), mean_ci(values)
+    assert a == stats.mean_ci(values) == mean_ci([*values, None, float("nan")])
     assert a == b and a["n"] == 5 and a["mean"] == pytest.approx(2.5)
     assert a["low"] < a["mean"] < a["high"]
     assert mean_ci([1.0])["low"] is None and mean_ci([])["mean"] is None

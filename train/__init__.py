@@ -2,11 +2,13 @@
 
 Importing this package registers what it adds to the layers below: the controllers
 ``residual`` (``residual`` is the shipped policy, ``residual:PATH.safetensors`` any saved one,
-its recipe ``PATH.json`` beside it) and ``residual-adzi`` (the shipped residual on
-``hinf+adzi``), and the env id ``dzarm/ResidualDeadZoneArm-v1`` (with a
+its recipe ``PATH.json`` beside it), ``residual-adzi`` (the shipped residual on ``hinf+adzi``)
+and ``track`` (``track:PATH.safetensors``, a policy of the Track task,
+:class:`dzarm.train.track.TrackController`), and the env id ``dzarm/ResidualDeadZoneArm-v1`` (with a
 ``vector_entry_point``: :class:`dzarm.train.residual_env.ResidualVectorEnv`). The
-``dzarm.controllers`` entry point of this project names this package, so
-``make_controller("residual")`` imports it when needed.
+``dzarm.controllers`` entry points of this project name this package and its ``track`` module,
+so ``make_controller("residual")`` imports it when needed. The loaders are imported on first
+use (:mod:`dzarm.train.policy`), so registering needs neither torch nor SB3.
 """
 
 from __future__ import annotations
@@ -18,21 +20,30 @@ from dzarm.envs.registration import NAMESPACE, VERSION, register_once, register_
 
 RESIDUAL_ENV_ID = f"{NAMESPACE}/ResidualDeadZoneArm-v{VERSION}"
 """Residual RL on top of a controller; episodes last at most the scenario's length. v1: the
-reward of issue 14, the mean over the hold in [0, 1], and the end on lost tracking; no v0 id
-is registered, so ``gym.make("dzarm/ResidualDeadZoneArm-v0")`` raises Gymnasium's
-``DeprecatedEnv`` naming v1."""
+reward is the mean over the hold of the per-step reward, in [0, 1], and an episode ends on
+lost tracking; no v0 id is registered, so ``gym.make("dzarm/ResidualDeadZoneArm-v0")``
+raises Gymnasium's ``DeprecatedEnv`` naming v1."""
 
 
-def _check_policy(path: str) -> None:
+def _check_saved(name: str, command: str, path: str) -> None:
+    """Refuse ``NAME:PATH`` before loading: the recipe named instead, no file, no recipe."""
     from dzarm.train.policy import recipe_path
 
     if Path(path).suffix == ".json":
         weights = Path(path).with_suffix(".safetensors")
-        raise ValueError(f"residual:PATH names the weights, not the recipe: try {str(weights)!r}")
+        raise ValueError(f"{name}:PATH names the weights, not the recipe: try {str(weights)!r}")
     if not Path(path).is_file():
-        raise ValueError(f"no residual policy at {path!r}; train one with `dzarm train`")
+        raise ValueError(f"no {name} policy at {path!r}; train one with `{command}`")
     if not recipe_path(path).is_file():
         raise ValueError(f"no recipe {recipe_path(path).name!r} beside {path!r}")
+
+
+def _check_policy(path: str) -> None:
+    _check_saved("residual", "dzarm train", path)
+
+
+def _check_track(path: str) -> None:
+    _check_saved("track", "dzarm train --task track", path)
 
 
 def _residual(dt: float, path: str | None) -> Controller:
@@ -49,6 +60,16 @@ def _residual_adzi(dt: float, _: str | None) -> Controller:
 
     with shipped_policy(SHIPPED_ADZI_POLICY) as shipped:
         return load_residual_controller(shipped, dt=dt, name="residual-adzi")
+
+
+def _track(dt: float, path: str | None) -> Controller:
+    from dzarm.train.policy import load_track_controller
+
+    if path is None:
+        raise ValueError(
+            "track needs a saved policy: track:PATH.safetensors (from `dzarm train --task track`)"
+        )
+    return load_track_controller(path, dt=dt, name=f"track:{path}")
 
 
 if "residual" not in CONTROLLERS:
@@ -71,6 +92,19 @@ if "residual-adzi" not in CONTROLLERS:
             "The shipped residual PPO policy on top of hinf+adzi (2.5 ms hold, alpha (1, 0.25) "
             "N m; train/policies/residual-adzi.json)",
             learned=True,
+        ),
+    )
+if "track" not in CONTROLLERS:
+    register_controller(
+        "track",
+        ControllerEntry(
+            _track,
+            "A pure-RL policy of the Track task (dzarm/DeadZoneArmTrack-v0): "
+            "track:PATH.safetensors, from `dzarm train --task track` (recipe PATH.json "
+            "beside it)",
+            learned=True,
+            argument="PATH.safetensors",
+            check=_check_track,
         ),
     )
 register_once(

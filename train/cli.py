@@ -272,8 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "train": lambda: cli_commands.run_train(args),
         "sweep": lambda: cli_commands.run_sweep(args),
         "benchmark": lambda: cli_commands.run_benchmark(args, argv),
-        "speed": lambda: cli_commands.run_speed(args, argv),
-        "bench": lambda: cli_commands.run_speed(args, argv),
+        "speed": lambda: cli_commands.run_speed(args, argv, parser),
+        "bench": lambda: cli_commands.run_speed(args, argv, parser),
     }
     try:
         return runs[args.command]()

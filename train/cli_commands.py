@@ -194,10 +194,11 @@ def add_speed_parsers(sub: argparse._SubParsersAction[Parser]) -> None:
     _add_speed_arguments(bench)
 
 
-def run_speed(args: argparse.Namespace, argv: Sequence[str]) -> int:
+def run_speed(
+    args: argparse.Namespace, argv: Sequence[str], parser: argparse.ArgumentParser
+) -> int:
     """``dzarm speed``: :func:`dzarm.eval.speed.speed`, then print the summary."""
     from dzarm.eval import speed
-    from dzarm.train.cli import build_parser
 
     if args.command == "bench":
         print(
@@ -205,7 +206,7 @@ def run_speed(args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"flags; its default report is {speed.DEFAULT_OUT})",
             file=sys.stderr,
         )
-    defaults = build_parser().parse_args([args.command, "--out", str(args.out)])
+    defaults = parser.parse_args([args.command, "--out", str(args.out)])
     try:
         result, paths = speed.speed(
             out=args.out,

@@ -2,8 +2,8 @@
 
 Cells are grouped by their settings other than the training ``seed``; each group's numbers are
 the mean over its finished seeds and a 95% bootstrap confidence interval of that mean
-(``scipy.stats.bootstrap``, percentile method, a fixed generator seed, so the file is the
-same for the same cells). Per evaluation scenario: the policy's steady-state RMS joint error
+(:func:`dzarm.eval.stats.mean_ci`: percentile method, a fixed generator seed, so the file is
+the same for the same cells). Per evaluation scenario: the policy's steady-state RMS joint error
 and its ratio to the reference controller's on the same episodes (a residual cell's base
 controller, hinf-proj for a Track-task cell); per validation point of
 ``evaluations.json``: the validation error (learning curves against agent steps and wall time).
@@ -22,51 +22,28 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.eval import files
+from dzarm.eval import files, stats
 from dzarm.train.sweep_manifest import (
-    MissingDependency,
     cells_dir,
     manifest_from_out,
     read_result,
 )
 
 REPORT_VERSION = 1
-CONFIDENCE = 0.95
-RESAMPLES = 10_000
-BOOTSTRAP_SEED = 0
 TEST_MEAN = "test (mean)"
 """The row that averages, per cell, the held-out test scenarios it was evaluated on."""
 
 
-def mean_ci(values: list[float]) -> dict[str, Any]:
-    """Mean of ``values`` and the 95% bootstrap confidence interval of the mean.
+def mean_ci(values: list[float | None]) -> dict[str, Any]:
+    """Mean of ``values`` and the 95% bootstrap interval of the mean (:mod:`dzarm.eval.stats`).
 
-    Non-finite values are left out; with fewer than two values there is no interval.
+    None and non-finite values are left out (cells that did not finish or diverged); with no
+    value left the mean is None, with one there is no interval.
     """
-    try:
-        from scipy.stats import bootstrap
-    except ImportError:
-        raise MissingDependency(
-            'the sweep report needs scipy: pip install "deadzone-arm[sweep]"'
-        ) from None
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
-    if v.size == 0:
+    v = [float(x) for x in values if x is not None and math.isfinite(x)]
+    if not v:
         return {"n": 0, "mean": None, "low": None, "high": None}
-    mean = float(v.mean())
-    if v.size < 2:
-        return {"n": 1, "mean": mean, "low": None, "high": None}
-    if float(np.ptp(v)) == 0.0:
-        return {"n": int(v.size), "mean": mean, "low": mean, "high": mean}
-    res = bootstrap(
-        (v,),
-        np.mean,
-        confidence_level=CONFIDENCE,
-        n_resamples=RESAMPLES,
-        method="percentile",
-        rng=np.random.default_rng(BOOTSTRAP_SEED),
-    )
-    ci = res.confidence_interval
-    return {"n": int(v.size), "mean": mean, "low": float(ci.low), "high": float(ci.high)}
+    return stats.mean_ci(v)
 
 
 def _label(setting: dict[str, Any]) -> str:
@@ -144,11 +121,11 @@ def sweep_document(out: str | Path) -> dict[str, Any]:
         "manifest": manifest.to_json(),
         "statistics": {
             "interval": "bootstrap of the mean over training seeds",
-            "library": "scipy.stats.bootstrap",
+            "library": "dzarm.eval.stats (the resampling of scipy.stats.bootstrap)",
             "method": "percentile",
-            "confidence": CONFIDENCE,
-            "n_resamples": RESAMPLES,
-            "seed": BOOTSTRAP_SEED,
+            "confidence": stats.CONFIDENCE,
+            "n_resamples": stats.RESAMPLES,
+            "seed": stats.BOOTSTRAP_SEED,
         },
         "rows": rows,
         "cells": cell_docs,

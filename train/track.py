@@ -9,20 +9,20 @@ checks the harness episode against the env's, bit for bit). The one difference i
 episode: the task ends one that loses tracking (a true joint error above 0.5 rad), the harness
 runs it to its length and counts it in its ``lost tracking`` column.
 
-Importing this module registers the controller ``track``: ``track:PATH.safetensors`` is a
-policy saved by ``dzarm train --task track``, its recipe ``PATH.json`` beside it. The
-``dzarm.controllers`` entry point ``track`` names this module, so ``make_controller`` imports
-it when the name is missing; it imports neither torch nor SB3.
+The controller ``track`` (``track:PATH.safetensors``, a policy saved by ``dzarm train --task
+track``, its recipe ``PATH.json`` beside it) is registered by :mod:`dzarm.train`, which
+importing this module imports first; the ``dzarm.controllers`` entry point ``track`` names this
+module, so ``make_controller`` imports it when the name is missing. Neither imports torch or
+SB3.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dzarm.controllers import CONTROLLERS, Controller, ControllerEntry, register_controller
+from dzarm.controllers import Controller
 from dzarm.controllers.base import FloatArray
 from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import validation
@@ -101,45 +101,3 @@ class TrackController(Controller):
         """The task, its hold and torque scale."""
         return {**super().describe(), "task": TRACK_ID, "hold": self.hold,
                 "torque_limit": list(TASK_TORQUE_LIMIT)}  # fmt: skip
-
-
-def _check_policy(path: str) -> None:
-    from dzarm.train.policy import recipe_path
-
-    if Path(path).suffix == ".json":
-        weights = Path(path).with_suffix(".safetensors")
-        raise ValueError(f"track:PATH names the weights, not the recipe: try {str(weights)!r}")
-    if not Path(path).is_file():
-        raise ValueError(f"no track policy at {path!r}; train one with `dzarm train --task track`")
-    if not recipe_path(path).is_file():
-        raise ValueError(f"no recipe {recipe_path(path).name!r} beside {path!r}")
-
-
-def _track(dt: float, path: str | None) -> Controller:
-    from dzarm.train.policy import load_track_controller
-
-    if path is None:
-        raise ValueError(
-            "track needs a saved policy: track:PATH.safetensors (from `dzarm train --task track`)"
-        )
-    return load_track_controller(path, dt=dt, name=f"{TRACK_CONTROLLER}:{path}")
-
-
-def register() -> None:
-    """Register the controller ``track`` (once)."""
-    if TRACK_CONTROLLER not in CONTROLLERS:
-        register_controller(
-            TRACK_CONTROLLER,
-            ControllerEntry(
-                _track,
-                "A pure-RL policy of the Track task (dzarm/DeadZoneArmTrack-v0): "
-                "track:PATH.safetensors, from `dzarm train --task track` (recipe PATH.json "
-                "beside it)",
-                learned=True,
-                argument="PATH.safetensors",
-                check=_check_policy,
-            ),
-        )
-
-
-register()
