@@ -275,22 +275,24 @@ def test_a_smoke_protocol_run_produces_the_full_table(
 
 def test_the_report_appears_whole_or_not_at_all(tmp_path: Path, monkeypatch: Any) -> None:
     """A Ctrl-C in the plot keeps the earlier report; a report without curves drops the old plot."""
+    from dzarm.train import benchmark_report as bmr
+
     out = tmp_path / "report"
     out.mkdir()
-    for name in bm.REPORT_FILES:
+    for name in bmr.REPORT_FILES:
         (out / name).write_text("old")
     (out / "notes.txt").write_text("mine")
-    monkeypatch.setattr(bm, "render_markdown", lambda report, command: "new\n")
+    monkeypatch.setattr(bmr, "render_markdown", lambda report, command: "new\n")
 
     def interrupted(report: Any, path: Path) -> None:
         path.write_bytes(b"half")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(bm, "plot_curves", interrupted)
+    monkeypatch.setattr(bmr, "plot_curves", interrupted)
     with pytest.raises(KeyboardInterrupt):
         bm.write_report({"rows": []}, out, "dzarm benchmark")
     assert {p.name: p.read_text() for p in out.iterdir()} == {
-        **dict.fromkeys(bm.REPORT_FILES, "old"), "notes.txt": "mine"}  # fmt: skip
-    monkeypatch.setattr(bm, "plot_curves", lambda report, path: None)
+        **dict.fromkeys(bmr.REPORT_FILES, "old"), "notes.txt": "mine"}  # fmt: skip
+    monkeypatch.setattr(bmr, "plot_curves", lambda report, path: None)
     assert bm.write_report({"rows": []}, out, "x") == [out / "benchmark.json", out / "benchmark.md"]
     assert sorted(p.name for p in out.iterdir()) == ["benchmark.json", "benchmark.md", "notes.txt"]
