@@ -53,8 +53,11 @@ class LineProgress:
     def _print(self) -> None:
         share = min(self.n / self.total, 1.0)
         extra = f", {self._postfix}" if self._postfix else ""
-        print(f"{self.desc}: {share:4.0%} ({_count(self.n)}/{_count(self.total)} {self.unit}"
-              f"{extra})", file=self.stream, flush=True)  # fmt: skip
+        print(
+            f"{self.desc}: {share:4.0%} ({_count(self.n)}/{_count(self.total)} {self.unit}{extra})",
+            file=self.stream,
+            flush=True,
+        )
 
     def close(self) -> None:
         """Nothing to clean up (the lines are already out)."""

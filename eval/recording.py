@@ -135,17 +135,25 @@ def _scalars(
 def _info_markdown(ep: EpisodeResult, sampling: str = "every control step") -> str:
     scenario = ep.scenario
     doc = {
-        "scenario": {"name": scenario.name, "description": scenario.description,
-                     "episode_seconds": scenario.episode_seconds,
-                     "torque_limit": scenario.torque_limit, "control_period": ep.dt},
-        "truth": {"arm": asdict(ep.truth.arm), "deadzone": asdict(ep.truth.deadzone),
-                  "payload": ep.truth.payload, "beta": ep.truth.beta.tolist(),
-                  "disturbance": asdict(ep.truth.disturbance)},
+        "scenario": {
+            "name": scenario.name,
+            "description": scenario.description,
+            "episode_seconds": scenario.episode_seconds,
+            "torque_limit": scenario.torque_limit,
+            "control_period": ep.dt,
+        },
+        "truth": {
+            "arm": asdict(ep.truth.arm),
+            "deadzone": asdict(ep.truth.deadzone),
+            "payload": ep.truth.payload,
+            "beta": ep.truth.beta.tolist(),
+            "disturbance": asdict(ep.truth.disturbance),
+        },
         "controller": ep.controller_info,
         "metrics": ep.metrics.to_dict(),
         "seed": ep.seed,
         "recording": {"logged": sampling},
-    }  # fmt: skip
+    }
     title = f"# {ep.controller} on {scenario.name}, seed {ep.seed}"
     return f"{title}\n\n```json\n{json.dumps(doc, indent=2)}\n```\n"
 
@@ -183,27 +191,39 @@ def log_episode(
     trail_steps = np.arange(0, len(ep.t), max(round(TRAIL_PERIOD / dt), 1))
     trail = _trail(ep.tip, trail_steps, dt)
     _send(rec, f"{base}/trail", trail_steps, dt, lambda sl: _strips(trail[sl]))
-    rec.log(f"{base}/trail", rr.LineStrips2D.from_fields(colors=[(*color, 120)], radii=[0.0015]),
-            static=True)  # fmt: skip
+    rec.log(
+        f"{base}/trail",
+        rr.LineStrips2D.from_fields(colors=[(*color, 120)], radii=[0.0015]),
+        static=True,
+    )
     name = ep.controller
     darker = (int(0.55 * color[0]), int(0.55 * color[1]), int(0.55 * color[2]))
     for j in range(2):
         joint = f"joint{j + 1}"
-        _scalars(rec, f"{base}/error/{joint}", keep, dt, ep.error[keep, j], [f"{name} e{j + 1}"],
-                 [color])  # fmt: skip
+        _scalars(
+            rec, f"{base}/error/{joint}", keep, dt, ep.error[keep, j], [f"{name} e{j + 1}"], [color]
+        )
         torques = np.stack([ep.torque[keep, j], ep.applied_torque[keep, j]], axis=1)
         labels = [f"{name} τ{j + 1} commanded", f"{name} τ{j + 1} applied"]
         _scalars(rec, f"{base}/torque/{joint}", keep, dt, torques, labels, [color, darker])
-    _scalars(rec, f"{base}/theta", display, dt, ep.theta[display], [f"{name} θ1", f"{name} θ2"],
-             [color, darker])  # fmt: skip
+    _scalars(
+        rec,
+        f"{base}/theta",
+        display,
+        dt,
+        ep.theta[display],
+        [f"{name} θ1", f"{name} θ2"],
+        [color, darker],
+    )
     for key, values in ep.estimates.items():
         labels = [f"{name} {key}[{i + 1}]" for i in range(values.shape[1])]
         _scalars(rec, f"{base}/estimates/{key}", display, dt, values[display], labels)
-    _scalars(rec, f"{base}/reward", display, dt, ep.reward[display], [f"{name} reward"],
-             [color])  # fmt: skip
-    rec.log(f"{base}/info", rr.TextDocument(_info_markdown(ep, sampling),
-                                             media_type=rr.MediaType.MARKDOWN),
-            static=True)  # fmt: skip
+    _scalars(rec, f"{base}/reward", display, dt, ep.reward[display], [f"{name} reward"], [color])
+    rec.log(
+        f"{base}/info",
+        rr.TextDocument(_info_markdown(ep, sampling), media_type=rr.MediaType.MARKDOWN),
+        static=True,
+    )
 
 
 def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, keep: np.ndarray) -> None:
@@ -212,8 +232,15 @@ def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, keep: np.ndarray) 
     ref_tip = ep.reference_tip[keep]
     _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
     rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
-    _scalars(rec, f"{root}/theta_d", keep, ep.dt, ep.theta_d[keep], ["θd1", "θd2"],
-             [(0, 0, 0), (90, 90, 90)])  # fmt: skip
+    _scalars(
+        rec,
+        f"{root}/theta_d",
+        keep,
+        ep.dt,
+        ep.theta_d[keep],
+        ["θd1", "θd2"],
+        [(0, 0, 0), (90, 90, 90)],
+    )
 
 
 def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
@@ -227,10 +254,11 @@ def blueprint(evaluation: Evaluation, several_seeds: bool) -> rrb.Blueprint:
 
         ref = f"/{scenario}/reference"
         arm = rrb.Spatial2DView(
-            name=f"{scenario}: arm", origin=f"/{scenario}",
+            name=f"{scenario}: arm",
+            origin=f"/{scenario}",
             contents=[f"{ref}/tip", *(f"{b}/{k}" for b in bases for k in ("arm", "trail"))],
             visual_bounds=rrb.VisualBounds2D(x_range=[-0.45, 0.45], y_range=[-0.45, 0.45]),
-        )  # fmt: skip
+        )
         plots = rrb.Grid(
             series("error joint 1 [rad]", [f"{b}/error/joint1" for b in bases]),
             series("error joint 2 [rad]", [f"{b}/error/joint2" for b in bases]),
@@ -273,8 +301,9 @@ def write_recording(
     several_seeds = len({e.seed for e in evaluation.episodes}) > 1
     # The file is renamed into place only after the `with rec:` block wrote its footer.
     with atomic_path(path) as temp:
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(evaluation),
-                                 send_properties=False)  # fmt: skip
+        rec = rr.RecordingStream(
+            APPLICATION_ID, recording_id=recording_id(evaluation), send_properties=False
+        )
         rec.save(temp, default_blueprint=blueprint(evaluation, several_seeds))
         with rec:
             # A scenario's reference comes from its longest episode: one that diverged early

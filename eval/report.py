@@ -42,9 +42,18 @@ from dzarm.eval.score import HUNDRED, ZERO, ScoreRow, definition
 
 SCHEMA_VERSION = 3
 EPISODE_KEYS = (
-    "controller", "scenario", "seed", "diverged", "diverged_at", "lost_tracking",
-    "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
-)  # fmt: skip
+    "controller",
+    "scenario",
+    "seed",
+    "diverged",
+    "diverged_at",
+    "lost_tracking",
+    "rms_error",
+    "max_error",
+    "rms_tip_error",
+    "rms_torque",
+    "max_torque",
+)
 
 
 def to_json_dict(
@@ -77,15 +86,22 @@ def to_json_dict(
         if scores is not None:
             for row in rows:
                 r = by_row[(row["controller"], row["scenario"])]
-                row.update(score=r.score, score_error=r.error, score_capped=r.n_capped,
-                           privileged=r.privileged)  # fmt: skip
+                row.update(
+                    score=r.score,
+                    score_error=r.error,
+                    score_capped=r.n_capped,
+                    privileged=r.privileged,
+                )
         return nan_to_none(rows)
 
     score = None
     if scores is not None:
         anchors = evaluation.only(c for c in evaluation.controllers if c in added)
-        score = {**definition(), "anchors_added": list(anchors.controllers),
-                 "anchor_summary": summary(anchors)}  # fmt: skip
+        score = {
+            **definition(),
+            "anchors_added": list(anchors.controllers),
+            "anchor_summary": summary(anchors),
+        }
     return {
         "version": SCHEMA_VERSION,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -133,9 +149,19 @@ def format_table(
     under the table defines the score.
     """
     with_score = scores is not None
-    headers = ["scenario", "controller", "RMS e1 [mrad]", "RMS e2 [mrad]",
-               *(["score e [mrad]", "score"] if with_score else []), "RMS tip [mm]",
-               "RMS τ1 [N m]", "RMS τ2 [N m]", "averaged", "diverged", "lost tracking"]  # fmt: skip
+    headers = [
+        "scenario",
+        "controller",
+        "RMS e1 [mrad]",
+        "RMS e2 [mrad]",
+        *(["score e [mrad]", "score"] if with_score else []),
+        "RMS tip [mm]",
+        "RMS τ1 [N m]",
+        "RMS τ2 [N m]",
+        "averaged",
+        "diverged",
+        "lost tracking",
+    ]
     by_row = {(r.controller, r.scenario): r for r in scores or ()}
     privileged = {e.controller for e in evaluation.episodes if e.controller_info.get("privileged")}
     rows = []
@@ -144,19 +170,28 @@ def format_table(
         extra = []
         if with_score:
             r = by_row[(name, row["scenario"])]
-            extra = [f"{r.error * 1e3:#.4g}" + (f" ({r.n_capped} capped)" if r.n_capped else ""),
-                     f"{r.score:.1f}" if math.isfinite(r.score) else "—"]  # fmt: skip
-        tags = [t for t, on in (("privileged", name in privileged), ("anchor", name in added))
-                if on]  # fmt: skip
-        rows.append([
-            row["scenario"], name + (f" ({', '.join(tags)})" if tags else ""),
-            _fmt(row["rms_error_mean"][0], row["rms_error_std"][0], 1e3, n),
-            _fmt(row["rms_error_mean"][1], row["rms_error_std"][1], 1e3, n), *extra,
-            _fmt(row["rms_tip_error_mean"], row["rms_tip_error_std"], 1e3, n),
-            _fmt(row["rms_torque_mean"][0], row["rms_torque_std"][0], 1.0, n),
-            _fmt(row["rms_torque_mean"][1], row["rms_torque_std"][1], 1.0, n),
-            f"{n}/{row['n']}", str(row["n_diverged"]), str(row["n_lost_tracking"]),
-        ])  # fmt: skip
+            extra = [
+                f"{r.error * 1e3:#.4g}" + (f" ({r.n_capped} capped)" if r.n_capped else ""),
+                f"{r.score:.1f}" if math.isfinite(r.score) else "—",
+            ]
+        tags = [
+            t for t, on in (("privileged", name in privileged), ("anchor", name in added)) if on
+        ]
+        rows.append(
+            [
+                row["scenario"],
+                name + (f" ({', '.join(tags)})" if tags else ""),
+                _fmt(row["rms_error_mean"][0], row["rms_error_std"][0], 1e3, n),
+                _fmt(row["rms_error_mean"][1], row["rms_error_std"][1], 1e3, n),
+                *extra,
+                _fmt(row["rms_tip_error_mean"], row["rms_tip_error_std"], 1e3, n),
+                _fmt(row["rms_torque_mean"][0], row["rms_torque_std"][0], 1.0, n),
+                _fmt(row["rms_torque_mean"][1], row["rms_torque_std"][1], 1.0, n),
+                f"{n}/{row['n']}",
+                str(row["n_diverged"]),
+                str(row["n_lost_tracking"]),
+            ]
+        )
     table = _render(headers, rows, markdown)
     if not with_score:
         return table
@@ -212,7 +247,7 @@ def format_ratio_table(evaluation: Evaluation, baseline: str, markdown: bool = F
                 for key, what in (("n_diverged", "diverged"), ("n_lost_tracking", "lost tracking"))
                 if row[key]
             ]
-            div = ", ".join(notes)  # fmt: skip
+            div = ", ".join(notes)
             if not np.isfinite(ratio):
                 cells.append(div)
                 continue
@@ -221,9 +256,12 @@ def format_ratio_table(evaluation: Evaluation, baseline: str, markdown: bool = F
                 f"{_times(ratio)}, {torque[0]:.3f}/{torque[1]:.3f}" + (f", {div}" if div else "")
             )
         table.append(cells)
-    table.append(["mean over scenarios", *(
-        _times(float(np.nanmean(sums[c]))) if sums[c] else "—" for c in others
-    )])  # fmt: skip
+    table.append(
+        [
+            "mean over scenarios",
+            *(_times(float(np.nanmean(sums[c]))) if sums[c] else "—" for c in others),
+        ]
+    )
     return _render(headers, table, markdown)
 
 
@@ -238,8 +276,16 @@ def software_versions() -> dict[str, str | None]:
     from importlib.metadata import PackageNotFoundError, version
 
     out: dict[str, str | None] = {"python": platform.python_version()}
-    for dist in ("deadzone-arm", "numpy", "numba", "gymnasium", "torch", "stable-baselines3",
-                 "safetensors", "rerun-sdk"):  # fmt: skip
+    for dist in (
+        "deadzone-arm",
+        "numpy",
+        "numba",
+        "gymnasium",
+        "torch",
+        "stable-baselines3",
+        "safetensors",
+        "rerun-sdk",
+    ):
         try:
             out[dist] = version(dist)
         except PackageNotFoundError:

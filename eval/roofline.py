@@ -80,10 +80,14 @@ class PlantArrays:
         """Copies of a (reset) :class:`ArmBatch`'s state, time and plant constants."""
         p = sim.plant
         return cls(
-            state=sim.state.copy(), t=sim.t.copy(), beta=p.beta.copy(),
-            deadzone=p.deadzone.copy(), reference=p.reference.copy(), dt=float(sim.dt),
+            state=sim.state.copy(),
+            t=sim.t.copy(),
+            beta=p.beta.copy(),
+            deadzone=p.deadzone.copy(),
+            reference=p.reference.copy(),
+            dt=float(sim.dt),
             substeps=int(sim.scenario.time.substeps),
-        )  # fmt: skip
+        )
 
     @classmethod
     def seeded(cls, num_arms: int, scenario: str = "paper", seed: int = 0) -> PlantArrays:
@@ -102,13 +106,22 @@ class PlantArrays:
     def run(self, torque: FloatArray, steps: int) -> FloatArray:
         """Run :func:`plant_kernel` for ``steps`` steps; returns the summed squared errors (N,)."""
         if torque.ndim != 3 or torque.shape[0] not in (1, self.num_arms) or torque.shape[2] != 2:
-            raise ValueError(f"torque must have shape (1 or {self.num_arms}, T, 2), "
-                             f"got {torque.shape}")  # fmt: skip
+            raise ValueError(
+                f"torque must have shape (1 or {self.num_arms}, T, 2), got {torque.shape}"
+            )
         sq_error = np.zeros(self.num_arms)
         plant_kernel(
-            self.state, self.t, np.ascontiguousarray(torque, dtype=np.float64), self.beta,
-            self.deadzone, self.reference, self.dt, self.substeps, int(steps), sq_error,
-        )  # fmt: skip
+            self.state,
+            self.t,
+            np.ascontiguousarray(torque, dtype=np.float64),
+            self.beta,
+            self.deadzone,
+            self.reference,
+            self.dt,
+            self.substeps,
+            int(steps),
+            sq_error,
+        )
         return sq_error
 
 

@@ -161,8 +161,19 @@ def score_rows(evaluation: Evaluation) -> list[ScoreRow]:
             error, capped = scenario_error(eps)
             zero, hundred = anchors[ZERO][1], anchors[HUNDRED][1]
             score = normalised_score(error, zero, hundred)  # exactly 0 / 100 on the anchors
-            rows.append(ScoreRow(controller, scenario, tuple(e.seed for e in eps), error, score,
-                                 capped, zero, hundred, is_privileged(eps)))  # fmt: skip
+            rows.append(
+                ScoreRow(
+                    controller,
+                    scenario,
+                    tuple(e.seed for e in eps),
+                    error,
+                    score,
+                    capped,
+                    zero,
+                    hundred,
+                    is_privileged(eps),
+                )
+            )
     return rows
 
 

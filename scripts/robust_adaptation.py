@@ -51,16 +51,22 @@ def survival_controllers() -> list[Controller]:
 
 
 def healthy_scenarios() -> list[tuple[str, Scenario]]:
-    """(label, scenario): test-healthy-noisy, the issue's scaled dead-zones (their names, so
-    their seed streams, kept) and two margin cases of test-healthy-noisy."""
+    """(label, scenario): test-healthy-noisy, scaled dead-zones (their names, so their seed
+    streams, kept) and two margin cases of test-healthy-noisy."""
     hn = get_scenario("test-healthy-noisy")
     out = [(hn.name, hn)]
-    for name, scale in [("sensor-noise", 1e-6), ("test-sensor-noise", 0.01),
-                        ("test-sensor-noise", 0.05), ("test-sensor-noise", 0.1)]:  # fmt: skip
+    for name, scale in [
+        ("sensor-noise", 1e-6),
+        ("test-sensor-noise", 0.01),
+        ("test-sensor-noise", 0.05),
+        ("test-sensor-noise", 0.1),
+    ]:
         sc = dataclasses.replace(get_scenario(name), deadzone_scale=Range.fixed(scale))
         out.append((f"{name}, dead-zone x{scale:g}", sc))
-    for label, change in [("mass x0.9", {"mass_scale": Range.fixed(0.9)}),
-                          ("slopes 1.2", {"slope_scale": Range.fixed(1.2)})]:  # fmt: skip
+    for label, change in [
+        ("mass x0.9", {"mass_scale": Range.fixed(0.9)}),
+        ("slopes 1.2", {"slope_scale": Range.fixed(1.2)}),
+    ]:
         out.append((f"{hn.name}, {label}", dataclasses.replace(hn, **change)))  # type: ignore[arg-type]
     return out
 
@@ -87,8 +93,10 @@ def cost(seeds: list[int]) -> None:
     """Print the before/after table on paper and the test set."""
     print(f"Seeds {seeds[0]}-{seeds[-1]}; steady-state (t >= 2 s) RMS error, RMS torque over the")
     print("episode, means over the seeds that did not diverge.\n")
-    print("| scenario | controller | RMS e1 [mrad] | RMS e2 [mrad] | RMS τ1 [N m] | RMS τ2 [N m] "
-          "| diverged |")  # fmt: skip
+    print(
+        "| scenario | controller | RMS e1 [mrad] | RMS e2 [mrad] | RMS τ1 [N m] | RMS τ2 [N m] "
+        "| diverged |"
+    )
     print("|---|---|---|---|---|---|---|")
     for sc in ["paper", *TEST_SET]:
         for name, runs in _by_controller(run_batch(cost_controllers(), sc, seeds)).items():
@@ -98,8 +106,10 @@ def cost(seeds: list[int]) -> None:
 def survival(seeds: list[int]) -> None:
     """Print diverged counts (and errors of the rest) on healthy noisy actuators."""
     print(f"Seeds {seeds[0]}-{seeds[-1]}.\n")
-    print("| scenario | controller | RMS e1 [mrad] | RMS e2 [mrad] | RMS τ1 [N m] | RMS τ2 [N m] "
-          "| diverged |")  # fmt: skip
+    print(
+        "| scenario | controller | RMS e1 [mrad] | RMS e2 [mrad] | RMS τ1 [N m] | RMS τ2 [N m] "
+        "| diverged |"
+    )
     print("|---|---|---|---|---|---|---|")
     for label, sc in healthy_scenarios():
         for name, runs in _by_controller(run_batch(survival_controllers(), sc, seeds)).items():

@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 
 ARGS = [a for a in sys.argv[1:] if not a.startswith("--out")]
-OUT = Path(next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--out=")),
-                "/tmp/tune-track"))  # fmt: skip
+OUT = Path(
+    next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--out=")), "/tmp/tune-track")
+)
 RESULTS = OUT / "results"
 RUNS = OUT / "runs"
 BUDGET = float(ARGS[0]) if ARGS else 120.0

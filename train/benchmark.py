@@ -32,7 +32,6 @@ import json
 import math
 import os
 import platform
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,204 +39,34 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.envs import validation
-from dzarm.envs.validation import brief
 from dzarm.eval import files
 from dzarm.eval.metrics import EpisodeMetrics
-from dzarm.train.benchmark_report import write_report
-from dzarm.train.config import MAX_SEED
-from dzarm.train.sweep_manifest import (
-    ManifestError,
-    cells_dir,
-    check_manifest,
-    read_manifest,
-    read_result,
+from dzarm.train.benchmark_protocol import (
+    DEFAULT_PROTOCOL,
+    REPORT_VERSION,
+    LearnedRow,
+    Protocol,
+    ProtocolError,
+    read_protocol,
+    row_manifest,
 )
+from dzarm.train.benchmark_report import REPORT_FILES, write_report
+from dzarm.train.sweep_manifest import cells_dir, read_result
 
-REPORT_VERSION = 1
-PROTOCOL_KEYS = ("name", "version", "env_id", "train_scenario", "eval_scenarios", "eval_seeds",
-                 "min_training_seeds", "fixed")  # fmt: skip
-LEARNED_KEYS = ("label", "manifest", "out")
-DEFAULT_PROTOCOL = Path("benchmarks/track-v1.toml")
-
-
-class ProtocolError(ValueError):
-    """A protocol file, or a manifest it names, that does not hold together."""
-
-
-@dataclass(frozen=True)
-class LearnedRow:
-    """A learned row: a label, its sweep manifest and the sweep's folder."""
-
-    label: str
-    manifest: Path
-    out: Path
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """A fixed, versioned benchmark protocol (module docstring)."""
-
-    name: str
-    version: int
-    env_id: str
-    train_scenario: str
-    eval_scenarios: tuple[str, ...]
-    eval_seeds: tuple[int, ...]
-    min_training_seeds: int
-    fixed: tuple[str, ...]
-    learned: tuple[LearnedRow, ...] = ()
-    source: str = ""
-    seconds: float | None = None
-    """Evaluation episode length [s]; None: each scenario's own (the protocol's; the smoke
-    run alone shortens it)."""
-
-    @property
-    def tag(self) -> str:
-        """``name-vN``."""
-        return f"{self.name}-v{self.version}"
-
-    @property
-    def expanded_scenarios(self) -> list[str]:
-        """The evaluation scenarios with ``test`` expanded to the held-out set."""
-        from dzarm.envs import TEST_SET
-
-        out: list[str] = []
-        for name in self.eval_scenarios:
-            out += list(TEST_SET) if name == "test" else [name]
-        return out
-
-    def to_json(self) -> dict[str, Any]:
-        """Plain data."""
-        return {
-            "name": self.name, "version": self.version, "env_id": self.env_id,
-            "train_scenario": self.train_scenario, "eval_scenarios": list(self.eval_scenarios),
-            "eval_seeds": list(self.eval_seeds), "min_training_seeds": self.min_training_seeds,
-            "fixed": list(self.fixed),
-            "learned": [{"label": r.label, "manifest": str(r.manifest), "out": str(r.out)}
-                        for r in self.learned],
-        }  # fmt: skip
-
-
-def read_protocol(path: str | Path = DEFAULT_PROTOCOL) -> Protocol:
-    """Read and check a protocol file; paths in it are relative to the current folder.
-
-    Raises:
-        ProtocolError: For a missing file, bad TOML, or a bad or missing key.
-    """
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ProtocolError(f"no protocol file {str(path)!r} (run from a clone of the project, "
-                            "or pass --protocol)") from None  # fmt: skip
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ProtocolError(f"{path}: not a readable TOML file: {exc}") from None
-    table = raw.get("protocol")
-    if not isinstance(table, dict):
-        raise ProtocolError(f"{path}: needs a [protocol] table")
-    unknown = sorted(set(raw) - {"protocol", "learned"}) + sorted(set(table) - set(PROTOCOL_KEYS))
-    missing = [k for k in PROTOCOL_KEYS if k not in table]
-    if unknown or missing:
-        raise ProtocolError(f"{path}: unknown keys {unknown} / missing keys {missing}")
-    try:
-        return _checked_protocol(table, raw.get("learned", []), path)
-    except ValueError as exc:
-        raise ProtocolError(f"{path}: {exc}") from None
-
-
-def _name(key: str, value: Any, valid: Sequence[str], kind: str) -> str:
-    """``value`` if it is one of the ``valid`` names of ``kind`` (a scenario, a controller)."""
-    name = validation.text(key, value)
-    if name not in valid:
-        raise ValueError(f"{key}: unknown {kind} {name!r}; valid: {', '.join(valid)}")
-    return name
-
-
-def _names(key: str, value: Any, valid: Sequence[str], kind: str) -> tuple[str, ...]:
-    """A non-empty list of distinct names among ``valid``."""
-    if not isinstance(value, list) or not value:
-        raise ValueError(f"{key} must be a non-empty list of names, got {brief(value)}")
-    names = tuple(_name(f"{key}[{i}]", v, valid, kind) for i, v in enumerate(value))
-    if len(set(names)) != len(names):
-        raise ValueError(f"{key} lists a name twice: {list(names)}")
-    return names
-
-
-def _checked_protocol(table: dict[str, Any], learned: Any, path: Path) -> Protocol:
-    """The protocol of the ``[protocol]`` table and the ``[[learned]]`` rows, each field checked.
-
-    Raises:
-        ValueError: One line naming the field and what it accepts.
-    """
-    from dzarm.controllers import controller_names
-    from dzarm.envs import SCENARIOS, TRACK_ID
-
-    name = validation.text("name", table["name"])
-    version = validation.integer("version", table["version"])
-    env_id = validation.text("env_id", table["env_id"], [TRACK_ID])  # the env it trains on
-    train_scenario = _name("train_scenario", table["train_scenario"], list(SCENARIOS), "scenario")
-    scenarios = _names("eval_scenarios", table["eval_scenarios"], [*SCENARIOS, "test"],
-                       "scenario")  # fmt: skip
-    seeds = table["eval_seeds"]
-    if not isinstance(seeds, list) or not seeds:
-        raise ValueError(f"eval_seeds must be a non-empty list of integers, got {brief(seeds)}")
-    seeds = tuple(validation.integer(f"eval_seeds[{i}]", s, 0, MAX_SEED)
-                  for i, s in enumerate(seeds))  # fmt: skip
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"eval_seeds lists a seed twice: {list(seeds)}")
-    fixed = _names("fixed", table["fixed"], controller_names(), "fixed controller")
-    minimum = validation.integer("min_training_seeds", table["min_training_seeds"], 2)
-    if not isinstance(learned, list):
-        raise ValueError(f"[[learned]] must be an array of tables, got {brief(learned)}")
-    rows = []
-    for entry in learned:
-        if not isinstance(entry, dict) or sorted(entry) != sorted(LEARNED_KEYS):
-            raise ValueError(f"each [[learned]] needs exactly {list(LEARNED_KEYS)}")
-        label, manifest, out = (validation.text(f"[[learned]] {key}", entry[key])
-                                for key in LEARNED_KEYS)  # fmt: skip
-        rows.append(LearnedRow(label, Path(manifest), Path(out)))
-    return Protocol(name, version, env_id, train_scenario, scenarios, seeds, minimum, fixed,
-                    tuple(rows), str(path))  # fmt: skip
-
-
-def row_manifest(
-    protocol: Protocol,
-    row: LearnedRow,
-    overrides: Sequence[str] = (),
-    grid: Sequence[str] = (),
-    evaluation: dict[str, Any] | None = None,
-) -> Any:
-    """The checked manifest of ``row`` (with ``--set``/``--grid`` style overrides).
-
-    Raises:
-        ProtocolError: If the manifest trains or evaluates other than the protocol says.
-    """
-    from dzarm.train.sweep_manifest import merge_flags
-
-    try:
-        raw = merge_flags(read_manifest(row.manifest), list(overrides), list(grid),
-                          evaluation or {})  # fmt: skip
-        manifest = check_manifest(raw, str(row.manifest))
-    except (ManifestError, ValueError) as exc:
-        raise ProtocolError(f"{row.label}: {exc}") from None
-    spec = manifest.evaluation
-    if (list(spec.scenarios) != list(protocol.eval_scenarios)
-            or list(spec.seeds) != list(protocol.eval_seeds)
-            or spec.seconds != protocol.seconds):  # fmt: skip
-        raise ProtocolError(
-            f"{row.label}: {row.manifest} evaluates on {list(spec.scenarios)} seeds "
-            f"{list(spec.seeds)}, the protocol on {list(protocol.eval_scenarios)} seeds "
-            f"{list(protocol.eval_seeds)} (full-length episodes)"
-        )
-    for cell in manifest.cells():
-        if cell.config.get("scenario") != protocol.train_scenario:
-            raise ProtocolError(
-                f"{row.label}: cell {cell.id} trains on {cell.config.get('scenario')!r}, the "
-                f"protocol on {protocol.train_scenario!r}"
-            )
-    return manifest
-
+__all__ = [
+    "DEFAULT_PROTOCOL",
+    "REPORT_FILES",
+    "LearnedRow",
+    "Protocol",
+    "ProtocolError",
+    "benchmark",
+    "build_report",
+    "read_protocol",
+    "row_manifest",
+    "run_benchmark",
+    "smoke_protocol",
+    "write_report",
+]
 
 # --- fixed rows ------------------------------------------------------------------------------
 
@@ -263,14 +92,19 @@ def fixed_rows(protocol: Protocol) -> tuple[list[dict[str, Any]], dict[str, dict
     rows = []
     for name in protocol.fixed:
         per = {r.scenario: r for r in scores if r.controller == name}
-        rows.append({
-            "label": name, "kind": "privileged" if name == HUNDRED else "fixed",
-            "seeds": 1,
-            "scenarios": {s: {"score": _point(r.score), "error": _point(r.error),
-                              "capped": r.n_capped} for s, r in per.items()},
-            "iqm": _point(_iqm([r.score for r in per.values()])),
-            "tracking": tracking([e.metrics for e in evaluation.select(name)]),
-        })  # fmt: skip
+        rows.append(
+            {
+                "label": name,
+                "kind": "privileged" if name == HUNDRED else "fixed",
+                "seeds": 1,
+                "scenarios": {
+                    s: {"score": _point(r.score), "error": _point(r.error), "capped": r.n_capped}
+                    for s, r in per.items()
+                },
+                "iqm": _point(_iqm([r.score for r in per.values()])),
+                "tracking": tracking([e.metrics for e in evaluation.select(name)]),
+            }
+        )
     return rows, anchors
 
 
@@ -301,11 +135,15 @@ def _metrics(entry: dict[str, Any]) -> EpisodeMetrics:
         return (_num(value[0]), _num(value[1]))
 
     return EpisodeMetrics(
-        rms_error=tup("rms_error"), max_error=tup("max_error"),
-        rms_tip_error=_num(entry.get("rms_tip_error")), rms_torque=tup("rms_torque"),
-        max_torque=tup("max_torque"), diverged=bool(entry["diverged"]),
-        diverged_at=entry.get("diverged_at"), lost_tracking=bool(entry.get("lost_tracking")),
-    )  # fmt: skip
+        rms_error=tup("rms_error"),
+        max_error=tup("max_error"),
+        rms_tip_error=_num(entry.get("rms_tip_error")),
+        rms_torque=tup("rms_torque"),
+        max_torque=tup("max_torque"),
+        diverged=bool(entry["diverged"]),
+        diverged_at=entry.get("diverged_at"),
+        lost_tracking=bool(entry.get("lost_tracking")),
+    )
 
 
 def _num(value: Any) -> float:
@@ -316,7 +154,8 @@ def tracking(episodes: Sequence[EpisodeMetrics]) -> dict[str, Any]:
     """How many of a row's evaluation episodes diverged or lost tracking, and each link's error.
 
     The error is the mean steady-state RMS error of each link [rad] over the episodes that did
-    neither (issue 14: "finishes every episode, <= 1 mrad on each link").
+    neither: the success bar of the Track task is every episode finished with at most 1 mrad
+    on each link.
     """
     kept = [m for m in episodes if not m.diverged and not m.lost_tracking]
     links = [[m.rms_error[j] for m in kept if math.isfinite(m.rms_error[j])] for j in (0, 1)]
@@ -344,8 +183,9 @@ class CellNumbers:
     tracking: dict[str, Any] = field(default_factory=dict)
 
 
-def cell_numbers(result: dict[str, Any], folder: Path,
-                 anchors: dict[str, dict[str, float]]) -> CellNumbers:  # fmt: skip
+def cell_numbers(
+    result: dict[str, Any], folder: Path, anchors: dict[str, dict[str, float]]
+) -> CellNumbers:
     """The numbers of one cell's ``result.json`` against the anchors."""
     from dzarm.eval.score import normalised_score, scenario_error
 
@@ -354,8 +194,11 @@ def cell_numbers(result: dict[str, Any], folder: Path,
     errors, scores, capped = {}, {}, {}
     every = []
     for scenario in evaluation["config"]["scenarios"]:
-        episodes = [_metrics(e) for e in evaluation["episodes"]
-                    if e["controller"] == policy and e["scenario"] == scenario]  # fmt: skip
+        episodes = [
+            _metrics(e)
+            for e in evaluation["episodes"]
+            if e["controller"] == policy and e["scenario"] == scenario
+        ]
         every += episodes
         error, n_capped = scenario_error(episodes)
         anchor = anchors[scenario]
@@ -375,13 +218,22 @@ def cell_numbers(result: dict[str, Any], folder: Path,
     if recipe.is_file():
         wall = json.loads(recipe.read_text()).get("wall_time_s", wall)
     return CellNumbers(
-        result["id"], int(config["seed"]), errors, scores, capped, int(config["timesteps"]),
-        int(config["timesteps"]) * int(config["hold"]), wall, curve, tracking(every),
-    )  # fmt: skip
+        result["id"],
+        int(config["seed"]),
+        errors,
+        scores,
+        capped,
+        int(config["timesteps"]),
+        int(config["timesteps"]) * int(config["hold"]),
+        wall,
+        curve,
+        tracking(every),
+    )
 
 
-def learned_row(row: LearnedRow, manifest: Any, protocol: Protocol,
-                anchors: dict[str, dict[str, float]]) -> dict[str, Any]:  # fmt: skip
+def learned_row(
+    row: LearnedRow, manifest: Any, protocol: Protocol, anchors: dict[str, dict[str, float]]
+) -> dict[str, Any]:
     """The aggregate of a learned row's finished cells (module docstring)."""
     from dzarm.eval.stats import aggregate_scores, mean_ci
 
@@ -395,10 +247,13 @@ def learned_row(row: LearnedRow, manifest: Any, protocol: Protocol,
         cells.append(cell_numbers(result, folder / cell.id, anchors))
     scenarios = protocol.expanded_scenarios
     out: dict[str, Any] = {
-        "label": row.label, "kind": "learned", "seeds": len(cells),
-        "unfinished": unfinished, "cells": [c.cell for c in cells],
+        "label": row.label,
+        "kind": "learned",
+        "seeds": len(cells),
+        "unfinished": unfinished,
+        "cells": [c.cell for c in cells],
         "complete": len(cells) >= protocol.min_training_seeds,
-    }  # fmt: skip
+    }
     if not cells:
         out.update(scenarios={}, iqm=None, budget=None, curves=[])
         return out
@@ -406,16 +261,23 @@ def learned_row(row: LearnedRow, manifest: Any, protocol: Protocol,
     if len(cells) >= 2 and defined:
         agg = aggregate_scores({s: [c.scores[s] for c in cells] for s in scenarios})
         per_score = agg["scenarios"]
-        iqm = {"n": len(cells), "mean": agg["iqm"]["value"], "low": agg["iqm"]["low"],
-               "high": agg["iqm"]["high"]}  # fmt: skip
+        iqm = {
+            "n": len(cells),
+            "mean": agg["iqm"]["value"],
+            "low": agg["iqm"]["low"],
+            "high": agg["iqm"]["high"],
+        }
     else:  # one seed, or a scenario whose anchors do not order: no interval
         per_score = {s: _mean([c.scores[s] for c in cells]) for s in scenarios}
         iqm = _mean([_iqm([c.scores[s] for s in scenarios]) for c in cells])
     out["scenarios"] = {
-        s: {"score": per_score[s], "error": mean_ci([c.errors[s] for c in cells]),
-            "capped": sum(c.capped[s] for c in cells)}
+        s: {
+            "score": per_score[s],
+            "error": mean_ci([c.errors[s] for c in cells]),
+            "capped": sum(c.capped[s] for c in cells),
+        }
         for s in scenarios
-    }  # fmt: skip
+    }
     out["iqm"] = iqm
     walls = [c.wall_time_s for c in cells if c.wall_time_s is not None]
     out["budget"] = {
@@ -459,14 +321,20 @@ def build_report(protocol: Protocol, manifests: dict[str, Any]) -> dict[str, Any
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"{platform.platform()}",
         "rows": learned + fixed,
-    }  # fmt: skip
+    }
 
 
 # --- running ---------------------------------------------------------------------------------
 
 SMOKE_SEEDS = (0, 1)
-SMOKE_SETTINGS = ("timesteps=1024", "eval_every=0", "checkpoint_every=0", "n_envs=4",
-                  "n_steps=64", "batch_size=64")  # fmt: skip
+SMOKE_SETTINGS = (
+    "timesteps=1024",
+    "eval_every=0",
+    "checkpoint_every=0",
+    "n_envs=4",
+    "n_steps=64",
+    "batch_size=64",
+)
 SMOKE_EVAL_SECONDS = 2.5
 """The smoke run: 2 training seeds of 1024 agent steps, evaluated on seed 0 for 2.5 s."""
 

@@ -67,11 +67,16 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
         cells = [_ci(row["scenarios"].get(s, {}).get("score")) for s in scenarios]
         seeds = str(row["seeds"]) if row["kind"] == "learned" else "—"
         lines.append(f"| {label} | {seeds} | {_ci(row['iqm'])} | " + " | ".join(cells) + " |")
-    lines += ["", "## Raw error [mrad]", "",
-              "Steady-state RMS joint error, mean over both joints and the evaluation seeds "
-              "(a diverged episode counts as 500 mrad).", "",
-              "| row | " + " | ".join(scenarios) + " |",
-              "|---|" + "---:|" * len(scenarios)]  # fmt: skip
+    lines += [
+        "",
+        "## Raw error [mrad]",
+        "",
+        "Steady-state RMS joint error, mean over both joints and the evaluation seeds "
+        "(a diverged episode counts as 500 mrad).",
+        "",
+        "| row | " + " | ".join(scenarios) + " |",
+        "|---|" + "---:|" * len(scenarios),
+    ]
     for row in report["rows"]:
         cells = []
         for s in scenarios:
@@ -81,23 +86,37 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
                 text += f" ({entry['capped']} capped)"
             cells.append(text)
         lines.append(f"| {row['label']} | " + " | ".join(cells) + " |")
-    lines += ["", "## Tracking, per link", "",
-              "Every evaluation episode of the row (learned rows: every training seed's): how "
-              "many diverged or lost tracking, and the steady-state RMS error of each link "
-              "[mrad], the mean over the episodes that did neither (learned rows: mean [95% "
-              "bootstrap interval] over training seeds).", "",
-              "| row | episodes | diverged | lost tracking | RMS e1 [mrad] | RMS e2 [mrad] |",
-              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines += [
+        "",
+        "## Tracking, per link",
+        "",
+        "Every evaluation episode of the row (learned rows: every training seed's): how "
+        "many diverged or lost tracking, and the steady-state RMS error of each link "
+        "[mrad], the mean over the episodes that did neither (learned rows: mean [95% "
+        "bootstrap interval] over training seeds).",
+        "",
+        "| row | episodes | diverged | lost tracking | RMS e1 [mrad] | RMS e2 [mrad] |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for row in report["rows"]:
         track = row.get("tracking")
         if not track:
             continue
         links = [_link(v) for v in track["rms_link"]]
-        lines.append(f"| {row['label']} | {track['episodes']} | {track['diverged']} | "
-                     f"{track['lost_tracking']} | {links[0]} | {links[1]} |")  # fmt: skip
-    lines += ["", "## Budget", "", f"Machine: {report['machine']}.", "",
-              "| row | seeds | agent steps per run | control steps (0.5 ms) "
-              "| training wall time per run [min] |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+        lines.append(
+            f"| {row['label']} | {track['episodes']} | {track['diverged']} | "
+            f"{track['lost_tracking']} | {links[0]} | {links[1]} |"
+        )
+    lines += [
+        "",
+        "## Budget",
+        "",
+        f"Machine: {report['machine']}.",
+        "",
+        "| row | seeds | agent steps per run | control steps (0.5 ms) "
+        "| training wall time per run [min] |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for row in report["rows"]:
         budget = row.get("budget")
         if row["kind"] != "learned" or not budget:
@@ -106,8 +125,10 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
         wall_text = (
             "—" if wall is None else f"{wall / 60:.1f} (max {budget['wall_time_s_max'] / 60:.1f})"
         )
-        lines.append(f"| {row['label']} | {row['seeds']} | {budget['agent_steps']:,} | "
-                     f"{budget['control_steps']:,} | {wall_text} |")  # fmt: skip
+        lines.append(
+            f"| {row['label']} | {row['seeds']} | {budget['agent_steps']:,} | "
+            f"{budget['control_steps']:,} | {wall_text} |"
+        )
     if any(c["points"] for r in report["rows"] for c in r.get("curves") or []):
         lines += ["", "![learning curves](learning_curves.png)"]
     lines.append("")
@@ -116,8 +137,11 @@ def render_markdown(report: dict[str, Any], command: str) -> str:
 
 def plot_curves(report: dict[str, Any], path: Path, dpi: int = 120) -> Path | None:
     """Validation error against agent steps, per learned row: median and range over seeds."""
-    rows = [r for r in report["rows"] if r["kind"] == "learned"
-            and any(c["points"] for c in r.get("curves") or [])]  # fmt: skip
+    rows = [
+        r
+        for r in report["rows"]
+        if r["kind"] == "learned" and any(c["points"] for c in r.get("curves") or [])
+    ]
     if not rows:
         return None  # no validation points (e.g. the smoke run validates never)
     import matplotlib
@@ -160,7 +184,10 @@ def write_report(report: dict[str, Any], out: str | Path, command: str) -> list[
     """Write ``benchmark.json``, ``benchmark.md`` and ``learning_curves.png`` into ``out``."""
     from dzarm.eval.metrics import nan_to_none
 
-    return files.write_report(Path(out), REPORT_FILES,
-                              json.dumps(nan_to_none(report), indent=2) + "\n",
-                              render_markdown(report, command),
-                              lambda path: plot_curves(report, path))  # fmt: skip
+    return files.write_report(
+        Path(out),
+        REPORT_FILES,
+        json.dumps(nan_to_none(report), indent=2) + "\n",
+        render_markdown(report, command),
+        lambda path: plot_curves(report, path),
+    )

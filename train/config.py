@@ -20,8 +20,17 @@ ALGORITHMS = ("ppo", "sac", "td3")
 TASKS = ("residual", "track")
 """``residual``: a residual on top of ``base`` (``dzarm/ResidualDeadZoneArm-v0``); ``track``:
 pure RL, the policy's action is the torque (``dzarm/DeadZoneArmTrack-v0``)."""
-POSITIVE_INTS = ("timesteps", "n_envs", "hold", "n_steps", "batch_size", "n_epochs", "threads",
-                 "buffer_size", "train_freq")  # fmt: skip
+POSITIVE_INTS = (
+    "timesteps",
+    "n_envs",
+    "hold",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "threads",
+    "buffer_size",
+    "train_freq",
+)
 """Integer fields that must be >= 1."""
 PERIODS = ("eval_every", "checkpoint_every", "learning_starts")
 """Integer fields that must be >= 0 (0: never)."""
@@ -41,8 +50,9 @@ MAX_SEED = 2**32 - 1
 """numpy's global seeding (SB3's set_random_seed) takes seeds in [0, 2**32 - 1]."""
 
 
-def _int_tuple(name: str, value: Any, low: int, high: int, most: int,
-               distinct: bool = True) -> None:  # fmt: skip
+def _int_tuple(
+    name: str, value: Any, low: int, high: int, most: int, distinct: bool = True
+) -> None:
     """Refuse ``value`` unless it is 1 to ``most`` integers in [low, high] (``distinct`` ones)."""
     if not isinstance(value, tuple | list) or not 1 <= len(value) <= most:
         raise ValueError(
@@ -60,9 +70,16 @@ def check_run_name(name: str) -> None:
     if name == "":
         return
     posix, windows = PurePosixPath(name), PureWindowsPath(name)
-    if (name in (".", "..") or "/" in name or "\\" in name or "\0" in name
-            or posix.is_absolute() or windows.is_absolute() or windows.drive
-            or len(posix.parts) != 1):  # fmt: skip
+    if (
+        name in (".", "..")
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+        or posix.is_absolute()
+        or windows.is_absolute()
+        or windows.drive
+        or len(posix.parts) != 1
+    ):
         raise ValueError(
             f"run_name must be a plain folder name (no '/', '\\', '..' or absolute path), "
             f"got {name!r}"
@@ -153,6 +170,11 @@ class TrainConfig:
     threads: int = _opt(1, "torch CPU threads (the simulator uses the other core)")
 
     def __post_init__(self) -> None:
+        self._check_numbers()
+        self._check_scenarios()
+
+    def _check_numbers(self) -> None:
+        """Names, integer and real fields, flags and paths, in the order they are reported."""
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got {self.task!r}")
         if self.algo not in ALGORITHMS:
@@ -168,8 +190,14 @@ class TrainConfig:
             )
         validation.integer("seed", self.seed, 0, MAX_SEED)
         _int_tuple("eval_seeds", self.eval_seeds, 0, MAX_SEED, MAX_EVAL_SEEDS)
-        for name in ("learning_rate", "gamma", "log_std_init", "eval_seconds", "tau",
-                     "action_noise"):  # fmt: skip
+        for name in (
+            "learning_rate",
+            "gamma",
+            "log_std_init",
+            "eval_seconds",
+            "tau",
+            "action_noise",
+        ):
             validation.real_number(name, getattr(self, name))
         for name in ("tensorboard", "resume", "overwrite"):
             validation.boolean(name, getattr(self, name))
@@ -182,21 +210,29 @@ class TrainConfig:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
         self._check_off_policy()
         _int_tuple("net_arch", self.net_arch, 1, MAX_LAYER, MAX_LAYERS, distinct=False)
+
+    def _check_scenarios(self) -> None:
+        """The scenarios, the hold on the training scenario, the task's own fields, eval_seconds."""
         if not self.eval_scenarios:
             raise ValueError("eval_scenarios must name at least one validation scenario")
         from dzarm.envs import SCENARIOS
 
         residual = self.residual  # base, hold, alpha and error_scale, checked by ResidualConfig
-        for label, name in (("scenario", self.scenario),
-                            *(("eval_scenarios", n) for n in self.eval_scenarios)):  # fmt: skip
+        for label, name in (
+            ("scenario", self.scenario),
+            *(("eval_scenarios", n) for n in self.eval_scenarios),
+        ):
             if name not in SCENARIOS:
                 raise ValueError(
                     f"{label}: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}"
                 )
         check_hold(residual.hold, SCENARIOS[self.scenario])
         if self.task == "track":
-            now = {"base": self.base, "alpha": tuple(float(a) for a in self.alpha),
-                   "error_scale": self.error_scale}  # fmt: skip
+            now = {
+                "base": self.base,
+                "alpha": tuple(float(a) for a in self.alpha),
+                "error_scale": self.error_scale,
+            }
             changed = [n for n in RESIDUAL_ONLY if now[n] != _DEFAULTS[n]]
             if changed:
                 raise ValueError(
@@ -234,8 +270,9 @@ class TrainConfig:
     @property
     def residual(self) -> ResidualConfig:
         """The residual composition of this run."""
-        return ResidualConfig(base=self.base, hold=self.hold, alpha=self.alpha,
-                              error_scale=self.error_scale)  # fmt: skip
+        return ResidualConfig(
+            base=self.base, hold=self.hold, alpha=self.alpha, error_scale=self.error_scale
+        )
 
     @property
     def name(self) -> str:
@@ -268,8 +305,11 @@ def parse_ent_coef(value: Any) -> str | float:
     return text if learned else x
 
 
-_DEFAULTS: dict[str, Any] = {"base": "hinf-proj", "alpha": tuple(ResidualConfig.alpha),
-                             "error_scale": ResidualConfig.error_scale}  # fmt: skip
+_DEFAULTS: dict[str, Any] = {
+    "base": "hinf-proj",
+    "alpha": tuple(ResidualConfig.alpha),
+    "error_scale": ResidualConfig.error_scale,
+}
 """The residual-only fields' defaults (what task track requires them to be)."""
 
 
@@ -283,11 +323,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, action="store_true", help=help_text)
         elif isinstance(default, tuple):
             kind = type(default[0]) if default else str
-            parser.add_argument(flag, type=_tuple_of(kind), default=default, metavar="A,B",
-                                help=help_text)  # fmt: skip
+            parser.add_argument(
+                flag, type=_tuple_of(kind), default=default, metavar="A,B", help=help_text
+            )
         else:
-            parser.add_argument(flag, type=_scalar(type(default)), default=default,
-                                help=help_text)  # fmt: skip
+            parser.add_argument(flag, type=_scalar(type(default)), default=default, help=help_text)
 
 
 def _show(value: Any) -> str:

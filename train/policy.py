@@ -149,10 +149,17 @@ def policy_section(algo: str, kwargs: dict[str, Any], task: str = "residual") ->
     """The recipe's ``policy`` section: how to rebuild the network the weights belong to."""
     obs_space, action_space = task_spaces(task)
     cls = algorithm_class(algo).policy_aliases["MlpPolicy"]
-    return {"format": POLICY_FORMAT, "version": POLICY_FORMAT_VERSION, "algo": algo,
-            "task": task, "class": cls.__name__, "policy_kwargs": kwargs,
-            "observation_shape": list(obs_space.shape), "action_shape": list(action_space.shape),
-            "dtype": "float32"}  # fmt: skip
+    return {
+        "format": POLICY_FORMAT,
+        "version": POLICY_FORMAT_VERSION,
+        "algo": algo,
+        "task": task,
+        "class": cls.__name__,
+        "policy_kwargs": kwargs,
+        "observation_shape": list(obs_space.shape),
+        "action_shape": list(action_space.shape),
+        "dtype": "float32",
+    }
 
 
 def policy_checksum(weights: dict[str, Any], recipe: dict[str, Any]) -> dict[str, str]:
@@ -204,12 +211,16 @@ def check_weights(weights: dict[str, Any], source: str) -> None:
             continue
         bad = int((~np.isfinite(values)).sum())
         if bad:
-            raise ValueError(f"{source}: {name} holds {bad} non-finite value(s) (NaN or inf); "
-                             "a policy's weights must be finite")  # fmt: skip
+            raise ValueError(
+                f"{source}: {name} holds {bad} non-finite value(s) (NaN or inf); "
+                "a policy's weights must be finite"
+            )
         peak = float(np.abs(values).max())
         if peak > MAX_ABS_WEIGHT:
-            raise ValueError(f"{source}: {name} holds a weight of magnitude {peak:.3g}; a policy's "
-                             f"weights must lie within +-{MAX_ABS_WEIGHT:g}")  # fmt: skip
+            raise ValueError(
+                f"{source}: {name} holds a weight of magnitude {peak:.3g}; a policy's "
+                f"weights must lie within +-{MAX_ABS_WEIGHT:g}"
+            )
 
 
 def verify_checksum(path: Path, recipe: dict[str, Any], weights: dict[str, Any]) -> None:
@@ -222,20 +233,28 @@ def verify_checksum(path: Path, recipe: dict[str, Any], weights: dict[str, Any])
     source = recipe_path(path)
     stored = recipe.get("checksum")
     if stored is None:
-        raise ValueError(f"{source}: no checksum, so nothing proves the weights are the ones it "
-                         f"describes; if you trust both files, add one with `{SEAL_COMMAND} "
-                         f"{path}`")  # fmt: skip
+        raise ValueError(
+            f"{source}: no checksum, so nothing proves the weights are the ones it "
+            f"describes; if you trust both files, add one with `{SEAL_COMMAND} "
+            f"{path}`"
+        )
     if not isinstance(stored, dict) or stored.get("algorithm") != ALGORITHM:
-        raise ValueError(f"{source}: the checksum is not a {ALGORITHM} checksum section "
-                         "(algorithm, tensors, recipe)")  # fmt: skip
+        raise ValueError(
+            f"{source}: the checksum is not a {ALGORITHM} checksum section "
+            "(algorithm, tensors, recipe)"
+        )
     expected = policy_checksum(weights, recipe)
     if stored.get("tensors") != expected["tensors"]:
-        raise ValueError(f"{path}: the weights' sha256 differs from the recipe's checksum: the "
-                         "file is damaged or not the one its recipe was written for")  # fmt: skip
+        raise ValueError(
+            f"{path}: the weights' sha256 differs from the recipe's checksum: the "
+            "file is damaged or not the one its recipe was written for"
+        )
     if stored.get("recipe") != expected["recipe"]:
-        raise ValueError(f"{source}: the recipe no longer matches the weights: its "
-                         f"{' or '.join(BOUND_SECTIONS)} section changed after they were saved "
-                         "(task, base, hold, alpha, ... define what the weights mean)")  # fmt: skip
+        raise ValueError(
+            f"{source}: the recipe no longer matches the weights: its "
+            f"{' or '.join(BOUND_SECTIONS)} section changed after they were saved "
+            "(task, base, hold, alpha, ... define what the weights mean)"
+        )
 
 
 def command_line() -> str | None:
@@ -277,13 +296,17 @@ def _checked_section(section: dict[str, Any], source: str, task: str) -> tuple[s
     if algo not in ("ppo", "sac", "td3"):
         raise ValueError(f"{source}: unknown algo {algo!r}; valid: ppo, sac, td3")
     if section.get("task", task) != task:
-        raise ValueError(f"{source}: the policy section is of task {section.get('task')!r}, the "
-                         f"config of task {task!r}")  # fmt: skip
+        raise ValueError(
+            f"{source}: the policy section is of task {section.get('task')!r}, the "
+            f"config of task {task!r}"
+        )
     obs_space, action_space = task_spaces(task)
     for what, space in (("observation_shape", obs_space), ("action_shape", action_space)):
         if list(section.get(what, [])) != list(space.shape):
-            raise ValueError(f"{source}: {what} {section.get(what)} does not match "
-                             f"{ENV_OF[task]}'s {list(space.shape)}")  # fmt: skip
+            raise ValueError(
+                f"{source}: {what} {section.get(what)} does not match "
+                f"{ENV_OF[task]}'s {list(space.shape)}"
+            )
     kwargs = dict(section.get("policy_kwargs", {}))
     if set(kwargs) - set(POLICY_KWARGS):
         raise ValueError(
@@ -348,8 +371,10 @@ def _checked_weights(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     source = str(recipe_path(path))
     policy = build_policy(recipe.get("policy", {}), source, recipe_task(recipe, source))
     weights = _read_tensors(path, load_file)
-    expected = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch."))
-                for k, v in policy.state_dict().items()}  # fmt: skip
+    expected = {
+        k: (tuple(v.shape), str(v.dtype).removeprefix("torch."))
+        for k, v in policy.state_dict().items()
+    }
     _check_weights(path, expected, weights)
     check_weights(weights, str(path))
     return policy, recipe, weights
@@ -391,8 +416,7 @@ def load_actor(path: str | Path) -> tuple[MlpActor, dict[str, Any]]:
     algo, kwargs = _checked_section(recipe.get("policy", {}), source, task)
     obs_space, action_space = task_spaces(task)
     weights = _read_tensors(path, load_file)
-    shapes = mlp_policy_shapes(algo, kwargs["net_arch"], obs_space.shape[0],
-                               action_space.shape[0])  # fmt: skip
+    shapes = mlp_policy_shapes(algo, kwargs["net_arch"], obs_space.shape[0], action_space.shape[0])
     _check_weights(path, {k: (shape, "float32") for k, shape in shapes.items()}, weights)
     check_weights(weights, str(path))
     verify_checksum(path, recipe, weights)
@@ -408,8 +432,10 @@ def _load_sb3_zip(path: Path, algo: str, task: str = "residual") -> Any:
     model = algorithm_class(algo).load(path, device="cpu")
     check_weights(model.policy.state_dict(), str(path))
     obs_space, action_space = task_spaces(task)
-    if (model.observation_space.shape != obs_space.shape
-            or model.action_space.shape != action_space.shape):  # fmt: skip
+    if (
+        model.observation_space.shape != obs_space.shape
+        or model.action_space.shape != action_space.shape
+    ):
         raise ValueError(
             f"{path}: spaces {model.observation_space.shape} -> {model.action_space.shape} do "
             f"not match {ENV_OF[task]}'s {obs_space.shape} -> {action_space.shape}"
@@ -436,8 +462,10 @@ def _load_any(path: Path, want: str, trust_pickle: bool) -> tuple[Any, dict[str,
     recipe = _read_recipe(path)
     task = recipe_task(recipe, str(recipe_path(path)))
     if task != want:
-        raise ValueError(f"{path} is a {task} policy (its recipe's task); evaluate it as "
-                         f"{spec[task]}, not {spec[want]}")  # fmt: skip
+        raise ValueError(
+            f"{path} is a {task} policy (its recipe's task); evaluate it as "
+            f"{spec[task]}, not {spec[want]}"
+        )
     if packed:
         return _load_sb3_zip(path, recipe["config"]["algo"], task), recipe
     return load_actor(path)
@@ -466,9 +494,11 @@ def load_residual_controller(
     policy, recipe = _load_any(Path(model_path), "residual", trust_pickle)
     config = recipe["config"]
     residual = ResidualConfig(
-        base=config["base"], hold=config["hold"], alpha=tuple(config["alpha"]),
+        base=config["base"],
+        hold=config["hold"],
+        alpha=tuple(config["alpha"]),
         error_scale=config.get("error_scale", ERROR_SCALE),  # recipes before it: 1 mrad
-    )  # fmt: skip
+    )
     return ResidualController(policy, residual, dt=dt, name=name)
 
 

@@ -59,8 +59,19 @@ FORMAT_VERSION = 2
 READ_VERSIONS = (1, 2)
 """Versions :meth:`Snapshot.read` accepts: 1 has no checksum, 2 carries one."""
 
-ARM_ARRAYS = ("state", "t", "obs", "commanded", "applied", "tip", "ref_tip", "reward",
-              "diverged", "_noise", "_cursor")  # fmt: skip
+ARM_ARRAYS = (
+    "state",
+    "t",
+    "obs",
+    "commanded",
+    "applied",
+    "tip",
+    "ref_tip",
+    "reward",
+    "diverged",
+    "_noise",
+    "_cursor",
+)
 """ArmBatch arrays that change while stepping (the episode constants are in ``plant``)."""
 COMPOSER_ARRAYS = ("residual", "reference", "_since_action")
 TASK_ARRAYS = ("last_action", "lost")
@@ -69,9 +80,20 @@ BOOK_ARRAYS = ("limit", "steps", "active")
 REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_current_progress_remaining")
 """SB3 counters that shape training (``_num_timesteps_at_start`` only times a session)."""
-_DATACLASSES = {cls.__name__: cls for cls in (EpisodeSpec, Truth, ArmParams, DeadZoneParams,
-                                              Disturbance, SensorNoise, Reference, SineSum,
-                                              PointToPoint)}  # fmt: skip
+_DATACLASSES = {
+    cls.__name__: cls
+    for cls in (
+        EpisodeSpec,
+        Truth,
+        ArmParams,
+        DeadZoneParams,
+        Disturbance,
+        SensorNoise,
+        Reference,
+        SineSum,
+        PointToPoint,
+    )
+}
 """The only classes a snapshot may rebuild (episodes, with their references), by name. A
 snapshot from before episodes carried their reference rebuilds them on eq. 49, which is what
 they tracked."""
@@ -101,8 +123,12 @@ def _pack(value: Any, key: str, tensors: dict[str, Any]) -> Any:
     if isinstance(value, dict):
         if all(isinstance(k, str) and not k.startswith("__") for k in value):
             return {k: _pack(v, f"{key}/{k}", tensors) for k, v in value.items()}
-        return {"__items__": [[_pack(k, f"{key}/k{i}", tensors), _pack(v, f"{key}/{i}", tensors)]
-                              for i, (k, v) in enumerate(value.items())]}  # fmt: skip
+        return {
+            "__items__": [
+                [_pack(k, f"{key}/k{i}", tensors), _pack(v, f"{key}/{i}", tensors)]
+                for i, (k, v) in enumerate(value.items())
+            ]
+        }
     if isinstance(value, tuple):
         return {"__tuple__": [_pack(v, f"{key}/{i}", tensors) for i, v in enumerate(value)]}
     if isinstance(value, list):
@@ -151,8 +177,12 @@ class Snapshot:
         """Write atomically (temp file beside ``path``, fsync, rename)."""
         from safetensors.torch import save_file
 
-        header = {"format": FORMAT, "version": FORMAT_VERSION, "state": self.meta,
-                  ALGORITHM: self.checksum()}  # fmt: skip
+        header = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "state": self.meta,
+            ALGORITHM: self.checksum(),
+        }
         with atomic_path(path) as temp:
             save_file(self.tensors, str(temp), metadata={FORMAT: json.dumps(header)})
         return Path(path)
@@ -184,8 +214,10 @@ class Snapshot:
             raise CorruptSnapshot(f"{path}: not a version-{versions} training state")
         snapshot = cls(state, tensors)
         if (version != 1 or ALGORITHM in header) and header.get(ALGORITHM) != snapshot.checksum():
-            raise CorruptSnapshot(f"{path}: checksum mismatch, the file changed after it was "
-                                  "written (overwritten or flipped bytes)")  # fmt: skip
+            raise CorruptSnapshot(
+                f"{path}: checksum mismatch, the file changed after it was "
+                "written (overwritten or flipped bytes)"
+            )
         return snapshot
 
 
@@ -210,8 +242,11 @@ def global_rng_state() -> dict[str, Any]:
     assert isinstance(numpy_state, dict)
     key = numpy_state["state"]["key"].astype(np.int64)  # the tensor table has no uint32
     numpy_state = {**numpy_state, "state": {**numpy_state["state"], "key": key}}
-    return {"torch": torch.get_rng_state(), "numpy": numpy_state,
-            "python": json.dumps(random.getstate())}  # fmt: skip
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": numpy_state,
+        "python": json.dumps(random.getstate()),
+    }
 
 
 def set_global_rng_state(state: dict[str, Any]) -> None:
@@ -233,8 +268,10 @@ def _to_json_dataclass(obj: Any) -> Any:
     if is_dataclass(obj) and not isinstance(obj, type):
         kind = type(obj).__name__
         assert kind in _DATACLASSES, kind
-        return {"__class__": kind, **{f.name: _to_json_dataclass(getattr(obj, f.name))
-                                      for f in fields(obj)}}  # fmt: skip
+        return {
+            "__class__": kind,
+            **{f.name: _to_json_dataclass(getattr(obj, f.name)) for f in fields(obj)},
+        }
     if isinstance(obj, tuple | list):
         return [_to_json_dataclass(v) for v in obj]
     if isinstance(obj, np.generic):
@@ -331,8 +368,9 @@ def set_env_state(env: TrainingEnv, state: dict[str, Any]) -> None:
     blocks = state["noise_blocks"]
     sim._blocks = None if blocks is None else np.array(blocks, copy=True)
     sim.rngs = [None if r is None else _generator(r) for r in state["rngs"]]
-    sim.episodes = [None if e is None else _from_json_dataclass(e)
-                    for e in json.loads(state["episodes"])]  # fmt: skip
+    sim.episodes = [
+        None if e is None else _from_json_dataclass(e) for e in json.loads(state["episodes"])
+    ]
     for name, value in state["book"].items():
         getattr(batch.book, name)[...] = value
     if isinstance(batch, TaskBatch):

@@ -153,8 +153,9 @@ def _evaluate(cell: Cell, model: Path) -> dict[str, Any]:
     for scenario in scenarios:
         dt = resolve_scenario(scenario).time.control_period
         policy = load_controller(model, dt=dt, name=task)
-        episodes += run_batch([policy, reference], scenario, seeds,
-                              seconds=cell.evaluation.seconds, traces=False)  # fmt: skip
+        episodes += run_batch(
+            [policy, reference], scenario, seeds, seconds=cell.evaluation.seconds, traces=False
+        )
     evaluation = HarnessEvaluation(
         episodes,
         {

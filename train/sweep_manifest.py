@@ -32,8 +32,17 @@ SWEEP_MANAGED = ("out", "run_name", "resume", "overwrite")
 """TrainConfig fields the sweep sets itself (a manifest may not)."""
 NOT_HASHED = ("out", "run_name", "resume", "overwrite", "tensorboard")
 """Fields that do not change what a run learns, so not part of a cell's id."""
-ADDED_FIELDS = ("task", "buffer_size", "learning_starts", "train_freq", "gradient_steps", "tau",
-                "ent_coef", "action_noise", "error_scale")  # fmt: skip
+ADDED_FIELDS = (
+    "task",
+    "buffer_size",
+    "learning_starts",
+    "train_freq",
+    "gradient_steps",
+    "tau",
+    "ent_coef",
+    "action_noise",
+    "error_scale",
+)
 """TrainConfig fields added after the first sweeps: left out of a cell's hash while at their
 default (which trains what those sweeps trained), so earlier sweep folders keep their cells."""
 TABLES = ("sweep", "train", "grid", "evaluation")
@@ -289,8 +298,11 @@ def _slug(value: Any) -> str:
 
 def cell_id(settings: dict[str, Any], config: dict[str, Any], kind: str) -> str:
     """``key=value_key=value-<hash>``: readable grid values, and a hash of what is trained."""
-    hashed = {k: v for k, v in config.items() if k not in NOT_HASHED
-              and not (k in ADDED_FIELDS and v == TRAIN_FIELDS[k].default)}  # fmt: skip
+    hashed = {
+        k: v
+        for k, v in config.items()
+        if k not in NOT_HASHED and not (k in ADDED_FIELDS and v == TRAIN_FIELDS[k].default)
+    }
     digest = hashlib.sha256(
         json.dumps({"kind": kind, "config": hashed}, sort_keys=True).encode()
     ).hexdigest()[:8]
@@ -424,8 +436,9 @@ def check_manifest(raw: dict[str, Any], source: str = "manifest") -> Manifest:
         if not values:
             raise ManifestError(f"{key}: an empty list makes an empty product (no cells)")
         if len(values) > MAX_CELLS:
-            raise ManifestError(f"{key}: {len(values)} values; a sweep has at most {MAX_CELLS} "
-                                "cells")  # fmt: skip
+            raise ManifestError(
+                f"{key}: {len(values)} values; a sweep has at most {MAX_CELLS} cells"
+            )
         checked = [check_field(key, k, v) for v in values]
         seen: set[str] = set()
         for v in checked:

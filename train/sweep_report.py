@@ -278,6 +278,10 @@ def write_report(out: str | Path) -> list[Path]:
     """Write ``sweep.json``, ``sweep.md`` and ``learning_curves.png`` into ``out``."""
     out = Path(out)
     doc = sweep_document(out)
-    return files.write_report(out, REPORT_FILES,
-                              json.dumps(doc, indent=2, allow_nan=False) + "\n", markdown(doc),
-                              lambda path: learning_curves(doc, path))  # fmt: skip
+    return files.write_report(
+        out,
+        REPORT_FILES,
+        json.dumps(doc, indent=2, allow_nan=False) + "\n",
+        markdown(doc),
+        lambda path: learning_curves(doc, path),
+    )

@@ -99,5 +99,9 @@ class TrackController(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The task, its hold and torque scale."""
-        return {**super().describe(), "task": TRACK_ID, "hold": self.hold,
-                "torque_limit": list(TASK_TORQUE_LIMIT)}  # fmt: skip
+        return {
+            **super().describe(),
+            "task": TRACK_ID,
+            "hold": self.hold,
+            "torque_limit": list(TASK_TORQUE_LIMIT),
+        }

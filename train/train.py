@@ -70,8 +70,16 @@ RESUME_MAY_CHANGE = ("timesteps", "resume", "overwrite", "tensorboard", "out", "
 """Settings ``--resume`` accepts when they differ from the run's config.json: a new budget
 (not below the checkpoint's steps), the flags themselves, logging, and where the folder is.
 Any other difference would make a different run, and is refused."""
-RUN_FILES = ("config.json", "evaluations.json", "checkpoints", "tb", "best_model.safetensors",
-             "best_model.json", "final_model.safetensors", "final_model.json")  # fmt: skip
+RUN_FILES = (
+    "config.json",
+    "evaluations.json",
+    "checkpoints",
+    "tb",
+    "best_model.safetensors",
+    "best_model.json",
+    "final_model.safetensors",
+    "final_model.json",
+)
 """What ``--overwrite`` removes from a run folder (with leftover temporary files)."""
 
 
@@ -141,8 +149,14 @@ def _make_model(config: TrainConfig, env: Any, log_dir: Path | None) -> Any:
         "policy_kwargs": policy_kwargs(config.algo, config.net_arch, config.log_std_init),
     }
     if config.algo == "ppo":
-        model = algo("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
-                     n_epochs=config.n_epochs, **common)  # fmt: skip
+        model = algo(
+            "MlpPolicy",
+            env,
+            n_steps=config.n_steps,
+            batch_size=config.batch_size,
+            n_epochs=config.n_epochs,
+            **common,
+        )
     else:
         model = algo("MlpPolicy", env, **off_policy_kwargs(config), **common)
     if log_dir is None:  # SB3's default logger would leave an empty /tmp/SB3-<time> per run
@@ -189,12 +203,17 @@ def read_latest_checkpoint(run_dir: Path) -> tuple[Path, Snapshot] | None:
 
 def save_model(model: Any, path: Path, config: TrainConfig, extra: dict[str, Any]) -> Path:
     """Save ``model``'s policy to ``path`` (.safetensors) with its recipe beside it (.json)."""
-    recipe = {"config": asdict(config), "command": command_line(),
-              "timesteps": int(model.num_timesteps),
-              "policy": policy_section(config.algo, policy_kwargs(config.algo, config.net_arch,
-                                                                  config.log_std_init),
-                                       config.task),
-              **extra}  # fmt: skip
+    recipe = {
+        "config": asdict(config),
+        "command": command_line(),
+        "timesteps": int(model.num_timesteps),
+        "policy": policy_section(
+            config.algo,
+            policy_kwargs(config.algo, config.net_arch, config.log_std_init),
+            config.task,
+        ),
+        **extra,
+    }
     return save_policy(model.policy, path, recipe)
 
 
@@ -215,8 +234,10 @@ def _read_run_config(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         saved = f"unreadable ({' '.join(str(exc).split())})"
     if not isinstance(saved, dict):
-        raise RunConflict(f"--resume: {path} is not a run config ({str(saved)[:80]}); delete it "
-                          "to resume with the checkpoint's own config")  # fmt: skip
+        raise RunConflict(
+            f"--resume: {path} is not a run config ({str(saved)[:80]}); delete it "
+            "to resume with the checkpoint's own config"
+        )
     return saved
 
 
@@ -285,16 +306,22 @@ class TrainingRun:
             print(f"warning: skipping corrupt checkpoint {reason}", file=sys.stderr)
         path, snapshot = found
         saved_path = self.folder / "config.json"
-        saved = (_read_run_config(saved_path) if saved_path.is_file()
-                 else _config_json(snapshot.unpack()["config"]))  # fmt: skip
+        saved = (
+            _read_run_config(saved_path)
+            if saved_path.is_file()
+            else _config_json(snapshot.unpack()["config"])
+        )
         differ = config_differences(saved, config)
         if differ:
-            raise RunConflict(f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
-                             f" (only {', '.join(RESUME_MAY_CHANGE)} may change)")  # fmt: skip
+            raise RunConflict(
+                f"--resume: settings differ from {saved_path}: {', '.join(differ)}"
+                f" (only {', '.join(RESUME_MAY_CHANGE)} may change)"
+            )
         steps = int(snapshot.unpack()["model"]["counters"]["num_timesteps"])
         if config.timesteps < steps:
-            raise RunConflict(f"--resume: timesteps {config.timesteps} is below the {steps} "
-                             f"steps of {path.name}")  # fmt: skip
+            raise RunConflict(
+                f"--resume: timesteps {config.timesteps} is below the {steps} steps of {path.name}"
+            )
         return path, snapshot
 
     def clear(self) -> None:
@@ -344,8 +371,9 @@ class PeriodicCallback(BaseCallback):
         resumed: The callback state of the checkpoint resumed from (None for a new run).
     """
 
-    def __init__(self, run: TrainingRun, progress: bool,
-                 resumed: dict[str, Any] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, run: TrainingRun, progress: bool, resumed: dict[str, Any] | None = None
+    ) -> None:
         super().__init__()
         self.run, self.show_progress = run, progress
         self.bar: Any = None
@@ -363,9 +391,12 @@ class PeriodicCallback(BaseCallback):
     def _on_training_start(self) -> None:
         config, steps = self.run.config, self.model.num_timesteps
         if self.resumed is None:
-            self.schedule = {"next_eval": steps + config.eval_every,
-                             "next_ckpt": steps + config.checkpoint_every,
-                             "best": self.run.best_score, "wall_time": 0.0}  # fmt: skip
+            self.schedule = {
+                "next_eval": steps + config.eval_every,
+                "next_ckpt": steps + config.checkpoint_every,
+                "best": self.run.best_score,
+                "wall_time": 0.0,
+            }
         if self.show_progress:
             self.bar = progress(config.timesteps, "training", initial=steps)
 
@@ -408,14 +439,21 @@ class PeriodicCallback(BaseCallback):
 
     def _validate(self, steps: int) -> None:
         config = self.run.config
-        result = {"timesteps": steps, "wall_time": self.wall_time,
-                  **validation_score(self.model, config)}  # fmt: skip
+        result = {
+            "timesteps": steps,
+            "wall_time": self.wall_time,
+            **validation_score(self.model, config),
+        }
         self.run.add_evaluation(result)
         self.logger.record("validation/rms_error", result["score"])
         if result["score"] < self.schedule["best"] and result["diverged"] == 0:
             self.schedule["best"] = result["score"]
-            save_model(self.model, self.run.folder / "best_model.safetensors", config,
-                       {"validation": result})  # fmt: skip
+            save_model(
+                self.model,
+                self.run.folder / "best_model.safetensors",
+                config,
+                {"validation": result},
+            )
         if self.bar is not None:
             self.bar.set_postfix(val_rms_mrad=f"{1e3 * result['score']:.3f}")
 
@@ -467,8 +505,9 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     callback = PeriodicCallback(run, progress, resumed)
     remaining = max(config.timesteps - model.num_timesteps, 0)
     try:
-        model.learn(remaining, callback=callback, reset_num_timesteps=start is None,
-                    tb_log_name="tb")  # fmt: skip
+        model.learn(
+            remaining, callback=callback, reset_num_timesteps=start is None, tb_log_name="tb"
+        )
     except BaseException as exc:
         saved = callback.write_last()
         what = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"failed ({exc!r})"
@@ -477,8 +516,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         raise
     callback.write_last()  # so that --resume continues from the final weights
     final = run.folder / "final_model.safetensors"
-    summary = {"wall_time_s": callback.wall_time,
-               "validation": validation_score(model, config)}  # fmt: skip
+    summary = {"wall_time_s": callback.wall_time, "validation": validation_score(model, config)}
     save_model(model, final, config, summary)
     print(f"wrote {final} ({summary['wall_time_s']:.0f} s)")
     return final
