@@ -43,6 +43,9 @@ from typing import TYPE_CHECKING, Any
 
 from dzarm.eval.files import StagedOutputs, write_text
 from dzarm.eval.speed_envs import (
+    MemoryResult,
+    ResetResult,
+    SingleEnvResult,
     SizeResult,
     interleaved_rates,
     kernel_steps,
@@ -79,6 +82,8 @@ from dzarm.eval.speed_settings import (
     MIN_VECTOR_STEPS,
 )
 from dzarm.eval.speed_suite import (
+    SuiteResult,
+    TrainingResult,
     TrainingSetup,
     load_average,
     machine_info,
@@ -109,7 +114,13 @@ __all__ = [
     "MEMORY_BUDGET",
     "MIN_KERNEL_STEPS",
     "MIN_VECTOR_STEPS",
+    "MemoryResult",
+    "ResetResult",
+    "SingleEnvResult",
+    "SizeResult",
     "SpeedResult",
+    "SuiteResult",
+    "TrainingResult",
     "format_text",
     "measure",
     "plot_path",
