@@ -1,16 +1,10 @@
 """The evaluation harness shared by every controller: episodes, metrics, tables, figures.
 
-``dzarm.eval.compare(controllers, scenarios, seeds, out=...)`` runs the comparison of
-``dzarm eval`` (:func:`dzarm.eval.comparison.compare`); it is imported on first use.
+``dzarm.eval.compare(controllers, scenarios, seeds, out=...)`` is ``dzarm eval`` for Python
+users (:func:`dzarm.eval.comparison.compare`): it runs the comparison and writes the results,
+returning the tables and the paths. Its module imports nothing heavy until it is called.
 """
 
-from __future__ import annotations
+from dzarm.eval.comparison import compare
 
-from typing import Any
-
-
-def compare(*args: Any, **kwargs: Any) -> Any:
-    """:func:`dzarm.eval.comparison.compare`: run controllers on scenarios, write the results."""
-    from dzarm.eval.comparison import compare as run
-
-    return run(*args, **kwargs)
+__all__ = ["compare"]

@@ -1,4 +1,4 @@
-"""The plant-only kernel of ``dzarm bench``: the per-core limit of the simulation.
+"""The plant-only kernel of ``dzarm speed``: the per-core limit of the simulation.
 
 :func:`plant_kernel` advances N arms by ``steps`` control periods in one compiled loop on one
 core: the dead-zone (eq. 10) on a given torque, RK4 under zero-order hold and the reference

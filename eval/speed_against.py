@@ -102,7 +102,10 @@ class OtherTree:
                     f"{', '.join(LAYERS)}"
                 )
             with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
-                tar.extractall(self.folder / "tree", filter="data")
+                if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4: refuse odd members
+                    tar.extractall(self.folder / "tree", filter="data")
+                else:  # pragma: no cover
+                    tar.extractall(self.folder / "tree")  # git archive of a commit
         except BaseException:
             self.close()
             raise

@@ -534,3 +534,23 @@ def test_against_refuses_an_unknown_revision_or_a_foreign_tree_in_one_line(
     subprocess.run([*git, "commit", "-qm", "x"], check=True)
     with pytest.raises(ValueError, match="is not a dzarm tree"):
         OtherTree("HEAD", repo=repo)
+
+
+def test_bench_is_the_old_name_of_speed_and_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls: list[dict[str, Any]] = []
+
+    def fake(**kwargs: Any) -> Any:
+        calls.append(kwargs)
+        return _result(), [kwargs["out"], speed.plot_path(kwargs["out"])]
+
+    monkeypatch.setattr(speed, "speed", fake)
+    out = tmp_path / "S.md"
+    assert main(["bench", "--sizes", "4", "--out", str(out)]) == 0
+    assert main(["speed", "--sizes", "4", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dzarm bench: warning: `dzarm bench` is deprecated; use `dzarm speed` (the same "
+                   "flags; its default report is results/SPEED.md)"]  # fmt: skip
+    assert calls[0] == calls[1] | {"command": calls[0]["command"]}
+    assert calls[0]["command"].startswith("dzarm bench") and calls[0]["against"] is None

@@ -129,7 +129,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction[Parser]) -> None:
 
 def add_benchmark_parser(sub: argparse._SubParsersAction[Parser]) -> None:
     """``dzarm benchmark``: the RL benchmark under its protocol."""
-    bench = sub.add_parser(
+    parser = sub.add_parser(
         "benchmark",
         help="the RL benchmark's table and learning curves under a fixed protocol",
         description="Report the RL benchmark (benchmarks/track-v1.toml): the fixed rows are "
@@ -138,32 +138,32 @@ def add_benchmark_parser(sub: argparse._SubParsersAction[Parser]) -> None:
         "IQM over scenarios, budgets, learning curves). --run first runs (or resumes) every "
         "learned row's sweep; --smoke runs all of it with tiny budgets and 2 seeds.",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--protocol",
         type=Path,
         default=Path("benchmarks/track-v1.toml"),
         metavar="FILE",
         help="the protocol (default: benchmarks/track-v1.toml)",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--out",
         type=output_path_arg,
         default=Path("results/benchmark"),
         metavar="DIR",
         help="where benchmark.md, .json and learning_curves.png go (default: results/benchmark)",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--run",
         action="store_true",
         help="run or resume every learned row's sweep first (hours: see README)",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--smoke",
         action="store_true",
         help="tiny budgets, 2 training seeds, one short evaluation episode; the "
         "sweeps go under --out (minutes; checks the whole pipeline)",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--workers",
         type=int_in(1, MAX_WORKERS),
         default=None,
@@ -330,11 +330,11 @@ def run_benchmark(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
-def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
+def _add_speed_arguments(parser: argparse.ArgumentParser) -> None:
     from dzarm.eval import speed as b
 
     sizes = ",".join(map(str, b.DEFAULT_SIZES))
-    bench.add_argument(
+    parser.add_argument(
         "--steps",
         type=int_in(1, b.MAX_STEPS),
         default=b.DEFAULT_STEPS,
@@ -342,7 +342,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         help=f"single-env steps per timed repeat, at most {b.MAX_STEPS} (default: "
         f"{b.DEFAULT_STEPS})",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--resets",
         type=int_in(1, b.MAX_STEPS),
         default=b.DEFAULT_RESETS,
@@ -350,7 +350,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         help=f"single-env resets per timed repeat, at most {b.MAX_STEPS} (default: "
         f"{b.DEFAULT_RESETS})",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--sizes",
         type=parse_sizes,
         default=list(b.DEFAULT_SIZES),
@@ -358,7 +358,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         f"one size measurement takes about {b.BYTES_PER_ARM} B per arm, and the limit keeps "
         f"it within {b.MEMORY_BUDGET // 2**30} GiB (default: {sizes})",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--arm-steps",
         type=int_in(1, b.MAX_ARM_STEPS),
         default=b.DEFAULT_ARM_STEPS,
@@ -367,7 +367,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         f"plant kernel ARM_STEPS / N times, clamped to [{b.MIN_KERNEL_STEPS}, "
         f"{b.MAX_KERNEL_STEPS}]; at most {b.MAX_ARM_STEPS} (default: {b.DEFAULT_ARM_STEPS})",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--repeats",
         type=int_in(1, b.MAX_REPEATS),
         default=b.DEFAULT_REPEATS,
@@ -375,7 +375,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         help=f"timed repeats per measurement, the best is kept, at most {b.MAX_REPEATS} "
         f"(default: {b.DEFAULT_REPEATS})",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--train-rollouts",
         type=int_in(1, b.MAX_REPEATS),
         default=b.DEFAULT_TRAIN_ROLLOUTS,
@@ -383,11 +383,11 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         help=f"timed PPO iterations of the training loop, after one warm-up, at most "
         f"{b.MAX_REPEATS} (default: {b.DEFAULT_TRAIN_ROLLOUTS})",
     )
-    bench.add_argument("--skip-suite", action="store_true", help="skip the test-suite timing")
-    bench.add_argument(
+    parser.add_argument("--skip-suite", action="store_true", help="skip the test-suite timing")
+    parser.add_argument(
         "--skip-train", action="store_true", help="skip the training loop (no torch import)"
     )
-    bench.add_argument(
+    parser.add_argument(
         "--out",
         type=output_path_arg,
         default=b.DEFAULT_OUT,
@@ -395,7 +395,7 @@ def _add_speed_arguments(bench: argparse.ArgumentParser) -> None:
         help=f"where to write the markdown, the plot beside it with suffix .png (default: "
         f"{b.DEFAULT_OUT}; the tracked docs/speed.md only when named)",
     )
-    bench.add_argument(
+    parser.add_argument(
         "--against",
         default=None,
         metavar="REV",
