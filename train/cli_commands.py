@@ -267,8 +267,10 @@ def run_sweep(args: argparse.Namespace) -> int:
         if args.manifest == "report":
             if args.folder is None:
                 return fail("sweep", "`dzarm sweep report DIR` needs the sweep's folder")
+            from dzarm.eval.files import check_output_dir
             from dzarm.train.sweep_report import write_report
 
+            check_output_dir(args.folder, "DIR")
             for path in write_report(args.folder):
                 print(f"wrote {path}")
             return 0
