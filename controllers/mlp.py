@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
 
 from dzarm.controllers.base import FloatArray
@@ -107,34 +108,49 @@ def mlp_kernel(x, rows, weights, layout, low, high, unscale, out):  # pragma: no
         for c in range(layout[0, 0]):
             a[c] = np.float64(np.float32(x[i, c]))
         for layer in range(layout.shape[0]):
-            n_in, n_out, w = layout[layer, 0], layout[layer, 1], layout[layer, 2]
-            b, act = layout[layer, 3], layout[layer, 4]
-            for j in range(n_out):
-                z[j] = weights[b + j]
-            for c in range(n_in):
-                ac = a[c]
-                row = w + c * n_out
-                for j in range(n_out):
-                    z[j] += weights[row + j] * ac
-            if act == TANH:
-                for j in range(n_out):
-                    a[j] = tanh(z[j])
-            elif act == RELU:
-                for j in range(n_out):
-                    a[j] = 0.0 if z[j] < 0.0 else z[j]
-            else:
-                for j in range(n_out):
-                    a[j] = z[j]
+            affine(a, z, weights, layout[layer])
+            activate(z, a, layout[layer, 1], layout[layer, 4])
         for j in range(out.shape[1]):
-            y = a[j]
-            if unscale:
-                out[i, j] = low[j] + 0.5 * (y + 1.0) * (high[j] - low[j])
-            elif y < low[j]:
-                out[i, j] = low[j]
-            elif y > high[j]:
-                out[i, j] = high[j]
-            else:
-                out[i, j] = y
+            out[i, j] = output(a[j], low[j], high[j], unscale)
+
+
+@register_jitable
+def affine(a, z, weights, layer):  # pragma: no cover
+    """``z = b + W a`` of one layer (``layer`` = its row of the layout), summed left to right."""
+    n_in, n_out, w, b = layer[0], layer[1], layer[2], layer[3]
+    for j in range(n_out):
+        z[j] = weights[b + j]
+    for c in range(n_in):
+        ac = a[c]
+        row = w + c * n_out
+        for j in range(n_out):
+            z[j] += weights[row + j] * ac
+
+
+@register_jitable
+def activate(z, a, n_out, act):  # pragma: no cover
+    """``a[:n_out] = activation(z[:n_out])`` for the activation code ``act``."""
+    if act == TANH:
+        for j in range(n_out):
+            a[j] = tanh(z[j])
+    elif act == RELU:
+        for j in range(n_out):
+            a[j] = 0.0 if z[j] < 0.0 else z[j]
+    else:
+        for j in range(n_out):
+            a[j] = z[j]
+
+
+@register_jitable
+def output(y, low, high, unscale):  # pragma: no cover
+    """SB3's ``unscale_action`` of a squashed output (``unscale``), else its clip (NaN stays)."""
+    if unscale:
+        return low + 0.5 * (y + 1.0) * (high - low)
+    if y < low:
+        return low
+    if y > high:
+        return high
+    return y
 
 
 @dataclass(frozen=True)

@@ -121,8 +121,10 @@ def test_the_compiled_kernel_calls_no_libm_and_fuses_no_multiply_add() -> None:
     asm = _compiled_assembly()
     assert not re.search(r"\bv?f(n?m(add|sub))\d+[sp]d\b", asm), "a fused multiply-add"
     called = set(re.findall(r"movabsq\s+\$([A-Za-z_]\w*), %r\w+\n\s+callq\s+\*%r", asm))
+    # the kernel's own helpers are compiled into the same dump, so the checks above cover them
+    defined = set(re.findall(r"^(_ZN5dzarm\w+):", asm, re.M))
     allowed = re.compile(r"^(NRT_\w+|Py\w+|numba_\w+)$")
-    assert called and all(allowed.match(name) for name in called), called
+    assert called and all(allowed.match(name) or name in defined for name in called), called
 
 
 # --- the kernel against torch ----------------------------------------------------------------
