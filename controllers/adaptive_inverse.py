@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller, FloatArray, control_period_argument
 from dzarm.controllers.hinf import (
     DEFAULT_BOUNDS,
     PAPER_GAINS,
@@ -154,7 +154,7 @@ class AdaptiveInverse(Controller):
         gains: Design parameters of the base law (the paper's by default).
         inverse_gains: Adaptation gains of the inverse.
         bounds: The A4 bounds: the projection boxes of the inverse's estimates.
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         beta0: Nominal base parameters of the base law (the unloaded arm by default).
         name: Registry name.
 
@@ -168,18 +168,24 @@ class AdaptiveInverse(Controller):
         inverse_gains: InverseGains = DEFAULT_INVERSE_GAINS,
         bounds: DeadZoneBounds = DEFAULT_BOUNDS,
         *,
-        dt: float = DEFAULT_CONTROL_PERIOD,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str = "hinf+adzi",
+        dt: float | None = None,
     ) -> None:
-        super().__init__(dt)
+        super().__init__(control_period_argument(control_period, dt, "AdaptiveInverse"))
         for label, value, kind in (("gains", gains, HInfGains), ("bounds", bounds, DeadZoneBounds),
                                    ("inverse_gains", inverse_gains, InverseGains)):  # fmt: skip
             if not isinstance(value, kind):
                 raise ValueError(f"AdaptiveInverse.{label} must be of type {kind.__name__}, "
                                  f"got {type(value).__name__}")  # fmt: skip
-        self.base = AdaptiveLaw(gains, bounds=INVERTED_BOUNDS, dt=dt, beta0=beta0,
-                                name="hinf-proj[mu=1]")  # fmt: skip
+        self.base = AdaptiveLaw(
+            gains,
+            bounds=INVERTED_BOUNDS,
+            control_period=self.control_period,
+            beta0=beta0,
+            name="hinf-proj[mu=1]",
+        )
         self.inverse_gains = inverse_gains
         self.bounds = bounds
         self.name = name
@@ -237,8 +243,20 @@ class AdaptiveInverse(Controller):
         controller's state as :meth:`act` does.
         """
         b = self.base
-        return (b._p, b.e_beta, b.beta_a, float(self.dt), b._tau, self._a, self.inv_mu, self.b_r,
-                self.b_l, self._side, self._model, self._v)  # fmt: skip
+        return (
+            b._p,
+            b.e_beta,
+            b.beta_a,
+            float(self.control_period),
+            b._tau,
+            self._a,
+            self.inv_mu,
+            self.b_r,
+            self.b_l,
+            self._side,
+            self._model,
+            self._v,
+        )
 
     def estimates(self) -> dict[str, FloatArray]:
         """The base law's and the inverse's estimates, each with a leading arm axis.

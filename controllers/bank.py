@@ -91,11 +91,11 @@ class LawBank(Controller):
                 raise ValueError(f"{m.name!r} ({type(m).__name__}) cannot be fused into a LawBank")
             if m.num_arms < 1 or law.num_arms != m.num_arms:
                 raise ValueError(f"{m.name!r} must be reset before it is fused")
-            if m.dt != members[0].dt:
-                raise ValueError(f"members have different control periods: {m.dt} and "
-                                 f"{members[0].dt}")  # fmt: skip
+            if m.control_period != members[0].control_period:
+                raise ValueError(f"members have different control periods: {m.control_period} "
+                                 f"and {members[0].control_period}")  # fmt: skip
             laws.append(law)
-        super().__init__(members[0].dt)
+        super().__init__(members[0].control_period)
         self.members = members
         self.sizes = [m.num_arms for m in members]
         self.num_arms = sum(self.sizes)
@@ -133,8 +133,19 @@ class LawBank(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         out = np.empty((self.num_arms, 2))
-        bank_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau, out,
-                    self.inverse_rows, self.inverse_b, self.smoothing)  # fmt: skip
+        bank_kernel(
+            obs,
+            NO_TRIG,
+            self._p,
+            self.e_beta,
+            self.beta_a,
+            self.control_period,
+            self._tau,
+            out,
+            self.inverse_rows,
+            self.inverse_b,
+            self.smoothing,
+        )
         return out
 
     def kernel_arguments(self) -> tuple[Any, ...]:
@@ -147,7 +158,7 @@ class LawBank(Controller):
             self._p,
             self.e_beta,
             self.beta_a,
-            float(self.dt),
+            float(self.control_period),
             self._tau,
             np.empty((self.num_arms, 2)),
             self.inverse_rows,
@@ -176,6 +187,6 @@ def fuse(controllers: Sequence[Controller]) -> LawBank | None:
     """
     if not controllers or not all(fusable(c) for c in controllers):
         return None
-    if len({c.dt for c in controllers}) != 1:
+    if len({c.control_period for c in controllers}) != 1:
         return None
     return LawBank(controllers)

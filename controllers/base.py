@@ -18,6 +18,7 @@ until the next reset). The finiteness check is one pass per call,
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any, ClassVar
@@ -65,12 +66,22 @@ def _non_finite(x: FloatArray, limit: int = 5) -> str:
     return f"non-finite {shown}{more}"
 
 
+def control_period_argument(control_period: float, dt: float | None, owner: str) -> float:
+    """``control_period``, or the deprecated keyword ``dt`` of ``owner`` when that is given."""
+    if dt is None:
+        return control_period
+    warnings.warn(
+        f"{owner}(dt=...) is deprecated: use control_period=", DeprecationWarning, stacklevel=3
+    )
+    return dt
+
+
 class Controller(ABC):
     """Base class: batched, stateful, with an SB3-style ``predict`` adapter.
 
     Attributes:
         name: Registry name.
-        dt: Control period over which ``act`` integrates the adaptation [s].
+        control_period: Control period over which ``act`` integrates the adaptation [s].
         privileged: Whether it reads the episode's true plant (:meth:`set_truths`). Only a
             privileged controller is told the truth; it is an upper anchor for scores, never a
             baseline a learned controller can be asked to beat.
@@ -79,9 +90,21 @@ class Controller(ABC):
     name: str = "controller"
     privileged: ClassVar[bool] = False
 
-    def __init__(self, dt: float = DEFAULT_CONTROL_PERIOD) -> None:
-        self.dt = real_number(f"{type(self).__name__}.dt [s]", dt, positive=True)
+    def __init__(self, control_period: float = DEFAULT_CONTROL_PERIOD) -> None:
+        self.control_period = real_number(
+            f"{type(self).__name__}.control_period [s]", control_period, positive=True
+        )
         self.num_arms = 0
+
+    @property
+    def dt(self) -> float:
+        """Deprecated name of :attr:`control_period` [s]."""
+        warnings.warn(
+            "Controller.dt is deprecated: use Controller.control_period",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.control_period
 
     @abstractmethod
     def reset(self, num_arms: int = 1) -> None:
@@ -89,7 +112,7 @@ class Controller(ABC):
 
     @abstractmethod
     def _act(self, obs: FloatArray) -> FloatArray:
-        """Torques (N, 2) for observations (N, 10); advances the adaptation by ``dt``."""
+        """Torques (N, 2) for observations (N, 10); advances the adaptation by one period."""
 
     def act(self, obs: Any) -> FloatArray:
         """Commanded torque [N m] for one ``(10,)`` or a batch ``(N, 10)`` of observations.
@@ -191,7 +214,7 @@ class Controller(ABC):
 
     def describe(self) -> dict[str, Any]:
         """Gains and settings as plain data, for logs and metadata."""
-        info: dict[str, Any] = {"name": self.name, "dt": self.dt}
+        info: dict[str, Any] = {"name": self.name, "control_period": self.control_period}
         if self.privileged:
             info["privileged"] = True
         return info

@@ -74,7 +74,7 @@ class DeadZoneInverse(Controller):
 
     def __init__(self, base: Controller, bounds: DeadZoneBounds = DEFAULT_BOUNDS,
                  smoothing: float = 0.2, name: str = "hinf+dzi") -> None:  # fmt: skip
-        super().__init__(base.dt)
+        super().__init__(base.control_period)
         if not smoothing >= 0.0:
             raise ValueError(f"DeadZoneInverse.smoothing must be >= 0 [N m], got {smoothing!r}")
         self.smoothing = float(smoothing)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller, FloatArray, control_period_argument
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG, cached_trig_terms, inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
@@ -283,7 +283,7 @@ class AdaptiveLaw(Controller):
         bounds: If given, project beta_a onto the interval these A4 bounds imply.
         fast_mode: If given (with ``bounds``), also clip beta_a2 to the ceiling that keeps the
             sampled fast mode stable at the current theta2 (docs/robust-adaptation.md).
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         beta0: Nominal base parameters (the unloaded arm by default).
     """
 
@@ -295,11 +295,12 @@ class AdaptiveLaw(Controller):
         adapt_input_gain: bool = True,
         bounds: DeadZoneBounds | None = None,
         fast_mode: FastModeLimit | None = None,
-        dt: float = DEFAULT_CONTROL_PERIOD,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str | None = None,
+        dt: float | None = None,
     ) -> None:
-        super().__init__(dt)
+        super().__init__(control_period_argument(control_period, dt, "AdaptiveLaw"))
         if bounds is not None and not adapt_input_gain:
             raise ValueError("bounds project beta_a, which needs adapt_input_gain=True")
         if fast_mode is not None and bounds is None:
@@ -350,7 +351,7 @@ class AdaptiveLaw(Controller):
         self.beta_a[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
+        law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.control_period, self._tau)
         return self._tau.copy()
 
     def beta_a_ceiling(self, theta2: Any) -> FloatArray:
@@ -363,7 +364,7 @@ class AdaptiveLaw(Controller):
         p = self.parameters[None, :]
         if p[0, P_FAST_MODE] == 0.0:
             return np.full(theta2.shape, p[0, P_HI + 1])
-        ceiling = np.array([fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.dt)
+        ceiling = np.array([fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.control_period)
                             for q in theta2.reshape(-1)]).reshape(theta2.shape)  # fmt: skip
         return np.minimum(ceiling, p[0, P_HI + 1])
 

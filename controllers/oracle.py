@@ -88,9 +88,10 @@ def smooth_inverse(u: Any, deadzone: FloatArray, smoothing: float) -> FloatArray
     return np.where(positive, u / mu_r, u / mu_l) + np.where(positive, b_r, -b_l) * ramp
 
 
-def make_oracle(dt: float = DEFAULT_CONTROL_PERIOD, smoothing: float = 0.0) -> Oracle:
+def make_oracle(control_period: float = DEFAULT_CONTROL_PERIOD, smoothing: float = 0.0) -> Oracle:
     """The registered ``oracle``: :data:`INVERTED_BOUNDS` ``hinf-proj`` + the exact inverse."""
-    base = AdaptiveLaw(bounds=INVERTED_BOUNDS, dt=dt, name="hinf-proj[mu=1]")
+    base = AdaptiveLaw(bounds=INVERTED_BOUNDS, control_period=control_period,
+                       name="hinf-proj[mu=1]")  # fmt: skip
     return Oracle(base, smoothing=smoothing)
 
 
@@ -111,7 +112,7 @@ class Oracle(Controller):
     privileged: ClassVar[bool] = True
 
     def __init__(self, base: Controller, smoothing: float = 0.0, name: str = "oracle") -> None:
-        super().__init__(base.dt)
+        super().__init__(base.control_period)
         if not smoothing >= 0.0:
             raise ValueError(f"Oracle.smoothing must be >= 0 [N m], got {smoothing!r}")
         if base.privileged:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 
 from dzarm.controllers.adaptive_inverse import AdaptiveInverse
-from dzarm.controllers.base import Controller
+from dzarm.controllers.base import Controller, control_period_argument
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, FAST_MODE_LIMIT, AdaptiveLaw
 from dzarm.controllers.oracle import make_oracle
@@ -33,7 +33,7 @@ class ControllerEntry:
     """A registered controller: how to build it and one line saying what it is.
 
     Attributes:
-        factory: ``factory(dt, argument)`` builds the controller.
+        factory: ``factory(control_period, argument)`` builds the controller.
         description: One line for ``--help`` and the README.
         learned: Whether it is a trained policy (the benchmarks time only the analytic ones).
         argument: What ``NAME:ARGUMENT`` means (e.g. ``"PATH.safetensors"``), or None.
@@ -51,7 +51,7 @@ class ControllerEntry:
 
 
 def _law(**switches: object) -> Factory:
-    return lambda dt, _: AdaptiveLaw(dt=dt, **switches)  # type: ignore[arg-type]
+    return lambda period, _: AdaptiveLaw(control_period=period, **switches)  # type: ignore[arg-type]
 
 
 CONTROLLERS: dict[str, ControllerEntry] = {
@@ -73,18 +73,23 @@ CONTROLLERS: dict[str, ControllerEntry] = {
         "Ablation: case 1 plus v = -1/2 R^-1 s, without input-gain adaptation",
     ),
     "hinf+dzi": ControllerEntry(
-        lambda dt, _: DeadZoneInverse(
-            AdaptiveLaw(bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, dt=dt, name="hinf-proj")
+        lambda period, _: DeadZoneInverse(
+            AdaptiveLaw(
+                bounds=DEFAULT_BOUNDS,
+                fast_mode=FAST_MODE_LIMIT,
+                control_period=period,
+                name="hinf-proj",
+            )
         ),
         "hinf-proj plus a fixed dead-zone inverse at the midpoints of the A4 break-point bounds",
     ),
     "hinf+adzi": ControllerEntry(
-        lambda dt, _: AdaptiveInverse(dt=dt),
+        lambda period, _: AdaptiveInverse(control_period=period),
         "hinf-proj (beta_a pinned behind the inverse) plus an adaptive dead-zone inverse: slope "
         "and break points estimated online, projected onto the A4 bounds",
     ),
     "oracle": ControllerEntry(
-        lambda dt, _: make_oracle(dt),
+        lambda period, _: make_oracle(period),
         "PRIVILEGED (reads the true dead-zone): hinf-proj plus the exact inverse of the "
         "episode's true dead-zone (beta_a pinned at its ideal value behind it); the score's "
         "upper anchor, never a baseline to beat",
@@ -146,7 +151,14 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
     return name, (argument if sep else None)
 
 
-def make_controller(name: str, dt: float = DEFAULT_CONTROL_PERIOD) -> Controller:
-    """Build the controller of spec ``name`` (``NAME`` or ``NAME:ARGUMENT``) for period ``dt``."""
+def make_controller(
+    name: str, control_period: float = DEFAULT_CONTROL_PERIOD, *, dt: float | None = None
+) -> Controller:
+    """Build the controller of spec ``name`` (``NAME`` or ``NAME:ARGUMENT``) at a control period.
+
+    ``dt`` is the deprecated name of ``control_period`` [s].
+    """
     key, argument = parse_spec(name)
-    return CONTROLLERS[key].factory(dt, argument)
+    return CONTROLLERS[key].factory(
+        control_period_argument(control_period, dt, "make_controller"), argument
+    )

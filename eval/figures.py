@@ -484,7 +484,7 @@ def law_info(info: dict[str, Any], dt: float = 5e-4) -> dict[str, Any] | None:
         from dzarm.controllers import make_controller
 
         try:
-            rebuilt = make_controller(base, info.get("dt", dt))
+            rebuilt = make_controller(base, info.get("control_period", info.get("dt", dt)))
         except (ValueError, KeyError):
             return None
         describe = getattr(rebuilt, "describe", None)

@@ -128,9 +128,10 @@ def controller_name(spec: ControllerSpec) -> str:
 def _build(spec: ControllerSpec, dt: float) -> Policy:
     if isinstance(spec, str):
         return make_controller(spec, dt)
-    if isinstance(spec, Controller) and abs(spec.dt - dt) > 1e-15:
+    if isinstance(spec, Controller) and abs(spec.control_period - dt) > 1e-15:
         raise ValueError(
-            f"controller {spec.name!r} integrates at dt={spec.dt} s but the env steps at {dt} s"
+            f"controller {spec.name!r} integrates at control_period={spec.control_period} s "
+            f"but the env steps at {dt} s"
         )
     if not callable(getattr(spec, "predict", None)):
         raise TypeError(f"a controller needs a predict() method, got {type(spec).__name__}")

@@ -59,7 +59,7 @@ def spec_inverse(obs_seq, gains, inverse_gains, bounds, dt):
     The base is hinf-proj with beta_a pinned (its torque is u = -tau0); the inverse is updated
     with the last command's regressor (side, u_ff) and projected on the A4 box, then inverts.
     """
-    base = AdaptiveLaw(gains, bounds=INVERTED_BOUNDS, dt=dt)
+    base = AdaptiveLaw(gains, bounds=INVERTED_BOUNDS, control_period=dt)
     n = obs_seq.shape[1]
     base.reset(n)
     lo, hi = _box(bounds)
@@ -108,9 +108,9 @@ def _relative_error(ep: EpisodeResult, k: int) -> np.ndarray:
 def test_registered_hinf_adzi_is_the_documented_configuration() -> None:
     entry = CONTROLLERS["hinf+adzi"]
     assert not entry.privileged and not entry.learned and entry.description
-    c = make_controller("hinf+adzi", dt=2.5e-4)
+    c = make_controller("hinf+adzi", control_period=2.5e-4)
     assert isinstance(c, AdaptiveInverse) and c.name == "hinf+adzi" and not c.privileged
-    assert c.dt == c.base.dt == 2.5e-4
+    assert c.control_period == c.base.control_period == 2.5e-4
     assert c.bounds == DEFAULT_BOUNDS and c.inverse_gains == InverseGains()
     assert isinstance(c.base, AdaptiveLaw) and c.base.bounds == INVERTED_BOUNDS
     assert c.base.gains == PAPER_GAINS and c.base.use_v
@@ -410,7 +410,8 @@ def test_inverse_gains_normalise_to_float_tuples() -> None:
     [({"gains": InverseGains()}, "gains must be of type HInfGains"),
      ({"inverse_gains": PAPER_GAINS}, "inverse_gains must be of type InverseGains"),
      ({"bounds": (0.7, 1.2)}, "bounds must be of type DeadZoneBounds"),
-     ({"dt": 0.0}, "dt"), ({"dt": -1e-3}, "dt"), ({"dt": math.nan}, "dt"),
+     ({"control_period": 0.0}, "control_period"), ({"control_period": -1e-3}, "control_period"),
+     ({"control_period": math.nan}, "control_period"),
      ({"beta0": np.zeros(2)}, "beta0 must have 3 entries")],
 )  # fmt: skip
 def test_adaptive_inverse_rejects_bad_arguments(kwargs: dict[str, Any], match: str) -> None:

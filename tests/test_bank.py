@@ -95,7 +95,7 @@ def test_only_exact_paper_laws_of_one_period_are_fused() -> None:
         pass
 
     oracle, tweaked = make_controller("oracle"), Tweaked()
-    hinf, slow = make_controller("hinf"), make_controller("hinf", dt=1e-3)
+    hinf, slow = make_controller("hinf"), make_controller("hinf", control_period=1e-3)
     assert all(fusable(make_controller(n)) for n in FUSABLE)
     assert not fusable(oracle) and not fusable(tweaked) and not fusable("hinf")
     assert not fusable(DeadZoneInverse(Tweaked()))

@@ -57,7 +57,7 @@ NO_DEADZONE = DeadZoneParams(b_r=(1e-12, 1e-12), b_l=(-1e-12, -1e-12))
 
 
 def _variant(name: str, gains: HInfGains = PAPER_GAINS, dt: float = 5e-4) -> AdaptiveLaw:
-    return AdaptiveLaw(gains, dt=dt, name=name, **VARIANTS[name])  # type: ignore[arg-type]
+    return AdaptiveLaw(gains, control_period=dt, name=name, **VARIANTS[name])  # type: ignore[arg-type]
 
 
 def _random_obs(rng: np.random.Generator, n: int | None = None) -> np.ndarray:
@@ -216,8 +216,8 @@ def test_adaptive_law_rejects_bad_settings() -> None:
     with pytest.raises(ValueError, match="beta0"):
         AdaptiveLaw(beta0=np.ones(2))
     for dt in (0.0, -1e-3, math.nan):
-        with pytest.raises(ValueError, match="dt"):
-            AdaptiveLaw(dt=dt)
+        with pytest.raises(ValueError, match="control_period"):
+            AdaptiveLaw(control_period=dt)
     with pytest.raises(ValueError, match="num_arms"):
         AdaptiveLaw().reset(0)
 
@@ -231,20 +231,24 @@ ANALYTIC = {*VARIANTS, "hinf+dzi", "hinf+adzi"}
 def test_registry_builds_the_documented_configurations() -> None:
     assert {n for n, e in CONTROLLERS.items() if not (e.learned or e.privileged)} == ANALYTIC
     assert {n for n, e in CONTROLLERS.items() if e.privileged} == {"oracle"}  # tests/test_oracle
-    dzi = make_controller("hinf+dzi", dt=2.5e-4)
+    dzi = make_controller("hinf+dzi", control_period=2.5e-4)
     assert isinstance(dzi.base, AdaptiveLaw) and dzi.base.bounds == DEFAULT_BOUNDS  # type: ignore[attr-defined]
-    assert dzi.dt == 2.5e-4 and dzi.name == "hinf+dzi"
+    assert dzi.control_period == 2.5e-4 and dzi.name == "hinf+dzi"
     for name, config in VARIANTS.items():
-        c = make_controller(name, dt=2.5e-4)
+        c = make_controller(name, control_period=2.5e-4)
         assert isinstance(c, AdaptiveLaw) and isinstance(c, Controller)
-        assert c.name == name and c.dt == 2.5e-4 and c.gains == PAPER_GAINS
+        assert c.name == name and c.control_period == 2.5e-4 and c.gains == PAPER_GAINS
         assert c.use_v == config.get("use_v", True)
         assert c.adapt_input_gain == config.get("adapt_input_gain", True)
         assert c.bounds == config.get("bounds")
         assert c.fast_mode == config.get("fast_mode")
         assert CONTROLLERS[name].description
         info = c.describe()
-        assert info["name"] == name and info["dt"] == 2.5e-4 and info["beta0"] == list(BETA0)
+        assert (
+            info["name"] == name
+            and info["control_period"] == 2.5e-4
+            and info["beta0"] == list(BETA0)
+        )
 
 
 def test_make_controller_unknown_name_lists_valid_names() -> None:
@@ -266,7 +270,7 @@ def test_register_controller_adds_a_spec_with_an_argument() -> None:
 
     def factory(dt: float, argument: str | None) -> Controller:
         seen.append((dt, argument))
-        return AdaptiveLaw(dt=dt, name=f"scaled:{argument}")
+        return AdaptiveLaw(control_period=dt, name=f"scaled:{argument}")
 
     def check(argument: str) -> None:
         if not argument.isdigit():
@@ -275,7 +279,7 @@ def test_register_controller_adds_a_spec_with_an_argument() -> None:
     entry = ControllerEntry(factory, "test only", argument="N", check=check)
     register_controller("scaled-test", entry)
     try:
-        assert make_controller("scaled-test:7", dt=1e-3).name == "scaled:7"
+        assert make_controller("scaled-test:7", 1e-3).name == "scaled:7"
         assert seen == [(1e-3, "7")]
         with pytest.raises(ValueError, match="not a number"):
             make_controller("scaled-test:x")
@@ -515,12 +519,15 @@ def test_controller_api_takes_no_env_or_truth() -> None:
                AdaptiveLaw.reset, AdaptiveLaw.reset_arms):  # fmt: skip
         params = set(inspect.signature(fn).parameters)
         assert not params & FORBIDDEN, (fn.__qualname__, params & FORBIDDEN)
-    assert list(inspect.signature(make_controller).parameters) == ["name", "dt"]
+    assert list(inspect.signature(make_controller).parameters) == ["name", "control_period", "dt"]
     assert list(inspect.signature(Controller.act).parameters) == ["self", "obs"]
     assert list(inspect.signature(Controller.set_references).parameters) == ["self", "rows"]
     for name in ANALYTIC:
         factory = CONTROLLERS[name].factory
-        assert list(inspect.signature(factory).parameters) == ["dt", "_"]  # dt, argument
+        assert list(inspect.signature(factory).parameters) == [
+            "period",
+            "_",
+        ]  # control period, argument
 
 
 def test_observation_carries_nothing_about_the_truth() -> None:
@@ -691,7 +698,7 @@ class _FlippedEq31(AdaptiveLaw):
 def test_lyapunov_check_fails_for_a_wrong_adaptation_sign() -> None:
     """The check has teeth: with eq. 31's sign flipped V rises (measured: by up to 76x in
     one step, at 581 of 784 steps before the env flags divergence)."""
-    _, v, _ = _lyapunov_run(5e-4, controller=_FlippedEq31(dt=5e-4, name="flipped"))
+    _, v, _ = _lyapunov_run(5e-4, controller=_FlippedEq31(control_period=5e-4, name="flipped"))
     rel = np.diff(v) / v[:-1]
     assert rel.max() > 1e-3
     assert v[-1] > v[0]
@@ -911,9 +918,9 @@ def test_the_law_reads_the_steps_trig_only_for_the_theta2_it_was_computed_for() 
     obs[3, 1] = 0.0  # theta2 = 0 is never looked up (+0 and -0 compare equal)
 
     def torques(trig: np.ndarray) -> np.ndarray:
-        law = AdaptiveLaw(dt=5e-4)
+        law = AdaptiveLaw(control_period=5e-4)
         law.reset(4)
-        law_kernel(obs, trig, law._p, law.e_beta, law.beta_a, law.dt, law._tau)
+        law_kernel(obs, trig, law._p, law.e_beta, law.beta_a, law.control_period, law._tau)
         return np.concatenate([law._tau, law.e_beta, law.beta_a], axis=1)
 
     computed = torques(NO_TRIG)
@@ -926,3 +933,13 @@ def test_the_law_reads_the_steps_trig_only_for_the_theta2_it_was_computed_for() 
     assert np.array_equal(moved[3], computed[3])  # theta2 = 0 missed
     wrong[:, 0] += 1e-12  # another theta2's entry: every arm misses
     assert np.array_equal(torques(wrong), computed)
+
+
+def test_dt_is_a_deprecated_name_of_control_period() -> None:
+    with pytest.warns(DeprecationWarning, match="control_period"):
+        law = AdaptiveLaw(dt=1e-3)
+    assert law.control_period == 1e-3
+    with pytest.warns(DeprecationWarning, match="Controller.control_period"):
+        assert law.dt == 1e-3
+    with pytest.warns(DeprecationWarning, match="make_controller"):
+        assert make_controller("hinf+adzi", dt=2e-3).control_period == 2e-3

@@ -63,7 +63,7 @@ def test_registered_hinf_dzi_uses_midpoints_of_default_bounds() -> None:
     np.testing.assert_array_equal(dzi.b_l, B_L)
     assert isinstance(dzi.base, AdaptiveLaw) and dzi.base.name == "hinf-proj"
     assert dzi.base.bounds == DEFAULT_BOUNDS
-    assert dzi.dt == dzi.base.dt == 5e-4
+    assert dzi.control_period == dzi.base.control_period == 5e-4
     info = dzi.describe()
     assert info["b_r"] == B_R.tolist() and info["b_l"] == B_L.tolist()
     assert info["base"]["name"] == "hinf-proj"

@@ -68,7 +68,7 @@ def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResul
     np.testing.assert_allclose(r.tip, tip_position(r.theta, r.truth.arm.lengths), atol=1e-14)
     np.testing.assert_allclose(r.reference_tip, tip_position(r.theta_d, (0.2, 0.2)), atol=1e-14)
     np.testing.assert_allclose(r.applied_torque, dead_zone(r.torque, r.truth.deadzone), atol=1e-12)
-    assert r.controller_info["name"] == "hinf" and r.controller_info["dt"] == 5e-4
+    assert r.controller_info["name"] == "hinf" and r.controller_info["control_period"] == 5e-4
     # the episode starts on the reference (docs/model.md §4, scenario 'paper')
     np.testing.assert_array_equal(r.theta[0], r.theta_d[0])
 
@@ -110,10 +110,10 @@ def test_diverging_run_is_flagged_and_truncated_without_raising(diverging: Episo
     assert m.to_dict()["rms_error"] == [None, None]
 
 
-def test_controller_object_with_mismatched_dt_raises() -> None:
-    with pytest.raises(ValueError, match="dt"):
-        run_episode(make_controller("hinf", dt=1e-3), "paper", 0)
-    with pytest.raises(ValueError, match="dt"):
+def test_controller_object_with_mismatched_control_period_raises() -> None:
+    with pytest.raises(ValueError, match="control_period"):
+        run_episode(make_controller("hinf", control_period=1e-3), "paper", 0)
+    with pytest.raises(ValueError, match="control_period"):
         run_episode(make_controller("hinf"), "paper", 0, control_period=2.5e-4)
 
 

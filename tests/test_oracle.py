@@ -76,9 +76,9 @@ def test_registered_oracle_is_marked_privileged_everywhere() -> None:
     entry = CONTROLLERS["oracle"]
     assert entry.privileged and not entry.learned
     assert entry.description.startswith("PRIVILEGED (reads the true dead-zone)")
-    oracle = make_controller("oracle", dt=2.5e-4)
+    oracle = make_controller("oracle", control_period=2.5e-4)
     assert isinstance(oracle, Oracle) and oracle.privileged and oracle.name == "oracle"
-    assert oracle.dt == oracle.base.dt == 2.5e-4 and oracle.smoothing == 0.0
+    assert oracle.control_period == oracle.base.control_period == 2.5e-4 and oracle.smoothing == 0.0
     assert isinstance(oracle.base, AdaptiveLaw) and oracle.base.bounds == INVERTED_BOUNDS
     info = oracle.describe()
     assert info["privileged"] is True and info["base"]["name"] == "hinf-proj[mu=1]"

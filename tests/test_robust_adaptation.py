@@ -73,7 +73,7 @@ def test_fast_mode_limit_validates() -> None:
 def test_ceiling_is_where_the_fast_pole_reaches_the_bound(gains, dt: float) -> None:
     """The closed form (M-matrix test) equals a bisection on numpy eigenvalues; where it binds,
     the fast eigenvalue sits exactly on 1 + pole_radius; where the A4 top binds, below it."""
-    law = AdaptiveLaw(gains, bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, dt=dt)
+    law = AdaptiveLaw(gains, bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, control_period=dt)
     lo, hi = DEFAULT_BOUNDS.beta_a_interval(gains.kbar)
     theta2 = np.linspace(-np.pi, np.pi, 73)
     ceiling = law.beta_a_ceiling(theta2)
@@ -101,7 +101,7 @@ def test_paper_ceiling_values() -> None:
     np.testing.assert_allclose(c, [0.1361, 0.2219, HI[1], HI[1]], atol=1e-4)
     nominal = AdaptiveLaw(bounds=DEFAULT_BOUNDS, fast_mode=FastModeLimit(slope_max=(1.0, 1.0)))
     assert nominal.beta_a_ceiling(0.0) == pytest.approx(0.372, abs=1e-3)
-    fast = make_controller("hinf-proj", dt=1e-4)
+    fast = make_controller("hinf-proj", control_period=1e-4)
     assert isinstance(fast, AdaptiveLaw)
     np.testing.assert_array_equal(fast.beta_a_ceiling(np.linspace(-3, 3, 61)), HI[1])
 
@@ -271,8 +271,8 @@ def test_lyapunov_decreases_with_the_ceiling_binding_and_its_term_is_the_derived
     steps rise, by at most 2.3e-8 relative, as without the limit)."""
     dt = 5e-4
     start = (0.4, 0.4)
-    limited = _Started(start, bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, dt=dt)
-    a4 = _Started(start, bounds=DEFAULT_BOUNDS, dt=dt)
+    limited = _Started(start, bounds=DEFAULT_BOUNDS, fast_mode=FAST_MODE_LIMIT, control_period=dt)
+    a4 = _Started(start, bounds=DEFAULT_BOUNDS, control_period=dt)
     _, v, _ = _lyapunov_run(dt, controller=limited)
     _, v_a4, _ = _lyapunov_run(dt, controller=a4)
     rel = np.diff(v) / v[:-1]
@@ -292,7 +292,7 @@ def _first_update(
     beta_a0: tuple[float, float], dt: float, fast_mode: FastModeLimit | None = None
 ) -> float:
     """beta_a2 after the first step of the Lyapunov run (without a limit: what it clips)."""
-    law = _Started(beta_a0, bounds=DEFAULT_BOUNDS, fast_mode=fast_mode, dt=dt)
+    law = _Started(beta_a0, bounds=DEFAULT_BOUNDS, fast_mode=fast_mode, control_period=dt)
     _lyapunov_run(dt, seconds=dt, controller=law)
     return float(law.beta_a[0, 1])
 
@@ -302,8 +302,8 @@ def test_lyapunov_rises_when_the_projection_excludes_the_ideal_estimate() -> Non
     beta_a = 0 moves the estimate away from it; the same term, now positive, makes V rise."""
     dt = 5e-4
     off = DeadZoneBounds(mu_min=(0.7, 0.7), mu_max=(1 / 1.3, 1 / 1.3))  # beta_a in [0.3, 0.43]
-    _, v, _ = _lyapunov_run(dt, controller=AdaptiveLaw(bounds=off, dt=dt))
-    exact = AdaptiveLaw(dt=dt)  # the same first step, unprojected
+    _, v, _ = _lyapunov_run(dt, controller=AdaptiveLaw(bounds=off, control_period=dt))
+    exact = AdaptiveLaw(control_period=dt)  # the same first step, unprojected
     _, v_exact, _ = _lyapunov_run(dt, seconds=dt, controller=exact)
     lo = off.beta_a_interval(PAPER_GAINS.kbar)[0]
     b = exact.beta_a[0]

@@ -266,14 +266,16 @@ class ResidualController(Controller):
     @property
     def beta0(self) -> FloatArray:
         """The nominal model of the base controller."""
-        return np.asarray(getattr(make_controller(self.config.base, self.dt), "beta0"))  # noqa: B009
+        return np.asarray(getattr(make_controller(self.config.base, self.control_period), "beta0"))  # noqa: B009
 
     def reset(self, num_arms: int = 1) -> None:
         """Reset the base controller and the holds of ``num_arms`` arms; copy the weights."""
         self.num_arms = num_arms
         self._actor = deterministic_actor(self.policy)
         self._active = np.ones(num_arms, dtype=bool)
-        self.composer = ResidualComposer(self.config, num_arms, self.dt, self.torque_limit)
+        self.composer = ResidualComposer(
+            self.config, num_arms, self.control_period, self.torque_limit
+        )
         if self._reference is not None:
             self.composer.set_reference(self._reference)
 
