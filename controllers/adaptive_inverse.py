@@ -174,11 +174,16 @@ class AdaptiveInverse(Controller):
         dt: float | None = None,
     ) -> None:
         super().__init__(control_period_argument(control_period, dt, "AdaptiveInverse"))
-        for label, value, kind in (("gains", gains, HInfGains), ("bounds", bounds, DeadZoneBounds),
-                                   ("inverse_gains", inverse_gains, InverseGains)):  # fmt: skip
+        for label, value, kind in (
+            ("gains", gains, HInfGains),
+            ("bounds", bounds, DeadZoneBounds),
+            ("inverse_gains", inverse_gains, InverseGains),
+        ):
             if not isinstance(value, kind):
-                raise ValueError(f"AdaptiveInverse.{label} must be of type {kind.__name__}, "
-                                 f"got {type(value).__name__}")  # fmt: skip
+                raise ValueError(
+                    f"AdaptiveInverse.{label} must be of type {kind.__name__}, "
+                    f"got {type(value).__name__}"
+                )
         self.base = AdaptiveLaw(
             gains,
             bounds=INVERTED_BOUNDS,
@@ -194,10 +199,15 @@ class AdaptiveInverse(Controller):
         self.initial = np.array([0.5 * (np.asarray(lo) + np.asarray(hi)) for lo, hi in boxes])
         """Initial estimates (3, 2): rows 1/mu_hat, b_r_hat, b_l_hat, the centres of the boxes."""
         g = gains.arrays()
-        self.parameters = np.concatenate([
-            g["lam"], g["B"] + 0.5 / g["R"], inverse_gains.gamma_slope, inverse_gains.gamma_break,
-            *(np.asarray(edge, dtype=np.float64) for box in boxes for edge in box),
-        ])  # fmt: skip
+        self.parameters = np.concatenate(
+            [
+                g["lam"],
+                g["B"] + 0.5 / g["R"],
+                inverse_gains.gamma_slope,
+                inverse_gains.gamma_break,
+                *(np.asarray(edge, dtype=np.float64) for box in boxes for edge in box),
+            ]
+        )
         """One arm's packed parameters, (ADZI_WIDTH,) (columns ``A_*``)."""
         assert self.parameters.shape == (ADZI_WIDTH,)
         self.inv_mu, self.b_r, self.b_l = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
@@ -231,8 +241,10 @@ class AdaptiveInverse(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         if self.base.num_arms != self.num_arms:
-            raise ValueError(f"{self.name}: its base law was reset for {self.base.num_arms} "
-                             f"arm(s), the inverse for {self.num_arms}")  # fmt: skip
+            raise ValueError(
+                f"{self.name}: its base law was reset for {self.base.num_arms} "
+                f"arm(s), the inverse for {self.num_arms}"
+            )
         inverse_law_kernel(obs, NO_TRIG, *self.kernel_arguments())
         return self._v.copy()
 
@@ -269,6 +281,9 @@ class AdaptiveInverse(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The base law, the inverse's gains and its A4 bounds."""
-        return {**super().describe(), "base": self.base.describe(),
-                "inverse_gains": asdict(self.inverse_gains),
-                "bounds": asdict(self.bounds)}  # fmt: skip
+        return {
+            **super().describe(),
+            "base": self.base.describe(),
+            "inverse_gains": asdict(self.inverse_gains),
+            "bounds": asdict(self.bounds),
+        }

@@ -92,8 +92,10 @@ class LawBank(Controller):
             if m.num_arms < 1 or law.num_arms != m.num_arms:
                 raise ValueError(f"{m.name!r} must be reset before it is fused")
             if m.control_period != members[0].control_period:
-                raise ValueError(f"members have different control periods: {m.control_period} "
-                                 f"and {members[0].control_period}")  # fmt: skip
+                raise ValueError(
+                    f"members have different control periods: {m.control_period} "
+                    f"and {members[0].control_period}"
+                )
             laws.append(law)
         super().__init__(members[0].control_period)
         self.members = members
@@ -114,15 +116,18 @@ class LawBank(Controller):
         rows_of = [[a, b] for a, b, _ in inverses]
         self.inverse_rows = np.array(rows_of, dtype=np.int64).reshape(-1, 2)
         """Per fixed inverse, its arms [start, stop) (K, 2)."""
-        self.inverse_b = np.array([[m.b_r, m.b_l] for _, _, m in inverses],
-                                  dtype=np.float64).reshape(-1, 2, 2)  # fmt: skip
+        self.inverse_b = np.array(
+            [[m.b_r, m.b_l] for _, _, m in inverses], dtype=np.float64
+        ).reshape(-1, 2, 2)
         self.smoothing = np.array([m.smoothing for _, _, m in inverses], dtype=np.float64)
 
     def reset(self, num_arms: int = 1) -> None:
         """Zero every arm's estimates (``num_arms`` must be the bank's size)."""
         if num_arms != self.num_arms:
-            raise ValueError(f"a LawBank has {self.num_arms} arms; it cannot be reset for "
-                             f"{num_arms} (fuse the members again)")  # fmt: skip
+            raise ValueError(
+                f"a LawBank has {self.num_arms} arms; it cannot be reset for "
+                f"{num_arms} (fuse the members again)"
+            )
         self.e_beta[:] = 0.0
         self.beta_a[:] = 0.0
 
@@ -176,8 +181,11 @@ class LawBank(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The members' descriptions and arm counts."""
-        return {**super().describe(), "members": [m.describe() for m in self.members],
-                "sizes": list(self.sizes)}  # fmt: skip
+        return {
+            **super().describe(),
+            "members": [m.describe() for m in self.members],
+            "sizes": list(self.sizes),
+        }
 
 
 def fuse(controllers: Sequence[Controller]) -> LawBank | None:

@@ -57,8 +57,13 @@ def pre_compensate(
     """
     x = np.ascontiguousarray(tau, dtype=np.float64)
     out = np.empty_like(x)
-    pre_compensate_kernel(x, np.asarray(b_r, dtype=np.float64), np.asarray(b_l, dtype=np.float64),
-                          float(smoothing), out)  # fmt: skip
+    pre_compensate_kernel(
+        x,
+        np.asarray(b_r, dtype=np.float64),
+        np.asarray(b_l, dtype=np.float64),
+        float(smoothing),
+        out,
+    )
     return out
 
 
@@ -72,8 +77,13 @@ class DeadZoneInverse(Controller):
         name: Registry name.
     """
 
-    def __init__(self, base: Controller, bounds: DeadZoneBounds = DEFAULT_BOUNDS,
-                 smoothing: float = 0.2, name: str = "hinf+dzi") -> None:  # fmt: skip
+    def __init__(
+        self,
+        base: Controller,
+        bounds: DeadZoneBounds = DEFAULT_BOUNDS,
+        smoothing: float = 0.2,
+        name: str = "hinf+dzi",
+    ) -> None:
         super().__init__(base.control_period)
         if not smoothing >= 0.0:
             raise ValueError(f"DeadZoneInverse.smoothing must be >= 0 [N m], got {smoothing!r}")
@@ -108,5 +118,9 @@ class DeadZoneInverse(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The base controller and the inverse's break points."""
-        return {**super().describe(), "base": self.base.describe(),
-                "b_r": self.b_r.tolist(), "b_l": self.b_l.tolist()}  # fmt: skip
+        return {
+            **super().describe(),
+            "base": self.base.describe(),
+            "b_r": self.b_r.tolist(),
+            "b_l": self.b_l.tolist(),
+        }

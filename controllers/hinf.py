@@ -81,8 +81,10 @@ class HInfGains:
 
     def arrays(self) -> dict[str, FloatArray]:
         """The gains as float64 arrays, keyed by field name."""
-        return {f.name: np.atleast_1d(np.asarray(getattr(self, f.name), dtype=np.float64))
-                for f in fields(self)}  # fmt: skip
+        return {
+            f.name: np.atleast_1d(np.asarray(getattr(self, f.name), dtype=np.float64))
+            for f in fields(self)
+        }
 
 
 PAPER_GAINS = HInfGains()
@@ -217,9 +219,17 @@ def fast_mode_beta_a2(p, i, cos2, use_v, dt):  # pragma: no cover
     kd1 = p[i, P_B] + (0.5 / p[i, P_R] if use_v else 0.0)
     kd2 = p[i, P_B + 1] + (0.5 / p[i, P_R + 1] if use_v else 0.0)
     g2 = fast_mode_ceiling_terms(
-        p[i, P_BETA0], p[i, P_BETA0 + 1], p[i, P_BETA0 + 2], cos2, kd1, kd2, p[i, P_LAM], dt,
-        p[i, P_FAST_G1], p[i, P_FAST_RHO],
-    )  # fmt: skip
+        p[i, P_BETA0],
+        p[i, P_BETA0 + 1],
+        p[i, P_BETA0 + 2],
+        cos2,
+        kd1,
+        kd2,
+        p[i, P_LAM],
+        dt,
+        p[i, P_FAST_G1],
+        p[i, P_FAST_RHO],
+    )
     return max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
 
 
@@ -241,10 +251,15 @@ def law_kernel(obs, trig, p, e_beta, beta_a, dt, tau):  # pragma: no cover
         s1, s2 = de1 + lam * e1, de2 + lam * e2
         cos2, sin2 = cached_trig_terms(trig, i, q2)
         y11, y12, y13, y22, y23 = regressor_terms(
-            cos2, sin2, dq1, dq2,
-            obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
-            obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
-        )  # fmt: skip
+            cos2,
+            sin2,
+            dq1,
+            dq2,
+            obs[i, DTHETA_D] - lam * e1,
+            obs[i, DTHETA_D + 1] - lam * e2,  # qr'
+            obs[i, DDTHETA_D] - lam * de1,
+            obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
+        )
         b1 = p[i, P_BETA0] + e_beta[i, 0]
         b2 = p[i, P_BETA0 + 1] + e_beta[i, 1]
         b3 = p[i, P_BETA0 + 2] + e_beta[i, 2]
@@ -324,10 +339,21 @@ class AdaptiveLaw(Controller):
             slope = np.asarray(fast_mode.slope_max or bounds.mu_max)
             g1 = slope[0] * (1.0 + hi[0]) / g["kbar"][0]
             fast = np.array([1.0 + fast_mode.pole_radius, g1, g["kbar"][1] / slope[1], 1.0])
-        self.parameters = np.concatenate([
-            self.beta0, g["kbar"], g["lam"], g["B"], g["gamma_beta"], g["gamma_a"], g["R"],
-            lo, hi, [float(use_v), float(adapt_input_gain), float(bounds is not None)], fast,
-        ])  # fmt: skip
+        self.parameters = np.concatenate(
+            [
+                self.beta0,
+                g["kbar"],
+                g["lam"],
+                g["B"],
+                g["gamma_beta"],
+                g["gamma_a"],
+                g["R"],
+                lo,
+                hi,
+                [float(use_v), float(adapt_input_gain), float(bounds is not None)],
+                fast,
+            ]
+        )
         """One arm's packed parameters, (LAW_WIDTH,) (columns ``P_*`` of :func:`law_kernel`)."""
         assert self.parameters.shape == (LAW_WIDTH,)
         self.e_beta = np.zeros((0, 3))
@@ -364,8 +390,12 @@ class AdaptiveLaw(Controller):
         p = self.parameters[None, :]
         if p[0, P_FAST_MODE] == 0.0:
             return np.full(theta2.shape, p[0, P_HI + 1])
-        ceiling = np.array([fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.control_period)
-                            for q in theta2.reshape(-1)]).reshape(theta2.shape)  # fmt: skip
+        ceiling = np.array(
+            [
+                fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.control_period)
+                for q in theta2.reshape(-1)
+            ]
+        ).reshape(theta2.shape)
         return np.minimum(ceiling, p[0, P_HI + 1])
 
     def estimates(self) -> dict[str, FloatArray]:

@@ -185,8 +185,9 @@ class MlpActor:
             non-finite actions, as in torch, which the controllers refuse.
     """
 
-    def __init__(self, layers: Sequence[Dense], low: ArrayLike, high: ArrayLike,
-                 unscale: bool) -> None:  # fmt: skip
+    def __init__(
+        self, layers: Sequence[Dense], low: ArrayLike, high: ArrayLike, unscale: bool
+    ) -> None:
         if not layers:
             raise ValueError("an MLP actor needs at least one layer")
         blocks, rows = [], []
@@ -200,11 +201,14 @@ class MlpActor:
                     f"{n_in} inputs to (n_out,) outputs"
                 )
             if layer.activation not in ACTIVATIONS:
-                raise ValueError(f"layer {k}: unknown activation {layer.activation!r}; "
-                                 f"valid: {', '.join(ACTIVATIONS)}")  # fmt: skip
+                raise ValueError(
+                    f"layer {k}: unknown activation {layer.activation!r}; "
+                    f"valid: {', '.join(ACTIVATIONS)}"
+                )
             n_out = weight.shape[0]
-            rows.append((n_in, n_out, offset, offset + weight.size,
-                         ACTIVATIONS.index(layer.activation)))  # fmt: skip
+            rows.append(
+                (n_in, n_out, offset, offset + weight.size, ACTIVATIONS.index(layer.activation))
+            )
             blocks += [weight.T.ravel(), bias]  # transposed: (n_in, n_out)
             offset += weight.size + n_out
             n_in = n_out
@@ -213,12 +217,18 @@ class MlpActor:
         self.low = np.array(low, dtype=np.float64).reshape(-1)
         self.high = np.array(high, dtype=np.float64).reshape(-1)
         if self.low.shape != (n_in,) or self.high.shape != (n_in,):
-            raise ValueError(f"the action bounds must have {n_in} entries (the last layer's "
-                             f"outputs), got {self.low.shape} and {self.high.shape}")  # fmt: skip
-        if not (np.isfinite(self.low).all() and np.isfinite(self.high).all()
-                and (self.low <= self.high).all()):  # fmt: skip
-            raise ValueError(f"the action bounds must be finite with low <= high, got "
-                             f"{self.low} and {self.high}")  # fmt: skip
+            raise ValueError(
+                f"the action bounds must have {n_in} entries (the last layer's "
+                f"outputs), got {self.low.shape} and {self.high.shape}"
+            )
+        if not (
+            np.isfinite(self.low).all()
+            and np.isfinite(self.high).all()
+            and (self.low <= self.high).all()
+        ):
+            raise ValueError(
+                f"the action bounds must be finite with low <= high, got {self.low} and {self.high}"
+            )
         self.unscale = bool(unscale)
 
     @property
@@ -251,8 +261,11 @@ class MlpActor:
         x = np.ascontiguousarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"the actor takes (N, {self.in_dim}) observations, got {x.shape}")
-        picked = (np.arange(len(x), dtype=np.int64) if rows is None
-                  else np.ascontiguousarray(rows, dtype=np.int64))  # fmt: skip
+        picked = (
+            np.arange(len(x), dtype=np.int64)
+            if rows is None
+            else np.ascontiguousarray(rows, dtype=np.int64)
+        )
         if len(picked) and not (0 <= picked.min() and picked.max() < len(x)):
             raise ValueError(f"rows must index the {len(x)} observations")
         out = np.zeros((len(x), self.out_dim))

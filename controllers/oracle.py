@@ -90,8 +90,9 @@ def smooth_inverse(u: Any, deadzone: FloatArray, smoothing: float) -> FloatArray
 
 def make_oracle(control_period: float = DEFAULT_CONTROL_PERIOD, smoothing: float = 0.0) -> Oracle:
     """The registered ``oracle``: :data:`INVERTED_BOUNDS` ``hinf-proj`` + the exact inverse."""
-    base = AdaptiveLaw(bounds=INVERTED_BOUNDS, control_period=control_period,
-                       name="hinf-proj[mu=1]")  # fmt: skip
+    base = AdaptiveLaw(
+        bounds=INVERTED_BOUNDS, control_period=control_period, name="hinf-proj[mu=1]"
+    )
     return Oracle(base, smoothing=smoothing)
 
 
@@ -179,5 +180,4 @@ class Oracle(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The base controller, the smoothing, and the privileged flag."""
-        return {**super().describe(), "base": self.base.describe(),
-                "smoothing": self.smoothing}  # fmt: skip
+        return {**super().describe(), "base": self.base.describe(), "smoothing": self.smoothing}

@@ -224,8 +224,10 @@ def check_distinct(folder: str | Path, outputs: dict[str, Path | None]) -> None:
             raise ValueError(f"{flag} {str(path)!r} is the output folder; give a file path")
         inside = resolved.relative_to(root).parts if root in resolved.parents else ()
         if inside and inside[0].startswith(RESERVED_PREFIX):
-            raise ValueError(f"{flag} {str(path)!r} would be overwritten by dzarm's own "
-                             f"{inside[0]} ({RESERVED_PREFIX}* names are dzarm's)")  # fmt: skip
+            raise ValueError(
+                f"{flag} {str(path)!r} would be overwritten by dzarm's own "
+                f"{inside[0]} ({RESERVED_PREFIX}* names are dzarm's)"
+            )
         if resolved in seen:
             raise ValueError(f"{flag} {str(path)!r} would overwrite {seen[resolved]}")
         seen[resolved] = f"{flag} {str(path)!r}"
@@ -322,9 +324,11 @@ def recover_staging(folder: str | Path) -> None:
             try:
                 _apply(staging)
             except (OSError, ValueError, KeyError, TypeError) as exc:
-                raise ValueError(f"cannot finish the interrupted commit of an earlier run in "
-                                 f"{str(staging)!r} ({exc}); move its files by hand or remove "
-                                 "it") from None  # fmt: skip
+                raise ValueError(
+                    f"cannot finish the interrupted commit of an earlier run in "
+                    f"{str(staging)!r} ({exc}); move its files by hand or remove "
+                    "it"
+                ) from None
             continue
         try:
             pid = int((staging / _OWNER).read_text())
@@ -370,8 +374,9 @@ class StagedOutputs:
             run does not write again are removed at its commit (a plot it no longer makes).
     """
 
-    def __init__(self, folder: str | Path, *, manifest: bool = False,
-                 owned: Iterable[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self, folder: str | Path, *, manifest: bool = False, owned: Iterable[str] = ()
+    ) -> None:
         self.folder = _abspath(folder)
         self._named = Path(folder)  # as the user gave it, for messages
         self.manifest = manifest
@@ -388,8 +393,9 @@ class StagedOutputs:
         recover_staging(self.folder)
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:  # fmt: skip
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         if kind is None:
             self.commit()
         else:
@@ -434,10 +440,16 @@ class StagedOutputs:
         assert self.staging is not None
         names = sorted(p.relative_to(files).as_posix() for p in files.rglob("*") if p.is_file())
         previous = _read_manifest(self.folder) if self.manifest else self.owned
-        outside = [[staged.relative_to(self.staging).as_posix(), str(target)]
-                   for target, staged in self._outside.items()]  # fmt: skip
-        plan = {"names": names, "outside": outside, "manifest": self.manifest,
-                "remove": sorted(set(previous) - set(names))}  # fmt: skip
+        outside = [
+            [staged.relative_to(self.staging).as_posix(), str(target)]
+            for target, staged in self._outside.items()
+        ]
+        plan = {
+            "names": names,
+            "outside": outside,
+            "manifest": self.manifest,
+            "remove": sorted(set(previous) - set(names)),
+        }
         with _sigint_deferred():
             write_text(self.staging / _JOURNAL, json.dumps(plan, indent=1) + "\n")
             self._journaled = True  # from here on, the next run finishes what a kill stops
@@ -461,8 +473,9 @@ class StagedOutputs:
         """The true one-line message for a Ctrl-C of ``command``, before or after the commit."""
         if self.committed:
             return f"{command}: interrupted after its outputs in {self._named} were complete"
-        return (f"{command}: interrupted; it wrote nothing, and {self._named} holds what it "
-                "held before")  # fmt: skip
+        return (
+            f"{command}: interrupted; it wrote nothing, and {self._named} holds what it held before"
+        )
 
 
 def write_report(

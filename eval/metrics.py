@@ -86,8 +86,16 @@ def _moments(t, error, tip_error, torque, start):  # pragma: no cover
     """
     out = empty_moments()
     for k in range(t.shape[0]):
-        add_sample(out, t[k] >= start, error[k, 0], error[k, 1], tip_error[k, 0],
-                   tip_error[k, 1], torque[k, 0], torque[k, 1])  # fmt: skip
+        add_sample(
+            out,
+            t[k] >= start,
+            error[k, 0],
+            error[k, 1],
+            tip_error[k, 0],
+            tip_error[k, 1],
+            torque[k, 0],
+            torque[k, 1],
+        )
     return out
 
 

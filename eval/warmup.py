@@ -49,8 +49,10 @@ def main() -> None:
     """``python -m dzarm.eval.warmup``: warm the cache and say how long it took."""
     start = time.perf_counter()
     warm_cache()
-    print(f"dzarm: numba kernels compiled or loaded from the cache in "
-          f"{time.perf_counter() - start:.1f} s")  # fmt: skip
+    print(
+        f"dzarm: numba kernels compiled or loaded from the cache in "
+        f"{time.perf_counter() - start:.1f} s"
+    )
 
 
 if __name__ == "__main__":

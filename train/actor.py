@@ -60,9 +60,11 @@ def mlp_policy_shapes(
             "log_std": (act_dim,),
             **_linear_shapes("mlp_extractor.policy_net", [obs_dim, *net_arch]),
             **_linear_shapes("mlp_extractor.value_net", [obs_dim, *net_arch]),
-            "action_net.weight": (act_dim, last), "action_net.bias": (act_dim,),
-            "value_net.weight": (1, last), "value_net.bias": (1,),
-        }  # fmt: skip
+            "action_net.weight": (act_dim, last),
+            "action_net.bias": (act_dim,),
+            "value_net.weight": (1, last),
+            "value_net.bias": (1,),
+        }
     critics = {
         name: shape
         for critic in ("critic", "critic_target")
@@ -74,14 +76,19 @@ def mlp_policy_shapes(
     if algo == "sac":
         return {
             **_linear_shapes("actor.latent_pi", [obs_dim, *net_arch]),
-            "actor.mu.weight": (act_dim, last), "actor.mu.bias": (act_dim,),
-            "actor.log_std.weight": (act_dim, last), "actor.log_std.bias": (act_dim,),
+            "actor.mu.weight": (act_dim, last),
+            "actor.mu.bias": (act_dim,),
+            "actor.log_std.weight": (act_dim, last),
+            "actor.log_std.bias": (act_dim,),
             **critics,
-        }  # fmt: skip
+        }
     if algo == "td3":
         mu = [obs_dim, *net_arch, act_dim]
-        return {**_linear_shapes("actor.mu", mu), **_linear_shapes("actor_target.mu", mu),
-                **critics}  # fmt: skip
+        return {
+            **_linear_shapes("actor.mu", mu),
+            **_linear_shapes("actor_target.mu", mu),
+            **critics,
+        }
     raise ValueError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
 
 
@@ -114,11 +121,16 @@ def actor_from_tensors(
         return [dense(f"{prefix}.{2 * k}", hidden) for k in range(count)]
 
     if algo == "ppo":  # the Gaussian's mean, clipped to the action space
-        return MlpActor([*chain("mlp_extractor.policy_net"), dense("action_net", "identity")],
-                        low, high, unscale=False)  # fmt: skip
+        return MlpActor(
+            [*chain("mlp_extractor.policy_net"), dense("action_net", "identity")],
+            low,
+            high,
+            unscale=False,
+        )
     if algo == "sac":  # the squashed Gaussian's mode tanh(mu), unscaled
-        return MlpActor([*chain("actor.latent_pi"), dense("actor.mu", "tanh")], low, high,
-                        unscale=True)  # fmt: skip
+        return MlpActor(
+            [*chain("actor.latent_pi"), dense("actor.mu", "tanh")], low, high, unscale=True
+        )
     layers = chain("actor.mu")  # TD3: create_mlp's Sequential ends in a tanh
     if not layers:
         raise ValueError("a TD3 actor needs its actor.mu layers")
@@ -165,25 +177,33 @@ def deterministic_actor(policy: Any) -> MlpActor | None:
     if not _plain_spaces(policy, spaces):
         return None
     if algo == "ppo":
-        plain = (type(policy.pi_features_extractor) is FlattenExtractor
-                 and type(policy.mlp_extractor) is MlpExtractor
-                 and type(policy.action_dist) is DiagGaussianDistribution
-                 and type(policy.action_net) is torch.nn.Linear
-                 and not policy.squash_output)  # fmt: skip
+        plain = (
+            type(policy.pi_features_extractor) is FlattenExtractor
+            and type(policy.mlp_extractor) is MlpExtractor
+            and type(policy.action_dist) is DiagGaussianDistribution
+            and type(policy.action_net) is torch.nn.Linear
+            and not policy.squash_output
+        )
         hidden = _hidden_activation(policy.mlp_extractor.policy_net, torch) if plain else None
     elif algo == "sac":
         actor = policy.actor
-        plain = (type(actor) is SacActor and not actor.use_sde
-                 and type(actor.features_extractor) is FlattenExtractor
-                 and type(actor.action_dist) is SquashedDiagGaussianDistribution
-                 and type(actor.mu) is torch.nn.Linear)  # fmt: skip
+        plain = (
+            type(actor) is SacActor
+            and not actor.use_sde
+            and type(actor.features_extractor) is FlattenExtractor
+            and type(actor.action_dist) is SquashedDiagGaussianDistribution
+            and type(actor.mu) is torch.nn.Linear
+        )
         hidden = _hidden_activation(actor.latent_pi, torch) if plain else None
     else:
         actor = policy.actor
         plain = type(actor) is Td3Actor and type(actor.features_extractor) is FlattenExtractor
         modules = list(actor.mu) if plain and type(actor.mu) is torch.nn.Sequential else []
-        plain = (len(modules) >= 2 and type(modules[-2]) is torch.nn.Linear
-                 and type(modules[-1]) is torch.nn.Tanh)  # fmt: skip
+        plain = (
+            len(modules) >= 2
+            and type(modules[-2]) is torch.nn.Linear
+            and type(modules[-1]) is torch.nn.Tanh
+        )
         hidden = _hidden_activation(torch.nn.Sequential(*modules[:-2]), torch) if plain else None
     if not plain or hidden is None:
         return None
@@ -195,9 +215,14 @@ def deterministic_actor(policy: Any) -> MlpActor | None:
 def _plain_spaces(policy: Any, spaces: Any) -> bool:
     """Flat Box observations (no image scaling) and a flat, bounded Box of actions."""
     obs, act = policy.observation_space, policy.action_space
-    return (type(obs) is spaces.Box and len(obs.shape) == 1 and type(act) is spaces.Box
-            and len(act.shape) == 1 and bool(np.isfinite(act.low).all())
-            and bool(np.isfinite(act.high).all()))  # fmt: skip
+    return (
+        type(obs) is spaces.Box
+        and len(obs.shape) == 1
+        and type(act) is spaces.Box
+        and len(act.shape) == 1
+        and bool(np.isfinite(act.low).all())
+        and bool(np.isfinite(act.high).all())
+    )
 
 
 def _hidden_activation(net: Any, torch: Any) -> str | None:
