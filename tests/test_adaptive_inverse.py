@@ -36,14 +36,24 @@ from dzarm.envs.dynamics import dead_zone_terms, inertia
 from dzarm.envs.scenarios import InitialState
 from dzarm.eval.harness import EpisodeResult, evaluate, run_batch, run_episode
 
-CUSTOM_GAINS = HInfGains(kbar=(0.8, 1.3), lam=5.0, B=(12.0, 25.0), gamma_beta=(1.0, 2.0, 0.7),
-                         gamma_a=(50.0, 90.0), R=(0.1, 0.03))  # fmt: skip
+CUSTOM_GAINS = HInfGains(
+    kbar=(0.8, 1.3),
+    lam=5.0,
+    B=(12.0, 25.0),
+    gamma_beta=(1.0, 2.0, 0.7),
+    gamma_a=(50.0, 90.0),
+    R=(0.1, 0.03),
+)
 """Non-default base gains, so that lambda, B and R enter the inverse distinguishably."""
 CUSTOM_INVERSE_GAINS = InverseGains(gamma_slope=(300.0, 7000.0), gamma_break=(900.0, 5000.0))
 CUSTOM_BOUNDS = DeadZoneBounds(
-    mu_min=(0.8, 0.6), mu_max=(1.1, 1.3), b_r_min=(0.5, 0.1), b_r_max=(2.5, 0.9),
-    b_l_min=(-3.0, -0.7), b_l_max=(-1.0, -0.2),
-)  # fmt: skip
+    mu_min=(0.8, 0.6),
+    mu_max=(1.1, 1.3),
+    b_r_min=(0.5, 0.1),
+    b_r_max=(2.5, 0.9),
+    b_l_min=(-3.0, -0.7),
+    b_l_max=(-1.0, -0.2),
+)
 
 
 def _box(bounds: DeadZoneBounds) -> tuple[np.ndarray, np.ndarray]:
@@ -90,8 +100,9 @@ def _near_reference_obs(rng: np.random.Generator, n: int, t: float, spread: floa
     qd, dqd, ddqd = SCENARIOS["paper"].reference(t)
     theta = qd + rng.normal(0.0, spread, (n, 2))
     dtheta = dqd + rng.normal(0.0, 10 * spread, (n, 2))
-    return np.concatenate([theta, dtheta, np.broadcast_to(np.concatenate([qd, dqd, ddqd]), (n, 6))],
-                          axis=1)  # fmt: skip
+    return np.concatenate(
+        [theta, dtheta, np.broadcast_to(np.concatenate([qd, dqd, ddqd]), (n, 6))], axis=1
+    )
 
 
 def _relative_error(ep: EpisodeResult, k: int) -> np.ndarray:
@@ -115,13 +126,16 @@ def test_registered_hinf_adzi_is_the_documented_configuration() -> None:
     assert isinstance(c.base, AdaptiveLaw) and c.base.bounds == INVERTED_BOUNDS
     assert c.base.gains == PAPER_GAINS and c.base.use_v
     # the estimates start at the centres of the A4 boxes (b as hinf+dzi's midpoints)
-    np.testing.assert_allclose(c.initial, [[0.5 * (1 / 1.2 + 1 / 0.7)] * 2, [2.5, 0.625],
-                                           [-2.5, -0.625]], rtol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        c.initial, [[0.5 * (1 / 1.2 + 1 / 0.7)] * 2, [2.5, 0.625], [-2.5, -0.625]], rtol=1e-15
+    )
     info = c.describe()
     assert info["name"] == "hinf+adzi" and "privileged" not in info
     assert info["base"]["name"] == "hinf-proj[mu=1]"
-    assert info["inverse_gains"] == {"gamma_slope": (1000.0, 1000.0),
-                                     "gamma_break": (3200.0, 800.0)}  # fmt: skip
+    assert info["inverse_gains"] == {
+        "gamma_slope": (1000.0, 1000.0),
+        "gamma_break": (3200.0, 800.0),
+    }
     assert info["bounds"]["b_r_max"] == (4.0, 1.0)
 
 
@@ -130,7 +144,12 @@ def test_estimates_name_the_inverse_and_base_per_arm() -> None:
     c.reset(3)
     est = c.estimates()
     assert {k: v.shape for k, v in est.items()} == {
-        "e_beta": (3, 3), "beta_a": (3, 2), "mu": (3, 2), "b_r": (3, 2), "b_l": (3, 2)}  # fmt: skip
+        "e_beta": (3, 3),
+        "beta_a": (3, 2),
+        "mu": (3, 2),
+        "b_r": (3, 2),
+        "b_l": (3, 2),
+    }
     np.testing.assert_allclose(est["mu"], 1.0 / c.initial[0] * np.ones((3, 2)), rtol=1e-15)
     est["b_r"][:] = 99.0  # copies: the controller's state is not exposed for writing
     assert np.all(c.b_r < 99.0)
@@ -190,7 +209,8 @@ def test_the_first_step_after_a_reset_does_not_adapt() -> None:
     np.testing.assert_array_equal(np.stack([c.inv_mu, c.b_r, c.b_l], 1), initial)
     c.act(obs)
     assert not np.array_equal(c.b_r, np.tile(c.initial[1], (2, 1))) or not np.array_equal(
-        c.b_l, np.tile(c.initial[2], (2, 1)))  # fmt: skip
+        c.b_l, np.tile(c.initial[2], (2, 1))
+    )
 
 
 def test_reset_arms_resets_only_the_masked_arms() -> None:
@@ -251,10 +271,13 @@ def _lyapunov_windows(break_sign: float = 1.0, window: float = 0.005) -> np.ndar
     g_mu, g_b = np.array(c.inverse_gains.gamma_slope), np.array(c.inverse_gains.gamma_break)
     e_tilde = (truth.beta - c.beta0) - e_beta
     m = inertia(x[:, :2], truth.beta)
-    v = (0.5 * np.sum(e**2, 1) + 0.5 * np.einsum("ki,kij,kj->k", s, m, s)
-         + 0.5 * np.sum(e_tilde**2 / np.array(PAPER_GAINS.gamma_beta), 1)
-         + 0.5 * np.sum(mu * (inv_mu - 1.0 / mu) ** 2 / g_mu, 1)
-         + 0.5 * np.sum(mu * ((b_r - dz.b_r) ** 2 + (b_l - dz.b_l) ** 2) / g_b, 1))  # fmt: skip
+    v = (
+        0.5 * np.sum(e**2, 1)
+        + 0.5 * np.einsum("ki,kij,kj->k", s, m, s)
+        + 0.5 * np.sum(e_tilde**2 / np.array(PAPER_GAINS.gamma_beta), 1)
+        + 0.5 * np.sum(mu * (inv_mu - 1.0 / mu) ** 2 / g_mu, 1)
+        + 0.5 * np.sum(mu * ((b_r - dz.b_r) ** 2 + (b_l - dz.b_l) ** 2) / g_b, 1)
+    )
     k = round(window / env.dt)
     return v[: len(v) // k * k].reshape(-1, k).mean(axis=1)
 
@@ -342,9 +365,13 @@ def test_projection_holds_bounds_the_truth_sits_on_or_outside() -> None:
     ends on the edges nearest the truth (held there for 52 % and 83 % of the steps), mu_hat
     touches 0.95 on both joints, b_l_hat of joint 2 sits on -0.5 for 18 % of the steps."""
     bounds = DeadZoneBounds(
-        mu_min=(0.7, 0.7), mu_max=(0.95, 0.95), b_r_min=(1.0, 0.6), b_r_max=(1.5, 0.9),
-        b_l_min=(-4.0, -1.0), b_l_max=(-1.0, -0.5),
-    )  # fmt: skip
+        mu_min=(0.7, 0.7),
+        mu_max=(0.95, 0.95),
+        b_r_min=(1.0, 0.6),
+        b_r_max=(1.5, 0.9),
+        b_l_min=(-4.0, -1.0),
+        b_l_max=(-1.0, -0.5),
+    )
     ep = run_episode(AdaptiveInverse(bounds=bounds), "paper", 0)
     assert not ep.metrics.diverged
     _assert_inside(ep, bounds)
@@ -392,8 +419,19 @@ def test_it_is_not_privileged_and_the_harness_never_tells_it_the_truth(
 
 
 @pytest.mark.parametrize("field", ["gamma_slope", "gamma_break"])
-@pytest.mark.parametrize("bad", [(0.0, 1.0), (1.0, -2.0), (math.nan, 1.0), (1.0, math.inf),
-                                 (1.0,), (1.0, 2.0, 3.0), 5.0, ("a", "b")])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad",
+    [
+        (0.0, 1.0),
+        (1.0, -2.0),
+        (math.nan, 1.0),
+        (1.0, math.inf),
+        (1.0,),
+        (1.0, 2.0, 3.0),
+        5.0,
+        ("a", "b"),
+    ],
+)
 def test_inverse_gains_reject_bad_values_naming_the_field(field: str, bad: Any) -> None:
     with pytest.raises(ValueError, match=f"InverseGains.{field}"):
         InverseGains(**{field: bad})
@@ -458,8 +496,10 @@ def test_survives_paper_and_the_test_set_and_beats_hinf_proj_on_seeds_0_to_4() -
         adzi, proj = ev.select("hinf+adzi", scenario), ev.select("hinf-proj", scenario)
         assert len(adzi) == 5 and all(ep.t[-1] == pytest.approx(10.0 - 5e-4) for ep in adzi)
         assert not any(ep.metrics.diverged or ep.metrics.lost_tracking for ep in adzi), scenario
-        error = {name: np.mean([ep.metrics.rms_error for ep in eps])
-                 for name, eps in (("adzi", adzi), ("proj", proj))}  # fmt: skip
+        error = {
+            name: np.mean([ep.metrics.rms_error for ep in eps])
+            for name, eps in (("adzi", adzi), ("proj", proj))
+        }
         torque = np.mean([ep.metrics.rms_torque for ep in adzi], axis=0)
         base_torque = np.mean([ep.metrics.rms_torque for ep in proj], axis=0)
         if scenario in outside_a4:

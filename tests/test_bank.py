@@ -20,8 +20,14 @@ FUSABLE = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi"]
 
 def _mixed() -> list:
     """Every registered fusable law, plus ones with other gains, bounds and a hard inverse."""
-    gains = HInfGains(lam=5.0, B=(20.0, 25.0), gamma_beta=(1.0, 2.0, 3.0), gamma_a=(50.0, 90.0),
-                      R=(0.1, 0.2), kbar=(1.3, 0.8))  # fmt: skip
+    gains = HInfGains(
+        lam=5.0,
+        B=(20.0, 25.0),
+        gamma_beta=(1.0, 2.0, 3.0),
+        gamma_a=(50.0, 90.0),
+        R=(0.1, 0.2),
+        kbar=(1.3, 0.8),
+    )
     bounds = DeadZoneBounds(mu_min=(0.8, 0.9), mu_max=(1.1, 1.3))
     return [make_controller(n) for n in FUSABLE] + [
         AdaptiveLaw(gains, bounds=bounds, name="custom-proj"),

@@ -23,8 +23,9 @@ def _tracked() -> list[tuple[str, str]]:
     """``(mode, path)`` of every tracked file, or skip outside a git checkout."""
     if shutil.which("git") is None or not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
-    out = subprocess.run(["git", "ls-files", "-s"], cwd=ROOT, capture_output=True, text=True,
-                         check=True).stdout  # fmt: skip
+    out = subprocess.run(
+        ["git", "ls-files", "-s"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
     return [(line.split()[0], line.split("\t", 1)[1]) for line in out.splitlines()]
 
 

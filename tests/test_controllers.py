@@ -515,8 +515,14 @@ FORBIDDEN = {"env", "truth", "scenario", "info", "beta", "deadzone", "disturbanc
 
 
 def test_controller_api_takes_no_env_or_truth() -> None:
-    for fn in (make_controller, AdaptiveLaw.__init__, Controller.act, Controller.predict,
-               AdaptiveLaw.reset, AdaptiveLaw.reset_arms):  # fmt: skip
+    for fn in (
+        make_controller,
+        AdaptiveLaw.__init__,
+        Controller.act,
+        Controller.predict,
+        AdaptiveLaw.reset,
+        AdaptiveLaw.reset_arms,
+    ):
         params = set(inspect.signature(fn).parameters)
         assert not params & FORBIDDEN, (fn.__qualname__, params & FORBIDDEN)
     assert list(inspect.signature(make_controller).parameters) == ["name", "control_period", "dt"]

@@ -100,8 +100,9 @@ def test_smoothed_inverse_is_tanh_ramp_on_each_side() -> None:
 
 
 def test_smoothed_inverse_uses_each_sides_own_break_point() -> None:
-    bounds = DeadZoneBounds(b_r_min=(2.0, 0.2), b_r_max=(4.0, 0.4),
-                            b_l_min=(-1.0, -3.0), b_l_max=(-0.5, -1.0))  # fmt: skip
+    bounds = DeadZoneBounds(
+        b_r_min=(2.0, 0.2), b_r_max=(4.0, 0.4), b_l_min=(-1.0, -3.0), b_l_max=(-0.5, -1.0)
+    )
     b_r, b_l = np.array([3.0, 0.3]), np.array([-0.75, -2.0])
     tau = np.array([[1.5, 1.5], [-1.5, -1.5], [0.1, -0.1]])
     out, dzi = _inverse(tau, smoothing=0.5, bounds=bounds)

@@ -42,8 +42,11 @@ def tiny_disk(tmp_path: Path) -> Iterator[Path]:
     """A 256 KiB tmpfs (needs root, as on this project's machines and CI)."""
     mount = tmp_path / "disk"
     mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount)],
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount)],
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
     try:
@@ -180,8 +183,9 @@ def test_cli_refuses_bad_output_paths_before_running(tmp_path: Path) -> None:
             from dzarm.eval.cli import main
             sys.exit(main(["eval", "--controllers", "case1", *{flags!r}]))
         """)
-        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                              cwd=tmp_path, timeout=120)  # fmt: skip
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120
+        )
         assert done.returncode == 2, (flags, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in done.stderr, flags
@@ -234,8 +238,11 @@ def test_preflight_refuses_the_empty_path_and_a_device(tmp_path: Path) -> None:
 def test_preflight_refuses_a_read_only_mount(tmp_path: Path) -> None:
     mount = tmp_path / "ro"
     mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mount)],
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mount)],
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
     try:
@@ -285,8 +292,11 @@ def test_outputs_that_collide_are_refused(tmp_path: Path) -> None:
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def _run(folder: Path, files_: dict[str, str], *, manifest: bool = True) -> StagedOutputs:
@@ -301,8 +311,12 @@ def test_a_staged_run_replaces_its_files_together_and_keeps_foreign_ones(tmp_pat
     _run(out, {"a.json": "1", "sub/fig.png": "1", "old.png": "1"})
     (out / "mine.txt").write_text("user")
     stage = _run(out, {"a.json": "2", "sub/fig.png": "2"})
-    assert _tree(out) == {MANIFEST: b'{\n "files": [\n  "a.json",\n  "sub/fig.png"\n ]\n}\n',
-                          "a.json": b"2", "mine.txt": b"user", "sub/fig.png": b"2"}  # fmt: skip
+    assert _tree(out) == {
+        MANIFEST: b'{\n "files": [\n  "a.json",\n  "sub/fig.png"\n ]\n}\n',
+        "a.json": b"2",
+        "mine.txt": b"user",
+        "sub/fig.png": b"2",
+    }
     assert stage.removed == [(out / "old.png").resolve()] and stage.committed
 
 

@@ -347,8 +347,16 @@ def test_fuzz_vector_env_reset(resets: list[tuple[Any, Any]]) -> None:
             assert not valid_vector_seed(seed, N), (seed, error)
 
 
-VECTOR_KWARGS = ["num_envs", "scenario", "control_period", "substeps", "reward",
-                 "max_episode_steps", "render_mode", "bogus"]  # fmt: skip
+VECTOR_KWARGS = [
+    "num_envs",
+    "scenario",
+    "control_period",
+    "substeps",
+    "reward",
+    "max_episode_steps",
+    "render_mode",
+    "bogus",
+]
 
 
 @FUZZ
@@ -448,8 +456,9 @@ def test_fuzz_residual_vector_env(calls: list[tuple[str, Any, Any]]) -> None:
 
 # --- the controllers -------------------------------------------------------------------------
 
-CONTROLLERS = {name: make_controller(name) for name in ["hinf", "hinf-proj", "case1", "case1+v",
-                                                          "hinf+dzi"]}  # fmt: skip
+CONTROLLERS = {
+    name: make_controller(name) for name in ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi"]
+}
 OBS_ELEMENTS = st.one_of(st.floats(-30.0, 30.0), FLOATS)
 OBSERVATIONS = st.one_of(
     hnp.arrays(np.float64, st.sampled_from([(10,), (1, 10), (4, 10)]), elements=st.floats(-3, 3)),
@@ -474,8 +483,10 @@ def test_fuzz_controller_inputs(name: str, calls: list[tuple[Any, Any, bool]]) -
         before = {k: v.copy() for k, v in c.estimates().items()}
         n_before = c.num_arms
         if use_predict:
-            out, error = call("controller.predict(obs, episode_start)",
-                              lambda o=obs, s=start: c.predict(o, None, s))  # fmt: skip
+            out, error = call(
+                "controller.predict(obs, episode_start)",
+                lambda o=obs, s=start: c.predict(o, None, s),
+            )
         else:
             out, error = call("controller.act(obs)", lambda o=obs: c.act(o))
         if error is not None:
@@ -503,17 +514,21 @@ ALPHAS = st.one_of(
     st.tuples(FLOATS, FLOATS),
 )  # fmt: skip
 MAKE_KWARGS: dict[str, st.SearchStrategy[Any]] = {
-    "render_mode": mostly(st.sampled_from([None, "rgb_array", "rgb_array_list"]),
-                          st.sampled_from([3, 1.5, b"x", "nope", ["rgb_array"]])),
+    "render_mode": mostly(
+        st.sampled_from([None, "rgb_array", "rgb_array_list"]),
+        st.sampled_from([3, 1.5, b"x", "nope", ["rgb_array"]]),
+    ),
     "scenario": KWARG_VALUES["scenario"],
     "hold": mostly(st.integers(1, 40), EDGE_NUMBERS),
     "alpha": mostly(st.just((4.0, 1.0)), ALPHAS),
-    "base": mostly(st.sampled_from(["hinf-proj", "hinf", "case1"]),
-                   st.sampled_from(["oracle", 3, "", "nope", None, "hinf:3"])),
+    "base": mostly(
+        st.sampled_from(["hinf-proj", "hinf", "case1"]),
+        st.sampled_from(["oracle", 3, "", "nope", None, "hinf:3"]),
+    ),
     "error_scale": mostly(st.floats(1e-4, 1e-2), EDGE_NUMBERS),
     "control_period": KWARG_VALUES["control_period"],
     "max_episode_steps": mostly(st.integers(1, 3), st.sampled_from([0, -1, 2.0])),
-}  # fmt: skip
+}
 """The kwargs of ``gym.make``; each id takes some of them and must refuse the others."""
 MAKE_IDS = {ENV_ID: ["render_mode", "scenario", "control_period", "max_episode_steps"],
             "dzarm/DeadZoneArmTrack-v0": ["render_mode", "scenario", "hold", "max_episode_steps",
@@ -540,8 +555,13 @@ def test_gym_make_with_fuzzed_kwargs_never_ends_in_a_traceback() -> None:
 
     outcomes: Counter[str] = Counter()
 
-    @settings(max_examples=MAKE_CASES, derandomize=True, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @settings(
+        max_examples=MAKE_CASES,
+        derandomize=True,
+        deadline=None,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(make_calls())
     def case(made: tuple[str, dict[str, Any], Any]) -> None:
         env_id, kwargs, action = made

@@ -41,8 +41,9 @@ float32 rounding, up to 7.3e-7 measured here on random networks."""
 FLOAT64_TOLERANCE = 1e-12
 """|kernel - torch's modules run in float64|: the same function, only the order of the sums."""
 OBS = spaces.Box(-OBS_CLIP, OBS_CLIP, (14,), dtype=np.float32)
-ACTIONS = spaces.Box(np.array([-1.0, -2.0], dtype=np.float32),
-                     np.array([1.0, 0.5], dtype=np.float32))  # fmt: skip
+ACTIONS = spaces.Box(
+    np.array([-1.0, -2.0], dtype=np.float32), np.array([1.0, 0.5], dtype=np.float32)
+)
 """Asymmetric bounds: the clip (PPO) and the unscale (SAC, TD3) both show in the actions."""
 
 
@@ -111,8 +112,16 @@ def _compiled_assembly() -> str:
     actor = deterministic_actor(random_policy("ppo", [8], 0))
     assert actor is not None
     x = np.zeros((1, 14))
-    kernel(x, np.zeros(1, dtype=np.int64), actor.weights, actor.layout, actor.low, actor.high,
-           actor.unscale, np.zeros((1, 2)))  # fmt: skip
+    kernel(
+        x,
+        np.zeros(1, dtype=np.int64),
+        actor.weights,
+        actor.layout,
+        actor.low,
+        actor.high,
+        actor.unscale,
+        np.zeros((1, 2)),
+    )
     return str(kernel.inspect_asm(kernel.signatures[0]))
 
 
@@ -154,16 +163,18 @@ def test_the_kernel_gives_torchs_deterministic_actions(
     ours = actor.act(obs)
     span = ACTIONS.high - ACTIONS.low
     np.testing.assert_allclose(ours, expected, rtol=0, atol=TORCH_TOLERANCE * span.min())
-    np.testing.assert_allclose(ours, float64_actions(policy, algo, obs), rtol=0,
-                               atol=FLOAT64_TOLERANCE)  # fmt: skip
+    np.testing.assert_allclose(
+        ours, float64_actions(policy, algo, obs), rtol=0, atol=FLOAT64_TOLERANCE
+    )
     assert (ours >= ACTIONS.low).all() and (ours <= ACTIONS.high).all()
     if algo == "ppo":  # the clip: some actions sit on the bounds, others inside
         on_bound = (ours == ACTIONS.low) | (ours == ACTIONS.high)
         assert on_bound.any() and not on_bound.all()
     # the same through the algorithm object that holds the policy
     extra = {} if algo == "ppo" else {"buffer_size": 10}
-    model = algorithm_class(algo)("MlpPolicy", _Env(), policy_kwargs={"net_arch": net_arch,
-                                  **kwargs}, device="cpu", **extra)  # fmt: skip
+    model = algorithm_class(algo)(
+        "MlpPolicy", _Env(), policy_kwargs={"net_arch": net_arch, **kwargs}, device="cpu", **extra
+    )
     model.policy.load_state_dict(policy.state_dict())
     through_model = deterministic_actor(model)
     assert through_model is not None
@@ -208,8 +219,9 @@ def test_the_input_is_rounded_to_float32_as_sb3s_predict_does() -> None:
 
 
 def test_non_finite_weights_give_non_finite_actions_as_in_torch() -> None:
-    actor = MlpActor([Dense(np.array([[np.nan, 0.0]]), np.zeros(1), "tanh")], [-1.0], [1.0],
-                     unscale=True)  # fmt: skip
+    actor = MlpActor(
+        [Dense(np.array([[np.nan, 0.0]]), np.zeros(1), "tanh")], [-1.0], [1.0], unscale=True
+    )
     assert np.isnan(actor.act([[1.0, 2.0]])).all()
     clipped = MlpActor([Dense(np.array([[np.inf, 0.0]]), np.zeros(1))], [-1.0], [1.0], False)
     np.testing.assert_array_equal(clipped.act([[1.0, 2.0], [-1.0, 0.0]]), [[1.0], [-1.0]])
@@ -277,10 +289,14 @@ def test_the_residual_controller_uses_the_kernel_and_predict_only_for_other_poli
     config = ResidualConfig(base="hinf-proj", hold=20, alpha=(4.0, 1.0))
     counting = _Counting(policy)
     kernel, asked = run_batch(
-        [ResidualController(policy, config, name="kernel"),
-         ResidualController(counting, config, name="predict")],
-        "paper", [0], seconds=0.2,
-    )  # fmt: skip
+        [
+            ResidualController(policy, config, name="kernel"),
+            ResidualController(counting, config, name="predict"),
+        ],
+        "paper",
+        [0],
+        seconds=0.2,
+    )
     assert counting.calls == 400 // 20  # one call per hold: the wrapper is not SB3's
     np.testing.assert_allclose(kernel.torque, asked.torque, rtol=0, atol=1e-5)
     assert not np.array_equal(kernel.torque, asked.torque)  # float64 vs float32

@@ -34,13 +34,22 @@ def _dead_zone(v: np.ndarray, dz: DeadZoneParams) -> np.ndarray:
 
 
 @settings(max_examples=300, deadline=None)
-@given(u1=torque, u2=torque, br=st.tuples(positive, positive), bl=st.tuples(positive, positive),
-       mr=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
-       ml=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)))  # fmt: skip
+@given(
+    u1=torque,
+    u2=torque,
+    br=st.tuples(positive, positive),
+    bl=st.tuples(positive, positive),
+    mr=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
+    ml=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
+)
 def test_true_dead_zone_after_the_inverse_is_the_identity(
-    u1: float, u2: float, br: tuple[float, float], bl: tuple[float, float],
-    mr: tuple[float, float], ml: tuple[float, float],
-) -> None:  # fmt: skip
+    u1: float,
+    u2: float,
+    br: tuple[float, float],
+    bl: tuple[float, float],
+    mr: tuple[float, float],
+    ml: tuple[float, float],
+) -> None:
     dz = DeadZoneParams(b_r=br, b_l=(-bl[0], -bl[1]), mu_r=mr, mu_l=ml)
     u = np.array([[u1, u2]])
     v = exact_inverse(u, dz.as_array()[None])

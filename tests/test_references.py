@@ -65,11 +65,15 @@ def _references(name: str, seeds: range = range(100)) -> list[Any]:
 
 def _examples() -> list[Any]:
     """Fixed references of every kind: eq. 49, the issue's draws, and corner cases."""
-    three = SineSum(offset=(0.2, -0.1), amplitude=((0.1, 0.2), (0.0, 0.3), (0.25, 0.0)),
-                    frequency=((3.0, 1.0), (2.0, 3.5), (0.5, 0.7)),
-                    phase=((0.0, 1.0), (2.0, -3.0), (6.0, 0.5)))  # fmt: skip
-    no_rest = PointToPoint(waypoints=((0.1, -0.4), (-0.3, 0.9), (0.4, 0.0)), move_seconds=0.7,
-                           rest_seconds=0.0)  # fmt: skip
+    three = SineSum(
+        offset=(0.2, -0.1),
+        amplitude=((0.1, 0.2), (0.0, 0.3), (0.25, 0.0)),
+        frequency=((3.0, 1.0), (2.0, 3.5), (0.5, 0.7)),
+        phase=((0.0, 1.0), (2.0, -3.0), (6.0, 0.5)),
+    )
+    no_rest = PointToPoint(
+        waypoints=((0.1, -0.4), (-0.3, 0.9), (0.4, 0.0)), move_seconds=0.7, rest_seconds=0.0
+    )
     return [
         Reference(),
         Reference(amplitude=(0.5, -1.0), frequency=2.0),
@@ -146,8 +150,9 @@ def test_rests_are_at_rest_on_their_waypoint(reference: PointToPoint) -> None:
 
 
 def test_a_move_follows_the_quintic_and_peaks_as_its_bounds_say() -> None:
-    reference = PointToPoint(waypoints=((0.0, 0.0), (1.0, -2.0)), move_seconds=0.5,
-                             rest_seconds=0.25)  # fmt: skip
+    reference = PointToPoint(
+        waypoints=((0.0, 0.0), (1.0, -2.0)), move_seconds=0.5, rest_seconds=0.25
+    )
     tau = np.linspace(0.0, 1.0, 2001)
     qd, dqd, ddqd = reference(0.25 + 0.5 * tau)
     np.testing.assert_allclose(qd[:, 0], 10 * tau**3 - 15 * tau**4 + 6 * tau**5, atol=1e-12)
@@ -212,8 +217,12 @@ def test_the_scale_rows() -> None:
         if isinstance(reference, PointToPoint):
             np.testing.assert_array_equal(peak, scale[:2])
             assert scale[2] == math.pi / reference.move_seconds
-    sines = SineSum(offset=(0.1, 0.0), amplitude=((0.2, 0.0), (0.3, 0.5)),
-                    frequency=((1.0, 9.0), (2.0, 3.0)), phase=((0.0, 0.0), (0.0, 0.0)))  # fmt: skip
+    sines = SineSum(
+        offset=(0.1, 0.0),
+        amplitude=((0.2, 0.0), (0.3, 0.5)),
+        frequency=((1.0, 9.0), (2.0, 3.0)),
+        phase=((0.0, 0.0), (0.0, 0.0)),
+    )
     # A = |c| + sum |A_k|; w = the larger of (0.2 * 1 + 0.3 * 2) / 0.5 and (0.5 * 3) / 0.5
     np.testing.assert_allclose(sines.scale, [0.6, 0.5, 3.0])
 
@@ -324,7 +333,7 @@ def _check_draw(reference: Any, draw: Any) -> None:
 
 @pytest.mark.parametrize("name", NEW)
 def test_held_out_draws_are_within_their_ranges_and_fill_them(name: str) -> None:
-    (_, draw), = reference_options(SCENARIOS[name].reference)  # fmt: skip
+    ((_, draw),) = reference_options(SCENARIOS[name].reference)
     references = _references(name, range(300))
     for reference in references:
         _check_draw(reference, draw)
@@ -402,10 +411,11 @@ def test_randomized_references_is_randomized_with_the_training_references() -> N
     randomized = SCENARIOS["randomized"]
     assert randomized.reference == Reference()
     assert SCENARIOS["randomized-references"] == replace(
-        randomized, name="randomized-references",
+        randomized,
+        name="randomized-references",
         description=SCENARIOS["randomized-references"].description,
         reference=TRAINING_REFERENCES,
-    )  # fmt: skip
+    )
     assert set(NEW) <= set(TEST_SET) and "randomized-references" not in TEST_SET
 
 
@@ -454,8 +464,10 @@ def test_the_env_starts_on_the_drawn_reference(name: str) -> None:
         np.testing.assert_array_equal(obs[4:10], np.concatenate([qd, dqd, ddqd]))
         offsets = env.state - np.concatenate([qd, dqd])
         initial = SCENARIOS[name].initial
-        assert np.all(np.abs(offsets[:2]) <= max(abs(initial.theta_offset.low),
-                                                 abs(initial.theta_offset.high)))  # fmt: skip
+        assert np.all(
+            np.abs(offsets[:2])
+            <= max(abs(initial.theta_offset.low), abs(initial.theta_offset.high))
+        )
         if name in NEW:  # no offsets: exactly on the reference
             np.testing.assert_array_equal(env.state, np.concatenate([qd, dqd]))
             np.testing.assert_array_equal(obs[:4], env.state)
@@ -507,8 +519,10 @@ def _inverse_dynamics(ep: EpisodeResult) -> np.ndarray:
     qd, dqd, ddqd = env.reference(ep.t)
     np.testing.assert_array_equal(qd, ep.theta_d)  # the trace's reference is this one
     beta = ep.truth.beta
-    return np.asarray(np.einsum("tij,tj->ti", inertia(qd, beta), ddqd)
-                      + np.einsum("tij,tj->ti", coriolis(qd, dqd, beta), dqd))  # fmt: skip
+    return np.asarray(
+        np.einsum("tij,tj->ti", inertia(qd, beta), ddqd)
+        + np.einsum("tij,tj->ti", coriolis(qd, dqd, beta), dqd)
+    )
 
 
 def _band_share(torque: np.ndarray, ep: EpisodeResult, widen: float = 1.0) -> np.ndarray:
@@ -551,8 +565,7 @@ def test_the_slow_reference_dwells_inside_the_dead_band(
     assert needed[0] < 0.5 and needed[1] < 0.99
     assert np.all(_band_share(paper.torque[paper.t >= 2.0], paper, widen=1.05) < 0.15)
     slow_errors = [max(ep.metrics.rms_error) for ep in hinf_proj["test-slow"]]
-    others = [max(ep.metrics.rms_error) for n in ("paper", "test-reference")
-              for ep in hinf_proj[n]]  # fmt: skip
+    others = [max(ep.metrics.rms_error) for n in ("paper", "test-reference") for ep in hinf_proj[n]]
     assert min(slow_errors) > max(others)
 
 

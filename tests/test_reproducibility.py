@@ -64,8 +64,14 @@ glibc's SSE2 libm: 4e-4 measured (``hinf+dzi``'s score error, through libm's tan
 
 def probe(**env: str) -> dict[str, Any]:
     """The probe's report in a subprocess with ``env`` added to this environment."""
-    out = subprocess.run([sys.executable, "-c", PROBE], env={**os.environ, **env},
-                         capture_output=True, text=True, timeout=900, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=True,
+    )
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
@@ -110,8 +116,12 @@ def test_numpy_without_its_avx_dispatch_gives_the_same_bits(host: dict[str, Any]
 
 
 def _glibc_features(env: dict[str, str]) -> str:
-    out = subprocess.run(["/lib64/ld-linux-x86-64.so.2", "--list-diagnostics"],
-                         env={**os.environ, **env}, capture_output=True, text=True)  # fmt: skip
+    out = subprocess.run(
+        ["/lib64/ld-linux-x86-64.so.2", "--list-diagnostics"],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+    )
     return "\n".join(line for line in out.stdout.splitlines() if ".active[" in line)
 
 
@@ -157,10 +167,23 @@ def test_the_paper_table_without_fma_and_avx2(tmp_path: Path) -> None:
     ):
         pytest.skip("needs glibc >= 2.33 and a CPU with FMA or AVX2 to turn off")
     root = Path(__file__).resolve().parent.parent
-    command = [sys.executable, "-m", "dzarm.eval.cli", "eval", "--out", str(tmp_path),
-               "--no-plots", "--no-rerun"]  # fmt: skip
-    subprocess.run(command, env={**os.environ, "GLIBC_TUNABLES": GLIBC_NO_FMA}, check=True,
-                   capture_output=True, timeout=900)  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "dzarm.eval.cli",
+        "eval",
+        "--out",
+        str(tmp_path),
+        "--no-plots",
+        "--no-rerun",
+    ]
+    subprocess.run(
+        command,
+        env={**os.environ, "GLIBC_TUNABLES": GLIBC_NO_FMA},
+        check=True,
+        capture_output=True,
+        timeout=900,
+    )
     committed = _rows((root / "docs" / "paper" / "results.md").read_text())
     fresh = _rows((tmp_path / "results.md").read_text())
     assert set(fresh) == set(committed)

@@ -134,8 +134,12 @@ def test_test_healthy_noisy_is_a_held_out_healthy_noisy_scenario() -> None:
     noisy = SCENARIOS["test-sensor-noise"]
     assert sc.deadzone_scale == Range(0.001, 0.1)
     assert sc.noise == noisy.noise and sc.noise_scale == noisy.noise_scale
-    assert dataclasses.replace(sc, name=noisy.name, description=noisy.description,
-                               deadzone_scale=noisy.deadzone_scale) == noisy  # fmt: skip
+    assert (
+        dataclasses.replace(
+            sc, name=noisy.name, description=noisy.description, deadzone_scale=noisy.deadzone_scale
+        )
+        == noisy
+    )
 
 
 @pytest.fixture(scope="module")

@@ -34,8 +34,10 @@ def _run(
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("dist")
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(ROOT)],
-         cwd=out)  # fmt: skip
+    _run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(ROOT)],
+        cwd=out,
+    )
     (path,) = out.glob("deadzone_arm-*.whl")
     return path
 
@@ -95,8 +97,12 @@ def test_wheel_holds_one_import_root_and_the_policy(wheel: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert roots == {"dzarm"}
-    for data in ("residual.safetensors", "residual.json", "residual-adzi.safetensors",
-                 "residual-adzi.json"):  # fmt: skip
+    for data in (
+        "residual.safetensors",
+        "residual.json",
+        "residual-adzi.safetensors",
+        "residual-adzi.json",
+    ):
         assert f"dzarm/train/policies/{data}" in names
     for layer in ("envs", "controllers", "eval", "train"):
         assert f"dzarm/{layer}/py.typed" in names
