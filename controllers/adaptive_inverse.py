@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray, control_period_argument
+from dzarm.controllers.base import Controller, control_period_argument
 from dzarm.controllers.hinf import (
     DEFAULT_BOUNDS,
     PAPER_GAINS,
@@ -46,6 +46,7 @@ from dzarm.controllers.hinf import (
     law_kernel,
 )
 from dzarm.controllers.oracle import INVERTED_BOUNDS
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG
 from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D

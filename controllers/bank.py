@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import copy_rows, kernel
 from dzarm.envs.dynamics import NO_TRIG
 

@@ -26,12 +26,11 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.observation import NAMES as OBS_NAMES
 from dzarm.envs.observation import OBS_DIM
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, Truth
 from dzarm.envs.validation import all_finite, brief, real_number
-
-FloatArray = NDArray[np.float64]
 
 
 def _as_observations(obs: Any) -> FloatArray:

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import DEFAULT_BOUNDS, DeadZoneBounds
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 
 

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
-from dzarm.controllers.base import Controller, FloatArray, control_period_argument
+from dzarm.controllers.base import Controller, control_period_argument
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG, cached_trig_terms, inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D

@@ -32,7 +32,7 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
 
-from dzarm.controllers.base import FloatArray
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 
 ACTIVATIONS = ("identity", "tanh", "relu")

@@ -48,8 +48,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import AdaptiveLaw, DeadZoneBounds
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DeadZoneParams, Truth
 
 INVERTED_BOUNDS = DeadZoneBounds(mu_min=(1.0, 1.0), mu_max=(1.0, 1.0))

@@ -6,11 +6,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
-
-FloatArray = NDArray[np.float64]
 
 STEADY_STATE_START = 2.0
 """Errors are measured over t >= 2 s (docs/model.md §6) [s]."""

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dzarm.controllers.base import FloatArray
 from dzarm.controllers.mlp import Dense, MlpActor
+from dzarm.envs.arrays import FloatArray
 
 _ACTIVATION_NAMES = {"Tanh": "tanh", "ReLU": "relu"}
 """The torch activation modules the kernel evaluates, by class name (torch.nn)."""
