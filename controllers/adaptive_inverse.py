@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller, control_period_argument
 from dzarm.controllers.hinf import (
     DEFAULT_BOUNDS,
     PAPER_GAINS,
@@ -46,6 +46,7 @@ from dzarm.controllers.hinf import (
     law_kernel,
 )
 from dzarm.controllers.oracle import INVERTED_BOUNDS
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG
 from dzarm.envs.observation import DTHETA, DTHETA_D, THETA, THETA_D
@@ -154,7 +155,7 @@ class AdaptiveInverse(Controller):
         gains: Design parameters of the base law (the paper's by default).
         inverse_gains: Adaptation gains of the inverse.
         bounds: The A4 bounds: the projection boxes of the inverse's estimates.
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         beta0: Nominal base parameters of the base law (the unloaded arm by default).
         name: Registry name.
 
@@ -168,18 +169,29 @@ class AdaptiveInverse(Controller):
         inverse_gains: InverseGains = DEFAULT_INVERSE_GAINS,
         bounds: DeadZoneBounds = DEFAULT_BOUNDS,
         *,
-        dt: float = DEFAULT_CONTROL_PERIOD,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str = "hinf+adzi",
+        dt: float | None = None,
     ) -> None:
-        super().__init__(dt)
-        for label, value, kind in (("gains", gains, HInfGains), ("bounds", bounds, DeadZoneBounds),
-                                   ("inverse_gains", inverse_gains, InverseGains)):  # fmt: skip
+        super().__init__(control_period_argument(control_period, dt, "AdaptiveInverse"))
+        for label, value, kind in (
+            ("gains", gains, HInfGains),
+            ("bounds", bounds, DeadZoneBounds),
+            ("inverse_gains", inverse_gains, InverseGains),
+        ):
             if not isinstance(value, kind):
-                raise ValueError(f"AdaptiveInverse.{label} must be of type {kind.__name__}, "
-                                 f"got {type(value).__name__}")  # fmt: skip
-        self.base = AdaptiveLaw(gains, bounds=INVERTED_BOUNDS, dt=dt, beta0=beta0,
-                                name="hinf-proj[mu=1]")  # fmt: skip
+                raise ValueError(
+                    f"AdaptiveInverse.{label} must be of type {kind.__name__}, "
+                    f"got {type(value).__name__}"
+                )
+        self.base = AdaptiveLaw(
+            gains,
+            bounds=INVERTED_BOUNDS,
+            control_period=self.control_period,
+            beta0=beta0,
+            name="hinf-proj[mu=1]",
+        )
         self.inverse_gains = inverse_gains
         self.bounds = bounds
         self.name = name
@@ -188,10 +200,15 @@ class AdaptiveInverse(Controller):
         self.initial = np.array([0.5 * (np.asarray(lo) + np.asarray(hi)) for lo, hi in boxes])
         """Initial estimates (3, 2): rows 1/mu_hat, b_r_hat, b_l_hat, the centres of the boxes."""
         g = gains.arrays()
-        self.parameters = np.concatenate([
-            g["lam"], g["B"] + 0.5 / g["R"], inverse_gains.gamma_slope, inverse_gains.gamma_break,
-            *(np.asarray(edge, dtype=np.float64) for box in boxes for edge in box),
-        ])  # fmt: skip
+        self.parameters = np.concatenate(
+            [
+                g["lam"],
+                g["B"] + 0.5 / g["R"],
+                inverse_gains.gamma_slope,
+                inverse_gains.gamma_break,
+                *(np.asarray(edge, dtype=np.float64) for box in boxes for edge in box),
+            ]
+        )
         """One arm's packed parameters, (ADZI_WIDTH,) (columns ``A_*``)."""
         assert self.parameters.shape == (ADZI_WIDTH,)
         self.inv_mu, self.b_r, self.b_l = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
@@ -225,8 +242,10 @@ class AdaptiveInverse(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         if self.base.num_arms != self.num_arms:
-            raise ValueError(f"{self.name}: its base law was reset for {self.base.num_arms} "
-                             f"arm(s), the inverse for {self.num_arms}")  # fmt: skip
+            raise ValueError(
+                f"{self.name}: its base law was reset for {self.base.num_arms} "
+                f"arm(s), the inverse for {self.num_arms}"
+            )
         inverse_law_kernel(obs, NO_TRIG, *self.kernel_arguments())
         return self._v.copy()
 
@@ -237,8 +256,20 @@ class AdaptiveInverse(Controller):
         controller's state as :meth:`act` does.
         """
         b = self.base
-        return (b._p, b.e_beta, b.beta_a, float(self.dt), b._tau, self._a, self.inv_mu, self.b_r,
-                self.b_l, self._side, self._model, self._v)  # fmt: skip
+        return (
+            b._p,
+            b.e_beta,
+            b.beta_a,
+            float(self.control_period),
+            b._tau,
+            self._a,
+            self.inv_mu,
+            self.b_r,
+            self.b_l,
+            self._side,
+            self._model,
+            self._v,
+        )
 
     def estimates(self) -> dict[str, FloatArray]:
         """The base law's and the inverse's estimates, each with a leading arm axis.
@@ -251,6 +282,9 @@ class AdaptiveInverse(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The base law, the inverse's gains and its A4 bounds."""
-        return {**super().describe(), "base": self.base.describe(),
-                "inverse_gains": asdict(self.inverse_gains),
-                "bounds": asdict(self.bounds)}  # fmt: skip
+        return {
+            **super().describe(),
+            "base": self.base.describe(),
+            "inverse_gains": asdict(self.inverse_gains),
+            "bounds": asdict(self.bounds),
+        }

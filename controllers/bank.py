@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse, pre_compensate_kernel
 from dzarm.controllers.hinf import AdaptiveLaw, law_kernel
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import copy_rows, kernel
 from dzarm.envs.dynamics import NO_TRIG
 
@@ -91,11 +92,13 @@ class LawBank(Controller):
                 raise ValueError(f"{m.name!r} ({type(m).__name__}) cannot be fused into a LawBank")
             if m.num_arms < 1 or law.num_arms != m.num_arms:
                 raise ValueError(f"{m.name!r} must be reset before it is fused")
-            if m.dt != members[0].dt:
-                raise ValueError(f"members have different control periods: {m.dt} and "
-                                 f"{members[0].dt}")  # fmt: skip
+            if m.control_period != members[0].control_period:
+                raise ValueError(
+                    f"members have different control periods: {m.control_period} "
+                    f"and {members[0].control_period}"
+                )
             laws.append(law)
-        super().__init__(members[0].dt)
+        super().__init__(members[0].control_period)
         self.members = members
         self.sizes = [m.num_arms for m in members]
         self.num_arms = sum(self.sizes)
@@ -114,15 +117,18 @@ class LawBank(Controller):
         rows_of = [[a, b] for a, b, _ in inverses]
         self.inverse_rows = np.array(rows_of, dtype=np.int64).reshape(-1, 2)
         """Per fixed inverse, its arms [start, stop) (K, 2)."""
-        self.inverse_b = np.array([[m.b_r, m.b_l] for _, _, m in inverses],
-                                  dtype=np.float64).reshape(-1, 2, 2)  # fmt: skip
+        self.inverse_b = np.array(
+            [[m.b_r, m.b_l] for _, _, m in inverses], dtype=np.float64
+        ).reshape(-1, 2, 2)
         self.smoothing = np.array([m.smoothing for _, _, m in inverses], dtype=np.float64)
 
     def reset(self, num_arms: int = 1) -> None:
         """Zero every arm's estimates (``num_arms`` must be the bank's size)."""
         if num_arms != self.num_arms:
-            raise ValueError(f"a LawBank has {self.num_arms} arms; it cannot be reset for "
-                             f"{num_arms} (fuse the members again)")  # fmt: skip
+            raise ValueError(
+                f"a LawBank has {self.num_arms} arms; it cannot be reset for "
+                f"{num_arms} (fuse the members again)"
+            )
         self.e_beta[:] = 0.0
         self.beta_a[:] = 0.0
 
@@ -133,8 +139,19 @@ class LawBank(Controller):
 
     def _act(self, obs: FloatArray) -> FloatArray:
         out = np.empty((self.num_arms, 2))
-        bank_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau, out,
-                    self.inverse_rows, self.inverse_b, self.smoothing)  # fmt: skip
+        bank_kernel(
+            obs,
+            NO_TRIG,
+            self._p,
+            self.e_beta,
+            self.beta_a,
+            self.control_period,
+            self._tau,
+            out,
+            self.inverse_rows,
+            self.inverse_b,
+            self.smoothing,
+        )
         return out
 
     def kernel_arguments(self) -> tuple[Any, ...]:
@@ -147,7 +164,7 @@ class LawBank(Controller):
             self._p,
             self.e_beta,
             self.beta_a,
-            float(self.dt),
+            float(self.control_period),
             self._tau,
             np.empty((self.num_arms, 2)),
             self.inverse_rows,
@@ -165,8 +182,11 @@ class LawBank(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The members' descriptions and arm counts."""
-        return {**super().describe(), "members": [m.describe() for m in self.members],
-                "sizes": list(self.sizes)}  # fmt: skip
+        return {
+            **super().describe(),
+            "members": [m.describe() for m in self.members],
+            "sizes": list(self.sizes),
+        }
 
 
 def fuse(controllers: Sequence[Controller]) -> LawBank | None:
@@ -176,6 +196,6 @@ def fuse(controllers: Sequence[Controller]) -> LawBank | None:
     """
     if not controllers or not all(fusable(c) for c in controllers):
         return None
-    if len({c.dt for c in controllers}) != 1:
+    if len({c.control_period for c in controllers}) != 1:
         return None
     return LawBank(controllers)

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller, control_period_argument
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import NO_TRIG, cached_trig_terms, inertia_terms, regressor_terms
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
@@ -81,8 +82,10 @@ class HInfGains:
 
     def arrays(self) -> dict[str, FloatArray]:
         """The gains as float64 arrays, keyed by field name."""
-        return {f.name: np.atleast_1d(np.asarray(getattr(self, f.name), dtype=np.float64))
-                for f in fields(self)}  # fmt: skip
+        return {
+            f.name: np.atleast_1d(np.asarray(getattr(self, f.name), dtype=np.float64))
+            for f in fields(self)
+        }
 
 
 PAPER_GAINS = HInfGains()
@@ -217,9 +220,17 @@ def fast_mode_beta_a2(p, i, cos2, use_v, dt):  # pragma: no cover
     kd1 = p[i, P_B] + (0.5 / p[i, P_R] if use_v else 0.0)
     kd2 = p[i, P_B + 1] + (0.5 / p[i, P_R + 1] if use_v else 0.0)
     g2 = fast_mode_ceiling_terms(
-        p[i, P_BETA0], p[i, P_BETA0 + 1], p[i, P_BETA0 + 2], cos2, kd1, kd2, p[i, P_LAM], dt,
-        p[i, P_FAST_G1], p[i, P_FAST_RHO],
-    )  # fmt: skip
+        p[i, P_BETA0],
+        p[i, P_BETA0 + 1],
+        p[i, P_BETA0 + 2],
+        cos2,
+        kd1,
+        kd2,
+        p[i, P_LAM],
+        dt,
+        p[i, P_FAST_G1],
+        p[i, P_FAST_RHO],
+    )
     return max(g2 * p[i, P_FAST_SCALE] - 1.0, p[i, P_LO + 1])
 
 
@@ -241,10 +252,15 @@ def law_kernel(obs, trig, p, e_beta, beta_a, dt, tau):  # pragma: no cover
         s1, s2 = de1 + lam * e1, de2 + lam * e2
         cos2, sin2 = cached_trig_terms(trig, i, q2)
         y11, y12, y13, y22, y23 = regressor_terms(
-            cos2, sin2, dq1, dq2,
-            obs[i, DTHETA_D] - lam * e1, obs[i, DTHETA_D + 1] - lam * e2,  # qr'
-            obs[i, DDTHETA_D] - lam * de1, obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
-        )  # fmt: skip
+            cos2,
+            sin2,
+            dq1,
+            dq2,
+            obs[i, DTHETA_D] - lam * e1,
+            obs[i, DTHETA_D + 1] - lam * e2,  # qr'
+            obs[i, DDTHETA_D] - lam * de1,
+            obs[i, DDTHETA_D + 1] - lam * de2,  # qr''
+        )
         b1 = p[i, P_BETA0] + e_beta[i, 0]
         b2 = p[i, P_BETA0 + 1] + e_beta[i, 1]
         b3 = p[i, P_BETA0 + 2] + e_beta[i, 2]
@@ -283,7 +299,7 @@ class AdaptiveLaw(Controller):
         bounds: If given, project beta_a onto the interval these A4 bounds imply.
         fast_mode: If given (with ``bounds``), also clip beta_a2 to the ceiling that keeps the
             sampled fast mode stable at the current theta2 (docs/robust-adaptation.md).
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         beta0: Nominal base parameters (the unloaded arm by default).
     """
 
@@ -295,11 +311,12 @@ class AdaptiveLaw(Controller):
         adapt_input_gain: bool = True,
         bounds: DeadZoneBounds | None = None,
         fast_mode: FastModeLimit | None = None,
-        dt: float = DEFAULT_CONTROL_PERIOD,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
         beta0: FloatArray | None = None,
         name: str | None = None,
+        dt: float | None = None,
     ) -> None:
-        super().__init__(dt)
+        super().__init__(control_period_argument(control_period, dt, "AdaptiveLaw"))
         if bounds is not None and not adapt_input_gain:
             raise ValueError("bounds project beta_a, which needs adapt_input_gain=True")
         if fast_mode is not None and bounds is None:
@@ -323,10 +340,21 @@ class AdaptiveLaw(Controller):
             slope = np.asarray(fast_mode.slope_max or bounds.mu_max)
             g1 = slope[0] * (1.0 + hi[0]) / g["kbar"][0]
             fast = np.array([1.0 + fast_mode.pole_radius, g1, g["kbar"][1] / slope[1], 1.0])
-        self.parameters = np.concatenate([
-            self.beta0, g["kbar"], g["lam"], g["B"], g["gamma_beta"], g["gamma_a"], g["R"],
-            lo, hi, [float(use_v), float(adapt_input_gain), float(bounds is not None)], fast,
-        ])  # fmt: skip
+        self.parameters = np.concatenate(
+            [
+                self.beta0,
+                g["kbar"],
+                g["lam"],
+                g["B"],
+                g["gamma_beta"],
+                g["gamma_a"],
+                g["R"],
+                lo,
+                hi,
+                [float(use_v), float(adapt_input_gain), float(bounds is not None)],
+                fast,
+            ]
+        )
         """One arm's packed parameters, (LAW_WIDTH,) (columns ``P_*`` of :func:`law_kernel`)."""
         assert self.parameters.shape == (LAW_WIDTH,)
         self.e_beta = np.zeros((0, 3))
@@ -350,7 +378,7 @@ class AdaptiveLaw(Controller):
         self.beta_a[mask] = 0.0
 
     def _act(self, obs: FloatArray) -> FloatArray:
-        law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.dt, self._tau)
+        law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.control_period, self._tau)
         return self._tau.copy()
 
     def beta_a_ceiling(self, theta2: Any) -> FloatArray:
@@ -363,8 +391,12 @@ class AdaptiveLaw(Controller):
         p = self.parameters[None, :]
         if p[0, P_FAST_MODE] == 0.0:
             return np.full(theta2.shape, p[0, P_HI + 1])
-        ceiling = np.array([fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.dt)
-                            for q in theta2.reshape(-1)]).reshape(theta2.shape)  # fmt: skip
+        ceiling = np.array(
+            [
+                fast_mode_beta_a2(p, 0, np.cos(q), self.use_v, self.control_period)
+                for q in theta2.reshape(-1)
+            ]
+        ).reshape(theta2.shape)
         return np.minimum(ceiling, p[0, P_HI + 1])
 
     def estimates(self) -> dict[str, FloatArray]:

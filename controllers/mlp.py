@@ -29,9 +29,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
 
-from dzarm.controllers.base import FloatArray
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 
 ACTIVATIONS = ("identity", "tanh", "relu")
@@ -107,34 +108,49 @@ def mlp_kernel(x, rows, weights, layout, low, high, unscale, out):  # pragma: no
         for c in range(layout[0, 0]):
             a[c] = np.float64(np.float32(x[i, c]))
         for layer in range(layout.shape[0]):
-            n_in, n_out, w = layout[layer, 0], layout[layer, 1], layout[layer, 2]
-            b, act = layout[layer, 3], layout[layer, 4]
-            for j in range(n_out):
-                z[j] = weights[b + j]
-            for c in range(n_in):
-                ac = a[c]
-                row = w + c * n_out
-                for j in range(n_out):
-                    z[j] += weights[row + j] * ac
-            if act == TANH:
-                for j in range(n_out):
-                    a[j] = tanh(z[j])
-            elif act == RELU:
-                for j in range(n_out):
-                    a[j] = 0.0 if z[j] < 0.0 else z[j]
-            else:
-                for j in range(n_out):
-                    a[j] = z[j]
+            affine(a, z, weights, layout[layer])
+            activate(z, a, layout[layer, 1], layout[layer, 4])
         for j in range(out.shape[1]):
-            y = a[j]
-            if unscale:
-                out[i, j] = low[j] + 0.5 * (y + 1.0) * (high[j] - low[j])
-            elif y < low[j]:
-                out[i, j] = low[j]
-            elif y > high[j]:
-                out[i, j] = high[j]
-            else:
-                out[i, j] = y
+            out[i, j] = output(a[j], low[j], high[j], unscale)
+
+
+@register_jitable
+def affine(a, z, weights, layer):  # pragma: no cover
+    """``z = b + W a`` of one layer (``layer`` = its row of the layout), summed left to right."""
+    n_in, n_out, w, b = layer[0], layer[1], layer[2], layer[3]
+    for j in range(n_out):
+        z[j] = weights[b + j]
+    for c in range(n_in):
+        ac = a[c]
+        row = w + c * n_out
+        for j in range(n_out):
+            z[j] += weights[row + j] * ac
+
+
+@register_jitable
+def activate(z, a, n_out, act):  # pragma: no cover
+    """``a[:n_out] = activation(z[:n_out])`` for the activation code ``act``."""
+    if act == TANH:
+        for j in range(n_out):
+            a[j] = tanh(z[j])
+    elif act == RELU:
+        for j in range(n_out):
+            a[j] = 0.0 if z[j] < 0.0 else z[j]
+    else:
+        for j in range(n_out):
+            a[j] = z[j]
+
+
+@register_jitable
+def output(y, low, high, unscale):  # pragma: no cover
+    """SB3's ``unscale_action`` of a squashed output (``unscale``), else its clip (NaN stays)."""
+    if unscale:
+        return low + 0.5 * (y + 1.0) * (high - low)
+    if y < low:
+        return low
+    if y > high:
+        return high
+    return y
 
 
 @dataclass(frozen=True)
@@ -169,8 +185,9 @@ class MlpActor:
             non-finite actions, as in torch, which the controllers refuse.
     """
 
-    def __init__(self, layers: Sequence[Dense], low: ArrayLike, high: ArrayLike,
-                 unscale: bool) -> None:  # fmt: skip
+    def __init__(
+        self, layers: Sequence[Dense], low: ArrayLike, high: ArrayLike, unscale: bool
+    ) -> None:
         if not layers:
             raise ValueError("an MLP actor needs at least one layer")
         blocks, rows = [], []
@@ -184,11 +201,14 @@ class MlpActor:
                     f"{n_in} inputs to (n_out,) outputs"
                 )
             if layer.activation not in ACTIVATIONS:
-                raise ValueError(f"layer {k}: unknown activation {layer.activation!r}; "
-                                 f"valid: {', '.join(ACTIVATIONS)}")  # fmt: skip
+                raise ValueError(
+                    f"layer {k}: unknown activation {layer.activation!r}; "
+                    f"valid: {', '.join(ACTIVATIONS)}"
+                )
             n_out = weight.shape[0]
-            rows.append((n_in, n_out, offset, offset + weight.size,
-                         ACTIVATIONS.index(layer.activation)))  # fmt: skip
+            rows.append(
+                (n_in, n_out, offset, offset + weight.size, ACTIVATIONS.index(layer.activation))
+            )
             blocks += [weight.T.ravel(), bias]  # transposed: (n_in, n_out)
             offset += weight.size + n_out
             n_in = n_out
@@ -197,12 +217,18 @@ class MlpActor:
         self.low = np.array(low, dtype=np.float64).reshape(-1)
         self.high = np.array(high, dtype=np.float64).reshape(-1)
         if self.low.shape != (n_in,) or self.high.shape != (n_in,):
-            raise ValueError(f"the action bounds must have {n_in} entries (the last layer's "
-                             f"outputs), got {self.low.shape} and {self.high.shape}")  # fmt: skip
-        if not (np.isfinite(self.low).all() and np.isfinite(self.high).all()
-                and (self.low <= self.high).all()):  # fmt: skip
-            raise ValueError(f"the action bounds must be finite with low <= high, got "
-                             f"{self.low} and {self.high}")  # fmt: skip
+            raise ValueError(
+                f"the action bounds must have {n_in} entries (the last layer's "
+                f"outputs), got {self.low.shape} and {self.high.shape}"
+            )
+        if not (
+            np.isfinite(self.low).all()
+            and np.isfinite(self.high).all()
+            and (self.low <= self.high).all()
+        ):
+            raise ValueError(
+                f"the action bounds must be finite with low <= high, got {self.low} and {self.high}"
+            )
         self.unscale = bool(unscale)
 
     @property
@@ -235,8 +261,11 @@ class MlpActor:
         x = np.ascontiguousarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"the actor takes (N, {self.in_dim}) observations, got {x.shape}")
-        picked = (np.arange(len(x), dtype=np.int64) if rows is None
-                  else np.ascontiguousarray(rows, dtype=np.int64))  # fmt: skip
+        picked = (
+            np.arange(len(x), dtype=np.int64)
+            if rows is None
+            else np.ascontiguousarray(rows, dtype=np.int64)
+        )
         if len(picked) and not (0 <= picked.min() and picked.max() < len(x)):
             raise ValueError(f"rows must index the {len(x)} observations")
         out = np.zeros((len(x), self.out_dim))

@@ -48,8 +48,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from dzarm.controllers.base import Controller, FloatArray
+from dzarm.controllers.base import Controller
 from dzarm.controllers.hinf import AdaptiveLaw, DeadZoneBounds
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DeadZoneParams, Truth
 
 INVERTED_BOUNDS = DeadZoneBounds(mu_min=(1.0, 1.0), mu_max=(1.0, 1.0))
@@ -88,9 +89,11 @@ def smooth_inverse(u: Any, deadzone: FloatArray, smoothing: float) -> FloatArray
     return np.where(positive, u / mu_r, u / mu_l) + np.where(positive, b_r, -b_l) * ramp
 
 
-def make_oracle(dt: float = DEFAULT_CONTROL_PERIOD, smoothing: float = 0.0) -> Oracle:
+def make_oracle(control_period: float = DEFAULT_CONTROL_PERIOD, smoothing: float = 0.0) -> Oracle:
     """The registered ``oracle``: :data:`INVERTED_BOUNDS` ``hinf-proj`` + the exact inverse."""
-    base = AdaptiveLaw(bounds=INVERTED_BOUNDS, dt=dt, name="hinf-proj[mu=1]")
+    base = AdaptiveLaw(
+        bounds=INVERTED_BOUNDS, control_period=control_period, name="hinf-proj[mu=1]"
+    )
     return Oracle(base, smoothing=smoothing)
 
 
@@ -111,7 +114,7 @@ class Oracle(Controller):
     privileged: ClassVar[bool] = True
 
     def __init__(self, base: Controller, smoothing: float = 0.0, name: str = "oracle") -> None:
-        super().__init__(base.dt)
+        super().__init__(base.control_period)
         if not smoothing >= 0.0:
             raise ValueError(f"Oracle.smoothing must be >= 0 [N m], got {smoothing!r}")
         if base.privileged:
@@ -178,5 +181,4 @@ class Oracle(Controller):
 
     def describe(self) -> dict[str, Any]:
         """The base controller, the smoothing, and the privileged flag."""
-        return {**super().describe(), "base": self.base.describe(),
-                "smoothing": self.smoothing}  # fmt: skip
+        return {**super().describe(), "base": self.base.describe(), "smoothing": self.smoothing}

@@ -6,11 +6,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
-
-FloatArray = NDArray[np.float64]
 
 STEADY_STATE_START = 2.0
 """Errors are measured over t >= 2 s (docs/model.md §6) [s]."""
@@ -86,8 +84,16 @@ def _moments(t, error, tip_error, torque, start):  # pragma: no cover
     """
     out = empty_moments()
     for k in range(t.shape[0]):
-        add_sample(out, t[k] >= start, error[k, 0], error[k, 1], tip_error[k, 0],
-                   tip_error[k, 1], torque[k, 0], torque[k, 1])  # fmt: skip
+        add_sample(
+            out,
+            t[k] >= start,
+            error[k, 0],
+            error[k, 1],
+            tip_error[k, 0],
+            tip_error[k, 1],
+            torque[k, 0],
+            torque[k, 1],
+        )
     return out
 
 

@@ -14,13 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import dead_zone_terms, reference_terms, rk4_terms
-
-FloatArray = NDArray[np.float64]
 
 TORQUE_PERIOD = 256
 """The timed kernel cycles through this many pre-drawn torques (one table for every arm)."""

@@ -16,9 +16,8 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from dzarm.envs.arrays import FloatArray
 
 CONFIDENCE = 0.95
 RESAMPLES = 10_000

@@ -20,8 +20,14 @@ FUSABLE = ["hinf", "hinf-proj", "case1", "case1+v", "hinf+dzi"]
 
 def _mixed() -> list:
     """Every registered fusable law, plus ones with other gains, bounds and a hard inverse."""
-    gains = HInfGains(lam=5.0, B=(20.0, 25.0), gamma_beta=(1.0, 2.0, 3.0), gamma_a=(50.0, 90.0),
-                      R=(0.1, 0.2), kbar=(1.3, 0.8))  # fmt: skip
+    gains = HInfGains(
+        lam=5.0,
+        B=(20.0, 25.0),
+        gamma_beta=(1.0, 2.0, 3.0),
+        gamma_a=(50.0, 90.0),
+        R=(0.1, 0.2),
+        kbar=(1.3, 0.8),
+    )
     bounds = DeadZoneBounds(mu_min=(0.8, 0.9), mu_max=(1.1, 1.3))
     return [make_controller(n) for n in FUSABLE] + [
         AdaptiveLaw(gains, bounds=bounds, name="custom-proj"),
@@ -95,7 +101,7 @@ def test_only_exact_paper_laws_of_one_period_are_fused() -> None:
         pass
 
     oracle, tweaked = make_controller("oracle"), Tweaked()
-    hinf, slow = make_controller("hinf"), make_controller("hinf", dt=1e-3)
+    hinf, slow = make_controller("hinf"), make_controller("hinf", control_period=1e-3)
     assert all(fusable(make_controller(n)) for n in FUSABLE)
     assert not fusable(oracle) and not fusable(tweaked) and not fusable("hinf")
     assert not fusable(DeadZoneInverse(Tweaked()))

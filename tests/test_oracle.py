@@ -34,13 +34,22 @@ def _dead_zone(v: np.ndarray, dz: DeadZoneParams) -> np.ndarray:
 
 
 @settings(max_examples=300, deadline=None)
-@given(u1=torque, u2=torque, br=st.tuples(positive, positive), bl=st.tuples(positive, positive),
-       mr=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
-       ml=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)))  # fmt: skip
+@given(
+    u1=torque,
+    u2=torque,
+    br=st.tuples(positive, positive),
+    bl=st.tuples(positive, positive),
+    mr=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
+    ml=st.tuples(st.floats(0.3, 2.0), st.floats(0.3, 2.0)),
+)
 def test_true_dead_zone_after_the_inverse_is_the_identity(
-    u1: float, u2: float, br: tuple[float, float], bl: tuple[float, float],
-    mr: tuple[float, float], ml: tuple[float, float],
-) -> None:  # fmt: skip
+    u1: float,
+    u2: float,
+    br: tuple[float, float],
+    bl: tuple[float, float],
+    mr: tuple[float, float],
+    ml: tuple[float, float],
+) -> None:
     dz = DeadZoneParams(b_r=br, b_l=(-bl[0], -bl[1]), mu_r=mr, mu_l=ml)
     u = np.array([[u1, u2]])
     v = exact_inverse(u, dz.as_array()[None])
@@ -76,9 +85,9 @@ def test_registered_oracle_is_marked_privileged_everywhere() -> None:
     entry = CONTROLLERS["oracle"]
     assert entry.privileged and not entry.learned
     assert entry.description.startswith("PRIVILEGED (reads the true dead-zone)")
-    oracle = make_controller("oracle", dt=2.5e-4)
+    oracle = make_controller("oracle", control_period=2.5e-4)
     assert isinstance(oracle, Oracle) and oracle.privileged and oracle.name == "oracle"
-    assert oracle.dt == oracle.base.dt == 2.5e-4 and oracle.smoothing == 0.0
+    assert oracle.control_period == oracle.base.control_period == 2.5e-4 and oracle.smoothing == 0.0
     assert isinstance(oracle.base, AdaptiveLaw) and oracle.base.bounds == INVERTED_BOUNDS
     info = oracle.describe()
     assert info["privileged"] is True and info["base"]["name"] == "hinf-proj[mu=1]"
