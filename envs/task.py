@@ -33,39 +33,33 @@ s + i giving the single env's episode seeded s + i.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.envs.registration import EnvSpec
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
-from dzarm.envs.arm_env import initial_state_option, resolve_scenario, reward_option
-from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.arm_env import resolve_scenario, reward_option
+from dzarm.envs.batch import LOST_TRACKING, RewardParams
 from dzarm.envs.compiled import kernel
-from dzarm.envs.episodes import (
-    EpisodeBook,
-    check_hold,
-    record_final,
-    reset_mask,
-    spec_with_length,
+from dzarm.envs.episode_batch import (
+    DEFAULT_HOLD,
+    BatchEnv,
+    BatchVectorEnv,
+    EpisodeBatch,
+    HeldTorque,
+    HoldResult,
 )
+from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
-from dzarm.envs.params import FloatArray, Truth
-from dzarm.envs.rendering import render_first_arm
+from dzarm.envs.params import FloatArray
 from dzarm.envs.scenarios import Scenario
 
 TRACK_ID = "dzarm/DeadZoneArmTrack-v0"
 TASK_TORQUE_LIMIT = (20.0, 10.0)
 """Torque of a full action, per joint [N m] (module docstring)."""
-DEFAULT_HOLD = 20
-"""Control steps an action is held: 10 ms at the 0.5 ms control period."""
 TASK_OBS_DIM = 16
 OBS_BOUND = 10.0
 """Observations are clipped to [-OBS_BOUND, OBS_BOUND]."""
@@ -74,8 +68,8 @@ ERROR_UNIT, RATE_ERROR_UNIT = 1e-3, 1e-2
 _SYMLOG_NORM = math.log1p(1e3)  # symlog(1 rad / 1 mrad): 1 rad maps to 1
 INFO_KEYS = ("time", "tracking_error", "commanded_torque", "applied_torque", "torque_rms",
              "diverged", "lost_tracking")  # fmt: skip
-"""Per-arm info of each agent step (the last control step's values; ``torque_rms`` over the
-hold)."""
+"""Per-arm info of each agent step (:data:`dzarm.envs.episode_batch.INFO`: the last control
+step's values; ``torque_rms`` per joint over the hold)."""
 
 
 @kernel()
@@ -131,19 +125,25 @@ def task_spaces() -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     return obs, spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
-HoldResult = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]
-"""``(reward, terminated, truncated, info)`` of one agent step, arrays over arms."""
 TorqueSource = Callable[[FloatArray, NDArray[np.bool_]], FloatArray]
 """``torque(obs, active)``: commanded torques (N, 2) [N m] for the arms' observations (N, 10)
 at one control step; ``active`` says which arms step."""
 
 
-class TaskBatch:
-    """N task episodes of one scenario over one :class:`ArmBatch` (module docstring).
+class _Source:
+    """A :data:`TorqueSource` as the loop's actor."""
 
-    An agent step holds a torque source for ``hold`` control steps. An arm that ends within
-    the hold is frozen for the rest of it; the reward of a hold is the sum of its control steps'
-    rewards over ``hold``, so a short last hold earns less.
+    def __init__(self, torque: TorqueSource, book: EpisodeBook) -> None:
+        self.torque, self.book = torque, book
+
+    def act(self, obs: FloatArray) -> FloatArray:
+        return self.torque(obs, self.book.active.copy())
+
+
+class TaskBatch(EpisodeBatch):
+    """N task episodes of one scenario (module docstring): an :class:`EpisodeBatch`.
+
+    An agent step holds normalised actions (or any torque source) for ``hold`` control steps.
 
     Args:
         num_arms: Batch size, >= 1.
@@ -154,6 +154,8 @@ class TaskBatch:
         lost_tracking: The joint error that ends an episode [rad], > 0.
     """
 
+    info_keys = INFO_KEYS
+
     def __init__(
         self,
         num_arms: int,
@@ -163,93 +165,39 @@ class TaskBatch:
         max_episode_steps: int | None = None,
         lost_tracking: float = LOST_TRACKING,
     ) -> None:
-        self.hold = check_hold(validation.integer("hold", hold), scenario)
-        self.lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
-        self.scenario = scenario
-        self.sim = ArmBatch(validation.integer("num_envs", num_arms, 1, MAX_ARMS), scenario, reward)
-        self.sim.tips = False  # the task needs no tips; rendering turns them on
-        control_steps = scenario.max_episode_steps
-        if max_episode_steps is not None:
-            control_steps = validation.integer("max_episode_steps", max_episode_steps) * self.hold
-        self.max_episode_steps = -(-control_steps // self.hold)
-        self.book = EpisodeBook(self.num_arms, control_steps)
+        lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
+        # the task needs no tips; rendering turns them on
+        super().__init__(num_arms, scenario, hold, reward, max_episode_steps, lost_tracking,
+                         tips=False)  # fmt: skip
         self.last_action = np.zeros((self.num_arms, 2))
-        self.lost = np.zeros(self.num_arms, dtype=bool)
 
-    @property
-    def num_arms(self) -> int:
-        """Batch size."""
-        return self.sim.num_arms
+    def on_restart(self, mask: NDArray[np.bool_]) -> None:
+        """A new episode starts from a zero last action."""
+        self.last_action[mask] = 0.0
 
-    def restart(
-        self,
-        arms: NDArray[np.int64],
-        seeds: list[int | None],
-        initial_state: tuple[float, float, float, float] | None = None,
-    ) -> None:
-        """Start new episodes for ``arms`` (seeding as :meth:`ArmBatch.restart`)."""
-        self.sim.restart(arms, seeds, initial_state)
-        self.book.start(arms)
-        self.last_action[arms] = 0.0
-        self.lost[arms] = False
-
-    def observe(self) -> NDArray[np.float32]:
-        """The agent observations of every arm now, (N, 16)."""
-        return task_observation(self.sim.obs, self.last_action)
+    def features(self, obs: FloatArray) -> NDArray[np.float32]:
+        """The agent observations (N, 16) (:func:`task_observation`)."""
+        return task_observation(obs, self.last_action)
 
     def run(self, torque: TorqueSource) -> HoldResult:
         """Step the active arms for one hold; returns ``(reward, terminated, truncated, info)``.
 
         ``info`` holds :data:`INFO_KEYS` (arrays over arms).
         """
-        sim, book, n = self.sim, self.book, self.num_arms
-        total, sq, count = np.zeros(n), np.zeros(n), np.zeros(n)
-        terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        for _ in range(self.hold):
-            active = book.active.copy()
-            everyone = active.all()
-            tau = torque(sim.obs, active)
-            sim.step(tau, None if everyone else active)
-            total += sim.reward if everyone else np.where(active, sim.reward, 0.0)
-            usq = (sim.commanded**2).sum(axis=1)
-            sq += usq if everyone else np.where(active, usq, 0.0)
-            count += active
-            lost = sim.lost_tracking(active, self.lost_tracking)
-            self.lost |= lost
-            term, trunc = book.advance(sim.diverged | lost)
-            terminated |= term
-            truncated |= trunc
-            if not book.active.any():
-                break
-        info = self.info(np.sqrt(sq / (2.0 * np.maximum(count, 1.0))))
-        return total / self.hold, terminated, truncated, info
+        return self.hold_step(_Source(torque, self.book))
 
-    def info(self, torque_rms: FloatArray | None = None) -> dict[str, Any]:
-        """:data:`INFO_KEYS` of every arm now (``torque_rms`` 0 unless given), arrays over arms."""
-        sim = self.sim
-        return {
-            "time": sim.t.copy(),
-            "tracking_error": sim.tracking_error(),
-            "commanded_torque": sim.commanded.copy(),
-            "applied_torque": sim.applied.copy(),
-            "torque_rms": np.zeros(self.num_arms) if torque_rms is None else torque_rms,
-            "diverged": sim.diverged.copy(),
-            "lost_tracking": self.lost.copy(),
-        }
+    def held(self, actions: FloatArray) -> HeldTorque:
+        """The actor holding normalised actions (N, 2), clipped to [-1, 1] (the last action)."""
+        a = np.clip(actions, -1.0, 1.0)
+        self.last_action[:] = a
+        return HeldTorque(a * np.asarray(TASK_TORQUE_LIMIT))
 
     def run_actions(self, actions: FloatArray) -> HoldResult:
         """:meth:`run` holding normalised actions (N, 2), clipped to [-1, 1]."""
-        a = np.clip(actions, -1.0, 1.0)
-        self.last_action[:] = a
-        tau = a * np.asarray(TASK_TORQUE_LIMIT)
-        return self.run(lambda obs, active: tau)
+        return self.hold_step(self.held(actions))
 
 
-def _actions(name: str, value: Any, shape: tuple[int, ...]) -> FloatArray:
-    return validation.float_array(name, value, shape)
-
-
-class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+class DeadZoneArmTrackEnv(BatchEnv):
     """The arm as an RL tracking task, one episode at a time (``dzarm/DeadZoneArmTrack-v0``).
 
     ## Description
@@ -286,7 +234,8 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Info
 
     ``time`` [s], ``tracking_error`` (2,) true theta - theta_d [rad], ``commanded_torque`` and
-    ``applied_torque`` (2,) [N m] of the last control step, ``torque_rms`` over the hold [N m],
+    ``applied_torque`` (2,) [N m] of the last control step, ``torque_rms`` (2,) per joint over
+    the hold [N m],
     ``diverged``, ``lost_tracking``, and ``truth`` (the true plant; diagnostic only).
 
     ## Arguments
@@ -297,10 +246,10 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     ## Version History
 
-    - v0: initial release (issue 14).
+    - v0: initial release.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
+    batch: TaskBatch
 
     def __init__(
         self,
@@ -309,97 +258,16 @@ class DeadZoneArmTrackEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         reward: RewardParams | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or 'rgb_array', got {validation.brief(render_mode)}"
-            )
-        self.batch = TaskBatch(1, resolve_scenario(scenario), hold, reward_option(reward))
-        self.batch.sim.tips = render_mode is not None
-        self.scenario = self.batch.scenario
-        self.observation_space, self.action_space = task_spaces()
-        self.render_mode = render_mode
-        self._trail: deque[tuple[float, float]] = deque(maxlen=200)
-        self._started = False
-        self._spec: EnvSpec | None = None
+        batch = TaskBatch(1, resolve_scenario(scenario), hold, reward_option(reward))
+        self._adopt(batch, *task_spaces(), render_mode)
 
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode (the scenario's length over the hold)."""
-        return self.batch.max_episode_steps
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` = the episode length."""
-        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Draw a new episode (``options``: ``initial_state``).
-
-        Raises:
-            ValueError: For a bad seed or option, before anything changes.
-        """
-        seed = validation.seed("reset(seed=...)", seed)
-        x0 = validation.options(options, ("initial_state",)).get("initial_state")
-        initial = None if x0 is None else initial_state_option(x0)
-        if seed is not None:
-            self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-            self._np_random_seed = seed
-        batch = self.batch
-        batch.sim.rngs[0] = self.np_random
-        batch.restart(np.array([0]), [None], initial)
-        self._started = True
-        if self.render_mode is not None:
-            self._trail.clear()
-            self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
-        return batch.observe()[0], self._info(batch.info())
-
-    def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        """Hold ``action`` for one agent period (class docstring)."""
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        batch = self.batch
-        if not batch.book.active[0]:
-            raise RuntimeError("the episode has ended; call reset()")
-        a = _actions("action", action, (2,))
-        reward, terminated, truncated, values = batch.run_actions(a.reshape(1, 2))
-        if self.render_mode is not None:
-            self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
-        info = self._info(values)
-        return batch.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
-
-    def _info(self, values: dict[str, Any]) -> dict[str, Any]:
-        info: dict[str, Any] = {key: value[0] for key, value in values.items()}
-        info["time"], info["torque_rms"] = float(info["time"]), float(info["torque_rms"])
-        for flag in ("diverged", "lost_tracking"):
-            info[flag] = bool(info[flag])
-        info["truth"] = self.truth
-        return info
-
-    def render(self) -> np.ndarray | None:
-        """The arm, its recent tip positions and the reference tip (RGB image)."""
-        return render_first_arm(self.render_mode, self._started, self.batch.sim, list(self._trail))
-
-    @property
-    def truth(self) -> Truth:
-        """The current episode's true plant (diagnostic only)."""
-        episode = self.batch.sim.episode(0)
-        if episode is None:
-            raise RuntimeError("call reset() first")
-        return episode.truth
-
-    @property
-    def state(self) -> FloatArray:
-        """The true (noise-free) state (diagnostic only)."""
-        return self.batch.sim.state[0].copy()
+    def actor(self, action: Any) -> HeldTorque:
+        """Hold ``action`` (2,), clipped to [-1, 1], times :data:`TASK_TORQUE_LIMIT`."""
+        a = validation.float_array("action", action, (2,)).reshape(1, 2)
+        return self.batch.held(a)
 
 
-class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float32], FloatArray]):
+class DeadZoneArmTrackVectorEnv(BatchVectorEnv):
     """:class:`DeadZoneArmTrackEnv` for N arms at once, SAME_STEP autoreset.
 
     ``reset(seed=s)`` seeds sub-env i with s + i; a finished sub-env restarts within the same
@@ -415,9 +283,7 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
         render_mode: Only ``None``.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
-    per_env_attributes = ("truths",)
-    """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
+    batch: TaskBatch
 
     def __init__(
         self,
@@ -428,84 +294,14 @@ class DeadZoneArmTrackVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.float3
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(
-                f"the vector env does not render; got render_mode={validation.brief(render_mode)}"
-            )
-        self.batch = TaskBatch(num_envs, resolve_scenario(scenario), hold, reward_option(reward),
-                               max_episode_steps)  # fmt: skip
-        self.scenario = self.batch.scenario
-        self.num_envs = self.batch.num_arms
-        self.single_observation_space, self.single_action_space = task_spaces()
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
-        self._started = False
-        self._mask = np.ones(self.num_envs, dtype=bool)
-        self._spec: EnvSpec | None = None
+        batch = TaskBatch(num_envs, resolve_scenario(scenario), hold, reward_option(reward),
+                          max_episode_steps)  # fmt: skip
+        self._adopt(batch, *task_spaces(), render_mode)
 
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode."""
-        return self.batch.max_episode_steps
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the length."""
-        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    @property
-    def truths(self) -> list[Truth]:
-        """The true plant of each sub-env's current episode (diagnostic only)."""
-        return [e.truth for e in self.batch.sim.episodes if e is not None]
-
-    def reset(
-        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Reset every sub-env (or those of ``options["reset_mask"]``).
-
-        Raises:
-            ValueError: For a bad seed or option, before any sub-env restarts.
-        """
-        mask = reset_mask(options, self.num_envs, self._started)
-        seeds = expand_seeds(seed, self.num_envs)
-        self.batch.restart(np.flatnonzero(mask), seeds)
-        self._started = True
-        info = self._with_masks(self.batch.info())
-        truths = np.empty(self.num_envs, dtype=object)
-        truths[:] = self.truths
-        info["truth"], info["_truth"] = truths, self._mask.copy()
-        return self.batch.observe(), info
-
-    def _with_masks(self, values: dict[str, Any]) -> dict[str, Any]:
-        info: dict[str, Any] = {}
-        for key, value in values.items():
-            info[key], info[f"_{key}"] = value, self._mask.copy()
-        return info
-
-    def step(
-        self, actions: Any
-    ) -> tuple[NDArray[np.float32], FloatArray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Hold ``actions`` (num_envs, 2) for one agent period; ended sub-envs restart."""
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        a = _actions("actions", actions, (self.num_envs, 2))
-        reward, terminated, truncated, values = self.batch.run_actions(a)
-        info = self._with_masks(values)
-        obs = self.batch.observe()
-        done = terminated | truncated
-        if done.any():
-            record_final(info, done, obs)
-            self.batch.restart(np.flatnonzero(done), [None] * self.num_envs)
-            obs[done] = self.batch.observe()[done]
-            fresh = self.batch.info()  # what a restarted sub-env's reset() would say
-            for key in INFO_KEYS:
-                info[key][done] = fresh[key][done]
-        return obs, reward, terminated, truncated, info
+    def actor(self, actions: Any) -> HeldTorque:
+        """Hold ``actions`` (num_envs, 2), clipped to [-1, 1], times :data:`TASK_TORQUE_LIMIT`."""
+        a = validation.float_array("actions", actions, (self.num_envs, 2))
+        return self.batch.held(a)
 
 
 def register_track_envs() -> None:

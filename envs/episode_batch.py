@@ -1,0 +1,409 @@
+"""The episode batch: N episodes held, observed, rewarded, ended and restarted, each concern once.
+
+One agent step of an :class:`EpisodeBatch` holds an actor's torque for ``hold`` control steps
+through :func:`dzarm.envs.loop.closed_loop`. Around it, each concern is written here once:
+
+- **hold**: ``hold`` control steps per agent step (1 for the plain arm env); an arm that ends
+  within the hold is frozen for the rest of it;
+- **observation**: :meth:`EpisodeBatch.features` of the arms' observations (the front end's
+  features); an arm that ended keeps the features of the step it ended on;
+- **reward**: the mean over the hold of the env's per-control-step reward (docs/model.md §7),
+  the hold's missing steps counting 0, so a short last hold earns less;
+- **termination**: divergence, or lost tracking (a true joint error above ``lost_tracking``
+  [rad]; 0: never); **truncation** at ``max_episode_steps`` agent steps, by the
+  :class:`dzarm.envs.episodes.EpisodeBook`'s rule;
+- **info**: the entries of :data:`INFO` by name, each front end listing its own;
+- **autoreset** (SAME_STEP) and the Gymnasium adapters: :class:`BatchVectorEnv` and
+  :class:`BatchEnv`, which the vector and single envs of every task derive from.
+
+``torque_rms`` means one thing everywhere: per joint, the RMS over the hold's control steps of
+the commanded torque (after saturation), (N, 2) [N m]; zeros after a reset.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.registration import EnvSpec
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from dzarm.envs import validation
+from dzarm.envs.arm_env import initial_state_option
+from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
+from dzarm.envs.episodes import EpisodeBook, check_hold, record_final, reset_mask, spec_with_length
+from dzarm.envs.loop import Actor, closed_loop
+from dzarm.envs.params import FloatArray, Truth
+from dzarm.envs.rendering import render_first_arm
+from dzarm.envs.scenarios import Scenario
+
+DEFAULT_HOLD = 20
+"""Control steps an agent's action is held: 10 ms at the default 0.5 ms control period."""
+HoldResult = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]
+"""``(reward, terminated, truncated, info)`` of one agent step, arrays over arms."""
+InitialState = tuple[float, float, float, float]
+
+INFO: dict[str, Callable[[EpisodeBatch, bool], Any]] = {
+    "time": lambda b, start: b.sim.t.copy(),
+    "tracking_error": lambda b, start: b.sim.tracking_error(),
+    "commanded_torque": lambda b, start: b.sim.commanded.copy(),
+    "applied_torque": lambda b, start: b.sim.applied.copy(),
+    "tip": lambda b, start: b.sim.tip.copy(),
+    "reference_tip": lambda b, start: b.sim.ref_tip.copy(),
+    "diverged": lambda b, start: b.sim.diverged.copy(),
+    "torque_rms": lambda b, start: np.zeros((b.num_arms, 2)) if start else b.torque_rms.copy(),
+    "lost_tracking": lambda b, start: np.zeros(b.num_arms, bool) if start else b.lost.copy(),
+}
+"""Every per-arm info entry by name, fresh arrays over arms: the last control step's values;
+``torque_rms`` (module docstring) and ``lost_tracking`` (the episode ended on it) of the last
+hold, zeros and False after a reset (``start``)."""
+
+
+class HeldTorque:
+    """The actor of a fixed torque (N, 2) [N m], held over the agent step."""
+
+    def __init__(self, torque: FloatArray) -> None:
+        self.torque = torque
+
+    def act(self, obs: FloatArray) -> FloatArray:
+        """The held torque, whatever the observation."""
+        return self.torque
+
+
+class EpisodeBatch:
+    """N episodes of one scenario over one :class:`ArmBatch` (module docstring).
+
+    Args:
+        num_arms: Batch size, in [1, MAX_ARMS].
+        scenario: Scenario (timing overrides applied).
+        hold: Control steps per agent step, in [1, the episode's control steps].
+        reward: Per-control-step reward parameters.
+        max_episode_steps: Agent steps per episode; by default the scenario's length in
+            control steps over the hold, rounded up.
+        lost_tracking: The true joint error that ends an episode [rad]; 0: none.
+        tips: Compute the tips on every step (the info's ``tip`` entries need them).
+    """
+
+    info_keys: tuple[str, ...] = ("time", "commanded_torque", "applied_torque", "diverged")
+    """The front end's info entries (keys of :data:`INFO`), in order."""
+
+    def __init__(self, num_arms: int, scenario: Scenario, hold: int = DEFAULT_HOLD,
+                 reward: RewardParams | None = None, max_episode_steps: int | None = None,
+                 lost_tracking: float = LOST_TRACKING, tips: bool = True) -> None:  # fmt: skip
+        self.hold = check_hold(validation.integer("hold", hold), scenario)
+        if lost_tracking:
+            lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
+        self.lost_tracking = lost_tracking
+        self.scenario = scenario
+        self.sim = ArmBatch(validation.integer("num_envs", num_arms, 1, MAX_ARMS), scenario, reward)
+        self.sim.tips = tips
+        control_steps = scenario.max_episode_steps
+        if max_episode_steps is not None:
+            control_steps = validation.integer("max_episode_steps", max_episode_steps) * self.hold
+        self.book = EpisodeBook(self.num_arms, control_steps)
+        self.lost = np.zeros(self.num_arms, dtype=bool)
+        """Arms whose episode ended on lost tracking (until they restart)."""
+        self.torque_rms = np.zeros((self.num_arms, 2))
+        """Per arm and joint, the RMS commanded torque of the last hold [N m]."""
+        self._final: FloatArray | None = None
+        self._ended = np.zeros(self.num_arms, dtype=bool)
+
+    @property
+    def num_arms(self) -> int:
+        """Batch size."""
+        return self.sim.num_arms
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Agent steps per episode (the last hold may be short)."""
+        return -(-int(self.book.limit[0]) // self.hold)
+
+    def features(self, obs: FloatArray) -> Any:
+        """The agent's observation of every arm from the arms' observations (N, 10)."""
+        return obs
+
+    def on_restart(self, mask: NDArray[np.bool_]) -> None:
+        """Reset the front end's own state of the arms in ``mask`` (new episodes)."""
+
+    def restart(self, arms: NDArray[np.int64], seeds: Sequence[int | None],
+                initial_state: InitialState | None = None) -> None:  # fmt: skip
+        """Start new episodes for ``arms`` (seeding as :meth:`ArmBatch.restart`)."""
+        self.sim.restart(arms, seeds, initial_state)
+        mask = np.zeros(self.num_arms, dtype=bool)
+        mask[arms] = True
+        self.book.start(mask)
+        self.lost[mask] = False
+        self._ended[mask] = False
+        self.on_restart(mask)
+
+    def observe(self) -> Any:
+        """The agent observation of every arm now; an ended arm's is its last step's."""
+        now = self.features(self.sim.obs)
+        if self._final is None or not self._ended.any():
+            return now
+        return np.where(self._ended[:, None], self._final, now)
+
+    def info(self, start: bool = False) -> dict[str, Any]:
+        """The front end's :data:`INFO` entries of every arm now (``start``: after a reset)."""
+        return {key: INFO[key](self, start) for key in self.info_keys}
+
+    def hold_step(self, actor: Actor) -> HoldResult:
+        """Hold ``actor`` over one agent step of the active arms (module docstring).
+
+        Returns ``(reward, terminated, truncated, info)``, ``info`` :meth:`info`.
+        """
+        n, book = self.num_arms, self.book
+        sums = (np.zeros(n), np.zeros((n, 2)), np.zeros(n))
+        terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self._ended[:] = False
+
+        def on_end(k: int, gone: NDArray[np.int64]) -> None:
+            terminated[gone] = book.terminated[gone]
+            truncated[gone] = book.truncated[gone]
+            self._ended[gone] = True
+            if self._final is None:
+                self._final = np.asarray(self.features(self.sim.obs)).copy()
+            else:
+                self._final[gone] = self.features(self.sim.obs)[gone]
+
+        closed_loop(self.sim, book, actor, self.hold, lost_tracking=self.lost_tracking,
+                    lost=self.lost, sums=sums, on_end=on_end)  # fmt: skip
+        total, squares, count = sums
+        self.torque_rms = np.sqrt(squares / np.maximum(count, 1.0)[:, None])
+        return total / self.hold, terminated, truncated, self.info()
+
+    def truths(self) -> NDArray[np.object_]:
+        """The true plant of every arm's episode, an object array (N,) (diagnostic only)."""
+        out = np.empty(self.num_arms, dtype=object)
+        out[:] = [self.truth(i) for i in range(self.num_arms)]
+        return out
+
+    def truth(self, i: int) -> Truth:
+        """The true plant of arm ``i``'s episode (diagnostic only)."""
+        episode = self.sim.episode(i)
+        if episode is None:
+            raise RuntimeError("call reset() first")
+        return episode.truth
+
+
+def _masked(values: dict[str, Any], num_envs: int) -> dict[str, Any]:
+    """``values``, each entry with its all-True ``_<key>`` mask (Gymnasium's convention)."""
+    info: dict[str, Any] = {}
+    for key, value in values.items():
+        info[key], info[f"_{key}"] = value, np.ones(num_envs, dtype=bool)
+    return info
+
+
+class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
+    """The N-arm Gymnasium ``VectorEnv`` over an :class:`EpisodeBatch`, SAME_STEP autoreset.
+
+    ``reset(seed=s)`` seeds sub-env i with s + i (a list: one seed each) and restarts every
+    sub-env or those of ``options["reset_mask"]``; both are checked before any arm restarts.
+    A sub-env that ends restarts within the same step: its last observation and info are in
+    ``info["final_obs"]`` and ``info["final_info"]`` (masks ``_final_obs``, ``_final_info``),
+    and ``info`` holds its new episode's start. ``info`` holds the batch's entries and
+    ``truth`` (an object array, after a reset; after a step too with :attr:`truth_in_step`),
+    each with its ``_<key>`` mask. A subclass sets :attr:`batch` and calls :meth:`_adopt`, and
+    turns actions into an actor (:meth:`actor`).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
+    per_env_attributes = ("truths",)
+    """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
+    truth_in_step: ClassVar[bool] = False
+    batch: EpisodeBatch
+
+    def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any],
+               action: gym.Space[Any], render_mode: str | None) -> None:  # fmt: skip
+        if render_mode is not None:
+            raise ValueError(
+                f"the vector env does not render; got render_mode={validation.brief(render_mode)}"
+            )
+        self.batch = batch
+        self.scenario = batch.scenario
+        self.num_envs = batch.num_arms
+        self.single_observation_space, self.single_action_space = observation, action
+        self.observation_space = batch_space(observation, self.num_envs)
+        self.action_space = batch_space(action, self.num_envs)
+        self.render_mode = None
+        self._started = False
+        self._spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the length."""
+        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Agent steps per episode (the last hold may be short)."""
+        return self.batch.max_episode_steps
+
+    @property
+    def truths(self) -> list[Truth]:
+        """The true plant of each sub-env's current episode (diagnostic only)."""
+        return list(self.batch.truths())
+
+    def actor(self, actions: Any) -> Actor:
+        """The actor of one agent step for ``actions`` (num_envs, 2), checked."""
+        raise NotImplementedError
+
+    def _info(self, start: bool, truth: bool) -> dict[str, Any]:
+        values = self.batch.info(start)
+        if truth:
+            values["truth"] = self.batch.truths()
+        return _masked(values, self.num_envs)
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset every sub-env (or those of ``options["reset_mask"]``; class docstring).
+
+        Raises:
+            ValueError: For a bad seed or option, before any sub-env restarts.
+        """
+        mask = reset_mask(options, self.num_envs, self._started)
+        seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
+        self.batch.restart(np.flatnonzero(mask), seeds)
+        self._started = True
+        return self.batch.observe(), self._info(True, True)
+
+    def step(self, actions: Any) -> tuple[Any, FloatArray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Hold ``actions`` (num_envs, 2) for one agent step; ended sub-envs restart."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        reward, terminated, truncated, values = self.batch.hold_step(self.actor(actions))
+        if self.truth_in_step:
+            values["truth"] = self.batch.truths()
+        info = _masked(values, self.num_envs)
+        obs = self.batch.observe()
+        done = terminated | truncated
+        if done.any():
+            record_final(info, done, obs)
+            self.batch.restart(np.flatnonzero(done), [None] * self.num_envs)
+            obs[done] = self.batch.observe()[done]
+            fresh = self._info(True, self.truth_in_step)
+            for key, value in fresh.items():
+                if not key.startswith("_"):
+                    info[key][done] = value[done]
+        return obs, reward, terminated, truncated, info
+
+
+class BatchEnv(gym.Env):  # type: ignore[type-arg]
+    """The one-arm Gymnasium ``Env`` over an :class:`EpisodeBatch` of one arm.
+
+    ``reset(seed=s, options={"initial_state": x0})`` draws the episode seeded s on the
+    scenario (``ArmBatch.seeded_rng``), from ``x0`` if given; ``step`` after the episode ended
+    raises. Info: the batch's entries of the arm (Python scalars where scalar) and ``truth``.
+    A subclass sets :attr:`batch` through :meth:`_adopt` and turns an action into an actor
+    (:meth:`actor`).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
+    batch: EpisodeBatch
+
+    def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any], action: gym.Space[Any],
+               render_mode: str | None) -> None:  # fmt: skip
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or 'rgb_array', got {validation.brief(render_mode)}"
+            )
+        self.batch = batch
+        batch.sim.tips = batch.sim.tips or render_mode is not None
+        self.scenario = batch.scenario
+        self.observation_space, self.action_space = observation, action
+        self.render_mode = render_mode
+        self._trail: deque[tuple[float, float]] = deque(maxlen=200)
+        self._started = False
+        self._spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` in agent steps.
+
+        The ids register no step count (the env ends its episodes itself), so the episode's
+        length is filled in here; ``gym.make(..., max_episode_steps=N)`` keeps its N.
+        """
+        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Agent steps per episode (the last hold may be short)."""
+        return self.batch.max_episode_steps
+
+    @property
+    def truth(self) -> Truth:
+        """The current episode's true plant (diagnostic only)."""
+        return self.batch.truth(0)
+
+    @property
+    def state(self) -> FloatArray:
+        """The true (noise-free) state (diagnostic only)."""
+        return self.batch.sim.state[0].copy()
+
+    def actor(self, action: Any) -> Actor:
+        """The actor of one agent step for ``action`` (2,), checked."""
+        raise NotImplementedError
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Draw a new episode (``options``: ``initial_state``).
+
+        Raises:
+            ValueError: For a bad seed or option, before anything changes.
+        """
+        seed = validation.seed("reset(seed=...)", seed)
+        x0 = validation.options(options, ("initial_state",)).get("initial_state")
+        initial = None if x0 is None else initial_state_option(x0)
+        if seed is not None:
+            self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
+            self._np_random_seed = seed
+        batch = self.batch
+        batch.sim.rngs[0] = self.np_random
+        batch.restart(np.array([0]), [None], initial)
+        self._started = True
+        if self.render_mode is not None:
+            self._trail.clear()
+            self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
+        return batch.observe()[0], self._one(batch.info(start=True))
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Hold ``action`` for one agent step."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        batch = self.batch
+        if not batch.book.active[0]:
+            raise RuntimeError("the episode has ended; call reset()")
+        reward, terminated, truncated, values = batch.hold_step(self.actor(action))
+        if self.render_mode is not None:
+            self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
+        info = self._one(values)
+        return batch.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def _one(self, values: dict[str, Any]) -> dict[str, Any]:
+        """Arm 0's entries of a batch info, Python scalars where scalar, and ``truth``."""
+        info = {key: value[0] for key, value in values.items()}
+        for key in ("diverged", "lost_tracking"):
+            if key in info:
+                info[key] = bool(info[key])
+        info["time"] = float(info["time"])
+        info["truth"] = self.truth
+        return info
+
+    def render(self) -> np.ndarray | None:
+        """The arm, its recent tip positions and the reference tip (RGB image)."""
+        return render_first_arm(self.render_mode, self._started, self.batch.sim, list(self._trail))
