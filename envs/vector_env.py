@@ -28,23 +28,32 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium.envs.registration import EnvSpec
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
-from dzarm.envs.batch import MAX_ARMS, ArmBatch, RewardParams, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, record_final, reset_mask, spec_with_length
+from dzarm.envs.batch import ArmBatch, RewardParams
+from dzarm.envs.episode_batch import BatchVectorEnv, EpisodeBatch, HeldTorque
+from dzarm.envs.episodes import EpisodeBook
+from dzarm.envs.loop import NO_LOST_TRACKING
 from dzarm.envs.observation import action_space, observation_space
-from dzarm.envs.params import FloatArray, Truth
+from dzarm.envs.params import FloatArray
 from dzarm.envs.scenarios import Scenario
 
 INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
 """The per-sub-env info entries of every step (each with its ``_<key>`` mask)."""
 
 
-class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
+class _ArmBatch(EpisodeBatch):
+    """The plain arm's episodes: one control step per env step, torques as actions."""
+
+    info_keys = INFO_KEYS
+
+    def features(self, obs: FloatArray) -> FloatArray:
+        """The arm's observations themselves (a copy: the batch writes its own in place)."""
+        return obs.copy()
+
+
+class DeadZoneArmVectorEnv(BatchVectorEnv):
     """A batch of :class:`dzarm.envs.DeadZoneArmEnv` episodes stepped together (module docstring).
 
     Args:
@@ -61,10 +70,6 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         ValueError: For any invalid argument, naming it.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
-    per_env_attributes = ("truths",)
-    """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
-
     def __init__(
         self,
         num_envs: int = 1,
@@ -75,104 +80,30 @@ class DeadZoneArmVectorEnv(VectorEnv[FloatArray, FloatArray, FloatArray]):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        num_envs = validation.integer("num_envs", num_envs, 1, MAX_ARMS)
-        if render_mode is not None:
-            raise ValueError(
-                f"the vector env does not render; got render_mode={validation.brief(render_mode)}"
-            )
-        self.scenario = resolve_scenario(scenario, control_period, substeps)
-        reward = reward_option(reward)
-        if max_episode_steps is not None:
-            max_episode_steps = validation.integer("max_episode_steps", max_episode_steps, 1)
-        self.num_envs = num_envs
-        self.dt = self.scenario.time.control_period
-        self.single_action_space = action_space(self.scenario.torque_limit)
-        self.single_observation_space = observation_space()
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.render_mode = None
-        self._sim = ArmBatch(self.num_envs, self.scenario, reward)
-        limit = self.scenario.max_episode_steps if max_episode_steps is None else max_episode_steps
-        self._book = EpisodeBook(self.num_envs, limit)
-        self._started = False
-        self._mask = np.ones(self.num_envs, dtype=np.bool_)
-        self._spec: EnvSpec | None = None
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the limit."""
-        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
+        sc = resolve_scenario(scenario, control_period, substeps)
+        batch = _ArmBatch(num_envs, sc, 1, reward_option(reward), max_episode_steps,
+                          NO_LOST_TRACKING)  # fmt: skip
+        self._adopt(batch, observation_space(), action_space(sc.torque_limit), render_mode)
+        self.dt = sc.time.control_period
 
     @property
     def max_episode_steps(self) -> int:
         """Truncation length of every sub-env [control steps]; settable."""
-        return int(self._book.limit[0])
+        return int(self.batch.book.limit[0])
 
     @max_episode_steps.setter
     def max_episode_steps(self, steps: int) -> None:
-        self._book.limit[:] = validation.integer("max_episode_steps", steps, 1)
+        self.batch.book.limit[:] = validation.integer("max_episode_steps", steps, 1)
 
     @property
-    def truths(self) -> list[Truth]:
-        """The true plant of each sub-env's current episode (diagnostic only)."""
-        return [e.truth for e in self._sim.episodes if e is not None]
+    def _sim(self) -> ArmBatch:
+        return self.batch.sim
 
-    def _reset_arms(self, arms: np.ndarray, seeds: list[int | None]) -> None:
-        self._sim.restart(arms, seeds)
-        self._book.start(arms)
+    @property
+    def _book(self) -> EpisodeBook:
+        return self.batch.book
 
-    # Arrays returned by step and reset are the simulator's own outputs, not copies: before
-    # writing, the simulator moves to new memory (ArmBatch.detach_outputs), so what a caller
-    # holds is never rewritten. That saves a copy of every output on every step.
-
-    def reset(
-        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[FloatArray, dict[str, Any]]:
-        """Reset every sub-env (or those of ``options["reset_mask"]``) and return the batch.
-
-        Raises:
-            ValueError: For a bad seed or option, before any sub-env is restarted.
-        """
-        mask = reset_mask(options, self.num_envs, self._started)
-        seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
-        self._sim.detach_outputs(every_row=False)
-        self._reset_arms(np.flatnonzero(mask), seeds)
-        self._started = True
-        info = self._info()
-        truths = np.empty(self.num_envs, dtype=object)
-        truths[:] = self.truths
-        info["truth"] = truths
-        info["_truth"] = self._mask.copy()
-        return self._sim.obs, info
-
-    def step(
-        self, actions: Any
-    ) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Step every sub-env with commanded torques ``actions`` (num_envs, 2) [N m]."""
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
+    def actor(self, actions: Any) -> HeldTorque:
+        """Commanded torques ``actions`` (num_envs, 2) [N m], checked."""
         tau = validation.float_array("actions", actions, (self.num_envs, 2), "N m")
-        sim = self._sim
-        sim.detach_outputs(every_row=True)
-        sim.step(np.ascontiguousarray(tau))
-        terminated, truncated = self._book.advance(sim.diverged)
-        info, reward = self._info(), sim.reward
-        done = terminated | truncated
-        if done.any():
-            record_final(info, done, sim.obs)
-            reward = reward.copy()  # the restart zeroes the ended arms' rewards
-            self._reset_arms(np.flatnonzero(done), [None] * self.num_envs)
-            info["time"] = sim.t.copy()  # the other entries are sim's arrays: already updated
-        return sim.obs, reward, terminated, truncated, info
-
-    def _info(self) -> dict[str, Any]:
-        sim = self._sim
-        values = (sim.t.copy(), sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged)
-        info: dict[str, Any] = {}
-        for key, value in zip(INFO_KEYS, values, strict=True):
-            info[key], info[f"_{key}"] = value, self._mask.copy()
-        return info
+        return HeldTorque(np.ascontiguousarray(tau))

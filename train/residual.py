@@ -40,6 +40,7 @@ from dzarm.controllers.base import FloatArray
 from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import Reference, validation
 from dzarm.envs.dynamics import regressor
+from dzarm.envs.episode_batch import DEFAULT_HOLD
 from dzarm.envs.observation import split
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD, DEFAULT_TORQUE_LIMIT
 from dzarm.train.actor import deterministic_actor, policy_actions
@@ -51,8 +52,6 @@ RATE_ERROR_SCALE = 1e-2  # rad/s
 RATE_PER_ERROR = RATE_ERROR_SCALE / ERROR_SCALE
 """The rate-error feature's scale per unit of the error's [1/s]: 10."""
 FEEDFORWARD_SCALE = (5.0, 1.0)  # N m
-DEFAULT_HOLD = 20
-"""Control steps an agent action is held: 10 ms at the default 0.5 ms period."""
 MAX_ALPHA = 2000.0  # N m
 """Largest residual scale: twice the largest torque limit of any scenario (1000 N m), the
 widest swing the saturation lets through."""

@@ -24,29 +24,17 @@ as SB3's policies round them anyway).
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.envs.registration import EnvSpec
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from dzarm.controllers.base import FloatArray
-from dzarm.envs import Scenario, Truth, validation
-from dzarm.envs.arm_env import initial_state_option, resolve_scenario
-from dzarm.envs.batch import MAX_ARMS, ArmBatch, expand_seeds
-from dzarm.envs.episodes import (
-    EpisodeBook,
-    check_hold,
-    record_final,
-    reset_mask,
-    spec_with_length,
-)
-from dzarm.envs.rendering import render_first_arm
+from dzarm.envs import Scenario, validation
+from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs.batch import MAX_ARMS
+from dzarm.envs.episode_batch import BatchEnv, BatchVectorEnv, EpisodeBatch
 from dzarm.train.residual import (
     AGENT_OBS_DIM,
     OBS_CLIP,
@@ -69,8 +57,18 @@ def agent_spaces() -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     return obs, spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
-class ResidualBatch:
-    """N residual episodes of one scenario (see the module docstring).
+class _Residual:
+    """The loop's actor: the composer's torque (base controller plus the held residual)."""
+
+    def __init__(self, composer: ResidualComposer) -> None:
+        self.composer = composer
+
+    def act(self, obs: FloatArray) -> FloatArray:
+        return self.composer.torque(obs)
+
+
+class ResidualBatch(EpisodeBatch):
+    """N residual episodes of one scenario (see the module docstring): an episode batch.
 
     Args:
         num_arms: Batch size.
@@ -80,49 +78,27 @@ class ResidualBatch:
             control steps, divided by the hold and rounded up.
     """
 
+    info_keys = INFO_KEYS
+
     def __init__(self, num_arms: int, scenario: Scenario, config: ResidualConfig,
                  max_episode_steps: int | None = None) -> None:  # fmt: skip
         num_arms = validation.integer("num_envs", num_arms, 1, MAX_ARMS)
-        check_hold(config.hold, scenario)
         self.config = config
-        self.scenario = scenario
-        self.sim = ArmBatch(num_arms, scenario)
-        control_steps = scenario.max_episode_steps
-        if max_episode_steps is not None:
-            control_steps = validation.integer("max_episode_steps", max_episode_steps) * config.hold
-        self.max_episode_steps = -(-control_steps // config.hold)
-        self.book = EpisodeBook(num_arms, control_steps)
+        super().__init__(num_arms, scenario, config.hold, max_episode_steps=max_episode_steps)
         self.composer = ResidualComposer(config, num_arms, self.sim.dt, scenario.torque_limit)
 
-    @property
-    def num_arms(self) -> int:
-        """Batch size."""
-        return self.sim.num_arms
-
-    def restart(
-        self,
-        arms: NDArray[np.int64],
-        seeds: list[int | None],
-        initial_state: tuple[float, float, float, float] | None = None,
-    ) -> None:
-        """Start new episodes for ``arms`` (seeding as :meth:`ArmBatch.restart`)."""
-        self.sim.restart(arms, seeds, initial_state)
-        mask = np.zeros(self.num_arms, dtype=bool)
-        mask[arms] = True
+    def on_restart(self, mask: NDArray[np.bool_]) -> None:
+        """Reset the base controller and the hold of the arms in ``mask``; their references."""
         self.composer.reset(mask)
         self.composer.set_reference(self.sim.plant.reference, mask)
-        self.book.start(mask)
 
-    def observe(self) -> Float32Array:
-        """The agent observations of every arm now, (N, 14) float32."""
-        return self.composer.observe(self.sim.obs).astype(np.float32)
+    def features(self, obs: FloatArray) -> Float32Array:
+        """The agent observations (N, 14) float32 (a non-finite entry, of an ended arm, as 0)."""
+        return self.composer.observe(np.nan_to_num(obs)).astype(np.float32)
 
     def start_info(self) -> dict[str, Any]:
         """:data:`INFO_KEYS` of every arm as it stands after a restart (fresh arrays)."""
-        sim, n = self.sim, self.num_arms
-        values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged,
-                  np.zeros((n, 2)), np.zeros(n, dtype=bool), sim.tracking_error())  # fmt: skip
-        return {key: np.array(value) for key, value in zip(INFO_KEYS, values, strict=True)}
+        return self.info(start=True)
 
     def step(self, actions: Any) -> tuple[Float32Array, FloatArray, NDArray[np.bool_],
                                           NDArray[np.bool_], dict[str, Any]]:  # fmt: skip
@@ -133,63 +109,19 @@ class ResidualBatch:
         rewards over the hold (a short last hold counts its missing steps as 0); ``info``
         holds :data:`INFO_KEYS`.
         """
-        sim, book, composer, n = self.sim, self.book, self.composer, self.num_arms
-        a = validation.float_array("residual actions", actions, (n, 2))
-        assert composer.due.all(), "an agent step starts when every arm's action is due"
-        composer.set_action(a)
-        total, sq, count = np.zeros(n), np.zeros((n, 2)), np.zeros(n)
-        terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        lost = np.zeros(n, dtype=bool)
-        final = np.zeros((n, AGENT_OBS_DIM))
-        while True:
-            active = book.active.copy()
-            # An arm that ended is frozen; its last state may be non-finite, so its (unused)
-            # torque is computed from zeros instead.
-            obs_now = sim.obs if active.all() else np.where(active[:, None], sim.obs, 0.0)
-            tau = composer.torque(obs_now)
-            sim.step(tau, active)
-            total += np.where(active, sim.reward, 0.0)
-            sq += np.where(active[:, None], sim.commanded**2, 0.0)
-            count += active
-            off = sim.lost_tracking(active)
-            lost |= off
-            term, trunc = book.advance(sim.diverged | off)
-            ended = term | trunc
-            if ended.any():
-                final[ended] = composer.observe(np.nan_to_num(sim.obs))[ended]
-                terminated |= term
-                truncated |= trunc
-            if composer.due.all() or not book.active.any():
-                break
-        done = terminated | truncated
-        obs = np.where(done[:, None], final, composer.observe(sim.obs)).astype(np.float32)
-        reward = total / self.config.hold
-        values = (sim.t, sim.commanded, sim.applied, sim.tip, sim.ref_tip, sim.diverged,
-                  np.sqrt(sq / np.maximum(count, 1.0)[:, None]), lost,
-                  sim.tracking_error())  # fmt: skip
-        info = {key: np.array(value) for key, value in zip(INFO_KEYS, values, strict=True)}
-        return obs, reward, terminated, truncated, info
+        reward, terminated, truncated, info = self.hold_step(self.actor(actions))
+        return self.observe(), reward, terminated, truncated, info
 
-    def truth(self, i: int) -> Truth:
-        """The true plant of arm ``i``'s episode (diagnostic only)."""
-        episode = self.sim.episode(i)
-        if episode is None:
-            raise RuntimeError("call reset() first")
-        return episode.truth
-
-    def truths(self) -> NDArray[np.object_]:
-        """The true plant of every arm's episode, an object array (N,)."""
-        out = np.empty(self.num_arms, dtype=object)
-        out[:] = [self.truth(i) for i in range(self.num_arms)]
-        return out
+    def actor(self, actions: Any) -> _Residual:
+        """Hold the residuals ``actions`` (N, 2), checked, until the next ones are due."""
+        a = validation.float_array("residual actions", actions, (self.num_arms, 2))
+        assert self.composer.due.all(), "an agent step starts when every arm's action is due"
+        self.composer.set_action(a)
+        return _Residual(self.composer)
 
 
-def _initial_state(options: dict[str, Any] | None) -> tuple[float, float, float, float] | None:
-    x0 = validation.options(options, ("initial_state",)).get("initial_state")
-    return None if x0 is None else initial_state_option(x0)
 
-
-class ResidualEnv(gym.Env[Float32Array, Float32Array]):
+class ResidualEnv(BatchEnv):
     """The agent's env: one action is a residual held for ``hold`` control steps of the arm.
 
     ## Observation and action
@@ -232,96 +164,27 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
+    batch: ResidualBatch
 
     def __init__(self, scenario: str | Scenario = "randomized",
                  config: ResidualConfig | None = None, control_period: float | None = None,
                  render_mode: str | None = None) -> None:  # fmt: skip
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = config or ResidualConfig()
-        self.batch = ResidualBatch(1, resolve_scenario(scenario, control_period), self.config)
-        self.scenario = self.batch.scenario
-        self.observation_space, self.action_space = agent_spaces()
-        self.render_mode = render_mode
-        self._trail: deque[tuple[float, float]] = deque(maxlen=200)
-        self._started = False
-        self._spec: EnvSpec | None = None
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` in agent steps.
-
-        The id registers no step count (the env ends its episodes itself), so the episode's
-        length is filled in here; ``gym.make(..., max_episode_steps=N)`` keeps its N.
-        """
-        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode (the last hold may be short)."""
-        return self.batch.max_episode_steps
+        batch = ResidualBatch(1, resolve_scenario(scenario, control_period), self.config)
+        self._adopt(batch, *agent_spaces(), render_mode)
 
     @property
     def composer(self) -> ResidualComposer:
         """The composition of the base controller and the held residual."""
         return self.batch.composer
 
-    @property
-    def state(self) -> FloatArray:
-        """The arm's true (noise-free) state (diagnostic only)."""
-        return self.batch.sim.state[0].copy()
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Float32Array, dict[str, Any]]:
-        """Draw a new episode and reset the base controller.
-
-        Raises:
-            ValueError: For a seed that is not None or an integer >= 0, or a bad option;
-                checked before anything changes.
-        """
-        seed = validation.seed("reset(seed=...)", seed)
-        x0 = _initial_state(options)
-        super().reset(seed=seed)
-        if seed is not None:
-            self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-        self.batch.sim.rngs[0] = self.np_random
-        self.batch.restart(np.array([0]), [None], x0)
-        self._started = True
-        self._trail.clear()
-        return self.batch.observe()[0], self._info(self.batch.start_info())
-
-    def step(self, action: Any) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
-        """Hold residual ``action`` until the next one is due."""
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        if not self.batch.book.active[0]:
-            raise RuntimeError("the episode has ended; call reset()")
+    def actor(self, action: Any) -> _Residual:
+        """Hold residual ``action`` (2,) until the next one is due."""
         a = validation.float_array("residual action", action, (2,))
-        obs, reward, terminated, truncated, info = self.batch.step(a.reshape(1, 2))
-        if self.render_mode is not None:
-            self._trail.append((float(info["tip"][0, 0]), float(info["tip"][0, 1])))
-        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._info(info)
-
-    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
-        """Arm 0's entries of a batch info, as Python scalars where scalar, and ``truth``."""
-        one = {key: value[0] for key, value in info.items()}
-        for key in ("diverged", "lost_tracking"):
-            one[key] = bool(one[key])
-        one["time"] = float(one["time"])
-        one["truth"] = self.batch.truth(0)
-        return one
-
-    def render(self) -> np.ndarray | None:
-        """The arm, its tip at the last agent steps and the reference tip (RGB image)."""
-        return render_first_arm(self.render_mode, self._started, self.batch.sim, list(self._trail))
+        return self.batch.actor(a.reshape(1, 2))
 
 
-class ResidualVectorEnv(VectorEnv[Float32Array, Float32Array, FloatArray]):
+class ResidualVectorEnv(BatchVectorEnv):
     """:class:`ResidualEnv` for N arms at once (SAME_STEP autoreset), for fast training.
 
     It is Gymnasium's ``SyncVectorEnv`` over N :class:`ResidualEnv` with SAME_STEP autoreset,
@@ -339,87 +202,25 @@ class ResidualVectorEnv(VectorEnv[Float32Array, Float32Array, FloatArray]):
         control_period: Overrides the scenario's control period [s].
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
-    per_env_attributes = ("truths",)
-    """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
+    truth_in_step = True
+    batch: ResidualBatch
 
     def __init__(self, num_envs: int = 8, scenario: str | Scenario = "randomized",
                  config: ResidualConfig | None = None, max_episode_steps: int | None = None,
                  control_period: float | None = None) -> None:  # fmt: skip
         self.config = config or ResidualConfig()
-        self.batch = ResidualBatch(num_envs, resolve_scenario(scenario, control_period),
-                                   self.config, max_episode_steps)  # fmt: skip
-        self.scenario = self.batch.scenario
-        self.num_envs = self.batch.num_arms
-        self.single_observation_space, self.single_action_space = agent_spaces()
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
-        self._started = False
-        self._spec: EnvSpec | None = None
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` in agent steps."""
-        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
+        batch = ResidualBatch(num_envs, resolve_scenario(scenario, control_period), self.config,
+                              max_episode_steps)  # fmt: skip
+        self._adopt(batch, *agent_spaces(), None)
 
     @property
     def composer(self) -> ResidualComposer:
         """The composition of the base controller and the held residual."""
         return self.batch.composer
 
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode (the last hold may be short)."""
-        return self.batch.max_episode_steps
-
-    @property
-    def truths(self) -> list[Truth]:
-        """The true plant of each sub-env's current episode (diagnostic only)."""
-        return list(self.batch.truths())
-
-    def _masked(self, values: dict[str, Any]) -> dict[str, Any]:
-        """``values`` and ``truth``, each with its all-True ``_<key>`` mask."""
-        info: dict[str, Any] = {}
-        for key, value in (*values.items(), ("truth", self.batch.truths())):
-            info[key], info[f"_{key}"] = value, np.ones(self.num_envs, dtype=bool)
-        return info
-
-    def reset(
-        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Float32Array, dict[str, Any]]:
-        """Reset every arm (or ``options["reset_mask"]``'s); seed s gives arm i the seed s + i.
-
-        Raises:
-            ValueError: For a bad seed or ``reset_mask``, before any arm restarts.
-        """
-        mask = reset_mask(options, self.num_envs, self._started)
-        seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
-        self.batch.restart(np.flatnonzero(mask), seeds)
-        self._started = True
-        return self.batch.observe(), self._masked(self.batch.start_info())
-
-    def step(
-        self, actions: Any
-    ) -> tuple[Float32Array, FloatArray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Hold the residuals for one agent step; finished arms restart (SAME_STEP)."""
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, truncated, values = self.batch.step(actions)
-        info = self._masked(values)
-        done = terminated | truncated
-        if done.any():
-            record_final(info, done, obs)
-            self.batch.restart(np.flatnonzero(done), [None] * self.num_envs)
-            obs[done] = self.batch.observe()[done]
-            fresh = self._masked(self.batch.start_info())
-            for key in (*INFO_KEYS, "truth"):
-                info[key][done] = fresh[key][done]
-        return obs, reward, terminated, truncated, info
+    def actor(self, actions: Any) -> _Residual:
+        """Hold the residuals ``actions`` (num_envs, 2) for one agent step."""
+        return self.batch.actor(actions)
 
 
 def make_residual_env(
