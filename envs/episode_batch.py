@@ -37,7 +37,7 @@ from dzarm.envs import validation
 from dzarm.envs.arm_env import initial_state_option
 from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import EpisodeBook, check_hold, record_final, reset_mask, spec_with_length
-from dzarm.envs.loop import Actor, closed_loop
+from dzarm.envs.loop import NO_SUMS, Actor, closed_loop
 from dzarm.envs.params import FloatArray, Truth
 from dzarm.envs.rendering import render_first_arm
 from dzarm.envs.scenarios import Scenario
@@ -48,18 +48,36 @@ HoldResult = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, A
 """``(reward, terminated, truncated, info)`` of one agent step, arrays over arms."""
 InitialState = tuple[float, float, float, float]
 
+def _output(name: str) -> Callable[[EpisodeBatch, bool], Any]:
+    """The getter of the batch's step output ``name``: a copy, or the array itself when the
+    batch hands out its own outputs (:attr:`EpisodeBatch.shares_outputs`)."""
+
+    def get(b: EpisodeBatch, start: bool) -> Any:
+        value = getattr(b.sim, name)
+        return value if b.shares_outputs else value.copy()
+
+    return get
+
+
+def _torque_rms(b: EpisodeBatch, start: bool) -> FloatArray:
+    if start or b.sums is None:
+        return np.zeros((b.num_arms, 2))
+    _, squares, count = b.sums
+    return np.sqrt(squares / np.maximum(count, 1.0)[:, None])
+
+
 INFO: dict[str, Callable[[EpisodeBatch, bool], Any]] = {
     "time": lambda b, start: b.sim.t.copy(),
     "tracking_error": lambda b, start: b.sim.tracking_error(),
-    "commanded_torque": lambda b, start: b.sim.commanded.copy(),
-    "applied_torque": lambda b, start: b.sim.applied.copy(),
-    "tip": lambda b, start: b.sim.tip.copy(),
-    "reference_tip": lambda b, start: b.sim.ref_tip.copy(),
-    "diverged": lambda b, start: b.sim.diverged.copy(),
-    "torque_rms": lambda b, start: np.zeros((b.num_arms, 2)) if start else b.torque_rms.copy(),
+    "commanded_torque": _output("commanded"),
+    "applied_torque": _output("applied"),
+    "tip": _output("tip"),
+    "reference_tip": _output("ref_tip"),
+    "diverged": _output("diverged"),
+    "torque_rms": _torque_rms,
     "lost_tracking": lambda b, start: np.zeros(b.num_arms, bool) if start else b.lost.copy(),
 }
-"""Every per-arm info entry by name, fresh arrays over arms: the last control step's values;
+"""Every per-arm info entry by name, arrays over arms: the last control step's values;
 ``torque_rms`` (module docstring) and ``lost_tracking`` (the episode ended on it) of the last
 hold, zeros and False after a reset (``start``)."""
 
@@ -91,6 +109,10 @@ class EpisodeBatch:
 
     info_keys: tuple[str, ...] = ("time", "commanded_torque", "applied_torque", "diverged")
     """The front end's info entries (keys of :data:`INFO`), in order."""
+    shares_outputs = False
+    """Hand out the batch's own output arrays (observations, info) instead of copies: before
+    each step and reset the batch moves to new memory (:meth:`ArmBatch.detach_outputs`), so
+    what a caller holds is never rewritten. Saves a copy of every output on every step."""
 
     def __init__(self, num_arms: int, scenario: Scenario, hold: int = DEFAULT_HOLD,
                  reward: RewardParams | None = None, max_episode_steps: int | None = None,
@@ -108,10 +130,11 @@ class EpisodeBatch:
         self.book = EpisodeBook(self.num_arms, control_steps)
         self.lost = np.zeros(self.num_arms, dtype=bool)
         """Arms whose episode ended on lost tracking (until they restart)."""
-        self.torque_rms = np.zeros((self.num_arms, 2))
-        """Per arm and joint, the RMS commanded torque of the last hold [N m]."""
+        self.sums: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        """The last hold's sums (:func:`dzarm.envs.loop.settle`): reward, squared torques, steps."""
         self._final: FloatArray | None = None
         self._ended = np.zeros(self.num_arms, dtype=bool)
+        self._rms = "torque_rms" in self.info_keys  # the squared torques are summed only then
 
     @property
     def num_arms(self) -> int:
@@ -141,6 +164,11 @@ class EpisodeBatch:
         self._ended[mask] = False
         self.on_restart(mask)
 
+    def detach(self) -> None:
+        """Before a reset: new memory for the outputs, if the batch hands out its own."""
+        if self.shares_outputs:
+            self.sim.detach_outputs(every_row=False)
+
     def observe(self) -> Any:
         """The agent observation of every arm now; an ended arm's is its last step's."""
         now = self.features(self.sim.obs)
@@ -158,24 +186,31 @@ class EpisodeBatch:
         Returns ``(reward, terminated, truncated, info)``, ``info`` :meth:`info`.
         """
         n, book = self.num_arms, self.book
-        sums = (np.zeros(n), np.zeros((n, 2)), np.zeros(n))
-        terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        if self.shares_outputs:
+            self.sim.detach_outputs(every_row=bool(book.active.all()))
+        if self._rms:
+            self.sums = sums = (np.zeros(n), np.zeros((n, 2)), np.zeros(n))
+        else:
+            self.sums = sums = (np.zeros(n), NO_SUMS[1], NO_SUMS[2])
+        self._terminated, self._truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         self._ended[:] = False
-
-        def on_end(k: int, gone: NDArray[np.int64]) -> None:
-            terminated[gone] = book.terminated[gone]
-            truncated[gone] = book.truncated[gone]
-            self._ended[gone] = True
-            if self._final is None:
-                self._final = np.asarray(self.features(self.sim.obs)).copy()
-            else:
-                self._final[gone] = self.features(self.sim.obs)[gone]
-
         closed_loop(self.sim, book, actor, self.hold, lost_tracking=self.lost_tracking,
-                    lost=self.lost, sums=sums, on_end=on_end)  # fmt: skip
-        total, squares, count = sums
-        self.torque_rms = np.sqrt(squares / np.maximum(count, 1.0)[:, None])
-        return total / self.hold, terminated, truncated, self.info()
+                    lost=self.lost, sums=sums, on_end=self._on_end)  # fmt: skip
+        total = sums[0]
+        reward = total if self.hold == 1 else total / self.hold  # x / 1 is x
+        return reward, self._terminated, self._truncated, self.info()
+
+    def _on_end(self, k: int, gone: NDArray[np.int64]) -> None:
+        """Arms ``gone`` ended: their flags, and the features of the step they ended on."""
+        book = self.book
+        self._terminated[gone] = book.terminated[gone]
+        self._truncated[gone] = book.truncated[gone]
+        self._ended[gone] = True
+        features = np.asarray(self.features(self.sim.obs))
+        if self._final is None:
+            self._final = features.copy()
+        else:
+            self._final[gone] = features[gone]
 
     def truths(self) -> NDArray[np.object_]:
         """The true plant of every arm's episode, an object array (N,) (diagnostic only)."""
@@ -191,11 +226,11 @@ class EpisodeBatch:
         return episode.truth
 
 
-def _masked(values: dict[str, Any], num_envs: int) -> dict[str, Any]:
+def _masked(values: dict[str, Any], everyone: NDArray[np.bool_]) -> dict[str, Any]:
     """``values``, each entry with its all-True ``_<key>`` mask (Gymnasium's convention)."""
     info: dict[str, Any] = {}
     for key, value in values.items():
-        info[key], info[f"_{key}"] = value, np.ones(num_envs, dtype=bool)
+        info[key], info[f"_{key}"] = value, everyone.copy()
     return info
 
 
@@ -233,6 +268,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         self.render_mode = None
         self._started = False
         self._spec: EnvSpec | None = None
+        self._everyone = np.ones(self.num_envs, dtype=bool)
 
     @property
     def spec(self) -> EnvSpec | None:
@@ -261,7 +297,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         values = self.batch.info(start)
         if truth:
             values["truth"] = self.batch.truths()
-        return _masked(values, self.num_envs)
+        return _masked(values, self._everyone)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -273,6 +309,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         """
         mask = reset_mask(options, self.num_envs, self._started)
         seeds = expand_seeds(seed, self.num_envs)  # both checked before any arm restarts
+        self.batch.detach()
         self.batch.restart(np.flatnonzero(mask), seeds)
         self._started = True
         return self.batch.observe(), self._info(True, True)
@@ -284,7 +321,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         reward, terminated, truncated, values = self.batch.hold_step(self.actor(actions))
         if self.truth_in_step:
             values["truth"] = self.batch.truths()
-        info = _masked(values, self.num_envs)
+        info = _masked(values, self._everyone)
         obs = self.batch.observe()
         done = terminated | truncated
         if done.any():

@@ -55,7 +55,7 @@ def settle(arms, state, obs, reward, commanded, diverged, lost_limit, lost, ende
     """The end of a control step of ``arms``, after the plant's step: returns how many ended.
 
     The hold's sums ``sums = (total, squares, count)`` (reward (N,), commanded torque squared
-    per joint (N, 2), steps (N,); empty arrays for none); lost tracking (a true joint error
+    per joint (N, 2), steps (N,); an empty ``total``, or empty ``squares`` and ``count``, for none); lost tracking (a true joint error
     above ``lost_limit`` [rad]; never when it is 0, nor on a NaN error, which the divergence
     test catches), flagged in ``lost``; the book's rule
     (:meth:`dzarm.envs.episodes.EpisodeBook.advance_arms`) on divergence or lost tracking,
@@ -66,6 +66,7 @@ def settle(arms, state, obs, reward, commanded, diverged, lost_limit, lost, ende
         i = arms[m]
         if total.shape[0]:
             total[i] += reward[i]
+        if squares.shape[0]:
             count[i] += 1.0
             for j in range(2):
                 squares[i, j] += commanded[i, j] * commanded[i, j]
@@ -123,6 +124,7 @@ class LoopArrays:
     def __init__(self, sim: ArmBatch, book: EpisodeBook, lost_limit: float,
                  lost: NDArray[np.bool_], sums: tuple[FloatArray, ...]) -> None:  # fmt: skip
         self.sim = sim
+        self.parallel_from = batch.PARALLEL_FROM
         self.ended = np.zeros(sim.num_arms, dtype=np.bool_)
         self.book = (book.steps, book.limit, book.active, book.terminated, book.truncated)
         self.settle = (sim.state, sim.obs, sim.reward, sim.commanded, sim.diverged,
@@ -134,15 +136,14 @@ class LoopArrays:
     def step(self, arms: NDArray[np.int64], action: FloatArray) -> int:
         """One control step (refilling spent noise blocks first); how many arms ended."""
         sim = self.sim
-        if batch.PARALLEL_FROM is not None and len(arms) >= batch.PARALLEL_FROM:
+        if self.parallel_from is not None and len(arms) >= self.parallel_from:
             sim.step(action, arms=arms)  # the same step on the batch's parallel kernel
             return int(settle_step(arms, self.settle))
-        while True:
-            ended, sweep = loop_step(arms, action, sim.sweep, *self.body)
-            sim.sweep = int(sweep)
-            if ended >= 0:
-                return int(ended)
+        ended, sim.sweep = loop_step(arms, action, sim.sweep, *self.body)
+        while ended < 0:
             sim.refill_noise(arms)
+            ended, sim.sweep = loop_step(arms, action, sim.sweep, *self.body)
+        return ended  # type: ignore[no-any-return]
 
 
 def zeroed_rows(obs: FloatArray, active: NDArray[np.bool_], everyone: bool) -> FloatArray:

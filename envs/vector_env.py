@@ -47,10 +47,11 @@ class _ArmBatch(EpisodeBatch):
     """The plain arm's episodes: one control step per env step, torques as actions."""
 
     info_keys = INFO_KEYS
+    shares_outputs = True
 
     def features(self, obs: FloatArray) -> FloatArray:
-        """The arm's observations themselves (a copy: the batch writes its own in place)."""
-        return obs.copy()
+        """The arm's observations themselves (handed out: :attr:`shares_outputs`)."""
+        return obs
 
 
 class DeadZoneArmVectorEnv(BatchVectorEnv):
