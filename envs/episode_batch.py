@@ -48,9 +48,13 @@ HoldResult = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, A
 """``(reward, terminated, truncated, info)`` of one agent step, arrays over arms."""
 InitialState = tuple[float, float, float, float]
 
+
 def _output(name: str) -> Callable[[EpisodeBatch, bool], Any]:
-    """The getter of the batch's step output ``name``: a copy, or the array itself when the
-    batch hands out its own outputs (:attr:`EpisodeBatch.shares_outputs`)."""
+    """The getter of the batch's step output ``name``.
+
+    A copy, or the array itself when the batch hands out its own outputs
+    (:attr:`EpisodeBatch.shares_outputs`).
+    """
 
     def get(b: EpisodeBatch, start: bool) -> Any:
         value = getattr(b.sim, name)

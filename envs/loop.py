@@ -55,9 +55,9 @@ def settle(arms, state, obs, reward, commanded, diverged, lost_limit, lost, ende
     """The end of a control step of ``arms``, after the plant's step: returns how many ended.
 
     The hold's sums ``sums = (total, squares, count)`` (reward (N,), commanded torque squared
-    per joint (N, 2), steps (N,); an empty ``total``, or empty ``squares`` and ``count``, for none); lost tracking (a true joint error
-    above ``lost_limit`` [rad]; never when it is 0, nor on a NaN error, which the divergence
-    test catches), flagged in ``lost``; the book's rule
+    per joint (N, 2), steps (N,); an empty ``total``, or empty ``squares`` and ``count``, for
+    none); lost tracking (a true joint error above ``lost_limit`` [rad]; never when it is 0,
+    nor on a NaN error, which the divergence test catches), flagged in ``lost``; the book's rule
     (:meth:`dzarm.envs.episodes.EpisodeBook.advance_arms`) on divergence or lost tracking,
     which leaves ``ended`` (N,) set for the arms that ended.
     """

@@ -120,7 +120,6 @@ class ResidualBatch(EpisodeBatch):
         return _Residual(self.composer)
 
 
-
 class ResidualEnv(BatchEnv):
     """The agent's env: one action is a residual held for ``hold`` control steps of the arm.
 
