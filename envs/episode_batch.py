@@ -114,6 +114,8 @@ class EpisodeBatch:
     info_keys: tuple[str, ...] = ("time", "commanded_torque", "applied_torque", "diverged")
     """The front end's info entries (keys of :data:`INFO`), in order."""
     shares_outputs = False
+    sim: ArmBatch
+    lost: NDArray[np.bool_]
     """Hand out the batch's own output arrays (observations, info) instead of copies: before
     each step and reset the batch moves to new memory (:meth:`ArmBatch.detach_outputs`), so
     what a caller holds is never rewritten. Saves a copy of every output on every step."""
@@ -238,7 +240,34 @@ def _masked(values: dict[str, Any], everyone: NDArray[np.bool_]) -> dict[str, An
     return info
 
 
-class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
+class _Adapter:
+    """What the single and the vector adapters share: the spec and the episode's length."""
+
+    vector: ClassVar[bool]
+    batch: EpisodeBatch
+    _spec: EnvSpec | None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` set by ``gym.make`` or ``gym.make_vec``, with the episode's length.
+
+        The ids register no step count (each env ends its episodes itself), so the length in
+        agent steps is filled in here; a single env made with ``gym.make(...,
+        max_episode_steps=N)`` keeps its N.
+        """
+        return spec_with_length(self._spec, self.max_episode_steps, vector=self.vector)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Agent steps per episode (the last hold may be short)."""
+        return self.batch.max_episode_steps
+
+
+class BatchVectorEnv(_Adapter, VectorEnv):
     """The N-arm Gymnasium ``VectorEnv`` over an :class:`EpisodeBatch`, SAME_STEP autoreset.
 
     ``reset(seed=s)`` seeds sub-env i with s + i (a list: one seed each) and restarts every
@@ -255,7 +284,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
     per_env_attributes = ("truths",)
     """Attributes with one entry per sub-env (for ``SB3VecEnv.get_attr``)."""
     truth_in_step: ClassVar[bool] = False
-    batch: EpisodeBatch
+    vector = True
 
     def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any],
                action: gym.Space[Any], render_mode: str | None) -> None:  # fmt: skip
@@ -273,20 +302,6 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         self._started = False
         self._spec: EnvSpec | None = None
         self._everyone = np.ones(self.num_envs, dtype=bool)
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make_vec``, with ``max_episode_steps`` = the length."""
-        return spec_with_length(self._spec, self.max_episode_steps, vector=True)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode (the last hold may be short)."""
-        return self.batch.max_episode_steps
 
     @property
     def truths(self) -> list[Truth]:
@@ -339,7 +354,7 @@ class BatchVectorEnv(VectorEnv):  # type: ignore[type-arg]
         return obs, reward, terminated, truncated, info
 
 
-class BatchEnv(gym.Env):  # type: ignore[type-arg]
+class BatchEnv(_Adapter, gym.Env):
     """The one-arm Gymnasium ``Env`` over an :class:`EpisodeBatch` of one arm.
 
     ``reset(seed=s, options={"initial_state": x0})`` draws the episode seeded s on the
@@ -350,7 +365,7 @@ class BatchEnv(gym.Env):  # type: ignore[type-arg]
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
-    batch: EpisodeBatch
+    vector = False
 
     def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any], action: gym.Space[Any],
                render_mode: str | None) -> None:  # fmt: skip
@@ -366,24 +381,6 @@ class BatchEnv(gym.Env):  # type: ignore[type-arg]
         self._trail: deque[tuple[float, float]] = deque(maxlen=200)
         self._started = False
         self._spec: EnvSpec | None = None
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` in agent steps.
-
-        The ids register no step count (the env ends its episodes itself), so the episode's
-        length is filled in here; ``gym.make(..., max_episode_steps=N)`` keeps its N.
-        """
-        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    @property
-    def max_episode_steps(self) -> int:
-        """Agent steps per episode (the last hold may be short)."""
-        return self.batch.max_episode_steps
 
     @property
     def truth(self) -> Truth:

@@ -143,7 +143,7 @@ class LoopArrays:
         while ended < 0:
             sim.refill_noise(arms)
             ended, sim.sweep = loop_step(arms, action, sim.sweep, *self.body)
-        return ended  # type: ignore[no-any-return]
+        return ended
 
 
 def zeroed_rows(obs: FloatArray, active: NDArray[np.bool_], everyone: bool) -> FloatArray:
