@@ -13,6 +13,7 @@ from gymnasium.envs.registration import EnvSpec
 from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
 from dzarm.envs.episodes import EpisodeBook, spec_with_length
+from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, LoopArrays
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, TimeParams, TrackedReference, Truth
 from dzarm.envs.rendering import render_first_arm
@@ -229,6 +230,7 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         sim.reset_arm(0, self.np_random, initial)
         self._started = True
         self._book.start(0)
+        self._loop = self._loop_arrays()  # a reset may allocate the noise blocks
         if self.render_mode is not None:  # the tip trail is drawn only when rendering
             self._trail.clear()
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
@@ -238,13 +240,16 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         """Apply one commanded torque for one control period (see the class docstring)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        tau = validation.float_array("action", action, (2,), "N m")
-        sim = self._sim
-        sim.step(tau.reshape(1, 2))
+        tau = validation.float_array("action", action, (2,), "N m").reshape(1, 2)
+        sim, book = self._sim, self._book
+        if book.active[0]:  # one step of the closed loop's body: TimeLimit's rule in seconds
+            self._loop.step(self._arm, tau)
+            terminated, truncated = bool(book.terminated[0]), bool(book.truncated[0])
+        else:  # an ended episode stepped on reports what stands, counting no more steps
+            sim.step(tau)
+            terminated, truncated = book.advance_one(0, bool(sim.diverged[0]))
         if self.render_mode is not None:
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
-        # TimeLimit's rule, in seconds of the scenario (EpisodeBook.advance, for one arm)
-        terminated, truncated = self._book.advance_one(0, bool(sim.diverged[0]))
         return self._obs.copy(), sim.reward.item(0), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
@@ -298,13 +303,20 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         self._book = EpisodeBook(1, scenario.max_episode_steps)
         self._bind()
 
-    _ROWS = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip")
+    _ROWS = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip", "_loop")
 
     def _bind(self) -> None:
         """Views of the arm's rows (the batch writes its arrays in place): no indexing per step."""
         sim = self._sim
         self._obs, self._commanded, self._applied = sim.obs[0], sim.commanded[0], sim.applied[0]
         self._tip, self._ref_tip = sim.tip[0], sim.ref_tip[0]
+        self._loop = self._loop_arrays()
+        self._arm = np.zeros(1, dtype=np.int64)
+
+    def _loop_arrays(self) -> LoopArrays:
+        """The closed loop's arrays of this arm (its episode's: renewed at each reset)."""
+        return LoopArrays(self._sim, self._book, NO_LOST_TRACKING, self._sim.diverged.copy(),
+                          NO_SUMS)  # fmt: skip
 
     # A copy (copy.deepcopy, pickle) would copy the views on their own: rebind them instead.
     def __getstate__(self) -> dict[str, Any]:
