@@ -2,28 +2,27 @@
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
-import gymnasium as gym
 import numpy as np
-from gymnasium.envs.registration import EnvSpec
 
 from dzarm.envs import validation
 from dzarm.envs.batch import ArmBatch, RewardParams
-from dzarm.envs.episodes import EpisodeBook, spec_with_length
+from dzarm.envs.episode_batch import ArmEpisodes, BatchEnv
+from dzarm.envs.episodes import EpisodeBook, initial_state_option
 from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, LoopArrays
 from dzarm.envs.observation import action_space, observation_space
-from dzarm.envs.params import FloatArray, TimeParams, TrackedReference, Truth
-from dzarm.envs.rendering import render_first_arm
+from dzarm.envs.params import FloatArray, TimeParams, TrackedReference
 from dzarm.envs.scenarios import Scenario, get_scenario
+
+__all__ = ["DeadZoneArmEnv", "initial_state_option", "resolve_scenario", "reward_option"]
 
 TRAIL_LENGTH = 400
 """Tip positions kept for the rendered trail (the last 0.2 s at 0.5 ms)."""
 
 
-class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
+class DeadZoneArmEnv(BatchEnv):
     """Joint-space tracking with a planar two-link arm whose actuators have dead-zones.
 
     ## Description
@@ -153,6 +152,9 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
+    reset_options = ("scenario", "initial_state")
+    trail_length = TRAIL_LENGTH
+    batch: ArmEpisodes
 
     def __init__(
         self,
@@ -163,7 +165,6 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         render_mode: str | None = None,
     ) -> None:
         base = resolve_scenario(scenario, control_period, substeps)
-        time = base.time
         if render_mode is not None and (
             not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
         ):
@@ -171,70 +172,11 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {validation.brief(render_mode)}"
             )
-        self.scenario = base
         self.reward_params = reward_option(reward)
-        self.render_mode = render_mode
-        self.dt = time.control_period
-        self.action_space = action_space(base.torque_limit)
-        self.observation_space = observation_space()
-
-        self._use(base)
-        self._started = False
-        self._spec: EnvSpec | None = None
-        self._trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_LENGTH)
-
-    @property
-    def max_episode_steps(self) -> int:
-        """Control steps after which the episode is truncated: the scenario's length."""
-        return self.scenario.max_episode_steps
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` set by ``gym.make``, with ``max_episode_steps`` = this env's length.
-
-        ``gym.make`` sets the spec of the env it built with no step count (the ids register
-        none: the env ends its episodes itself), so the length is filled in here, and follows
-        a ``reset(options={"scenario": ...})``.
-        """
-        return spec_with_length(self._spec, self.max_episode_steps, vector=False)
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = value
-
-    # --- Gymnasium API ---------------------------------------------------------------------
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[FloatArray, dict[str, Any]]:
-        """Draw a new episode from the scenario (see the class docstring for ``options``).
-
-        Raises:
-            ValueError: For a bad seed or option; the env is then left as it was.
-        """
-        # Check everything first: a bad argument must leave the env as it was.
-        seed = validation.seed("reset(seed=...)", seed)
-        chosen = validation.options(options, ("scenario", "initial_state"))
-        switch = self._scenario_option(chosen["scenario"]) if "scenario" in chosen else None
-        x0 = chosen.get("initial_state")
-        initial = None if x0 is None else initial_state_option(x0)
-        if switch is not None:
-            self.scenario = switch
-            self._use(switch)
-        if seed is not None:
-            # What gym.Env.reset(seed=) does, with this env's salted generator (without
-            # building Gymnasium's unsalted one first, which would be thrown away).
-            self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
-            self._np_random_seed = seed
-        sim = self._sim
-        sim.reset_arm(0, self.np_random, initial)
-        self._started = True
-        self._book.start(0)
-        self._loop = self._loop_arrays()  # a reset may allocate the noise blocks
-        if self.render_mode is not None:  # the tip trail is drawn only when rendering
-            self._trail.clear()
-            self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
-        return self._obs.copy(), self._info()
+        self.dt = base.time.control_period
+        self._adopt(ArmEpisodes(1, base, self.reward_params), observation_space(),
+                    action_space(base.torque_limit), render_mode)  # fmt: skip
+        self._bind()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         """Apply one commanded torque for one control period (see the class docstring)."""
@@ -252,19 +194,15 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
             self._trail.append((float(sim.tip[0, 0]), float(sim.tip[0, 1])))
         return self._obs.copy(), sim.reward.item(0), terminated, truncated, self._info()
 
-    def render(self) -> np.ndarray | None:
-        """Return an RGB image of the arm, its tip trail and the reference tip."""
-        return render_first_arm(self.render_mode, self._started, self._sim, list(self._trail))
-
     # --- helpers ---------------------------------------------------------------------------
 
     @property
-    def truth(self) -> Truth:
-        """The current episode's true plant (diagnostic only)."""
-        episode = self._sim.episode(0)
-        if episode is None:
-            raise RuntimeError("call reset() first")
-        return episode.truth
+    def _sim(self) -> ArmBatch:
+        return self.batch.sim
+
+    @property
+    def _book(self) -> EpisodeBook:
+        return self.batch.book
 
     @property
     def reference(self) -> TrackedReference:
@@ -275,19 +213,16 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         return episode.reference
 
     @property
-    def state(self) -> FloatArray:
-        """The true (noise-free) state [theta1, theta2, dtheta1, dtheta2] (diagnostic only)."""
-        return self._sim.state[0].copy()
-
-    @property
     def time(self) -> float:
         """Simulated time since reset [s]."""
         return float(self._sim.t[0])
 
-    def _scenario_option(self, scenario: Any) -> Scenario | None:
+    def _switch(self, chosen: dict[str, Any]) -> Scenario | None:
         """The scenario ``options["scenario"]`` switches to (None: keep this one), checked."""
-        new = get_scenario(scenario)
-        if new.name == self.scenario.name and isinstance(scenario, str):
+        if "scenario" not in chosen:
+            return None
+        new = get_scenario(chosen["scenario"])
+        if new.name == self.scenario.name and isinstance(chosen["scenario"], str):
             return None
         new = replace(new, time=self.scenario.time)
         if new.torque_limit != self.scenario.torque_limit:
@@ -298,12 +233,22 @@ class DeadZoneArmEnv(gym.Env[FloatArray, FloatArray]):
         return new
 
     def _use(self, scenario: Scenario) -> None:
-        """Simulate ``scenario`` from now on: a one-arm batch and its book."""
-        self._sim = ArmBatch(1, scenario, self.reward_params)
-        self._book = EpisodeBook(1, scenario.max_episode_steps)
+        """Simulate ``scenario`` from now on: a one-arm batch of its episodes."""
+        self.scenario = scenario
+        self.batch = ArmEpisodes(1, scenario, self.reward_params)
         self._bind()
 
-    _ROWS = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip", "_loop")
+    def _restarted(self) -> None:
+        self._loop = self._loop_arrays()  # a reset may allocate the noise blocks
+
+    def _observation(self) -> FloatArray:
+        return self._obs.copy()
+
+    def _reset_info(self) -> dict[str, Any]:
+        return self._info()
+
+    _ROWS: ClassVar[tuple[str, ...]] = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip",
+                                        "_loop")  # fmt: skip
 
     def _bind(self) -> None:
         """Views of the arm's rows (the batch writes its arrays in place): no indexing per step."""
@@ -360,18 +305,6 @@ def resolve_scenario(
             substeps=time.substeps if substeps is None else substeps,
         ),
     )
-
-
-def initial_state_option(x0: Any) -> tuple[float, float, float, float]:
-    """Validate ``reset(options={"initial_state": x0})``: 4 finite real numbers."""
-    try:
-        x = validation.float_array("options['initial_state']", x0, (4,))
-    except ValueError:
-        raise ValueError(
-            "options['initial_state'] must be 4 finite values [theta1, theta2, dtheta1, dtheta2], "
-            f"got {validation.brief(x0)}"
-        ) from None
-    return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
 
 
 def reward_option(reward: Any) -> RewardParams:

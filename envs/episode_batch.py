@@ -34,10 +34,16 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
-from dzarm.envs.arm_env import initial_state_option
 from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
-from dzarm.envs.episodes import EpisodeBook, check_hold, record_final, reset_mask, spec_with_length
-from dzarm.envs.loop import NO_SUMS, Actor, closed_loop
+from dzarm.envs.episodes import (
+    EpisodeBook,
+    check_hold,
+    initial_state_option,
+    record_final,
+    reset_mask,
+    spec_with_length,
+)
+from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, Actor, closed_loop
 from dzarm.envs.params import FloatArray, Truth
 from dzarm.envs.rendering import render_first_arm
 from dzarm.envs.scenarios import Scenario
@@ -232,6 +238,25 @@ class EpisodeBatch:
         return episode.truth
 
 
+class ArmEpisodes(EpisodeBatch):
+    """The plain arm's episodes (``dzarm/DeadZoneArm-v1``): one control step per env step.
+
+    The commanded torques are the actions, the arm's observations are the features, and an
+    episode ends on divergence or at its length (no lost tracking).
+    """
+
+    info_keys = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
+    shares_outputs = True
+
+    def __init__(self, num_arms: int, scenario: Scenario, reward: RewardParams | None = None,
+                 max_episode_steps: int | None = None) -> None:  # fmt: skip
+        super().__init__(num_arms, scenario, 1, reward, max_episode_steps, NO_LOST_TRACKING)
+
+    def features(self, obs: FloatArray) -> FloatArray:
+        """The arm's observations themselves (handed out: :attr:`shares_outputs`)."""
+        return obs
+
+
 def _masked(values: dict[str, Any], everyone: NDArray[np.bool_]) -> dict[str, Any]:
     """``values``, each entry with its all-True ``_<key>`` mask (Gymnasium's convention)."""
     info: dict[str, Any] = {}
@@ -366,6 +391,10 @@ class BatchEnv(_Adapter, gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
     vector = False
+    reset_options: ClassVar[tuple[str, ...]] = ("initial_state",)
+    """The keys ``reset(options=...)`` accepts."""
+    trail_length: ClassVar[int] = 200
+    """Tip positions kept for the rendered trail."""
 
     def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any], action: gym.Space[Any],
                render_mode: str | None) -> None:  # fmt: skip
@@ -378,7 +407,7 @@ class BatchEnv(_Adapter, gym.Env):
         self.scenario = batch.scenario
         self.observation_space, self.action_space = observation, action
         self.render_mode = render_mode
-        self._trail: deque[tuple[float, float]] = deque(maxlen=200)
+        self._trail: deque[tuple[float, float]] = deque(maxlen=self.trail_length)
         self._started = False
         self._spec: EnvSpec | None = None
 
@@ -399,25 +428,51 @@ class BatchEnv(_Adapter, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Draw a new episode (``options``: ``initial_state``).
+        """Draw a new episode (``options``: :attr:`reset_options`).
 
         Raises:
             ValueError: For a bad seed or option, before anything changes.
         """
         seed = validation.seed("reset(seed=...)", seed)
-        x0 = validation.options(options, ("initial_state",)).get("initial_state")
+        chosen = validation.options(options, self.reset_options)
+        switch = self._switch(chosen)
+        x0 = chosen.get("initial_state")
         initial = None if x0 is None else initial_state_option(x0)
+        if switch is not None:
+            self._use(switch)
         if seed is not None:
+            # What gym.Env.reset(seed=) does, with this env's salted generator (without
+            # building Gymnasium's unsalted one first, which would be thrown away).
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
             self._np_random_seed = seed
         batch = self.batch
         batch.sim.rngs[0] = self.np_random
         batch.restart(np.array([0]), [None], initial)
         self._started = True
-        if self.render_mode is not None:
+        self._restarted()
+        if self.render_mode is not None:  # the tip trail is drawn only when rendering
             self._trail.clear()
             self._trail.append((float(batch.sim.tip[0, 0]), float(batch.sim.tip[0, 1])))
-        return batch.observe()[0], self._one(batch.info(start=True))
+        return self._observation(), self._reset_info()
+
+    def _switch(self, chosen: dict[str, Any]) -> Scenario | None:
+        """The scenario the reset options switch to (None: keep this one), checked."""
+        return None
+
+    def _use(self, scenario: Scenario) -> None:
+        """Simulate ``scenario`` from now on (an env whose options can switch it)."""
+        raise NotImplementedError
+
+    def _restarted(self) -> None:
+        """After the batch restarted the episode."""
+
+    def _observation(self) -> Any:
+        """Arm 0's observation now."""
+        return self.batch.observe()[0]
+
+    def _reset_info(self) -> dict[str, Any]:
+        """Arm 0's info after a reset."""
+        return self._one(self.batch.info(start=True))
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Hold ``action`` for one agent step."""

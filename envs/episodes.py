@@ -202,3 +202,15 @@ def check_hold(hold: int, scenario: Scenario) -> int:
             f"got {hold}"
         )
     return hold
+
+
+def initial_state_option(x0: Any) -> tuple[float, float, float, float]:
+    """Validate ``reset(options={"initial_state": x0})``: 4 finite real numbers."""
+    try:
+        x = validation.float_array("options['initial_state']", x0, (4,))
+    except ValueError:
+        raise ValueError(
+            "options['initial_state'] must be 4 finite values [theta1, theta2, dtheta1, dtheta2], "
+            f"got {validation.brief(x0)}"
+        ) from None
+    return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))

@@ -32,26 +32,13 @@ import numpy as np
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
 from dzarm.envs.batch import ArmBatch, RewardParams
-from dzarm.envs.episode_batch import BatchVectorEnv, EpisodeBatch, HeldTorque
+from dzarm.envs.episode_batch import ArmEpisodes, BatchVectorEnv, HeldTorque
 from dzarm.envs.episodes import EpisodeBook
-from dzarm.envs.loop import NO_LOST_TRACKING
 from dzarm.envs.observation import action_space, observation_space
-from dzarm.envs.params import FloatArray
 from dzarm.envs.scenarios import Scenario
 
-INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
+INFO_KEYS = ArmEpisodes.info_keys
 """The per-sub-env info entries of every step (each with its ``_<key>`` mask)."""
-
-
-class _ArmBatch(EpisodeBatch):
-    """The plain arm's episodes: one control step per env step, torques as actions."""
-
-    info_keys = INFO_KEYS
-    shares_outputs = True
-
-    def features(self, obs: FloatArray) -> FloatArray:
-        """The arm's observations themselves (handed out: :attr:`shares_outputs`)."""
-        return obs
 
 
 class DeadZoneArmVectorEnv(BatchVectorEnv):
@@ -82,8 +69,7 @@ class DeadZoneArmVectorEnv(BatchVectorEnv):
         render_mode: str | None = None,
     ) -> None:
         sc = resolve_scenario(scenario, control_period, substeps)
-        batch = _ArmBatch(num_envs, sc, 1, reward_option(reward), max_episode_steps,
-                          NO_LOST_TRACKING)  # fmt: skip
+        batch = ArmEpisodes(num_envs, sc, reward_option(reward), max_episode_steps)
         self._adopt(batch, observation_space(), action_space(sc.torque_limit), render_mode)
         self.dt = sc.time.control_period
 
