@@ -520,8 +520,9 @@ def test_an_untraced_evaluation_has_the_same_metrics_bit_for_bit(tmp_path: Path)
 
 def test_the_compiled_loop_gives_the_python_loops_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
     """Untraced runs of the analytic laws and inverses go through one compiled loop per chunk
-    of steps (eval.harness._closed_loop); their metrics equal the traced Python loop's, bit for
-    bit, across divergences (arms ending mid-run), sensor-noise refills and mixed lengths."""
+    of steps (eval.compiled_loop._closed_loop, on the loop body of envs/loop.py); their metrics
+    equal the traced Python loop's, bit for bit, across divergences (arms ending mid-run),
+    sensor-noise refills and mixed lengths."""
     import dzarm.eval.harness as harness
 
     scenarios = [
