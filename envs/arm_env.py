@@ -8,9 +8,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from dzarm.envs import validation
-from dzarm.envs.batch import ArmBatch, RewardParams
+from dzarm.envs.batch import RewardParams
 from dzarm.envs.episode_batch import ArmEpisodes, BatchEnv
-from dzarm.envs.episodes import EpisodeBook, initial_state_option
+from dzarm.envs.episodes import initial_state_option
 from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, LoopArrays
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.params import FloatArray, TimeParams, TrackedReference
@@ -195,14 +195,6 @@ class DeadZoneArmEnv(BatchEnv):
         return self._obs.copy(), sim.reward.item(0), terminated, truncated, self._info()
 
     # --- helpers ---------------------------------------------------------------------------
-
-    @property
-    def _sim(self) -> ArmBatch:
-        return self.batch.sim
-
-    @property
-    def _book(self) -> EpisodeBook:
-        return self.batch.book
 
     @property
     def reference(self) -> TrackedReference:

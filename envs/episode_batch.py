@@ -291,6 +291,16 @@ class _Adapter:
         """Agent steps per episode (the last hold may be short)."""
         return self.batch.max_episode_steps
 
+    @property
+    def _sim(self) -> ArmBatch:
+        """The batch's arms."""
+        return self.batch.sim
+
+    @property
+    def _book(self) -> EpisodeBook:
+        """The batch's episode book."""
+        return self.batch.book
+
 
 class BatchVectorEnv(_Adapter, VectorEnv):
     """The N-arm Gymnasium ``VectorEnv`` over an :class:`EpisodeBatch`, SAME_STEP autoreset.

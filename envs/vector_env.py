@@ -31,9 +31,8 @@ import numpy as np
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
-from dzarm.envs.batch import ArmBatch, RewardParams
+from dzarm.envs.batch import RewardParams
 from dzarm.envs.episode_batch import ArmEpisodes, BatchVectorEnv, HeldTorque
-from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import action_space, observation_space
 from dzarm.envs.scenarios import Scenario
 
@@ -81,14 +80,6 @@ class DeadZoneArmVectorEnv(BatchVectorEnv):
     @max_episode_steps.setter
     def max_episode_steps(self, steps: int) -> None:
         self.batch.book.limit[:] = validation.integer("max_episode_steps", steps, 1)
-
-    @property
-    def _sim(self) -> ArmBatch:
-        return self.batch.sim
-
-    @property
-    def _book(self) -> EpisodeBook:
-        return self.batch.book
 
     def actor(self, actions: Any) -> HeldTorque:
         """Commanded torques ``actions`` (num_envs, 2) [N m], checked."""
