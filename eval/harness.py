@@ -8,6 +8,11 @@ and for the controllers that declare themselves ``privileged`` (the ``oracle`` a
 are told their arms' true plants after reset (``Controller.set_truths``).
 Sinks (tables, JSON, figures, recordings) consume :class:`EpisodeResult`; they never re-run
 the simulation.
+
+A run steps one :class:`~dzarm.envs.batch.ArmBatch` through the closed loop of every front end
+(:func:`dzarm.envs.loop.closed_loop`): the controllers are its actor (:mod:`dzarm.eval.groups`),
+a recorder keeps each step (:mod:`dzarm.eval.recorders`), and the paper's laws run it in
+compiled stretches over the same loop body (:mod:`dzarm.eval.compiled_loop`).
 """
 
 from __future__ import annotations
