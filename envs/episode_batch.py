@@ -146,6 +146,8 @@ class EpisodeBatch:
         """The last hold's sums (:func:`dzarm.envs.loop.settle`): reward, squared torques, steps."""
         self._final: FloatArray | None = None
         self._ended = np.zeros(self.num_arms, dtype=bool)
+        self._any_ended = False
+        self._rows = np.arange(self.num_arms, dtype=np.int64)
         self._rms = "torque_rms" in self.info_keys  # the squared torques are summed only then
 
     @property
@@ -174,6 +176,7 @@ class EpisodeBatch:
         self.book.start(mask)
         self.lost[mask] = False
         self._ended[mask] = False
+        self._any_ended = bool(self._ended.any())
         self.on_restart(mask)
 
     def detach(self) -> None:
@@ -184,7 +187,7 @@ class EpisodeBatch:
     def observe(self) -> Any:
         """The agent observation of every arm now; an ended arm's is its last step's."""
         now = self.features(self.sim.obs)
-        if self._final is None or not self._ended.any():
+        if not self._any_ended:
             return now
         return np.where(self._ended[:, None], self._final, now)
 
@@ -198,16 +201,20 @@ class EpisodeBatch:
         Returns ``(reward, terminated, truncated, info)``, ``info`` :meth:`info`.
         """
         n, book = self.num_arms, self.book
+        everyone = bool(book.active.all())
         if self.shares_outputs:
-            self.sim.detach_outputs(every_row=bool(book.active.all()))
+            self.sim.detach_outputs(every_row=everyone)
         if self._rms:
             self.sums = sums = (np.zeros(n), np.zeros((n, 2)), np.zeros(n))
         else:
             self.sums = sums = (np.zeros(n), NO_SUMS[1], NO_SUMS[2])
         self._terminated, self._truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        self._ended[:] = False
+        if self._any_ended:
+            self._ended[:] = False
+            self._any_ended = False
         closed_loop(self.sim, book, actor, self.hold, lost_tracking=self.lost_tracking,
-                    lost=self.lost, sums=sums, on_end=self._on_end)  # fmt: skip
+                    lost=self.lost, sums=sums, on_end=self._on_end,
+                    arms=self._rows if everyone else None)  # fmt: skip
         total = sums[0]
         reward = total if self.hold == 1 else total / self.hold  # x / 1 is x
         return reward, self._terminated, self._truncated, self.info()
@@ -218,6 +225,7 @@ class EpisodeBatch:
         self._terminated[gone] = book.terminated[gone]
         self._truncated[gone] = book.truncated[gone]
         self._ended[gone] = True
+        self._any_ended = True
         features = np.asarray(self.features(self.sim.obs))
         if self._final is None:
             self._final = features.copy()
@@ -238,6 +246,13 @@ class EpisodeBatch:
         return episode.truth
 
 
+SHARE_OUTPUTS_FROM = 1024
+"""Batches of the plain arm of at least this many arms hand out their own outputs
+(:attr:`EpisodeBatch.shares_outputs`); smaller ones copy them. Moving to new memory costs a
+fixed 6.5 us per step, copying grows with the arms: at 16 arms copies are the cheaper, at
+4096 the move (closed-loop vector env, 2-vCPU host)."""
+
+
 class ArmEpisodes(EpisodeBatch):
     """The plain arm's episodes (``dzarm/DeadZoneArm-v1``): one control step per env step.
 
@@ -246,15 +261,15 @@ class ArmEpisodes(EpisodeBatch):
     """
 
     info_keys = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
-    shares_outputs = True
 
     def __init__(self, num_arms: int, scenario: Scenario, reward: RewardParams | None = None,
                  max_episode_steps: int | None = None) -> None:  # fmt: skip
         super().__init__(num_arms, scenario, 1, reward, max_episode_steps, NO_LOST_TRACKING)
+        self.shares_outputs = self.num_arms >= SHARE_OUTPUTS_FROM
 
     def features(self, obs: FloatArray) -> FloatArray:
-        """The arm's observations themselves (handed out: :attr:`shares_outputs`)."""
-        return obs
+        """The arm's observations (its own array where :attr:`shares_outputs`, else a copy)."""
+        return obs if self.shares_outputs else obs.copy()
 
 
 def _masked(values: dict[str, Any], everyone: NDArray[np.bool_]) -> dict[str, Any]:

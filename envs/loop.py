@@ -169,6 +169,7 @@ def closed_loop(
     on_end: Callable[[int, NDArray[np.int64]], Any] | None = None,
     progress: Callable[[int], Any] | None = None,
     chunk: Chunk | None = None,
+    arms: NDArray[np.int64] | None = None,
 ) -> int:
     """Step the book's active arms under ``actor`` for ``steps`` control steps, or until all end.
 
@@ -188,11 +189,13 @@ def closed_loop(
             ended.
         progress: Called with the steps taken so far, after each step or chunk.
         chunk: A compiled stretch of the same loop, used instead of the Python path.
+        arms: The book's active arms (int64), if the caller knows them.
     """
     if lost is None:
         lost = np.zeros(sim.num_arms, dtype=np.bool_)
     arrays = LoopArrays(sim, book, lost_tracking, lost, sums)
-    arms = np.flatnonzero(book.active)
+    if arms is None:
+        arms = np.flatnonzero(book.active)
     everyone = len(arms) == sim.num_arms
     k = 0
     while k < steps and len(arms):
