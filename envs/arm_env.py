@@ -231,7 +231,8 @@ class DeadZoneArmEnv(BatchEnv):
         self._bind()
 
     def _restarted(self) -> None:
-        self._loop = self._loop_arrays()  # a reset may allocate the noise blocks
+        if self._loop.blocks is not self._sim._blocks:  # the reset allocated the noise blocks
+            self._loop = self._loop_arrays()
 
     def _observation(self) -> FloatArray:
         return self._obs.copy()

@@ -164,20 +164,29 @@ class EpisodeBatch:
         """The agent's observation of every arm from the arms' observations (N, 10)."""
         return obs
 
-    def on_restart(self, mask: NDArray[np.bool_]) -> None:
-        """Reset the front end's own state of the arms in ``mask`` (new episodes)."""
+    def on_restart(self, arms: int | NDArray[np.int64]) -> None:
+        """Reset the front end's own state of ``arms`` (new episodes; indices, or one)."""
 
     def restart(self, arms: NDArray[np.int64], seeds: Sequence[int | None],
                 initial_state: InitialState | None = None) -> None:  # fmt: skip
-        """Start new episodes for ``arms`` (seeding as :meth:`ArmBatch.restart`)."""
+        """Start new episodes for ``arms`` (int64 indices; seeding as :meth:`ArmBatch.restart`)."""
         self.sim.restart(arms, seeds, initial_state)
-        mask = np.zeros(self.num_arms, dtype=bool)
-        mask[arms] = True
-        self.book.start(mask)
-        self.lost[mask] = False
-        self._ended[mask] = False
-        self._any_ended = bool(self._ended.any())
-        self.on_restart(mask)
+        self._begun(arms)
+
+    def restart_first(self, rng: np.random.Generator,
+                      initial_state: InitialState | None = None) -> None:  # fmt: skip
+        """Start arm 0's new episode, drawn from ``rng`` (a single env's generator)."""
+        self.sim.reset_arm(0, rng, initial_state)
+        self._begun(0)
+
+    def _begun(self, arms: int | NDArray[np.int64]) -> None:
+        """The episodes of ``arms`` (indices, or one) have started: count them afresh."""
+        self.book.start(arms)
+        self.lost[arms] = False
+        if self._any_ended:
+            self._ended[arms] = False
+            self._any_ended = bool(self._ended.any())
+        self.on_restart(arms)
 
     def detach(self) -> None:
         """Before a reset: new memory for the outputs, if the batch hands out its own."""
@@ -471,8 +480,7 @@ class BatchEnv(_Adapter, gym.Env):
             self._np_random = ArmBatch.seeded_rng(self.scenario, seed)
             self._np_random_seed = seed
         batch = self.batch
-        batch.sim.rngs[0] = self.np_random
-        batch.restart(np.array([0]), [None], initial)
+        batch.restart_first(self.np_random, initial)
         self._started = True
         self._restarted()
         if self.render_mode is not None:  # the tip trail is drawn only when rendering

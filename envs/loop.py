@@ -124,6 +124,8 @@ class LoopArrays:
     def __init__(self, sim: ArmBatch, book: EpisodeBook, lost_limit: float,
                  lost: NDArray[np.bool_], sums: tuple[FloatArray, ...]) -> None:  # fmt: skip
         self.sim = sim
+        self.blocks = sim._blocks
+        """The batch's noise blocks these arrays hold (a reset may allocate them)."""
         self.parallel_from = batch.PARALLEL_FROM
         self.ended = np.zeros(sim.num_arms, dtype=np.bool_)
         self.book = (book.steps, book.limit, book.active, book.terminated, book.truncated)

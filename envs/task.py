@@ -171,9 +171,9 @@ class TaskBatch(EpisodeBatch):
                          tips=False)  # fmt: skip
         self.last_action = np.zeros((self.num_arms, 2))
 
-    def on_restart(self, mask: NDArray[np.bool_]) -> None:
+    def on_restart(self, arms: int | NDArray[np.int64]) -> None:
         """A new episode starts from a zero last action."""
-        self.last_action[mask] = 0.0
+        self.last_action[arms] = 0.0
 
     def features(self, obs: FloatArray) -> NDArray[np.float32]:
         """The agent observations (N, 16) (:func:`task_observation`)."""

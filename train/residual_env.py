@@ -87,8 +87,10 @@ class ResidualBatch(EpisodeBatch):
         super().__init__(num_arms, scenario, config.hold, max_episode_steps=max_episode_steps)
         self.composer = ResidualComposer(config, num_arms, self.sim.dt, scenario.torque_limit)
 
-    def on_restart(self, mask: NDArray[np.bool_]) -> None:
-        """Reset the base controller and the hold of the arms in ``mask``; their references."""
+    def on_restart(self, arms: int | NDArray[np.int64]) -> None:
+        """Reset the base controller and the hold of ``arms``; their references."""
+        mask = np.zeros(self.num_arms, dtype=bool)
+        mask[arms] = True
         self.composer.reset(mask)
         self.composer.set_reference(self.sim.plant.reference, mask)
 
