@@ -155,6 +155,7 @@ class DeadZoneArmEnv(BatchEnv):
     reset_options = ("scenario", "initial_state")
     trail_length = TRAIL_LENGTH
     batch: ArmEpisodes
+    _loop: LoopArrays
 
     def __init__(
         self,
