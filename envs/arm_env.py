@@ -135,12 +135,12 @@ class DeadZoneArmEnv(BatchEnv):
 
     ## Version History
 
-    - v1: the reward above, in [0, 1] per step (issue 14). The v0 reward,
+    - v1: the reward above, in [0, 1] per step. The v0 reward,
       ``-dt (|e|^2 / (1 mrad)^2 + 0.01 |tau / 10 N m|^2)``, was negative: a 2-step crash
       out-scored 10 s of tracking, and RL agents learned to crash. Dynamics, observation,
       action, info and episode end are unchanged; ``dzarm/DeadZoneArm-v0`` is no longer
-      registered (``gym.make`` raises Gymnasium's ``DeprecatedEnv`` naming v1). Issue 15 added
-      scenarios that draw their reference per episode (:attr:`reference`); every scenario
+      registered (``gym.make`` raises Gymnasium's ``DeprecatedEnv`` naming v1). Later v1
+      scenarios draw their reference per episode (:attr:`reference`); every scenario
       that existed before runs bit for bit as it did.
     - v0: initial release.
 

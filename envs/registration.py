@@ -3,7 +3,7 @@
 - ``dzarm/DeadZoneArm-v1``: scenario ``paper`` (any other with ``scenario=``);
 - ``dzarm/DeadZoneArm-<scenario>-v1``: one per scenario.
 
-Version 1 changed the reward (issue 14): the v0 reward was negative, so a 2-step crash
+Version 1 changed the reward: the v0 reward was negative, so a 2-step crash
 out-scored 10 s of tracking; the v1 reward is in [0, 1] per control step
 (:class:`dzarm.envs.batch.RewardParams`, docs/model.md §7). No v0 id is registered: no id
 keeps the old reward, and ``gym.make("dzarm/DeadZoneArm-v0")`` raises Gymnasium's
@@ -36,7 +36,7 @@ from gymnasium.error import DeprecatedEnv
 
 NAMESPACE = "dzarm"
 VERSION = 1
-"""The version of every ``dzarm/`` id (v1: the reward of issue 14)."""
+"""The version of every ``dzarm/`` id (v1: the reward in [0, 1] per control step)."""
 ENV_ID = f"{NAMESPACE}/DeadZoneArm-v{VERSION}"
 """The default id: scenario ``paper``."""
 

@@ -50,7 +50,7 @@ from dzarm.train.track import TrackController
 SHIPPED_POLICY = "residual.safetensors"
 """The pretrained residual policy in :mod:`dzarm.train.policies`; its recipe is beside it."""
 SHIPPED_ADZI_POLICY = "residual-adzi.safetensors"
-"""The pretrained residual on ``hinf+adzi`` (issue 15), beside :data:`SHIPPED_POLICY`."""
+"""The pretrained residual on ``hinf+adzi``, beside :data:`SHIPPED_POLICY`."""
 WEIGHTS_SUFFIX = ".safetensors"
 POLICY_FORMAT = "dzarm-residual-policy"
 POLICY_FORMAT_VERSION = 1

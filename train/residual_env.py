@@ -153,8 +153,7 @@ class ResidualEnv(BatchEnv):
     - v1: the reward is the mean of the env's v1 reward over the hold, in [0, 1]; the episode
       also ends on lost tracking; float32 spaces; a ``vector_entry_point``; ``spec`` reports
       the episode's agent steps; full ``info`` at reset. Under v0 the reward was the negative
-      v0 env reward per second of hold, floored at -1000, so ending an episode early paid
-      (issue 14).
+      v0 env reward per second of hold, floored at -1000, so ending an episode early paid.
     - v0: initial release.
 
     Args:
