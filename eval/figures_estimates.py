@@ -143,7 +143,7 @@ def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     """
     cols = [ep for ep in episodes if ep.estimates]
     rows = estimate_rows(cols)
-    end = max(float(ep.t[-1] + ep.dt) for ep in cols)
+    end = max(float(ep.t[-1] + ep.control_period) for ep in cols)
     bounds = [projection_bounds(ep.controller_info) for ep in cols]
     panels = []  # per row: values, true values, limits
     for key, k in rows:

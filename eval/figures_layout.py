@@ -61,7 +61,7 @@ def time_windows(
     zoom_seconds: float = ZOOM_SECONDS,
 ) -> list[Window]:
     """The columns of a time plot: the whole run, or first / envelope / last for a long one."""
-    end = max(float(ep.t[-1] + ep.dt) for ep in episodes)
+    end = max(float(ep.t[-1] + ep.control_period) for ep in episodes)
     if end <= zoom_after:
         return [Window(0.0, end, "")]
     width = end / ENVELOPE_BINS
@@ -80,7 +80,7 @@ def period_window(episodes: Sequence[EpisodeResult]) -> Window:
     """
     from dzarm.envs import Reference
 
-    end = max(float(ep.t[-1] + ep.dt) for ep in episodes)
+    end = max(float(ep.t[-1] + ep.control_period) for ep in episodes)
     reference = episodes[0].scenario.reference
     if isinstance(reference, Reference):
         period = 2.0 * math.pi / reference.frequency

@@ -17,6 +17,7 @@ compiled stretches over the same loop body (:mod:`dzarm.eval.compiled_loop`).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,26 +48,39 @@ from dzarm.eval.metrics import EpisodeMetrics, episode_metrics, metrics_from_mom
 from dzarm.eval.recorders import Moments, Recorder, Trace
 
 __all__ = [
-    "LOOP_CHUNK", "LOOP_ENDED", "LOOP_REFILL", "PROGRESS_EVERY", "ControllerSpec", "EpisodeResult",
-    "Evaluation", "Policy", "_CompiledLoop", "_closed_loop", "check_memory", "controller_name",
-    "evaluate", "run_batch", "run_episode", "total_steps",
-]  # fmt: skip
+    "LOOP_CHUNK",
+    "LOOP_ENDED",
+    "LOOP_REFILL",
+    "PROGRESS_EVERY",
+    "ControllerSpec",
+    "EpisodeResult",
+    "Evaluation",
+    "Policy",
+    "_CompiledLoop",
+    "_closed_loop",
+    "check_memory",
+    "controller_name",
+    "evaluate",
+    "run_batch",
+    "run_episode",
+    "total_steps",
+]
 
 
 @dataclass
 class EpisodeResult:
     """Per-step arrays and metrics of one episode.
 
-    Sample k is the state at t_k = k dt, the estimates that computed torque k, and the torque
-    held over [t_k, t_k + dt]. An untraced result (``traced`` False: ``evaluate(...,
-    traces=False)``) has its metrics only: its per-step arrays have no rows and ``estimates``
-    is empty.
+    Sample k is the state at t_k = k h (h the control period), the estimates that computed
+    torque k, and the torque held over [t_k, t_k + h]. An untraced result (``traced`` False:
+    ``evaluate(..., traces=False)``) has its metrics only: its per-step arrays have no rows
+    and ``estimates`` is empty.
 
     Attributes:
         controller: Controller name.
         scenario: The scenario (its ``name`` labels tables, figures and recordings).
         seed: Reset seed.
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         t: Sample times, (T,) [s].
         theta: True joint angles, (T, 2) [rad].
         dtheta: True joint rates, (T, 2) [rad/s].
@@ -86,7 +100,7 @@ class EpisodeResult:
     controller: str
     scenario: Scenario
     seed: int
-    dt: float
+    control_period: float
     t: FloatArray
     theta: FloatArray
     dtheta: FloatArray
@@ -107,6 +121,16 @@ class EpisodeResult:
         """Joint tracking error e = theta - theta_d, (T, 2) [rad]."""
         return self.theta - self.theta_d
 
+    @property
+    def dt(self) -> float:
+        """Deprecated name of :attr:`control_period` [s]."""
+        warnings.warn(
+            "EpisodeResult.dt is deprecated: use EpisodeResult.control_period",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.control_period
+
 
 def run_episode(
     controller: ControllerSpec,
@@ -126,8 +150,9 @@ def run_episode(
         control_period: Overrides the scenario's control period [s].
         seconds: Overrides the episode length [s].
     """
-    return run_batch([controller], scenario, [seed], control_period=control_period,
-                     seconds=seconds)[0]  # fmt: skip
+    return run_batch(
+        [controller], scenario, [seed], control_period=control_period, seconds=seconds
+    )[0]
 
 
 @dataclass(frozen=True)
@@ -181,8 +206,16 @@ def _simulate(
         if loop is not None:
             loop.set_live(book.active)
 
-    closed_loop(sim, book, actor, int(limit.max()), record=record, on_end=on_end,
-                progress=count.update, chunk=None if loop is None else loop.run)  # fmt: skip
+    closed_loop(
+        sim,
+        book,
+        actor,
+        int(limit.max()),
+        record=record,
+        on_end=on_end,
+        progress=count.update,
+        chunk=None if loop is None else loop.run,
+    )
     trace.finish(book)
     return book, diverged_at
 
@@ -190,8 +223,12 @@ def _simulate(
 class _Progress:
     """Reports the steps done, each scenario entry's as if the entries ran one after another."""
 
-    def __init__(self, part_steps: Sequence[int], running: NDArray[np.int64],
-                 progress: Callable[[int], object] | None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        part_steps: Sequence[int],
+        running: NDArray[np.int64],
+        progress: Callable[[int], object] | None,
+    ) -> None:
         self.part_steps, self.running, self.progress = part_steps, running, progress
         self.finished_steps, self.live_parts = 0, int((running > 0).sum())
         self.total = sum(s for s, c in zip(part_steps, running, strict=True) if c)
@@ -208,16 +245,21 @@ class _Progress:
     def update(self, k: int) -> None:
         """After step k - 1: report every :data:`PROGRESS_EVERY` steps, and at the end."""
         done = self.finished_steps + self.live_parts * k
-        if self.progress is not None and (done - self.reported >= PROGRESS_EVERY
-                                          or done == self.total):  # fmt: skip
+        if self.progress is not None and (
+            done - self.reported >= PROGRESS_EVERY or done == self.total
+        ):
             self.progress(done - self.reported)
             self.reported = done
 
 
 def _results(
-    jobs: Sequence[_Job], groups: Sequence[Group], sim: ArmBatch, recorder: Recorder,
-    book: EpisodeBook, diverged_at: FloatArray,
-) -> list[list[EpisodeResult]]:  # fmt: skip
+    jobs: Sequence[_Job],
+    groups: Sequence[Group],
+    sim: ArmBatch,
+    recorder: Recorder,
+    book: EpisodeBook,
+    diverged_at: FloatArray,
+) -> list[list[EpisodeResult]]:
     """The results of each controller (outer) and job (inner), from the recorder."""
     out = []
     for j, group in enumerate(groups):
@@ -231,18 +273,40 @@ def _results(
             at = float(diverged_at[i]) if hit else None
             steps = int(book.steps[i])
             if isinstance(recorder, Trace):
-                result = _traced_result(group, job, sim.dt, episode.truth, recorder, i, steps,
-                                        hit, at, _plain_copy(described))  # fmt: skip
+                result = _traced_result(
+                    group,
+                    job,
+                    sim.dt,
+                    episode.truth,
+                    recorder,
+                    i,
+                    steps,
+                    hit,
+                    at,
+                    _plain_copy(described),
+                )
             else:
                 metrics = metrics_from_moments(recorder.moments[i], steps, hit, at)
                 result = EpisodeResult(
-                    controller=group.name, scenario=job.scenario, seed=job.seed, dt=sim.dt,
-                    t=_NO_ROWS, theta=_NO_ROWS_2, dtheta=_NO_ROWS_2, theta_d=_NO_ROWS_2,
-                    torque=_NO_ROWS_2, applied_torque=_NO_ROWS_2, tip=_NO_ROWS_2,
-                    reference_tip=_NO_ROWS_2, reward=_NO_ROWS, estimates={},
-                    truth=episode.truth, metrics=metrics, controller_info=_plain_copy(described),
+                    controller=group.name,
+                    scenario=job.scenario,
+                    seed=job.seed,
+                    control_period=sim.dt,
+                    t=_NO_ROWS,
+                    theta=_NO_ROWS_2,
+                    dtheta=_NO_ROWS_2,
+                    theta_d=_NO_ROWS_2,
+                    torque=_NO_ROWS_2,
+                    applied_torque=_NO_ROWS_2,
+                    tip=_NO_ROWS_2,
+                    reference_tip=_NO_ROWS_2,
+                    reward=_NO_ROWS,
+                    estimates={},
+                    truth=episode.truth,
+                    metrics=metrics,
+                    controller_info=_plain_copy(described),
                     traced=False,
-                )  # fmt: skip
+                )
             results.append(result)
         out.append(results)
     return out
@@ -264,26 +328,54 @@ def _plain_copy(value: Any) -> Any:
 
 
 def _traced_result(
-    group: Group, job: _Job, dt: float, truth: Truth, trace: Trace, i: int, T: int,
-    hit: bool, diverged_at: float | None, described: dict[str, Any],
-) -> EpisodeResult:  # fmt: skip
+    group: Group,
+    job: _Job,
+    dt: float,
+    truth: Truth,
+    trace: Trace,
+    i: int,
+    T: int,
+    hit: bool,
+    diverged_at: float | None,
+    described: dict[str, Any],
+) -> EpisodeResult:
     """Arm i's episode, its arrays views of the trace, its metrics computed from them."""
     rows = trace.rows(i, T)
     t, theta, theta_d = trace.t[rows], trace.theta[rows], trace.theta_d[rows]
     tip = tip_position(theta, truth.arm.lengths)
     reference_tip = tip_position(theta_d, truth.arm.lengths)
-    metrics = episode_metrics(t, theta - theta_d, tip - reference_tip, trace.torque[rows],
-                              diverged=hit, diverged_at=diverged_at)  # fmt: skip
+    metrics = episode_metrics(
+        t,
+        theta - theta_d,
+        tip - reference_tip,
+        trace.torque[rows],
+        diverged=hit,
+        diverged_at=diverged_at,
+    )
     base = int(trace.offset[i] - trace.offset[group.arms.start])
-    estimates = {name: values[base : base + T].reshape(T, *group.shapes[name])
-                 for name, values in group.estimates.items()}  # fmt: skip
+    estimates = {
+        name: values[base : base + T].reshape(T, *group.shapes[name])
+        for name, values in group.estimates.items()
+    }
     return EpisodeResult(
-        controller=group.name, scenario=job.scenario, seed=job.seed, dt=dt, t=t, theta=theta,
-        dtheta=trace.dtheta[rows], theta_d=theta_d, torque=trace.torque[rows],
-        applied_torque=trace.applied[rows], tip=tip, reference_tip=reference_tip,
-        reward=trace.reward[rows], estimates=estimates, truth=truth, metrics=metrics,
+        controller=group.name,
+        scenario=job.scenario,
+        seed=job.seed,
+        control_period=dt,
+        t=t,
+        theta=theta,
+        dtheta=trace.dtheta[rows],
+        theta_d=theta_d,
+        torque=trace.torque[rows],
+        applied_torque=trace.applied[rows],
+        tip=tip,
+        reference_tip=reference_tip,
+        reward=trace.reward[rows],
+        estimates=estimates,
+        truth=truth,
+        metrics=metrics,
         controller_info=described,
-    )  # fmt: skip
+    )
 
 
 def _run_jobs(
@@ -312,8 +404,7 @@ def _run_jobs(
     for i, job in enumerate(arms):
         sim.reset_arm(i, ArmBatch.seeded_rng(job.scenario, job.seed))
     limit = np.array([job.steps for job in jobs] * len(controllers), dtype=np.int64)
-    recorder = (Trace.empty(limit) if traces
-                else Moments(limit))  # fmt: skip
+    recorder = Trace.empty(limit) if traces else Moments(limit)
     groups = _build_groups(controllers, sim, len(jobs))
     runners = _runners(groups, recorder)
     parts = np.array([job.part for job in jobs] * len(controllers), dtype=np.int64)
@@ -326,8 +417,9 @@ def _run_jobs(
 def _steps(scenario: Scenario, seconds: float | None) -> int:
     if seconds is None:
         return scenario.max_episode_steps
-    steps = round(validation.real_number("seconds", seconds, positive=True)
-                  / scenario.time.control_period)  # fmt: skip
+    steps = round(
+        validation.real_number("seconds", seconds, positive=True) / scenario.time.control_period
+    )
     if steps < 1:
         raise ValueError(f"seconds={seconds!r} is less than one control period")
     return steps
@@ -393,10 +485,11 @@ class Evaluation:
     ) -> list[EpisodeResult]:
         """Episodes filtered by controller and/or scenario name."""
         return [
-            e for e in self.episodes
+            e
+            for e in self.episodes
             if (controller is None or e.controller == controller)
             and (scenario is None or e.scenario.name == scenario)
-        ]  # fmt: skip
+        ]
 
     def require_traces(self, what: str) -> None:
         """Raise a clear error if an episode kept no per-step arrays (``traces=False``)."""
@@ -431,12 +524,14 @@ class Evaluation:
             for controller in self.controllers:
                 eps = self.select(controller, scenario)
                 if eps:
-                    rows.append({
-                        "controller": controller,
-                        "scenario": scenario,
-                        "seeds": [e.seed for e in eps],
-                        **summarize([e.metrics for e in eps]),
-                    })  # fmt: skip
+                    rows.append(
+                        {
+                            "controller": controller,
+                            "scenario": scenario,
+                            "seeds": [e.seed for e in eps],
+                            **summarize([e.metrics for e in eps]),
+                        }
+                    )
         return rows
 
 

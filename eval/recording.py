@@ -140,7 +140,7 @@ def _info_markdown(ep: EpisodeResult, sampling: str = "every control step") -> s
             "description": scenario.description,
             "episode_seconds": scenario.episode_seconds,
             "torque_limit": scenario.torque_limit,
-            "control_period": ep.dt,
+            "control_period": ep.control_period,
         },
         "truth": {
             "arm": asdict(ep.truth.arm),
@@ -181,7 +181,7 @@ def log_episode(
     """
     keep = np.arange(len(ep.t)) if keep is None else keep
     display = keep if display is None else display
-    dt = ep.dt
+    dt = ep.control_period
     theta, tip = ep.theta[display], ep.tip[display]
     l1 = ep.truth.arm.l1
     elbow = np.stack([l1 * np.cos(theta[:, 0]), l1 * np.sin(theta[:, 0])], -1)
@@ -230,13 +230,19 @@ def log_reference(rec: rr.RecordingStream, ep: EpisodeResult, keep: np.ndarray) 
     """Send the scenario's reference (tip and joint angles) under ``/<scenario>/reference``."""
     root = f"/{ep.scenario.name}/reference"
     ref_tip = ep.reference_tip[keep]
-    _send(rec, f"{root}/tip", keep, ep.dt, lambda sl: rr.Points2D.columns(positions=ref_tip[sl]))
+    _send(
+        rec,
+        f"{root}/tip",
+        keep,
+        ep.control_period,
+        lambda sl: rr.Points2D.columns(positions=ref_tip[sl]),
+    )
     rec.log(f"{root}/tip", rr.Points2D.from_fields(colors=[(0, 0, 0)], radii=[0.008]), static=True)
     _scalars(
         rec,
         f"{root}/theta_d",
         keep,
-        ep.dt,
+        ep.control_period,
         ep.theta_d[keep],
         ["θd1", "θd2"],
         [(0, 0, 0), (90, 90, 90)],
@@ -314,13 +320,17 @@ def write_recording(
                 if name not in longest or len(ep.t) > len(longest[name].t):
                     longest[name] = ep
             for ep in longest.values():
-                log_reference(rec, ep, logged_steps(len(ep.t), ep.dt, decimate, full_rate, False))
+                log_reference(
+                    rec, ep, logged_steps(len(ep.t), ep.control_period, decimate, full_rate, False)
+                )
             for i, controller in enumerate(evaluation.controllers):
                 for ep in evaluation.select(controller=controller):
-                    keep = logged_steps(len(ep.t), ep.dt, decimate, full_rate)
-                    display = logged_steps(len(ep.t), ep.dt, decimate, full_rate, edges=False)
+                    keep = logged_steps(len(ep.t), ep.control_period, decimate, full_rate)
+                    display = logged_steps(
+                        len(ep.t), ep.control_period, decimate, full_rate, edges=False
+                    )
                     base = entity_base(ep, several_seeds)
-                    note = sampling_note(ep.dt, decimate, full_rate)
+                    note = sampling_note(ep.control_period, decimate, full_rate)
                     log_episode(rec, ep, base, color_of(controller, i), keep, note, display)
                     if progress is not None:
                         progress(1)

@@ -727,7 +727,7 @@ def test_hinf_diverges_at_1khz_on_paper_and_is_flagged() -> None:
 
 def test_hinf_and_case1_run_the_whole_10s_at_2khz_on_paper(paper_2khz) -> None:
     for r in paper_2khz.values():
-        assert r.dt == 5e-4
+        assert r.control_period == 5e-4
         assert not r.metrics.diverged and r.metrics.diverged_at is None
         assert len(r.t) == 20_000
 

@@ -223,7 +223,7 @@ def test_the_period_figure_shows_the_last_reference_period(short: Evaluation) ->
 
     episodes = short.select(scenario=short.scenarios[0])
     window = period_window(episodes)
-    end = float(episodes[0].t[-1] + episodes[0].dt)
+    end = float(episodes[0].t[-1] + episodes[0].control_period)
     frequency = episodes[0].scenario.reference.frequency  # eq. 49
     assert window.stop == end
     assert window.start == pytest.approx(max(0.0, end - 2 * np.pi / frequency))
@@ -232,7 +232,7 @@ def test_the_period_figure_shows_the_last_reference_period(short: Evaluation) ->
 def test_a_long_episode_gets_zoom_panels_beside_an_envelope(
     short: Evaluation, drawn: dict[str, dict[str, Figure]]
 ) -> None:
-    end = max(ep.t[-1] + ep.dt for ep in short.episodes)
+    end = max(ep.t[-1] + ep.control_period for ep in short.episodes)
     windows = figures.time_windows(short.episodes, **ZOOM)
     assert [w.envelope for w in windows] == [False, True, False]
     assert windows[0].stop == pytest.approx(0.1) and windows[2].start == pytest.approx(end - 0.1)

@@ -54,14 +54,14 @@ def short_eval() -> Evaluation:
 def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResult) -> None:
     r = paper_hinf
     n = 20_000
-    assert r.controller == "hinf" and r.scenario.name == "paper" and r.seed == 0 and r.dt == 5e-4
+    assert r.controller == "hinf" and r.scenario.name == "paper" and r.seed == 0 and r.control_period == 5e-4
     assert r.t.shape == (n,)
     for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reference_tip"):
         assert getattr(r, name).shape == (n, 2), name
     assert r.reward.shape == (n,)
     assert set(r.estimates) == {"e_beta", "beta_a"}
     assert r.estimates["e_beta"].shape == (n, 3) and r.estimates["beta_a"].shape == (n, 2)
-    np.testing.assert_allclose(r.t, np.arange(n) * r.dt, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.t, np.arange(n) * r.control_period, rtol=0, atol=1e-9)
     np.testing.assert_allclose(r.theta_d, Reference()(r.t)[0], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(r.error, r.theta - r.theta_d)
     # the stored tips and applied torques follow from the stored state and commands
@@ -75,7 +75,7 @@ def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResul
 
 def test_metrics_match_a_recomputation_from_the_arrays(paper_hinf: EpisodeResult) -> None:
     r, m = paper_hinf, paper_hinf.metrics
-    steady = np.arange(len(r.t)) * r.dt >= STEADY_STATE_START  # t_k = k dt, exactly
+    steady = np.arange(len(r.t)) * r.control_period >= STEADY_STATE_START  # t_k = k dt, exactly
     assert steady.sum() == 16_000  # samples 4000 ... 19999, including t = 2 s
     e = r.error[steady]
     np.testing.assert_allclose(m.rms_error, np.sqrt(np.mean(e**2, axis=0)), rtol=1e-12)
@@ -94,11 +94,11 @@ def test_metrics_match_a_recomputation_from_the_arrays(paper_hinf: EpisodeResult
 def test_diverging_run_is_flagged_and_truncated_without_raising(diverging: EpisodeResult) -> None:
     r = diverging
     m = r.metrics
-    assert r.dt == 1e-3
+    assert r.control_period == 1e-3
     assert m.diverged is True and m.diverged_at is not None
     n = len(r.t)
     assert 0 < n < 10_000
-    assert m.diverged_at == pytest.approx(r.t[-1] + r.dt)  # the step that left the bounds
+    assert m.diverged_at == pytest.approx(r.t[-1] + r.control_period)  # the step that left the bounds
     for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reward"):
         assert len(getattr(r, name)) == n, name
     for value in r.estimates.values():
@@ -441,7 +441,7 @@ def _assert_same_episodes(together: Evaluation, alone: list[EpisodeResult]) -> t
         for name, values in new.estimates.items():
             assert np.array_equal(values, old.estimates[name]), (name, new.controller)
         assert repr(new.metrics) == repr(old.metrics)  # NaN-safe: errors of early divergences
-        assert new.truth == old.truth and new.dt == old.dt and new.scenario == old.scenario
+        assert new.truth == old.truth and new.control_period == old.control_period and new.scenario == old.scenario
         assert new.controller_info == old.controller_info
         diverged += new.metrics.diverged
         noisy += new.scenario.noise.active and len(new.t) > 2 * NOISE_BLOCK

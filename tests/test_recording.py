@@ -243,13 +243,13 @@ def test_default_recording_is_at_display_rate_with_full_rate_edges(tmp_path: Pat
     from dzarm.eval.recording import logged_steps
 
     ep = run_episode("case1", "paper", 0, seconds=3.0)  # 6000 steps
-    keep = logged_steps(len(ep.t), ep.dt)
+    keep = logged_steps(len(ep.t), ep.control_period)
     assert np.array_equal(keep[:1000], np.arange(1000)) and np.array_equal(
         keep[-1000:], np.arange(5000, 6000)
     )
     middle = keep[(keep >= 1000) & (keep < 5000)]
     assert np.array_equal(middle, np.arange(1000, 5000, 10))
-    display = logged_steps(len(ep.t), ep.dt, edges=False)
+    display = logged_steps(len(ep.t), ep.control_period, edges=False)
     assert np.array_equal(display, np.arange(0, 6000, 10))
     ev = Evaluation([ep], {"test": "rate"})
     cols = read_columns(write_recording(ev, tmp_path / "display.rrd"))

@@ -47,7 +47,7 @@ def _fast_pole_gain(result: EpisodeResult) -> np.ndarray:
     m = inertia(result.theta, result.truth.beta)
     kd = np.diag(np.array(g.B) + 0.5 / np.array(g.R))[None] + g.lam * m
     gain = np.array(result.truth.deadzone.mu_r) * (1.0 + result.estimates["beta_a"]) / g.kbar
-    a = result.dt * np.linalg.solve(m, gain[:, :, None] * kd)
+    a = result.control_period * np.linalg.solve(m, gain[:, :, None] * kd)
     return np.linalg.eigvals(a).real.max(axis=1)
 
 

@@ -208,7 +208,7 @@ def test_track_controller_episode_equals_the_env_episode_bit_for_bit(
             total += result.reward[k * HOLD + j]
         assert rewards[k] == total / HOLD, k
     if terminated:  # the control step where the env ended its episode
-        end = round(info["time"] / result.dt)
+        end = round(info["time"] / result.control_period)
         np.testing.assert_array_equal(x[end], states[-1])
 
 

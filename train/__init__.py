@@ -50,16 +50,16 @@ def _residual(dt: float, path: str | None) -> Controller:
     from dzarm.train.policy import load_residual_controller, shipped_policy
 
     if path is not None:
-        return load_residual_controller(path, dt=dt, name=f"residual:{path}")
+        return load_residual_controller(path, control_period=dt, name=f"residual:{path}")
     with shipped_policy() as shipped:
-        return load_residual_controller(shipped, dt=dt)
+        return load_residual_controller(shipped, control_period=dt)
 
 
 def _residual_adzi(dt: float, _: str | None) -> Controller:
     from dzarm.train.policy import SHIPPED_ADZI_POLICY, load_residual_controller, shipped_policy
 
     with shipped_policy(SHIPPED_ADZI_POLICY) as shipped:
-        return load_residual_controller(shipped, dt=dt, name="residual-adzi")
+        return load_residual_controller(shipped, control_period=dt, name="residual-adzi")
 
 
 def _track(dt: float, path: str | None) -> Controller:
@@ -69,7 +69,7 @@ def _track(dt: float, path: str | None) -> Controller:
         raise ValueError(
             "track needs a saved policy: track:PATH.safetensors (from `dzarm train --task track`)"
         )
-    return load_track_controller(path, dt=dt, name=f"track:{path}")
+    return load_track_controller(path, control_period=dt, name=f"track:{path}")
 
 
 if "residual" not in CONTROLLERS:

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from dzarm.controllers.base import control_period_argument
 from dzarm.controllers.mlp import MlpActor
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.eval.files import atomic_path, write_text
@@ -473,24 +474,28 @@ def _load_any(path: Path, want: str, trust_pickle: bool) -> tuple[Any, dict[str,
 
 def load_residual_controller(
     model_path: str | Path,
-    dt: float = DEFAULT_CONTROL_PERIOD,
+    control_period: float = DEFAULT_CONTROL_PERIOD,
     name: str = "residual",
     trust_pickle: bool = False,
+    *,
+    dt: float | None = None,
 ) -> ResidualController:
     """Load a saved residual policy and the residual settings it was trained with.
 
     Args:
         model_path: The policy weights ``.safetensors`` with its recipe ``.json`` beside it; or
             a full SB3 ``.zip`` (with its recipe), which needs trust.
-        dt: Control period [s].
+        control_period: Control period [s].
         name: The controller's display name.
         trust_pickle: Allow unpickling an SB3 ``.zip`` (runs code from the file); also
             allowed inside :func:`trusting_pickle`.
+        dt: The deprecated name of ``control_period``.
 
     Raises:
         ValueError: A missing file or recipe, an untrusted SB3 zip, or weights that do not
             match the recipe.
     """
+    control_period = control_period_argument(control_period, dt, "load_residual_controller")
     policy, recipe = _load_any(Path(model_path), "residual", trust_pickle)
     config = recipe["config"]
     residual = ResidualConfig(
@@ -499,46 +504,55 @@ def load_residual_controller(
         alpha=tuple(config["alpha"]),
         error_scale=config.get("error_scale", ERROR_SCALE),  # recipes before it: 1 mrad
     )
-    return ResidualController(policy, residual, dt=dt, name=name)
+    return ResidualController(policy, residual, control_period=control_period, name=name)
 
 
 def load_track_controller(
     model_path: str | Path,
-    dt: float = DEFAULT_CONTROL_PERIOD,
+    control_period: float = DEFAULT_CONTROL_PERIOD,
     name: str = "track",
     trust_pickle: bool = False,
+    *,
+    dt: float | None = None,
 ) -> TrackController:
     """Load a saved Track-task policy (``--task track``) as a controller, with its hold.
 
     Args:
         model_path: The policy weights ``.safetensors`` with its recipe ``.json`` beside it; or
             a full SB3 ``.zip`` (with its recipe), which needs trust.
-        dt: Control period [s].
+        control_period: Control period [s].
         name: The controller's display name.
         trust_pickle: Allow unpickling an SB3 ``.zip`` (as :func:`load_residual_controller`).
+        dt: The deprecated name of ``control_period``.
 
     Raises:
         ValueError: A missing file or recipe, a residual policy, an untrusted SB3 zip, or
             weights that do not match the recipe.
     """
+    control_period = control_period_argument(control_period, dt, "load_track_controller")
     policy, recipe = _load_any(Path(model_path), "track", trust_pickle)
-    return TrackController(policy, hold=int(recipe["config"]["hold"]), dt=dt, name=name)
+    return TrackController(
+        policy, hold=int(recipe["config"]["hold"]), control_period=control_period, name=name
+    )
 
 
 def load_controller(
     model_path: str | Path,
-    dt: float = DEFAULT_CONTROL_PERIOD,
+    control_period: float = DEFAULT_CONTROL_PERIOD,
     name: str | None = None,
     trust_pickle: bool = False,
+    *,
+    dt: float | None = None,
 ) -> ResidualController | TrackController:
     """Load a saved policy as the controller of the task its recipe names (residual or track)."""
+    control_period = control_period_argument(control_period, dt, "load_controller")
     path = Path(model_path)
     if not path.is_file():
         raise ValueError(f"no policy at {path}; train one with `dzarm train`")
     task = recipe_task(_read_recipe(path), str(recipe_path(path)))
     if task == "track":
-        return load_track_controller(path, dt, name or "track", trust_pickle)
-    return load_residual_controller(path, dt, name or "residual", trust_pickle)
+        return load_track_controller(path, control_period, name or "track", trust_pickle)
+    return load_residual_controller(path, control_period, name or "residual", trust_pickle)
 
 
 def main(argv: list[str] | None = None) -> int:

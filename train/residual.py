@@ -36,9 +36,10 @@ from dzarm.controllers import (
     make_controller,
     parse_spec,
 )
-from dzarm.controllers.base import FloatArray
+from dzarm.controllers.base import control_period_argument
 from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import Reference, validation
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.dynamics import regressor
 from dzarm.envs.episode_batch import DEFAULT_HOLD
 from dzarm.envs.observation import split
@@ -163,7 +164,7 @@ class ResidualComposer:
     Args:
         config: Residual settings.
         num_arms: Batch size.
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         torque_limit: Saturation per joint [N m].
     """
 
@@ -243,16 +244,22 @@ class ResidualController(Controller):
     Args:
         policy: An SB3 model (or any object with ``predict``) trained on the residual env.
         config: The residual settings it was trained with.
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         torque_limit: Saturation per joint [N m].
         name: Registry name.
     """
 
-    def __init__(self, policy: Any, config: ResidualConfig | None = None,
-                 dt: float = DEFAULT_CONTROL_PERIOD,
-                 torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
-                 name: str = "residual") -> None:  # fmt: skip
-        super().__init__(dt)
+    def __init__(
+        self,
+        policy: Any,
+        config: ResidualConfig | None = None,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
+        torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
+        name: str = "residual",
+        *,
+        dt: float | None = None,
+    ) -> None:
+        super().__init__(control_period_argument(control_period, dt, "ResidualController"))
         self.policy = policy
         self.config = config or ResidualConfig()
         self.torque_limit = torque_limit

@@ -152,7 +152,7 @@ def _evaluate(cell: Cell, model: Path) -> dict[str, Any]:
     episodes = []
     for scenario in scenarios:
         dt = resolve_scenario(scenario).time.control_period
-        policy = load_controller(model, dt=dt, name=task)
+        policy = load_controller(model, control_period=dt, name=task)
         episodes += run_batch(
             [policy, reference], scenario, seeds, seconds=cell.evaluation.seconds, traces=False
         )

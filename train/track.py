@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from dzarm.controllers import Controller
-from dzarm.controllers.base import FloatArray
+from dzarm.controllers.base import control_period_argument
 from dzarm.controllers.mlp import MlpActor
 from dzarm.envs import validation
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
 from dzarm.envs.task import DEFAULT_HOLD, TASK_TORQUE_LIMIT, TRACK_ID, task_observation
 from dzarm.train.actor import deterministic_actor, policy_actions
@@ -43,7 +44,7 @@ class TrackController(Controller):
             from a copy of its weights taken at ``reset``
             (:func:`dzarm.train.actor.deterministic_actor`).
         hold: Control steps an action is held (the task's ``hold`` it was trained with).
-        dt: Control period [s].
+        control_period: Control period [s] (``dt``: its deprecated name).
         name: Registry name.
     """
 
@@ -51,10 +52,12 @@ class TrackController(Controller):
         self,
         policy: Any,
         hold: int = DEFAULT_HOLD,
-        dt: float = DEFAULT_CONTROL_PERIOD,
+        control_period: float = DEFAULT_CONTROL_PERIOD,
         name: str = TRACK_CONTROLLER,
+        *,
+        dt: float | None = None,
     ) -> None:
-        super().__init__(dt)
+        super().__init__(control_period_argument(control_period, dt, "TrackController"))
         self.policy = policy
         self.hold = validation.integer("hold", hold, 1, 100_000)
         self.name = name
