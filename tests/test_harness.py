@@ -54,7 +54,8 @@ def short_eval() -> Evaluation:
 def test_episode_arrays_have_consistent_length_and_time(paper_hinf: EpisodeResult) -> None:
     r = paper_hinf
     n = 20_000
-    assert r.controller == "hinf" and r.scenario.name == "paper" and r.seed == 0 and r.control_period == 5e-4
+    assert r.controller == "hinf" and r.scenario.name == "paper" and r.seed == 0
+    assert r.control_period == 5e-4
     assert r.t.shape == (n,)
     for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reference_tip"):
         assert getattr(r, name).shape == (n, 2), name
@@ -98,7 +99,8 @@ def test_diverging_run_is_flagged_and_truncated_without_raising(diverging: Episo
     assert m.diverged is True and m.diverged_at is not None
     n = len(r.t)
     assert 0 < n < 10_000
-    assert m.diverged_at == pytest.approx(r.t[-1] + r.control_period)  # the step that left the bounds
+    # the step that left the bounds
+    assert m.diverged_at == pytest.approx(r.t[-1] + r.control_period)
     for name in ("theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reward"):
         assert len(getattr(r, name)) == n, name
     for value in r.estimates.values():
@@ -441,7 +443,8 @@ def _assert_same_episodes(together: Evaluation, alone: list[EpisodeResult]) -> t
         for name, values in new.estimates.items():
             assert np.array_equal(values, old.estimates[name]), (name, new.controller)
         assert repr(new.metrics) == repr(old.metrics)  # NaN-safe: errors of early divergences
-        assert new.truth == old.truth and new.control_period == old.control_period and new.scenario == old.scenario
+        assert new.truth == old.truth and new.scenario == old.scenario
+        assert new.control_period == old.control_period
         assert new.controller_info == old.controller_info
         diverged += new.metrics.diverged
         noisy += new.scenario.noise.active and len(new.t) > 2 * NOISE_BLOCK
