@@ -1,13 +1,8 @@
 """The batched simulator shared by the single env, the vector env and the harness.
 
-``step_kernel`` advances N independent arms by one control period: saturation, dead-zone
-(eq. 10), disturbance, RK4 under zero-order hold, the reference (eq. 49 or another of the
-family of docs/model.md §2), the observation,
-the reward and the divergence test. It is compiled once with numba and calls the element-wise
-formulas of :mod:`dzarm.envs.dynamics`, so there is a single implementation of the physics.
-
-:class:`PlantBatch` packs the per-arm episode constants into contiguous arrays;
-:class:`ArmBatch` owns N episodes (state, random generators, noise) and steps them.
+:class:`ArmBatch` owns N episodes (state, random generators, noise) and steps them with the
+compiled step of :mod:`dzarm.envs.kernels`; :class:`PlantBatch` holds the per-arm episode
+constants, one row per arm, laid out by the declared schema (:mod:`dzarm.envs.parts`).
 """
 
 from __future__ import annotations
@@ -17,47 +12,42 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
-from numba.extending import register_jitable
 from numpy.typing import NDArray
 
-from dzarm.envs.compiled import kernel
-from dzarm.envs.dynamics import (
-    SINE_REFERENCE,
-    TRAJECTORY_WIDTH,
-    cached_trig_terms,
-    dead_zone_terms,
-    disturbance_terms,
-    rk4_terms,
-    rk4_trig_terms,
-    tip_terms,
-    tip_trig_terms,
-    trajectory_scale_terms,
-    trajectory_terms,
+from dzarm.envs.kernels import (
+    DTHETA_BOUND,
+    LINK_FLAGS,
+    LINK_STAMP,
+    LINK_WIDTH,
+    NOISE_BLOCK,
+    SHARED_WIDTH,
+    THETA_BOUND,
+    UNKNOWN_LINK,
+    ArmState,
+    StepOutputs,
+    StepSetup,
+    Twins,
+    chain_kernel,
+    noise_block_spent,
+    start_kernel,
+    step_kernels,
 )
-from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, OBS_DIM, THETA, THETA_D
+from dzarm.envs.observation import OBS_DIM, THETA_D
 from dzarm.envs.params import TrackedReference, Truth
-from dzarm.envs.scenarios import (
-    DTHETA_OFF,
-    NOISE_SCALE,
-    REFERENCE_BLOCKS,
-    REFERENCE_CHOICE,
-    THETA_OFF,
-    EpisodeSampler,
-    EpisodeSpec,
-    Scenario,
-)
+from dzarm.envs.parts import plant_layout
+from dzarm.envs.sampling import EpisodeSampler
+from dzarm.envs.scenarios import EpisodeSpec, Scenario
 from dzarm.envs.validation import brief, integer, real_number, seed_list
+
+__all__ = [
+    "DTHETA_BOUND", "LOST_TRACKING", "MAX_ARMS", "NOISE_BLOCK", "PARALLEL_FROM", "STEP_OUTPUTS",
+    "THETA_BOUND", "ArmBatch", "PlantBatch", "RewardParams", "chain_kernel", "expand_seeds",
+    "lost_tracking_reward", "noise_block_spent", "start_kernel",
+]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
 
-THETA_BOUND = 2.0 * np.pi
-"""|theta_i| above this [rad] counts as divergence (every registered reference stays within
-1.8 rad: tests/test_references.py)."""
-DTHETA_BOUND = 50.0
-"""|dtheta_i| above this [rad/s] counts as divergence (eq. 49 peaks at 7.2 rad/s, the other
-registered references below it)."""
 MAX_ARMS = 2**18
 """Most arms of one batch (``num_envs``): 262,144. Peak memory per arm, measured at N = 65,536
 after a reset and a step: 3.4 kB for ``DeadZoneArm-v1``'s vector env, 14 kB for the Track
@@ -114,72 +104,46 @@ class RewardParams:
         return np.array([1.0 / s**2 for s in self.error_scales])
 
 
-# Columns of PlantBatch.packed: one row of per-arm episode constants (the kernels read these).
-BETA, LENGTHS, DEADZONE, DISTURBANCE, REFERENCE, TORQUE_LIMIT, NOISE_STD = 0, 3, 5, 13, 25, 28, 30
-REFERENCE_KIND, TRAJECTORY = 34, 35
-PLANT_WIDTH = TRAJECTORY + TRAJECTORY_WIDTH
-_PLANT_COLUMNS = {"beta": (BETA, (3,)), "lengths": (LENGTHS, (2,)),
-                  "deadzone": (DEADZONE, (4, 2)), "disturbance": (DISTURBANCE, (4, 3)),
-                  "reference": (REFERENCE, (3,)), "torque_limit": (TORQUE_LIMIT, (2,)),
-                  "noise_std": (NOISE_STD, (4,)), "reference_kind": (REFERENCE_KIND, ()),
-                  "trajectory": (TRAJECTORY, (TRAJECTORY_WIDTH,))}  # fmt: skip
-
-
-@dataclass
 class PlantBatch:
-    """Per-arm constants of N episodes, with a leading N axis.
+    """Per-arm constants of N episodes: one contiguous (N, W) float64 array, :attr:`packed`.
 
-    The fields are views into one contiguous (N, 55) float64 array, :attr:`packed` (arm i's
-    constants are its row i, columns :data:`BETA` ... :data:`TRAJECTORY`), which is what the
-    kernels read and what a reset writes in one go. Arrays given to the constructor are
-    copied in.
+    Arm i's constants are its row i, laid out by :func:`dzarm.envs.parts.plant_layout` (the
+    parts' declared parameters, in order); each field is a view of its columns with a
+    leading N axis: ``beta`` (N, 3) [kg m^2], ``lengths`` (N, 2) [m], ``disturbance`` (N, 4, 3)
+    (``Disturbance.as_array``), ``noise_std`` (N, 4), ``reference`` (N, 3) the reference's
+    scale row [A1, A2, w] (what controllers are given), ``reference_kind`` (N,),
+    ``trajectory`` (N, TRAJECTORY_WIDTH), then one field per actuator element:
+    ``torque_limit`` (N, 2) [N m], ``deadzone`` (N, 4, 2) (rows b_r, b_l, mu_r, mu_l), ...
+    The table of docs/model.md lists them (:func:`dzarm.envs.parts.model_table`).
 
-    Attributes:
-        beta: True base parameters, (N, 3) [kg m^2].
-        lengths: Link lengths, (N, 2) [m].
-        deadzone: Packed dead-zones (rows b_r, b_l, mu_r, mu_l), (N, 4, 2).
-        disturbance: Packed disturbances (see ``Disturbance.as_array``), (N, 4, 3).
-        reference: The reference's scale row, (N, 3): [A1, A2, w], eq. 49's amplitudes and
-            frequency, else a bound on |theta_d_j| and a characteristic angular frequency
-            (:func:`dzarm.envs.dynamics.trajectory_scale_terms`); what controllers are given.
-        torque_limit: Saturation per joint, (N, 2) [N m].
-        noise_std: Measurement noise std, (N, 4): [theta1, theta2, dtheta1, dtheta2].
-        reference_kind: The reference's kind (:data:`dzarm.envs.dynamics.SINE_REFERENCE`, ...),
-            (N,).
-        trajectory: The reference's parameter row (its ``as_row()``), (N, TRAJECTORY_WIDTH).
+    Args:
+        num_arms: N.
+        fields: Initial values by field name (copied in); the others are zeros.
     """
 
-    beta: FloatArray
-    lengths: FloatArray
-    deadzone: FloatArray
-    disturbance: FloatArray
-    reference: FloatArray
-    torque_limit: FloatArray
-    noise_std: FloatArray
-    reference_kind: FloatArray
-    trajectory: FloatArray
-
-    def __post_init__(self) -> None:
-        values = {name: getattr(self, name) for name in _PLANT_COLUMNS}
-        self._bind(np.zeros((len(self.beta), PLANT_WIDTH)))
-        for name, value in values.items():
+    def __init__(self, num_arms: int, **fields: Any) -> None:
+        self.layout = plant_layout()
+        self._bind(np.zeros((num_arms, self.layout.width)))
+        for name, value in fields.items():
             getattr(self, name)[...] = value
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The field names, in row order."""
+        return tuple(self.layout.fields)
 
     @staticmethod
     def columns(name: str) -> slice:
         """The columns of :attr:`packed` that hold field ``name`` (a ValueError if none)."""
-        if name not in _PLANT_COLUMNS:
-            raise ValueError(f"no plant field {name!r}; the fields are {', '.join(_PLANT_COLUMNS)}")
-        start, shape = _PLANT_COLUMNS[name]
-        return slice(start, start + int(np.prod(shape)))
+        return plant_layout().field_columns(name)
 
     def _bind(self, packed: FloatArray, locked: bool = False) -> None:
         """Make every field a view of ``packed``, and :attr:`bits` its int64 view."""
         self.packed = packed
         self.locked = locked
         n = len(packed)
-        for name, (_, shape) in _PLANT_COLUMNS.items():
-            view = packed[:, self.columns(name)].reshape(n, *shape)
+        for name, (_, shape) in self.layout.fields.items():
+            view = packed[:, self.layout.field_columns(name)].reshape(n, *shape)
             assert np.shares_memory(view, packed)
             view.flags.writeable = not locked
             setattr(self, name, view)
@@ -200,17 +164,13 @@ class PlantBatch:
         return {"packed": self.packed, "locked": self.locked}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        self.layout = plant_layout()
         self._bind(state["packed"], state.get("locked", False))
 
     @classmethod
     def empty(cls, n: int) -> PlantBatch:
         """Allocate a batch of ``n`` arms (values to be set with :meth:`set`)."""
-        return cls(
-            beta=np.zeros((n, 3)), lengths=np.zeros((n, 2)), deadzone=np.zeros((n, 4, 2)),
-            disturbance=np.zeros((n, 4, 3)), reference=np.zeros((n, 3)),
-            torque_limit=np.zeros((n, 2)), noise_std=np.zeros((n, 4)),
-            reference_kind=np.zeros(n), trajectory=np.zeros((n, TRAJECTORY_WIDTH)),
-        )  # fmt: skip
+        return cls(n)
 
     def set(
         self,
@@ -220,7 +180,7 @@ class PlantBatch:
         torque_limit: Sequence[float],
         noise_std: Sequence[float],
     ) -> None:
-        """Write arm ``i``'s episode constants in place."""
+        """Write arm ``i``'s episode constants in place, from the episode's dataclasses."""
         self.beta[i] = truth.beta
         self.lengths[i] = truth.arm.lengths
         self.deadzone[i] = truth.deadzone.as_array()
@@ -230,236 +190,19 @@ class PlantBatch:
         self.reference[i] = reference.scale
         self.torque_limit[i] = torque_limit
         self.noise_std[i] = noise_std
+        for name, values in truth.elements:
+            for param, value in values:
+                self.packed[i, self.layout.columns(f"{name}.{param}")] = value
 
 
-@register_jitable
-def observe_reference(i, t, plant, obs):
-    """Fill arm i's theta_d, dtheta_d and ddtheta_d at its time ``t[i]``."""
-    kind = plant[i, REFERENCE_KIND]
-    if kind == SINE_REFERENCE:
-        w = plant[i, REFERENCE + 2]
-        sin, cos = np.sin(w * t[i]), np.cos(w * t[i])  # eq. 49, shared by both joints
-        for j in range(2):
-            a = plant[i, REFERENCE + j]  # the products of reference_terms, in its order
-            qd, dqd, ddqd = a * sin, a * w * cos, -a * w * w * sin
-            obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
-    else:  # the rest of the family (docs/model.md §2)
-        row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
-        for j in range(2):
-            qd, dqd, ddqd = trajectory_terms(kind, t[i], row, j)
-            obs[i, THETA_D + j], obs[i, DTHETA_D + j], obs[i, DDTHETA_D + j] = qd, dqd, ddqd
-
-
-@register_jitable
-def observe_state(i, state, noise, obs):
-    """Fill arm i's measured theta and dtheta (its true state plus its noise sample)."""
-    for j in range(2):
-        obs[i, THETA + j] = state[i, j] + noise[i, j]
-        obs[i, DTHETA + j] = state[i, 2 + j] + noise[i, 2 + j]
-
-
-@register_jitable
-def observe_arm(i, state, t, plant, noise, obs):
-    """Fill arm i's observation (layout of :mod:`dzarm.envs.observation`)."""
-    observe_reference(i, t, plant, obs)
-    observe_state(i, state, noise, obs)
-
-
-@register_jitable
-def same_columns(bits, i, p, start, stop):
-    """Arms i and p have bit-for-bit equal plant columns [start, stop) (``bits``: int64 view)."""
-    for c in range(start, stop):
-        if bits[i, c] != bits[p, c]:
-            return False
-    return True
-
-
-@register_jitable
-def same_reference(bits, plant, i, p):
-    """Arms i and p have bit-for-bit the reference :func:`observe_reference` reads.
-
-    Its kind, then a sine's scale row or another kind's parameter row: a sine arm's unread
-    trajectory row is not compared, and its memory not touched.
-    """
-    if bits[i, REFERENCE_KIND] != bits[p, REFERENCE_KIND]:
-        return False
-    if plant[i, REFERENCE_KIND] == SINE_REFERENCE:
-        return same_columns(bits, i, p, REFERENCE, REFERENCE + 3)
-    return same_columns(bits, i, p, TRAJECTORY, PLANT_WIDTH)
-
-
-LINK_STAMP, LINK_EPISODE, LINK_SEEN, LINK_FLAGS, LINK_WIDTH = 0, 1, 2, 3, 4
-"""Columns of :class:`ArmBatch`'s (N, LINK_WIDTH) int64 record of each arm's link to its twin:
-the step kernel call it was last stepped in, its episode count (a reset adds one), the twin's
-episode count when :data:`LINK_FLAGS` were found, and those flags (``SAME_*``; -1: unknown)."""
-SAME_DISTURBANCE, SAME_REFERENCE, SAME_LENGTHS = 1, 2, 4
-"""Bits of an arm's link flags: its plant columns that :func:`_step_arms` reads for d(t), the
-reference and the reference tip are bit-for-bit its twin's (:func:`twin_flags`)."""
-UNKNOWN_LINK = -1
-
-
-@register_jitable
-def twin_flags(bits, plant, i, p):
-    """The ``SAME_*`` bits of arms i and p: which of their time-only terms are equal."""
-    flags = 0
-    if same_columns(bits, i, p, DISTURBANCE, DISTURBANCE + 12):
-        flags |= SAME_DISTURBANCE
-    if same_reference(bits, plant, i, p):
-        flags |= SAME_REFERENCE
-    if same_columns(bits, i, p, LENGTHS, LENGTHS + 2):
-        flags |= SAME_LENGTHS
-    return flags
-
-
-SHARED_T, SHARED_D, SHARED_REF, SHARED_WIDTH = 0, 1, 3, 9
-"""Columns of :class:`ArmBatch`'s scratch of each arm's time-only terms, which its twin may
-reuse (see :func:`_step_arms`): the step's start time, d(t) of each joint, then (theta_d,
-dtheta_d, ddtheta_d) of each joint."""
-
-
-@register_jitable
-def reference_tip_arm(i, obs, plant, ref_tip):
-    """Arm i's reference tip [m], from the theta_d of its observation."""
-    ref_tip[i, 0], ref_tip[i, 1] = tip_terms(
-        obs[i, THETA_D], obs[i, THETA_D + 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
-    )
-
-
-def _step_arms(
-    arms, action, sweep, state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares,
-    torque_scale, torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward,
-    diverged, twin, bits, links, shared,
-):  # fmt: skip
-    """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
-
-    Arrays have a leading N axis; only the rows in ``arms`` are read or written, so the other
-    arms are frozen. ``state`` (N, 4) and ``t`` (N,) are updated in place. ``action`` (N, 2)
-    is the commanded torque; ``plant`` is :attr:`PlantBatch.packed` (N, 34). Sensor noise: an
-    arm with a nonzero noise std reads its standard normals ``blocks[i, cursor[i]]``
-    (N, NOISE_BLOCK, 4), scaled into ``noise``, and advances its ``cursor`` (the caller
-    refills used-up blocks first); the others get zeros. Outputs:
-    ``commanded`` (saturated torque), ``applied`` (after the dead-zone), ``obs`` (N, 10),
-    ``tip`` and ``ref_tip`` (N, 2) [m] (only if ``tips``), ``reward`` (N,), ``diverged`` (N,)
-    bool. ``trig`` (N, 3) caches ``[theta2, cos theta2, sin theta2]`` of the state from the
-    tip for the next step's first RK4 stage; it is keyed by the value of theta2, so a state
-    written elsewhere (a reset) just misses it.
-
-    Time-only terms are computed once per group of arms that share them. Arm i may copy, from
-    its ``twin[i]`` = p (an earlier arm, or -1), the disturbance d(t), the reference and the
-    reference tip, if p was stepped by this call (its ``links[p, LINK_STAMP] == sweep``) from
-    the same time and the plant columns those terms read are bit-for-bit equal (``bits``, an
-    int64 view of ``plant``). The copy is then exactly what arm i would compute: the harness
-    points the arms of one episode under different controllers at each other, the vector env
-    each arm at the one before it (arms of a scenario that fixes its draws, in lockstep).
-    ``shared`` (N, SHARED_WIDTH) holds each arm's terms of this call. Plant rows change only at
-    a reset, so the columns are compared once per pair of episodes, not per step: ``links``
-    (N, LINK_WIDTH) keeps the result (:data:`LINK_FLAGS`) with the twin's episode count it
-    holds for; a reset of arm i (:func:`start_kernel`) makes it unknown.
-    """
-    h = dt / substeps
-    for m in numba.prange(arms.shape[0]):
-        i = arms[m]
-        p = twin[i]
-        flags = 0  # what arm i takes from p on this step (SAME_* bits)
-        if p >= 0 and links[p, LINK_STAMP] == sweep and shared[p, SHARED_T] == t[i]:
-            flags = links[i, LINK_FLAGS]
-            if flags == UNKNOWN_LINK or links[i, LINK_SEEN] != links[p, LINK_EPISODE]:
-                flags = twin_flags(bits, plant, i, p)
-                links[i, LINK_FLAGS], links[i, LINK_SEEN] = flags, links[p, LINK_EPISODE]
-        share_d = (flags & SAME_DISTURBANCE) != 0
-        share_r = (flags & SAME_REFERENCE) != 0
-        shared[i, SHARED_T], links[i, LINK_STAMP] = t[i], sweep
-        std = plant[i, NOISE_STD : NOISE_STD + 4]
-        if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
-            c = cursor[i]
-            for j in range(4):
-                noise[i, j] = blocks[i, c, j] * std[j]
-            cursor[i] = c + 1
-        else:
-            for j in range(4):
-                noise[i, j] = 0.0
-        u1 = u2 = 0.0
-        dz, d = DEADZONE, DISTURBANCE  # (4, 2) and (4, 3) blocks, row-major
-        for j in range(2):
-            limit = plant[i, TORQUE_LIMIT + j]
-            tau = min(max(action[i, j], -limit), limit)
-            commanded[i, j] = tau
-            applied[i, j] = dead_zone_terms(
-                tau, plant[i, dz + j], plant[i, dz + 2 + j], plant[i, dz + 4 + j],
-                plant[i, dz + 6 + j],
-            )  # fmt: skip
-            u = applied[i, j]
-            if plant[i, d + j] != 0.0 or plant[i, d + 6 + j] != 0.0:  # else d(t) is exactly 0
-                if share_d:
-                    dist = shared[p, SHARED_D + j]
-                else:
-                    dist = disturbance_terms(
-                        t[i], plant[i, d + j], plant[i, d + 3 + j], plant[i, d + 2],
-                        plant[i, d + 5], plant[i, d + 6 + j], plant[i, d + 9 + j], plant[i, d + 8],
-                    )  # fmt: skip
-                shared[i, SHARED_D + j] = dist
-                u += dist
-            if j == 0:
-                u1 = u
-            else:
-                u2 = u
-        q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
-        a1, a2, a3 = plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2]
-        cos2, sin2 = cached_trig_terms(trig, i, q2)
-        q1, q2, dq1, dq2 = rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, cos2, sin2)
-        for _ in range(substeps - 1):
-            q1, q2, dq1, dq2 = rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h)
-        state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
-        t[i] += dt
-        ref = SHARED_REF
-        if share_r:
-            for j in range(2):
-                obs[i, THETA_D + j] = shared[p, ref + 3 * j]
-                obs[i, DTHETA_D + j] = shared[p, ref + 3 * j + 1]
-                obs[i, DDTHETA_D + j] = shared[p, ref + 3 * j + 2]
-        else:
-            observe_reference(i, t, plant, obs)
-        for j in range(2):
-            shared[i, ref + 3 * j] = obs[i, THETA_D + j]
-            shared[i, ref + 3 * j + 1] = obs[i, DTHETA_D + j]
-            shared[i, ref + 3 * j + 2] = obs[i, DDTHETA_D + j]
-        observe_state(i, state, noise, obs)
-        if tips:
-            cos2, sin2 = np.cos(q2), np.sin(q2)
-            trig[i, 0], trig[i, 1], trig[i, 2] = q2, cos2, sin2
-            tip[i, 0], tip[i, 1] = tip_trig_terms(
-                np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
-            )
-            if share_r and (flags & SAME_LENGTHS) != 0:
-                ref_tip[i, 0], ref_tip[i, 1] = ref_tip[p, 0], ref_tip[p, 1]
-            else:
-                reference_tip_arm(i, obs, plant, ref_tip)
-        e_sq = u_sq = 0.0
-        for j in range(2):
-            e = state[i, j] - obs[i, THETA_D + j]  # true error
-            tn = commanded[i, j] / torque_scale
-            e_sq += 0.5 * e * e
-            u_sq += 0.5 * tn * tn
-        tolerance = 0.0
-        for k in range(inverse_squares.shape[0]):
-            tolerance += 1.0 / (1.0 + e_sq * inverse_squares[k])
-        r = tolerance / inverse_squares.shape[0] * (1.0 - torque_weight * min(u_sq, 1.0))
-        bad = False
-        for j in range(4):
-            x = state[i, j]
-            bound = THETA_BOUND if j < 2 else DTHETA_BOUND
-            if not (abs(x) <= bound):  # also catches NaN
-                bad = True
-        diverged[i] = bad
-        reward[i] = r if r >= 0.0 else 0.0  # a NaN state earns 0
-
-
-# error_model="numpy": a division by zero gives inf / NaN (which the divergence check flags)
-# instead of a Python exception, and drops a branch per division (8% faster here).
-step_kernel = kernel(error_model="numpy")(_step_arms)
-"""The fused step, one thread (every arm is independent, so results do not depend on it)."""
-step_kernel_parallel = kernel("parallel", parallel=True, error_model="numpy")(_step_arms)
-"""The same step over the machine's cores, for large batches."""
+def __getattr__(name: str) -> Any:
+    """``step_kernel`` and ``step_kernel_parallel``: the step of the actuator chain, built at
+    the first use (:func:`dzarm.envs.kernels.step_kernels`; that freezes the chain)."""
+    if name == "step_kernel":
+        return step_kernels()[0]
+    if name == "step_kernel_parallel":
+        return step_kernels()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _parallel_from(raw: str) -> int | None:
@@ -480,96 +223,6 @@ kernel was slower than the serial one at every N tried from 1,024 to 16,384 (REA
 "Benchmarks")."""
 
 
-@register_jitable
-def start_reference(i, v, consts, plant):
-    """Write episode ``v``'s reference into arm i's plant row.
-
-    That is the option its choice uniform picks: the option's kind, its parameter row from
-    ``v`` and its scale row (:func:`dzarm.envs.dynamics.trajectory_scale_terms`).
-    """
-    table = PLANT_WIDTH + 26  # the options' [threshold, kind] (EpisodeSampler.consts)
-    count = int(consts[table - 2])
-    option = 0
-    while option < count - 1 and not v[REFERENCE_CHOICE] < consts[table + 2 * option]:
-        option += 1
-    kind = consts[table + 2 * option + 1]
-    start = REFERENCE_BLOCKS + option * TRAJECTORY_WIDTH
-    plant[i, REFERENCE_KIND] = kind
-    for c in range(TRAJECTORY_WIDTH):
-        plant[i, TRAJECTORY + c] = v[start + c]
-    row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
-    a1, a2, w = trajectory_scale_terms(kind, row)
-    plant[i, REFERENCE], plant[i, REFERENCE + 1], plant[i, REFERENCE + 2] = a1, a2, w
-
-
-@kernel()
-def start_kernel(i, v, beta, consts, x0, override, noisy, plant, quads, pairs, t, reward, obs,
-                 diverged, cursor, links, blocks):  # fmt: skip
-    """Write episode ``v`` (an :class:`dzarm.envs.scenarios.EpisodeSampler` vector) into arm i.
-
-    The batch's arrays of one shape come stacked: ``quads`` (state, noise) and ``pairs``
-    (commanded, applied, tip, ref_tip). Numba unboxes each array argument on every call, the
-    largest cost of a reset.
-
-    ``consts`` is the sampler's :attr:`~dzarm.envs.scenarios.EpisodeSampler.consts`; ``beta``
-    the episode's true base parameters; ``x0`` replaces the drawn initial state when
-    ``override``. When ``noisy``, ``blocks[i]`` already holds the arm's first noise block.
-    Sets the plant row (the arithmetic of ``PlantBatch.set`` on the sampled dataclasses), the
-    state (on the episode's reference at t = 0, or at rest on it, plus the drawn offsets),
-    t = 0, zero torques, reward and flags, and observes the initial state. Counts the episode in
-    ``links`` (the twin links of :func:`_step_arms`: arm i's own is now unknown, and its
-    followers see the new count).
-    """
-    state, noise = quads[0], quads[1]
-    commanded, applied, tip, ref_tip = pairs[0], pairs[1], pairs[2], pairs[3]
-    for c in range(PLANT_WIDTH):
-        plant[i, c] = consts[c]
-    for c in range(3):
-        plant[i, BETA + c] = beta[c]
-    nominal = PLANT_WIDTH  # nominal b_r, b_l, mu_r, mu_l, amplitudes, stds, flags, x0, options
-    for j in range(2):
-        plant[i, DEADZONE + j] = consts[nominal + j] * v[2 + j]  # b_r * scale
-        plant[i, DEADZONE + 2 + j] = consts[nominal + 2 + j] * v[4 + j]  # b_l * scale
-        plant[i, DEADZONE + 4 + j] = consts[nominal + 4 + j] * v[6 + j]  # mu_r * scale
-        plant[i, DEADZONE + 6 + j] = consts[nominal + 6 + j] * v[6 + j]  # mu_l * scale
-        k = v[8]
-        plant[i, DISTURBANCE + j] = k * consts[nominal + 8 + j]
-        plant[i, DISTURBANCE + 6 + j] = k * consts[nominal + 10 + j]
-        plant[i, DISTURBANCE + 3 + j] = v[9 + j]
-        plant[i, DISTURBANCE + 9 + j] = v[11 + j]
-    for c in range(4):
-        plant[i, NOISE_STD + c] = consts[nominal + 12 + c] * v[13]
-        noise[i, c] = 0.0
-    if consts[nominal + 25] != 0.0:  # a reference drawn per episode: its rows and its start
-        start_reference(i, v, consts, plant)
-        rest_start = consts[nominal + 19] != 0.0
-        row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
-        for j in range(2):
-            qd, dqd, _ = trajectory_terms(plant[i, REFERENCE_KIND], 0.0, row, j)
-            if rest_start:
-                dqd = 0.0
-            state[i, j] = x0[j] if override else qd + v[THETA_OFF + j]
-            state[i, 2 + j] = x0[2 + j] if override else dqd + v[DTHETA_OFF + j]
-    else:  # a fixed one: its rows came with the plant row, its start (computed once) here
-        for c in range(4):
-            state[i, c] = x0[c] if override else consts[nominal + 20 + c] + v[THETA_OFF + c]
-    t[i] = 0.0
-    for j in range(2):
-        commanded[i, j] = applied[i, j] = 0.0
-    reward[i] = 0.0
-    diverged[i] = False
-    cursor[i] = 0
-    links[i, LINK_EPISODE] += 1
-    links[i, LINK_FLAGS] = UNKNOWN_LINK
-    if noisy:
-        for c in range(4):
-            noise[i, c] = blocks[i, 0, c] * plant[i, NOISE_STD + c]
-        cursor[i] = 1
-    observe_arm(i, state, t, plant, noise, obs)
-    reference_tip_arm(i, obs, plant, ref_tip)
-    tip[i, 0], tip[i, 1] = tip_terms(state[i, 0], state[i, 1], plant[i, LENGTHS],
-                                     plant[i, LENGTHS + 1])  # fmt: skip
-
 
 def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
     """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i.
@@ -579,56 +232,6 @@ def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | 
     """
     return seed_list(seed, n)
 
-
-class _KnownSeedSequence(np.random.bit_generator.ISpawnableSeedSequence):
-    """``SeedSequence(entropy, spawn_key=key)`` whose PCG64 seed words are already known.
-
-    PCG64 asks its sequence for 4 uint64 words; those are returned from the cache. Anything
-    else (other word counts, ``spawn``) goes to the real ``SeedSequence``, built on demand.
-    """
-
-    def __init__(self, entropy: int, spawn_key: tuple[int, ...], words: NDArray[Any]):
-        self.entropy, self.spawn_key, self._words = entropy, spawn_key, words
-        self._real: np.random.SeedSequence | None = None
-
-    @property
-    def real(self) -> np.random.SeedSequence:
-        """The ``SeedSequence`` this one stands for."""
-        if self._real is None:
-            self._real = np.random.SeedSequence(self.entropy, spawn_key=self.spawn_key)
-        return self._real
-
-    def generate_state(self, n_words: int, dtype: Any = np.uint32) -> NDArray[Any]:
-        """The sequence's first ``n_words`` words (cached for PCG64's four uint64)."""
-        if n_words == 4 and np.dtype(dtype) == np.uint64:
-            return self._words.copy()
-        return self.real.generate_state(n_words, dtype)
-
-    def spawn(self, n_children: int) -> list[Any]:
-        """Children of the real sequence (``Generator.spawn`` and friends)."""
-        return self.real.spawn(n_children)
-
-
-SEED_CACHE = 65_536
-"""Seeds whose PCG64 words :func:`seeded_generator` remembers (32 bytes each)."""
-_SEED_WORDS: dict[tuple[int, int], NDArray[Any]] = {}
-
-
-def seeded_generator(salt: int, seed: int) -> np.random.Generator:
-    """``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``, the same stream, faster.
-
-    Hashing a seed sequence costs about 20 us, most of a reset; its words are kept for the
-    last :data:`SEED_CACHE` (salt, seed) pairs, so a repeated seed skips it.
-    """
-    key = (salt, seed)
-    words = _SEED_WORDS.get(key)
-    if words is None:
-        words = np.random.SeedSequence(seed, spawn_key=(salt,)).generate_state(4, np.uint64)
-        if len(_SEED_WORDS) >= SEED_CACHE:
-            _SEED_WORDS.clear()
-        _SEED_WORDS[key] = words
-    sequence: Any = _KnownSeedSequence(seed, (salt,), words)  # PCG64 takes any ISeedSequence
-    return np.random.Generator(np.random.PCG64(sequence))
 
 
 def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> float:
@@ -644,28 +247,9 @@ def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> 
     return float(tolerance) * (1.0 + 1e-9)
 
 
-NOISE_BLOCK = 256
-"""Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
-
-
-@register_jitable
-def noise_block_spent(i, cursor, plant):
-    """Arm i has read the last of its noise block and is noisy: it needs a new block to step.
-
-    Only noisy arms advance their cursor, but a cursor restored from an older state may be
-    anyone's, so the arm's noise std is checked too.
-    """
-    if cursor[i] < NOISE_BLOCK:
-        return False
-    for c in range(4):
-        if plant[i, NOISE_STD + c] != 0.0:
-            return True
-    return False
-
 
 STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
 """The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
-
 
 class ArmBatch:
     """N independent episodes, stepped together by :func:`step_kernel`.
@@ -728,10 +312,7 @@ class ArmBatch:
         self.t = np.zeros(n)
         self.reward = np.zeros(n)
         self.obs = np.zeros((n, OBS_DIM))
-        self.tips = True
-        """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
-        from the states afterwards, like the harness's traced runs, turns it off: a quarter of
-        the step's transcendental calls; the trig cache of theta2 is then not filled)."""
+        self._tips = True
         self._trig = np.full((n, 3), np.nan)  # see step_kernel: no entry is valid yet
         self.diverged = np.zeros(n, dtype=np.bool_)
         self._episodes: list[EpisodeSpec | None] = [None] * n
@@ -746,8 +327,7 @@ class ArmBatch:
         self._no_twins = np.full(n, -1, dtype=np.int64)  # for the parallel kernel
         self._links = np.zeros((n, LINK_WIDTH), dtype=np.int64)
         self._links[:, LINK_STAMP], self._links[:, LINK_FLAGS] = -1, UNKNOWN_LINK
-        self.sweep = 0
-        """Calls of the step kernel so far (each arm's link stamp is the call it was stepped in)."""
+        self._sweep = np.zeros(1, dtype=np.int64)  # calls of the step kernel (Twins.sweep)
         self._shared = np.zeros((n, SHARED_WIDTH))
         self._bind()
         self.share_noise = False
@@ -764,20 +344,51 @@ class ArmBatch:
     applied: FloatArray
     tip: FloatArray
     ref_tip: FloatArray
-    _VIEWS = (*_QUADS, *_PAIRS, "_start_arrays")
+    _VIEWS = (*_QUADS, *_PAIRS, "_groups")
 
     def _bind(self) -> None:
-        """Set the views of :attr:`_stacks` and :func:`start_kernel`'s array arguments.
+        """Set the views of :attr:`_stacks` and the kernels' grouped arguments.
 
-        Again whenever an array is replaced (:meth:`detach_outputs`, a copy).
+        Again whenever an array is replaced (:meth:`detach_outputs`, a copy, the first noise
+        block).
         """
         quads, pairs = self._stacks
         for names, stack in ((self._QUADS, quads), (self._PAIRS, pairs)):
             for name, view in zip(names, stack, strict=True):
                 setattr(self, name, view)
-        self._start_arrays = (self.plant.packed, quads, pairs, self.t, self.reward, self.obs,
-                              self.diverged, self._cursor, self._links)  # fmt: skip
-        """What :func:`start_kernel` writes after its scalars, in its order."""
+        blocks = self._no_blocks if self._blocks is None else self._blocks
+        r = self.reward_params
+        self._groups = (
+            ArmState(self.state, self.t, self._trig, self._noise, self._cursor, blocks),
+            StepSetup(float(self.dt), int(self.time.substeps), bool(self.tips),
+                      self._inverse_squares, float(r.torque_scale), float(r.torque_weight)),
+            StepOutputs(self.commanded, self.applied, self.obs, self.tip, self.ref_tip,
+                        self.reward, self.diverged),
+            Twins(self._twin, self._links, self._shared, self.plant.bits, self._sweep),
+        )  # fmt: skip
+        """(ArmState, StepSetup, StepOutputs, Twins) of :meth:`kernel_arguments`."""
+
+    @property
+    def tips(self) -> bool:
+        """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
+        from the states afterwards, like the harness's traced runs, turns it off: a quarter of
+        the step's transcendental calls; the trig cache of theta2 is then not filled)."""
+        return self._tips
+
+    @tips.setter
+    def tips(self, value: bool) -> None:
+        self._tips = bool(value)
+        if "_groups" in self.__dict__:
+            self._bind()
+
+    @property
+    def sweep(self) -> int:
+        """Calls of the step kernel so far (each arm's link stamp is the call it was stepped in)."""
+        return int(self._sweep[0])
+
+    @sweep.setter
+    def sweep(self, value: int) -> None:
+        self._sweep[0] = value
 
     # A copy (copy.deepcopy, pickle) would copy each view on its own: rebind them instead.
     def __getstate__(self) -> dict[str, Any]:
@@ -826,11 +437,12 @@ class ArmBatch:
     def seeded_rng(scenario: Scenario, seed: int) -> np.random.Generator:
         """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),)).
 
-        Bit for bit ``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``; the words
-        that sequence gives PCG64 are remembered for the last :data:`SEED_CACHE` seeds, so a
-        seed used again costs a few microseconds instead of about twenty.
+        ``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``, about 20 us. (A cache of
+        the seed words saved nothing measurable: resets with new seeds miss it, and the test
+        suite's 280 repeated seeds save 6 ms of 1.4 s.)
         """
-        return seeded_generator(scenario.seed_salt, seed)
+        sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
+        return np.random.Generator(np.random.PCG64(sequence))
 
     def restart(
         self,
@@ -869,17 +481,18 @@ class ArmBatch:
         arm = sampler.arm(v) if sampler.mass_varies else None
         self._drawn[i] = (sampler, v, initial_state, arm)
         self._episodes[i], self.rngs[i] = None, rng
-        noisy = sampler.noisy and v[NOISE_SCALE] > 0.0
+        noisy = sampler.noisy and v[sampler.noise_slot] > 0.0
         if noisy:
             if self._blocks is None:
                 self._blocks = np.zeros((self.num_arms, NOISE_BLOCK, 4))
+                self._bind()
             self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
         override = initial_state is not None
         if override:
             self._x0[:] = initial_state
-        start_kernel(i, v, sampler.beta if arm is None else arm.beta, sampler.consts, self._x0,
-                     override, noisy, *self._start_arrays,
-                     self._no_blocks if self._blocks is None else self._blocks)  # fmt: skip
+        arm_state, _, outputs, twins = self._groups
+        start_kernel(i, v, sampler.beta if arm is None else arm.beta, sampler.plan, self._x0,
+                     override, noisy, arm_state, self.plant.packed, outputs, twins.links)  # fmt: skip
 
     @property
     def episodes(self) -> list[EpisodeSpec | None]:
@@ -929,24 +542,21 @@ class ArmBatch:
         self._cursor[i] = 0
 
     def kernel_arguments(self, parallel: bool = False) -> tuple[Any, ...]:
-        """What :func:`step_kernel` takes after ``arms``, ``action`` and ``sweep``, in order.
+        """What :func:`step_kernel` takes after ``arms`` and ``action``, in order.
 
-        ``(state, t, plant, blocks, cursor, noise, dt, substeps, inverse_squares, torque_scale,
-        torque_weight, commanded, applied, obs, tips, tip, ref_tip, trig, reward, diverged,
-        twin, bits, links, shared)``: the batch's own arrays, so a compiled caller that steps
-        them (passing :attr:`sweep` + 1 each step and storing it back) leaves the batch as
-        :meth:`step` would. Valid until the next reset (a reset may allocate the noise blocks).
-        ``parallel``: for :data:`step_kernel_parallel`, whose threads must not read another
-        arm's terms (no twins).
+        ``(arm, plant, setup, out, twins)``: :class:`~dzarm.envs.kernels.ArmState`, the plant
+        rows (:attr:`PlantBatch.packed`), :class:`~dzarm.envs.kernels.StepSetup`,
+        :class:`~dzarm.envs.kernels.StepOutputs` and :class:`~dzarm.envs.kernels.Twins`: the
+        batch's own arrays, so a compiled caller that steps them leaves the batch as
+        :meth:`step` would (the step counts its calls in ``twins.sweep``). Valid until the next
+        reset (a reset may allocate the noise blocks). ``parallel``: for
+        :data:`step_kernel_parallel`, whose threads must not read another arm's terms (no
+        twins).
         """
-        p, r = self.plant, self.reward_params
-        blocks = self._no_blocks if self._blocks is None else self._blocks
-        return (self.state, self.t, p.packed, blocks, self._cursor, self._noise, float(self.dt),
-                int(self.time.substeps), self._inverse_squares, float(r.torque_scale),
-                float(r.torque_weight), self.commanded, self.applied, self.obs, bool(self.tips),
-                self.tip, self.ref_tip, self._trig, self.reward, self.diverged,
-                self._no_twins if parallel else self._twin, p.bits, self._links,
-                self._shared)  # fmt: skip
+        arm, setup, out, twins = self._groups
+        if parallel:
+            twins = twins._replace(twin=self._no_twins)
+        return arm, self.plant.packed, setup, out, twins
 
     def refill_noise(self, arms: NDArray[np.int64] | None = None) -> None:
         """Draw a new noise block for each arm of ``arms`` (all if None) that spent its own.
@@ -1027,6 +637,5 @@ class ArmBatch:
         if self._blocks is not None:
             self.refill_noise(None if arms is self._rows else arms)
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
-        kernel = step_kernel_parallel if parallel else step_kernel
-        self.sweep += 1
-        kernel(arms, action, self.sweep, *self.kernel_arguments(parallel))
+        step_kernels()[parallel](arms, action, *self.kernel_arguments(parallel))
+

@@ -24,18 +24,21 @@ _UNCACHEABLE = "cannot cache function"  # numba's RuntimeError when no cache fol
 _warned: list[bool] = []  # the one warning is given
 
 
-def kernel(variant: str = "", **options: Any) -> Callable[[Callable[..., Any]], Any]:
+def kernel(
+    variant: str = "", namespace: dict[str, Any] | None = None, **options: Any
+) -> Callable[[Callable[..., Any]], Any]:
     """``numba.njit(cache=True, **options)``, without the cache where no folder is writable.
 
-    Numba names a function's cache entry by its name and line, not by its options: a second
-    compilation of one function with other options (``parallel=True``) must be a ``variant``,
-    compiled from a copy of the function named ``<name>_<variant>``, or it would load the first
-    one's machine code from the cache.
+    Numba names a function's cache entry by its name and line, not by its options nor by the
+    functions it calls: a second compilation of one function with other options
+    (``parallel=True``) or other callees must be a ``variant``, compiled from a copy of the
+    function named ``<name>_<variant>``, or it would load the first one's machine code from the
+    cache. ``namespace`` replaces globals in the copy (the actuator chain of the step).
     """
 
     def compile_lazily(function: Callable[..., Any]) -> Any:
         if variant:
-            function = _renamed(function, f"{function.__name__}_{variant}")
+            function = _renamed(function, f"{function.__name__}_{variant}", namespace)
         try:
             return numba.njit(cache=True, **options)(function)
         except RuntimeError as error:
@@ -67,10 +70,15 @@ def copy_rows(source, target, start):  # pragma: no cover
             target[start + i, j] = source[i, j]
 
 
-def _renamed(function: Any, name: str) -> types.FunctionType:
-    """A copy of the module-level ``function`` (same code, globals and source) named ``name``."""
-    copy = types.FunctionType(
-        function.__code__, function.__globals__, name, function.__defaults__, function.__closure__
-    )
+def _renamed(
+    function: Any, name: str, namespace: dict[str, Any] | None = None
+) -> types.FunctionType:
+    """A copy of the module-level ``function`` (same code and source) named ``name``.
+
+    Its globals are the function's, or a copy of them updated with ``namespace``.
+    """
+    scope = function.__globals__ if namespace is None else {**function.__globals__, **namespace}
+    copy = types.FunctionType(function.__code__, scope, name, function.__defaults__,
+                              function.__closure__)  # fmt: skip
     copy.__qualname__, copy.__doc__ = name, function.__doc__
     return copy

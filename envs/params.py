@@ -531,12 +531,16 @@ class Truth:
         deadzone: True dead-zone.
         disturbance: True disturbance model.
         payload: Payload mass at the tip [kg].
+        elements: The values of the actuator elements registered beyond the dead-zone and the
+            saturation (:mod:`dzarm.envs.elements`): ``((name, ((param, per-joint values),
+            ...)), ...)``; empty for the built-in chain.
     """
 
     arm: ArmParams = field(default_factory=ArmParams)
     deadzone: DeadZoneParams = field(default_factory=DeadZoneParams)
     disturbance: Disturbance = field(default_factory=Disturbance)
     payload: float = 0.0
+    elements: tuple[tuple[str, tuple[tuple[str, tuple[float, ...]], ...]], ...] = ()
 
     @property
     def beta(self) -> FloatArray:

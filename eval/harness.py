@@ -587,8 +587,9 @@ def _closed_loop(
     (:data:`LOOP_REFILL`, not taken).
     """
     # what the loop reads of the step kernel's arguments (ArmBatch.kernel_arguments)
-    (state, t, plant, _, cursor, _, _, _, _, _, _, commanded, _, obs, _, tip, ref_tip, trig, _,
-     diverged, _, _, _, _) = sim_args  # fmt: skip
+    arm, plant, _, out, _ = sim_args
+    state, t, trig, cursor = arm.state, arm.t, arm.trig, arm.cursor
+    commanded, obs, tip, ref_tip, diverged = out.commanded, out.obs, out.tip, out.ref_tip, out.diverged
     p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
     ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
     steps, limit, active, terminated, truncated = book_args
@@ -607,7 +608,7 @@ def _closed_loop(
                                side, model, v)  # fmt: skip
             copy_rows(v, action, s)
         sweep += 1
-        step_kernel(arms, action, sweep, *sim_args)
+        step_kernel(arms, action, *sim_args)
         _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
         ended = _advance_kernel(arms, diverged, steps, limit, active, terminated, truncated)
         k += 1

@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 
 from dzarm.controllers import Controller
-from dzarm.envs.batch import PlantBatch
 from dzarm.envs.params import (
     ArmParams,
     DeadZoneParams,
@@ -296,7 +295,7 @@ def env_state(env: TrainingEnv) -> dict[str, Any]:
         "num_envs": env.num_envs,
         "started": bool(getattr(env, "_started")),  # noqa: B009
         "arm": {name: getattr(sim, name) for name in ARM_ARRAYS},
-        "plant": {f.name: getattr(sim.plant, f.name) for f in fields(PlantBatch)},
+        "plant": {name: getattr(sim.plant, name) for name in sim.plant.fields},
         "noise_blocks": getattr(sim, "_blocks"),  # noqa: B009
         "rngs": [None if r is None else _generator_state(r) for r in sim.rngs],
         "episodes": "[" + ",".join(_episode_json(e) for e in sim.episodes) + "]",
