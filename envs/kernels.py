@@ -357,30 +357,34 @@ def _step_arms(arms, action, arm, plant, setup, out, twins):
     """
     twins.sweep[0] += 1
     sweep = twins.sweep[0]
-    h = setup.dt / setup.substeps
+    dt, substeps, tips = setup.dt, setup.substeps, setup.tips
+    h = dt / substeps
+    t, state, noise, obs = arm.t, arm.state, arm.noise, out.obs
+    commanded, applied, reward, diverged = out.commanded, out.applied, out.reward, out.diverged
+    # Arrays are unpacked before the loop: the parallel lowering loses a store made through a
+    # tuple's attribute in the loop body (tests/test_vector_env.py, serial against parallel).
     for m in numba.prange(arms.shape[0]):
         i = arms[m]
-        flags, p = twin_link(i, arm.t, plant, twins, sweep)
+        flags, p = twin_link(i, t, plant, twins, sweep)
         sample_noise(i, plant, arm)
         u1 = u2 = 0.0
         for j in range(2):
-            commanded, applied = actuate(action[i, j], i, j, plant)
-            out.commanded[i, j], out.applied[i, j] = commanded, applied
-            u = applied
+            commanded[i, j], applied[i, j] = actuate(action[i, j], i, j, plant)
+            u = applied[i, j]
             if disturbed(i, j, plant):
-                u += disturbance_arm(i, j, arm.t, plant, twins, p, flags)
+                u += disturbance_arm(i, j, t, plant, twins, p, flags)
             if j == 0:
                 u1 = u
             else:
                 u2 = u
-        integrate(i, arm, plant, u1, u2, h, setup.substeps)
-        arm.t[i] += setup.dt
-        reference_arm(i, arm.t, plant, out.obs, twins, p, flags)
-        observe_state(i, arm.state, arm.noise, out.obs)
-        if setup.tips:
+        integrate(i, arm, plant, u1, u2, h, substeps)
+        t[i] += dt
+        reference_arm(i, t, plant, obs, twins, p, flags)
+        observe_state(i, state, noise, obs)
+        if tips:
             tips_arm(i, arm, plant, out, p, flags)
-        out.reward[i] = reward_arm(i, arm.state, out.obs, out.commanded, setup)
-        out.diverged[i] = diverged_arm(i, arm.state)
+        reward[i] = reward_arm(i, state, obs, commanded, setup)
+        diverged[i] = diverged_arm(i, state)
 
 
 def chain_kernel(function: Any, variant: str = "", **options: Any) -> Any:

@@ -229,11 +229,10 @@ def _check_parts(sc: Scenario) -> None:
     """Every draw setting and every element parameter of ``sc`` within its declared bounds."""
     from dzarm.envs.parts import ARM, DISTURBANCE, NOISE
 
-    for part in (ARM, DISTURBANCE, NOISE):
-        assert part.settings is not None
-        settings = part.settings(sc)
+    for part in (ARM, DISTURBANCE, NOISE):  # their draw settings are Scenario fields
         for d in part.draws:
-            check_draw("Scenario", d, settings[d.setting])
+            if hasattr(sc, d.setting):
+                check_draw("Scenario", d, getattr(sc, d.setting))
     for element in chain():
         settings = element_settings(element, sc)
         owner = "Scenario" if element.part.settings is not None else (

@@ -15,8 +15,8 @@ import pytest
 
 import dzarm.envs  # noqa: F401  (registers the ids)
 from dzarm.envs import SCENARIOS, Range, Scenario
-from dzarm.envs import batch as batch_module
-from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
+from dzarm.envs import kernels as batch_module
+from dzarm.envs.batch import ArmBatch, PlantBatch
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.params import (
@@ -132,18 +132,12 @@ def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
         assert (sim.obs[i, :4] != sim.state[i]).any() == noise.active
 
 
-def test_seeded_generator_is_the_seed_sequence_stream() -> None:
-    def plain(salt: int, seed: int) -> np.random.Generator:
-        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(salt,))))
-
-    for salt, seed in [(0, 0), (12345, 7), (2**32 - 1, 2**40), (3, 7)]:
-        for _ in range(2):  # computed, then from the cache
-            fast = seeded_generator(salt, seed)
-            assert fast.bit_generator.state == plain(salt, seed).bit_generator.state
-            assert np.array_equal(fast.random(5), plain(salt, seed).random(5))
-    child = seeded_generator(1, 2).spawn(1)[0]
-    twin = np.random.default_rng(np.random.SeedSequence(2, spawn_key=(1,))).spawn(1)[0]
-    assert np.array_equal(child.random(3), twin.random(3))
+def test_seeded_rng_is_the_seed_sequence_stream() -> None:
+    for name, seed in [("paper", 0), ("randomized", 7), ("test-mixed", 2**40)]:
+        sc = SCENARIOS[name]
+        plain = np.random.SeedSequence(seed, spawn_key=(sc.seed_salt,))
+        rng = ArmBatch.seeded_rng(sc, seed)
+        assert rng.bit_generator.state == np.random.Generator(np.random.PCG64(plain)).bit_generator.state
 
 
 def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:

@@ -30,6 +30,11 @@ def _kernels() -> dict[str, CPUDispatcher]:
             for name, value in vars(module).items():
                 if isinstance(value, CPUDispatcher) and value.py_func.__module__ == info.name:
                     found[f"{info.name}.{name}"] = value
+    from dzarm.envs.kernels import step_kernels  # built per actuator chain, on first use
+
+    serial, parallel = step_kernels()
+    found["dzarm.envs.batch.step_kernel"] = serial
+    found["dzarm.envs.batch.step_kernel_parallel"] = parallel
     return found
 
 
