@@ -51,11 +51,11 @@ def _initial(sc: Any) -> dict[str, Any]:
 ARM = Part(
     "arm",
     (
-        Param("beta", "kg m^2", "true base parameters a1, a2, a3 (eq. 5)", size=3),
+        Param("beta", "kg m^2", "true base parameters a1, a2, a3 (§1), payload and mass scale applied", size=3),
         Param("lengths", "m", "link lengths l1, l2", low=0.0, strict=True),
     ),
     draws=(
-        Draw("payload", size=1, low=0.0, doc="tip payload mass [kg] (docs/model.md §1)"),
+        Draw("payload", size=1, low=0.0, doc="tip payload mass [kg] (§1, parallel-axis rule)"),
         Draw("mass_scale", size=1, low=0.0, strict=True,
              doc="factor on both links' masses and inertias"),
     ),

@@ -312,15 +312,17 @@ def parameter_table(parts: Sequence[Part]) -> str:
         "| part | parameter | columns | unit | bounds | drawn by | what it is |",
         "|---|---|---|---|---|---|---|",
     ]
+    per = {"entry": "one draw per entry", "joint": "one draw per joint", "all": "one draw"}
     for part in parts:
         for p in part.params:
-            draws = [f"`{d.setting}` ({d.how}, per {d.per})" for d in part.draws
-                     if p.name in d.params]  # fmt: skip
+            draws = [f"`{d.setting}` ({'factor' if d.how == 'scale' else 'value'}, {per[d.per]})"
+                     for d in part.draws if p.name in d.params]  # fmt: skip
             lines.append(f"| {part.name} | `{p.name}` | {p.size} | {p.unit} | {p.bounds()} | "
                          f"{', '.join(draws) or '—'} | {p.doc} |")  # fmt: skip
         for d in part.draws:
             if not d.params:
-                lines.append(f"| {part.name} | `{d.setting}` | {d.size} draws | — | "
-                             f"{'>' if d.strict else '>='} {d.low:g} | `{d.setting}` (value) "
+                bound = Param(d.setting, "", "", low=d.low, strict=d.strict).bounds()
+                lines.append(f"| {part.name} | `{d.setting}` | — | — | {bound} | "
+                             f"`{d.setting}` ({d.size} {'draw' if d.size == 1 else 'draws'}) "
                              f"| {d.doc} |")  # fmt: skip
     return "\n".join(lines)

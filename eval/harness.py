@@ -26,7 +26,7 @@ from dzarm.controllers.bank import LawBank, bank_kernel, fusable, fuse
 from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import Scenario, Truth, batch, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
-from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
+from dzarm.envs.batch import ArmBatch, chain_kernel, noise_block_spent, step_kernel
 from dzarm.envs.compiled import copy_rows, kernel
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
@@ -558,7 +558,7 @@ LOOP_CHUNK, LOOP_REFILL, LOOP_ENDED = 0, 1, 2
 block (before the step it returns at), or arms ended on the last step."""
 
 
-@kernel()
+@chain_kernel  # it inlines the step: one cache entry per actuator chain
 def _closed_loop(
     k,
     k_stop,
