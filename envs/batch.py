@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -36,9 +35,10 @@ from dzarm.envs.kernels import (
 from dzarm.envs.observation import OBS_DIM, THETA_D
 from dzarm.envs.params import TrackedReference, Truth
 from dzarm.envs.parts import plant_layout
+from dzarm.envs.reward import LOST_TRACKING, RewardParams, lost_tracking_reward
 from dzarm.envs.sampling import EpisodeSampler
 from dzarm.envs.scenarios import EpisodeSpec, Scenario
-from dzarm.envs.validation import brief, integer, real_number, seed_list
+from dzarm.envs.validation import brief, integer, seed_list
 
 __all__ = [
     "DTHETA_BOUND", "LOST_TRACKING", "MAX_ARMS", "NOISE_BLOCK", "PARALLEL_FROM", "STEP_OUTPUTS",
@@ -52,56 +52,6 @@ MAX_ARMS = 2**18
 """Most arms of one batch (``num_envs``): 262,144. Peak memory per arm, measured at N = 65,536
 after a reset and a step: 3.4 kB for ``DeadZoneArm-v1``'s vector env, 14 kB for the Track
 task's (3.7 GB at this limit)."""
-LOST_TRACKING = 0.5
-"""A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control
-step, is lost tracking: the task envs (the residual env, the Track task) end the episode there
-(terminated). Far below divergence (2 pi rad), far above any error a working controller
-makes (about 1 mrad on ``paper``); the reward there is below 0.02 a step (docs/model.md §7)."""
-
-
-@dataclass(frozen=True)
-class RewardParams:
-    """The per-control-step tracking reward, in [0, 1] (docs/model.md §7).
-
-    ``r = mean_k 1 / (1 + e^2 / s_k^2) * (1 - torque_weight * min(1, u^2))`` with
-    ``e^2 = (e1^2 + e2^2) / 2`` the mean squared true joint error, ``s_k`` the
-    ``error_scales`` and ``u^2 = (tau1^2 + tau2^2) / (2 torque_scale^2)`` of the commanded
-    torque. One Cauchy tolerance per decade of error, so the reward moves by about 1 /
-    len(error_scales) per decade, from far off the reference (0.3 rad: 0.025) down to
-    sub-milliradian errors (1 mrad: 0.63, 0.1 mrad: 0.87). It is never negative, so no
-    episode scores more by ending early: a crash earns 0 for every step it skips.
-
-    Attributes:
-        error_scales: Joint errors at which each tolerance halves [rad], each > 0.
-        torque_scale: Torque normaliser [N m], > 0 (the Track task's actuator limit).
-        torque_weight: Weight of the torque factor, in [0, 1].
-    """
-
-    error_scales: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1)
-    torque_scale: float = 20.0
-    torque_weight: float = 0.1
-
-    def __post_init__(self) -> None:
-        scales = self.error_scales
-        if not isinstance(scales, (tuple, list)) or not 1 <= len(scales) <= 8:
-            raise ValueError(
-                f"RewardParams.error_scales must be 1 to 8 errors [rad], got {brief(scales)}"
-            )
-        value = tuple(real_number("RewardParams.error_scales", s, positive=True) for s in scales)
-        object.__setattr__(self, "error_scales", value)
-        torque = real_number("RewardParams.torque_scale", self.torque_scale, positive=True)
-        object.__setattr__(self, "torque_scale", torque)
-        weight = real_number("RewardParams.torque_weight", self.torque_weight)
-        if not 0.0 <= weight <= 1.0:
-            raise ValueError(
-                f"RewardParams.torque_weight must be in [0, 1], got {brief(self.torque_weight)}"
-            )
-        object.__setattr__(self, "torque_weight", weight)
-
-    @property
-    def inverse_squares(self) -> FloatArray:
-        """``1 / s_k^2`` for the kernel."""
-        return np.array([1.0 / s**2 for s in self.error_scales])
 
 
 class PlantBatch:
@@ -120,6 +70,17 @@ class PlantBatch:
         num_arms: N.
         fields: Initial values by field name (copied in); the others are zeros.
     """
+
+    beta: FloatArray
+    lengths: FloatArray
+    disturbance: FloatArray
+    noise_std: FloatArray
+    reference: FloatArray
+    reference_kind: FloatArray
+    trajectory: FloatArray
+    torque_limit: FloatArray
+    deadzone: FloatArray
+    """The fields of the built-in parts; a registered element adds its own."""
 
     def __init__(self, num_arms: int, **fields: Any) -> None:
         self.layout = plant_layout()
@@ -196,8 +157,10 @@ class PlantBatch:
 
 
 def __getattr__(name: str) -> Any:
-    """``step_kernel`` and ``step_kernel_parallel``: the step of the actuator chain, built at
-    the first use (:func:`dzarm.envs.kernels.step_kernels`; that freezes the chain)."""
+    """``step_kernel`` and ``step_kernel_parallel``, the step of the actuator chain.
+
+    Built at the first use (:func:`dzarm.envs.kernels.step_kernels`; that freezes the chain).
+    """
     if name == "step_kernel":
         return step_kernels()[0]
     if name == "step_kernel_parallel":
@@ -223,7 +186,6 @@ kernel was slower than the serial one at every N tried from 1,024 to 16,384 (REA
 "Benchmarks")."""
 
 
-
 def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
     """Per-arm seeds from a vector env's ``reset(seed=...)``: s gives arm i the seed s + i.
 
@@ -233,23 +195,9 @@ def expand_seeds(seed: int | Sequence[int | None] | None, n: int) -> list[int | 
     return seed_list(seed, n)
 
 
-
-def lost_tracking_reward(params: RewardParams, limit: float = LOST_TRACKING) -> float:
-    """A reward above which no step has lost tracking (an error above ``limit`` [rad]).
-
-    Lost tracking, |e_j| > ``limit`` on a joint, means a mean squared error
-    ``e^2 = (e1^2 + e2^2) / 2`` above ``limit^2 / 2``, so (the reward falls with the error and
-    the torque factor is at most 1) a reward below the error tolerance there; with a margin
-    for the kernel's rounding.
-    """
-    e_sq = limit**2 / 2.0
-    tolerance = np.mean([1.0 / (1.0 + e_sq / s**2) for s in params.error_scales])
-    return float(tolerance) * (1.0 + 1e-9)
-
-
-
 STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "diverged")
 """The :class:`ArmBatch` arrays a step overwrites row by row (``t`` and ``state`` it advances)."""
+
 
 class ArmBatch:
     """N independent episodes, stepped together by :func:`step_kernel`.
@@ -370,9 +318,12 @@ class ArmBatch:
 
     @property
     def tips(self) -> bool:
-        """Compute :attr:`tip` and :attr:`ref_tip` on every step (a caller that derives them
-        from the states afterwards, like the harness's traced runs, turns it off: a quarter of
-        the step's transcendental calls; the trig cache of theta2 is then not filled)."""
+        """Compute :attr:`tip` and :attr:`ref_tip` on every step.
+
+        A caller that derives them from the states afterwards, like the harness's traced runs,
+        turns it off: a quarter of the step's transcendental calls (the trig cache of theta2 is
+        then not filled).
+        """
         return self._tips
 
     @tips.setter
@@ -383,7 +334,7 @@ class ArmBatch:
 
     @property
     def sweep(self) -> int:
-        """Calls of the step kernel so far (each arm's link stamp is the call it was stepped in)."""
+        """Calls of the step kernel so far (an arm's link stamp is the call it was stepped in)."""
         return int(self._sweep[0])
 
     @sweep.setter
@@ -491,8 +442,12 @@ class ArmBatch:
         if override:
             self._x0[:] = initial_state
         arm_state, _, outputs, twins = self._groups
-        start_kernel(i, v, sampler.beta if arm is None else arm.beta, sampler.plan, self._x0,
-                     override, noisy, arm_state, self.plant.packed, outputs, twins.links)  # fmt: skip
+        beta = sampler.beta if arm is None else arm.beta
+        packed = self.plant.packed
+        start_kernel(
+            i, v, beta, sampler.plan, self._x0, override, noisy, arm_state, packed, outputs,
+            twins.links,
+        )  # fmt: skip
 
     @property
     def episodes(self) -> list[EpisodeSpec | None]:
@@ -638,4 +593,3 @@ class ArmBatch:
             self.refill_noise(None if arms is self._rows else arms)
         parallel = PARALLEL_FROM is not None and len(arms) >= PARALLEL_FROM
         step_kernels()[parallel](arms, action, *self.kernel_arguments(parallel))
-

@@ -88,8 +88,11 @@ class ArmState(NamedTuple):
 
 
 class StepSetup(NamedTuple):
-    """The batch's constants: control period [s], RK4 substeps, whether to compute the tips,
-    and the reward's weights (:class:`~dzarm.envs.batch.RewardParams`)."""
+    """The batch's constants.
+
+    The control period [s], the RK4 substeps, whether to compute the tips, and the reward's
+    weights (:class:`~dzarm.envs.reward.RewardParams`).
+    """
 
     dt: float
     substeps: int
@@ -100,9 +103,12 @@ class StepSetup(NamedTuple):
 
 
 class StepOutputs(NamedTuple):
-    """What a step writes per arm: ``commanded`` (the saturation's output) and ``applied``
-    (the chain's) torques (N, 2), ``obs`` (N, 10), ``tip`` and ``ref_tip`` (N, 2) [m] (only
-    with ``tips``), ``reward`` (N,) and ``diverged`` (N,) bool."""
+    """What a step writes per arm.
+
+    ``commanded`` (the saturation's output) and ``applied`` (the chain's) torques (N, 2),
+    ``obs`` (N, 10), ``tip`` and ``ref_tip`` (N, 2) [m] (only with ``tips``), ``reward`` (N,)
+    and ``diverged`` (N,) bool.
+    """
 
     commanded: FloatArray
     applied: FloatArray
@@ -263,9 +269,15 @@ def disturbance_arm(i, j, t, plant, twins, p, flags):
         dist = twins.shared[p, SHARED_D + j]
     else:
         dist = disturbance_terms(
-            t[i], plant[i, A_L2 + j], plant[i, PHASE_L2 + j], plant[i, W_L2], plant[i, DECAY],
-            plant[i, A_P + j], plant[i, PHASE_P + j], plant[i, W_P],
-        )  # fmt: skip
+            t[i],
+            plant[i, A_L2 + j],
+            plant[i, PHASE_L2 + j],
+            plant[i, W_L2],
+            plant[i, DECAY],
+            plant[i, A_P + j],
+            plant[i, PHASE_P + j],
+            plant[i, W_P],
+        )
     twins.shared[i, SHARED_D + j] = dist
     return dist
 
@@ -411,10 +423,12 @@ def step_kernels() -> tuple[Any, Any]:
     flags) instead of a Python exception, and drops a branch per division (8% faster here).
     """
     if not _STEP_KERNELS:
-        _STEP_KERNELS.append((
-            chain_kernel(_step_arms, error_model="numpy"),
-            chain_kernel(_step_arms, "parallel", parallel=True, error_model="numpy"),
-        ))  # fmt: skip
+        _STEP_KERNELS.append(
+            (
+                chain_kernel(_step_arms, error_model="numpy"),
+                chain_kernel(_step_arms, "parallel", parallel=True, error_model="numpy"),
+            )
+        )
     return _STEP_KERNELS[0]
 
 
@@ -443,8 +457,11 @@ def start_reference(i, v, plan, plant):
 
 @register_jitable
 def start_plant(i, v, beta, plan, plant):
-    """Arm i's plant row from episode ``v``: per column fixed, nominal x scale, or drawn
-    (:class:`~dzarm.envs.schema.EpisodeMap`), then the episode's beta and reference."""
+    """Arm i's plant row from episode ``v``.
+
+    Per column fixed, nominal x scale, or drawn (:class:`~dzarm.envs.schema.EpisodeMap`), then
+    the episode's beta and reference.
+    """
     for c in range(plant.shape[1]):
         s = plan.slot[c]
         if s < 0:
@@ -461,8 +478,11 @@ def start_plant(i, v, beta, plan, plant):
 
 @register_jitable
 def start_state(i, v, plan, x0, override, plant, state):
-    """Arm i's initial state: on its reference at t = 0 (or at rest on it) plus the drawn
-    offsets, or ``x0`` when ``override``."""
+    """Arm i's initial state.
+
+    On its reference at t = 0 (or at rest on it) plus the drawn offsets, or ``x0`` when
+    ``override``.
+    """
     offsets = plan.offsets
     if plan.reference_drawn:
         row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
@@ -507,8 +527,9 @@ def start_kernel(i, v, beta, plan, x0, override, noisy, arm, plant, out, links):
     observe_reference(i, arm.t, plant, out.obs)
     observe_state(i, arm.state, arm.noise, out.obs)
     reference_tip_arm(i, out.obs, plant, out.ref_tip)
-    out.tip[i, 0], out.tip[i, 1] = tip_terms(arm.state[i, 0], arm.state[i, 1],
-                                             plant[i, LENGTHS], plant[i, LENGTHS + 1])  # fmt: skip
+    out.tip[i, 0], out.tip[i, 1] = tip_terms(
+        arm.state[i, 0], arm.state[i, 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
+    )
 
 
 @register_jitable

@@ -23,25 +23,37 @@ from dzarm.envs.schema import Draw, Layout, Param, Part, Slot, draw_slots, param
 
 def _arm(sc: Any) -> dict[str, Any]:
     arm = sc.arm.scaled(sc.mass_scale.low).with_payload(sc.payload.low)
-    return {"beta": arm.beta, "lengths": sc.arm.lengths, "payload": sc.payload,
-            "mass_scale": sc.mass_scale}  # fmt: skip
+    return {
+        "beta": arm.beta,
+        "lengths": sc.arm.lengths,
+        "payload": sc.payload,
+        "mass_scale": sc.mass_scale,
+    }
 
 
 def _disturbance(sc: Any) -> dict[str, Any]:
     d = sc.disturbance
     random = sc.random_phase and d.active
-    return {"l2_amplitude": d.l2_amplitude, "l2_frequency": (d.l2_frequency,),
-            "l2_phase": d.l2_phase, "l2_decay": (d.l2_decay,),
-            "persistent_amplitude": d.persistent_amplitude,
-            "persistent_frequency": (d.persistent_frequency,),
-            "persistent_phase": d.persistent_phase, "spare": (0.0,),
-            "disturbance_scale": sc.disturbance_scale, "phase": PHASE if random else None}  # fmt: skip
+    return {
+        "l2_amplitude": d.l2_amplitude,
+        "l2_frequency": (d.l2_frequency,),
+        "l2_phase": d.l2_phase,
+        "l2_decay": (d.l2_decay,),
+        "persistent_amplitude": d.persistent_amplitude,
+        "persistent_frequency": (d.persistent_frequency,),
+        "persistent_phase": d.persistent_phase,
+        "spare": (0.0,),
+        "disturbance_scale": sc.disturbance_scale,
+        "phase": PHASE if random else None,
+    }
 
 
 def _noise(sc: Any) -> dict[str, Any]:
     n = sc.noise
-    return {"noise_std": (n.theta_std, n.theta_std, n.dtheta_std, n.dtheta_std),
-            "noise_scale": sc.noise_scale}  # fmt: skip
+    return {
+        "noise_std": (n.theta_std, n.theta_std, n.dtheta_std, n.dtheta_std),
+        "noise_scale": sc.noise_scale,
+    }
 
 
 def _initial(sc: Any) -> dict[str, Any]:
@@ -51,16 +63,26 @@ def _initial(sc: Any) -> dict[str, Any]:
 ARM = Part(
     "arm",
     (
-        Param("beta", "kg m^2", "true base parameters a1, a2, a3 (§1), payload and mass scale applied", size=3),
+        Param(
+            "beta",
+            "kg m^2",
+            "true base parameters a1, a2, a3 (§1), payload and mass applied",
+            size=3,
+        ),
         Param("lengths", "m", "link lengths l1, l2", low=0.0, strict=True),
     ),
     draws=(
         Draw("payload", size=1, low=0.0, doc="tip payload mass [kg] (§1, parallel-axis rule)"),
-        Draw("mass_scale", size=1, low=0.0, strict=True,
-             doc="factor on both links' masses and inertias"),
+        Draw(
+            "mass_scale",
+            size=1,
+            low=0.0,
+            strict=True,
+            doc="factor on both links' masses and inertias",
+        ),
     ),
     settings=_arm,
-)  # fmt: skip
+)
 DISTURBANCE = Part(
     "disturbance",
     (
@@ -83,11 +105,18 @@ DISTURBANCE = Part(
 )
 NOISE = Part(
     "noise",
-    (Param("noise_std", "rad, rad/s", "sensor noise std of theta1, theta2, dtheta1, dtheta2",
-           size=4, low=0.0),),
+    (
+        Param(
+            "noise_std",
+            "rad, rad/s",
+            "sensor noise std of theta1, theta2, dtheta1, dtheta2",
+            size=4,
+            low=0.0,
+        ),
+    ),
     draws=(Draw("noise_scale", ("noise_std",), per="all", low=0.0),),
     settings=_noise,
-)  # fmt: skip
+)
 REFERENCE = Part(
     "reference",
     (
@@ -108,8 +137,11 @@ INITIAL = Part(
 
 
 def element_settings(element: Element, sc: Any) -> dict[str, Any]:
-    """An element's settings in scenario ``sc``: its declared defaults and draws (fixed at 1
-    for a scale), then the scenario's named fields, then ``sc.elements[name]``."""
+    """An element's settings in scenario ``sc``.
+
+    Its declared defaults and draws (fixed at 1 for a scale), then the scenario's named fields
+    (the part's ``settings``), then ``sc.elements[name]``.
+    """
     from dzarm.envs.ranges import ONE
 
     values: dict[str, Any] = {p.name: p.default for p in element.part.params}

@@ -236,8 +236,6 @@ def reference_block(source: SingleReference) -> list[Range]:
     return [Range.fixed(float(x)) for x in source.as_row()]
 
 
-
-
 def describe_reference(source: ReferenceSource) -> str:
     """A scenario's reference in a few words, for tables (eq. 49 is ``eq. 49``)."""
     if isinstance(source, ReferenceMix):
@@ -247,4 +245,3 @@ def describe_reference(source: ReferenceSource) -> str:
             describe_reference(option) for _, option in source.options
         )
     return "eq. 49" if source == Reference() else str(source)
-

@@ -79,8 +79,10 @@ class StartPlan(NamedTuple):
 
 
 def part_values(sc: Any) -> dict[str, Any]:
-    """Every parameter's nominal value (``"part.param"``) and draw's Range (``"part:setting"``)
-    of scenario ``sc``."""
+    """Scenario ``sc``'s value of every parameter and draw.
+
+    Keys ``"part.param"`` (a nominal value) and ``"part:setting"`` (a draw's Range).
+    """
     from dzarm.envs.parts import REFERENCE
 
     values: dict[str, Any] = {}
@@ -132,8 +134,10 @@ class EpisodeSampler:
         ranges.append(Range(0.0, 1.0) if len(self.options) > 1 else ZERO)
         for _, source in self.options:
             ranges += reference_block(source)
-        self._slot = {(s.part, s.draw.setting): slot_index(schema_slots, s.part, s.draw.setting)
-                      for s in schema_slots}  # fmt: skip
+        self._slot = {
+            (s.part, s.draw.setting): slot_index(schema_slots, s.part, s.draw.setting)
+            for s in schema_slots
+        }
         base = np.array([r.low for r in ranges])
         drawn = [k for k, r in enumerate(ranges) if r.low != r.high]
         self.base = base
@@ -157,10 +161,17 @@ class EpisodeSampler:
         self._fixed: EpisodeSpec | None = None
         self._set_reference_row()
         self.plan = StartPlan(
-            self.map.nominal, self.map.slot, self.map.scaled, self._option_table(),
-            np.zeros(4) if self._x0 is None else self._x0, self._choice, self._blocks,
-            self._slot["initial", "theta_offset"], self.reference_drawn, self._rest_start,
-        )  # fmt: skip
+            self.map.nominal,
+            self.map.slot,
+            self.map.scaled,
+            self._option_table(),
+            np.zeros(4) if self._x0 is None else self._x0,
+            self._choice,
+            self._blocks,
+            self._slot["initial", "theta_offset"],
+            self.reference_drawn,
+            self._rest_start,
+        )
 
     def _set_reference_row(self) -> None:
         """A fixed reference's kind, parameter and scale rows go into the nominal row once."""
@@ -224,7 +235,8 @@ class EpisodeSampler:
         if not self.mass_varies:
             return self._arm0
         a = self.scenario.arm
-        scale, mass = float(v[self._slot["arm", "mass_scale"]]), float(v[self._slot["arm", "payload"]])
+        scale = float(v[self._slot["arm", "mass_scale"]])
+        mass = float(v[self._slot["arm", "payload"]])
         m1, m2, inertia1, inertia2 = a.m1 * scale, a.m2 * scale, a.I1 * scale, a.I2 * scale
         r2 = a.r2
         if mass != 0.0:  # ArmParams.with_payload (docs/model.md §1, parallel-axis rule)
@@ -232,8 +244,9 @@ class EpisodeSampler:
             r2_new = (m2 * r2 + mass * a.l2) / m2_new
             inertia2 = inertia2 + m2 * (r2 - r2_new) ** 2 + mass * (a.l2 - r2_new) ** 2
             m2, r2 = m2_new, r2_new
-        return trusted(ArmParams, m1=m1, m2=m2, l1=a.l1, l2=a.l2, r1=a.r1, r2=r2, I1=inertia1,
-                       I2=inertia2)  # fmt: skip
+        return trusted(
+            ArmParams, m1=m1, m2=m2, l1=a.l1, l2=a.l2, r1=a.r1, r2=r2, I1=inertia1, I2=inertia2
+        )
 
     def initial_state(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
         """``[theta1, theta2, dtheta1, dtheta2]`` at t = 0 of episode ``v``.
@@ -259,14 +272,20 @@ class EpisodeSampler:
         row = self.map.row(v)
         d = self.values(row, "disturbance")
         disturbance = trusted(
-            Disturbance, l2_amplitude=d["l2_amplitude"], l2_decay=d["l2_decay"][0],
-            l2_frequency=d["l2_frequency"][0], persistent_amplitude=d["persistent_amplitude"],
-            persistent_frequency=d["persistent_frequency"][0], l2_phase=d["l2_phase"],
+            Disturbance,
+            l2_amplitude=d["l2_amplitude"],
+            l2_decay=d["l2_decay"][0],
+            l2_frequency=d["l2_frequency"][0],
+            persistent_amplitude=d["persistent_amplitude"],
+            persistent_frequency=d["persistent_frequency"][0],
+            l2_phase=d["l2_phase"],
             persistent_phase=d["persistent_phase"],
-        )  # fmt: skip
-        fields: dict[str, Any] = {"arm": self.arm(v) if arm is None else arm,
-                                  "disturbance": disturbance,
-                                  "payload": float(v[self._slot["arm", "payload"]])}  # fmt: skip
+        )
+        fields: dict[str, Any] = {
+            "arm": self.arm(v) if arm is None else arm,
+            "disturbance": disturbance,
+            "payload": float(v[self._slot["arm", "payload"]]),
+        }
         extra = []
         for e in chain():
             values = self.values(row, e.name)
@@ -297,8 +316,13 @@ class EpisodeSampler:
         if initial_state is None:
             x0 = self.initial_state(v).tolist()
             initial_state = (x0[0], x0[1], x0[2], x0[3])
-        episode = trusted(EpisodeSpec, truth=self.truth(v, arm), noise=noise,
-                          initial_state=initial_state, reference=self.reference(v))  # fmt: skip
+        episode = trusted(
+            EpisodeSpec,
+            truth=self.truth(v, arm),
+            noise=noise,
+            initial_state=initial_state,
+            reference=self.reference(v),
+        )
         if fixed:
             self._fixed = episode
         return episode

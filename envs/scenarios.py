@@ -243,8 +243,10 @@ def _check_parts(sc: Scenario) -> None:
         known = {p.name for p in element.part.params} | {d.setting for d in element.part.draws}
         unknown = sorted(set(sc.element_settings(element.name)) - known)
         if unknown:
-            raise ValueError(f"Scenario.elements[{element.name!r}] has no setting "
-                             f"{unknown[0]!r}; its settings are {', '.join(sorted(known))}")  # fmt: skip
+            raise ValueError(
+                f"Scenario.elements[{element.name!r}] has no setting {unknown[0]!r}; its "
+                f"settings are {', '.join(sorted(known))}"
+            )
 
 
 # --- the registry ------------------------------------------------------------------------
@@ -463,7 +465,6 @@ def get_scenario(scenario: str | Scenario) -> Scenario:
         raise ValueError(
             f"unknown scenario {brief(scenario)}; valid: {', '.join(SCENARIOS)}"
         ) from None
-
 
 
 def register_scenario(scenario: Scenario) -> Scenario:

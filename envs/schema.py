@@ -148,8 +148,10 @@ class Part:
         """The part's plant fields: (name, per-arm shape, first parameter's key)."""
         if self.field is not None:
             return [(self.field, self.shape or (self.size,), self.params[0].name)]
-        return [(p.name, () if p.size == 1 and p.name.endswith("kind") else (p.size,), p.name)
-                for p in self.params]  # fmt: skip
+        return [
+            (p.name, () if p.size == 1 and p.name.endswith("kind") else (p.size,), p.name)
+            for p in self.params
+        ]
 
 
 class Layout:
@@ -210,9 +212,15 @@ def draw_slots(parts: Sequence[Part], layout: Layout) -> list[Slot]:
     slots: list[Slot] = []
     for part in parts:
         for d in part.draws:
-            cols = [list(range(layout.columns(f"{part.name}.{p}").start,
-                               layout.columns(f"{part.name}.{p}").stop))
-                    for p in d.params]  # fmt: skip
+            cols = [
+                list(
+                    range(
+                        layout.columns(f"{part.name}.{p}").start,
+                        layout.columns(f"{part.name}.{p}").stop,
+                    )
+                )
+                for p in d.params
+            ]
             if not d.params:
                 slots += [Slot(d, part.name) for _ in range(d.size)]
             elif d.per == "entry":
@@ -276,8 +284,9 @@ def check_values(owner: str, part: Part, values: dict[str, Any]) -> dict[str, tu
     known = {p.name for p in part.params} | {d.setting for d in part.draws}
     unknown = sorted(set(values) - known)
     if unknown:
-        raise ValueError(f"{owner} has no setting {unknown[0]!r}; its settings are "
-                         f"{', '.join(sorted(known))}")  # fmt: skip
+        raise ValueError(
+            f"{owner} has no setting {unknown[0]!r}; its settings are {', '.join(sorted(known))}"
+        )
     out: dict[str, tuple[float, ...]] = {}
     for p in part.params:
         raw = values.get(p.name, p.default)
@@ -315,14 +324,21 @@ def parameter_table(parts: Sequence[Part]) -> str:
     per = {"entry": "one draw per entry", "joint": "one draw per joint", "all": "one draw"}
     for part in parts:
         for p in part.params:
-            draws = [f"`{d.setting}` ({'factor' if d.how == 'scale' else 'value'}, {per[d.per]})"
-                     for d in part.draws if p.name in d.params]  # fmt: skip
-            lines.append(f"| {part.name} | `{p.name}` | {p.size} | {p.unit} | {p.bounds()} | "
-                         f"{', '.join(draws) or '—'} | {p.doc} |")  # fmt: skip
+            draws = [
+                f"`{d.setting}` ({'factor' if d.how == 'scale' else 'value'}, {per[d.per]})"
+                for d in part.draws
+                if p.name in d.params
+            ]
+            lines.append(
+                f"| {part.name} | `{p.name}` | {p.size} | {p.unit} | {p.bounds()} | "
+                f"{', '.join(draws) or '—'} | {p.doc} |"
+            )
         for d in part.draws:
             if not d.params:
                 bound = Param(d.setting, "", "", low=d.low, strict=d.strict).bounds()
-                lines.append(f"| {part.name} | `{d.setting}` | — | — | {bound} | "
-                             f"`{d.setting}` ({d.size} {'draw' if d.size == 1 else 'draws'}) "
-                             f"| {d.doc} |")  # fmt: skip
+                lines.append(
+                    f"| {part.name} | `{d.setting}` | — | — | {bound} | "
+                    f"`{d.setting}` ({d.size} {'draw' if d.size == 1 else 'draws'}) "
+                    f"| {d.doc} |"
+                )
     return "\n".join(lines)

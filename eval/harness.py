@@ -589,7 +589,8 @@ def _closed_loop(
     # what the loop reads of the step kernel's arguments (ArmBatch.kernel_arguments)
     arm, plant, _, out, _ = sim_args
     state, t, trig, cursor = arm.state, arm.t, arm.trig, arm.cursor
-    commanded, obs, tip, ref_tip, diverged = out.commanded, out.obs, out.tip, out.ref_tip, out.diverged
+    commanded, obs, tip, ref_tip = out.commanded, out.obs, out.tip, out.ref_tip
+    diverged = out.diverged
     p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
     ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
     steps, limit, active, terminated, truncated = book_args

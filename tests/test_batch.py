@@ -137,7 +137,8 @@ def test_seeded_rng_is_the_seed_sequence_stream() -> None:
         sc = SCENARIOS[name]
         plain = np.random.SeedSequence(seed, spawn_key=(sc.seed_salt,))
         rng = ArmBatch.seeded_rng(sc, seed)
-        assert rng.bit_generator.state == np.random.Generator(np.random.PCG64(plain)).bit_generator.state
+        expected = np.random.Generator(np.random.PCG64(plain)).bit_generator.state
+        assert rng.bit_generator.state == expected
 
 
 def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:

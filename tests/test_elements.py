@@ -31,8 +31,13 @@ def test_the_chain_is_saturation_then_dead_zone() -> None:
 @pytest.mark.parametrize("compiled", [False, True])
 def test_saturation_clips_to_the_limit(compiled: bool) -> None:
     f = numba.njit(lambda t, lim: saturation_terms(t, lim)) if compiled else saturation_terms
-    for tau, limit, expected in [(5.0, 20.0, 5.0), (25.0, 20.0, 20.0), (-25.0, 20.0, -20.0),
-                                 (-3.0, 3.0, -3.0), (0.0, 1.0, 0.0)]:  # fmt: skip
+    for tau, limit, expected in [
+        (5.0, 20.0, 5.0),
+        (25.0, 20.0, 20.0),
+        (-25.0, 20.0, -20.0),
+        (-3.0, 3.0, -3.0),
+        (0.0, 1.0, 0.0),
+    ]:
         assert f(tau, limit) == expected
 
 
@@ -53,7 +58,7 @@ def test_dead_zone_is_eq_10(compiled: bool) -> None:
 def test_the_plant_row_is_the_declared_parameters_end_to_end() -> None:
     """Offsets are contiguous in declaration order, do not overlap, and the widths are the
     declared sizes; each field covers its parameters exactly."""
-    layout, slots = layouts()
+    layout, _ = layouts()
     column = 0
     for part in plant_parts():
         for p in part.params:
@@ -74,11 +79,16 @@ def test_the_draw_vector_is_in_the_order_the_draws_were_always_made() -> None:
     _, slots = layouts()
     names = [(s.part, s.draw.setting) for s in slots]
     assert names[:18] == [
-        ("arm", "payload"), ("arm", "mass_scale"), *[("deadzone", "deadzone_scale")] * 4,
-        *[("deadzone", "slope_scale")] * 2, ("disturbance", "disturbance_scale"),
-        *[("disturbance", "phase")] * 4, ("noise", "noise_scale"),
-        *[("initial", "theta_offset")] * 2, *[("initial", "dtheta_offset")] * 2,
-    ]  # fmt: skip
+        ("arm", "payload"),
+        ("arm", "mass_scale"),
+        *[("deadzone", "deadzone_scale")] * 4,
+        *[("deadzone", "slope_scale")] * 2,
+        ("disturbance", "disturbance_scale"),
+        *[("disturbance", "phase")] * 4,
+        ("noise", "noise_scale"),
+        *[("initial", "theta_offset")] * 2,
+        *[("initial", "dtheta_offset")] * 2,
+    ]
     assert [p.name for p in draw_parts()][:1] == ["arm"]
     # one slope draw per joint feeds mu_r and mu_l of that joint
     lay = layouts()[0]
@@ -108,9 +118,10 @@ def test_a_scenario_refuses_unknown_elements_and_settings() -> None:
         replace(paper, elements={"deadzone": {"slope_scale": Range(0.0, 1.0)}})
     # a setting by name is the field it stands for
     wide = replace(paper, elements={"deadzone": {"deadzone_scale": Range.fixed(1.5)}})
-    assert wide.sample(np.random.default_rng(0)).truth == SCENARIOS["wide-deadzone"].sample(
-        np.random.default_rng(0)
-    ).truth
+    assert (
+        wide.sample(np.random.default_rng(0)).truth
+        == SCENARIOS["wide-deadzone"].sample(np.random.default_rng(0)).truth
+    )
 
 
 GAIN_MODULE = '''
@@ -136,7 +147,7 @@ GAIN = Element(
 register_element(GAIN)
 '''
 
-RUN = '''
+RUN = """
 import json, sys
 import numpy as np
 if sys.argv[1] == "gain":
@@ -166,8 +177,8 @@ from dzarm.eval.harness import evaluate
 traced = evaluate(["hinf"], [sc], [0], traces=True).episodes[0]
 compiled = evaluate(["hinf"], [sc], [0], traces=False).episodes[0]
 harness_gain = dict(dict(traced.truth.elements).get("gain", ())).get("gain", (1.0, 1.0))
-harness_ok = bool(np.array_equal(traced.applied_torque,
-                                 np.array(harness_gain) * dead_zone(traced.torque, traced.truth.deadzone)))
+dead = dead_zone(traced.torque, traced.truth.deadzone)
+harness_ok = bool(np.array_equal(traced.applied_torque, np.array(harness_gain) * dead))
 print(json.dumps({
     "harness_ok": harness_ok,
     "harness_same": repr(traced.metrics) == repr(compiled.metrics),
@@ -178,13 +189,19 @@ print(json.dumps({
     "plant_gain": sim.plant.gain.tolist() if hasattr(sim.plant, "gain") else None,
     "hits": sum(step_kernel.stats.cache_hits.values()),
 }))
-'''
+"""
 
 
 def _run(tmp_path: Path, mode: str) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tmp_path))
-    out = subprocess.run([sys.executable, str(tmp_path / "run.py"), mode], capture_output=True,
-                         text=True, env=env, timeout=600, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, str(tmp_path / "run.py"), mode],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -198,8 +215,9 @@ def test_an_element_in_one_file_acts_in_the_env_and_the_batch(tmp_path: Path) ->
     for k, (mode, r) in enumerate(runs):
         gains = r["gains"] if mode == "gain" else [[1.0, 1.0]] * 3
         if mode == "gain":
-            assert all(0.9 * 2.0 <= g[0] <= 1.1 * 2.0 and 0.9 * 0.5 <= g[1] <= 1.1 * 0.5
-                       for g in gains)  # fmt: skip
+            assert all(
+                0.9 * 2.0 <= g[0] <= 1.1 * 2.0 and 0.9 * 0.5 <= g[1] <= 1.1 * 0.5 for g in gains
+            )
             assert np.allclose(r["plant_gain"], gains, rtol=0, atol=0)
             assert r["single_gain"] != [1.0, 1.0]
         else:

@@ -19,5 +19,13 @@ for _element in [
 ]:
     register_element(_element)
 
-__all__ = ["DEAD_ZONE", "SATURATION", "Element", "chain", "chain_key", "dead_zone_terms",
-           "register_element", "saturation_terms"]  # fmt: skip
+__all__ = [
+    "DEAD_ZONE",
+    "SATURATION",
+    "Element",
+    "chain",
+    "chain_key",
+    "dead_zone_terms",
+    "register_element",
+    "saturation_terms",
+]

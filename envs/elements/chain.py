@@ -69,8 +69,10 @@ def register_element(element: Element) -> None:
         RuntimeError: The chain is frozen (a step kernel has been built in this process).
     """
     if _FROZEN:
-        raise RuntimeError(f"register actuator element {element.name!r} before the first "
-                           "step kernel is built (before importing dzarm.eval or stepping)")  # fmt: skip
+        raise RuntimeError(
+            f"register actuator element {element.name!r} before the first step kernel is "
+            "built (before importing dzarm.eval or stepping a batch)"
+        )
     if any(e.name == element.name for e in _CHAIN):
         raise ValueError(f"actuator element {element.name!r} is registered already")
     if any(p.size != 2 for p in element.part.params):
@@ -113,11 +115,12 @@ def actuate_function(layout: Layout) -> Callable[..., Any]:
     namespace: dict[str, Any] = {}
     for k, e in enumerate(_CHAIN):
         namespace[f"element_{k}"] = e.function
-        args = ", ".join(f"plant[i, {layout.offsets[f'{e.name}.{p.name}']} + j]"
-                         for p in e.part.params)  # fmt: skip
+        args = ", ".join(
+            f"plant[i, {layout.offsets[f'{e.name}.{p.name}']} + j]" for p in e.part.params
+        )
         lines.append(f"    tau = element_{k}(tau, {args})")
         if e.commanded:
             lines.append("    commanded = tau")
     lines.append("    return commanded, tau")
     exec(compile("\n".join(lines), f"<dzarm actuator chain {chain_key()}>", "exec"), namespace)
-    return register_jitable(namespace["actuate"])  # type: ignore[no-any-return]
+    return register_jitable(namespace["actuate"])

@@ -25,16 +25,27 @@ def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):
 
 def _settings(scenario: Any) -> dict[str, Any]:
     dz = scenario.deadzone
-    return {"b_r": dz.b_r, "b_l": dz.b_l, "mu_r": dz.mu_r, "mu_l": dz.left_slopes,
-            "deadzone_scale": scenario.deadzone_scale, "slope_scale": scenario.slope_scale}  # fmt: skip
+    return {
+        "b_r": dz.b_r,
+        "b_l": dz.b_l,
+        "mu_r": dz.mu_r,
+        "mu_l": dz.left_slopes,
+        "deadzone_scale": scenario.deadzone_scale,
+        "slope_scale": scenario.slope_scale,
+    }
 
 
 def _truth(values: dict[str, tuple[float, ...]]) -> Any:
     from dzarm.envs.params import DeadZoneParams
     from dzarm.envs.ranges import trusted
 
-    return trusted(DeadZoneParams, b_r=values["b_r"], b_l=values["b_l"], mu_r=values["mu_r"],
-                   mu_l=values["mu_l"])  # fmt: skip
+    return trusted(
+        DeadZoneParams,
+        b_r=values["b_r"],
+        b_l=values["b_l"],
+        mu_r=values["mu_r"],
+        mu_l=values["mu_l"],
+    )
 
 
 DEAD_ZONE = Element(
