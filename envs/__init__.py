@@ -3,14 +3,16 @@
 Importing this package registers ``dzarm/DeadZoneArm-v1`` (scenario ``paper``), one
 ``dzarm/DeadZoneArm-<scenario>-v1`` per scenario, and the RL task ``dzarm/DeadZoneArmTrack-v0``
 (:mod:`dzarm.envs.task`); every env ends its episodes at the scenario's length in seconds
-(:mod:`dzarm.envs.registration`). This is the lowest layer: it
-imports no other ``dzarm`` package.
+(:mod:`dzarm.envs.registration`). :func:`register_element` adds an actuator element to the
+chain (:mod:`dzarm.envs.elements`), :func:`register_scenario` a scenario to the registry.
+This is the lowest layer: it imports no other ``dzarm`` package.
 """
 
 from __future__ import annotations
 
 from dzarm.envs.arm_env import DeadZoneArmEnv
 from dzarm.envs.batch import RewardParams
+from dzarm.envs.elements import Element, register_element
 from dzarm.envs.params import (
     NOMINAL_ARM,
     PAPER_DEADZONE,
@@ -35,6 +37,7 @@ from dzarm.envs.scenarios import (
     Scenario,
     SineSumDraw,
     get_scenario,
+    register_scenario,
 )
 from dzarm.envs.task import (
     TRACK_ID,
@@ -59,6 +62,7 @@ __all__ = [
     "DeadZoneArmVectorEnv",
     "DeadZoneParams",
     "Disturbance",
+    "Element",
     "PointToPoint",
     "PointToPointDraw",
     "Range",
@@ -72,6 +76,8 @@ __all__ = [
     "TimeParams",
     "Truth",
     "get_scenario",
+    "register_element",
+    "register_scenario",
     "scenario_env_id",
 ]
 

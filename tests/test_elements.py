@@ -153,7 +153,7 @@ import numpy as np
 if sys.argv[1] == "gain":
     import gain_element  # noqa: F401  (registers the element)
 import gymnasium as gym
-from dzarm.envs import Range, Scenario
+from dzarm.envs import Range, Scenario, register_scenario
 from dzarm.envs.batch import ArmBatch, step_kernel
 from dzarm.envs.dynamics import dead_zone
 
@@ -174,8 +174,9 @@ batch = [(sim.applied[i], dead_zone(sim.commanded[i], e.truth.deadzone)) for i, 
 gains = [dict(dict(e.truth.elements).get("gain", ())).get("gain", (1.0, 1.0)) for e in episodes]
 from dzarm.eval.harness import evaluate
 
-traced = evaluate(["hinf"], [sc], [0], traces=True).episodes[0]
-compiled = evaluate(["hinf"], [sc], [0], traces=False).episodes[0]
+register_scenario(sc)  # what `dzarm eval --scenarios gain-test` resolves
+traced = evaluate(["hinf"], ["gain-test"], [0], traces=True).episodes[0]
+compiled = evaluate(["hinf"], ["gain-test"], [0], traces=False).episodes[0]
 harness_gain = dict(dict(traced.truth.elements).get("gain", ())).get("gain", (1.0, 1.0))
 dead = dead_zone(traced.torque, traced.truth.deadzone)
 harness_ok = bool(np.array_equal(traced.applied_torque, np.array(harness_gain) * dead))

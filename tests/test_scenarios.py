@@ -323,3 +323,18 @@ def test_readme_table_is_the_generated_one() -> None:
     assert block.strip() == scenario_table().strip(), (
         "README scenario table is stale; run: python scripts/update_readme.py"
     )
+
+
+def test_register_scenario_adds_a_user_scenario_by_name() -> None:
+    from dzarm.envs import SCENARIOS, get_scenario, register_scenario
+
+    mine = replace(SCENARIOS["paper"], name="my-test-scenario")
+    try:
+        assert register_scenario(mine) is mine and get_scenario("my-test-scenario") is mine
+        register_scenario(mine)  # the same scenario again is fine
+        with pytest.raises(ValueError, match="registered already"):
+            register_scenario(replace(mine, episode_seconds=5.0))
+        with pytest.raises(ValueError, match="takes a Scenario"):
+            register_scenario("paper")  # type: ignore[arg-type]
+    finally:
+        SCENARIOS.pop("my-test-scenario", None)
