@@ -200,7 +200,7 @@ STEP_OUTPUTS = ("obs", "commanded", "applied", "tip", "ref_tip", "reward", "dive
 
 
 class ArmBatch:
-    """N independent episodes, stepped together by :func:`step_kernel`.
+    """N independent episodes, stepped together by the step kernel (:mod:`dzarm.envs.kernels`).
 
     This is the simulator behind the single env (N = 1), the vector env and the batched
     harness, so all three give the same numbers for the same seeds. Each arm has its own
@@ -354,8 +354,9 @@ class ArmBatch:
         """Per arm i, the earlier arm whose time-only terms it may reuse (-1: none), (N,).
 
         Only a hint for speed: the step reuses arm p's disturbance, reference and reference tip
-        only when they are bit for bit what arm i would compute (:func:`_step_arms`), so the
-        results never depend on it. By default each arm's twin is the arm before it.
+        only when they are bit for bit what arm i would compute
+        (:func:`dzarm.envs.kernels.twin_link`), so the results never depend on it. By default
+        each arm's twin is the arm before it.
         """
         return self._twin.copy()
 
