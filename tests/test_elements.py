@@ -175,8 +175,8 @@ gains = [dict(dict(e.truth.elements).get("gain", ())).get("gain", (1.0, 1.0)) fo
 from dzarm.eval.harness import evaluate
 
 register_scenario(sc)  # what `dzarm eval --scenarios gain-test` resolves
-traced = evaluate(["hinf"], ["gain-test"], [0], traces=True).episodes[0]
-compiled = evaluate(["hinf"], ["gain-test"], [0], traces=False).episodes[0]
+traced = evaluate(["hinf+adzi"], ["gain-test"], [0], traces=True).episodes[0]
+compiled = evaluate(["hinf+adzi"], ["gain-test"], [0], traces=False).episodes[0]
 harness_gain = dict(dict(traced.truth.elements).get("gain", ())).get("gain", (1.0, 1.0))
 dead = dead_zone(traced.torque, traced.truth.deadzone)
 harness_ok = bool(np.array_equal(traced.applied_torque, np.array(harness_gain) * dead))
@@ -208,8 +208,10 @@ def _run(tmp_path: Path, mode: str) -> dict:
 
 def test_an_element_in_one_file_acts_in_the_env_and_the_batch(tmp_path: Path) -> None:
     """``gain_element.py`` (one file, its last line registers it) scales the dead-zone's
-    output; a normal process and one with the element alternate on numba's disk cache, and
-    each reads its own chain's step from it."""
+    output in the single env, the batch and the harness (by scenario name, through its
+    compiled loop too); a normal process and one with the element alternate on numba's disk
+    cache, and each reads its own chain's step from it (with the harness's loop cached under
+    one name for every chain, the second process gets the first one's numbers: checked)."""
     (tmp_path / "gain_element.py").write_text(textwrap.dedent(GAIN_MODULE))
     (tmp_path / "run.py").write_text(textwrap.dedent(RUN))
     runs = [(mode, _run(tmp_path, mode)) for mode in ("gain", "plain", "gain", "plain")]
