@@ -14,24 +14,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dzarm.envs.kernels import DTHETA_BOUND as DTHETA_BOUND
 from dzarm.envs.kernels import (
-    DTHETA_BOUND,
     LINK_FLAGS,
     LINK_STAMP,
     LINK_WIDTH,
     NOISE_BLOCK,
     SHARED_WIDTH,
-    THETA_BOUND,
     UNKNOWN_LINK,
     ArmState,
     StepOutputs,
     StepSetup,
     Twins,
-    chain_kernel,
     noise_block_spent,
     start_kernel,
     step_kernels,
 )
+from dzarm.envs.kernels import THETA_BOUND as THETA_BOUND
+from dzarm.envs.kernels import chain_kernel as chain_kernel
 from dzarm.envs.observation import OBS_DIM, THETA_D
 from dzarm.envs.params import TrackedReference, Truth
 from dzarm.envs.parts import plant_layout
@@ -39,12 +39,6 @@ from dzarm.envs.reward import LOST_TRACKING, RewardParams, lost_tracking_reward
 from dzarm.envs.sampling import EpisodeSampler
 from dzarm.envs.scenarios import EpisodeSpec, Scenario
 from dzarm.envs.validation import brief, integer, seed_list
-
-__all__ = [
-    "DTHETA_BOUND", "LOST_TRACKING", "MAX_ARMS", "NOISE_BLOCK", "PARALLEL_FROM", "STEP_OUTPUTS",
-    "THETA_BOUND", "ArmBatch", "PlantBatch", "RewardParams", "chain_kernel", "expand_seeds",
-    "lost_tracking_reward", "noise_block_spent", "start_kernel",
-]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
 

@@ -54,12 +54,29 @@ from dzarm.envs.schema import check_draw, check_values
 from dzarm.envs.validation import MAX_INT64, brief, real_number
 
 __all__ = [
-    "MAX_REFERENCE_OPTIONS", "ONE", "PHASE", "SCENARIOS", "TEST_SET", "TRAINING_REFERENCES",
-    "ZERO", "EpisodeSampler", "EpisodeSpec", "InitialState", "PointToPointDraw", "Range",
-    "ReferenceMix", "ReferenceSource", "Scenario", "SineSumDraw", "SingleReference",
-    "describe_reference", "get_scenario", "reference_options", "register_scenario",
+    "MAX_REFERENCE_OPTIONS",
+    "ONE",
+    "PHASE",
+    "SCENARIOS",
+    "TEST_SET",
+    "TRAINING_REFERENCES",
+    "ZERO",
+    "EpisodeSampler",
+    "EpisodeSpec",
+    "InitialState",
+    "PointToPointDraw",
+    "Range",
+    "ReferenceMix",
+    "ReferenceSource",
+    "Scenario",
+    "SineSumDraw",
+    "SingleReference",
+    "describe_reference",
+    "get_scenario",
+    "reference_options",
+    "register_scenario",
     "scenario_table",
-]  # fmt: skip
+]
 
 InitialRule = Literal["reference", "rest"]
 
