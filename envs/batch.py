@@ -300,15 +300,30 @@ class ArmBatch:
                 setattr(self, name, view)
         blocks = self._no_blocks if self._blocks is None else self._blocks
         r = self.reward_params
-        self._groups = (
+        groups = (
             ArmState(self.state, self.t, self._trig, self._noise, self._cursor, blocks),
-            StepSetup(float(self.dt), int(self.time.substeps), bool(self.tips),
-                      self._inverse_squares, float(r.torque_scale), float(r.torque_weight)),
-            StepOutputs(self.commanded, self.applied, self.obs, self.tip, self.ref_tip,
-                        self.reward, self.diverged),
+            StepSetup(
+                float(self.dt),
+                int(self.time.substeps),
+                bool(self.tips),
+                self._inverse_squares,
+                float(r.torque_scale),
+                float(r.torque_weight),
+            ),
+            StepOutputs(
+                self.commanded,
+                self.applied,
+                self.obs,
+                self.tip,
+                self.ref_tip,
+                self.reward,
+                self.diverged,
+            ),
             Twins(self._twin, self._links, self._shared, self.plant.bits, self._sweep),
-        )  # fmt: skip
-        """(ArmState, StepSetup, StepOutputs, Twins) of :meth:`kernel_arguments`."""
+        )
+        # plain tuples: numba types a named tuple in Python on every call (2 us more each)
+        self._groups = tuple(tuple(g) for g in groups)
+        """(ArmState, StepSetup, StepOutputs, Twins) of :meth:`kernel_arguments`, as tuples."""
 
     @property
     def tips(self) -> bool:
@@ -440,8 +455,8 @@ class ArmBatch:
         beta = sampler.beta if arm is None else arm.beta
         packed = self.plant.packed
         start_kernel(
-            i, v, beta, sampler.plan, self._x0, override, noisy, arm_state, packed, outputs,
-            twins.links,
+            i, v, beta, sampler.start_plan, self._x0, override, noisy, arm_state, packed, outputs,
+            twins[1],
         )  # fmt: skip
 
     @property
@@ -505,7 +520,7 @@ class ArmBatch:
         """
         arm, setup, out, twins = self._groups
         if parallel:
-            twins = twins._replace(twin=self._no_twins)
+            twins = (self._no_twins, *twins[1:])
         return arm, self.plant.packed, setup, out, twins
 
     def refill_noise(self, arms: NDArray[np.int64] | None = None) -> None:

@@ -213,7 +213,7 @@ def twin_flags(bits, plant, i, p):
 
 
 @register_jitable
-def twin_link(i, t, plant, twins, sweep):
+def twin_link(i, t, plant, twin, links, shared, bits, sweep):
     """Which time-only terms arm i copies from its twin p on this step: (flags, p).
 
     Arm i may copy, from ``twin[i]`` = p (an earlier arm, or -1), the disturbance d(t), the
@@ -226,20 +226,19 @@ def twin_link(i, t, plant, twins, sweep):
     for; a reset of arm i (:func:`start_kernel`) makes them unknown. Measured on the analytic
     test suite (``evaluate(..., traces=False)``): 1.4x faster with the sharing than without.
     """
-    links, shared = twins.links, twins.shared
-    p = twins.twin[i]
+    p = twin[i]
     flags = 0
     if p >= 0 and links[p, LINK_STAMP] == sweep and shared[p, SHARED_T] == t[i]:
         flags = links[i, LINK_FLAGS]
         if flags == UNKNOWN_LINK or links[i, LINK_SEEN] != links[p, LINK_EPISODE]:
-            flags = twin_flags(twins.bits, plant, i, p)
+            flags = twin_flags(bits, plant, i, p)
             links[i, LINK_FLAGS], links[i, LINK_SEEN] = flags, links[p, LINK_EPISODE]
     shared[i, SHARED_T], links[i, LINK_STAMP] = t[i], sweep
     return flags, p
 
 
 @register_jitable
-def sample_noise(i, plant, arm):
+def sample_noise(i, plant, noise, cursor, blocks):
     """Arm i's sensor noise of this step: its next standard normals times its stds, or zeros.
 
     An arm with a nonzero std reads ``blocks[i, cursor[i]]`` and advances its cursor (the
@@ -247,13 +246,13 @@ def sample_noise(i, plant, arm):
     """
     std = plant[i, NOISE_STD : NOISE_STD + 4]
     if std[0] != 0.0 or std[1] != 0.0 or std[2] != 0.0 or std[3] != 0.0:
-        c = arm.cursor[i]
+        c = cursor[i]
         for j in range(4):
-            arm.noise[i, j] = arm.blocks[i, c, j] * std[j]
-        arm.cursor[i] = c + 1
+            noise[i, j] = blocks[i, c, j] * std[j]
+        cursor[i] = c + 1
     else:
         for j in range(4):
-            arm.noise[i, j] = 0.0
+            noise[i, j] = 0.0
 
 
 @register_jitable
@@ -263,10 +262,10 @@ def disturbed(i, j, plant):
 
 
 @register_jitable
-def disturbance_arm(i, j, t, plant, twins, p, flags):
+def disturbance_arm(i, j, t, plant, shared, p, flags):
     """d(t) of joint j of arm i [N m], or its twin's copy; kept for arms that twin it."""
     if (flags & SAME_DISTURBANCE) != 0:
-        dist = twins.shared[p, SHARED_D + j]
+        dist = shared[p, SHARED_D + j]
     else:
         dist = disturbance_terms(
             t[i],
@@ -278,17 +277,16 @@ def disturbance_arm(i, j, t, plant, twins, p, flags):
             plant[i, PHASE_P + j],
             plant[i, W_P],
         )
-    twins.shared[i, SHARED_D + j] = dist
+    shared[i, SHARED_D + j] = dist
     return dist
 
 
 @register_jitable
-def integrate(i, arm, plant, u1, u2, h, substeps):
+def integrate(i, state, trig, plant, u1, u2, h, substeps):
     """RK4 of arm i over ``substeps`` steps of ``h`` under the held torques (u1, u2)."""
-    state = arm.state
     q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
     a1, a2, a3 = plant[i, BETA], plant[i, BETA + 1], plant[i, BETA + 2]
-    cos2, sin2 = cached_trig_terms(arm.trig, i, q2)
+    cos2, sin2 = cached_trig_terms(trig, i, q2)
     q1, q2, dq1, dq2 = rk4_trig_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h, cos2, sin2)
     for _ in range(substeps - 1):
         q1, q2, dq1, dq2 = rk4_terms(q1, q2, dq1, dq2, u1, u2, a1, a2, a3, h)
@@ -296,9 +294,9 @@ def integrate(i, arm, plant, u1, u2, h, substeps):
 
 
 @register_jitable
-def reference_arm(i, t, plant, obs, twins, p, flags):
+def reference_arm(i, t, plant, obs, shared, p, flags):
     """Arm i's reference at its new time, or its twin's copy; kept for arms that twin it."""
-    shared, ref = twins.shared, SHARED_REF
+    ref = SHARED_REF
     if (flags & SAME_REFERENCE) != 0:
         for j in range(2):
             obs[i, THETA_D + j] = shared[p, ref + 3 * j]
@@ -313,34 +311,33 @@ def reference_arm(i, t, plant, obs, twins, p, flags):
 
 
 @register_jitable
-def tips_arm(i, arm, plant, out, p, flags):
+def tips_arm(i, state, trig, plant, obs, tip, ref_tip, p, flags):
     """Arm i's tip and reference tip [m]; fills the trig cache of theta2 for the next step."""
-    q1, q2 = arm.state[i, 0], arm.state[i, 1]
+    q1, q2 = state[i, 0], state[i, 1]
     cos2, sin2 = np.cos(q2), np.sin(q2)
-    arm.trig[i, 0], arm.trig[i, 1], arm.trig[i, 2] = q2, cos2, sin2
-    out.tip[i, 0], out.tip[i, 1] = tip_trig_terms(
+    trig[i, 0], trig[i, 1], trig[i, 2] = q2, cos2, sin2
+    tip[i, 0], tip[i, 1] = tip_trig_terms(
         np.cos(q1), np.sin(q1), cos2, sin2, plant[i, LENGTHS], plant[i, LENGTHS + 1]
     )
     if (flags & SAME_REFERENCE) != 0 and (flags & SAME_LENGTHS) != 0:
-        out.ref_tip[i, 0], out.ref_tip[i, 1] = out.ref_tip[p, 0], out.ref_tip[p, 1]
+        ref_tip[i, 0], ref_tip[i, 1] = ref_tip[p, 0], ref_tip[p, 1]
     else:
-        reference_tip_arm(i, out.obs, plant, out.ref_tip)
+        reference_tip_arm(i, obs, plant, ref_tip)
 
 
 @register_jitable
-def reward_arm(i, state, obs, commanded, setup):
+def reward_arm(i, state, obs, commanded, inverse_squares, torque_scale, torque_weight):
     """The reward of docs/model.md §7 for arm i (:class:`~dzarm.envs.batch.RewardParams`)."""
     e_sq = u_sq = 0.0
     for j in range(2):
         e = state[i, j] - obs[i, THETA_D + j]  # true error
-        tn = commanded[i, j] / setup.torque_scale
+        tn = commanded[i, j] / torque_scale
         e_sq += 0.5 * e * e
         u_sq += 0.5 * tn * tn
-    inverse_squares = setup.inverse_squares
     tolerance = 0.0
     for k in range(inverse_squares.shape[0]):
         tolerance += 1.0 / (1.0 + e_sq * inverse_squares[k])
-    r = tolerance / inverse_squares.shape[0] * (1.0 - setup.torque_weight * min(u_sq, 1.0))
+    r = tolerance / inverse_squares.shape[0] * (1.0 - torque_weight * min(u_sq, 1.0))
     return r if r >= 0.0 else 0.0  # a NaN state earns 0
 
 
@@ -362,40 +359,43 @@ def actuate(tau, i, j, plant):  # pragma: no cover
 
 
 def _step_arms(arms, action, arm, plant, setup, out, twins):
-    """Advance the arms ``arms`` (int64 indices) by one control period ``setup.dt``.
+    """Advance the arms ``arms`` (int64 indices) by one control period ``dt``.
 
     Only the rows in ``arms`` are read or written, so the other arms are frozen. ``action``
-    (N, 2) is the commanded torque before the chain; ``plant`` the plant rows (N, W).
+    (N, 2) is the commanded torque before the chain; ``plant`` the plant rows (N, W); the
+    groups are plain tuples in the order of :class:`ArmState`, :class:`StepSetup`,
+    :class:`StepOutputs` and :class:`Twins`.
     """
-    twins.sweep[0] += 1
-    sweep = twins.sweep[0]
-    dt, substeps, tips = setup.dt, setup.substeps, setup.tips
+    state, t, trig, noise, cursor, blocks = arm
+    dt, substeps, tips, inverse_squares, torque_scale, torque_weight = setup
+    commanded, applied, obs, tip, ref_tip, reward, diverged = out
+    twin, links, shared, bits, sweeps = twins
+    sweeps[0] += 1
+    sweep = sweeps[0]
     h = dt / substeps
-    t, state, noise, obs = arm.t, arm.state, arm.noise, out.obs
-    commanded, applied, reward, diverged = out.commanded, out.applied, out.reward, out.diverged
-    # Arrays are unpacked before the loop: the parallel lowering loses a store made through a
-    # tuple's attribute in the loop body (tests/test_vector_env.py, serial against parallel).
     for m in numba.prange(arms.shape[0]):
         i = arms[m]
-        flags, p = twin_link(i, t, plant, twins, sweep)
-        sample_noise(i, plant, arm)
+        flags, p = twin_link(i, t, plant, twin, links, shared, bits, sweep)
+        sample_noise(i, plant, noise, cursor, blocks)
         u1 = u2 = 0.0
         for j in range(2):
             commanded[i, j], applied[i, j] = actuate(action[i, j], i, j, plant)
             u = applied[i, j]
             if disturbed(i, j, plant):
-                u += disturbance_arm(i, j, t, plant, twins, p, flags)
+                u += disturbance_arm(i, j, t, plant, shared, p, flags)
             if j == 0:
                 u1 = u
             else:
                 u2 = u
-        integrate(i, arm, plant, u1, u2, h, substeps)
+        integrate(i, state, trig, plant, u1, u2, h, substeps)
         t[i] += dt
-        reference_arm(i, t, plant, obs, twins, p, flags)
+        reference_arm(i, t, plant, obs, shared, p, flags)
         observe_state(i, state, noise, obs)
         if tips:
-            tips_arm(i, arm, plant, out, p, flags)
-        reward[i] = reward_arm(i, state, obs, commanded, setup)
+            tips_arm(i, state, trig, plant, obs, tip, ref_tip, p, flags)
+        reward[i] = reward_arm(
+            i, state, obs, commanded, inverse_squares, torque_scale, torque_weight
+        )
         diverged[i] = diverged_arm(i, state)
 
 
@@ -421,11 +421,14 @@ def step_kernels() -> tuple[Any, Any]:
 
     error_model="numpy": a division by zero gives inf / NaN (which the divergence check
     flags) instead of a Python exception, and drops a branch per division (8% faster here).
+    _nrt=False (serial step): the step allocates nothing, and without numba's reference counts
+    its helpers take arrays for free; with them, each array passed to a helper costs two
+    atomic updates per arm (2.2x slower at N = 1024 on ``paper``: 325 us a step against 150).
     """
     if not _STEP_KERNELS:
         _STEP_KERNELS.append(
             (
-                chain_kernel(_step_arms, error_model="numpy"),
+                chain_kernel(_step_arms, error_model="numpy", _nrt=False),
                 chain_kernel(_step_arms, "parallel", parallel=True, error_model="numpy"),
             )
         )
@@ -433,19 +436,20 @@ def step_kernels() -> tuple[Any, Any]:
 
 
 @register_jitable
-def start_reference(i, v, plan, plant):
+def start_reference(i, v, options, choice, blocks, plant):
     """Write episode ``v``'s reference into arm i's plant row.
 
-    That is the option its choice uniform picks: the option's kind, its parameter row from
-    ``v`` and its scale row (:func:`dzarm.envs.dynamics.trajectory_scale_terms`).
+    That is the option its choice uniform ``v[choice]`` picks (``options`` (K, 2): each
+    option's [threshold, kind]): the option's kind, its parameter row from ``v`` (option o's at
+    ``blocks + o * TRAJECTORY_WIDTH``) and its scale row
+    (:func:`dzarm.envs.dynamics.trajectory_scale_terms`).
     """
-    options = plan.options
     count = options.shape[0]
     option = 0
-    while option < count - 1 and not v[plan.choice] < options[option, 0]:
+    while option < count - 1 and not v[choice] < options[option, 0]:
         option += 1
     kind = options[option, 1]
-    start = plan.blocks + option * TRAJECTORY_WIDTH
+    start = blocks + option * TRAJECTORY_WIDTH
     plant[i, REFERENCE_KIND] = kind
     for c in range(TRAJECTORY_WIDTH):
         plant[i, TRAJECTORY + c] = v[start + c]
@@ -456,45 +460,41 @@ def start_reference(i, v, plan, plant):
 
 
 @register_jitable
-def start_plant(i, v, beta, plan, plant):
-    """Arm i's plant row from episode ``v``.
+def start_plant(i, v, beta, nominal, slot, scaled, plant):
+    """Arm i's plant row from episode ``v``, then its beta.
 
-    Per column fixed, nominal x scale, or drawn (:class:`~dzarm.envs.schema.EpisodeMap`), then
-    the episode's beta and reference.
+    Per column fixed, nominal x scale, or drawn (:class:`~dzarm.envs.schema.EpisodeMap`).
     """
     for c in range(plant.shape[1]):
-        s = plan.slot[c]
-        if s < 0:
-            plant[i, c] = plan.nominal[c]
-        elif plan.scaled[c] != 0:
-            plant[i, c] = plan.nominal[c] * v[s]
+        k = slot[c]
+        if k < 0:
+            plant[i, c] = nominal[c]
+        elif scaled[c] != 0:
+            plant[i, c] = nominal[c] * v[k]
         else:
-            plant[i, c] = v[s]
+            plant[i, c] = v[k]
     for c in range(3):
         plant[i, BETA + c] = beta[c]
-    if plan.reference_drawn:
-        start_reference(i, v, plan, plant)
 
 
 @register_jitable
-def start_state(i, v, plan, x0, override, plant, state):
-    """Arm i's initial state.
+def start_state(i, v, offsets, drawn, rest_start, start, plant, state):
+    """Arm i's initial state before an override: its reference's start plus the offsets.
 
-    On its reference at t = 0 (or at rest on it) plus the drawn offsets, or ``x0`` when
-    ``override``.
+    A drawn reference starts at theta_d(0), dtheta_d(0) (0 for a ``rest_start``); a fixed
+    one at ``start``, computed once. The offsets are ``v[offsets : offsets + 4]``.
     """
-    offsets = plan.offsets
-    if plan.reference_drawn:
+    if drawn:
         row = plant[i, TRAJECTORY : TRAJECTORY + TRAJECTORY_WIDTH]
         for j in range(2):
             qd, dqd, _ = trajectory_terms(plant[i, REFERENCE_KIND], 0.0, row, j)
-            if plan.rest_start:
+            if rest_start:
                 dqd = 0.0
-            state[i, j] = x0[j] if override else qd + v[offsets + j]
-            state[i, 2 + j] = x0[2 + j] if override else dqd + v[offsets + 2 + j]
-    else:  # a fixed reference: its start was computed once
+            state[i, j] = qd + v[offsets + j]
+            state[i, 2 + j] = dqd + v[offsets + 2 + j]
+    else:
         for c in range(4):
-            state[i, c] = x0[c] if override else plan.x0[c] + v[offsets + c]
+            state[i, c] = start[c] + v[offsets + c]
 
 
 @kernel()
@@ -503,32 +503,40 @@ def start_kernel(i, v, beta, plan, x0, override, noisy, arm, plant, out, links):
 
     ``plan`` is the sampler's :class:`~dzarm.envs.sampling.StartPlan`; ``beta`` the episode's
     true base parameters; ``x0`` replaces the drawn initial state when ``override``. When
-    ``noisy``, ``arm.blocks[i]`` already holds the arm's first noise block. Sets the plant row,
-    the state, t = 0, zero torques, reward and flags, and observes the initial state. Counts
-    the episode in ``links`` (:func:`twin_link`: arm i's own link is now unknown, and its
-    followers see the new count).
+    ``noisy``, the arm's noise block already holds its first draws. Sets the plant row, the
+    state, t = 0, zero torques, reward and flags, and observes the initial state. Counts the
+    episode in ``links`` (:func:`twin_link`: arm i's own link is now unknown, and its
+    followers see the new count). The groups are plain tuples, as for the step.
     """
-    start_plant(i, v, beta, plan, plant)
-    start_state(i, v, plan, x0, override, plant, arm.state)
-    arm.t[i] = 0.0
+    nominal, slot, scaled, options, start, choice, blocks, offsets, drawn, rest_start = plan
+    state, t, _, noise, cursor, noise_blocks = arm
+    commanded, applied, obs, tip, ref_tip, reward, diverged = out
+    start_plant(i, v, beta, nominal, slot, scaled, plant)
+    if drawn:
+        start_reference(i, v, options, choice, blocks, plant)
+    start_state(i, v, offsets, drawn, rest_start, start, plant, state)
+    if override:
+        for c in range(4):
+            state[i, c] = x0[c]
+    t[i] = 0.0
     for j in range(2):
-        out.commanded[i, j] = out.applied[i, j] = 0.0
-    out.reward[i] = 0.0
-    out.diverged[i] = False
-    arm.cursor[i] = 0
+        commanded[i, j] = applied[i, j] = 0.0
+    reward[i] = 0.0
+    diverged[i] = False
+    cursor[i] = 0
     links[i, LINK_EPISODE] += 1
     links[i, LINK_FLAGS] = UNKNOWN_LINK
     for c in range(4):
-        arm.noise[i, c] = 0.0
+        noise[i, c] = 0.0
     if noisy:
         for c in range(4):
-            arm.noise[i, c] = arm.blocks[i, 0, c] * plant[i, NOISE_STD + c]
-        arm.cursor[i] = 1
-    observe_reference(i, arm.t, plant, out.obs)
-    observe_state(i, arm.state, arm.noise, out.obs)
-    reference_tip_arm(i, out.obs, plant, out.ref_tip)
-    out.tip[i, 0], out.tip[i, 1] = tip_terms(
-        arm.state[i, 0], arm.state[i, 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
+            noise[i, c] = noise_blocks[i, 0, c] * plant[i, NOISE_STD + c]
+        cursor[i] = 1
+    observe_reference(i, t, plant, obs)
+    observe_state(i, state, noise, obs)
+    reference_tip_arm(i, obs, plant, ref_tip)
+    tip[i, 0], tip[i, 1] = tip_terms(
+        state[i, 0], state[i, 1], plant[i, LENGTHS], plant[i, LENGTHS + 1]
     )
 
 

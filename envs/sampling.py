@@ -172,6 +172,8 @@ class EpisodeSampler:
             self.reference_drawn,
             self._rest_start,
         )
+        self.start_plan = tuple(self.plan)
+        """:attr:`plan` as a plain tuple, what the start kernel takes (typed faster)."""
 
     def _set_reference_row(self) -> None:
         """A fixed reference's kind, parameter and scale rows go into the nominal row once."""

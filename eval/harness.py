@@ -587,10 +587,9 @@ def _closed_loop(
     (:data:`LOOP_REFILL`, not taken).
     """
     # what the loop reads of the step kernel's arguments (ArmBatch.kernel_arguments)
-    arm, plant, _, out, _ = sim_args
-    state, t, trig, cursor = arm.state, arm.t, arm.trig, arm.cursor
-    commanded, obs, tip, ref_tip = out.commanded, out.obs, out.tip, out.ref_tip
-    diverged = out.diverged
+    arm, plant, _, out, _ = sim_args  # plain tuples, in the order of dzarm.envs.kernels' groups
+    state, t, trig, _, cursor, _ = arm
+    commanded, _, obs, tip, ref_tip, _, diverged = out
     p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing = bank
     ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v = inverse
     steps, limit, active, terminated, truncated = book_args
