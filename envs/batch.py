@@ -299,26 +299,13 @@ class ArmBatch:
             for name, view in zip(names, stack, strict=True):
                 setattr(self, name, view)
         blocks = self._no_blocks if self._blocks is None else self._blocks
-        r = self.reward_params
+        r, steps = self.reward_params, int(self.time.substeps)
+        weights = (self._inverse_squares, float(r.torque_scale), float(r.torque_weight))
+        torques = (self.commanded, self.applied)
         groups = (
             ArmState(self.state, self.t, self._trig, self._noise, self._cursor, blocks),
-            StepSetup(
-                float(self.dt),
-                int(self.time.substeps),
-                bool(self.tips),
-                self._inverse_squares,
-                float(r.torque_scale),
-                float(r.torque_weight),
-            ),
-            StepOutputs(
-                self.commanded,
-                self.applied,
-                self.obs,
-                self.tip,
-                self.ref_tip,
-                self.reward,
-                self.diverged,
-            ),
+            StepSetup(float(self.dt), steps, bool(self.tips), *weights),
+            StepOutputs(*torques, self.obs, self.tip, self.ref_tip, self.reward, self.diverged),
             Twins(self._twin, self._links, self._shared, self.plant.bits, self._sweep),
         )
         # plain tuples: numba types a named tuple in Python on every call (2 us more each)
@@ -453,11 +440,8 @@ class ArmBatch:
             self._x0[:] = initial_state
         arm_state, _, outputs, twins = self._groups
         beta = sampler.beta if arm is None else arm.beta
-        packed = self.plant.packed
-        start_kernel(
-            i, v, beta, sampler.start_plan, self._x0, override, noisy, arm_state, packed, outputs,
-            twins[1],
-        )  # fmt: skip
+        episode = (i, v, beta, sampler.start_plan, self._x0, override, noisy)
+        start_kernel(*episode, arm_state, self.plant.packed, outputs, twins[1])
 
     @property
     def episodes(self) -> list[EpisodeSpec | None]:
@@ -509,12 +493,13 @@ class ArmBatch:
     def kernel_arguments(self, parallel: bool = False) -> tuple[Any, ...]:
         """What :func:`step_kernel` takes after ``arms`` and ``action``, in order.
 
-        ``(arm, plant, setup, out, twins)``: :class:`~dzarm.envs.kernels.ArmState`, the plant
-        rows (:attr:`PlantBatch.packed`), :class:`~dzarm.envs.kernels.StepSetup`,
-        :class:`~dzarm.envs.kernels.StepOutputs` and :class:`~dzarm.envs.kernels.Twins`: the
-        batch's own arrays, so a compiled caller that steps them leaves the batch as
-        :meth:`step` would (the step counts its calls in ``twins.sweep``). Valid until the next
-        reset (a reset may allocate the noise blocks). ``parallel``: for
+        ``(arm, plant, setup, out, twins)``: the plant rows (:attr:`PlantBatch.packed`) and
+        plain tuples in the order of :class:`~dzarm.envs.kernels.ArmState`,
+        :class:`~dzarm.envs.kernels.StepSetup`, :class:`~dzarm.envs.kernels.StepOutputs` and
+        :class:`~dzarm.envs.kernels.Twins` (``ArmState(*arm).state`` names them in Python; a
+        kernel unpacks them). The batch's own arrays, so a compiled caller that steps them
+        leaves the batch as :meth:`step` would (the step counts its calls in ``twins``' sweep).
+        Valid until the next reset (a reset may allocate the noise blocks). ``parallel``: for
         :data:`step_kernel_parallel`, whose threads must not read another arm's terms (no
         twins).
         """

@@ -78,7 +78,8 @@ def _renamed(
     Its globals are the function's, or a copy of them updated with ``namespace``.
     """
     scope = function.__globals__ if namespace is None else {**function.__globals__, **namespace}
-    copy = types.FunctionType(function.__code__, scope, name, function.__defaults__,
-                              function.__closure__)  # fmt: skip
+    copy = types.FunctionType(
+        function.__code__, scope, name, function.__defaults__, function.__closure__
+    )
     copy.__qualname__, copy.__doc__ = name, function.__doc__
     return copy

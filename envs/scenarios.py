@@ -234,11 +234,14 @@ def _element_table(value: Any) -> tuple[tuple[str, tuple[tuple[str, Any], ...]],
     table = []
     for name, settings in items:
         if name not in names:
-            raise ValueError(f"Scenario.elements: no actuator element {name!r}; the "
-                             f"registered ones are {', '.join(names)}")  # fmt: skip
+            raise ValueError(
+                f"Scenario.elements: no actuator element {name!r}; the "
+                f"registered ones are {', '.join(names)}"
+            )
         pairs = settings.items() if isinstance(settings, Mapping) else settings
-        table.append((name, tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
-                                         for k, v in pairs))))  # fmt: skip
+        table.append(
+            (name, tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in pairs)))
+        )
     return tuple(sorted(table))
 
 
@@ -252,8 +255,11 @@ def _check_parts(sc: Scenario) -> None:
                 check_draw("Scenario", d, getattr(sc, d.setting))
     for element in chain():
         settings = element_settings(element, sc)
-        owner = "Scenario" if element.part.settings is not None else (
-            f"Scenario.elements[{element.name!r}]")  # fmt: skip
+        owner = (
+            "Scenario"
+            if element.part.settings is not None
+            else (f"Scenario.elements[{element.name!r}]")
+        )
         check_values(owner, element.part, {p.name: settings[p.name] for p in element.part.params})
         for d in element.part.draws:
             check_draw(owner, d, settings[d.setting])
