@@ -69,6 +69,10 @@ NOISE_BLOCK = 256
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 
 
+step_part = register_jitable(inline="always")
+"""The step's parts are inlined into it by numba (as one function, as fast as one body)."""
+
+
 class ArmState(NamedTuple):
     """What the step advances, per arm (leading N axis).
 
@@ -212,7 +216,7 @@ def twin_flags(bits, plant, i, p):
     return flags
 
 
-@register_jitable
+@step_part
 def twin_link(i, t, plant, twin, links, shared, bits, sweep):
     """Which time-only terms arm i copies from its twin p on this step: (flags, p).
 
@@ -237,7 +241,7 @@ def twin_link(i, t, plant, twin, links, shared, bits, sweep):
     return flags, p
 
 
-@register_jitable
+@step_part
 def sample_noise(i, plant, noise, cursor, blocks):
     """Arm i's sensor noise of this step: its next standard normals times its stds, or zeros.
 
@@ -255,13 +259,13 @@ def sample_noise(i, plant, noise, cursor, blocks):
             noise[i, j] = 0.0
 
 
-@register_jitable
+@step_part
 def disturbed(i, j, plant):
     """Whether joint j of arm i has a disturbance (else d(t) is exactly 0 and not added)."""
     return plant[i, A_L2 + j] != 0.0 or plant[i, A_P + j] != 0.0
 
 
-@register_jitable
+@step_part
 def disturbance_arm(i, j, t, plant, shared, p, flags):
     """d(t) of joint j of arm i [N m], or its twin's copy; kept for arms that twin it."""
     if (flags & SAME_DISTURBANCE) != 0:
@@ -281,7 +285,7 @@ def disturbance_arm(i, j, t, plant, shared, p, flags):
     return dist
 
 
-@register_jitable
+@step_part
 def integrate(i, state, trig, plant, u1, u2, h, substeps):
     """RK4 of arm i over ``substeps`` steps of ``h`` under the held torques (u1, u2)."""
     q1, q2, dq1, dq2 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
@@ -293,7 +297,7 @@ def integrate(i, state, trig, plant, u1, u2, h, substeps):
     state[i, 0], state[i, 1], state[i, 2], state[i, 3] = q1, q2, dq1, dq2
 
 
-@register_jitable
+@step_part
 def reference_arm(i, t, plant, obs, shared, p, flags):
     """Arm i's reference at its new time, or its twin's copy; kept for arms that twin it."""
     ref = SHARED_REF
@@ -310,7 +314,7 @@ def reference_arm(i, t, plant, obs, shared, p, flags):
         shared[i, ref + 3 * j + 2] = obs[i, DDTHETA_D + j]
 
 
-@register_jitable
+@step_part
 def tips_arm(i, state, trig, plant, obs, tip, ref_tip, p, flags):
     """Arm i's tip and reference tip [m]; fills the trig cache of theta2 for the next step."""
     q1, q2 = state[i, 0], state[i, 1]
@@ -325,7 +329,7 @@ def tips_arm(i, state, trig, plant, obs, tip, ref_tip, p, flags):
         reference_tip_arm(i, obs, plant, ref_tip)
 
 
-@register_jitable
+@step_part
 def reward_arm(i, state, obs, commanded, inverse_squares, torque_scale, torque_weight):
     """The reward of docs/model.md §7 for arm i (:class:`~dzarm.envs.batch.RewardParams`)."""
     e_sq = u_sq = 0.0
@@ -341,7 +345,7 @@ def reward_arm(i, state, obs, commanded, inverse_squares, torque_scale, torque_w
     return r if r >= 0.0 else 0.0  # a NaN state earns 0
 
 
-@register_jitable
+@step_part
 def diverged_arm(i, state):
     """Whether a joint angle or rate of arm i is beyond its bound or NaN."""
     bad = False
@@ -421,9 +425,10 @@ def step_kernels() -> tuple[Any, Any]:
 
     error_model="numpy": a division by zero gives inf / NaN (which the divergence check
     flags) instead of a Python exception, and drops a branch per division (8% faster here).
-    _nrt=False (serial step): the step allocates nothing, and without numba's reference counts
-    its helpers take arrays for free; with them, each array passed to a helper costs two
-    atomic updates per arm (2.2x slower at N = 1024 on ``paper``: 325 us a step against 150).
+    _nrt=False (serial step), with its parts inlined (:data:`step_part`): the step allocates
+    nothing, and without numba's reference counts its parts take arrays for free; with them,
+    or with its parts called, it was 2.2x and 1.2x slower at N = 1024 on ``paper`` (325 and
+    173 us a step against 140).
     """
     if not _STEP_KERNELS:
         _STEP_KERNELS.append(

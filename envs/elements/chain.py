@@ -123,4 +123,4 @@ def actuate_function(layout: Layout) -> Callable[..., Any]:
             lines.append("    commanded = tau")
     lines.append("    return commanded, tau")
     exec(compile("\n".join(lines), f"<dzarm actuator chain {chain_key()}>", "exec"), namespace)
-    return register_jitable(namespace["actuate"])
+    return register_jitable(inline="always")(namespace["actuate"])
