@@ -22,10 +22,6 @@ from dzarm.envs.kernels import (
     NOISE_BLOCK,
     SHARED_WIDTH,
     UNKNOWN_LINK,
-    ArmState,
-    StepOutputs,
-    StepSetup,
-    Twins,
     noise_block_spent,
     start_kernel,
     step_kernels,
@@ -301,16 +297,17 @@ class ArmBatch:
         blocks = self._no_blocks if self._blocks is None else self._blocks
         r, steps = self.reward_params, int(self.time.substeps)
         weights = (self._inverse_squares, float(r.torque_scale), float(r.torque_weight))
-        torques = (self.commanded, self.applied)
-        groups = (
-            ArmState(self.state, self.t, self._trig, self._noise, self._cursor, blocks),
-            StepSetup(float(self.dt), steps, bool(self.tips), *weights),
-            StepOutputs(*torques, self.obs, self.tip, self.ref_tip, self.reward, self.diverged),
-            Twins(self._twin, self._links, self._shared, self.plant.bits, self._sweep),
+        outputs = (self.commanded, self.applied, self.obs, self.tip, self.ref_tip, self.reward)
+        # Plain tuples in the fields' order (tests/test_batch.py checks it): numba types a
+        # named tuple in Python on every call, 2 us more each; and a vector env rebinds per step.
+        self._groups = (
+            (self.state, self.t, self._trig, self._noise, self._cursor, blocks),
+            (float(self.dt), steps, bool(self._tips), *weights),
+            (*outputs, self.diverged),
+            (self._twin, self._links, self._shared, self.plant.bits, self._sweep),
         )
-        # plain tuples: numba types a named tuple in Python on every call (2 us more each)
-        self._groups = tuple(tuple(g) for g in groups)
-        """(ArmState, StepSetup, StepOutputs, Twins) of :meth:`kernel_arguments`, as tuples."""
+        """:class:`~dzarm.envs.kernels.ArmState`, ``StepSetup``, ``StepOutputs`` and ``Twins``
+        of :meth:`kernel_arguments`, as tuples."""
 
     @property
     def tips(self) -> bool:

@@ -466,3 +466,20 @@ def test_a_copied_batch_keeps_its_views_and_steps_as_the_original(how: str) -> N
 
     expected = run(sim)
     assert np.array_equal(run(twin), expected) and np.isfinite(expected).all()
+
+
+def test_kernel_arguments_are_the_named_groups_in_order() -> None:
+    """The step takes plain tuples; their order is the named tuples' fields."""
+    from dzarm.envs.kernels import ArmState, StepOutputs, StepSetup, Twins
+
+    sim = ArmBatch(2, SCENARIOS["test-sensor-noise"])
+    sim.restart(np.arange(2), [0, 1])
+    arm, plant, setup, out, twins = sim.kernel_arguments()
+    a, o, s, w = ArmState(*arm), StepOutputs(*out), StepSetup(*setup), Twins(*twins)
+    assert a.t is sim.t and a.trig is sim._trig and a.cursor is sim._cursor
+    assert a.state is sim.state and a.noise is sim._noise and a.blocks is sim._blocks
+    assert all(getattr(o, name) is getattr(sim, name) for name in StepOutputs._fields)
+    assert (s.dt, s.substeps, s.tips) == (sim.dt, sim.time.substeps, True)
+    assert w.twin is sim._twin and w.sweep is sim._sweep and plant is sim.plant.packed
+    sim.tips = False
+    assert StepSetup(*sim.kernel_arguments()[2]).tips is False
