@@ -69,8 +69,13 @@ NOISE_BLOCK = 256
 """Sensor-noise draws are made in blocks of this many steps per arm (one RNG call per block)."""
 
 
-step_part = register_jitable(inline="always")
-"""The step's parts are inlined into it by numba (as one function, as fast as one body)."""
+def step_part(function: Any) -> Any:
+    """A part of the step, inlined into it by numba (then as fast as one body).
+
+    A new ``register_jitable(inline=...)`` per function: it pops ``inline`` from its options,
+    so a shared one inlines only the first function it decorates.
+    """
+    return register_jitable(inline="always")(function)
 
 
 class ArmState(NamedTuple):
