@@ -16,6 +16,8 @@ episode's plant row from its draw vector by the schema's map, the same for every
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numba
@@ -23,6 +25,7 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from dzarm.envs import dynamics
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import (
     SINE_REFERENCE,
@@ -411,15 +414,28 @@ def _step_arms(arms, action, arm, plant, setup, out, twins):
 def chain_kernel(function: Any, variant: str = "", **options: Any) -> Any:
     """``function`` compiled for the current actuator chain, cached on disk under its key.
 
-    ``function`` is a module-level kernel that calls ``actuate`` (the chain's generated
-    function, :func:`dzarm.envs.elements.chain.actuate_function`); its copy is named by the
-    chain's key, so a process with another chain never loads this one's machine code. A
-    compiled caller of the step must be compiled this way too (its cache would hold the step
-    it was compiled with). Freezes the chain.
+    ``function`` is a module-level kernel that calls ``actuate`` (then it gets the chain's
+    generated function, :func:`dzarm.envs.elements.chain.actuate_function`) or calls the step;
+    its copy is named by the chain's key, so a process with another chain never loads this
+    one's machine code. A compiled caller of the step must be compiled this way too (its cache
+    would hold the step it was compiled with). The key also covers this module's and
+    :mod:`dzarm.envs.dynamics`' sources: numba's cache of a caller keeps the step's machine code
+    it was compiled with, whatever the step's source became (a stale harness loop ran 15%
+    slower). Freezes the chain.
     """
-    key = freeze()
+    key = _step_key()
     name = f"{variant}_{key}" if variant else key
-    return kernel(name, {"actuate": actuate_function(plant_layout())}, **options)(function)
+    calls_chain = "actuate" in function.__code__.co_names
+    namespace = {"actuate": actuate_function(plant_layout())} if calls_chain else None
+    return kernel(name, namespace, **options)(function)
+
+
+def _step_key() -> str:
+    """The chain's key and a hash of the step's sources (this module, the dynamics)."""
+    digest = hashlib.sha1(freeze().encode())
+    for module in (__file__, dynamics.__file__):
+        digest.update(Path(module).read_bytes())
+    return digest.hexdigest()[:10]
 
 
 _STEP_KERNELS: list[tuple[Any, Any]] = []

@@ -119,6 +119,10 @@ class EpisodeSampler:
         sc = scenario
         self.scenario = sc
         self.layout, schema_slots = layouts()
+        self._columns: dict[str, list[tuple[str, slice]]] = {}
+        for key in self.layout.offsets:
+            part, _, param = key.partition(".")
+            self._columns.setdefault(part, []).append((param, self.layout.columns(key)))
         values = part_values(sc)
         self.options = reference_options(sc.reference)
         weights = np.array([w for w, _ in self.options])
@@ -261,13 +265,7 @@ class EpisodeSampler:
 
     def values(self, row: FloatArray, part: str) -> dict[str, tuple[float, ...]]:
         """The parameters of ``part`` in plant row ``row``, as tuples of Python floats."""
-        layout = self.layout
-        out = {}
-        for key in layout.offsets:
-            name, _, param = key.partition(".")
-            if name == part:
-                out[param] = tuple(row[layout.columns(key)].tolist())
-        return out
+        return {param: tuple(row[columns].tolist()) for param, columns in self._columns[part]}
 
     def truth(self, v: NDArray[np.float64], arm: ArmParams | None = None) -> Truth:
         """The :class:`~dzarm.envs.params.Truth` of episode ``v`` (from its plant row)."""
