@@ -267,9 +267,11 @@ class EpisodeSampler:
         """The parameters of ``part`` in plant row ``row``, as tuples of Python floats."""
         return {param: tuple(row[columns].tolist()) for param, columns in self._columns[part]}
 
-    def truth(self, v: NDArray[np.float64], arm: ArmParams | None = None) -> Truth:
-        """The :class:`~dzarm.envs.params.Truth` of episode ``v`` (from its plant row)."""
-        row = self.map.row(v)
+    def truth(
+        self, v: NDArray[np.float64], arm: ArmParams | None = None, row: FloatArray | None = None
+    ) -> Truth:
+        """The :class:`~dzarm.envs.params.Truth` of episode ``v`` (from its plant ``row``)."""
+        row = self.map.row(v) if row is None else row
         d = self.values(row, "disturbance")
         disturbance = trusted(
             Disturbance,
@@ -311,14 +313,15 @@ class EpisodeSampler:
         fixed = self.count == 0 and initial_state is None
         if fixed and self._fixed is not None:
             return self._fixed
-        std = self.values(self.map.row(v), "noise")["noise_std"]
+        row = self.map.row(v)
+        std = self.values(row, "noise")["noise_std"]
         noise = trusted(SensorNoise, theta_std=std[0], dtheta_std=std[2])
         if initial_state is None:
             x0 = self.initial_state(v).tolist()
             initial_state = (x0[0], x0[1], x0[2], x0[3])
         episode = trusted(
             EpisodeSpec,
-            truth=self.truth(v, arm),
+            truth=self.truth(v, arm, row),
             noise=noise,
             initial_state=initial_state,
             reference=self.reference(v),
