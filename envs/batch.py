@@ -54,7 +54,7 @@ class PlantBatch:
     scale row [A1, A2, w] (what controllers are given), ``reference_kind`` (N,),
     ``trajectory`` (N, TRAJECTORY_WIDTH), then one field per actuator element:
     ``torque_limit`` (N, 2) [N m], ``deadzone`` (N, 4, 2) (rows b_r, b_l, mu_r, mu_l), ...
-    The table of docs/model.md lists them (:func:`dzarm.envs.parts.model_table`).
+    docs/model.md lists them (:func:`dzarm.envs.parts.model_table`).
 
     Args:
         num_arms: N.
@@ -257,7 +257,7 @@ class ArmBatch:
         self._drawn: list[tuple[EpisodeSampler, FloatArray, Any, Any] | None] = [None] * n
         self._x0 = np.zeros(4)
         self.rngs: list[np.random.Generator | None] = [None] * n
-        self._blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
+        self._noise_blocks: FloatArray | None = None  # (n, NOISE_BLOCK, 4) standard normals
         self._no_blocks = np.zeros((1, 1, 4))  # what the kernel reads when no arm is noisy
         self._cursor = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
@@ -308,6 +308,20 @@ class ArmBatch:
         )
         """:class:`~dzarm.envs.kernels.ArmState`, ``StepSetup``, ``StepOutputs`` and ``Twins``
         of :meth:`kernel_arguments`, as tuples."""
+
+    @property
+    def _blocks(self) -> FloatArray | None:
+        """The arms' standard normals (N, NOISE_BLOCK, 4), None until an arm is noisy.
+
+        Replacing it (the first noisy reset, a restored state) rebinds the kernels' arguments.
+        """
+        return self._noise_blocks
+
+    @_blocks.setter
+    def _blocks(self, blocks: FloatArray | None) -> None:
+        self._noise_blocks = blocks
+        if "_groups" in self.__dict__:
+            self._bind()
 
     @property
     def tips(self) -> bool:
@@ -430,7 +444,6 @@ class ArmBatch:
         if noisy:
             if self._blocks is None:
                 self._blocks = np.zeros((self.num_arms, NOISE_BLOCK, 4))
-                self._bind()
             self._blocks[i] = rng.standard_normal((NOISE_BLOCK, 4))
         override = initial_state is not None
         if override:

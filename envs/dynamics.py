@@ -21,6 +21,7 @@ from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
 
 from dzarm.envs.compiled import kernel
+from dzarm.envs.elements.deadzone import dead_zone_terms as dead_zone_terms  # eq. 10, one source
 
 FloatArray = NDArray[np.float64]
 
@@ -65,12 +66,6 @@ def regressor_terms(cos2, sin2, dq1, dq2, xi1, xi2, dxi1, dxi2):
     y13 = cos2 * (2.0 * dxi1 + dxi2) - sin2 * (dq2 * xi1 + (dq1 + dq2) * xi2)
     y23 = cos2 * dxi1 + sin2 * dq1 * xi1
     return dxi1, dxi2, y13, dxi1 + dxi2, y23
-
-
-@register_jitable
-def dead_zone_terms(tau, b_r, b_l, mu_r, mu_l):
-    """Eq. 10: mu_r (tau - b_r) above b_r, 0 inside (b_l, b_r), mu_l (tau - b_l) below b_l."""
-    return mu_r * np.maximum(tau - b_r, 0.0) + mu_l * np.minimum(tau - b_l, 0.0)
 
 
 @register_jitable

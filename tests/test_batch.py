@@ -483,3 +483,15 @@ def test_kernel_arguments_are_the_named_groups_in_order() -> None:
     assert w.twin is sim._twin and w.sweep is sim._sweep and plant is sim.plant.packed
     sim.tips = False
     assert StepSetup(*sim.kernel_arguments()[2]).tips is False
+
+
+def test_replaced_noise_blocks_reach_the_kernel() -> None:
+    """A restored state replaces the noise blocks (dzarm.train.state): the step reads them."""
+    sim = ArmBatch(2, SCENARIOS["test-sensor-noise"])
+    sim.restart(np.arange(2), [0, 1])
+    assert sim._blocks is not None and sim.kernel_arguments()[0][5] is sim._blocks
+    blocks = np.zeros_like(sim._blocks)
+    sim._blocks = blocks
+    assert sim.kernel_arguments()[0][5] is blocks
+    sim.step(np.zeros((2, 2)))
+    assert np.array_equal(sim.obs[:, :4], sim.state)  # zero normals: no noise
