@@ -397,8 +397,8 @@ class ArmBatch:
         """The generator of seed ``seed`` on ``scenario``: SeedSequence(seed, (crc32(name),)).
 
         ``Generator(PCG64(SeedSequence(seed, spawn_key=(salt,))))``, about 20 us. (A cache of
-        the seed words saved nothing measurable: resets with new seeds miss it, and the test
-        suite's 280 repeated seeds save 6 ms of 1.4 s.)
+        the seed words saved nothing measurable: ``reset(seed=k)`` with new k runs at 31k/s
+        without it, 29.5k/s with it; the test suite's 300 seeded resets are 0.4% of its time.)
         """
         sequence = np.random.SeedSequence(seed, spawn_key=(scenario.seed_salt,))
         return np.random.Generator(np.random.PCG64(sequence))
