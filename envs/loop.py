@@ -23,9 +23,10 @@ from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from dzarm.envs import batch
-from dzarm.envs.batch import ArmBatch, noise_block_spent, step_kernel
+from dzarm.envs.batch import ArmBatch, noise_block_spent
 from dzarm.envs.compiled import kernel
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
+from dzarm.envs.kernels import LazyChainKernel, step_kernels
 from dzarm.envs.observation import THETA_D
 from dzarm.envs.params import FloatArray
 
@@ -83,25 +84,37 @@ def settle(arms, state, obs, reward, commanded, diverged, lost_limit, lost, ende
 
 
 @register_jitable
-def loop_body(arms, action, sweep, sim_args, cursor, plant, settle_args):  # pragma: no cover
+def loop_body(arms, action, sim_args, cursor, plant, settle_args):  # pragma: no cover
     """One control step of the active arms ``arms`` (int64) holding torques ``action`` (N, 2).
 
-    Returns ``(ended, sweep)``: how many arms ended (:func:`settle`), or -1, nothing stepped,
+    Returns how many arms ended (:func:`settle`), or -1, nothing stepped,
     when an arm's noise block is spent (:func:`dzarm.envs.batch.noise_block_spent`: the caller
     refills it and calls again).
     """
     for m in range(arms.shape[0]):
         if noise_block_spent(arms[m], cursor, plant):
-            return -1, sweep
-    sweep += 1
-    step_kernel(arms, action, sweep, *sim_args)
-    return settle(arms, *settle_args), sweep
+            return -1
+    step_kernel(arms, action, *sim_args)
+    return settle(arms, *settle_args)
 
 
-@kernel()
-def loop_step(arms, action, sweep, sim_args, cursor, plant, settle_args):  # pragma: no cover
+step_kernel: Any = None
+"""The chain's serial step, which :func:`loop_body` calls: bound by :func:`bind_step` before
+a kernel that inlines the body is built (so importing this module leaves the chain open)."""
+
+
+def bind_step() -> None:
+    """Bind :data:`step_kernel` to the chain's step (freezes the chain)."""
+    global step_kernel
+    step_kernel = step_kernels()[0]
+
+
+def _loop_step(arms, action, sim_args, cursor, plant, settle_args):  # pragma: no cover
     """:func:`loop_body` called from Python (the loop's Python path, one step per call)."""
-    return loop_body(arms, action, sweep, sim_args, cursor, plant, settle_args)
+    return loop_body(arms, action, sim_args, cursor, plant, settle_args)
+
+
+loop_step = LazyChainKernel(_loop_step, before=bind_step)
 
 
 @kernel()
@@ -133,7 +146,7 @@ class LoopArrays:
                        float(lost_limit), lost, self.ended, sums, self.book)  # fmt: skip
         """:func:`settle`'s arguments after ``arms``."""
         self.body = (sim.kernel_arguments(), sim._cursor, sim.plant.packed, self.settle)
-        """:func:`loop_body`'s arguments after ``arms``, ``action`` and ``sweep``."""
+        """:func:`loop_body`'s arguments after ``arms`` and ``action``."""
 
     def step(self, arms: NDArray[np.int64], action: FloatArray) -> int:
         """One control step (refilling spent noise blocks first); how many arms ended."""
@@ -141,10 +154,10 @@ class LoopArrays:
         if self.parallel_from is not None and len(arms) >= self.parallel_from:
             sim.step(action, arms=arms)  # the same step on the batch's parallel kernel
             return int(settle_step(arms, self.settle))
-        ended, sim.sweep = loop_step(arms, action, sim.sweep, *self.body)
+        ended = loop_step(arms, action, *self.body)
         while ended < 0:
             sim.refill_noise(arms)
-            ended, sim.sweep = loop_step(arms, action, sim.sweep, *self.body)
+            ended = loop_step(arms, action, *self.body)
         return ended
 
 

@@ -22,8 +22,9 @@ from dzarm.controllers.bank import LawBank, bank_kernel
 from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import batch
 from dzarm.envs.batch import ArmBatch, noise_block_spent
-from dzarm.envs.compiled import copy_rows, kernel
-from dzarm.envs.loop import LOOP_CHUNK, LOOP_ENDED, LOOP_REFILL, LoopArrays, loop_body
+from dzarm.envs.compiled import copy_rows
+from dzarm.envs.kernels import LazyChainKernel
+from dzarm.envs.loop import LOOP_CHUNK, LOOP_ENDED, LOOP_REFILL, LoopArrays, bind_step, loop_body
 from dzarm.eval.groups import Group
 from dzarm.eval.recorders import Moments, Recorder, _accumulate
 
@@ -31,15 +32,14 @@ PROGRESS_EVERY = 500
 """Control steps between progress updates (a compiled stretch returns at each multiple)."""
 
 
-@kernel()
-def _closed_loop(k, k_stop, every, arms, action, sweep, bank, bank_rows, bank_live, inverse,
+def _closed_loop_source(k, k_stop, every, arms, action, bank, bank_rows, bank_live, inverse,
                  inverse_rows, inverse_live, acc_args, body, state, t, obs, trig, commanded,
                  tip, ref_tip, cursor, plant):  # fmt: skip  # pragma: no cover
     """Control steps ``k`` ... of the closed loop, in one compiled call.
 
     Per step: the bank's kernel and the inverse's on the observations, :func:`loop_body` with
     ``body`` (:attr:`dzarm.envs.loop.LoopArrays.body`), the recorder's sums. Returns ``(k,
-    sweep, why)`` at the first of: ``k_stop``, a multiple of ``every``, a step on which arms
+    why)`` at the first of: ``k_stop``, a multiple of ``every``, a step on which arms
     ended (``LOOP_ENDED``), or a step a noisy arm cannot take without a new noise block
     (``LOOP_REFILL``, not taken: checked before the controllers run, so that they run once
     per step).
@@ -49,7 +49,7 @@ def _closed_loop(k, k_stop, every, arms, action, sweep, bank, bank_rows, bank_li
     while k < k_stop:
         for m in range(arms.shape[0]):
             if noise_block_spent(arms[m], cursor, plant):
-                return k, sweep, LOOP_REFILL
+                return k, LOOP_REFILL
         if bank_live:
             s, e = bank_rows[0], bank_rows[1]
             bank_kernel(obs[s:e], trig[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b,
@@ -60,14 +60,18 @@ def _closed_loop(k, k_stop, every, arms, action, sweep, bank, bank_rows, bank_li
             inverse_law_kernel(obs[s:e], trig[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l,
                                side, model, v)  # fmt: skip
             copy_rows(v, action, s)
-        ended, sweep = loop_body(arms, action, sweep, *body)
+        ended = loop_body(arms, action, *body)
         _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
         k += 1
         if ended:
-            return k, sweep, LOOP_ENDED
+            return k, LOOP_ENDED
         if k % every == 0:
-            return k, sweep, LOOP_CHUNK
-    return k, sweep, LOOP_CHUNK
+            return k, LOOP_CHUNK
+    return k, LOOP_CHUNK
+
+
+_closed_loop = LazyChainKernel(_closed_loop_source, before=bind_step)
+"""The compiled stretch, built for the actuator chain at its first call."""
 
 
 def _no_bank() -> tuple[Any, ...]:
@@ -133,11 +137,10 @@ class _CompiledLoop:
             arrays: LoopArrays) -> tuple[int, int]:  # fmt: skip
         """Steps from ``k`` on; returns the next ``k`` and why it stopped (``LOOP_*``)."""
         sim = self.sim
-        k, sweep, why = _closed_loop(
-            k, k_stop, PROGRESS_EVERY, arms, self.action, sim.sweep, self.bank_args,
+        k, why = _closed_loop(
+            k, k_stop, PROGRESS_EVERY, arms, self.action, self.bank_args,
             self.bank_rows, bool(self.live[0]), self.inverse_args, self.inverse_rows,
             bool(self.live[1]), self.acc_args, arrays.body, sim.state, sim.t, sim.obs, sim._trig,
             sim.commanded, sim.tip, sim.ref_tip, sim._cursor, sim.plant.packed,
         )  # fmt: skip
-        sim.sweep = int(sweep)
         return int(k), int(why)

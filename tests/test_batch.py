@@ -15,8 +15,8 @@ import pytest
 
 import dzarm.envs  # noqa: F401  (registers the ids)
 from dzarm.envs import SCENARIOS, Range, Scenario
-from dzarm.envs import batch as batch_module
-from dzarm.envs.batch import ArmBatch, PlantBatch, seeded_generator
+from dzarm.envs import kernels as batch_module
+from dzarm.envs.batch import ArmBatch, PlantBatch
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.params import (
@@ -132,18 +132,13 @@ def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
         assert (sim.obs[i, :4] != sim.state[i]).any() == noise.active
 
 
-def test_seeded_generator_is_the_seed_sequence_stream() -> None:
-    def plain(salt: int, seed: int) -> np.random.Generator:
-        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(salt,))))
-
-    for salt, seed in [(0, 0), (12345, 7), (2**32 - 1, 2**40), (3, 7)]:
-        for _ in range(2):  # computed, then from the cache
-            fast = seeded_generator(salt, seed)
-            assert fast.bit_generator.state == plain(salt, seed).bit_generator.state
-            assert np.array_equal(fast.random(5), plain(salt, seed).random(5))
-    child = seeded_generator(1, 2).spawn(1)[0]
-    twin = np.random.default_rng(np.random.SeedSequence(2, spawn_key=(1,))).spawn(1)[0]
-    assert np.array_equal(child.random(3), twin.random(3))
+def test_seeded_rng_is_the_seed_sequence_stream() -> None:
+    for name, seed in [("paper", 0), ("randomized", 7), ("test-mixed", 2**40)]:
+        sc = SCENARIOS[name]
+        plain = np.random.SeedSequence(seed, spawn_key=(sc.seed_salt,))
+        rng = ArmBatch.seeded_rng(sc, seed)
+        expected = np.random.Generator(np.random.PCG64(plain)).bit_generator.state
+        assert rng.bit_generator.state == expected
 
 
 def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:
@@ -471,3 +466,32 @@ def test_a_copied_batch_keeps_its_views_and_steps_as_the_original(how: str) -> N
 
     expected = run(sim)
     assert np.array_equal(run(twin), expected) and np.isfinite(expected).all()
+
+
+def test_kernel_arguments_are_the_named_groups_in_order() -> None:
+    """The step takes plain tuples; their order is the named tuples' fields."""
+    from dzarm.envs.kernels import ArmState, StepOutputs, StepSetup, Twins
+
+    sim = ArmBatch(2, SCENARIOS["test-sensor-noise"])
+    sim.restart(np.arange(2), [0, 1])
+    arm, plant, setup, out, twins = sim.kernel_arguments()
+    a, o, s, w = ArmState(*arm), StepOutputs(*out), StepSetup(*setup), Twins(*twins)
+    assert a.t is sim.t and a.trig is sim._trig and a.cursor is sim._cursor
+    assert a.state is sim.state and a.noise is sim._noise and a.blocks is sim._blocks
+    assert all(getattr(o, name) is getattr(sim, name) for name in StepOutputs._fields)
+    assert (s.dt, s.substeps, s.tips) == (sim.dt, sim.time.substeps, True)
+    assert w.twin is sim._twin and w.sweep is sim._sweep and plant is sim.plant.packed
+    sim.tips = False
+    assert StepSetup(*sim.kernel_arguments()[2]).tips is False
+
+
+def test_replaced_noise_blocks_reach_the_kernel() -> None:
+    """A restored state replaces the noise blocks (dzarm.train.state): the step reads them."""
+    sim = ArmBatch(2, SCENARIOS["test-sensor-noise"])
+    sim.restart(np.arange(2), [0, 1])
+    assert sim._blocks is not None and sim.kernel_arguments()[0][5] is sim._blocks
+    blocks = np.zeros_like(sim._blocks)
+    sim._blocks = blocks
+    assert sim.kernel_arguments()[0][5] is blocks
+    sim.step(np.zeros((2, 2)))
+    assert np.array_equal(sim.obs[:, :4], sim.state)  # zero normals: no noise
