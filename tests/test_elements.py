@@ -233,3 +233,78 @@ def test_an_element_in_one_file_acts_in_the_env_and_the_batch(tmp_path: Path) ->
         if k >= 2:  # the second run of each chain loads its step from the cache
             assert r["hits"] >= 1, (mode, r)
     assert not math.isclose(runs[0][1]["single"][0][0], runs[1][1]["single"][0][0])
+
+
+FRONT_ENDS = """
+import contextlib, io, json, sys
+import numpy as np
+import dzarm.eval, dzarm.train  # importing every layer leaves the chain open for the element
+import gain_element  # noqa: F401  (the one file; its last line registers the element)
+import gymnasium as gym
+from dzarm.envs import Range, Scenario, register_scenario
+from dzarm.envs.dynamics import dead_zone
+
+sc = Scenario("gain-front-ends", "a gain after the dead-zone", episode_seconds=0.5,
+              elements={"gain": {"gain": (2.0, 0.5), "gain_scale": Range(0.9, 1.1)}})
+register_scenario(sc)
+
+
+def gain(truth):
+    return np.array(dict(dict(truth.elements)["gain"])["gain"])
+
+
+def scaled(info, truth, row=None):
+    commanded, applied = info["commanded_torque"], info["applied_torque"]
+    if row is not None:
+        commanded, applied = commanded[row], applied[row]
+    return bool(np.array_equal(applied, gain(truth) * dead_zone(commanded, truth.deadzone)))
+
+
+checks = {}
+env = gym.make("dzarm/DeadZoneArm-v1", scenario=sc)
+env.reset(seed=3)
+checks["single env"] = scaled(env.step(np.array([5.0, -3.0]))[4], env.unwrapped.truth)
+vec = gym.make_vec("dzarm/DeadZoneArm-v1", num_envs=2, vectorization_mode="vector_entry_point",
+                   scenario=sc)
+vec.reset(seed=5)
+info = vec.step(np.array([[5.0, -3.0], [-6.0, 2.0]]))[4]
+checks["vector env"] = all(scaled(info, t, i) for i, t in enumerate(vec.unwrapped.truths))
+residual = gym.make("dzarm/ResidualDeadZoneArm-v1", scenario=sc, base="hinf+adzi")
+residual.reset(seed=7)
+info = residual.step(np.array([0.5, -0.5], dtype=np.float32))[4]
+checks["residual env"] = scaled(info, residual.unwrapped.truth)
+track = gym.make("dzarm/DeadZoneArmTrack-v0", scenario=sc)
+track.reset(seed=9)
+info = track.step(np.array([0.4, -0.2], dtype=np.float32))[4]
+checks["track task"] = scaled(info, track.unwrapped.truth)
+from dzarm.train.cli import main
+
+with contextlib.redirect_stdout(io.StringIO()) as printed:
+    code = main(["eval", "--scenarios", "gain-front-ends", "--controllers", "hinf,case1",
+                 "--seeds", "0", "--out", sys.argv[1], "--no-plots", "--no-rerun", "--no-score"])
+results = json.load(open(sys.argv[1] + "/results.json"))
+checks["dzarm eval"] = code == 0 and "gain-front-ends" in printed.getvalue()
+print(json.dumps({"checks": checks, "results": json.dumps(results)[:20000]}))
+"""
+
+
+def test_an_element_in_one_file_reaches_every_front_end(tmp_path: Path) -> None:
+    """The gain element (one file, one registration line) acts in the single env, the vector
+    env, the residual env and the Track task (applied torque = gain x dead-zone output of the
+    commanded torque, gain drawn per episode), and ``dzarm eval`` runs its scenario by name;
+    the user's module is imported after every layer of dzarm."""
+    (tmp_path / "gain_element.py").write_text(textwrap.dedent(GAIN_MODULE))
+    (tmp_path / "front_ends.py").write_text(textwrap.dedent(FRONT_ENDS))
+    out = subprocess.run(
+        [sys.executable, str(tmp_path / "front_ends.py"), str(tmp_path / "eval")],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(tmp_path)),
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["checks"] == dict.fromkeys(
+        ["single env", "vector env", "residual env", "track task", "dzarm eval"], True
+    )
+    assert "gain-front-ends" in report["results"]
