@@ -25,6 +25,8 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/dzarm eval
 
+LAYERS := envs controllers eval train
+
 # mypy reads module names from folders: link the four folders under build/typecheck/dzarm.
 TYPECHECK := build/typecheck/dzarm
 
@@ -32,9 +34,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	@mkdir -p $(TYPECHECK)
-	@for layer in envs controllers eval train; do ln -sfn ../../../$$layer $(TYPECHECK)/$$layer; done
+	@for layer in $(LAYERS); do ln -sfn ../../../$$layer $(TYPECHECK)/$$layer; done
 	$(BIN)/mypy
 	$(BIN)/lint-imports
+	$(BIN)/pylint --disable=all --enable=duplicate-code --min-similarity-lines=6 --score=n $(LAYERS)
 
 test: lint
 	CI=1 $(BIN)/python -m pytest -q

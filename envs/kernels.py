@@ -430,33 +430,6 @@ def chain_kernel(function: Any, variant: str = "", **options: Any) -> Any:
     return kernel(name, namespace, **options)(function)
 
 
-class LazyChainKernel:
-    """A kernel compiled by :func:`chain_kernel` at its first call, not at import.
-
-    For module-level kernels, called from Python, that inline the step: importing their module
-    leaves the chain open, so a user's element registered after ``import dzarm`` still counts.
-    ``before`` runs once before the kernel is built (e.g. to bind the step it calls).
-    """
-
-    def __init__(self, function: Any, before: Any = None, **options: Any) -> None:
-        self.function, self.before, self.options = function, before, options
-        self.__doc__, self.__name__ = function.__doc__, function.__name__
-        self._kernel: Any = None
-
-    @property
-    def compiled(self) -> Any:
-        """The numba dispatcher (built, and the chain frozen, on first use)."""
-        if self._kernel is None:
-            if self.before is not None:
-                self.before()
-            self._kernel = chain_kernel(self.function, **self.options)
-        return self._kernel
-
-    def __call__(self, *args: Any) -> Any:
-        """Run the kernel (building it first, once)."""
-        return self.compiled(*args)
-
-
 def _step_key() -> str:
     """The chain's key and a hash of the step's sources (this module, the dynamics)."""
     digest = hashlib.sha1(freeze().encode())
