@@ -8,12 +8,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from dzarm.envs import validation
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import RewardParams
 from dzarm.envs.episode_batch import ArmEpisodes, BatchEnv
 from dzarm.envs.episodes import initial_state_option
 from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, LoopArrays
 from dzarm.envs.observation import action_space, observation_space
-from dzarm.envs.params import FloatArray, TimeParams, TrackedReference
+from dzarm.envs.params import TimeParams, TrackedReference
 from dzarm.envs.scenarios import Scenario, get_scenario
 
 __all__ = ["DeadZoneArmEnv", "initial_state_option", "resolve_scenario", "reward_option"]
@@ -174,7 +175,9 @@ class DeadZoneArmEnv(BatchEnv):
                 f"got {validation.brief(render_mode)}"
             )
         self.reward_params = reward_option(reward)
-        self.dt = base.time.control_period
+        self.control_period = base.time.control_period
+        """The control period [s]; ``dt`` is its Gymnasium name."""
+        self.dt = self.control_period
         self._adopt(ArmEpisodes(1, base, self.reward_params), observation_space(),
                     action_space(base.torque_limit), render_mode)  # fmt: skip
         self._bind()

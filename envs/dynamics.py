@@ -18,12 +18,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numba.extending import register_jitable
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.elements.deadzone import dead_zone_terms as dead_zone_terms  # eq. 10, one source
-
-FloatArray = NDArray[np.float64]
 
 
 @runtime_checkable

@@ -34,6 +34,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import LOST_TRACKING, MAX_ARMS, ArmBatch, RewardParams, expand_seeds
 from dzarm.envs.episodes import (
     EpisodeBook,
@@ -44,7 +45,7 @@ from dzarm.envs.episodes import (
     spec_with_length,
 )
 from dzarm.envs.loop import NO_LOST_TRACKING, NO_SUMS, Actor, closed_loop
-from dzarm.envs.params import FloatArray, Truth
+from dzarm.envs.params import Truth
 from dzarm.envs.rendering import render_first_arm
 from dzarm.envs.scenarios import Scenario
 

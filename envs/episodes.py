@@ -24,10 +24,9 @@ from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 
 from dzarm.envs import validation
+from dzarm.envs.arrays import BoolArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.scenarios import Scenario
-
-BoolArray = NDArray[np.bool_]
 
 
 class EpisodeBook:

@@ -26,6 +26,7 @@ from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from dzarm.envs import dynamics
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.compiled import kernel
 from dzarm.envs.dynamics import (
     SINE_REFERENCE,
@@ -59,7 +60,6 @@ from dzarm.envs.parts import (
     plant_layout,
 )
 
-FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 THETA_BOUND = 2.0 * np.pi

@@ -23,12 +23,12 @@ from numba.extending import register_jitable
 from numpy.typing import NDArray
 
 from dzarm.envs import batch
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch, noise_block_spent
 from dzarm.envs.compiled import kernel
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
 from dzarm.envs.kernels import chain_kernel, step_kernels
 from dzarm.envs.observation import THETA_D
-from dzarm.envs.params import FloatArray
 
 LOOP_CHUNK, LOOP_REFILL, LOOP_ENDED = 0, 1, 2
 """Why a stretch of the loop returned: its steps are done, a noisy arm needs its next noise

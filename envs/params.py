@@ -15,8 +15,8 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.dynamics import (
     MAX_SINES,
     MAX_WAYPOINTS,
@@ -31,7 +31,6 @@ from dzarm.envs.dynamics import (
 )
 from dzarm.envs.validation import integer, real_number
 
-FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
 
 DEFAULT_CONTROL_PERIOD = 5e-4

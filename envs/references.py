@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.dynamics import (
     MAX_SINES,
     MAX_WAYPOINTS,
@@ -25,8 +25,6 @@ from dzarm.envs.dynamics import (
 from dzarm.envs.params import PointToPoint, Reference, SineSum, TrackedReference
 from dzarm.envs.ranges import ONE, PHASE, ZERO, Range, trusted
 from dzarm.envs.validation import brief, integer, real_number
-
-FloatArray = NDArray[np.float64]
 
 
 def _range_pair(owner: str, name: str, value: Any) -> tuple[Range, Range]:

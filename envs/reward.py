@@ -5,11 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.validation import brief, real_number
-
-FloatArray = NDArray[np.float64]
 
 LOST_TRACKING = 0.5
 """A true joint error |theta_j - theta_d_j| above this [rad], on either joint at a control

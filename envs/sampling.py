@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.dynamics import TRAJECTORY_WIDTH, trajectory_scale_terms, trajectory_start
 from dzarm.envs.elements import chain
 from dzarm.envs.params import (
@@ -37,8 +38,6 @@ from dzarm.envs.references import (
     reference_options,
 )
 from dzarm.envs.schema import EpisodeMap, slot_index
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

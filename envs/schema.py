@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from dzarm.envs.arrays import FloatArray
 
 Per = Literal["entry", "joint", "all"]
 How = Literal["scale", "value"]

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from dzarm.envs import validation
 from dzarm.envs.arm_env import resolve_scenario, reward_option
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import LOST_TRACKING, RewardParams
 from dzarm.envs.compiled import kernel
 from dzarm.envs.episode_batch import (
@@ -54,7 +55,6 @@ from dzarm.envs.episode_batch import (
 )
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import DDTHETA_D, DTHETA, DTHETA_D, THETA, THETA_D
-from dzarm.envs.params import FloatArray
 from dzarm.envs.scenarios import Scenario
 
 TRACK_ID = "dzarm/DeadZoneArmTrack-v0"

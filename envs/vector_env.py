@@ -70,7 +70,9 @@ class DeadZoneArmVectorEnv(BatchVectorEnv):
         sc = resolve_scenario(scenario, control_period, substeps)
         batch = ArmEpisodes(num_envs, sc, reward_option(reward), max_episode_steps)
         self._adopt(batch, observation_space(), action_space(sc.torque_limit), render_mode)
-        self.dt = sc.time.control_period
+        self.control_period = sc.time.control_period
+        """The control period [s]; ``dt`` is its Gymnasium name."""
+        self.dt = self.control_period
 
     @property
     def max_episode_steps(self) -> int:

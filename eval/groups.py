@@ -20,9 +20,9 @@ from numpy.typing import NDArray
 from dzarm.controllers import Controller, make_controller
 from dzarm.controllers.bank import fusable, fuse
 from dzarm.envs import Truth
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.compiled import kernel
-from dzarm.envs.params import FloatArray
 from dzarm.eval.recorders import Recorder, Trace
 
 
@@ -140,7 +140,7 @@ def _build_groups(
     """
     groups = []
     for j, spec in enumerate(controllers):
-        policy = _build(spec, sim.dt)
+        policy = _build(spec, sim.control_period)
         arms = slice(j * per_controller, (j + 1) * per_controller)
         # A Controller is reset before the loop so that estimates[k] is what computes torque[k];
         # other policies learn of the new episode through episode_start, as in SB3.

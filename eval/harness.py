@@ -26,11 +26,11 @@ from numpy.typing import NDArray
 
 from dzarm.envs import Scenario, Truth, get_scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.dynamics import tip_position
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.loop import LOOP_CHUNK, LOOP_ENDED, LOOP_REFILL, closed_loop
-from dzarm.envs.params import FloatArray
 from dzarm.eval.compiled_loop import PROGRESS_EVERY, _closed_loop, _CompiledLoop
 from dzarm.eval.groups import (
     ControllerSpec,
@@ -211,7 +211,7 @@ def _results(
                 result = _traced_result(
                     group,
                     job,
-                    sim.dt,
+                    sim.control_period,
                     episode.truth,
                     recorder,
                     i,
@@ -226,7 +226,7 @@ def _results(
                     controller=group.name,
                     scenario=job.scenario,
                     seed=job.seed,
-                    control_period=sim.dt,
+                    control_period=sim.control_period,
                     t=_NO_ROWS,
                     theta=_NO_ROWS_2,
                     dtheta=_NO_ROWS_2,

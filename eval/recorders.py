@@ -16,11 +16,11 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch
 from dzarm.envs.compiled import kernel
 from dzarm.envs.episodes import EpisodeBook
 from dzarm.envs.observation import THETA_D
-from dzarm.envs.params import FloatArray
 from dzarm.eval.metrics import STEADY_STATE_START, TIME_TOLERANCE, add_sample, empty_moments
 
 CHUNK = 128

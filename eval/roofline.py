@@ -83,7 +83,7 @@ class PlantArrays:
             beta=p.beta.copy(),
             deadzone=p.deadzone.copy(),
             reference=p.reference.copy(),
-            dt=float(sim.dt),
+            dt=float(sim.control_period),
             substeps=int(sim.scenario.time.substeps),
         )
 

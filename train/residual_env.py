@@ -30,9 +30,9 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from dzarm.controllers.base import FloatArray
 from dzarm.envs import Scenario, validation
 from dzarm.envs.arm_env import resolve_scenario
+from dzarm.envs.arrays import Float32Array, FloatArray
 from dzarm.envs.batch import MAX_ARMS
 from dzarm.envs.episode_batch import BatchEnv, BatchVectorEnv, EpisodeBatch
 from dzarm.train.residual import (
@@ -42,7 +42,6 @@ from dzarm.train.residual import (
     ResidualConfig,
 )
 
-Float32Array = NDArray[np.float32]
 INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged",
              "torque_rms", "lost_tracking", "tracking_error")  # fmt: skip
 """Per-arm info of each agent step: the last control step's values; the RMS over the hold of
@@ -85,7 +84,9 @@ class ResidualBatch(EpisodeBatch):
         num_arms = validation.integer("num_envs", num_arms, 1, MAX_ARMS)
         self.config = config
         super().__init__(num_arms, scenario, config.hold, max_episode_steps=max_episode_steps)
-        self.composer = ResidualComposer(config, num_arms, self.sim.dt, scenario.torque_limit)
+        self.composer = ResidualComposer(
+            config, num_arms, self.sim.control_period, scenario.torque_limit
+        )
 
     def on_restart(self, arms: int | NDArray[np.int64]) -> None:
         """Reset the base controller and the hold of ``arms``; their references."""
