@@ -67,7 +67,7 @@ def _parallel_from(raw: str) -> int | None:
 
 PARALLEL_FROM = _parallel_from(os.environ.get("DZARM_PARALLEL_FROM", "0"))
 """Batches of at least this many arms use :data:`step_kernel_parallel` (``DZARM_PARALLEL_FROM``
-arms; unset or 0: never). Off by default: on the 2-vCPU machine of BENCHMARKS.md the parallel
+arms; unset or 0: never). Off by default: on the 2-vCPU machine of docs/speed.md the parallel
 kernel was slower than the serial one at every N tried from 1,024 to 16,384 (README,
 "Benchmarks")."""
 

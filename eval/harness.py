@@ -411,7 +411,7 @@ def total_steps(scenarios: Sequence[str | Scenario], control_period: float | Non
 MEMORY_BUDGET = 8 * 2**30  # bytes
 """Memory an evaluation may plan to hold: 8 GiB."""
 ARM_BYTES = 16_000
-"""Memory per arm of a batch: 13,086 B allocated per arm on randomized (BENCHMARKS.md), and
+"""Memory per arm of a batch: 13,086 B allocated per arm on randomized (docs/speed.md), and
 the controller's state."""
 TRACE_BYTES = 170
 """Memory per traced arm-step: the per-step rows and estimates (``evaluate(traces=True)``)."""

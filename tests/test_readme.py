@@ -34,7 +34,7 @@ def test_the_readme_stands_alone() -> None:
 
 def test_generated_blocks_are_up_to_date() -> None:
     """The README's tables equal what scripts/update_readme.py makes of their sources
-    (scenario registry, docs/paper, docs/test-set, BENCHMARKS.md)."""
+    (scenario registry, docs/paper, docs/test-set, docs/speed.md)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
