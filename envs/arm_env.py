@@ -178,8 +178,12 @@ class DeadZoneArmEnv(BatchEnv):
         self.control_period = base.time.control_period
         """The control period [s]; ``dt`` is its Gymnasium name."""
         self.dt = self.control_period
-        self._adopt(ArmEpisodes(1, base, self.reward_params), observation_space(),
-                    action_space(base.torque_limit), render_mode)  # fmt: skip
+        self._adopt(
+            ArmEpisodes(1, base, self.reward_params),
+            observation_space(),
+            action_space(base.torque_limit),
+            render_mode,
+        )
         self._bind()
 
     def step(self, action: Any) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
@@ -244,8 +248,14 @@ class DeadZoneArmEnv(BatchEnv):
     def _reset_info(self) -> dict[str, Any]:
         return self._info()
 
-    _ROWS: ClassVar[tuple[str, ...]] = ("_obs", "_commanded", "_applied", "_tip", "_ref_tip",
-                                        "_loop")  # fmt: skip
+    _ROWS: ClassVar[tuple[str, ...]] = (
+        "_obs",
+        "_commanded",
+        "_applied",
+        "_tip",
+        "_ref_tip",
+        "_loop",
+    )
 
     def _bind(self) -> None:
         """Views of the arm's rows (the batch writes its arrays in place): no indexing per step."""
@@ -257,8 +267,9 @@ class DeadZoneArmEnv(BatchEnv):
 
     def _loop_arrays(self) -> LoopArrays:
         """The closed loop's arrays of this arm (its episode's: renewed at each reset)."""
-        return LoopArrays(self._sim, self._book, NO_LOST_TRACKING, self._sim.diverged.copy(),
-                          NO_SUMS)  # fmt: skip
+        return LoopArrays(
+            self._sim, self._book, NO_LOST_TRACKING, self._sim.diverged.copy(), NO_SUMS
+        )
 
     # A copy (copy.deepcopy, pickle) would copy the views on their own: rebind them instead.
     def __getstate__(self) -> dict[str, Any]:

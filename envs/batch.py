@@ -278,8 +278,10 @@ class ArmBatch:
         bad = (values < -1) | (values >= np.arange(n))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"ArmBatch.twins[{i}] must be -1 or an earlier arm in [0, {i}), "
-                             f"got {int(values[i])}")  # fmt: skip
+            raise ValueError(
+                f"ArmBatch.twins[{i}] must be -1 or an earlier arm in [0, {i}), "
+                f"got {int(values[i])}"
+            )
         self._twin[:] = values
         self._links[:, LINK_FLAGS] = UNKNOWN_LINK
 

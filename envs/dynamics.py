@@ -335,9 +335,15 @@ def regressor(theta: ArrayLike, dtheta: ArrayLike, xi: ArrayLike, dxi: ArrayLike
     q, dq = _pair(theta, "theta"), _pair(dtheta, "dtheta")
     x, dx = _pair(xi, "xi"), _pair(dxi, "dxi")
     y11, y12, y13, y22, y23 = regressor_terms(
-        np.cos(q[..., 1]), np.sin(q[..., 1]), dq[..., 0], dq[..., 1],
-        x[..., 0], x[..., 1], dx[..., 0], dx[..., 1],
-    )  # fmt: skip
+        np.cos(q[..., 1]),
+        np.sin(q[..., 1]),
+        dq[..., 0],
+        dq[..., 1],
+        x[..., 0],
+        x[..., 1],
+        dx[..., 0],
+        dx[..., 1],
+    )
     y11, y12, y13, y22, y23 = np.broadcast_arrays(y11, y12, y13, y22, y23)
     zero = np.zeros_like(y11)
     return np.stack([np.stack([y11, y12, y13], -1), np.stack([zero, y22, y23], -1)], -2)
@@ -356,9 +362,10 @@ def dead_zone(tau: ArrayLike, deadzone: ArrayLike | _Packable) -> FloatArray:
         raise ValueError(f"packed dead-zone must have shape (..., 4, 2), got {packed.shape}")
     t = _pair(tau, "tau")
     return np.asarray(
-        dead_zone_terms(t, packed[..., 0, :], packed[..., 1, :], packed[..., 2, :],
-                        packed[..., 3, :])
-    )  # fmt: skip
+        dead_zone_terms(
+            t, packed[..., 0, :], packed[..., 1, :], packed[..., 2, :], packed[..., 3, :]
+        )
+    )
 
 
 def forward_dynamics(state: ArrayLike, torque: ArrayLike, beta: ArrayLike) -> FloatArray:
@@ -409,8 +416,10 @@ def rk4_step(
     x, u, b = _state(state), _pair(torque, "torque"), _f64(beta)
     _beta(b)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], b.shape[:-1])
-    flat = [np.ascontiguousarray(np.broadcast_to(a, (*batch, a.shape[-1])).reshape(-1, a.shape[-1]))
-            for a in (x, u, b)]  # fmt: skip
+    flat = [
+        np.ascontiguousarray(np.broadcast_to(a, (*batch, a.shape[-1])).reshape(-1, a.shape[-1]))
+        for a in (x, u, b)
+    ]
     out = np.empty_like(flat[0])
     _rk4_kernel(flat[0], flat[1], flat[2], float(dt), int(substeps), out)
     return out.reshape(*batch, 4)

@@ -127,9 +127,16 @@ class EpisodeBatch:
     each step and reset the batch moves to new memory (:meth:`ArmBatch.detach_outputs`), so
     what a caller holds is never rewritten. Saves a copy of every output on every step."""
 
-    def __init__(self, num_arms: int, scenario: Scenario, hold: int = DEFAULT_HOLD,
-                 reward: RewardParams | None = None, max_episode_steps: int | None = None,
-                 lost_tracking: float = LOST_TRACKING, tips: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        num_arms: int,
+        scenario: Scenario,
+        hold: int = DEFAULT_HOLD,
+        reward: RewardParams | None = None,
+        max_episode_steps: int | None = None,
+        lost_tracking: float = LOST_TRACKING,
+        tips: bool = True,
+    ) -> None:
         self.hold = check_hold(validation.integer("hold", hold), scenario)
         if lost_tracking:
             lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
@@ -168,14 +175,19 @@ class EpisodeBatch:
     def on_restart(self, arms: int | NDArray[np.int64]) -> None:
         """Reset the front end's own state of ``arms`` (new episodes; indices, or one)."""
 
-    def restart(self, arms: NDArray[np.int64], seeds: Sequence[int | None],
-                initial_state: InitialState | None = None) -> None:  # fmt: skip
+    def restart(
+        self,
+        arms: NDArray[np.int64],
+        seeds: Sequence[int | None],
+        initial_state: InitialState | None = None,
+    ) -> None:
         """Start new episodes for ``arms`` (int64 indices; seeding as :meth:`ArmBatch.restart`)."""
         self.sim.restart(arms, seeds, initial_state)
         self._begun(arms)
 
-    def restart_first(self, rng: np.random.Generator,
-                      initial_state: InitialState | None = None) -> None:  # fmt: skip
+    def restart_first(
+        self, rng: np.random.Generator, initial_state: InitialState | None = None
+    ) -> None:
         """Start arm 0's new episode, drawn from ``rng`` (a single env's generator)."""
         self.sim.reset_arm(0, rng, initial_state)
         self._begun(0)
@@ -222,9 +234,17 @@ class EpisodeBatch:
         if self._any_ended:
             self._ended[:] = False
             self._any_ended = False
-        closed_loop(self.sim, book, actor, self.hold, lost_tracking=self.lost_tracking,
-                    lost=self.lost, sums=sums, on_end=self._on_end,
-                    arms=self._rows if everyone else None)  # fmt: skip
+        closed_loop(
+            self.sim,
+            book,
+            actor,
+            self.hold,
+            lost_tracking=self.lost_tracking,
+            lost=self.lost,
+            sums=sums,
+            on_end=self._on_end,
+            arms=self._rows if everyone else None,
+        )
         total = sums[0]
         reward = total if self.hold == 1 else total / self.hold  # x / 1 is x
         return reward, self._terminated, self._truncated, self.info()
@@ -272,8 +292,13 @@ class ArmEpisodes(EpisodeBatch):
 
     info_keys = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged")
 
-    def __init__(self, num_arms: int, scenario: Scenario, reward: RewardParams | None = None,
-                 max_episode_steps: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        num_arms: int,
+        scenario: Scenario,
+        reward: RewardParams | None = None,
+        max_episode_steps: int | None = None,
+    ) -> None:
         super().__init__(num_arms, scenario, 1, reward, max_episode_steps, NO_LOST_TRACKING)
         self.shares_outputs = self.num_arms >= SHARE_OUTPUTS_FROM
 
@@ -346,8 +371,13 @@ class BatchVectorEnv(_Adapter, VectorEnv):
     truth_in_step: ClassVar[bool] = False
     vector = True
 
-    def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any],
-               action: gym.Space[Any], render_mode: str | None) -> None:  # fmt: skip
+    def _adopt(
+        self,
+        batch: EpisodeBatch,
+        observation: gym.Space[Any],
+        action: gym.Space[Any],
+        render_mode: str | None,
+    ) -> None:
         if render_mode is not None:
             raise ValueError(
                 f"the vector env does not render; got render_mode={validation.brief(render_mode)}"
@@ -431,8 +461,13 @@ class BatchEnv(_Adapter, gym.Env):
     trail_length: ClassVar[int] = 200
     """Tip positions kept for the rendered trail."""
 
-    def _adopt(self, batch: EpisodeBatch, observation: gym.Space[Any], action: gym.Space[Any],
-               render_mode: str | None) -> None:  # fmt: skip
+    def _adopt(
+        self,
+        batch: EpisodeBatch,
+        observation: gym.Space[Any],
+        action: gym.Space[Any],
+        render_mode: str | None,
+    ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or 'rgb_array', got {validation.brief(render_mode)}"

@@ -101,8 +101,11 @@ class EpisodeBook:
         which of them ended on this step (other entries keep older values). Returns how many
         ended.
         """
-        return int(_advance_kernel(arms, diverged, self.steps, self.limit, self.active,
-                                   self.terminated, self.truncated))  # fmt: skip
+        return int(
+            _advance_kernel(
+                arms, diverged, self.steps, self.limit, self.active, self.terminated, self.truncated
+            )
+        )
 
 
 @kernel()

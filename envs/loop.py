@@ -51,8 +51,9 @@ class Actor(Protocol):
 
 
 @register_jitable
-def settle(arms, state, obs, reward, commanded, diverged, lost_limit, lost, ended, sums,
-           book_args):  # fmt: skip  # pragma: no cover
+def settle(
+    arms, state, obs, reward, commanded, diverged, lost_limit, lost, ended, sums, book_args
+):  # pragma: no cover
     """The end of a control step of ``arms``, after the plant's step: returns how many ended.
 
     The hold's sums ``sums = (total, squares, count)`` (reward (N,), commanded torque squared
@@ -161,16 +162,32 @@ class LoopArrays:
     fetches them anew for every stretch.
     """
 
-    def __init__(self, sim: ArmBatch, book: EpisodeBook, lost_limit: float,
-                 lost: NDArray[np.bool_], sums: tuple[FloatArray, ...]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        sim: ArmBatch,
+        book: EpisodeBook,
+        lost_limit: float,
+        lost: NDArray[np.bool_],
+        sums: tuple[FloatArray, ...],
+    ) -> None:
         self.sim = sim
         self.blocks = sim._blocks
         """The batch's noise blocks these arrays hold (a reset may allocate them)."""
         self.parallel_from = batch.PARALLEL_FROM
         self.ended = np.zeros(sim.num_arms, dtype=np.bool_)
         self.book = (book.steps, book.limit, book.active, book.terminated, book.truncated)
-        self.settle = (sim.state, sim.obs, sim.reward, sim.commanded, sim.diverged,
-                       float(lost_limit), lost, self.ended, sums, self.book)  # fmt: skip
+        self.settle = (
+            sim.state,
+            sim.obs,
+            sim.reward,
+            sim.commanded,
+            sim.diverged,
+            float(lost_limit),
+            lost,
+            self.ended,
+            sums,
+            self.book,
+        )
         """:func:`settle`'s arguments after ``arms``."""
         self.body = (sim.kernel_arguments(), sim._cursor, sim.plant.packed, self.settle)
         """:func:`loop_body`'s arguments after ``arms`` and ``action``."""

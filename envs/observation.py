@@ -29,8 +29,11 @@ OBS_DIM = 10
 """Length of one observation."""
 MEASURED = slice(THETA, DTHETA + 2)
 """The entries that sensor noise touches (theta and dtheta)."""
-NAMES = tuple(f"{block}{j}" for block in ("theta", "dtheta", "theta_d", "dtheta_d", "ddtheta_d")
-              for j in (1, 2))  # fmt: skip
+NAMES = tuple(
+    f"{block}{j}"
+    for block in ("theta", "dtheta", "theta_d", "dtheta_d", "ddtheta_d")
+    for j in (1, 2)
+)
 """The name of each entry, in order (``theta1``, ``theta2``, ``dtheta1``, ...), for messages."""
 
 

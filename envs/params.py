@@ -259,11 +259,16 @@ class Disturbance:
         t = np.asarray(t, dtype=np.float64)[..., None]
         return np.asarray(
             disturbance_terms(
-                t, np.asarray(self.l2_amplitude), np.asarray(self.l2_phase), self.l2_frequency,
-                self.l2_decay, np.asarray(self.persistent_amplitude),
-                np.asarray(self.persistent_phase), self.persistent_frequency,
+                t,
+                np.asarray(self.l2_amplitude),
+                np.asarray(self.l2_phase),
+                self.l2_frequency,
+                self.l2_decay,
+                np.asarray(self.persistent_amplitude),
+                np.asarray(self.persistent_phase),
+                self.persistent_frequency,
             )
-        )  # fmt: skip
+        )
 
 
 @dataclass(frozen=True)
@@ -402,8 +407,11 @@ class SineSum:
         row[:2] = self.offset
         for k in range(MAX_SINES):
             if k < self.components:
-                row[2 + 6 * k : 8 + 6 * k] = (*self.amplitude[k], *self.frequency[k],
-                                              *self.phase[k])  # fmt: skip
+                row[2 + 6 * k : 8 + 6 * k] = (
+                    *self.amplitude[k],
+                    *self.frequency[k],
+                    *self.phase[k],
+                )
             else:
                 row[4 + 6 * k : 6 + 6 * k] = 1.0
         return row
@@ -413,9 +421,12 @@ class SineSum:
         """The reference of a parameter row (the inverse of :meth:`as_row`), checked."""
         x = [float(v) for v in row]
         blocks = [x[2 + 6 * k : 8 + 6 * k] for k in range(components)]
-        return cls(offset=(x[0], x[1]), amplitude=tuple((b[0], b[1]) for b in blocks),
-                   frequency=tuple((b[2], b[3]) for b in blocks),
-                   phase=tuple((b[4], b[5]) for b in blocks))  # fmt: skip
+        return cls(
+            offset=(x[0], x[1]),
+            amplitude=tuple((b[0], b[1]) for b in blocks),
+            frequency=tuple((b[2], b[3]) for b in blocks),
+            phase=tuple((b[4], b[5]) for b in blocks),
+        )
 
     @property
     def scale(self) -> FloatArray:
@@ -476,8 +487,11 @@ class PointToPoint:
         """The reference of a parameter row (the inverse of :meth:`as_row`), checked."""
         x = [float(v) for v in row]
         count = int(x[0])
-        return cls(waypoints=tuple((x[3 + 2 * k], x[4 + 2 * k]) for k in range(count)),
-                   move_seconds=x[1], rest_seconds=x[2])  # fmt: skip
+        return cls(
+            waypoints=tuple((x[3 + 2 * k], x[4 + 2 * k]) for k in range(count)),
+            move_seconds=x[1],
+            rest_seconds=x[2],
+        )
 
     @property
     def scale(self) -> FloatArray:

@@ -29,10 +29,12 @@ from dzarm.envs.validation import brief, integer, real_number
 
 def _range_pair(owner: str, name: str, value: Any) -> tuple[Range, Range]:
     """``value`` as one :class:`Range` per joint, or a clear error."""
-    if not (isinstance(value, tuple) and len(value) == 2 and
-            all(isinstance(r, Range) for r in value)):  # fmt: skip
-        raise ValueError(f"{owner}.{name} must be a pair of Ranges (one per joint), "
-                         f"got {brief(value)}")  # fmt: skip
+    if not (
+        isinstance(value, tuple) and len(value) == 2 and all(isinstance(r, Range) for r in value)
+    ):
+        raise ValueError(
+            f"{owner}.{name} must be a pair of Ranges (one per joint), got {brief(value)}"
+        )
     return value
 
 
@@ -103,17 +105,19 @@ class SineSumDraw:
     def reference(self, row: list[float]) -> SineSum:
         """The drawn reference of a parameter row (values from this validated draw)."""
         parts = [row[2 + 6 * k : 8 + 6 * k] for k in range(self.components)]
-        return trusted(SineSum, offset=(row[0], row[1]),
-                        amplitude=tuple((p[0], p[1]) for p in parts),
-                        frequency=tuple((p[2], p[3]) for p in parts),
-                        phase=tuple((p[4], p[5]) for p in parts))  # fmt: skip
+        return trusted(
+            SineSum,
+            offset=(row[0], row[1]),
+            amplitude=tuple((p[0], p[1]) for p in parts),
+            frequency=tuple((p[2], p[3]) for p in parts),
+            phase=tuple((p[4], p[5]) for p in parts),
+        )
 
     def __str__(self) -> str:
         a1, a2 = self.amplitude
         c1, c2 = self.offset
         offset = "" if self.offset == (ZERO, ZERO) else f", offset {c1}/{c2} rad"
-        return (f"{self.components} sines/joint, A {a1}/{a2} rad, w {self.frequency} rad/s"
-                f"{offset}")  # fmt: skip
+        return f"{self.components} sines/joint, A {a1}/{a2} rad, w {self.frequency} rad/s{offset}"
 
 
 @dataclass(frozen=True)
@@ -160,20 +164,24 @@ class PointToPointDraw:
         out = np.zeros((3, 2))
         for j, box in enumerate(self.position):
             distance = box.high - box.low
-            out[:, j] = (max(abs(box.low), abs(box.high)), 1.875 * distance / t,
-                         10.0 / math.sqrt(3.0) * distance / t**2)  # fmt: skip
+            out[:, j] = (
+                max(abs(box.low), abs(box.high)),
+                1.875 * distance / t,
+                10.0 / math.sqrt(3.0) * distance / t**2,
+            )
         return out
 
     def reference(self, row: list[float]) -> PointToPoint:
         """The drawn reference of a parameter row (values from this validated draw)."""
         waypoints = tuple((row[3 + 2 * k], row[4 + 2 * k]) for k in range(self.waypoints))
-        return trusted(PointToPoint, waypoints=waypoints, move_seconds=row[1],
-                        rest_seconds=row[2])  # fmt: skip
+        return trusted(PointToPoint, waypoints=waypoints, move_seconds=row[1], rest_seconds=row[2])
 
     def __str__(self) -> str:
         q1, q2 = self.position
-        return (f"{self.waypoints} min-jerk moves, q {q1}/{q2} rad, move {self.move_seconds} s, "
-                f"rest {self.rest_seconds} s")  # fmt: skip
+        return (
+            f"{self.waypoints} min-jerk moves, q {q1}/{q2} rad, move {self.move_seconds} s, "
+            f"rest {self.rest_seconds} s"
+        )
 
 
 SingleReference = TrackedReference | SineSumDraw | PointToPointDraw
@@ -198,18 +206,24 @@ class ReferenceMix:
     def __post_init__(self) -> None:
         options = self.options
         if not (isinstance(options, tuple) and 1 <= len(options) <= MAX_REFERENCE_OPTIONS):
-            raise ValueError(f"ReferenceMix.options must be a tuple of 1 to "
-                             f"{MAX_REFERENCE_OPTIONS} (weight, reference) pairs, "
-                             f"got {brief(options)}")  # fmt: skip
+            raise ValueError(
+                f"ReferenceMix.options must be a tuple of 1 to "
+                f"{MAX_REFERENCE_OPTIONS} (weight, reference) pairs, "
+                f"got {brief(options)}"
+            )
         checked = []
         for k, option in enumerate(options):
             if not (isinstance(option, tuple) and len(option) == 2):
-                raise ValueError(f"ReferenceMix.options[{k}] must be a (weight, reference) pair, "
-                                 f"got {brief(option)}")  # fmt: skip
+                raise ValueError(
+                    f"ReferenceMix.options[{k}] must be a (weight, reference) pair, "
+                    f"got {brief(option)}"
+                )
             weight = real_number(f"ReferenceMix.options[{k}] weight", option[0], positive=True)
             if not isinstance(option[1], SINGLE_REFERENCE_TYPES):
-                raise ValueError(f"ReferenceMix.options[{k}] must hold a fixed reference or a "
-                                 f"draw, got {brief(option[1])}")  # fmt: skip
+                raise ValueError(
+                    f"ReferenceMix.options[{k}] must hold a fixed reference or a "
+                    f"draw, got {brief(option[1])}"
+                )
             checked.append((weight, option[1]))
         object.__setattr__(self, "options", tuple(checked))
 

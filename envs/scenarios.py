@@ -279,9 +279,12 @@ _PAPER = Scenario(
     description="The paper's setting: nominal plant, paper dead-zone, starts on the reference",
 )
 _DISTURBANCE = Disturbance(
-    l2_amplitude=(2.0, 0.5), l2_decay=2.0, l2_frequency=3.0,
-    persistent_amplitude=(0.5, 0.15), persistent_frequency=1.5,
-)  # fmt: skip
+    l2_amplitude=(2.0, 0.5),
+    l2_decay=2.0,
+    l2_frequency=3.0,
+    persistent_amplitude=(0.5, 0.15),
+    persistent_frequency=1.5,
+)
 _NOISE = SensorNoise(theta_std=2e-4, dtheta_std=5e-3)
 
 
@@ -297,29 +300,52 @@ _OFFSET = (Range(-0.3, 0.3), Range(-0.3, 0.3))
 _HELD_OUT_AMPLITUDE = (Range(0.1, 0.25), Range(0.2, 0.45))  # rad
 _TRAINING_AMPLITUDE = (Range(0.3, 0.45), Range(0.5, 0.75))  # rad
 _WAYPOINT_BOX = (Range(-0.5, 0.5), Range(-1.0, 1.0))  # rad
-HELD_OUT_SINES = SineSumDraw(components=3, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE,
-                             frequency=Range(2.5, 3.8))  # fmt: skip
+HELD_OUT_SINES = SineSumDraw(
+    components=3, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE, frequency=Range(2.5, 3.8)
+)
 """``test-reference``: three sinusoids per joint at 2.5 to 3.8 rad/s."""
 HELD_OUT_MOVES = PointToPointDraw(
     waypoints=5, position=_WAYPOINT_BOX, move_seconds=Range(0.7, 1.0), rest_seconds=Range(0.2, 0.5)
 )
 """``test-point-to-point``: five waypoints, moves of 0.7 to 1 s, rests of 0.2 to 0.5 s."""
-HELD_OUT_SLOW = SineSumDraw(components=2, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE,
-                            frequency=Range(0.25, 0.5))  # fmt: skip
+HELD_OUT_SLOW = SineSumDraw(
+    components=2, offset=_OFFSET, amplitude=_HELD_OUT_AMPLITUDE, frequency=Range(0.25, 0.5)
+)
 """``test-slow``: two sinusoids per joint at 0.25 to 0.5 rad/s, whose torque stays inside the
 dead band (tests/test_references.py measures how much)."""
 TRAINING_REFERENCES = ReferenceMix(
     options=(
         (1.0, Reference()),
-        (1.0, SineSumDraw(components=2, offset=_OFFSET, amplitude=_TRAINING_AMPLITUDE,
-                          frequency=Range(0.9, 2.3))),
-        (1.0, PointToPointDraw(waypoints=4, position=_WAYPOINT_BOX,
-                               move_seconds=Range(1.1, 1.8), rest_seconds=Range(0.6, 1.2))),
-        (1.0, SineSumDraw(components=2, offset=_OFFSET, amplitude=_TRAINING_AMPLITUDE,
-                          frequency=Range(0.55, 0.8))),
+        (
+            1.0,
+            SineSumDraw(
+                components=2,
+                offset=_OFFSET,
+                amplitude=_TRAINING_AMPLITUDE,
+                frequency=Range(0.9, 2.3),
+            ),
+        ),
+        (
+            1.0,
+            PointToPointDraw(
+                waypoints=4,
+                position=_WAYPOINT_BOX,
+                move_seconds=Range(1.1, 1.8),
+                rest_seconds=Range(0.6, 1.2),
+            ),
+        ),
+        (
+            1.0,
+            SineSumDraw(
+                components=2,
+                offset=_OFFSET,
+                amplitude=_TRAINING_AMPLITUDE,
+                frequency=Range(0.55, 0.8),
+            ),
+        ),
     ),
     label="training mix",
-)  # fmt: skip
+)
 """The training-range references: eq. 49, sums of sines, point-to-point moves and slow sines,
 each with probability 1/4, at ranges disjoint from the held-out ones (``reference=`` of a
 scenario; ``randomized-references`` is ``randomized`` with them)."""

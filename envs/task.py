@@ -66,8 +66,15 @@ OBS_BOUND = 10.0
 ERROR_UNIT, RATE_ERROR_UNIT = 1e-3, 1e-2
 """The symlog units of the error features [rad], [rad/s]."""
 _SYMLOG_NORM = math.log1p(1e3)  # symlog(1 rad / 1 mrad): 1 rad maps to 1
-INFO_KEYS = ("time", "tracking_error", "commanded_torque", "applied_torque", "torque_rms",
-             "diverged", "lost_tracking")  # fmt: skip
+INFO_KEYS = (
+    "time",
+    "tracking_error",
+    "commanded_torque",
+    "applied_torque",
+    "torque_rms",
+    "diverged",
+    "lost_tracking",
+)
 """Per-arm info of each agent step (:data:`dzarm.envs.episode_batch.INFO`: the last control
 step's values; ``torque_rms`` per joint over the hold)."""
 
@@ -167,8 +174,9 @@ class TaskBatch(EpisodeBatch):
     ) -> None:
         lost_tracking = validation.real_number("lost_tracking", lost_tracking, positive=True)
         # the task needs no tips; rendering turns them on
-        super().__init__(num_arms, scenario, hold, reward, max_episode_steps, lost_tracking,
-                         tips=False)  # fmt: skip
+        super().__init__(
+            num_arms, scenario, hold, reward, max_episode_steps, lost_tracking, tips=False
+        )
         self.last_action = np.zeros((self.num_arms, 2))
 
     def on_restart(self, arms: int | NDArray[np.int64]) -> None:
@@ -294,8 +302,9 @@ class DeadZoneArmTrackVectorEnv(BatchVectorEnv):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        batch = TaskBatch(num_envs, resolve_scenario(scenario), hold, reward_option(reward),
-                          max_episode_steps)  # fmt: skip
+        batch = TaskBatch(
+            num_envs, resolve_scenario(scenario), hold, reward_option(reward), max_episode_steps
+        )
         self._adopt(batch, *task_spaces(), render_mode)
 
     def actor(self, actions: Any) -> HeldTorque:
@@ -308,5 +317,8 @@ def register_track_envs() -> None:
     """Register :data:`TRACK_ID` (scenario ``randomized``; any other with ``scenario=``)."""
     from dzarm.envs.registration import EnvEntry, register_once
 
-    register_once(TRACK_ID, entry_point=EnvEntry("dzarm.envs.task:DeadZoneArmTrackEnv"),
-                  vector_entry_point="dzarm.envs.task:DeadZoneArmTrackVectorEnv")  # fmt: skip
+    register_once(
+        TRACK_ID,
+        entry_point=EnvEntry("dzarm.envs.task:DeadZoneArmTrackEnv"),
+        vector_entry_point="dzarm.envs.task:DeadZoneArmTrackVectorEnv",
+    )

@@ -39,9 +39,30 @@ PROGRESS_EVERY = 500
 """Control steps between progress updates (a compiled stretch returns at each multiple)."""
 
 
-def _closed_loop_source(k, k_stop, every, arms, action, bank, bank_rows, bank_live, inverse,
-                 inverse_rows, inverse_live, acc_args, body, state, t, obs, trig, commanded,
-                 tip, ref_tip, cursor, plant):  # fmt: skip  # pragma: no cover
+def _closed_loop_source(
+    k,
+    k_stop,
+    every,
+    arms,
+    action,
+    bank,
+    bank_rows,
+    bank_live,
+    inverse,
+    inverse_rows,
+    inverse_live,
+    acc_args,
+    body,
+    state,
+    t,
+    obs,
+    trig,
+    commanded,
+    tip,
+    ref_tip,
+    cursor,
+    plant,
+):  # pragma: no cover
     """Control steps ``k`` ... of the closed loop, in one compiled call.
 
     Per step: the bank's kernel and the inverse's on the observations, :func:`loop_body` with
@@ -59,13 +80,15 @@ def _closed_loop_source(k, k_stop, every, arms, action, bank, bank_rows, bank_li
                 return k, LOOP_REFILL
         if bank_live:
             s, e = bank_rows[0], bank_rows[1]
-            bank_kernel(obs[s:e], trig[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b,
-                        smoothing)  # fmt: skip
+            bank_kernel(
+                obs[s:e], trig[s:e], p, e_beta, beta_a, law_dt, tau, out, inv_rows, inv_b, smoothing
+            )
             copy_rows(out, action, s)
         if inverse_live:
             s, e = inverse_rows[0], inverse_rows[1]
-            inverse_law_kernel(obs[s:e], trig[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l,
-                               side, model, v)  # fmt: skip
+            inverse_law_kernel(
+                obs[s:e], trig[s:e], ip, ie, ib, idt, itau, a, inv_mu, b_r, b_l, side, model, v
+            )
             copy_rows(v, action, s)
         ended = loop_body(arms, action, *body)
         _accumulate(arms, commanded, t, state, obs, tip, ref_tip, *acc_args)
@@ -82,14 +105,29 @@ _closed_loop = LazyChainKernel(_closed_loop_source, before=bind_step)
 
 
 def _no_bank() -> tuple[Any, ...]:
-    return (np.zeros((0, LAW_WIDTH)), np.zeros((0, 3)), np.zeros((0, 2)), 0.0, np.zeros((0, 2)),
-            np.zeros((0, 2)), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 2)),
-            np.zeros(0))  # fmt: skip
+    return (
+        np.zeros((0, LAW_WIDTH)),
+        np.zeros((0, 3)),
+        np.zeros((0, 2)),
+        0.0,
+        np.zeros((0, 2)),
+        np.zeros((0, 2)),
+        np.zeros((0, 2), dtype=np.int64),
+        np.zeros((0, 2, 2)),
+        np.zeros(0),
+    )
 
 
 def _no_inverse() -> tuple[Any, ...]:
-    return (np.zeros((0, LAW_WIDTH)), np.zeros((0, 3)), np.zeros((0, 2)), 0.0, np.zeros((0, 2)),
-            np.zeros((0, ADZI_WIDTH)), *(np.zeros((0, 2)) for _ in range(6)))  # fmt: skip
+    return (
+        np.zeros((0, LAW_WIDTH)),
+        np.zeros((0, 3)),
+        np.zeros((0, 2)),
+        0.0,
+        np.zeros((0, 2)),
+        np.zeros((0, ADZI_WIDTH)),
+        *(np.zeros((0, 2)) for _ in range(6)),
+    )
 
 
 def _rows(group: Group | None) -> NDArray[np.int64]:
@@ -104,16 +142,18 @@ class _CompiledLoop:
     :meth:`plan` says None otherwise.
     """
 
-    def __init__(self, sim: ArmBatch, trace: Moments, bank: Group | None,
-                 inverse: Group | None) -> None:  # fmt: skip
+    def __init__(
+        self, sim: ArmBatch, trace: Moments, bank: Group | None, inverse: Group | None
+    ) -> None:
         self.sim, self.bank, self.inverse = sim, bank, inverse
         bank_policy = None if bank is None else bank.policy
         inverse_policy = None if inverse is None else inverse.policy
         assert bank_policy is None or isinstance(bank_policy, LawBank)
         assert inverse_policy is None or isinstance(inverse_policy, AdaptiveInverse)
         self.bank_args = _no_bank() if bank_policy is None else bank_policy.kernel_arguments()
-        self.inverse_args = (_no_inverse() if inverse_policy is None
-                             else inverse_policy.kernel_arguments())  # fmt: skip
+        self.inverse_args = (
+            _no_inverse() if inverse_policy is None else inverse_policy.kernel_arguments()
+        )
         self.bank_rows = _rows(bank)
         self.inverse_rows = _rows(inverse)
         self.live = np.array([bank is not None, inverse is not None])
@@ -121,18 +161,19 @@ class _CompiledLoop:
         self.action = np.zeros((sim.num_arms, 2))
 
     @classmethod
-    def plan(cls, sim: ArmBatch, runners: Sequence[Group],
-             trace: Recorder) -> _CompiledLoop | None:  # fmt: skip
+    def plan(cls, sim: ArmBatch, runners: Sequence[Group], trace: Recorder) -> _CompiledLoop | None:
         """The compiled loop for this run, or None if it cannot take it (module docstring)."""
         if not isinstance(trace, Moments) or batch.PARALLEL_FROM is not None:
             return None
         banks = [g for g in runners if g.direct and type(g.policy) is LawBank]
-        inverses = [g for g in runners if g.direct and type(g.policy) is AdaptiveInverse
-                    and type(g.policy.base) is AdaptiveLaw]  # fmt: skip
+        inverses = [
+            g
+            for g in runners
+            if g.direct and type(g.policy) is AdaptiveInverse and type(g.policy.base) is AdaptiveLaw
+        ]
         if len(banks) > 1 or len(inverses) > 1 or len(banks) + len(inverses) != len(runners):
             return None
-        return cls(sim, trace, banks[0] if banks else None,
-                   inverses[0] if inverses else None)  # fmt: skip
+        return cls(sim, trace, banks[0] if banks else None, inverses[0] if inverses else None)
 
     def set_live(self, active: NDArray[np.bool_]) -> None:
         """Stop calling a controller whose arms have all ended (as the Python path does)."""
@@ -140,14 +181,33 @@ class _CompiledLoop:
             if group is not None:
                 self.live[j] = bool(active[group.arms].any())
 
-    def run(self, k: int, k_stop: int, arms: NDArray[np.int64],
-            arrays: LoopArrays) -> tuple[int, int]:  # fmt: skip
+    def run(
+        self, k: int, k_stop: int, arms: NDArray[np.int64], arrays: LoopArrays
+    ) -> tuple[int, int]:
         """Steps from ``k`` on; returns the next ``k`` and why it stopped (``LOOP_*``)."""
         sim = self.sim
         k, why = _closed_loop(
-            k, k_stop, PROGRESS_EVERY, arms, self.action, self.bank_args,
-            self.bank_rows, bool(self.live[0]), self.inverse_args, self.inverse_rows,
-            bool(self.live[1]), self.acc_args, arrays.body, sim.state, sim.t, sim.obs, sim._trig,
-            sim.commanded, sim.tip, sim.ref_tip, sim._cursor, sim.plant.packed,
-        )  # fmt: skip
+            k,
+            k_stop,
+            PROGRESS_EVERY,
+            arms,
+            self.action,
+            self.bank_args,
+            self.bank_rows,
+            bool(self.live[0]),
+            self.inverse_args,
+            self.inverse_rows,
+            bool(self.live[1]),
+            self.acc_args,
+            arrays.body,
+            sim.state,
+            sim.t,
+            sim.obs,
+            sim._trig,
+            sim.commanded,
+            sim.tip,
+            sim.ref_tip,
+            sim._cursor,
+            sim.plant.packed,
+        )
         return int(k), int(why)

@@ -172,8 +172,15 @@ def _runners(groups: Sequence[Group], trace: Recorder) -> list[Group]:
             runners.extend(run)
         else:
             arms = slice(run[0].arms.start, run[-1].arms.stop)
-            runners.append(Group("+".join(g.name for g in run), bank, arms,
-                                  np.zeros(bank.num_arms, dtype=bool), direct=True))  # fmt: skip
+            runners.append(
+                Group(
+                    "+".join(g.name for g in run),
+                    bank,
+                    arms,
+                    np.zeros(bank.num_arms, dtype=bool),
+                    direct=True,
+                )
+            )
         run.clear()
 
     for group in groups:
@@ -194,8 +201,13 @@ def _runners(groups: Sequence[Group], trace: Recorder) -> list[Group]:
             v = np.asarray(value, dtype=np.float64)
             group.shapes[name] = v.shape[1:]
             group.estimates[name] = np.zeros((rows, int(np.prod(v.shape[1:], dtype=np.int64))))
-        group.plain = all(isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim == 2
-                          and v.flags.c_contiguous for v in first.values())  # fmt: skip
+        group.plain = all(
+            isinstance(v, np.ndarray)
+            and v.dtype == np.float64
+            and v.ndim == 2
+            and v.flags.c_contiguous
+            for v in first.values()
+        )
         group.offset, group.limit = offset, limit
         group.names, group.outs = tuple(group.estimates), tuple(group.estimates.values())
     return runners
@@ -230,8 +242,10 @@ def _record_estimates(group: Group, k: int) -> None:
         arrays = tuple(values.values())
     else:
         try:
-            arrays = tuple(np.ascontiguousarray(values[name], dtype=np.float64)
-                           .reshape(len(group.limit), -1) for name in group.names)  # fmt: skip
+            arrays = tuple(
+                np.ascontiguousarray(values[name], dtype=np.float64).reshape(len(group.limit), -1)
+                for name in group.names
+            )
         except (KeyError, ValueError) as exc:
             raise ValueError(f"{group.name}: estimates() changed names or shapes: {exc}") from None
     if not _record_rows(k, group.offset, group.limit, arrays, group.outs):

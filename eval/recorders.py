@@ -62,9 +62,28 @@ def _record_start(t, state, obs, chunk):  # pragma: no cover
 
 @kernel()
 def _record_step(
-    k, r0, arms, active, steps, offset, limit, t, state, obs, commanded, applied, reward,
-    chunk, t_out, theta, dtheta, theta_d, torque, applied_out, reward_out,
-):  # fmt: skip  # pragma: no cover
+    k,
+    r0,
+    arms,
+    active,
+    steps,
+    offset,
+    limit,
+    t,
+    state,
+    obs,
+    commanded,
+    applied,
+    reward,
+    chunk,
+    t_out,
+    theta,
+    dtheta,
+    theta_d,
+    torque,
+    applied_out,
+    reward_out,
+):  # pragma: no cover
     """Record control step k of ``arms`` (the arms that took it) into the chunk of samples r0 ...
 
     Called after the book counted the step (an arm that ended on it is no longer ``active``,
@@ -85,8 +104,20 @@ def _record_step(
         for a in range(done.shape[0]):
             if active[a]:
                 done[a] = k + 1
-        _flush(r0, done, chunk, offset, limit, t_out, theta, dtheta, theta_d, torque,
-               applied_out, reward_out)  # fmt: skip
+        _flush(
+            r0,
+            done,
+            chunk,
+            offset,
+            limit,
+            t_out,
+            theta,
+            dtheta,
+            theta_d,
+            torque,
+            applied_out,
+            reward_out,
+        )
         r0 += chunk.shape[0]
     for m in range(arms.shape[0]):
         i = arms[m]
@@ -120,16 +151,30 @@ class Trace:
         """Zeroed rows for arms of ``limit`` samples each."""
         offset = np.concatenate([[0], np.cumsum(limit)[:-1]]).astype(np.int64)
         rows = int(limit.sum())
-        return cls(offset=offset, limit=limit, t=np.zeros(rows), theta=np.zeros((rows, 2)),
-                   dtheta=np.zeros((rows, 2)), theta_d=np.zeros((rows, 2)),
-                   torque=np.zeros((rows, 2)), applied=np.zeros((rows, 2)),
-                   reward=np.zeros(rows))  # fmt: skip
+        return cls(
+            offset=offset,
+            limit=limit,
+            t=np.zeros(rows),
+            theta=np.zeros((rows, 2)),
+            dtheta=np.zeros((rows, 2)),
+            theta_d=np.zeros((rows, 2)),
+            torque=np.zeros((rows, 2)),
+            applied=np.zeros((rows, 2)),
+            reward=np.zeros(rows),
+        )
 
     @property
     def outputs(self) -> tuple[FloatArray, ...]:
         """The arrays in the order :func:`_flush` takes them."""
-        return (self.t, self.theta, self.dtheta, self.theta_d, self.torque, self.applied,
-                self.reward)  # fmt: skip
+        return (
+            self.t,
+            self.theta,
+            self.dtheta,
+            self.theta_d,
+            self.torque,
+            self.applied,
+            self.reward,
+        )
 
     def rows(self, i: int, steps: int) -> slice:
         """Arm i's first ``steps`` rows."""
@@ -144,10 +189,22 @@ class Trace:
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
         """Record control step k of ``arms`` (sample k's torque, sample k + 1's state)."""
         self._r0 = _record_step(
-            k, self._r0, arms, book.active, book.steps, self.offset, self.limit, sim.t,
-            sim.state, sim.obs, sim.commanded, sim.applied, sim.reward, self._chunk,
+            k,
+            self._r0,
+            arms,
+            book.active,
+            book.steps,
+            self.offset,
+            self.limit,
+            sim.t,
+            sim.state,
+            sim.obs,
+            sim.commanded,
+            sim.applied,
+            sim.reward,
+            self._chunk,
             *self.outputs,
-        )  # fmt: skip
+        )
 
     def finish(self, book: EpisodeBook) -> None:
         """Copy the last samples out of the chunk."""
@@ -187,8 +244,16 @@ def _accumulate(
         i = arms[m]
         q1, q2, r1, r2 = before[i, 1], before[i, 2], before[i, 3], before[i, 4]
         x, y, xr, yr = before[i, 5], before[i, 6], before[i, 7], before[i, 8]
-        add_sample(moments[i], before[i, 0] >= start, q1 - r1, q2 - r2, x - xr, y - yr,
-                   commanded[i, 0], commanded[i, 1])  # fmt: skip
+        add_sample(
+            moments[i],
+            before[i, 0] >= start,
+            q1 - r1,
+            q2 - r2,
+            x - xr,
+            y - yr,
+            commanded[i, 0],
+            commanded[i, 1],
+        )
         _note_arm(i, t, state, obs, tip, ref_tip, before)
 
 
@@ -216,13 +281,21 @@ class Moments:
         """Note every arm's sample 0 (the batch must compute its tips)."""
         if not sim.tips:
             raise ValueError("the untraced recorder reads the batch's tips: set sim.tips")
-        _note_before(np.arange(sim.num_arms, dtype=np.int64), sim.t, sim.state, sim.obs,
-                     sim.tip, sim.ref_tip, self.before)  # fmt: skip
+        _note_before(
+            np.arange(sim.num_arms, dtype=np.int64),
+            sim.t,
+            sim.state,
+            sim.obs,
+            sim.tip,
+            sim.ref_tip,
+            self.before,
+        )
 
     def record(self, k: int, arms: NDArray[np.int64], book: EpisodeBook, sim: ArmBatch) -> None:
         """Add sample k of ``arms`` to their sums; note sample k + 1."""
-        _accumulate(arms, sim.commanded, sim.t, sim.state, sim.obs, sim.tip, sim.ref_tip,
-                    *self.arguments)  # fmt: skip
+        _accumulate(
+            arms, sim.commanded, sim.t, sim.state, sim.obs, sim.tip, sim.ref_tip, *self.arguments
+        )
 
     def finish(self, book: EpisodeBook) -> None:
         """Nothing is left to copy: the sums are complete."""

@@ -91,11 +91,13 @@ class ResidualConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "base", residual_base(self.base))
         object.__setattr__(self, "hold", validation.integer("ResidualConfig.hold", self.hold))
-        alpha = validation.real_tuple("ResidualConfig.alpha", self.alpha, 2, positive=True,
-                                      high=MAX_ALPHA, unit="N m")  # fmt: skip
+        alpha = validation.real_tuple(
+            "ResidualConfig.alpha", self.alpha, 2, positive=True, high=MAX_ALPHA, unit="N m"
+        )
         object.__setattr__(self, "alpha", alpha)
-        scale = validation.real_number("ResidualConfig.error_scale", self.error_scale,
-                                       positive=True, unit="rad")  # fmt: skip
+        scale = validation.real_number(
+            "ResidualConfig.error_scale", self.error_scale, positive=True, unit="rad"
+        )
         object.__setattr__(self, "error_scale", scale)
 
 
@@ -137,8 +139,9 @@ def agent_observation(
         error_scale: The error that reads 1 [rad] (``ResidualConfig.error_scale``).
     """
     o = split(obs)
-    rows = np.broadcast_to(DEFAULT_REFERENCE_ROW if reference is None else reference,
-                           (obs.shape[0], 3))  # fmt: skip
+    rows = np.broadcast_to(
+        DEFAULT_REFERENCE_ROW if reference is None else reference, (obs.shape[0], 3)
+    )
     amp = np.abs(rows[:, :2])
     amp = np.where(amp > 0.0, amp, 1.0)  # a joint that holds still: no scaling
     w = rows[:, 2:3]
@@ -168,8 +171,9 @@ class ResidualComposer:
         torque_limit: Saturation per joint [N m].
     """
 
-    def __init__(self, config: ResidualConfig, num_arms: int, dt: float,
-                 torque_limit: tuple[float, float]) -> None:  # fmt: skip
+    def __init__(
+        self, config: ResidualConfig, num_arms: int, dt: float, torque_limit: tuple[float, float]
+    ) -> None:
         self.config = config
         self.base: Controller = make_controller(config.base, dt)
         self.base.reset(num_arms)

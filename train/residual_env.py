@@ -42,8 +42,17 @@ from dzarm.train.residual import (
     ResidualConfig,
 )
 
-INFO_KEYS = ("time", "commanded_torque", "applied_torque", "tip", "reference_tip", "diverged",
-             "torque_rms", "lost_tracking", "tracking_error")  # fmt: skip
+INFO_KEYS = (
+    "time",
+    "commanded_torque",
+    "applied_torque",
+    "tip",
+    "reference_tip",
+    "diverged",
+    "torque_rms",
+    "lost_tracking",
+    "tracking_error",
+)
 """Per-arm info of each agent step: the last control step's values; the RMS over the hold of
 the torque actually commanded [N m]; whether the episode ended on lost tracking; and the true
 joint error theta - theta_d at the last control step [rad]. After a reset: the initial values
@@ -79,8 +88,13 @@ class ResidualBatch(EpisodeBatch):
 
     info_keys = INFO_KEYS
 
-    def __init__(self, num_arms: int, scenario: Scenario, config: ResidualConfig,
-                 max_episode_steps: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        num_arms: int,
+        scenario: Scenario,
+        config: ResidualConfig,
+        max_episode_steps: int | None = None,
+    ) -> None:
         num_arms = validation.integer("num_envs", num_arms, 1, MAX_ARMS)
         self.config = config
         super().__init__(num_arms, scenario, config.hold, max_episode_steps=max_episode_steps)
@@ -103,8 +117,9 @@ class ResidualBatch(EpisodeBatch):
         """:data:`INFO_KEYS` of every arm as it stands after a restart (fresh arrays)."""
         return self.info(start=True)
 
-    def step(self, actions: Any) -> tuple[Float32Array, FloatArray, NDArray[np.bool_],
-                                          NDArray[np.bool_], dict[str, Any]]:  # fmt: skip
+    def step(
+        self, actions: Any
+    ) -> tuple[Float32Array, FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Hold ``actions`` (N, 2) until the next ones are due; return the agent's step.
 
         Returns ``(obs, reward, terminated, truncated, info)`` as arrays over arms. ``obs`` of
@@ -167,9 +182,13 @@ class ResidualEnv(BatchEnv):
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012
     batch: ResidualBatch
 
-    def __init__(self, scenario: str | Scenario = "randomized",
-                 config: ResidualConfig | None = None, control_period: float | None = None,
-                 render_mode: str | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: str | Scenario = "randomized",
+        config: ResidualConfig | None = None,
+        control_period: float | None = None,
+        render_mode: str | None = None,
+    ) -> None:
         self.config = config or ResidualConfig()
         batch = ResidualBatch(1, resolve_scenario(scenario, control_period), self.config)
         self._adopt(batch, *agent_spaces(), render_mode)
@@ -206,12 +225,18 @@ class ResidualVectorEnv(BatchVectorEnv):
     truth_in_step = True
     batch: ResidualBatch
 
-    def __init__(self, num_envs: int = 8, scenario: str | Scenario = "randomized",
-                 config: ResidualConfig | None = None, max_episode_steps: int | None = None,
-                 control_period: float | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        num_envs: int = 8,
+        scenario: str | Scenario = "randomized",
+        config: ResidualConfig | None = None,
+        max_episode_steps: int | None = None,
+        control_period: float | None = None,
+    ) -> None:
         self.config = config or ResidualConfig()
-        batch = ResidualBatch(num_envs, resolve_scenario(scenario, control_period), self.config,
-                              max_episode_steps)  # fmt: skip
+        batch = ResidualBatch(
+            num_envs, resolve_scenario(scenario, control_period), self.config, max_episode_steps
+        )
         self._adopt(batch, *agent_spaces(), None)
 
     @property
