@@ -554,3 +554,15 @@ def test_bench_is_the_old_name_of_speed_and_says_so(
                    "flags; its default report is results/SPEED.md)"]  # fmt: skip
     assert calls[0] == calls[1] | {"command": calls[0]["command"]}
     assert calls[0]["command"].startswith("dzarm bench") and calls[0]["against"] is None
+
+
+def test_the_old_module_name_forwards_to_the_speed_module_and_warns() -> None:
+    import importlib
+    import sys
+
+    import dzarm.eval.speed as speed_module
+
+    sys.modules.pop("dzarm.eval.bench", None)
+    with pytest.warns(DeprecationWarning, match="dzarm.eval.speed"):
+        old = importlib.import_module("dzarm.eval.bench")
+    assert old.speed is speed_module.speed and set(old.__all__) == set(speed_module.__all__)
