@@ -37,19 +37,23 @@ def per_field_sample(sc: Scenario, rng: np.random.Generator) -> EpisodeSpec:
     b_scale, mu_scale = sc.deadzone_scale.sample(rng, 4), sc.slope_scale.sample(rng, 2)
     dz = sc.deadzone
     deadzone = DeadZoneParams(
-        b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]), b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),
-        mu_r=tuple(np.asarray(dz.mu_r) * mu_scale), mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),
-    )  # fmt: skip
+        b_r=tuple(np.asarray(dz.b_r) * b_scale[:2]),
+        b_l=tuple(np.asarray(dz.b_l) * b_scale[2:]),
+        mu_r=tuple(np.asarray(dz.mu_r) * mu_scale),
+        mu_l=tuple(np.asarray(dz.mu_l) * mu_scale),
+    )
     d = sc.disturbance
     k = float(sc.disturbance_scale.sample(rng))
     disturbance = replace(
-        d, l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),
+        d,
+        l2_amplitude=tuple(k * np.asarray(d.l2_amplitude)),
         persistent_amplitude=tuple(k * np.asarray(d.persistent_amplitude)),
-    )  # fmt: skip
+    )
     if sc.random_phase and d.active:
         phases = rng.uniform(0.0, 2.0 * np.pi, 4)
-        disturbance = replace(disturbance, l2_phase=tuple(phases[:2]),
-                              persistent_phase=tuple(phases[2:]))  # fmt: skip
+        disturbance = replace(
+            disturbance, l2_phase=tuple(phases[:2]), persistent_phase=tuple(phases[2:])
+        )
     n = float(sc.noise_scale.sample(rng))
     noise = SensorNoise(sc.noise.theta_std * n, sc.noise.dtheta_std * n)
     theta_offset = sc.initial.theta_offset.sample(rng, 2)
@@ -60,9 +64,10 @@ def per_field_sample(sc: Scenario, rng: np.random.Generator) -> EpisodeSpec:
     x0 = np.concatenate([qd + theta_offset, dq0 + dtheta_offset])
     return EpisodeSpec(
         truth=Truth(arm=arm, deadzone=deadzone, disturbance=disturbance, payload=payload),
-        noise=noise, initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
+        noise=noise,
+        initial_state=(float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3])),
         reference=reference,
-    )  # fmt: skip
+    )
 
 
 def _one(r: Range, rng: np.random.Generator) -> float:
@@ -80,25 +85,45 @@ def per_field_reference(source: Any, rng: np.random.Generator) -> TrackedReferen
         return drawn[min(int(np.sum(choice >= thresholds)), len(drawn) - 1)]
     if isinstance(source, SineSumDraw):
         offset = (_one(source.offset[0], rng), _one(source.offset[1], rng))
-        parts = [[_one(r, rng) for r in (*source.amplitude, source.frequency, source.frequency,
-                                         source.phase, source.phase)]
-                 for _ in range(source.components)]  # fmt: skip
-        return SineSum(offset=offset, amplitude=tuple((p[0], p[1]) for p in parts),
-                       frequency=tuple((p[2], p[3]) for p in parts),
-                       phase=tuple((p[4], p[5]) for p in parts))  # fmt: skip
+        parts = [
+            [
+                _one(r, rng)
+                for r in (
+                    *source.amplitude,
+                    source.frequency,
+                    source.frequency,
+                    source.phase,
+                    source.phase,
+                )
+            ]
+            for _ in range(source.components)
+        ]
+        return SineSum(
+            offset=offset,
+            amplitude=tuple((p[0], p[1]) for p in parts),
+            frequency=tuple((p[2], p[3]) for p in parts),
+            phase=tuple((p[4], p[5]) for p in parts),
+        )
     if isinstance(source, PointToPointDraw):
         move, rest = _one(source.move_seconds, rng), _one(source.rest_seconds, rng)
-        waypoints = tuple((_one(source.position[0], rng), _one(source.position[1], rng))
-                          for _ in range(source.waypoints))  # fmt: skip
+        waypoints = tuple(
+            (_one(source.position[0], rng), _one(source.position[1], rng))
+            for _ in range(source.waypoints)
+        )
         return PointToPoint(waypoints=waypoints, move_seconds=move, rest_seconds=rest)
     return source
 
 
 EXTRA = [
     replace(SCENARIOS["randomized"], name="mass-only", payload=Range.fixed(0.0)),
-    replace(SCENARIOS["randomized"], name="fixed-payload", payload=Range.fixed(0.4),
-            random_phase=False, initial=dataclasses.replace(SCENARIOS["paper-rest"].initial)),
-]  # fmt: skip
+    replace(
+        SCENARIOS["randomized"],
+        name="fixed-payload",
+        payload=Range.fixed(0.4),
+        random_phase=False,
+        initial=dataclasses.replace(SCENARIOS["paper-rest"].initial),
+    ),
+]
 
 
 @pytest.mark.parametrize("scenario", [*SCENARIOS.values(), *EXTRA], ids=lambda s: s.name)
@@ -124,8 +149,13 @@ def test_reset_arm_writes_what_plant_set_wrote(name: str) -> None:
         assert episode == scenario.sample(ArmBatch.seeded_rng(scenario, 5 + i))
         ref = PlantBatch.empty(1)
         noise = episode.noise
-        ref.set(0, episode.truth, episode.reference, scenario.torque_limit,
-                (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std))  # fmt: skip
+        ref.set(
+            0,
+            episode.truth,
+            episode.reference,
+            scenario.torque_limit,
+            (noise.theta_std, noise.theta_std, noise.dtheta_std, noise.dtheta_std),
+        )
         assert np.array_equal(sim.plant.packed[i], ref.packed[0])
         assert np.array_equal(sim.state[i], episode.initial_state)
         assert np.array_equal(sim.obs[i, 4:6], episode.reference(0.0)[0])
@@ -155,8 +185,9 @@ def test_single_env_seeded_reset_repeats_and_records_the_seed() -> None:
 
 
 def test_a_batch_of_scenarios_needs_one_timing() -> None:
-    slow = replace(SCENARIOS["paper"], name="slow",
-                   time=replace(SCENARIOS["paper"].time, control_period=1e-3))  # fmt: skip
+    slow = replace(
+        SCENARIOS["paper"], name="slow", time=replace(SCENARIOS["paper"].time, control_period=1e-3)
+    )
     with pytest.raises(ValueError, match="share a control period"):
         ArmBatch(2, [SCENARIOS["paper"], slow])
     with pytest.raises(ValueError, match="2 scenarios"):
@@ -191,8 +222,9 @@ def test_cached_trig_and_skipped_tips_leave_the_step_bit_identical(substeps: int
             rows.append(np.concatenate([sim.state, sim.obs, sim.reward[:, None]], axis=1))
         runs[mode] = np.array(rows)
         if sim.tips:
-            np.testing.assert_allclose(sim.tip, tip_position(sim.state[:, :2], sim.plant.lengths),
-                                       atol=1e-15)  # fmt: skip
+            np.testing.assert_allclose(
+                sim.tip, tip_position(sim.state[:, :2], sim.plant.lengths), atol=1e-15
+            )
     assert np.array_equal(runs["cached"], runs["cold"])
     assert np.array_equal(runs["cached"], runs["no tips"])
 
@@ -262,8 +294,16 @@ def test_parallel_from_reads_a_count_of_arms_or_refuses_clearly() -> None:
 
 def _twin_run(twins: Any) -> np.ndarray:
     """Rows of every output over 300 steps of a batch whose arms share, or not, their terms."""
-    names = ["paper", "paper", "disturbance", "disturbance", "randomized", "test-reference",
-             "test-reference", "paper"]  # fmt: skip
+    names = [
+        "paper",
+        "paper",
+        "disturbance",
+        "disturbance",
+        "randomized",
+        "test-reference",
+        "test-reference",
+        "paper",
+    ]
     sim = ArmBatch(len(names), [SCENARIOS[n] for n in names])
     if twins is not None:
         sim.twins = twins
@@ -275,8 +315,11 @@ def _twin_run(twins: Any) -> np.ndarray:
         if k == 100:
             sim.restart([1], [None, 0] + [None] * 6)  # arm 0's episode again, 100 steps behind
         sim.step(rng.uniform(-3.0, 3.0, (len(names), 2)), arms=arms)
-        rows.append(np.concatenate([sim.state, sim.obs, sim.applied, sim.tip, sim.ref_tip,
-                                    sim.reward[:, None]], axis=1))  # fmt: skip
+        rows.append(
+            np.concatenate(
+                [sim.state, sim.obs, sim.applied, sim.tip, sim.ref_tip, sim.reward[:, None]], axis=1
+            )
+        )
     return np.array(rows)
 
 
@@ -375,9 +418,13 @@ def test_the_plant_of_a_batch_is_written_by_resets_only() -> None:
 def test_twins_are_checked() -> None:
     sim = ArmBatch(3, SCENARIOS["paper"])
     assert sim.twins.tolist() == [-1, 0, 1]
-    for bad, match in [([0, 0, 1], r"twins\[0\]"), ([-1, 2, 1], r"twins\[1\]"),
-                       ([-1, 0, -2], r"twins\[2\]"), ([-1, 0], "3 integers"),
-                       ([-1.0, 0.0, 1.0], "3 integers")]:  # fmt: skip
+    for bad, match in [
+        ([0, 0, 1], r"twins\[0\]"),
+        ([-1, 2, 1], r"twins\[1\]"),
+        ([-1, 0, -2], r"twins\[2\]"),
+        ([-1, 0], "3 integers"),
+        ([-1.0, 0.0, 1.0], "3 integers"),
+    ]:
         with pytest.raises(ValueError, match=match):
             sim.twins = bad
     assert sim.twins.tolist() == [-1, 0, 1]
@@ -460,8 +507,12 @@ def test_a_copied_batch_keeps_its_views_and_steps_as_the_original(how: str) -> N
             if k == 50:  # new episodes: the plant rows change, and arm 1 stops twinning arm 0
                 batch.restart([1, 4], [None, 7, None, None, 2])
             batch.step(actions.uniform(-3.0, 3.0, (5, 2)))
-            rows.append(np.concatenate([batch.state, batch.obs, batch.tip, batch.ref_tip,
-                                        batch.reward[:, None]], axis=1))  # fmt: skip
+            rows.append(
+                np.concatenate(
+                    [batch.state, batch.obs, batch.tip, batch.ref_tip, batch.reward[:, None]],
+                    axis=1,
+                )
+            )
         return np.array(rows)
 
     expected = run(sim)

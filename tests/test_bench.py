@@ -16,8 +16,19 @@ from dzarm.eval.roofline import PlantArrays, torque_table
 from dzarm.train.cli import build_parser, main, parse_sizes
 
 TRACKED = Path(__file__).resolve().parent.parent / "docs" / "speed.md"
-TINY = ["--steps", "200", "--resets", "20", "--sizes", "1,8", "--arm-steps", "1000",
-        "--repeats", "1", "--skip-train"]  # fmt: skip
+TINY = [
+    "--steps",
+    "200",
+    "--resets",
+    "20",
+    "--sizes",
+    "1,8",
+    "--arm-steps",
+    "1000",
+    "--repeats",
+    "1",
+    "--skip-train",
+]
 
 
 def _table(md: str, section: str) -> list[list[str]]:
@@ -112,8 +123,13 @@ def test_per_arm_arrays_counts_shared_memory_once() -> None:
     inner.__dict__.update(packed=packed, a=packed[:, :2], b=packed[:, 2:].reshape(5, 2, 2))
     outer = Holder()
     opaque = SimpleNamespace(x=np.zeros(5))  # not a project class: not walked into
-    outer.__dict__.update(inner=inner, state=np.zeros((5, 4)), other=np.zeros((4, 5)),
-                          view_only=np.zeros((5, 3))[:, :1], opaque=opaque)  # fmt: skip
+    outer.__dict__.update(
+        inner=inner,
+        state=np.zeros((5, 4)),
+        other=np.zeros((4, 5)),
+        view_only=np.zeros((5, 3))[:, :1],
+        opaque=opaque,
+    )
     found = speed_envs.per_arm_arrays(outer, 5)
     assert found == {"inner.packed": 240, "state": 160, "view_only": 120}
 
@@ -305,15 +321,21 @@ def test_tiny_run_writes_markdown_and_plot_and_spares_the_tracked_file(
     assert goals["vector env + hinf at N = 4096, share of the roofline"][3] == "—"  # not run
 
     single = _table(md, "Single env")
-    assert [row[1] for row in single] == ["action_space.sample()", "uniform [-1, 1] N m",
-                                          "action_space.sample()"]  # fmt: skip
+    assert [row[1] for row in single] == [
+        "action_space.sample()",
+        "uniform [-1, 1] N m",
+        "action_space.sample()",
+    ]
     acrobot = _number(single[2][2])
     for row in single[:2]:
         assert _number(row[3]) == pytest.approx(_number(row[2]) / acrobot, abs=0.01)
     resets = _table(md, "Resets")
-    assert [row[:2] for row in resets] == [["dzarm/DeadZoneArm-v1", "no"],
-                                           ["dzarm/DeadZoneArm-v1", "yes"],
-                                           ["Acrobot-v1", "no"], ["Acrobot-v1", "yes"]]  # fmt: skip
+    assert [row[:2] for row in resets] == [
+        ["dzarm/DeadZoneArm-v1", "no"],
+        ["dzarm/DeadZoneArm-v1", "yes"],
+        ["Acrobot-v1", "no"],
+        ["Acrobot-v1", "yes"],
+    ]
     assert all(_number(row[2]) > 0 for row in resets)
 
     memory = _table(md, "Memory per arm")
@@ -350,8 +372,23 @@ def test_skip_suite_still_writes_the_section(
     monkeypatch.setattr(speed, "time_test_suite", no_suite)
     monkeypatch.setattr(speed_envs, "MEMORY_ARMS", 4)
     out = tmp_path / "B.md"
-    argv = ["speed", "--steps", "100", "--resets", "5", "--sizes", "2", "--arm-steps", "1",
-            "--repeats", "1", "--skip-suite", "--skip-train", "--out", str(out)]  # fmt: skip
+    argv = [
+        "speed",
+        "--steps",
+        "100",
+        "--resets",
+        "5",
+        "--sizes",
+        "2",
+        "--arm-steps",
+        "1",
+        "--repeats",
+        "1",
+        "--skip-suite",
+        "--skip-train",
+        "--out",
+        str(out),
+    ]
     assert main(argv) == 0
     assert "test suite: skipped" in capsys.readouterr().out
     md = out.read_text()
@@ -466,8 +503,10 @@ def test_ctrl_c_while_writing_keeps_the_earlier_markdown_and_plot(
     monkeypatch.setattr(speed, "write_plot", interrupted)
     assert main(["speed", *TINY, "--skip-suite", "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1] == f"dzarm speed: interrupted; it wrote nothing, and {tmp_path} holds what it " \
-        "held before"  # fmt: skip
+    assert (
+        err[-1] == f"dzarm speed: interrupted; it wrote nothing, and {tmp_path} holds what it "
+        "held before"
+    )
     assert out.read_text() == "old markdown" and speed.plot_path(out).read_bytes() == b"old plot"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["B.md", "B.png"]
 
@@ -520,8 +559,9 @@ def test_against_refuses_an_unknown_revision_or_a_foreign_tree_in_one_line(
     _git_or_skip()
     assert main(["speed", "--against", "no-such-rev-xyz", "--out", str(tmp_path / "S.md")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["dzarm speed: error: --against 'no-such-rev-xyz': unknown revision in "
-                   f"{THIS_TREE}"]  # fmt: skip
+    assert err == [
+        f"dzarm speed: error: --against 'no-such-rev-xyz': unknown revision in {THIS_TREE}"
+    ]
     assert not (tmp_path / "S.md").exists()
     with pytest.raises(ValueError, match="needs a git checkout"):
         OtherTree("HEAD", repo=tmp_path)
@@ -550,8 +590,10 @@ def test_bench_is_the_old_name_of_speed_and_says_so(
     assert main(["bench", "--sizes", "4", "--out", str(out)]) == 0
     assert main(["speed", "--sizes", "4", "--out", str(out)]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["dzarm bench: warning: `dzarm bench` is deprecated; use `dzarm speed` (the same "
-                   "flags; its default report is results/SPEED.md)"]  # fmt: skip
+    assert err == [
+        "dzarm bench: warning: `dzarm bench` is deprecated; use `dzarm speed` (the same "
+        "flags; its default report is results/SPEED.md)"
+    ]
     assert calls[0] == calls[1] | {"command": calls[0]["command"]}
     assert calls[0]["command"].startswith("dzarm bench") and calls[0]["against"] is None
 

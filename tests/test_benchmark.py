@@ -15,8 +15,14 @@ from dzarm.envs import TEST_SET
 from dzarm.eval.score import normalised_score
 from dzarm.train import benchmark as bm
 
-V1_TEST_SET = ("test-payload", "test-weak-actuator", "test-wide-deadzone", "test-disturbance",
-               "test-sensor-noise", "test-mixed")  # fmt: skip
+V1_TEST_SET = (
+    "test-payload",
+    "test-weak-actuator",
+    "test-wide-deadzone",
+    "test-disturbance",
+    "test-sensor-noise",
+    "test-mixed",
+)
 """The `test` set when protocol dzarm-track-v1 was fixed."""
 
 PROTOCOL = Path(__file__).resolve().parents[1] / "benchmarks" / "track-v1.toml"
@@ -41,8 +47,10 @@ def test_the_shipped_protocol_reads() -> None:
     assert set(V1_TEST_SET) < set(TEST_SET)
     assert protocol.min_training_seeds >= 5 and "oracle" in protocol.fixed
     assert [r.label for r in protocol.learned][:3] == [
-        "PPO (pure RL)", "SAC (pure RL)", "TD3 (pure RL)",
-    ]  # fmt: skip
+        "PPO (pure RL)",
+        "SAC (pure RL)",
+        "TD3 (pure RL)",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -69,8 +77,12 @@ def test_a_missing_or_broken_protocol_file(tmp_path: Path) -> None:
         bm.read_protocol(tmp_path / "bad.toml")
 
 
-def _manifest(tmp_path: Path, scenario: str = "randomized", seeds: str = "[0, 1, 2, 3, 4]",
-              evaluated: Sequence[str] = ("paper", *V1_TEST_SET)) -> Path:  # fmt: skip
+def _manifest(
+    tmp_path: Path,
+    scenario: str = "randomized",
+    seeds: str = "[0, 1, 2, 3, 4]",
+    evaluated: Sequence[str] = ("paper", *V1_TEST_SET),
+) -> Path:
     path = tmp_path / "m.toml"
     path.write_text(
         f'[sweep]\nname = "m"\n[train]\nscenario = "{scenario}"\ntimesteps = 1000\n'
@@ -96,21 +108,34 @@ def test_a_manifest_must_follow_the_protocol(tmp_path: Path) -> None:
 
 
 def _episode(scenario: str, seed: int, error: float, diverged: bool = False) -> dict[str, Any]:
-    return {"controller": "track", "scenario": scenario, "seed": seed, "diverged": diverged,
-            "diverged_at": 1.0 if diverged else None, "lost_tracking": False,
-            "rms_error": [error, error], "max_error": [error, error], "rms_tip_error": error,
-            "rms_torque": [1.0, 1.0], "max_torque": [2.0, 2.0]}  # fmt: skip
+    return {
+        "controller": "track",
+        "scenario": scenario,
+        "seed": seed,
+        "diverged": diverged,
+        "diverged_at": 1.0 if diverged else None,
+        "lost_tracking": False,
+        "rms_error": [error, error],
+        "max_error": [error, error],
+        "rms_tip_error": error,
+        "rms_torque": [1.0, 1.0],
+        "max_torque": [2.0, 2.0],
+    }
 
 
 def _cell(folder: Path, seed: int, errors: dict[str, list[float]], wall: float) -> None:
     episodes = [_episode(s, k, e) for s, row in errors.items() for k, e in enumerate(row)]
     episodes += [{**e, "controller": "hinf-proj"} for e in episodes]  # the reference
     result = {
-        "id": f"seed={seed}", "status": "done", "timing": {"wall_time_s": wall},
+        "id": f"seed={seed}",
+        "status": "done",
+        "timing": {"wall_time_s": wall},
         "config": {"seed": seed, "timesteps": 1000, "hold": 20},
-        "evaluation": {"config": {"controllers": ["track", "hinf-proj"],
-                                  "scenarios": list(errors)}, "episodes": episodes},
-    }  # fmt: skip
+        "evaluation": {
+            "config": {"controllers": ["track", "hinf-proj"], "scenarios": list(errors)},
+            "episodes": episodes,
+        },
+    }
     cell = folder / f"seed={seed}"
     cell.mkdir(parents=True)
     (cell / "result.json").write_text(json.dumps(result))
@@ -138,8 +163,11 @@ def test_cell_numbers_score_each_scenario_against_the_anchors(tmp_path: Path) ->
 
 def test_tracking_counts_episodes_and_averages_each_link_over_the_tracked_ones() -> None:
     def metrics(e1: float, e2: float, diverged: bool = False, lost: bool = False) -> Any:
-        entry = {**_episode("paper", 0, 0.0, diverged), "lost_tracking": lost,
-                 "rms_error": [e1, e2]}  # fmt: skip
+        entry = {
+            **_episode("paper", 0, 0.0, diverged),
+            "lost_tracking": lost,
+            "rms_error": [e1, e2],
+        }
         return bm._metrics(entry)
 
     episodes = [metrics(1e-3, 3e-3), metrics(3e-3, 5e-3), metrics(float("nan"), 9.0, True),
@@ -182,13 +210,25 @@ def test_a_learned_row_aggregates_over_training_seeds(tmp_path: Path) -> None:
     assert track["rms_link"][1]["low"] <= 7e-3 / 3 <= track["rms_link"][1]["high"]
     # fewer seeds than the protocol asks: reported, flagged incomplete
     short = bm.learned_row(row, _FakeManifest(["seed=0"]), protocol, anchors)
-    assert short["seeds"] == 1 and not short["complete"] and short["scenarios"]["paper"][
-        "score"]["low"] is None  # fmt: skip
+    assert (
+        short["seeds"] == 1
+        and not short["complete"]
+        and short["scenarios"]["paper"]["score"]["low"] is None
+    )
 
 
 def test_the_report_has_every_row_and_marks_the_oracle(tmp_path: Path) -> None:
-    protocol = bm.Protocol("p", 1, "id", "randomized", ("paper",), (0,), 5,
-                           ("case1", "hinf-proj", "oracle"), seconds=2.5)  # fmt: skip
+    protocol = bm.Protocol(
+        "p",
+        1,
+        "id",
+        "randomized",
+        ("paper",),
+        (0,),
+        5,
+        ("case1", "hinf-proj", "oracle"),
+        seconds=2.5,
+    )
     rows, anchors = bm.fixed_rows(protocol)
     assert [r["label"] for r in rows] == ["case1", "hinf-proj", "oracle"]
     assert rows[0]["scenarios"]["paper"]["score"]["mean"] == 0.0
@@ -198,10 +238,19 @@ def test_the_report_has_every_row_and_marks_the_oracle(tmp_path: Path) -> None:
     cells = tmp_path / "out" / "cells"
     for seed in (0, 1):
         _cell(cells, seed, {"paper": [2e-4]}, 30.0)
-    learned = bm.learned_row(bm.LearnedRow("PPO (pure RL)", tmp_path, tmp_path / "out"),
-                             _FakeManifest(["seed=0", "seed=1"]), protocol, anchors)  # fmt: skip
-    report = {"protocol": protocol.to_json(), "anchors": anchors, "machine": "test",
-              "rows": [learned, *rows], "score": {}}  # fmt: skip
+    learned = bm.learned_row(
+        bm.LearnedRow("PPO (pure RL)", tmp_path, tmp_path / "out"),
+        _FakeManifest(["seed=0", "seed=1"]),
+        protocol,
+        anchors,
+    )
+    report = {
+        "protocol": protocol.to_json(),
+        "anchors": anchors,
+        "machine": "test",
+        "rows": [learned, *rows],
+        "score": {},
+    }
     paths = bm.write_report(report, tmp_path / "report", "dzarm benchmark --smoke")
     text = (tmp_path / "report" / "benchmark.md").read_text()
     assert "oracle (privileged)" in text and "PPO (pure RL) (incomplete: 2 of 5 seeds)" in text
@@ -232,8 +281,9 @@ def one_ray_worker(monkeypatch: pytest.MonkeyPatch) -> Any:
     import ray
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
-             logging_level=logging.WARNING)  # fmt: skip
+    ray.init(
+        num_cpus=1, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING
+    )
     yield ray
     ray.shutdown()
 
@@ -292,7 +342,9 @@ def test_the_report_appears_whole_or_not_at_all(tmp_path: Path, monkeypatch: Any
     with pytest.raises(KeyboardInterrupt):
         bm.write_report({"rows": []}, out, "dzarm benchmark")
     assert {p.name: p.read_text() for p in out.iterdir()} == {
-        **dict.fromkeys(bmr.REPORT_FILES, "old"), "notes.txt": "mine"}  # fmt: skip
+        **dict.fromkeys(bmr.REPORT_FILES, "old"),
+        "notes.txt": "mine",
+    }
     monkeypatch.setattr(bmr, "plot_curves", lambda report, path: None)
     assert bm.write_report({"rows": []}, out, "x") == [out / "benchmark.json", out / "benchmark.md"]
     assert sorted(p.name for p in out.iterdir()) == ["benchmark.json", "benchmark.md", "notes.txt"]

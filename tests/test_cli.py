@@ -25,10 +25,16 @@ from dzarm.train.cli import (
 )
 
 FIGURES = (
-    "fig3_reference.png", "fig4_error_link1.png", "fig5_error_link2.png", "fig6_tip.png",
-    "fig7_torque_link1.png", "fig8_torque_link2.png", "fig_period_link2.png", "overview.png",
+    "fig3_reference.png",
+    "fig4_error_link1.png",
+    "fig5_error_link2.png",
+    "fig6_tip.png",
+    "fig7_torque_link1.png",
+    "fig8_torque_link2.png",
+    "fig_period_link2.png",
+    "overview.png",
     "rms_errors.png",
-)  # fmt: skip
+)
 
 
 def _console_script() -> list[str]:
@@ -104,8 +110,9 @@ def test_eval_in_process_writes_json_and_markdown(tmp_path: Path, capsys) -> Non
     doc = json.loads((out / "results.json").read_text())
     assert doc["config"]["controllers"] == ["hinf", "case1"]
     assert [(e["controller"], e["scenario"], e["diverged"]) for e in doc["episodes"]] == [
-        ("hinf", "paper", False), ("case1", "paper", False)
-    ]  # fmt: skip
+        ("hinf", "paper", False),
+        ("case1", "paper", False),
+    ]
     md = (out / "results.md").read_text().splitlines()
     assert md[0].startswith("| scenario | controller |") and "| score |" in md[0]
     rows = [line.split(" | ")[1] for line in md[2:] if line.startswith("| paper |")]
@@ -216,8 +223,9 @@ def test_ctrl_c_during_eval_is_one_line_and_keeps_old_results(
     assert main(["eval", "--controllers", "case1", "--out", str(out)]) == 130
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip() and "%|" not in line]
-    assert lines == [f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held "
-                     "before"]  # fmt: skip
+    assert lines == [
+        f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held before"
+    ]
     assert json.loads((out / "results.json").read_text()) == {"old": True}
 
 
@@ -232,8 +240,10 @@ def test_view_web_serves_on_localhost_unless_told(
     monkeypatch.setattr(viewer.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
     assert main(["view", str(rrd), "--web"]) == 0
     assert main(["view", str(rrd), "--web", "--bind", "0.0.0.0"]) == 0
-    assert [c[1:4] for c in calls] == [["--serve-web", "--bind", "127.0.0.1"],
-                                       ["--serve-web", "--bind", "0.0.0.0"]]  # fmt: skip
+    assert [c[1:4] for c in calls] == [
+        ["--serve-web", "--bind", "127.0.0.1"],
+        ["--serve-web", "--bind", "0.0.0.0"],
+    ]
 
 
 def test_bare_dzarm_prints_help_and_version_is_the_package_version(
@@ -283,8 +293,16 @@ def test_a_second_run_leaves_no_stale_output_and_keeps_foreign_files(tmp_path: P
     from dzarm.eval.files import MANIFEST
 
     out = tmp_path / "res"
-    first = ["eval", "--controllers", "case1", "--scenarios", "paper,payload", "--out", str(out),
-             "--no-rerun"]  # fmt: skip
+    first = [
+        "eval",
+        "--controllers",
+        "case1",
+        "--scenarios",
+        "paper,payload",
+        "--out",
+        str(out),
+        "--no-rerun",
+    ]
     assert main(first) == 0
     assert (out / "paper" / "overview.png").is_file() and (
         out / "payload" / "fig3_reference.png"
@@ -308,8 +326,11 @@ LATER = ["eval", "--controllers", "case1", "--no-score", "--seeds", "1"]
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -343,9 +364,13 @@ def _interrupt_after_writing(path_arg: int) -> Any:
     [("simulation", []), ("json", []), ("figures", []), ("recording", ["--no-plots"])],
 )
 def test_ctrl_c_at_any_point_leaves_the_earlier_run_whole(
-    earlier_run: tuple[Path, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str], where: str, flags: list[str],
-) -> None:  # fmt: skip
+    earlier_run: tuple[Path, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    where: str,
+    flags: list[str],
+) -> None:
     import shutil
 
     import dzarm.eval.figures as figures
@@ -362,16 +387,20 @@ def test_ctrl_c_at_any_point_leaves_the_earlier_run_whole(
         monkeypatch.setattr(harness, "evaluate", _interrupted)
     else:
         monkeypatch.setattr(harness, "evaluate", lambda *a, **k: earlier_run[1])
-        module, name, arg = {"json": (report, "write_json", 1),
-                             "figures": (figures, "paper_figures", 2),
-                             "recording": (recording, "write_recording", 1)}[where]  # fmt: skip
+        module, name, arg = {
+            "json": (report, "write_json", 1),
+            "figures": (figures, "paper_figures", 2),
+            "recording": (recording, "write_recording", 1),
+        }[where]
         monkeypatch.setattr(module, name, _interrupt_after_writing(arg))
     capsys.readouterr()
     assert main([*LATER, "--out", str(out), *flags]) == 130
-    lines = [line for line in capsys.readouterr().err.splitlines()
-             if line.strip() and "%" not in line]  # fmt: skip
-    assert lines == [f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held "
-                     "before"]  # fmt: skip
+    lines = [
+        line for line in capsys.readouterr().err.splitlines() if line.strip() and "%" not in line
+    ]
+    assert lines == [
+        f"dzarm eval: interrupted; it wrote nothing, and {out} holds what it held before"
+    ]
     assert _tree(out) == before  # byte for byte, and no staging folder left
     hidden = [p.name for p in out.iterdir() if p.name.startswith(".")]
     assert hidden == [".dzarm-outputs.json"]
@@ -412,8 +441,13 @@ def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     def ran(*args: object, **kwargs: object) -> None:
         raise AssertionError("the work ran before the preflight refused the path")
 
-    for module, name in ((harness, "evaluate"), (speed, "measure"), (sweep, "run_sweep"),
-                         (benchmark, "run_benchmark"), (train, "train")):  # fmt: skip
+    for module, name in (
+        (harness, "evaluate"),
+        (speed, "measure"),
+        (sweep, "run_sweep"),
+        (benchmark, "run_benchmark"),
+        (train, "train"),
+    ):
         monkeypatch.setattr(module, name, ran)
 
 
@@ -445,9 +479,12 @@ UNWRITABLE = [
 @pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs Linux's /proc and /sys")
 @pytest.mark.parametrize(("argv", "reason"), UNWRITABLE, ids=[" ".join(a) for a, _ in UNWRITABLE])
 def test_an_unwritable_output_is_one_line_before_any_work(
-    argv: list[str], reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    argv: list[str],
+    reason: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
-) -> None:  # fmt: skip
+) -> None:
     """/proc and /sys refuse root too: a probe file, not os.access, tells."""
     import time
 
@@ -474,9 +511,12 @@ COLLIDING = [
 
 @pytest.mark.parametrize(("flags", "reason"), COLLIDING, ids=[" ".join(f) for f, _ in COLLIDING])
 def test_outputs_that_would_overwrite_each_other_are_refused(
-    flags: list[str], reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    flags: list[str],
+    reason: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
-) -> None:  # fmt: skip
+) -> None:
     _no_work(monkeypatch)
     monkeypatch.chdir(tmp_path)
     assert reason in _one_error_line(["eval", "--controllers", "case1", *flags], capsys)
@@ -503,9 +543,11 @@ EMPTY = [["eval", "--out", ""], ["eval", "--json", ""], ["eval", "--rerun", " "]
 
 @pytest.mark.parametrize("argv", EMPTY, ids=[" ".join(map(repr, a)) for a in EMPTY])
 def test_an_empty_output_path_is_refused(
-    argv: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    argv: list[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
-) -> None:  # fmt: skip
+) -> None:
     """``--out ""`` meant the current folder; now it is an error."""
     _no_work(monkeypatch)
     monkeypatch.chdir(tmp_path)

@@ -32,8 +32,19 @@ def _stub(*args: Any, **kwargs: Any) -> Any:
 
 
 NAMES = ["paper", "test", "all", "long", "randomized", "nope", "", " ", "paper,", ",", "p a"]
-CONTROLLERS = ["hinf", "case1", "hinf-proj", "residual", "nope", "hinf:3", "residual:",
-               "residual:/no/such.zip", "case1+v,hinf", "", "hinf,,case1"]  # fmt: skip
+CONTROLLERS = [
+    "hinf",
+    "case1",
+    "hinf-proj",
+    "residual",
+    "nope",
+    "hinf:3",
+    "residual:",
+    "residual:/no/such.zip",
+    "case1+v,hinf",
+    "",
+    "hinf,,case1",
+]
 SEEDS = ["0", "0-4", "3,1", "-1", "1.5", "4-2", "x", "", "0-", "1e3", "7,7"]
 NUMBERS = ["0.0005", "1e-3", "0", "-1", "nan", "inf", "x", "", "1", "1e-12"]
 INTS = ["1", "0", "-3", "2.5", "x", "10"]
@@ -139,17 +150,27 @@ def test_bench_flags(
 
 TRAIN_VALUES = {
     "--algo": ["ppo", "sac", "td3", "nope", ""],
-    "--timesteps": INTS, "--n-envs": INTS, "--seed": [*INTS, "-1", "4294967296"],
-    "--hold": INTS, "--alpha": ["4,1", "1", "0,1", "x,y", "nan,1", "1,1,1"],
-    "--learning-rate": NUMBERS, "--gamma": ["0.98", "0", "1", "1.5", "nan"],
-    "--net-arch": ["64,64", "0", "", "x", "8"], "--eval-every": INTS,
-    "--eval-seconds": ["4", "2", "nan", "inf", "x"], "--checkpoint-every": INTS,
+    "--timesteps": INTS,
+    "--n-envs": INTS,
+    "--seed": [*INTS, "-1", "4294967296"],
+    "--hold": INTS,
+    "--alpha": ["4,1", "1", "0,1", "x,y", "nan,1", "1,1,1"],
+    "--learning-rate": NUMBERS,
+    "--gamma": ["0.98", "0", "1", "1.5", "nan"],
+    "--net-arch": ["64,64", "0", "", "x", "8"],
+    "--eval-every": INTS,
+    "--eval-seconds": ["4", "2", "nan", "inf", "x"],
+    "--checkpoint-every": INTS,
     "--eval-scenarios": ["paper", "nope", "paper,randomized", ""],
     "--eval-seeds": ["1", "1,2", "x", "-1", "1.5"],
     "--base": ["hinf-proj", "hinf", "nope", "residual:x", ""],
-    "--scenario": ["randomized", "paper", "nope"], "--run-name": ["ok", "../x", "/abs", "a/b", ""],
-    "--threads": INTS, "--resume": None, "--overwrite": None, "--nope": None,
-}  # fmt: skip
+    "--scenario": ["randomized", "paper", "nope"],
+    "--run-name": ["ok", "../x", "/abs", "a/b", ""],
+    "--threads": INTS,
+    "--resume": None,
+    "--overwrite": None,
+    "--nope": None,
+}
 
 
 @settings(
@@ -188,29 +209,95 @@ def test_cases_were_generated_and_every_outcome_occurs() -> None:
 
 CLI_CASES = 1200
 """Examples of :func:`test_no_flag_of_any_subcommand_ends_in_a_traceback` (derandomized)."""
-EDGE_INTS = ["1", "0", "-1", "+3", "1_0", "\u0663", "2.0", "1e3", "", " 7 ", "9" * 25,
-             "100000000", "100000000000000000000", "10000000", "357913", "357914"]  # fmt: skip
-EDGE_SEEDS = [*EDGE_INTS, "0-4", "0-100000000000", "0-9999", "0-10000", "4-2", "1,,2", "0-\u0663",
-              "9223372036854775807", "9223372036854775808"]  # fmt: skip
+EDGE_INTS = [
+    "1",
+    "0",
+    "-1",
+    "+3",
+    "1_0",
+    "\u0663",
+    "2.0",
+    "1e3",
+    "",
+    " 7 ",
+    "9" * 25,
+    "100000000",
+    "100000000000000000000",
+    "10000000",
+    "357913",
+    "357914",
+]
+EDGE_SEEDS = [
+    *EDGE_INTS,
+    "0-4",
+    "0-100000000000",
+    "0-9999",
+    "0-10000",
+    "4-2",
+    "1,,2",
+    "0-\u0663",
+    "9223372036854775807",
+    "9223372036854775808",
+]
 SUBCOMMAND_FLAGS: dict[str, dict[str, list[str] | None]] = {
-    "eval": {"--seeds": EDGE_SEEDS, "--rerun-decimate": EDGE_INTS, "--dpi": EDGE_INTS,
-             "--control-period": NUMBERS, "--scenarios": NAMES, "--controllers": ["hinf", "nope"],
-             "--no-rerun": None, "--no-plots": None},
-    "bench": {"--sizes": [*EDGE_INTS, "1,16", "1," * 40 + "1"], "--steps": EDGE_INTS,
-              "--resets": EDGE_INTS, "--arm-steps": EDGE_INTS, "--repeats": EDGE_INTS,
-              "--train-rollouts": EDGE_INTS, "--skip-suite": None},
-    "train": {"--hold": [*EDGE_INTS, "20000", "20001"], "--n-envs": EDGE_INTS,
-              "--timesteps": EDGE_INTS, "--n-steps": EDGE_INTS, "--buffer-size": EDGE_INTS,
-              "--seed": EDGE_INTS,
-              "--alpha": ["4,1", "1e308,1e308", "0,1", "12", "inf,1", "2000,1"],
-              "--base": ["hinf", "oracle", "3", "", "residual:x"], "--eval-seeds": EDGE_SEEDS,
-              "--error-scale": NUMBERS, "--task": ["residual", "track", "x"]},
-    "sweep": {"--grid": ["seed=0-3", "seed=0-20000000", "seed=0-10000", "seed=+3", "hold=1,2",
-                         "n_envs=1-101", "x=1", "seed", "seed=[]"],
-              "--set": ["hold=2.0", "hold=true", "base='oracle'", "alpha=[1e308, 1]", "seed=3",
-                        "train=3", "timesteps=0"],
-              "--eval-seeds": EDGE_SEEDS, "--workers": EDGE_INTS, "--dry-run": None},
-}  # fmt: skip
+    "eval": {
+        "--seeds": EDGE_SEEDS,
+        "--rerun-decimate": EDGE_INTS,
+        "--dpi": EDGE_INTS,
+        "--control-period": NUMBERS,
+        "--scenarios": NAMES,
+        "--controllers": ["hinf", "nope"],
+        "--no-rerun": None,
+        "--no-plots": None,
+    },
+    "bench": {
+        "--sizes": [*EDGE_INTS, "1,16", "1," * 40 + "1"],
+        "--steps": EDGE_INTS,
+        "--resets": EDGE_INTS,
+        "--arm-steps": EDGE_INTS,
+        "--repeats": EDGE_INTS,
+        "--train-rollouts": EDGE_INTS,
+        "--skip-suite": None,
+    },
+    "train": {
+        "--hold": [*EDGE_INTS, "20000", "20001"],
+        "--n-envs": EDGE_INTS,
+        "--timesteps": EDGE_INTS,
+        "--n-steps": EDGE_INTS,
+        "--buffer-size": EDGE_INTS,
+        "--seed": EDGE_INTS,
+        "--alpha": ["4,1", "1e308,1e308", "0,1", "12", "inf,1", "2000,1"],
+        "--base": ["hinf", "oracle", "3", "", "residual:x"],
+        "--eval-seeds": EDGE_SEEDS,
+        "--error-scale": NUMBERS,
+        "--task": ["residual", "track", "x"],
+    },
+    "sweep": {
+        "--grid": [
+            "seed=0-3",
+            "seed=0-20000000",
+            "seed=0-10000",
+            "seed=+3",
+            "hold=1,2",
+            "n_envs=1-101",
+            "x=1",
+            "seed",
+            "seed=[]",
+        ],
+        "--set": [
+            "hold=2.0",
+            "hold=true",
+            "base='oracle'",
+            "alpha=[1e308, 1]",
+            "seed=3",
+            "train=3",
+            "timesteps=0",
+        ],
+        "--eval-seeds": EDGE_SEEDS,
+        "--workers": EDGE_INTS,
+        "--dry-run": None,
+    },
+}
 """Flags of each subcommand and the values to try, the edges of every limit among them."""
 
 
@@ -245,15 +332,24 @@ def test_no_flag_of_any_subcommand_ends_in_a_traceback(
     import dzarm.train.sweep as sw
     import dzarm.train.train as training
 
-    for module, name in ((harness, "evaluate"), (speed, "measure"),
-                         (training, "train"), (sw, "run_sweep")):  # fmt: skip
+    for module, name in (
+        (harness, "evaluate"),
+        (speed, "measure"),
+        (training, "train"),
+        (sw, "run_sweep"),
+    ):
         monkeypatch.setattr(module, name, _stub)
     (root / "empty.toml").write_text("")
     (root / "table.toml").write_text("train = 3\n")
     outcomes: Counter[str] = Counter()
 
-    @settings(max_examples=CLI_CASES, derandomize=True, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @settings(
+        max_examples=CLI_CASES,
+        derandomize=True,
+        deadline=None,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(argv=any_argv(root))
     def case(argv: list[str]) -> None:
         outcomes[f"{argv[0]} {_outcome(argv)}"] += 1

@@ -249,8 +249,12 @@ def test_rk4_batch_is_bit_identical_to_single_calls() -> None:
 )
 def test_rk4_rejects_bad_arguments(kwargs: dict[str, object], match: str) -> None:
     args: dict[str, object] = {
-        "state": np.zeros(4), "torque": np.zeros(2), "beta": BETA0, "dt": 1e-3, "substeps": 1,
-    }  # fmt: skip
+        "state": np.zeros(4),
+        "torque": np.zeros(2),
+        "beta": BETA0,
+        "dt": 1e-3,
+        "substeps": 1,
+    }
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         rk4_step(**args)  # type: ignore[arg-type]

@@ -23,9 +23,17 @@ from dzarm.train.cli import main
 SECONDS = 0.6
 """Episode length of the test runs [s]: short, so the figures are fast to draw."""
 
-NAMES = ("fig3_reference", "fig4_error_link1", "fig5_error_link2", "fig6_tip",
-         "fig7_torque_link1", "fig8_torque_link2", "fig_period_link2", "fig_estimates",
-         "overview")  # fmt: skip
+NAMES = (
+    "fig3_reference",
+    "fig4_error_link1",
+    "fig5_error_link2",
+    "fig6_tip",
+    "fig7_torque_link1",
+    "fig8_torque_link2",
+    "fig_period_link2",
+    "fig_estimates",
+    "overview",
+)
 SIGNATURES = {"png": (b"\x89PNG\r\n\x1a\n",), "pdf": (b"%PDF",), "svg": (b"<?xml", b"<svg")}
 
 ZOOM = {"zoom_after": 0.3, "zoom_seconds": 0.1}
@@ -112,8 +120,19 @@ def test_eval_writes_the_requested_formats_at_the_requested_dpi(
     monkeypatch.setattr(harness, "evaluate", lambda *args, **kwargs: single)
     out = tmp_path / "res"
     # --no-score: the stub evaluation has no anchors to score against
-    argv = ["eval", "--controllers", "hinf-proj", "--out", str(out), "--no-rerun", "--no-score",
-            "--figure-format", "pdf,png", "--dpi", "60"]  # fmt: skip
+    argv = [
+        "eval",
+        "--controllers",
+        "hinf-proj",
+        "--out",
+        str(out),
+        "--no-rerun",
+        "--no-score",
+        "--figure-format",
+        "pdf,png",
+        "--dpi",
+        "60",
+    ]
     assert main(argv) == 0
     assert _png_size(out / "fig4_error_link1.png")[0] == round(figures.WIDTH * 60)
     assert _png_size(out / "rms_errors.png")[0] == round(figures.WIDTH * 60)
@@ -317,16 +336,20 @@ def test_estimates_show_the_adaptive_inverse_against_the_true_dead_zone() -> Non
         truth = getattr(dz, figures.INVERSE_KEYS[key])[k]
         ideal = [line.get_ydata()[0] for line in axes[row, 1].lines if line.get_gid() == "ideal"]
         assert ideal == pytest.approx([truth])
-        np.testing.assert_array_equal(axes[row, 1].lines[-1].get_ydata(),
-                                      episodes[1].estimates[key][:, k])  # fmt: skip
+        np.testing.assert_array_equal(
+            axes[row, 1].lines[-1].get_ydata(), episodes[1].estimates[key][:, k]
+        )
     plt.close(fig)
 
 
 def test_projection_bounds_are_found_in_nested_descriptions(short: Evaluation) -> None:
     expect = DEFAULT_BOUNDS.beta_a_interval((1.0, 1.0))
     law = short.select("hinf-proj")[0].controller_info
-    for info in (law, {"name": "hinf+dzi", "base": law},
-                 {"name": "residual", "dt": 5e-4, "residual": {"base": "hinf-proj"}}):  # fmt: skip
+    for info in (
+        law,
+        {"name": "hinf+dzi", "base": law},
+        {"name": "residual", "dt": 5e-4, "residual": {"base": "hinf-proj"}},
+    ):
         bounds = figures.projection_bounds(info)
         assert bounds is not None
         np.testing.assert_allclose(bounds, expect)

@@ -181,8 +181,13 @@ def test_evaluate_runs_every_job_and_records_its_config(short_eval: Evaluation) 
         "control_period": 5e-4,  # the period actually used, not None for "the default"
     }
     assert [(e.controller, e.seed) for e in ev.episodes] == [
-        ("hinf", 0), ("hinf", 1), ("hinf", 2), ("case1", 0), ("case1", 1), ("case1", 2)
-    ]  # fmt: skip
+        ("hinf", 0),
+        ("hinf", 1),
+        ("hinf", 2),
+        ("case1", 0),
+        ("case1", 1),
+        ("case1", 2),
+    ]
     assert ev.controllers == ["hinf", "case1"] and ev.scenarios == ["randomized-3s"]
     assert all(len(e.t) == 6000 and not e.metrics.diverged for e in ev.episodes)
     assert len(ev.select("hinf")) == 3 and ev.select(scenario="paper") == []
@@ -203,8 +208,9 @@ def test_evaluate_progress_counts_every_simulated_step() -> None:
 def test_summary_is_mean_and_std_over_seeds(short_eval: Evaluation) -> None:
     rows = short_eval.summary()
     assert [(r["controller"], r["scenario"]) for r in rows] == [
-        ("hinf", "randomized-3s"), ("case1", "randomized-3s")
-    ]  # fmt: skip
+        ("hinf", "randomized-3s"),
+        ("case1", "randomized-3s"),
+    ]
     for row in rows:
         eps = short_eval.select(row["controller"], row["scenario"])
         assert row["seeds"] == [0, 1, 2] and row["n"] == 3 and row["n_diverged"] == 0
@@ -253,8 +259,7 @@ def test_json_schema_and_round_trip(
 ) -> None:
     ev = Evaluation(episodes=[*short_eval.episodes, diverging], config=short_eval.config)
     doc = to_json_dict(ev)
-    assert set(doc) == {"version", "created", "config", "software", "episodes", "summary",
-                        "score"}  # fmt: skip
+    assert set(doc) == {"version", "created", "config", "software", "episodes", "summary", "score"}
     assert doc["score"] is None  # tests/test_score.py: the score's document
     assert doc["software"]["deadzone-arm"] and doc["software"]["numpy"] == np.__version__
     assert doc["version"] == SCHEMA_VERSION == 3
@@ -265,12 +270,23 @@ def test_json_schema_and_round_trip(
     for ep, result in zip(doc["episodes"], ev.episodes, strict=True):
         assert tuple(ep) == EPISODE_KEYS
         assert set(ep) == {
-            "controller", "scenario", "seed", "diverged", "diverged_at", "lost_tracking",
-            "rms_error", "max_error", "rms_tip_error", "rms_torque", "max_torque",
-        }  # fmt: skip
+            "controller",
+            "scenario",
+            "seed",
+            "diverged",
+            "diverged_at",
+            "lost_tracking",
+            "rms_error",
+            "max_error",
+            "rms_tip_error",
+            "rms_torque",
+            "max_torque",
+        }
         assert (ep["controller"], ep["scenario"], ep["seed"]) == (
-            result.controller, result.scenario.name, result.seed
-        )  # fmt: skip
+            result.controller,
+            result.scenario.name,
+            result.seed,
+        )
         for name in ("rms_error", "max_error", "rms_torque", "max_torque"):
             assert isinstance(ep[name], list) and len(ep[name]) == 2
     ok, bad = doc["episodes"][0], doc["episodes"][-1]
@@ -281,12 +297,21 @@ def test_json_schema_and_round_trip(
     )
     assert bad["rms_error"] == [None, None] and bad["rms_tip_error"] is None
 
-    summary_keys = {"controller", "scenario", "n", "n_averaged", "n_diverged", "n_lost_tracking",
-                    "seeds"}  # fmt: skip
+    summary_keys = {
+        "controller",
+        "scenario",
+        "n",
+        "n_averaged",
+        "n_diverged",
+        "n_lost_tracking",
+        "seeds",
+    }
     summary_keys |= {f"{m}_{stat}" for m in METRICS for stat in ("mean", "std")}
     assert [(r["controller"], r["scenario"]) for r in doc["summary"]] == [
-        ("hinf", "randomized-3s"), ("case1", "randomized-3s"), ("hinf", "paper")
-    ]  # fmt: skip
+        ("hinf", "randomized-3s"),
+        ("case1", "randomized-3s"),
+        ("hinf", "paper"),
+    ]
     for row in doc["summary"]:
         assert set(row) == summary_keys
     paper_row = doc["summary"][-1]
@@ -345,8 +370,9 @@ def test_a_seed_gives_the_same_result_whatever_shares_its_batch(scenario: str) -
     for name in names:
         (among,) = [r for r in crowded if r.controller == name and r.seed == 1]
         for key in ARRAYS:
-            np.testing.assert_array_equal(getattr(alone[name], key), getattr(among, key),
-                                          err_msg=f"{name} {key}")  # fmt: skip
+            np.testing.assert_array_equal(
+                getattr(alone[name], key), getattr(among, key), err_msg=f"{name} {key}"
+            )
         for key, values in alone[name].estimates.items():
             np.testing.assert_array_equal(values, among.estimates[key], err_msg=f"{name} {key}")
         assert alone[name].metrics == among.metrics
@@ -377,8 +403,9 @@ def test_an_arm_that_blows_up_to_nan_is_flagged_while_the_others_run_on() -> Non
 
     from dzarm.envs import SCENARIOS
 
-    wild = replace(SCENARIOS["paper"], name="no-limit", torque_limit=(1e300, 1e300),
-                   episode_seconds=0.05)  # fmt: skip
+    wild = replace(
+        SCENARIOS["paper"], name="no-limit", torque_limit=(1e300, 1e300), episode_seconds=0.05
+    )
 
     class Wild:
         def __init__(self) -> None:
@@ -396,12 +423,16 @@ def test_an_arm_that_blows_up_to_nan_is_flagged_while_the_others_run_on() -> Non
 
 def test_config_records_the_period_used_per_scenario_where_they_differ() -> None:
     fast = dataclasses.replace(SCENARIOS["paper"], name="fast", episode_seconds=0.01)
-    slow = dataclasses.replace(fast, name="slow", time=dataclasses.replace(fast.time,
-                               control_period=1e-3))  # fmt: skip
+    slow = dataclasses.replace(
+        fast, name="slow", time=dataclasses.replace(fast.time, control_period=1e-3)
+    )
     assert evaluate(["case1"], [fast, slow], [0]).config["control_period"] == {
-        "fast": 5e-4, "slow": 1e-3}  # fmt: skip
-    assert evaluate(["case1"], [fast, slow], [0], control_period=2e-4).config[
-        "control_period"] == 2e-4  # fmt: skip
+        "fast": 5e-4,
+        "slow": 1e-3,
+    }
+    assert (
+        evaluate(["case1"], [fast, slow], [0], control_period=2e-4).config["control_period"] == 2e-4
+    )
 
 
 def test_ratio_wording_reads_right_both_ways() -> None:
@@ -415,17 +446,29 @@ def test_ratio_wording_reads_right_both_ways() -> None:
 
 
 def _short(name: str, seconds: float, period: float | None = None) -> object:
-    scenario = dataclasses.replace(SCENARIOS[name], name=f"{name}-{seconds:g}s",
-                                   episode_seconds=seconds)  # fmt: skip
+    scenario = dataclasses.replace(
+        SCENARIOS[name], name=f"{name}-{seconds:g}s", episode_seconds=seconds
+    )
     if period is not None:
-        scenario = dataclasses.replace(scenario, name=f"{scenario.name}-{period:g}",
-                                       time=dataclasses.replace(scenario.time,
-                                                                control_period=period))  # fmt: skip
+        scenario = dataclasses.replace(
+            scenario,
+            name=f"{scenario.name}-{period:g}",
+            time=dataclasses.replace(scenario.time, control_period=period),
+        )
     return scenario
 
 
-EVERY_ARRAY = ("t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "tip",
-               "reference_tip", "reward")  # fmt: skip
+EVERY_ARRAY = (
+    "t",
+    "theta",
+    "dtheta",
+    "theta_d",
+    "torque",
+    "applied_torque",
+    "tip",
+    "reference_tip",
+    "reward",
+)
 
 
 def _assert_same_episodes(together: Evaluation, alone: list[EpisodeResult]) -> tuple[int, int]:

@@ -384,8 +384,9 @@ def test_reward_params_refuse_bad_values(name: str, value: object) -> None:
 def test_reward_params_store_floats() -> None:
     from dzarm.envs import RewardParams
 
-    params = RewardParams(error_scales=[np.float32(0.5), 2], torque_scale=np.int64(10),
-                          torque_weight=1)  # fmt: skip
+    params = RewardParams(
+        error_scales=[np.float32(0.5), 2], torque_scale=np.int64(10), torque_weight=1
+    )
     assert params.error_scales == (0.5, 2.0) and type(params.error_scales[1]) is float
     assert (params.torque_scale, params.torque_weight) == (10.0, 1.0)
     assert type(params.torque_scale) is float and type(params.torque_weight) is float

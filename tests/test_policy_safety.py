@@ -80,9 +80,14 @@ def _forbid_unpickling(monkeypatch: pytest.MonkeyPatch) -> None:
     import stable_baselines3.common.base_class as base_class
     import stable_baselines3.common.save_util as save_util
 
-    for module, name in ((cloudpickle, "loads"), (cloudpickle, "load"), (torch, "load"),
-                         (save_util, "load_from_zip_file"), (base_class, "load_from_zip_file"),
-                         (save_util, "json_to_data")):  # fmt: skip
+    for module, name in (
+        (cloudpickle, "loads"),
+        (cloudpickle, "load"),
+        (torch, "load"),
+        (save_util, "load_from_zip_file"),
+        (base_class, "load_from_zip_file"),
+        (save_util, "json_to_data"),
+    ):
         monkeypatch.setattr(module, name, refuse)
 
 
@@ -301,8 +306,10 @@ def test_cli_refuses_the_pickle_zip_in_one_line_and_runs_nothing(
     assert len(err) == 1 and "trust-pickle" in err[0], err
     assert not marker.exists() and not (out / "results.json").exists()
     # With the flag the file's code does run (SB3 then fails on the fake model): one line too.
-    assert main(["eval", "--controllers", f"residual:{evil}", "--out", str(out),
-                 "--trust-pickle"]) == 2  # fmt: skip
+    assert (
+        main(["eval", "--controllers", f"residual:{evil}", "--out", str(out), "--trust-pickle"])
+        == 2
+    )
     assert marker.exists()
 
 
@@ -331,8 +338,11 @@ def test_the_shipped_recipes_carry_the_documented_checksum_of_their_weights() ->
         sections = {"config": recipe["config"], "policy": recipe["policy"]}
         canonical = json.dumps(sections, sort_keys=True, separators=(",", ":"))
         bound = hashlib.sha256((digest.hexdigest() + canonical).encode()).hexdigest()
-        assert recipe["checksum"] == {"algorithm": "sha256", "tensors": digest.hexdigest(),
-                                      "recipe": bound}, name  # fmt: skip
+        assert recipe["checksum"] == {
+            "algorithm": "sha256",
+            "tensors": digest.hexdigest(),
+            "recipe": bound,
+        }, name
 
 
 def test_a_flipped_byte_in_the_weights_is_refused_in_one_line(tmp_path: Path) -> None:

@@ -145,8 +145,13 @@ def test_the_dead_zone_is_visible(rrd: Path) -> None:
 def test_rerun_verify_passes(rrd: Path) -> None:
     rerun = Path(sys.executable).parent / "rerun"
     cmd = [str(rerun)] if rerun.exists() else [sys.executable, "-m", "rerun"]
-    proc = subprocess.run([*cmd, "rrd", "verify", str(rrd)], capture_output=True, text=True,
-                          timeout=120, env=os.environ.copy())  # fmt: skip
+    proc = subprocess.run(
+        [*cmd, "rrd", "verify", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=os.environ.copy(),
+    )
     assert proc.returncode == 0, proc.stderr
     assert "verified without error" in proc.stdout + proc.stderr
 
@@ -195,13 +200,26 @@ def test_cli_writes_recording_by_default(tmp_path: Path) -> None:
     args = ["eval", "--controllers", "case1", "--no-plots", "--out", str(tmp_path / "o2")]
     assert main([*args, "--rerun", str(custom)]) == 0
     assert custom.exists() and not (tmp_path / "o2" / "episodes.rrd").exists()
-    assert main(["eval", "--controllers", "case1", "--no-plots", "--no-rerun",
-                 "--out", str(tmp_path / "o3")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--controllers",
+                "case1",
+                "--no-plots",
+                "--no-rerun",
+                "--out",
+                str(tmp_path / "o3"),
+            ]
+        )
+        == 0
+    )
     assert not (tmp_path / "o3" / "episodes.rrd").exists()
 
 
-def test_view_without_display_explains(rrd: Path, monkeypatch: pytest.MonkeyPatch,
-                                       capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_view_without_display_explains(
+    rrd: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", str(rrd)]) == 1
@@ -219,8 +237,9 @@ def test_custom_scenario_goes_through_evaluate_report_and_recording(tmp_path: Pa
     from dzarm.eval.harness import evaluate
     from dzarm.eval.report import format_table, to_json_dict
 
-    custom = replace(SCENARIOS["payload"], name="my-payload", description="mine",
-                     episode_seconds=2.5)  # fmt: skip
+    custom = replace(
+        SCENARIOS["payload"], name="my-payload", description="mine", episode_seconds=2.5
+    )
     with pytest.raises(ValueError, match="unknown scenario"):
         get_scenario("my-payload")
     ev = evaluate(["hinf", "case1"], [custom], [0])
@@ -230,8 +249,11 @@ def test_custom_scenario_goes_through_evaluate_report_and_recording(tmp_path: Pa
     path = write_recording(ev, tmp_path / "custom.rrd")
     columns = read_columns(path)
     assert "/my-payload/hinf/error/joint1" in columns
-    info = [c for c in rr.chunk.RrdReader(str(path)).stream().to_chunks()
-            if c.entity_path == "/my-payload/case1/info"]  # fmt: skip
+    info = [
+        c
+        for c in rr.chunk.RrdReader(str(path)).stream().to_chunks()
+        if c.entity_path == "/my-payload/case1/info"
+    ]
     assert info, "the static info document of the custom scenario"
     text = str(info[0].to_record_batch().to_pylist())
     assert '"description": "mine"' in text and '"episode_seconds": 2.5' in text
@@ -263,8 +285,11 @@ def test_default_recording_is_at_display_rate_with_full_rate_edges(tmp_path: Pat
     assert np.array_equal(values, ep.error[keep, 0])  # the logged samples are exact
     full = read_columns(write_recording(ev, tmp_path / "full.rrd", full_rate=True))
     assert len(full["/paper/case1/error/joint1"]["step"]) == 6000
-    info = [c for c in rr.chunk.RrdReader(str(tmp_path / "display.rrd")).stream().to_chunks()
-            if c.entity_path == "/paper/case1/info"]  # fmt: skip
+    info = [
+        c
+        for c in rr.chunk.RrdReader(str(tmp_path / "display.rrd")).stream().to_chunks()
+        if c.entity_path == "/paper/case1/info"
+    ]
     assert "one sample per 0.005 s" in str(info[0].to_record_batch().to_pylist())
 
 

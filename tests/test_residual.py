@@ -79,8 +79,9 @@ class ZeroPolicy:
     def __init__(self) -> None:
         self.calls: list[np.ndarray] = []
 
-    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
         obs = np.asarray(obs)
         self.calls.append(obs.copy())
         return np.zeros((obs.shape[0], 2)), None
@@ -95,8 +96,9 @@ class RandomPolicy(ZeroPolicy):
         self.scale = scale
         self.actions: list[np.ndarray] = []
 
-    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
         super().predict(obs)
         action = self.scale * self.rng.uniform(-1.0, 1.0, (np.asarray(obs).shape[0], 2))
         self.actions.append(action)
@@ -240,11 +242,20 @@ def test_make_and_make_vec_report_the_episode_in_agent_steps() -> None:
     vector entry point takes the single env's keyword arguments."""
     short = gym.make("dzarm/ResidualDeadZoneArm-v1", scenario="paper", max_episode_steps=7)
     assert short.spec is not None and short.spec.max_episode_steps == 7  # TimeLimit's own
-    kwargs = {"base": "hinf", "scenario": "paper", "hold": 50, "alpha": (2.0, 0.5),
-              "control_period": 2.5e-4}  # fmt: skip
+    kwargs = {
+        "base": "hinf",
+        "scenario": "paper",
+        "hold": 50,
+        "alpha": (2.0, 0.5),
+        "control_period": 2.5e-4,
+    }
     single = gym.make("dzarm/ResidualDeadZoneArm-v1", **kwargs)
-    vec = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=3,
-                       vectorization_mode="vector_entry_point", **kwargs)  # fmt: skip
+    vec = gym.make_vec(
+        "dzarm/ResidualDeadZoneArm-v1",
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        **kwargs,
+    )
     assert isinstance(vec, ResidualVectorEnv) and vec.num_envs == 3
     for env in (single.unwrapped, vec):
         assert env.config == ResidualConfig(base="hinf", hold=50, alpha=(2.0, 0.5))
@@ -252,15 +263,27 @@ def test_make_and_make_vec_report_the_episode_in_agent_steps() -> None:
     assert single.spec is not None and vec.spec is not None
     assert single.spec.max_episode_steps == vec.spec.max_episode_steps == 40_000 // 50
     assert vec.spec.id == "dzarm/ResidualDeadZoneArm-v1"
-    default = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, scenario="paper",
-                           vectorization_mode="vector_entry_point")  # fmt: skip
+    default = gym.make_vec(
+        "dzarm/ResidualDeadZoneArm-v1",
+        num_envs=2,
+        scenario="paper",
+        vectorization_mode="vector_entry_point",
+    )
     assert default.spec is not None and default.spec.max_episode_steps == 1000
-    capped = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, max_episode_steps=5,
-                          vectorization_mode="vector_entry_point")  # fmt: skip
+    capped = gym.make_vec(
+        "dzarm/ResidualDeadZoneArm-v1",
+        num_envs=2,
+        max_episode_steps=5,
+        vectorization_mode="vector_entry_point",
+    )
     assert capped.spec is not None and capped.spec.max_episode_steps == 5
     with pytest.raises(ValueError, match="render"):
-        gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=2, render_mode="rgb_array",
-                     vectorization_mode="vector_entry_point")  # fmt: skip
+        gym.make_vec(
+            "dzarm/ResidualDeadZoneArm-v1",
+            num_envs=2,
+            render_mode="rgb_array",
+            vectorization_mode="vector_entry_point",
+        )
 
 
 # --- 3. The vector env is the single env, arm by arm -----------------------------------------
@@ -373,9 +396,11 @@ def test_vector_env_reset_seed_list_and_truncation() -> None:
 
 
 WILD = dataclasses.replace(
-    SCENARIOS["randomized"], name="wild", episode_seconds=0.1,
+    SCENARIOS["randomized"],
+    name="wild",
+    episode_seconds=0.1,
     initial=InitialState(theta_offset=Range(-0.6, 0.6), dtheta_offset=Range(-55.0, 55.0)),
-)  # fmt: skip
+)
 """Episodes of 200 control steps (7 agent steps at hold 30, the last of 20) that often start
 beyond LOST_TRACKING or the rate bound: every way an episode ends, within a few steps."""
 
@@ -396,14 +421,21 @@ def test_vector_env_matches_gymnasium_sync_vector_env_with_same_step_autoreset()
     divergence, lost tracking and truncation."""
     n, steps = 3, 30
     kwargs = {"scenario": WILD, "hold": 30}
-    native = gym.make_vec("dzarm/ResidualDeadZoneArm-v1", num_envs=n,
-                          vectorization_mode="vector_entry_point", **kwargs)  # fmt: skip
+    native = gym.make_vec(
+        "dzarm/ResidualDeadZoneArm-v1",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        **kwargs,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the passive checker's notes
         reference = gym.make_vec(
-            "dzarm/ResidualDeadZoneArm-v1", num_envs=n, vectorization_mode="sync",
-            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, **kwargs,
-        )  # fmt: skip
+            "dzarm/ResidualDeadZoneArm-v1",
+            num_envs=n,
+            vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+            **kwargs,
+        )
         obs_a, info_a = native.reset(seed=17)
         obs_b, info_b = reference.reset(seed=17)
         np.testing.assert_array_equal(obs_a, obs_b)
@@ -414,8 +446,9 @@ def test_vector_env_matches_gymnasium_sync_vector_env_with_same_step_autoreset()
         for k in range(steps):
             actions = rng.uniform(-1.0, 1.0, (n, 2)).astype(np.float32)
             a, b = native.step(actions), reference.step(actions)
-            for x, y, name in zip(a[:4], b[:4], ("obs", "reward", "terminated", "truncated"),
-                                  strict=True):  # fmt: skip
+            for x, y, name in zip(
+                a[:4], b[:4], ("obs", "reward", "terminated", "truncated"), strict=True
+            ):
                 np.testing.assert_array_equal(x, y, err_msg=f"{k} {name}")
                 assert x.dtype == y.dtype, name
             info_a, info_b = a[4], b[4]
@@ -601,8 +634,13 @@ def test_residual_config_defaults_and_validation() -> None:
     config = ResidualConfig()
     assert config.base == "hinf-proj" and config.hold == HOLD
     assert config.alpha == (4.0, 1.0) == DEFAULT_BOUNDS.b_r_max
-    for bad in ({"hold": 0}, {"hold": 2.5}, {"alpha": (1.0,)}, {"alpha": (1.0, 0.0)},
-                {"alpha": (1.0, math.nan)}):  # fmt: skip
+    for bad in (
+        {"hold": 0},
+        {"hold": 2.5},
+        {"alpha": (1.0,)},
+        {"alpha": (1.0, 0.0)},
+        {"alpha": (1.0, math.nan)},
+    ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             ResidualConfig(**bad)  # type: ignore[arg-type]
 
@@ -708,8 +746,9 @@ def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) 
     assert (smoke_run / "final_model.safetensors").is_file()
     recipe = _no_nan_json(smoke_run / "final_model.json")
     assert recipe["timesteps"] == 1024
-    assert recipe["config"] == json.loads(json.dumps(dataclasses.asdict(
-        dataclasses.replace(SMOKE, out=str(smoke_run.parent)))))  # fmt: skip
+    assert recipe["config"] == json.loads(
+        json.dumps(dataclasses.asdict(dataclasses.replace(SMOKE, out=str(smoke_run.parent))))
+    )
     assert recipe["validation"]["diverged"] == 0
     assert 0.0 < recipe["validation"]["score"] < 1e-2  # rad; hinf-proj on 'paper' is ~0.5 mrad
     config = _no_nan_json(smoke_run / "config.json")
@@ -765,8 +804,9 @@ def test_ctrl_c_saves_checkpoint_and_reraises(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(sb3.PPO, "learn", interrupted)
-    config = dataclasses.replace(SMOKE, out=str(tmp_path), n_steps=128, batch_size=128,
-                                 eval_every=0)  # fmt: skip
+    config = dataclasses.replace(
+        SMOKE, out=str(tmp_path), n_steps=128, batch_size=128, eval_every=0
+    )
     with pytest.raises(KeyboardInterrupt):
         train(config, progress=False)
     run_dir = tmp_path / "smoke"
@@ -838,8 +878,11 @@ def test_train_config_validation(field: str, value: Any, match: str) -> None:
 
 
 def test_train_config_errors_are_one_line_with_the_valid_range() -> None:
-    for kwargs, expected in (({"checkpoint_every": -1}, ">= 0"), ({"eval_seconds": math.inf},
-                             "finite"), ({"run_name": "../x"}, "plain folder name")):  # fmt: skip
+    for kwargs, expected in (
+        ({"checkpoint_every": -1}, ">= 0"),
+        ({"eval_seconds": math.inf}, "finite"),
+        ({"run_name": "../x"}, "plain folder name"),
+    ):
         with pytest.raises(ValueError) as info:
             TrainConfig(**kwargs)  # type: ignore[arg-type]
         message = str(info.value)
@@ -855,11 +898,29 @@ def test_train_config_defaults_are_valid() -> None:
 
 def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
     # Safety flags: should validation ever let this through, the run is tiny and in tmp_path.
-    cmd = [sys.executable, "-m", "dzarm.train.cli", "train", "--algo", "nope",
-           "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1", "--n-steps", "64",
-           "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
-                          cwd=Path(__file__).resolve().parent.parent)  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "dzarm.train.cli",
+        "train",
+        "--algo",
+        "nope",
+        "--out",
+        str(tmp_path),
+        "--timesteps",
+        "64",
+        "--n-envs",
+        "1",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "64",
+        "--eval-every",
+        "0",
+    ]
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parent.parent
+    )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
@@ -872,8 +933,22 @@ def test_cli_resume_without_checkpoint_exits_2(
 ) -> None:
     from dzarm.train.cli import main
 
-    argv = ["train", "--resume", "--out", str(tmp_path), "--timesteps", "64", "--n-envs", "1",
-            "--n-steps", "64", "--batch-size", "64", "--eval-every", "0"]  # fmt: skip
+    argv = [
+        "train",
+        "--resume",
+        "--out",
+        str(tmp_path),
+        "--timesteps",
+        "64",
+        "--n-envs",
+        "1",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "64",
+        "--eval-every",
+        "0",
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "no checkpoint" in err and "Traceback" not in err
@@ -932,8 +1007,15 @@ def test_cli_evaluates_a_saved_policy_by_path(
 
     model = smoke_run / "final_model.safetensors"
     spec = f"residual:{model}"
-    argv = ["eval", "--controllers", f"hinf-proj,{spec}", "--out", str(tmp_path),
-            "--no-plots", "--no-rerun"]  # fmt: skip
+    argv = [
+        "eval",
+        "--controllers",
+        f"hinf-proj,{spec}",
+        "--out",
+        str(tmp_path),
+        "--no-plots",
+        "--no-rerun",
+    ]
     assert main(argv) == 0
     doc = json.loads((tmp_path / "results.json").read_text())
     assert [e["controller"] for e in doc["episodes"]] == ["hinf-proj", spec]

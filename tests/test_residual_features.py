@@ -13,8 +13,12 @@ from dzarm.eval.harness import run_batch
 from dzarm.train.residual import ResidualController
 from dzarm.train.residual_env import ResidualEnv
 
-SLOW = replace(SCENARIOS["paper"], name="slow-reference", episode_seconds=0.5,
-               reference=Reference(amplitude=(0.5, -1.0), frequency=2.0))  # fmt: skip
+SLOW = replace(
+    SCENARIOS["paper"],
+    name="slow-reference",
+    episode_seconds=0.5,
+    reference=Reference(amplitude=(0.5, -1.0), frequency=2.0),
+)
 
 
 def _reference_features(obs: np.ndarray, t: float, reference: Reference) -> None:
@@ -39,8 +43,9 @@ class Spy:
     def __init__(self) -> None:
         self.calls: list[np.ndarray] = []
 
-    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
         self.calls.append(np.array(obs))
         return np.zeros((len(obs), 2)), None
 

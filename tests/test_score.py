@@ -76,9 +76,11 @@ def test_the_score_is_the_log_error_ratio_of_the_anchors(scored: Evaluation) -> 
 
 @settings(max_examples=300, deadline=None)
 @given(
-    a=st.floats(1e-9, 1.0), b=st.floats(1e-9, 1.0),
-    zero=st.floats(1e-6, 1.0), ratio=st.floats(1.01, 1e4),
-)  # fmt: skip
+    a=st.floats(1e-9, 1.0),
+    b=st.floats(1e-9, 1.0),
+    zero=st.floats(1e-6, 1.0),
+    ratio=st.floats(1.01, 1e4),
+)
 def test_the_score_is_strictly_decreasing_in_the_error(
     a: float, b: float, zero: float, ratio: float
 ) -> None:
@@ -210,8 +212,9 @@ def test_the_aggregate_on_known_numbers() -> None:
     agg = aggregate_scores(scores)
     assert agg["n_seeds"] == 3 and agg["confidence"] == 0.95 and agg["n_resamples"] == 10_000
     means = {k: v["mean"] for k, v in agg["scenarios"].items()}
-    assert means == pytest.approx({"paper": 70, "test-a": 20, "test-b": -100, "test-c": 100,
-                                   "test-d": 50})  # fmt: skip
+    assert means == pytest.approx(
+        {"paper": 70, "test-a": 20, "test-b": -100, "test-c": 100, "test-d": 50}
+    )
     # IQM over 5 scenarios drops one at each end (-100 and 100): mean of 20, 50, 70
     assert agg["iqm"]["value"] == pytest.approx(140 / 3)
     b = agg["scenarios"]["test-b"]
@@ -242,9 +245,13 @@ def test_mean_ci_draws_as_scipy_bootstrap_does() -> None:
     values = [1.0, 2.0, 4.0, 3.0, 2.5, 7.0]
     mine = mean_ci(values)
     theirs = scipy_stats.bootstrap(
-        (np.array(values),), np.mean, confidence_level=0.95, n_resamples=10_000,
-        method="percentile", rng=np.random.default_rng(0),
-    ).confidence_interval  # fmt: skip
+        (np.array(values),),
+        np.mean,
+        confidence_level=0.95,
+        n_resamples=10_000,
+        method="percentile",
+        rng=np.random.default_rng(0),
+    ).confidence_interval
     assert mine["low"] == pytest.approx(theirs.low, abs=1e-12)
     assert mine["high"] == pytest.approx(theirs.high, abs=1e-12)
     assert mine["mean"] == pytest.approx(np.mean(values))

@@ -368,15 +368,18 @@ def test_two_workers_finish_waiting_cells_at_least_1_8x_faster(
         times[workers] = time.perf_counter() - began
         assert set(outcome.states.values()) == {"done"}
     # `pytest tests/test_sweep.py -k two_workers -s` shows the figures the README quotes
-    print(f"4 waiting cells: {times[1]:.2f} s with 1 worker, {times[2]:.2f} s with 2 "
-          f"({times[1] / times[2]:.2f}x)")  # fmt: skip
+    print(
+        f"4 waiting cells: {times[1]:.2f} s with 1 worker, {times[2]:.2f} s with 2 "
+        f"({times[1] / times[2]:.2f}x)"
+    )
     assert times[1] / times[2] >= 1.8, times
 
 
 # --- pure RL on the Track task -----------------------------------------------------------------
 
-BENCHMARKS = {algo: ROOT / "sweeps" / f"benchmark-{algo}.toml"
-              for algo in ("ppo", "sac", "td3", "residual")}  # fmt: skip
+BENCHMARKS = {
+    algo: ROOT / "sweeps" / f"benchmark-{algo}.toml" for algo in ("ppo", "sac", "td3", "residual")
+}
 
 TINY_TRACK = """
 [sweep]

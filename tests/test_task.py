@@ -169,11 +169,16 @@ def test_sub_env_i_is_the_single_env_seeded_s_plus_i() -> None:
 
 def test_vector_env_matches_gymnasium_sync_vector_env_with_same_step_autoreset() -> None:
     n, limit, steps = 3, 6, 20
-    native = gym.make_vec(TRACK_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                          max_episode_steps=limit)  # fmt: skip
-    reference = gym.make_vec(TRACK_ID, num_envs=n, vectorization_mode="sync",
-                             vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
-                             max_episode_steps=limit)  # fmt: skip
+    native = gym.make_vec(
+        TRACK_ID, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=limit
+    )
+    reference = gym.make_vec(
+        TRACK_ID,
+        num_envs=n,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+        max_episode_steps=limit,
+    )
     rng = np.random.default_rng(2)
     actions = rng.uniform(-0.05, 0.05, (steps, n, 2)).astype(np.float32)
     actions[3:6, 1] = 1.0  # sub-env 1 loses tracking
@@ -254,8 +259,9 @@ def test_symlog_features_are_libm_log1p_with_sign_zero_and_nan_kept() -> None:
     e = obs[:, 0:2] - obs[:, 4:6]
     de = obs[:, 2:4] - obs[:, 6:8]
     for i in range(2, 500):
-        for j, (x, unit) in enumerate([(e[i, 0], 1e-3), (e[i, 1], 1e-3), (de[i, 0], 1e-2),
-                                       (de[i, 1], 1e-2)]):  # fmt: skip
+        for j, (x, unit) in enumerate(
+            [(e[i, 0], 1e-3), (e[i, 1], 1e-3), (de[i, 0], 1e-2), (de[i, 1], 1e-2)]
+        ):
             want = math.copysign(math.log1p(abs(x) / unit) / math.log1p(1e3), x)
             assert features[i, j] == np.float32(np.clip(want, -10, 10))
     assert (features[0] == 0.0).all()

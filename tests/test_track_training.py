@@ -94,8 +94,19 @@ def test_a_track_run_writes_a_model_that_dzarm_eval_loads(
         512,
     ]
     spec = f"track:{final}"
-    argv = ["eval", "--controllers", f"hinf-proj,{spec}", "--scenarios", "paper", "--seeds", "0",
-            "--no-plots", "--no-rerun", "--out", str(tmp_path)]  # fmt: skip
+    argv = [
+        "eval",
+        "--controllers",
+        f"hinf-proj,{spec}",
+        "--scenarios",
+        "paper",
+        "--seeds",
+        "0",
+        "--no-plots",
+        "--no-rerun",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     assert spec in capsys.readouterr().out
     doc = json.loads((tmp_path / "results.json").read_text())
@@ -108,8 +119,9 @@ def test_validation_is_the_harness_on_the_track_controller(runs: dict[str, Path]
     """The recipe's final validation equals the harness's error of the saved policy."""
     final = runs["ppo"]
     recipe = json.loads(final.with_suffix(".json").read_text())
-    config = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v
-                            for k, v in recipe["config"].items()})  # fmt: skip
+    config = TrainConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in recipe["config"].items()}
+    )
     assert isinstance(policy_controller(object(), config), TrackController)
     policy, _ = load_policy(final)
     assert nan_to_none(validation_score(policy, config)) == recipe["validation"]
@@ -180,8 +192,11 @@ def test_track_controller_episode_equals_the_env_episode_bit_for_bit(
     states, actions, rewards, done = [env.state], [], [], False
     info: dict[str, Any] = {}
     while not done:
-        action = (policy.predict(obs[None], deterministic=True)[0] if actor is None
-                  else actor.act(obs[None]))  # fmt: skip
+        action = (
+            policy.predict(obs[None], deterministic=True)[0]
+            if actor is None
+            else actor.act(obs[None])
+        )
         actions.append(np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0))
         obs, reward, terminated, truncated, info = env.step(action[0])
         states.append(env.state)
@@ -198,8 +213,9 @@ def test_track_controller_episode_equals_the_env_episode_bit_for_bit(
     sampled = x[0 : full * HOLD + 1 : HOLD]
     assert len(sampled) == (full if truncated else full + 1)
     np.testing.assert_array_equal(sampled, np.array(states[: len(sampled)]))
-    np.testing.assert_array_equal(result.torque[0 : steps * HOLD : HOLD],
-                                  np.array(actions) * np.array(TASK_TORQUE_LIMIT))  # fmt: skip
+    np.testing.assert_array_equal(
+        result.torque[0 : steps * HOLD : HOLD], np.array(actions) * np.array(TASK_TORQUE_LIMIT)
+    )
     held = np.repeat(result.torque[0 : full * HOLD : HOLD], HOLD, axis=0)
     np.testing.assert_array_equal(result.torque[: full * HOLD], held)
     for k in range(full):
@@ -303,10 +319,14 @@ def test_a_resumed_track_run_equals_the_uninterrupted_one(
     for name in ("final_model.safetensors", "best_model.safetensors"):
         if (reference / name).is_file() or (cut / name).is_file():
             _same_weights(reference / name, cut / name)
-    strip = [{k: v for k, v in e.items() if k != "wall_time"}
-             for e in json.loads((reference / "evaluations.json").read_text())]  # fmt: skip
-    again = [{k: v for k, v in e.items() if k != "wall_time"}
-             for e in json.loads((cut / "evaluations.json").read_text())]  # fmt: skip
+    strip = [
+        {k: v for k, v in e.items() if k != "wall_time"}
+        for e in json.loads((reference / "evaluations.json").read_text())
+    ]
+    again = [
+        {k: v for k, v in e.items() if k != "wall_time"}
+        for e in json.loads((cut / "evaluations.json").read_text())
+    ]
     assert strip == again
     paths = [latest_checkpoint(folder) for folder in (reference, cut)]
     assert paths[0] is not None and paths[1] is not None and paths[0].name == paths[1].name
@@ -374,8 +394,7 @@ def test_track_is_found_through_its_entry_point_without_torch() -> None:
         "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'stable_baselines3')]\n"
         "assert not bad, bad\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
 
 
@@ -387,7 +406,13 @@ def test_training_leaves_no_logger_folder_in_the_temp_dir(
     scratch = tmp_path / "tmp"
     scratch.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
-    config = dataclasses.replace(TINY, algo="ppo", timesteps=128, eval_every=128,
-                                 checkpoint_every=128, out=str(tmp_path / "out"))  # fmt: skip
+    config = dataclasses.replace(
+        TINY,
+        algo="ppo",
+        timesteps=128,
+        eval_every=128,
+        checkpoint_every=128,
+        out=str(tmp_path / "out"),
+    )
     assert train(config, progress=False).exists()
     assert list(scratch.glob("SB3-*")) == []

@@ -226,8 +226,13 @@ def _corrupt(path: Path, how: str) -> None:
     path.write_bytes(bytes(data))
 
 
-CORRUPTIONS = ("overwritten-64", "flipped-weight-bit", "flipped-state-digit", "truncated-half",
-               "truncated-tail")  # fmt: skip
+CORRUPTIONS = (
+    "overwritten-64",
+    "flipped-weight-bit",
+    "flipped-state-digit",
+    "truncated-half",
+    "truncated-tail",
+)
 
 
 @pytest.mark.parametrize("how", CORRUPTIONS)
@@ -303,8 +308,11 @@ def test_resume_with_every_checkpoint_corrupt_is_a_clear_error(
         (run / "checkpoint_512.safetensors").write_bytes(b"")
         (run / "checkpoint_1024.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}")
     config = dataclasses.replace(TINY, out=str(tmp_path), resume=True)
-    with pytest.raises(FileNotFoundError, match=r"no intact checkpoint .*\(2 corrupt; the newest: "
-                       r".*checkpoint_1024.safetensors: ") as info:  # fmt: skip
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"no intact checkpoint .*\(2 corrupt; the newest: "
+        r".*checkpoint_1024.safetensors: ",
+    ) as info:
         train(config, progress=False)
     assert "\n" not in str(info.value)
     assert capsys.readouterr().err == ""  # the error says it all
@@ -362,8 +370,9 @@ def test_new_run_refuses_a_used_folder_and_overwrite_empties_it(
     (run / ".tmp-evaluations.json.abc").write_text("left by a crash")
     with pytest.raises(FileExistsError, match="--overwrite"):
         train(dataclasses.replace(TINY, out=str(tmp_path)), progress=False)
-    config = dataclasses.replace(TINY, out=str(tmp_path), overwrite=True, timesteps=256,
-                                 eval_every=0, checkpoint_every=0)  # fmt: skip
+    config = dataclasses.replace(
+        TINY, out=str(tmp_path), overwrite=True, timesteps=256, eval_every=0, checkpoint_every=0
+    )
     train(config, progress=False)
     assert [p.name for p in checkpoints(run)] == ["checkpoint_256.safetensors"]
     assert json.loads((run / "evaluations.json").read_text()) == []
@@ -389,8 +398,12 @@ def test_checkpoints_load_without_unpickling(
 
     import cloudpickle
 
-    for module, name in ((pickle, "loads"), (pickle, "load"), (cloudpickle, "loads"),
-                         (torch, "load")):  # fmt: skip
+    for module, name in (
+        (pickle, "loads"),
+        (pickle, "load"),
+        (cloudpickle, "loads"),
+        (torch, "load"),
+    ):
         monkeypatch.setattr(module, name, refuse)
     path = latest_checkpoint(reference)
     assert path is not None
@@ -421,8 +434,9 @@ def test_env_state_round_trip_continues_identically() -> None:
         np.testing.assert_array_equal(obs_a, obs_b, err_msg=str(step))
         np.testing.assert_array_equal(rew_a, rew_b)
         np.testing.assert_array_equal(term_a | trunc_a, term_b | trunc_b)
-    np.testing.assert_array_equal(a.composer.base.estimates()["beta_a"],
-                                  b.composer.base.estimates()["beta_a"])  # fmt: skip
+    np.testing.assert_array_equal(
+        a.composer.base.estimates()["beta_a"], b.composer.base.estimates()["beta_a"]
+    )
 
 
 # --- SAC and TD3: replay buffer and RNGs ------------------------------------------------------
@@ -433,8 +447,16 @@ def test_off_policy_resume_mid_training_equals_uninterrupted(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, algo: str
 ) -> None:
     """SAC/TD3 with their replay buffer, stopped after learning started (at 100 steps)."""
-    config = dataclasses.replace(TINY, algo=algo, timesteps=160, batch_size=32, eval_every=0,
-                                 checkpoint_every=0, out=str(tmp_path), run_name="ref")  # fmt: skip
+    config = dataclasses.replace(
+        TINY,
+        algo=algo,
+        timesteps=160,
+        batch_size=32,
+        eval_every=0,
+        checkpoint_every=0,
+        out=str(tmp_path),
+        run_name="ref",
+    )
     train(config, progress=False)
     run = dataclasses.replace(config, run_name="cut")
     with monkeypatch.context() as mp:
@@ -459,10 +481,34 @@ def test_cli_resume_with_changed_settings_exits_2_with_one_line(
     from dzarm.train.cli import main
 
     shutil.copytree(reference, tmp_path / "reference")
-    argv = ["train", "--resume", "--out", str(tmp_path), "--run-name", "reference",
-            "--timesteps", "2048", "--n-envs", "2", "--n-steps", "64", "--batch-size", "128",
-            "--n-epochs", "1", "--eval-every", "384", "--eval-seconds", "2.5", "--eval-seeds", "1",
-            "--eval-scenarios", "paper", "--checkpoint-every", "512"]  # fmt: skip
+    argv = [
+        "train",
+        "--resume",
+        "--out",
+        str(tmp_path),
+        "--run-name",
+        "reference",
+        "--timesteps",
+        "2048",
+        "--n-envs",
+        "2",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "128",
+        "--n-epochs",
+        "1",
+        "--eval-every",
+        "384",
+        "--eval-seconds",
+        "2.5",
+        "--eval-seeds",
+        "1",
+        "--eval-scenarios",
+        "paper",
+        "--checkpoint-every",
+        "512",
+    ]
     assert main(argv) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1 and "n_steps (run: 128, now: 64)" in err[0] and "Traceback" not in err[0]

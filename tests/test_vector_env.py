@@ -417,15 +417,27 @@ def single_env_episode(
     out["estimates"] = {key: np.array(value) for key, value in estimates.items()}
     out["truth"] = env.unwrapped.truth
     out["metrics"] = episode_metrics(
-        out["t"], out["theta"] - out["theta_d"], out["tip"] - out["reference_tip"],
-        out["torque"], diverged=diverged_at is not None, diverged_at=diverged_at,
-    )  # fmt: skip
+        out["t"],
+        out["theta"] - out["theta_d"],
+        out["tip"] - out["reference_tip"],
+        out["torque"],
+        diverged=diverged_at is not None,
+        diverged_at=diverged_at,
+    )
     return out
 
 
 HARNESS_ARRAYS = (
-    "t", "theta", "dtheta", "theta_d", "torque", "applied_torque", "tip", "reference_tip", "reward",
-)  # fmt: skip
+    "t",
+    "theta",
+    "dtheta",
+    "theta_d",
+    "torque",
+    "applied_torque",
+    "tip",
+    "reference_tip",
+    "reward",
+)
 
 
 def check_against_single_env(
@@ -602,9 +614,12 @@ def test_matches_gymnasium_sync_vector_env_with_same_step_autoreset() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # passive-checker notes on the float64 torque space
         reference = gym.make_vec(
-            scenario_env_id("randomized"), num_envs=n, vectorization_mode="sync",
-            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, max_episode_steps=limit,
-        )  # fmt: skip
+            scenario_env_id("randomized"),
+            num_envs=n,
+            vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+            max_episode_steps=limit,
+        )
         actions = open_loop_actions(steps, n, seed=4)
         actions[9:13, 1] = BIG  # sub-env 1 diverges mid-episode
         obs_a, info_a = native.reset(seed=17)
@@ -1106,9 +1121,12 @@ def test_divergence_on_the_last_step_matches_time_limit_and_sync_vector_env() ->
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # passive-checker notes on the float64 torque space
         reference = gym.make_vec(
-            ENV_ID, num_envs=n, vectorization_mode="sync",
-            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}, max_episode_steps=limit,
-        )  # fmt: skip
+            ENV_ID,
+            num_envs=n,
+            vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+            max_episode_steps=limit,
+        )
     native.reset(seed=0)
     reference.reset(seed=0)
     actions = np.zeros((n, 2))
