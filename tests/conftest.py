@@ -40,7 +40,8 @@ def every_dzarm_module() -> None:
     for package in ("dzarm.envs", "dzarm.controllers", "dzarm.eval", "dzarm.train"):
         module = importlib.import_module(package)
         for info in pkgutil.walk_packages(module.__path__, f"{package}."):
-            importlib.import_module(info.name)
+            if info.name != "dzarm.eval.bench":  # the deprecated name of dzarm.eval.speed
+                importlib.import_module(info.name)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -18,6 +18,7 @@ from dzarm.envs.compiled import kernel
 
 # The layers that define kernels (dzarm.train has none, and imports torch).
 PACKAGES = ("dzarm.envs", "dzarm.controllers", "dzarm.eval")
+DEPRECATED_MODULES = {"dzarm.eval.bench"}  # forwards to dzarm.eval.speed, and warns
 
 
 def _kernels() -> dict[str, CPUDispatcher]:
@@ -26,6 +27,8 @@ def _kernels() -> dict[str, CPUDispatcher]:
     for package in PACKAGES:
         root = importlib.import_module(package)
         for info in pkgutil.walk_packages(root.__path__, f"{package}."):
+            if info.name in DEPRECATED_MODULES:
+                continue
             module = importlib.import_module(info.name)
             for name, value in vars(module).items():
                 if isinstance(value, CPUDispatcher) and value.py_func.__module__ == info.name:
