@@ -308,3 +308,27 @@ def test_an_element_in_one_file_reaches_every_front_end(tmp_path: Path) -> None:
         ["single env", "vector env", "residual env", "track task", "dzarm eval"], True
     )
     assert "gain-front-ends" in report["results"]
+
+
+def test_an_element_registered_after_the_first_step_is_refused(tmp_path: Path) -> None:
+    """The chain freezes when a step kernel is built: a later element would not be in it."""
+    (tmp_path / "gain_element.py").write_text(textwrap.dedent(GAIN_MODULE))
+    code = (
+        "import gymnasium as gym, numpy as np\n"
+        "import dzarm.envs\n"
+        "env = gym.make('dzarm/DeadZoneArm-v1')\n"
+        "env.reset(seed=0)\n"
+        "env.step(np.zeros(2))\n"
+        "import gain_element\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(tmp_path)),
+        timeout=300,
+    )
+    assert out.returncode != 0
+    assert "RuntimeError: register actuator element 'gain' before the first step kernel" in (
+        out.stderr
+    )

@@ -71,7 +71,7 @@ def register_element(element: Element) -> None:
     if _FROZEN:
         raise RuntimeError(
             f"register actuator element {element.name!r} before the first step kernel is "
-            "built (before importing dzarm.eval or stepping a batch)"
+            "built (before this process steps any env, batch or evaluation)"
         )
     if any(e.name == element.name for e in _CHAIN):
         raise ValueError(f"actuator element {element.name!r} is registered already")
