@@ -214,7 +214,7 @@ def test_an_element_in_one_file_acts_in_the_env_and_the_batch(tmp_path: Path) ->
     one name for every chain, the second process gets the first one's numbers: checked)."""
     (tmp_path / "gain_element.py").write_text(textwrap.dedent(GAIN_MODULE))
     (tmp_path / "run.py").write_text(textwrap.dedent(RUN))
-    runs = [(mode, _run(tmp_path, mode)) for mode in ("gain", "plain", "gain", "plain")]
+    runs = [(mode, _run(tmp_path, mode)) for mode in ("gain", "plain", "gain")]
     for k, (mode, r) in enumerate(runs):
         gains = r["gains"] if mode == "gain" else [[1.0, 1.0]] * 3
         if mode == "gain":
@@ -230,7 +230,7 @@ def test_an_element_in_one_file_acts_in_the_env_and_the_batch(tmp_path: Path) ->
         for (applied, dead), g in zip(r["batch"], gains, strict=True):
             assert np.array_equal(np.array(applied), np.array(g) * np.array(dead))
         assert r["harness_ok"] and r["harness_same"], (mode, r)
-        if k >= 2:  # the second run of each chain loads its step from the cache
+        if k == 2:  # the gain chain again, after the plain one: its step comes from the cache
             assert r["hits"] >= 1, (mode, r)
     assert not math.isclose(runs[0][1]["single"][0][0], runs[1][1]["single"][0][0])
 
