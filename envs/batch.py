@@ -241,15 +241,6 @@ class ArmBatch:
         """:attr:`control_period` under its Gymnasium name (``env.dt``) [s]."""
         return self.control_period
 
-    @property
-    def sweep(self) -> int:
-        """Calls of the step kernel so far (an arm's link stamp is the call it was stepped in)."""
-        return int(self._sweep[0])
-
-    @sweep.setter
-    def sweep(self, value: int) -> None:
-        self._sweep[0] = value
-
     # A copy (copy.deepcopy, pickle) would copy each view on its own: rebind them instead.
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}

@@ -826,6 +826,10 @@ def test_trained_policy_loads_and_runs_in_harness(smoke_run: Path) -> None:
     assert set(result.estimates) == {"e_beta", "beta_a"}
 
 
+TINY_RUN = "--timesteps 64 --n-envs 1 --n-steps 64 --batch-size 64 --eval-every 0".split()
+"""The smallest training run the CLI takes (a safety net should a refusal ever let it through)."""
+
+
 def test_load_missing_policy_raises(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no residual policy"):
         load_residual_controller(tmp_path / "nope.zip")
@@ -907,16 +911,7 @@ def test_cli_bad_algo_exits_2_with_one_line_error(tmp_path: Path) -> None:
         "nope",
         "--out",
         str(tmp_path),
-        "--timesteps",
-        "64",
-        "--n-envs",
-        "1",
-        "--n-steps",
-        "64",
-        "--batch-size",
-        "64",
-        "--eval-every",
-        "0",
+        *TINY_RUN,
     ]
     proc = subprocess.run(
         cmd, capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parent.parent
@@ -938,16 +933,7 @@ def test_cli_resume_without_checkpoint_exits_2(
         "--resume",
         "--out",
         str(tmp_path),
-        "--timesteps",
-        "64",
-        "--n-envs",
-        "1",
-        "--n-steps",
-        "64",
-        "--batch-size",
-        "64",
-        "--eval-every",
-        "0",
+        *TINY_RUN,
     ]
     assert main(argv) == 2
     err = capsys.readouterr().err
