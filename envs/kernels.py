@@ -438,27 +438,45 @@ def _step_key() -> str:
     return digest.hexdigest()[:10]
 
 
-_STEP_KERNELS: list[tuple[Any, Any]] = []
+class LazyChainKernel:
+    """A kernel compiled by :func:`chain_kernel` at its first call, not at import.
+
+    For module-level kernels, called from Python, that inline the step: importing their module
+    leaves the chain open, so a user's element registered after ``import dzarm`` still counts.
+    ``before`` runs once before the kernel is built (e.g. to bind the step it calls).
+    """
+
+    def __init__(self, function: Any, before: Any = None, **options: Any) -> None:
+        self.function, self.before, self.options = function, before, options
+        self.__doc__, self.__name__ = function.__doc__, function.__name__
+        self._kernel: Any = None
+
+    @property
+    def compiled(self) -> Any:
+        """The numba dispatcher (built, and the chain frozen, on first use)."""
+        if self._kernel is None:
+            if self.before is not None:
+                self.before()
+            self._kernel = chain_kernel(self.function, **self.options)
+        return self._kernel
+
+    def __call__(self, *args: Any) -> Any:
+        """Run the kernel (building it first, once)."""
+        return self.compiled(*args)
+
+
+SERIAL_STEP = LazyChainKernel(_step_arms, error_model="numpy", _nrt=False)
+"""The serial step. error_model="numpy": a division by zero gives inf / NaN (the divergence
+check flags it), not an exception, and drops a branch per division (8% faster here). _nrt=False,
+parts inlined (:data:`step_part`): no allocation, no reference counts; with them, or with its
+parts called, it was 2.2x and 1.2x slower at N = 1024 on ``paper`` (325, 173 us against 140)."""
+PARALLEL_STEP = LazyChainKernel(_step_arms, variant="parallel", parallel=True, error_model="numpy")
+"""The same step over the machine's cores, for large batches."""
 
 
 def step_kernels() -> tuple[Any, Any]:
-    """(serial, parallel) step kernels of the chain, built once (compiled at their first call).
-
-    error_model="numpy": a division by zero gives inf / NaN (which the divergence check
-    flags) instead of a Python exception, and drops a branch per division (8% faster here).
-    _nrt=False (serial step), with its parts inlined (:data:`step_part`): the step allocates
-    nothing, and without numba's reference counts its parts take arrays for free; with them,
-    or with its parts called, it was 2.2x and 1.2x slower at N = 1024 on ``paper`` (325 and
-    173 us a step against 140).
-    """
-    if not _STEP_KERNELS:
-        _STEP_KERNELS.append(
-            (
-                chain_kernel(_step_arms, error_model="numpy", _nrt=False),
-                chain_kernel(_step_arms, "parallel", parallel=True, error_model="numpy"),
-            )
-        )
-    return _STEP_KERNELS[0]
+    """The (serial, parallel) step dispatchers of the chain, built at first use."""
+    return SERIAL_STEP.compiled, PARALLEL_STEP.compiled
 
 
 @register_jitable

@@ -27,7 +27,7 @@ from dzarm.envs.arrays import FloatArray
 from dzarm.envs.batch import ArmBatch, noise_block_spent
 from dzarm.envs.compiled import kernel
 from dzarm.envs.episodes import EpisodeBook, _advance_kernel
-from dzarm.envs.kernels import chain_kernel, step_kernels
+from dzarm.envs.kernels import LazyChainKernel, step_kernels
 from dzarm.envs.observation import THETA_D
 
 LOOP_CHUNK, LOOP_REFILL, LOOP_ENDED = 0, 1, 2
@@ -97,33 +97,6 @@ def loop_body(arms, action, sim_args, cursor, plant, settle_args):  # pragma: no
             return -1
     step_kernel(arms, action, *sim_args)
     return settle(arms, *settle_args)
-
-
-class LazyChainKernel:
-    """A kernel compiled by :func:`chain_kernel` at its first call, not at import.
-
-    For module-level kernels, called from Python, that inline the step: importing their module
-    leaves the chain open, so a user's element registered after ``import dzarm`` still counts.
-    ``before`` runs once before the kernel is built (e.g. to bind the step it calls).
-    """
-
-    def __init__(self, function: Any, before: Any = None, **options: Any) -> None:
-        self.function, self.before, self.options = function, before, options
-        self.__doc__, self.__name__ = function.__doc__, function.__name__
-        self._kernel: Any = None
-
-    @property
-    def compiled(self) -> Any:
-        """The numba dispatcher (built, and the chain frozen, on first use)."""
-        if self._kernel is None:
-            if self.before is not None:
-                self.before()
-            self._kernel = chain_kernel(self.function, **self.options)
-        return self._kernel
-
-    def __call__(self, *args: Any) -> Any:
-        """Run the kernel (building it first, once)."""
-        return self.compiled(*args)
 
 
 step_kernel: Any = None

@@ -23,11 +23,11 @@ from dzarm.controllers.hinf import LAW_WIDTH, AdaptiveLaw
 from dzarm.envs import batch
 from dzarm.envs.batch import ArmBatch, noise_block_spent
 from dzarm.envs.compiled import copy_rows
+from dzarm.envs.kernels import LazyChainKernel
 from dzarm.envs.loop import (
     LOOP_CHUNK,
     LOOP_ENDED,
     LOOP_REFILL,
-    LazyChainKernel,
     LoopArrays,
     bind_step,
     loop_body,
