@@ -176,34 +176,30 @@ def test_flags_without_a_subcommand_exit_2() -> None:
     assert exc.value.code == 2
 
 
-def test_readme_paper_table_is_what_the_documented_command_prints(tmp_path) -> None:
-    """README's comparison table equals docs/paper/results.md, and a fresh `dzarm eval`
-    (the documented command, here without plots) reproduces it exactly.
+def test_the_paper_table_is_what_the_documented_command_prints(tmp_path) -> None:
+    """docs/paper/results.md (the table of docs/results.md and of the README's claims) is what
+    a fresh `dzarm eval`, the documented command here without plots, prints: exactly.
 
     Exactly, at any thread count and on any x86-64 CPU with FMA and AVX2 (glibc then picks the
     same libm variants): the simulator and the laws are float64 numba kernels without
     fastmath, and the learned rows run the float64 policy kernel, not torch. On a CPU without
     FMA, hinf+dzi's row moves in its fourth digit (libm's tanh) while the others hold
     (docs/reproducibility.md; tests/test_reproducibility.py). A difference here means the code
-    computes other numbers than when the table was made.
+    computes other numbers than when the table was made. That the pages show this file is
+    tests/test_readme.py's check of the generated blocks.
     """
-    import re
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
-    readme = (root / "README.md").read_text()
-    block = re.search(r"<!-- paper-table:start -->\n(.*?)\n<!-- paper-table:end -->", readme, re.S)
-    assert block, "README.md lacks the paper-table block"
     committed = (root / "docs/paper/results.md").read_text().strip()
-    assert block.group(1).strip() == committed, "run: python scripts/update_readme.py"
     assert main(["eval", "--out", str(tmp_path), "--no-plots", "--no-rerun"]) == 0
     fresh = (tmp_path / "results.md").read_text().strip()
     changed = sorted(set(fresh.splitlines()) ^ set(committed.splitlines()))
     assert fresh == committed, (
         "this code prints other numbers than docs/paper/results.md, which holds on any CPU "
         "(docs/reproducibility.md): find which change moved them; only if it is meant to, "
-        "regenerate with `dzarm eval --out docs/paper --no-rerun` and "
-        f"`python scripts/update_readme.py`. Rows that differ: {changed}"
+        "regenerate with `python scripts/results.py` and `python scripts/update_readme.py`. "
+        f"Rows that differ: {changed}"
     )
 
 

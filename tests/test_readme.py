@@ -1,20 +1,28 @@
-"""The README's Python snippets run as written, from a folder that holds no checkout."""
+"""The README: its snippets run as written from a folder with no checkout, it stays a front
+door (at most 200 lines, no lab notes), and its generated blocks and the pages' are current."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
 SNIPPETS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+MAX_LINES = 200
 
 
-def test_the_readme_has_snippets() -> None:
-    assert len(SNIPPETS) >= 4
+def test_the_readme_has_its_snippets() -> None:
+    """gym.make and a controller of one's own, both as Python."""
+    assert len(SNIPPETS) >= 2
+    assert any("gym.make(" in s for s in SNIPPETS)
+    assert any("class " in s and "evaluate(" in s for s in SNIPPETS)
 
 
 @pytest.mark.parametrize("code", SNIPPETS, ids=[f"snippet{i}" for i in range(len(SNIPPETS))])
@@ -25,23 +33,47 @@ def test_snippet_runs_as_written(code: str, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
-def test_the_readme_stands_alone() -> None:
-    """No pointer outside the repository; the model's math is in docs/model.md, linked."""
+def test_the_readme_is_a_front_door() -> None:
+    """At most 200 lines; it cites the paper by its title and links the docs it leans on."""
     text = README.read_text()
+    lines = text.count("\n")
+    assert lines <= MAX_LINES, f"README.md has {lines} lines; move reference material to docs/"
     assert "shared/" not in text and "SPEC" not in text
-    assert "(docs/model.md)" in text and (README.parent / "docs" / "model.md").is_file()
+    assert "An adaptive H∞ control for robotic manipulator" in text
+    for page in ("docs/model.md", "docs/getting-started.md", "docs/protocol.md"):
+        assert f"]({page}" in text, f"README.md does not link {page}"
 
 
-def test_generated_blocks_are_up_to_date() -> None:
-    """The README's tables equal what scripts/update_readme.py makes of their sources
-    (scenario registry, docs/paper, docs/test-set, docs/speed.md)."""
-    import importlib.util
-
+def _update_script() -> ModuleType:
     spec = importlib.util.spec_from_file_location(
-        "update_readme", README.parent / "scripts" / "update_readme.py"
+        "update_readme", ROOT / "scripts" / "update_readme.py"
     )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    text = README.read_text()
-    assert module.render(text) == text, "run: python scripts/update_readme.py"
+    return module
+
+
+def test_generated_blocks_are_up_to_date() -> None:
+    """The README's and the pages' tables equal what scripts/update_readme.py makes of their
+    sources (docs/paper, docs/test-set, docs/speed.md, docs/benchmark)."""
+    module = _update_script()
+    for path in module.blocks():
+        text = path.read_text()
+        assert module.render(path, text) == text, f"{path.name}: run scripts/update_readme.py"
+
+
+def test_the_claims_follow_the_paper_table(tmp_path: Path) -> None:
+    """The claims block is computed from the table: another table gives other ratios."""
+    module = _update_script()
+    table = (ROOT / "docs/paper/results.md").read_text()
+    claims = module.claims(table)
+    assert "3.1× lower" in claims and "| yes |" in claims
+    doubled = table.replace("| paper | case1 | 1.484 |", "| paper | case1 | 2.968 |")
+    assert doubled != table and "6.1× lower" in module.claims(doubled)
+
+
+def test_a_page_without_its_markers_is_an_error() -> None:
+    module = _update_script()
+    with pytest.raises(ValueError, match="claims:start"):
+        module.replace_block("no markers here", "claims", "x")

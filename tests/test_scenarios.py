@@ -1,4 +1,4 @@
-"""The scenario registry: names, what each scenario draws, determinism, README table."""
+"""The scenario registry: names, what each scenario draws, determinism, the reference page."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ RANGE_FIELDS = [
     "disturbance_scale",
     "noise_scale",
 ]
-README = Path(__file__).resolve().parent.parent / "README.md"
+SCENARIO_PAGE = Path(__file__).resolve().parent.parent / "docs" / "reference" / "scenarios.md"
 
 
 def _x0_reference() -> np.ndarray:
@@ -253,75 +253,58 @@ def test_custom_scenario_is_a_frozen_dataclass() -> None:
     assert custom.sample(np.random.default_rng(0)).truth.payload == 0.5
 
 
-# --- README ------------------------------------------------------------------------------------
+# --- the scenario reference page ---------------------------------------------------------------
+
+START, END = "<!-- scenario-table:start -->", "<!-- scenario-table:end -->"
 
 
-def _readme_scenario_names(text: str) -> list[str]:
-    lines = text.splitlines()
-    try:
-        start = next(i for i, line in enumerate(lines) if line.strip() == "## Scenarios")
-    except StopIteration:
-        raise AssertionError(f"{README} has no '## Scenarios' heading") from None
-    names: list[str] = []
-    in_table = False
-    for line in lines[start + 1 :]:
-        stripped = line.strip()
-        if stripped.startswith("#"):
-            break
-        if not stripped.startswith("|"):
-            if in_table:
-                break
-            continue
-        cells = [c.strip() for c in stripped.strip("|").split("|")]
-        if not in_table:  # the header row, then the separator
-            in_table = True
-            continue
-        if set(cells[0]) <= set("-: "):
-            continue
-        match = re.fullmatch(r"`([^`]+)`", cells[0])
-        assert match, f"first column of README scenario row is not a `name`: {line!r}"
+def _table_scenario_names(text: str) -> list[str]:
+    """The backticked first-column names of the table between the scenario-table markers."""
+    if START not in text or END not in text:
+        raise AssertionError(f"no {START} ... {END} block")
+    block = text.split(START, 1)[1].split(END, 1)[0]
+    rows = [line.strip() for line in block.splitlines() if line.strip().startswith("|")]
+    names = []
+    for line in rows[2:]:  # after the header row and the separator
+        first = line.strip("|").split("|")[0].strip()
+        match = re.fullmatch(r"`([^`]+)`", first)
+        assert match, f"first column of a scenario row is not a `name`: {line!r}"
         names.append(match.group(1))
-    assert in_table, f"{README} has no table under '## Scenarios'"
     return names
 
 
-def test_readme_scenario_table_matches_registry() -> None:
-    assert README.is_file(), (
-        f"{README} is missing: it must have a '## Scenarios' section with a markdown table whose "
-        f"first column is the backticked scenario name, one row per entry of envs.SCENARIOS "
-        f"plus `test` (the held-out set)"
-    )
-    names = _readme_scenario_names(README.read_text(encoding="utf-8"))
-    assert len(names) == len(set(names)), f"duplicate rows in README scenario table: {names}"
+def test_the_scenario_page_lists_every_registered_scenario() -> None:
+    names = _table_scenario_names(SCENARIO_PAGE.read_text(encoding="utf-8"))
+    assert len(names) == len(set(names)), f"duplicate rows in the scenario table: {names}"
     expected = set(SCENARIOS) | {"test"}
     assert set(names) == expected, (
-        f"README scenario table is out of sync: missing {sorted(expected - set(names))}, "
+        f"{SCENARIO_PAGE.name} is out of sync: missing {sorted(expected - set(names))}, "
         f"extra {sorted(set(names) - expected)}"
     )
 
 
-def test_readme_table_parser() -> None:
-    """The parser itself, on a small example (so the README test fails for the right reason)."""
+def test_the_table_parser() -> None:
+    """The parser itself, on a small example (so the page test fails for the right reason)."""
     text = (
-        "# Project\n\n## Scenarios\n\nSome text.\n\n"
-        "| name | what |\n| --- | --- |\n| `paper` | a |\n| `test` | b |\n\nAfter.\n"
-        "## Next\n| `not-this` | c |\n"
+        f"# Scenarios\n\nSome text.\n\n{START}\n"
+        "| name | what |\n| --- | --- |\n| `paper` | a |\n| `test` | b |\n"
+        f"{END}\n| `not-this` | c |\n"
     )
-    assert _readme_scenario_names(text) == ["paper", "test"]
-    with pytest.raises(AssertionError, match="Scenarios"):
-        _readme_scenario_names("# Nothing here\n")
+    assert _table_scenario_names(text) == ["paper", "test"]
+    with pytest.raises(AssertionError, match="scenario-table"):
+        _table_scenario_names("# Nothing here\n")
+    with pytest.raises(AssertionError, match="not a `name`"):
+        _table_scenario_names(f"{START}\n| h |\n|---|\n| paper |\n{END}")
 
 
-def test_readme_table_is_the_generated_one() -> None:
-    """README embeds `scenario_table()` between markers; regenerate it when scenarios change."""
+def test_the_scenario_page_holds_the_generated_table() -> None:
+    """The page embeds `scenario_table()` between markers; regenerate it when scenarios change."""
     from dzarm.envs.scenarios import scenario_table
 
-    text = README.read_text(encoding="utf-8")
-    start, end = "<!-- scenario-table:start -->", "<!-- scenario-table:end -->"
-    assert start in text and end in text, f"{README} lacks the {start} ... {end} markers"
-    block = text.split(start, 1)[1].split(end, 1)[0]
+    text = SCENARIO_PAGE.read_text(encoding="utf-8")
+    block = text.split(START, 1)[1].split(END, 1)[0]
     assert block.strip() == scenario_table().strip(), (
-        "README scenario table is stale; run: python scripts/update_readme.py"
+        f"{SCENARIO_PAGE.name} is stale; run: python scripts/update_docs.py"
     )
 
 
