@@ -1,4 +1,4 @@
-"""Screenshot of a recording in the Rerun web viewer (docs/rerun-viewer.png).
+"""Screenshot of a recording in the Rerun web viewer (docs/assets/rerun-viewer.png).
 
 Not a project dependency: needs ``pip install playwright`` (its Python package only; the
 browser is the system's, e.g. Debian's ``chromium`` at /usr/bin/chromium). First serve the
@@ -8,7 +8,7 @@ recording in another shell::
 
 then::
 
-    python scripts/viewer_screenshot.py docs/rerun-viewer.png --wait 120
+    python scripts/viewer_screenshot.py docs/assets/rerun-viewer.png --wait 90
 
 The viewer streams the recording in after the page opens, so ``--wait`` [s] decides how much
 of a large recording is drawn.
