@@ -240,7 +240,7 @@ class AdaptiveInverse(Controller):
         self._side[mask] = 0.0
         self._model[mask] = 0.0
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         if self.base.num_arms != self.num_arms:
             raise ValueError(
                 f"{self.name}: its base law was reset for {self.base.num_arms} "

@@ -53,7 +53,7 @@ def _law(controller: Controller) -> AdaptiveLaw | None:
     """The law a fusable controller runs, or None.
 
     An exact AdaptiveLaw, alone or behind a fixed DeadZoneInverse; subclasses may change
-    ``_act``, so they are not fused.
+    ``compute_torque``, so they are not fused.
     """
     if type(controller) is AdaptiveLaw:
         return controller
@@ -137,7 +137,7 @@ class LawBank(Controller):
         self.e_beta[mask] = 0.0
         self.beta_a[mask] = 0.0
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         out = np.empty((self.num_arms, 2))
         bank_kernel(
             obs,

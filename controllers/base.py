@@ -9,6 +9,19 @@ that declares itself :attr:`Controller.privileged` (the ``oracle`` upper anchor)
 hands it each episode's true plant through :meth:`Controller.set_truths`, and hands it to no
 other controller.
 
+Writing one: subclass :class:`Controller` and implement two methods,
+
+- ``reset(num_arms)``: set the adaptive state of ``num_arms`` arms to its initial value;
+- ``compute_torque(obs)``: the torques ``(N, 2)`` [N m] for a checked batch ``(N, 10)`` of
+  observations (float64, C-contiguous, finite, N the number reset for), advancing the state
+  by one control period.
+
+Callers use ``act(obs)`` or SB3's ``predict(obs, state, episode_start, deterministic)``: both
+check the input, reshape one ``(10,)`` observation to a batch of one, and call
+``compute_torque``. ``act`` itself is not overridden: a subclass that defines ``act`` (or the
+old name ``_act``) is refused when the class is created, with a ``TypeError`` naming
+``compute_torque``, so that the checks below always run.
+
 Inputs are checked before any adaptive state moves: an observation of the wrong shape or of a
 non-real dtype, or one with a NaN or infinite entry, is a ``ValueError`` naming the offending
 entries (a NaN would otherwise flow through eqs. 26-31 into NaN torques and NaN estimates
@@ -78,8 +91,24 @@ def control_period_argument(control_period: float, dt: float | None, owner: str)
 class Controller(ABC):
     """Base class: batched, stateful, with an SB3-style ``predict`` adapter.
 
+    Subclasses implement :meth:`reset` and :meth:`compute_torque` (see the module docstring);
+    the optional hooks (:meth:`set_references`, :meth:`set_truths`, :meth:`set_active`,
+    :meth:`estimates`, :meth:`reset_arms`, :meth:`describe`) have defaults.
+
+    Example::
+
+        class PD(Controller):
+            name = "pd"
+
+            def reset(self, num_arms=1):
+                self.num_arms = num_arms
+
+            def compute_torque(self, obs):  # obs (N, 10): theta, dtheta, theta_d, ...
+                e, de = obs[:, 0:2] - obs[:, 4:6], obs[:, 2:4] - obs[:, 6:8]
+                return -50.0 * e - 5.0 * de
+
     Attributes:
-        name: Registry name.
+        name: Display name in tables and figures (default: the class's name).
         control_period: Control period over which ``act`` integrates the adaptation [s].
         privileged: Whether it reads the episode's true plant (:meth:`set_truths`). Only a
             privileged controller is told the truth; it is an upper anchor for scores, never a
@@ -88,6 +117,18 @@ class Controller(ABC):
 
     name: str = "controller"
     privileged: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Refuse an override of ``act``; name a subclass that sets no ``name`` after itself."""
+        super().__init_subclass__(**kwargs)
+        for method in ("act", "_act"):
+            if method in vars(cls):
+                raise TypeError(
+                    f"{cls.__qualname__} defines {method}(); implement compute_torque(obs) "
+                    "instead (Controller.act checks the observation, then calls compute_torque)"
+                )
+        if cls.name == Controller.name:
+            cls.name = cls.__name__
 
     def __init__(self, control_period: float = DEFAULT_CONTROL_PERIOD) -> None:
         self.control_period = real_number(
@@ -107,14 +148,24 @@ class Controller(ABC):
 
     @abstractmethod
     def reset(self, num_arms: int = 1) -> None:
-        """Reset the adaptive state of ``num_arms`` arms to its initial value."""
+        """Reset the adaptive state of ``num_arms`` arms to its initial value.
+
+        An implementation sets ``self.num_arms = num_arms`` (``act`` checks batches against it).
+        """
 
     @abstractmethod
-    def _act(self, obs: FloatArray) -> FloatArray:
-        """Torques (N, 2) for observations (N, 10); advances the adaptation by one period."""
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """Torques (N, 2) [N m] for observations (N, 10); advances the adaptation by one period.
+
+        What a subclass implements. ``obs`` is already checked: float64, C-contiguous, finite,
+        two-dimensional, N equal to the ``num_arms`` of the last :meth:`reset`. The columns are
+        :data:`dzarm.envs.observation.NAMES`. Call :meth:`act`, not this, from outside.
+        """
 
     def act(self, obs: Any) -> FloatArray:
         """Commanded torque [N m] for one ``(10,)`` or a batch ``(N, 10)`` of observations.
+
+        Checks ``obs``, then calls :meth:`compute_torque` on it as a batch. Not overridden.
 
         Raises:
             ValueError: For a wrong shape or dtype, a NaN or infinite entry (named in the
@@ -134,7 +185,7 @@ class Controller(ABC):
                     f"{self.name} was reset for {self.num_arms} arm(s) but got a batch of "
                     f"{batch.shape[0]}; call reset({batch.shape[0]}) first"
                 )
-        tau = self._act(np.ascontiguousarray(batch))
+        tau = self.compute_torque(np.ascontiguousarray(batch))
         return tau[0] if single else tau
 
     def set_references(self, rows: FloatArray) -> None:  # noqa: B027  (optional hook)

@@ -109,7 +109,7 @@ class DeadZoneInverse(Controller):
         """Reset the base controller's arms in ``mask``."""
         self.base.reset_arms(mask)
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         tau = self.base._act_checked(obs)  # obs was checked by this controller's act
         return pre_compensate(tau, self.b_r, self.b_l, self.smoothing)
 

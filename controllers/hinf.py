@@ -377,7 +377,7 @@ class AdaptiveLaw(Controller):
         self.e_beta[mask] = 0.0
         self.beta_a[mask] = 0.0
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.control_period, self._tau)
         return self._tau.copy()
 

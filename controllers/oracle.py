@@ -162,7 +162,7 @@ class Oracle(Controller):
         self.deadzone = np.array([t.deadzone.as_array() for t in truths], dtype=np.float64)
         self._told = np.ones(self.num_arms, dtype=bool)
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         if not self._told.all():
             missing = np.flatnonzero(~self._told)
             raise RuntimeError(

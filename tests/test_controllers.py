@@ -694,9 +694,9 @@ def test_lyapunov_discrete_derivative_matches_analytic_vdot(lyapunov_1e4) -> Non
 class _FlippedEq31(AdaptiveLaw):
     """A deliberately wrong law: the beta_a update of eq. 31 with its sign flipped."""
 
-    def _act(self, obs: np.ndarray) -> np.ndarray:
+    def compute_torque(self, obs: np.ndarray) -> np.ndarray:
         old = self.beta_a.copy()
-        tau = super()._act(obs)
+        tau = super().compute_torque(obs)
         self.beta_a[:] = 2.0 * old - self.beta_a
         return tau
 

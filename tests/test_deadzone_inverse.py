@@ -39,7 +39,7 @@ class FixedTorque(Controller):
     def reset_arms(self, mask: Any) -> None:
         self.resets.append(np.asarray(mask).tolist())
 
-    def _act(self, obs: np.ndarray) -> np.ndarray:
+    def compute_torque(self, obs: np.ndarray) -> np.ndarray:
         return self.tau.copy()
 
     def estimates(self) -> dict[str, np.ndarray]:

@@ -306,7 +306,7 @@ class ResidualController(Controller):
         self.composer.reset(mask)
         self._active[mask] = True
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         composer = self.composer
         assert composer is not None
         due = composer.due

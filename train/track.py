@@ -86,7 +86,7 @@ class TrackController(Controller):
         self._since_action[mask] = 0
         self._active[mask] = True
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
         due = self._since_action % self.hold == 0
         ask = np.flatnonzero(due & self._active)
         if len(ask):
