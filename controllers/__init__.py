@@ -20,6 +20,7 @@ from dzarm.controllers.oracle import Oracle
 from dzarm.controllers.registry import (
     CONTROLLERS,
     ControllerEntry,
+    check_spec,
     controller_names,
     make_controller,
     parse_spec,

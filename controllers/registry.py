@@ -1,6 +1,8 @@
 """Controllers by name: one registry for the CLI, the harness and the RL code.
 
-A spec is ``NAME`` or ``NAME:ARGUMENT`` (e.g. ``residual:runs/x/best_model.safetensors``).
+A spec is ``NAME`` or ``NAME:ARGUMENT`` (e.g. ``residual:runs/x/best_model.safetensors``), or a
+user's controller by import path, ``MODULE:FACTORY`` (``my_ctrl:PD``,
+:mod:`dzarm.controllers.import_path`), when ``MODULE`` is no registered name.
 The analytic laws are registered here. Higher layers add their own controllers with
 :func:`register_controller` when they are imported; installed packages do the same through
 the ``dzarm.controllers`` entry-point group, which is loaded the first time a name is missing
@@ -14,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
+from dzarm.controllers import import_path
 from dzarm.controllers.adaptive_inverse import AdaptiveInverse
 from dzarm.controllers.base import Controller, control_period_argument
 from dzarm.controllers.deadzone_inverse import DeadZoneInverse
@@ -130,6 +133,30 @@ def controller_names() -> list[str]:
     return list(CONTROLLERS)
 
 
+def is_import_path(spec: str) -> bool:
+    """Whether ``spec`` is ``MODULE:FACTORY``: it has a ``:`` and names no registered controller."""
+    name, sep, _ = spec.partition(":")
+    if not sep:
+        return False
+    if name not in CONTROLLERS:
+        load_plugins()
+    return name not in CONTROLLERS
+
+
+def check_spec(spec: str) -> None:
+    """Check a spec as the CLI reads it: a registered ``NAME[:ARGUMENT]`` or ``MODULE:FACTORY``.
+
+    A ``MODULE:FACTORY`` is imported and its factory looked up, not called.
+
+    Raises:
+        ValueError: One line saying what is wrong.
+    """
+    if is_import_path(spec):
+        import_path.load_factory(spec)
+    else:
+        parse_spec(spec)
+
+
 def parse_spec(spec: str) -> tuple[str, str | None]:
     """Split ``NAME[:ARGUMENT]`` and check it against the registry (plugins included).
 
@@ -141,7 +168,10 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
         load_plugins()
     entry = CONTROLLERS.get(name)
     if entry is None:
-        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
+        raise ValueError(
+            f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}, or a controller of "
+            "your own as MODULE:FACTORY (e.g. my_ctrl:PD)"
+        )
     if sep and entry.argument is None:
         raise ValueError(f"controller {name!r} takes no argument, got {spec!r}")
     if sep and not argument:
@@ -154,11 +184,14 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
 def make_controller(
     name: str, control_period: float = DEFAULT_CONTROL_PERIOD, *, dt: float | None = None
 ) -> Controller:
-    """Build the controller of spec ``name`` (``NAME`` or ``NAME:ARGUMENT``) at a control period.
+    """Build the controller of spec ``name`` at a control period [s].
 
-    ``dt`` is the deprecated name of ``control_period`` [s].
+    ``name`` is ``NAME``, ``NAME:ARGUMENT`` or ``MODULE:FACTORY`` (called as
+    ``FACTORY(control_period=control_period)``, :mod:`dzarm.controllers.import_path`). ``dt`` is
+    the deprecated name of ``control_period`` [s].
     """
+    period = control_period_argument(control_period, dt, "make_controller")
+    if is_import_path(name):
+        return import_path.build(name, period)
     key, argument = parse_spec(name)
-    return CONTROLLERS[key].factory(
-        control_period_argument(control_period, dt, "make_controller"), argument
-    )
+    return CONTROLLERS[key].factory(period, argument)

@@ -89,8 +89,10 @@ def _add_eval_parser(sub: argparse._SubParsersAction[Parser]) -> None:
         "--controllers",
         type=controller_list,
         default=list(DEFAULT_CONTROLLERS),
-        help="comma list of controllers, or residual:PATH.safetensors / track:PATH.safetensors "
-        "for a saved policy (dzarm train --task residual / track) (default: "
+        help="comma list of controllers: registered names, residual:PATH.safetensors / "
+        "track:PATH.safetensors for a saved policy (dzarm train --task residual / track), or "
+        "MODULE:FACTORY for your own (a Controller class or callable in MODULE, importable from "
+        "the current folder, called as FACTORY(control_period=h)) (default: "
         f"{','.join(DEFAULT_CONTROLLERS)})",
     )
     ev.add_argument(

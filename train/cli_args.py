@@ -103,8 +103,9 @@ def scenario_list(text: str) -> list[str]:
 
 
 def controller_list(text: str) -> list[str]:
-    """Controller specs: registered names, or ``NAME:ARGUMENT`` (``residual:PATH.safetensors``)."""
-    from dzarm.controllers import parse_spec
+    """Controller specs: registered names, ``NAME:ARGUMENT`` (``residual:PATH.safetensors``) or
+    a user's ``MODULE:FACTORY`` (imported from the current folder, not yet called)."""
+    from dzarm.controllers import check_spec
 
     specs: list[str] = []
     for raw in text.split(","):
@@ -112,7 +113,7 @@ def controller_list(text: str) -> list[str]:
         if not spec:
             raise argparse.ArgumentTypeError(f"empty controller name in {text!r}")
         try:
-            parse_spec(spec)
+            check_spec(spec)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
         specs.append(spec)
