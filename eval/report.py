@@ -38,7 +38,7 @@ import numpy as np
 from dzarm.eval.files import write_text
 from dzarm.eval.harness import Evaluation
 from dzarm.eval.metrics import nan_to_none
-from dzarm.eval.score import HUNDRED, ZERO, ScoreRow, definition
+from dzarm.eval.score import HUNDRED, ZERO, ScoreRow, definition, table_scores
 
 SCHEMA_VERSION = 3
 EPISODE_KEYS = (
@@ -138,16 +138,27 @@ def format_table(
     markdown: bool = False,
     scores: Sequence[ScoreRow] | None = None,
     added: Collection[str] = (),
+    *,
+    score: bool = True,
 ) -> str:
     """Summary table, mean ± std over the seeds that did not diverge.
 
-    Columns: steady-state RMS error per link [mrad], with ``scores`` the score's error
-    (both links and every seed, diverged episodes at the cap) [mrad] and the score beside
-    them, RMS tip error [mm], RMS torque per link [N m], how many episodes the means average,
-    and how many diverged or lost tracking. A privileged controller is labelled so, and the
-    controllers in ``added`` (run only as the score's anchors) are labelled "anchor"; a note
-    under the table defines the score.
+    Columns: steady-state RMS error per link [mrad], the score's error (both links and every
+    seed, diverged episodes at the cap) [mrad] and the score beside them, RMS tip error [mm],
+    RMS torque per link [N m], how many episodes the means average, and how many diverged or
+    lost tracking. A privileged controller is labelled so, and the controllers in ``added``
+    (run only as the score's anchors) are labelled "anchor"; a note under the table defines
+    the score.
+
+    The score columns are there whenever the anchors (``case1`` and ``oracle``) ran on some
+    scenario: ``scores`` if given, else :func:`dzarm.eval.score.table_scores` of
+    ``evaluation``. A scenario where they did not both run shows "—" as its scores, and the
+    note says why. ``score=False`` leaves the score columns out.
     """
+    if not score:
+        scores = None
+    elif scores is None:
+        scores = table_scores(evaluation)
     with_score = scores is not None
     headers = [
         "scenario",
@@ -195,14 +206,16 @@ def format_table(
     table = _render(headers, rows, markdown)
     if not with_score:
         return table
-    undefined = any(not math.isfinite(r.score) for r in scores or ())
-    return table + "\n\n" + score_note(markdown, undefined)
+    undefined = any(not math.isfinite(r.score) and not r.unscored for r in scores or ())
+    unanchored = any(r.unscored for r in scores or ())
+    return table + "\n\n" + score_note(markdown, undefined, unanchored)
 
 
-def score_note(markdown: bool = False, undefined: bool = False) -> str:
+def score_note(markdown: bool = False, undefined: bool = False, unanchored: bool = False) -> str:
     """The note under the table: what the score is, and that the oracle is privileged.
 
-    With ``undefined``, it also says what a score of "—" means.
+    With ``undefined`` (the anchors do not order) or ``unanchored`` (they did not both run on
+    a scenario), it also says what a score of "—" means.
     """
     from dzarm.eval.score import DIVERGED_ERROR
 
@@ -215,6 +228,11 @@ def score_note(markdown: bool = False, undefined: bool = False) -> str:
     )
     if undefined:
         text += f" A score of — : the anchors do not order there (e_{HUNDRED} >= e_{ZERO})."
+    if unanchored:
+        text += (
+            f" A score of — : {ZERO} and {HUNDRED} did not both run on that scenario with the "
+            "same seeds (run them beside it)."
+        )
     return text if markdown else textwrap.fill(text, width=100, break_on_hyphens=False)
 
 

@@ -94,6 +94,7 @@ class ScoreRow:
         zero_error: ``case1``'s error on the scenario [rad].
         hundred_error: ``oracle``'s error on the scenario [rad].
         privileged: Whether the controller reads the truth (the oracle).
+        unscored: Why there is no score (the anchors did not run here), or "" if there is.
     """
 
     controller: str
@@ -105,6 +106,7 @@ class ScoreRow:
     zero_error: float
     hundred_error: float
     privileged: bool = False
+    unscored: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data; a NaN score is None (valid JSON)."""
@@ -130,37 +132,62 @@ def missing_anchors(controllers: Iterable[str]) -> list[str]:
     return [a for a in ANCHORS if a not in names]
 
 
-def score_rows(evaluation: Evaluation) -> list[ScoreRow]:
+def _anchor_errors(
+    evaluation: Evaluation, scenario: str
+) -> tuple[tuple[int, ...], float, float] | str:
+    """``(seeds, e_zero, e_hundred)`` of the anchors on ``scenario``, or why there are none."""
+    found = {}
+    for anchor in ANCHORS:
+        eps = evaluation.select(anchor, scenario)
+        if not eps:
+            return (
+                f"the score needs the anchors {ZERO} and {HUNDRED} on every scenario; "
+                f"{anchor!r} did not run on {scenario!r} (dzarm eval adds them)"
+            )
+        found[anchor] = (tuple(sorted(e.seed for e in eps)), scenario_error(eps)[0])
+    (zero_seeds, zero), (hundred_seeds, hundred) = found[ZERO], found[HUNDRED]
+    if zero_seeds != hundred_seeds:
+        return (
+            f"the anchors ran different seeds on {scenario!r} ({ZERO}: {list(zero_seeds)}, "
+            f"{HUNDRED}: {list(hundred_seeds)}): a score compares the same episodes"
+        )
+    return zero_seeds, zero, hundred
+
+
+def score_rows(evaluation: Evaluation, *, require_anchors: bool = True) -> list[ScoreRow]:
     """The score of every controller on every scenario of ``evaluation``, scenario-major.
 
+    With ``require_anchors`` False, a scenario where the anchors did not both run (or ran
+    other seeds than the controller) gets rows of NaN score and anchor errors, the reason in
+    :attr:`ScoreRow.unscored`, instead of an error.
+
     Raises:
-        ValueError: If an anchor is missing on a scenario, or ran other seeds there.
+        ValueError: With ``require_anchors``, if an anchor is missing on a scenario, or ran
+            other seeds there.
     """
     rows = []
     for scenario in evaluation.scenarios:
-        anchors = {}
-        for anchor in ANCHORS:
-            eps = evaluation.select(anchor, scenario)
-            if not eps:
-                raise ValueError(
-                    f"the score needs the anchors {ZERO} and {HUNDRED} on every scenario; "
-                    f"{anchor!r} did not run on {scenario!r} (dzarm eval adds them)"
-                )
-            anchors[anchor] = (sorted(e.seed for e in eps), scenario_error(eps)[0])
+        anchors = _anchor_errors(evaluation, scenario)
+        if isinstance(anchors, str) and require_anchors:
+            raise ValueError(anchors)
         for controller in evaluation.controllers:
             eps = evaluation.select(controller, scenario)
             if not eps:
                 continue
-            seeds = sorted(e.seed for e in eps)
-            for anchor, (anchor_seeds, _) in anchors.items():
-                if anchor_seeds != seeds:
-                    raise ValueError(
-                        f"{controller!r} ran seeds {seeds} on {scenario!r} but the anchor "
-                        f"{anchor!r} ran {anchor_seeds}: a score compares the same episodes"
-                    )
+            seeds = tuple(sorted(e.seed for e in eps))
+            unscored = anchors if isinstance(anchors, str) else ""
+            if not isinstance(anchors, str) and anchors[0] != seeds:
+                unscored = (
+                    f"{controller!r} ran seeds {list(seeds)} on {scenario!r} but the anchors "
+                    f"ran {list(anchors[0])}: a score compares the same episodes"
+                )
+                if require_anchors:
+                    raise ValueError(unscored)
             error, capped = scenario_error(eps)
-            zero, hundred = anchors[ZERO][1], anchors[HUNDRED][1]
-            score = normalised_score(error, zero, hundred)  # exactly 0 / 100 on the anchors
+            zero = hundred = score = math.nan
+            if not isinstance(anchors, str) and not unscored:
+                _, zero, hundred = anchors
+                score = normalised_score(error, zero, hundred)  # exactly 0 / 100 on the anchors
             rows.append(
                 ScoreRow(
                     controller,
@@ -172,9 +199,21 @@ def score_rows(evaluation: Evaluation) -> list[ScoreRow]:
                     zero,
                     hundred,
                     is_privileged(eps),
+                    unscored,
                 )
             )
     return rows
+
+
+def table_scores(evaluation: Evaluation) -> list[ScoreRow] | None:
+    """The scores a results table shows: None unless both anchors ran on some scenario.
+
+    Scenarios without both anchors (on the same seeds) get a NaN score (:func:`score_rows`
+    with ``require_anchors=False``).
+    """
+    if not any(isinstance(_anchor_errors(evaluation, s), tuple) for s in evaluation.scenarios):
+        return None
+    return score_rows(evaluation, require_anchors=False)
 
 
 def definition() -> dict[str, Any]:

@@ -144,7 +144,7 @@ def test_the_table_has_the_score_next_to_the_raw_errors(scored: Evaluation) -> N
     assert md[0].startswith("| scenario | controller | RMS e1 [mrad] | RMS e2 [mrad] | score e")
     assert any("| oracle (privileged) |" in line and "| 100.0 |" in line for line in md)
     assert any("| case1 |" in line and "| 0.0 |" in line for line in md)
-    assert "score" not in format_table(scored)  # without scores: the table of before
+    assert "score" not in format_table(scored, score=False)  # score=False: no score columns
 
 
 def test_results_json_has_the_score_and_keeps_added_anchors_apart(scored: Evaluation) -> None:
