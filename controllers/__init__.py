@@ -42,6 +42,7 @@ __all__ = [
     "HInfGains",
     "InverseGains",
     "Oracle",
+    "check_spec",
     "controller_names",
     "make_controller",
     "parse_spec",

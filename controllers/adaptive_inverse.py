@@ -241,6 +241,7 @@ class AdaptiveInverse(Controller):
         self._model[mask] = 0.0
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base law's torques (eqs. 26-31), pre-compensated by the adapted inverse."""
         if self.base.num_arms != self.num_arms:
             raise ValueError(
                 f"{self.name}: its base law was reset for {self.base.num_arms} "

@@ -138,6 +138,7 @@ class LawBank(Controller):
         self.beta_a[mask] = 0.0
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """Every member's torques in one fused call (:func:`bank_kernel`)."""
         out = np.empty((self.num_arms, 2))
         bank_kernel(
             obs,

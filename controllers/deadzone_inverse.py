@@ -110,6 +110,7 @@ class DeadZoneInverse(Controller):
         self.base.reset_arms(mask)
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base controller's torques, pre-compensated by the fixed inverse."""
         tau = self.base._act_checked(obs)  # obs was checked by this controller's act
         return pre_compensate(tau, self.b_r, self.b_l, self.smoothing)
 

@@ -378,6 +378,7 @@ class AdaptiveLaw(Controller):
         self.beta_a[mask] = 0.0
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The law's torques (eqs. 26-31); integrates the estimates over one period."""
         law_kernel(obs, NO_TRIG, self._p, self.e_beta, self.beta_a, self.control_period, self._tau)
         return self._tau.copy()
 

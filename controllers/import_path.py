@@ -82,7 +82,7 @@ def load_factory(spec: str) -> Factory:
         raise _bad(
             spec, f"{attribute} is a {type(target).__name__}, not a Controller class or callable"
         )
-    return target  # type: ignore[no-any-return]
+    return target
 
 
 def _check_signature(spec: str, factory: Factory, control_period: float) -> None:
@@ -113,8 +113,9 @@ def build(spec: str, control_period: float) -> Controller:
         controller = factory(control_period=control_period)
     except Exception as exc:
         raise _bad(
-            spec, f"{spec.partition(':')[2]}(control_period={control_period:g}) raised "
-            f"{type(exc).__name__}: {exc}"
+            spec,
+            f"{spec.partition(':')[2]}(control_period={control_period:g}) raised "
+            f"{type(exc).__name__}: {exc}",
         ) from None
     if not isinstance(controller, Controller):
         raise _bad(

@@ -163,6 +163,7 @@ class Oracle(Controller):
         self._told = np.ones(self.num_arms, dtype=bool)
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base law's torques through the exact inverse of each arm's true dead-zone."""
         if not self._told.all():
             missing = np.flatnonzero(~self._told)
             raise RuntimeError(

@@ -103,8 +103,11 @@ def scenario_list(text: str) -> list[str]:
 
 
 def controller_list(text: str) -> list[str]:
-    """Controller specs: registered names, ``NAME:ARGUMENT`` (``residual:PATH.safetensors``) or
-    a user's ``MODULE:FACTORY`` (imported from the current folder, not yet called)."""
+    """Controller specs: registered names, ``NAME:ARGUMENT`` or a user's ``MODULE:FACTORY``.
+
+    ``NAME:ARGUMENT`` as ``residual:PATH.safetensors``; ``MODULE:FACTORY`` is imported (the
+    current folder first) and its factory looked up, not called.
+    """
     from dzarm.controllers import check_spec
 
     specs: list[str] = []

@@ -307,6 +307,7 @@ class ResidualController(Controller):
         self._active[mask] = True
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base controller's torque plus the held residual (asks the policy when due)."""
         composer = self.composer
         assert composer is not None
         due = composer.due

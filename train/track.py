@@ -87,6 +87,7 @@ class TrackController(Controller):
         self._active[mask] = True
 
     def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The policy's held torque (asks the policy every ``hold`` steps)."""
         due = self._since_action % self.hold == 0
         ask = np.flatnonzero(due & self._active)
         if len(ask):
