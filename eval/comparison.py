@@ -236,8 +236,8 @@ def _report(
     from dzarm.eval.score import score_rows
 
     scores = score_rows(full) if score else None
-    table = format_table(full, scores=scores, added=added)
-    markdown = format_table(full, markdown=True, scores=scores, added=added)
+    table = format_table(full, scores=scores, added=added, score=score)
+    markdown = format_table(full, markdown=True, scores=scores, added=added, score=score)
     evaluation = full.only(c for c in full.controllers if c not in added)
     ratio = None
     if baseline is not None:
@@ -285,17 +285,15 @@ def _write(
     report.write_json(full, stage.path(json_out), scores, added)
     write_text(stage.path(out / "results.md"), markdown + "\n")
     if plots:
+        # The figures show what the table shows: the anchors run for the score too, the
+        # privileged oracle drawn as a reference (grey, dashed).
         formats, dpi = looks.figure_formats, looks.dpi or figures.DEFAULT_DPI
-        with progress(len(evaluation.scenarios) + 1, "figures", unit="scenario") as bar:
-            for scenario in evaluation.scenarios:
-                folder = out if len(evaluation.scenarios) == 1 else out / scenario
-                figures.paper_figures(
-                    evaluation, scenario, stage.path(folder), formats=formats, dpi=dpi
-                )
+        with progress(len(full.scenarios) + 1, "figures", unit="scenario") as bar:
+            for scenario in full.scenarios:
+                folder = out if len(full.scenarios) == 1 else out / scenario
+                figures.paper_figures(full, scenario, stage.path(folder), formats=formats, dpi=dpi)
                 bar.update(1)
-            figures.rms_chart(
-                evaluation, stage.path(out / "rms_errors.png"), formats=formats, dpi=dpi
-            )
+            figures.rms_chart(full, stage.path(out / "rms_errors.png"), formats=formats, dpi=dpi)
             bar.update(1)
     if rrd is not None:
         with progress(len(evaluation.episodes), "recording", unit="episode") as bar:

@@ -63,9 +63,12 @@ from dzarm.eval.figures_layout import (
     _row_label,
     _time_grid,
     envelope,
+    line_style,
     period_window,
+    privileged,
     row_limits,
     time_windows,
+    window_rms,
 )
 from dzarm.eval.files import atomic_path
 from dzarm.eval.harness import EpisodeResult, Evaluation
@@ -234,21 +237,33 @@ def draw_reference(target: Target, ep: EpisodeResult, windows: Sequence[Window])
 
 
 def draw_errors(
-    target: Target, episodes: Sequence[EpisodeResult], joint: int, windows: Sequence[Window]
+    target: Target,
+    episodes: Sequence[EpisodeResult],
+    joint: int,
+    windows: Sequence[Window],
+    *,
+    rms_of_window: bool = False,
 ) -> None:
-    """Figs. 4-5: the error angle e = θ − θd of link ``joint`` [mrad], one row per controller."""
+    """Figs. 4-5: the error angle e = θ − θd of link ``joint`` [mrad], one row per controller.
+
+    Each row's label gives the steady-state RMS error (t >= 2 s, as in the tables), or with
+    ``rms_of_window`` the RMS over the samples of the one plotted window (``fig_period_link2``).
+    """
     axes = _time_grid(target, len(episodes), windows)
     series = [1e3 * ep.error[:, joint] for ep in episodes]
     limits = row_limits([[s] for s in series])
     for i, (ep, y, (ylim, own)) in enumerate(zip(episodes, series, limits, strict=True)):
-        color = _color(ep.controller, i)
+        color, ls = _color(ep.controller, i), line_style(ep)
         for ax, window in zip(axes[i], windows, strict=True):
             ax.axhline(0.0, color="0.6", lw=0.5, zorder=1)
-            _draw_series(ax, ep.t, y, window, color=color, lw=0.7)
+            _draw_series(ax, ep.t, y, window, color=color, lw=0.7, ls=ls)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(f"$e_{joint + 1}$ [mrad]")
-        rms = _rms_text(1e3 * ep.metrics.rms_error[joint], "mrad", ep)
-        _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
+        steady = 1e3 * ep.metrics.rms_error[joint]  # t >= 2 s, as in the tables
+        value = window_rms(ep, y, windows[0]) if rms_of_window else steady
+        rms = _rms_text(value, "mrad", ep)
+        label = _name(ep) + rms + ("\n(own y-range)" if own else "")
+        _row_label(axes[i, -1], color, label, ls=ls)
 
 
 def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
@@ -262,7 +277,7 @@ def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     ref = _longest(episodes).reference_tip  # a diverged episode's reference stops early
     ylims = row_limits([[1e3 * ep.tip[:, 1]] for ep in episodes])
     own = [o for _, o in ylims]
-    titles = 2 * LINE_IN + 0.1  # name and RMS
+    titles = (2 + max(_name(ep).count("\n") for ep in episodes)) * LINE_IN + 0.1  # name, RMS
     # An upper panel carries x ticks when axes are not shared, or when nothing is below it.
     below = XAXIS_IN if any(own) or n % cols else 0.0
     axes = _grid(
@@ -279,7 +294,7 @@ def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
     for i, ep in enumerate(episodes):
         ax, color = axes.flat[i], _color(ep.controller, i)
         ax.plot(ref[:, 0], 1e3 * ref[:, 1], color="k", lw=1.0, zorder=1)
-        ax.plot(ep.tip[:, 0], 1e3 * ep.tip[:, 1], color=color, lw=0.6)
+        ax.plot(ep.tip[:, 0], 1e3 * ep.tip[:, 1], color=color, lw=0.6, ls=line_style(ep))
         rms = _rms_text(1e3 * ep.metrics.rms_tip_error, "mm", ep)
         ax.set_title(_name(ep) + rms + (" (own axes)" if own[i] else ""), color=color)
         ax.set(xlim=xlims[i][0], ylim=ylims[i][0])
@@ -308,16 +323,17 @@ def draw_torques(
     bands = [(ep.truth.deadzone.b_l[joint], ep.truth.deadzone.b_r[joint]) for ep in episodes]
     limits = row_limits([[ep.torque[:, joint]] for ep in episodes], bands)
     for i, (ep, (ylim, own)) in enumerate(zip(episodes, limits, strict=True)):
-        color = _color(ep.controller, i)
+        color, ls = _color(ep.controller, i), line_style(ep)
         for ax, window in zip(axes[i], windows, strict=True):
             ax.axhspan(*bands[i], color="0.87", lw=0, zorder=0)
             for edge in bands[i]:  # the band's edges stay visible over a dense trace
                 ax.axhline(edge, color="0.45", ls="--", lw=0.5, zorder=3)
-            _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6)
+            _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6, ls=ls)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(rf"$\tau_{joint + 1}$ [N m]")
         rms = _rms_text(ep.metrics.rms_torque[joint], "N m", ep)
-        _row_label(axes[i, -1], color, _name(ep) + rms + ("\n(own y-range)" if own else ""))
+        label = _name(ep) + rms + ("\n(own y-range)" if own else "")
+        _row_label(axes[i, -1], color, label, ls=ls)
     lo, hi = bands[0]
     same = all(b == bands[0] for b in bands)
     text = f"true dead band [{lo:.3g}, {hi:.3g}] N m" if same else "true dead band of each plant"
@@ -388,9 +404,9 @@ def _plots(
     plots.append(
         _Plot(
             "fig_period_link2",
-            "Error angle of link 2 over the last reference period",
+            "Error angle of link 2 over the last reference period (RMS over that period)",
             _rows_height(n),
-            lambda f: draw_errors(f, episodes, 1, [period_window(episodes)]),
+            lambda f: draw_errors(f, episodes, 1, [period_window(episodes)], rms_of_window=True),
         )
     )
     adaptive = [ep for ep in episodes if ep.estimates]
@@ -529,6 +545,7 @@ def rms_figure(evaluation: Evaluation) -> Figure:
 
     summary = {(r["controller"], r["scenario"]): r for r in evaluation.summary()}
     controllers, scenarios = evaluation.controllers, evaluation.scenarios
+    refs = {ep.controller for ep in evaluation.episodes if privileged(ep)}
     width = 0.8 / len(controllers)
     x = np.arange(len(scenarios))
     fig, axes = plt.subplots(
@@ -552,9 +569,11 @@ def rms_figure(evaluation: Evaluation) -> Figure:
                 np.nan_to_num(means),
                 width,
                 yerr=stds,
-                label=c,
+                label=c + (" (privileged)" if c in refs else ""),
                 color=_color(c, i),
                 error_kw={"lw": 0.6},
+                hatch="///" if c in refs else None,  # the reference, not a competitor
+                edgecolor="white" if c in refs else None,
             )
             for p, d in zip(pos, diverged, strict=True):
                 if d:  # x in data units, y in axes fraction: just above the x axis

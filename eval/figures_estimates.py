@@ -22,6 +22,7 @@ from dzarm.eval.figures_layout import (
     _grid,
     _legend_below,
     _name,
+    line_style,
     row_limits,
 )
 from dzarm.eval.harness import EpisodeResult
@@ -186,7 +187,7 @@ def draw_estimates(target: Target, episodes: Sequence[EpisodeResult]) -> None:
             if key == "beta_a" and interval is not None:
                 for value in (interval[0][k], interval[1][k]):
                     ax.axhline(value, color="k", ls="--", lw=0.7, zorder=3, gid="projection-bound")
-            ax.plot(ep.t, v, color=color, lw=0.9, zorder=2)
+            ax.plot(ep.t, v, color=color, lw=0.9, zorder=2, ls=line_style(ep))
         axes[i, 0].set_ylabel(_estimate_label(key, k))
     for j, ep in enumerate(cols):
         axes[0, j].set_xlim(0.0, end)

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure, SubFigure
 from matplotlib.lines import Line2D
 
 from dzarm.eval.harness import EpisodeResult
-from dzarm.eval.palette import mpl_color
+from dzarm.eval.palette import PRIVILEGED_LINESTYLE, mpl_color
 
 Target = Figure | SubFigure
 """What a figure is drawn into: a figure of its own, or a cell of the overview."""
@@ -40,6 +40,16 @@ WIDTH = 7.0
 
 def _color(name: str, i: int) -> tuple[float, float, float]:
     return mpl_color(name, i)
+
+
+def privileged(ep: EpisodeResult) -> bool:
+    """Whether the episode's controller read the true plant (the ``oracle`` reference)."""
+    return bool(ep.controller_info.get("privileged", False))
+
+
+def line_style(ep: EpisodeResult) -> str:
+    """Dashed for a privileged controller (a reference, not a competitor), else solid."""
+    return PRIVILEGED_LINESTYLE if privileged(ep) else "-"
 
 
 # --- time axes: whole episode, or zoom windows beside an envelope ---------------------------
@@ -237,7 +247,7 @@ def row_limits(
     ]
 
 
-def _row_label(ax: Axes, color: Any, text: str, **style: Any) -> None:
+def _row_label(ax: Axes, color: Any, text: str, **style: Any) -> None:  # style: e.g. ls
     """The row's legend, at the right of its last axes: a line sample and the text."""
     handle = Line2D([], [], color=color, lw=1.5, **style)
     ax.legend(
@@ -255,10 +265,25 @@ def _longest(episodes: Sequence[EpisodeResult]) -> EpisodeResult:
     return max(episodes, key=lambda ep: ep.t.size)
 
 
+NAME_CHARACTERS = 20
+"""A longer controller name (``my_ctrl:ComputedTorque``) is broken after its ``:`` to fit the
+1.38 in of the row labels at 7 pt."""
+
+
 def _name(ep: EpisodeResult) -> str:
+    name = ep.controller
+    if len(name) > NAME_CHARACTERS and ":" in name:
+        name = name.replace(":", ":\n", 1)
+    name += " (privileged)" if privileged(ep) else ""
     if ep.metrics.diverged and ep.metrics.diverged_at is not None:
-        return f"{ep.controller}\ndiverged at {ep.metrics.diverged_at:.2f} s"
-    return ep.controller
+        return f"{name}\ndiverged at {ep.metrics.diverged_at:.2f} s"
+    return name
+
+
+def window_rms(ep: EpisodeResult, y: np.ndarray, window: Window) -> float:
+    """RMS of the per-sample series ``y`` over the samples with start <= t < stop (NaN if none)."""
+    a, b = np.searchsorted(ep.t, [window.start, window.stop], side="left")
+    return float(np.sqrt(np.mean(np.square(y[a:b])))) if b > a else math.nan
 
 
 def _rms_text(value: float, unit: str, ep: EpisodeResult) -> str:

@@ -1,4 +1,8 @@
-"""One colour per controller, shared by the figures and the Rerun recordings (tab10 colours)."""
+"""One colour per controller, shared by the figures and the Rerun recordings (tab10 colours).
+
+A privileged controller (``oracle``, which reads the true dead-zone) is a reference, not a
+competitor: grey, and dashed in the figures (:data:`PRIVILEGED_LINESTYLE`).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,10 @@ PALETTE: dict[str, RGB] = {
     "case1+v": (255, 127, 14),  # tab:orange
     "hinf+dzi": (148, 103, 189),  # tab:purple
     "residual": (140, 86, 75),  # tab:brown
+    "oracle": (96, 96, 96),  # dark grey, drawn dashed: the privileged reference
 }
+PRIVILEGED_LINESTYLE = "--"
+"""The figures' line style of a privileged controller (others are solid)."""
 FALLBACK: tuple[RGB, ...] = ((23, 190, 207), (188, 189, 34), (227, 119, 194), (127, 127, 127))
 """For other controllers, by their position in the run: tab:cyan, olive, pink, gray."""
 
