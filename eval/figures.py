@@ -67,6 +67,7 @@ from dzarm.eval.figures_layout import (
     period_window,
     privileged,
     row_limits,
+    row_text,
     time_windows,
     window_rms,
 )
@@ -261,9 +262,7 @@ def draw_errors(
         axes[i, 0].set_ylabel(f"$e_{joint + 1}$ [mrad]")
         steady = 1e3 * ep.metrics.rms_error[joint]  # t >= 2 s, as in the tables
         value = window_rms(ep, y, windows[0]) if rms_of_window else steady
-        rms = _rms_text(value, "mrad", ep)
-        label = _name(ep) + rms + ("\n(own y-range)" if own else "")
-        _row_label(axes[i, -1], color, label, ls=ls)
+        _row_label(axes[i, -1], color, row_text(ep, value, "mrad", own), ls=ls)
 
 
 def draw_tip(target: Target, episodes: Sequence[EpisodeResult]) -> None:
@@ -331,9 +330,8 @@ def draw_torques(
             _draw_series(ax, ep.t, ep.torque[:, joint], window, color=color, lw=0.6, ls=ls)
             ax.set_ylim(*ylim)
         axes[i, 0].set_ylabel(rf"$\tau_{joint + 1}$ [N m]")
-        rms = _rms_text(ep.metrics.rms_torque[joint], "N m", ep)
-        label = _name(ep) + rms + ("\n(own y-range)" if own else "")
-        _row_label(axes[i, -1], color, label, ls=ls)
+        text = row_text(ep, ep.metrics.rms_torque[joint], "N m", own)
+        _row_label(axes[i, -1], color, text, ls=ls)
     lo, hi = bands[0]
     same = all(b == bands[0] for b in bands)
     text = f"true dead band [{lo:.3g}, {hi:.3g}] N m" if same else "true dead band of each plant"

@@ -286,6 +286,11 @@ def window_rms(ep: EpisodeResult, y: np.ndarray, window: Window) -> float:
     return float(np.sqrt(np.mean(np.square(y[a:b])))) if b > a else math.nan
 
 
+def row_text(ep: EpisodeResult, value: float, unit: str, own: bool) -> str:
+    """A row's label: the controller, its RMS ``value`` [``unit``], and an own y-range if so."""
+    return _name(ep) + _rms_text(value, unit, ep) + ("\n(own y-range)" if own else "")
+
+
 def _rms_text(value: float, unit: str, ep: EpisodeResult) -> str:
     """The RMS value for a row label; nothing if undefined or diverged (as in the tables)."""
     if ep.metrics.diverged or not math.isfinite(value):
