@@ -253,6 +253,7 @@ def _record_estimates(group: Group, k: int) -> None:
 
 
 def _check_distinct(controllers: Sequence[ControllerSpec]) -> None:
+    """One object per entry, and one name per controller (results are selected by name)."""
     seen: set[int] = set()
     for spec in controllers:
         if isinstance(spec, Controller):
@@ -262,6 +263,13 @@ def _check_distinct(controllers: Sequence[ControllerSpec]) -> None:
                     "holds the state of its own arms, so pass one object per entry"
                 )
             seen.add(id(spec))
+    names = [controller_name(spec) for spec in controllers]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(
+            f"two controllers are named {twice[0]!r}: tables and figures tell them apart by "
+            "name, so give each its own (set its name attribute)"
+        )
 
 
 class Runners:

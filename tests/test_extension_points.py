@@ -361,3 +361,11 @@ def test_dzarm_eval_draws_the_anchors_it_adds(
     out = tmp_path / "run"
     assert main(["eval", "--controllers", "hinf-proj", "--out", str(out), "--no-rerun"]) == 0
     assert drawn == [["hinf-proj", "case1", "oracle"]] * 2  # as the table lists them
+
+
+def test_two_controllers_of_one_name_are_refused() -> None:
+    with pytest.raises(ValueError, match="two controllers are named 'PD'"):
+        evaluate([PD(), PD(kp=400.0)], [SHORT], [0])
+    other = PD(kp=400.0)
+    other.name = "soft PD"
+    assert evaluate([PD(), other], [SHORT], [0]).controllers == ["PD", "soft PD"]
