@@ -33,7 +33,7 @@ from dzarm.controllers.base import Controller
 
 _DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
-Factory = Callable[..., Any]
+UserFactory = Callable[..., Any]
 
 
 def _bad(spec: str, reason: str) -> ValueError:
@@ -62,7 +62,7 @@ def _import(spec: str, module: str) -> Any:
             sys.path.remove(cwd)
 
 
-def load_factory(spec: str) -> Factory:
+def load_factory(spec: str) -> UserFactory:
     """The callable named by ``spec`` (``MODULE:FACTORY``), imported but not called.
 
     Raises:
@@ -85,7 +85,7 @@ def load_factory(spec: str) -> Factory:
     return target
 
 
-def _check_signature(spec: str, factory: Factory, control_period: float) -> None:
+def _check_signature(spec: str, factory: UserFactory, control_period: float) -> None:
     try:
         signature = inspect.signature(factory)
     except (TypeError, ValueError):  # a builtin without a signature: the call will tell

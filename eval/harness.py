@@ -1,7 +1,8 @@
 """The evaluation harness: run controllers on scenarios x seeds and return plain arrays.
 
 Every controller goes through the same path: an object with an SB3-style
-``predict(obs, state, episode_start, deterministic)``. Registered names are built with
+``predict(obs, state, episode_start, deterministic)``. Registered names, and a user's
+``MODULE:FACTORY`` (:mod:`dzarm.controllers.import_path`), are built with
 :func:`dzarm.controllers.make_controller` at the env's control period. The harness is the one place
 where the env's truth and the controller meet, and only here: for the metrics (true errors),
 and for the controllers that declare themselves ``privileged`` (the ``oracle`` anchor), which
@@ -378,7 +379,8 @@ def run_batch(
     per-scenario path; :func:`evaluate` runs many scenarios in one batch, with the same numbers.
 
     Args:
-        controllers: Registered names, controller objects or SB3-style policies.
+        controllers: Registered names or ``MODULE:FACTORY`` specs, controller objects, or
+            SB3-style policies.
         scenario: Scenario name or object.
         seeds: Reset seeds, the same for every controller.
         control_period: Overrides the scenario's control period [s].
@@ -461,7 +463,8 @@ def evaluate(
     seed.
 
     Args:
-        controllers: Registered names, controller objects or SB3-style policies.
+        controllers: Registered names or ``MODULE:FACTORY`` specs, controller objects, or
+            SB3-style policies.
         scenarios: Scenario names or objects.
         seeds: Reset seeds.
         control_period: Overrides every scenario's control period [s].
