@@ -109,7 +109,8 @@ class DeadZoneInverse(Controller):
         """Reset the base controller's arms in ``mask``."""
         self.base.reset_arms(mask)
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base controller's torques, pre-compensated by the fixed inverse."""
         tau = self.base._act_checked(obs)  # obs was checked by this controller's act
         return pre_compensate(tau, self.b_r, self.b_l, self.smoothing)
 
