@@ -167,7 +167,7 @@ class ResidualComposer:
     Args:
         config: Residual settings.
         num_arms: Batch size.
-        control_period: Control period [s] (``dt``: its deprecated name).
+        dt: Control period [s].
         torque_limit: Saturation per joint [N m].
     """
 
