@@ -21,7 +21,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -qq --upgrade pip
 	@echo "== 2/4 the project and its dev tools, torch's CPU build by constraints.txt (~1.5 min here, more where the wheels download)"
 	$(BIN)/python -m pip install --progress-bar off -c constraints.txt -e ".[dev]" \
-		| grep --line-buffered -v -e '^Requirement already satisfied' -e '^  Using cached' -e '^  Downloading'
+		| { grep --line-buffered -v -e '^Requirement already satisfied' -e '^  Using cached' \
+			-e '^  Downloading' || true; }
 	@echo "== 3/4 check that torch is the CPU build"
 	@$(BIN)/python -c "import torch; assert not torch.version.cuda, 'CUDA torch installed'; print('torch', torch.__version__)"
 	@echo "== 4/4 compile the numba kernels into numba's cache (~25 s here), so that the first run does not"

@@ -32,6 +32,10 @@ theme:
         icon: material/weather-sunny
         name: Light mode
 
+# Sphinx roles in the docstrings become cross-references (scripts/mkdocs_hooks.py).
+hooks:
+  - scripts/mkdocs_hooks.py
+
 plugins:
   - search
   - mkdocstrings:
@@ -47,7 +51,8 @@ plugins:
             show_signature_annotations: true
             separate_signature: true
             members_order: source
-            filters: ["!^_"]
+            # Private names stay out, but for `_act`, the method a controller implements.
+            filters: ["!^_", "^_act$"]
             heading_level: 2
 
 markdown_extensions:
