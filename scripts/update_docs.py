@@ -108,6 +108,32 @@ MAIN_IDS = ("dzarm/DeadZoneArm-v1", "dzarm/DeadZoneArmTrack-v0", "dzarm/Residual
 """The ids described one by one; the per-scenario ids of the arm are listed after them."""
 
 
+def action_scales() -> str:
+    """What an action of each main id means, from the constants that scale it."""
+    from dzarm.envs.episode_batch import DEFAULT_HOLD
+    from dzarm.envs.params import DEFAULT_CONTROL_PERIOD
+    from dzarm.envs.task import TASK_TORQUE_LIMIT
+    from dzarm.train.residual import ResidualConfig
+
+    hold_ms = DEFAULT_HOLD * DEFAULT_CONTROL_PERIOD * 1e3
+    period_ms = DEFAULT_CONTROL_PERIOD * 1e3
+    track = "/".join(f"{v:g}" for v in TASK_TORQUE_LIMIT)
+    alpha = "/".join(f"{v:g}" for v in ResidualConfig(base="hinf-proj").alpha)
+    return "\n".join(
+        [
+            "| id | an action is | held for |",
+            "|---|---|---|",
+            f"| `{MAIN_IDS[0]}` | the commanded torque per joint [N m], within the scenario's "
+            f"torque limit | one control step ({period_ms:g} ms) |",
+            f"| `{MAIN_IDS[1]}` | a fraction of the task's torque {track} N m (joint 1/2), "
+            f"clipped to [-1, 1] | {DEFAULT_HOLD} control steps ({hold_ms:g} ms) |",
+            f"| `{MAIN_IDS[2]}` | a residual torque added to the base controller's, as a fraction "
+            f"of `alpha` = {alpha} N m (the default), clipped to [-1, 1] "
+            f"| `hold` = {DEFAULT_HOLD} control steps ({hold_ms:g} ms) by default |",
+        ]
+    )
+
+
 def info_keys() -> str:
     """Which info keys each main id reports after ``reset`` and ``step``, and what they hold."""
     import gymnasium as gym
@@ -230,6 +256,7 @@ def cli_reference() -> str:
 BLOCKS: dict[str, dict[str, Callable[[], str]]] = {
     "reference/envs.md": {
         "env-ids": env_ids,
+        "action-scales": action_scales,
         "observation-layout": observation_layout,
         "info-keys": info_keys,
     },
