@@ -8,7 +8,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint install speed bench clean docs screenshot links
+.PHONY: run test lint install speed bench clean docs docs-serve screenshot links
 
 # The install ends by compiling the numba kernels into numba's cache (dzarm.eval.warmup, ~20 s
 # of CPU), so that the first `make run` does not.
@@ -58,6 +58,10 @@ test: lint docs
 # cannot read) fails the build (mkdocs.yml). About 5 s.
 docs: $(STAMP) links
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+
+# The site served with live reload on http://127.0.0.1:8000 while writing pages.
+docs-serve: $(STAMP) links
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
 
 # The home page and one tutorial rendered by headless Chromium (Debian's `chromium`, installed
 # when missing: root only) from the built site, served on localhost; PNGs in build/screenshots.

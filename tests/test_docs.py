@@ -23,7 +23,11 @@ FENCE = re.compile(r"^```python\n(.*?)^```", flags=re.S | re.M)
 
 
 def code_pages() -> list[Path]:
-    """The pages whose ```python blocks are a program to run: getting started, tutorials."""
+    """The pages whose ```python blocks are a program to run: getting started, tutorials.
+
+    Only blocks fenced exactly ```python run (in page order, as one program); show output or
+    code that is not meant to run as ```text or ```pycon.
+    """
     pages = [DOCS / "getting-started.md", *sorted((DOCS / "tutorials").glob("*.md"))]
     return [page for page in pages if FENCE.search(page.read_text())]
 
@@ -106,3 +110,20 @@ def test_relative_links_resolve(page: Path) -> None:
 def test_the_link_check_sees_a_broken_link(tmp_path: Path) -> None:
     (tmp_path / "a.md").write_text("# Title\n\n[ok](a.md#title) [bad](b.md) [gone](#nowhere)\n")
     assert [b.split(":")[0] for b in broken_links(tmp_path / "a.md")] == ["b.md", "#nowhere"]
+
+
+def test_citation_file_is_valid_cff() -> None:
+    """CITATION.cff parses as YAML with the keys CFF 1.2.0 requires, the paper among its
+    references by its title, and the package's version."""
+    import tomllib
+
+    import yaml
+
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    assert cff["cff-version"] == "1.2.0"
+    assert {"message", "title", "authors"} <= set(cff)
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert cff["version"] == project["version"], "bump CITATION.cff's version with pyproject's"
+    (paper,) = cff["references"]
+    assert paper["title"].startswith("An adaptive H∞ control for robotic manipulator")
+    assert {"type", "authors"} <= set(paper)
