@@ -212,6 +212,20 @@ def _cell(text: str) -> str:
     return " ".join(text.split()).replace("|", "\\|")
 
 
+def _argument_rows(subparser: Any) -> list[str]:
+    """One table row per argument: its flags and its help (which states its default)."""
+    import argparse
+
+    formatter = subparser._get_formatter()
+    rows = []
+    for action in subparser._actions:
+        if isinstance(action, argparse._HelpAction) or action.help == argparse.SUPPRESS:
+            continue
+        text = formatter._expand_help(action) if action.help else ""
+        rows.append(f"| {_flags(action)} | {_cell(text)} |")
+    return rows
+
+
 def cli_reference() -> str:
     """One section per ``dzarm`` subcommand: its description and a table of its arguments."""
     import argparse
@@ -222,33 +236,16 @@ def cli_reference() -> str:
     parser = build_parser()
     (sub,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {choice.dest: choice.help for choice in sub._choices_actions}
-    aliases: dict[int, list[str]] = {}
-    for name, subparser in sub.choices.items():
-        aliases.setdefault(id(subparser), []).append(name)
+    tables: dict[tuple[str, ...], str] = {}  # a subcommand with another's arguments points at it
     sections = []
     for name, subparser in sub.choices.items():
-        if aliases[id(subparser)][0] != name:
-            continue
-        formatter = subparser._get_formatter()
-        lines = [f"### `dzarm {name}`", ""]
-        other = aliases[id(subparser)][1:]
-        if other:
-            lines += [f"Also `dzarm {' '.join(other)}`.", ""]
-        lines += [_cell(subparser.description or helps.get(name) or ""), ""]
-        lines += ["| argument | default | what it does |", "|---|---|---|"]
-        for action in subparser._actions:
-            if isinstance(action, argparse._HelpAction) or action.help == argparse.SUPPRESS:
-                continue
-            default = action.default
-            if isinstance(default, list | tuple):
-                default = ",".join(map(str, default))
-            shown = (
-                "—"
-                if default in (None, argparse.SUPPRESS, False) or action.nargs == 0
-                else f"`{default}`"
-            )
-            text = formatter._expand_help(action) if action.help else ""
-            lines.append(f"| {_flags(action)} | {_cell(shown)} | {_cell(text)} |")
+        rows = _argument_rows(subparser)
+        lines = [f"### `dzarm {name}`", "", _cell(subparser.description or helps[name]), ""]
+        if tuple(rows) in tables:
+            lines.append(f"The arguments of `dzarm {tables[tuple(rows)]}`.")
+        else:
+            tables[tuple(rows)] = name
+            lines += ["| argument | what it does |", "|---|---|", *rows]
         sections.append("\n".join(lines))
     return "\n\n".join(sections)
 
