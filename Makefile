@@ -1,5 +1,6 @@
-# Two entry points: `make run` (the main job) and `make test` (lint, types, tests).
+# Two entry points: `make run` (the main job) and `make test` (lint, types, the docs site, tests).
 # Both create .venv and install the project with the CPU build of torch (constraints.txt).
+
 # bash with pipefail: a recipe whose output goes through a filter still fails when its command does.
 SHELL := /bin/bash
 .SHELLFLAGS := -o pipefail -c
