@@ -105,9 +105,13 @@ nav:
       - Your policy: tutorials/your-policy.md
       - A residual on an analytic law: tutorials/residual.md
       - Recordings in Rerun: tutorials/recordings.md
-  - Benchmark: protocol.md
+  - Benchmark:
+      - The protocol: protocol.md
+      - Sweeps: sweep.md
   - Model:
       - The model: model.md
+      - The environment: environment.md
+      - Controllers: controllers.md
       - The adaptive inverse: adaptive-inverse.md
       - Robust adaptation: robust-adaptation.md
       - Tuning: tuning.md
@@ -125,5 +129,7 @@ nav:
       - Inputs and outputs: inputs-and-outputs.md
       - Reproducibility: reproducibility.md
       - Architecture: architecture.md
-  - Performance: speed.md
+  - Performance:
+      - Performance: performance.md
+      - Simulator speed: speed.md
   - Changelog: changelog.md
