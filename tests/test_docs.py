@@ -124,6 +124,8 @@ def test_citation_file_is_valid_cff() -> None:
     assert {"message", "title", "authors"} <= set(cff)
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert cff["version"] == project["version"], "bump CITATION.cff's version with pyproject's"
+    readme = (ROOT / "README.md").read_text()
+    assert cff["title"] in " ".join(readme.split()), "the README cites the software by its title"
     (paper,) = cff["references"]
     assert paper["title"].startswith("An adaptive H∞ control for robotic manipulator")
     assert {"type", "authors"} <= set(paper)
