@@ -51,8 +51,7 @@ plugins:
             show_signature_annotations: true
             separate_signature: true
             members_order: source
-            # Private names stay out, but for `_act`, the method a controller implements.
-            filters: ["!^_", "^_act$"]
+            filters: ["!^_"]
             heading_level: 2
 
 markdown_extensions:

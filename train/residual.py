@@ -306,7 +306,8 @@ class ResidualController(Controller):
         self.composer.reset(mask)
         self._active[mask] = True
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The base controller's torque plus the held residual (asks the policy when due)."""
         composer = self.composer
         assert composer is not None
         due = composer.due

@@ -86,7 +86,8 @@ class TrackController(Controller):
         self._since_action[mask] = 0
         self._active[mask] = True
 
-    def _act(self, obs: FloatArray) -> FloatArray:
+    def compute_torque(self, obs: FloatArray) -> FloatArray:
+        """The policy's held torque (asks the policy every ``hold`` steps)."""
         due = self._since_action % self.hold == 0
         ask = np.flatnonzero(due & self._active)
         if len(ask):
