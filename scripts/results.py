@@ -7,7 +7,7 @@
 Each result is one documented ``dzarm eval`` command. Its full output (results.json,
 results.md, every figure) goes to ``results/site/<name>/``, which git ignores; the tables and
 the figures the pages show are then copied into ``docs/<name>/``, so ``docs/`` holds only what
-the site needs. ``scripts/update_readme.py`` then pastes the tables into the pages.
+the site needs. ``scripts/update_docs.py`` then pastes the tables into the pages.
 
 The RL benchmark (``dzarm benchmark --out docs/benchmark``) and the sweep reports
 (``dzarm sweep report``) need trained cells, hours of CPU: their pages give their commands.
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"these committed tables differ from a fresh run: {', '.join(stale)}")
         return 1
     if not args.check:
-        print("now run: python scripts/update_readme.py")
+        print("now run: python scripts/update_docs.py")
     return 0
 
 

@@ -198,7 +198,7 @@ def test_the_paper_table_is_what_the_documented_command_prints(tmp_path) -> None
     assert fresh == committed, (
         "this code prints other numbers than docs/paper/results.md, which holds on any CPU "
         "(docs/reproducibility.md): find which change moved them; only if it is meant to, "
-        "regenerate with `python scripts/results.py` and `python scripts/update_readme.py`. "
+        "regenerate with `python scripts/results.py` and `python scripts/update_docs.py`. "
         f"Rows that differ: {changed}"
     )
 

@@ -40,8 +40,16 @@ def test_getting_started_has_code() -> None:
 def test_the_pages_code_runs_as_written(page: Path, tmp_path: Path) -> None:
     """The page's python blocks, in order, as one program in a folder with no checkout."""
     code = "\n".join(FENCE.findall(page.read_text()))
+    # Rerun writes its settings under XDG folders: a fresh pair per page, and CI=1.
+    env = {**os.environ, "CI": "1"}
+    env |= {k: str(tmp_path / k.lower()) for k in ("XDG_CONFIG_HOME", "XDG_DATA_HOME")}
     proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert proc.returncode == 0, f"{page.name} failed:\n{proc.stderr[-3000:]}"
 

@@ -1,5 +1,5 @@
 """The README: its snippets run as written from a folder with no checkout, it stays a front
-door (at most 200 lines, no lab notes), and its generated blocks and the pages' are current."""
+door (at most 200 lines), and its claims follow the paper table."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def test_the_readme_is_a_front_door() -> None:
 
 def _update_script() -> ModuleType:
     spec = importlib.util.spec_from_file_location(
-        "update_readme", ROOT / "scripts" / "update_readme.py"
+        "update_docs", ROOT / "scripts" / "update_docs.py"
     )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -54,17 +54,9 @@ def _update_script() -> ModuleType:
     return module
 
 
-def test_generated_blocks_are_up_to_date() -> None:
-    """The README's and the pages' tables equal what scripts/update_readme.py makes of their
-    sources (docs/paper, docs/test-set, docs/speed.md, docs/benchmark)."""
-    module = _update_script()
-    for path in module.blocks():
-        text = path.read_text()
-        assert module.render(path, text) == text, f"{path.name}: run scripts/update_readme.py"
-
-
-def test_the_claims_follow_the_paper_table(tmp_path: Path) -> None:
-    """The claims block is computed from the table: another table gives other ratios."""
+def test_the_claims_follow_the_paper_table() -> None:
+    """The claims block is computed from the table: another table gives other ratios. (That the
+    README's block is current is tests/test_docs.py's check of every generated block.)"""
     module = _update_script()
     table = (ROOT / "docs/paper/results.md").read_text()
     claims = module.claims(table)
@@ -73,7 +65,7 @@ def test_the_claims_follow_the_paper_table(tmp_path: Path) -> None:
     assert doubled != table and "6.1× lower" in module.claims(doubled)
 
 
-def test_a_page_without_its_markers_is_an_error() -> None:
+def test_a_table_loses_the_score_note_and_links_its_definition() -> None:
     module = _update_script()
-    with pytest.raises(ValueError, match="claims:start"):
-        module.replace_block("no markers here", "claims", "x")
+    table = module.results_table((ROOT / "docs/paper/results.md").read_text())
+    assert "score = 100 (ln" not in table and module.SCORE_ANCHOR in table

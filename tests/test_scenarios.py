@@ -297,17 +297,6 @@ def test_the_table_parser() -> None:
         _table_scenario_names(f"{START}\n| h |\n|---|\n| paper |\n{END}")
 
 
-def test_the_scenario_page_holds_the_generated_table() -> None:
-    """The page embeds `scenario_table()` between markers; regenerate it when scenarios change."""
-    from dzarm.envs.scenarios import scenario_table
-
-    text = SCENARIO_PAGE.read_text(encoding="utf-8")
-    block = text.split(START, 1)[1].split(END, 1)[0]
-    assert block.strip() == scenario_table().strip(), (
-        f"{SCENARIO_PAGE.name} is stale; run: python scripts/update_docs.py"
-    )
-
-
 def test_register_scenario_adds_a_user_scenario_by_name() -> None:
     from dzarm.envs import SCENARIOS, get_scenario, register_scenario
 
