@@ -73,7 +73,7 @@ SCREENSHOT_PORT ?= 8765
 screenshot: docs
 	@command -v chromium >/dev/null || { echo "installing Debian's chromium (about 1 min)"; \
 		apt-get update -qq && apt-get install -y -qq chromium >/dev/null; }
-	@mkdir -p $(SCREENSHOTS)
+	@rm -rf $(SCREENSHOTS) && mkdir -p $(SCREENSHOTS)
 	@$(BIN)/python -m http.server $(SCREENSHOT_PORT) --bind 127.0.0.1 -d build/site \
 		>/dev/null 2>&1 & server=$$!; trap "kill $$server" EXIT; sleep 1; \
 	for page in $(SCREENSHOT_PAGES); do \
@@ -85,6 +85,7 @@ screenshot: docs
 			--window-size=1280,1600 --screenshot=$$out $$url 2>/dev/null; \
 		rm -rf $$profile; test -s $$out && echo "$$out <- $$url"; \
 	done
+	$(BIN)/python scripts/check_screenshots.py $(foreach p,$(SCREENSHOT_PAGES),$(SCREENSHOTS)/$(subst /,-,$(p)).png)
 
 # The single-env comparison of `dzarm speed` alone (against Acrobot-v1).
 speed: $(STAMP)
