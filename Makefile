@@ -82,7 +82,7 @@ screenshot: docs
 		timeout 120 chromium --headless --no-sandbox --disable-gpu --disable-quic \
 			--no-first-run --disable-background-networking --disable-component-update \
 			--disable-sync --hide-scrollbars --user-data-dir=$$profile \
-			--window-size=1280,1600 --screenshot=$$out $$url 2>/dev/null; \
+			--window-size=1280,1100 --screenshot=$$out $$url 2>/dev/null; \
 		rm -rf $$profile; test -s $$out && echo "$$out <- $$url"; \
 	done
 	$(BIN)/python scripts/check_screenshots.py $(foreach p,$(SCREENSHOT_PAGES),$(SCREENSHOTS)/$(subst /,-,$(p)).png)
