@@ -163,7 +163,7 @@ def test_converted_policy_acts_like_the_sb3_original_bit_for_bit() -> None:
     assert np.array_equal(actual, expected)
     assert recipe["converted_from"]["file"] == "residual.zip"
     # And in closed loop, through the controller, against the trusted SB3 zip.
-    trusted = load_residual_controller(SB3_ORIGINAL, trust_pickle=True)
+    trusted = load_residual_controller(SB3_ORIGINAL, trust_pickle=True, name="residual-sb3")
     a, b = run_batch([trusted, make_controller("residual")], "paper", [0], seconds=2.5)
     np.testing.assert_array_equal(a.torque, b.torque)
     np.testing.assert_array_equal(a.theta, b.theta)
