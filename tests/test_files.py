@@ -413,7 +413,9 @@ def test_ctrl_c_during_the_commit_waits_for_its_end(
     real_move = files._move
 
     def interrupted(staged: Path, target: Path) -> None:
-        os.kill(os.getpid(), signal.SIGINT)
+        # raise_signal delivers to this (the main) thread before it returns. With os.kill the
+        # kernel picks the thread; one CI run saw no KeyboardInterrupt (its seed did not replay it).
+        signal.raise_signal(signal.SIGINT)
         real_move(staged, target)
 
     monkeypatch.setattr(files, "_move", interrupted)
