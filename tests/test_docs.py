@@ -137,3 +137,17 @@ def test_citation_file_is_valid_cff() -> None:
     (paper,) = cff["references"]
     assert paper["title"].startswith("An adaptive H∞ control for robotic manipulator")
     assert {"type", "authors"} <= set(paper)
+
+
+DOCS_BUDGET = 3_000_000  # bytes: the pages and the few figures they show, no generated dumps
+
+
+def test_docs_stays_small() -> None:
+    """Generated outputs live in results/site/ (scripts/results.py), not in docs/."""
+    sizes = {p: p.stat().st_size for p in DOCS.rglob("*") if p.is_file()}
+    total = sum(sizes.values())
+    largest = sorted(sizes, key=sizes.__getitem__, reverse=True)[:3]
+    assert total < DOCS_BUDGET, (
+        f"docs/ holds {total:,} bytes (budget {DOCS_BUDGET:,}); largest: "
+        + ", ".join(f"{p.relative_to(DOCS)} {sizes[p]:,}" for p in largest)
+    )
