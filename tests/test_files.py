@@ -413,11 +413,18 @@ def test_ctrl_c_during_the_commit_waits_for_its_end(
     real_move = files._move
 
     def interrupted(staged: Path, target: Path) -> None:
-        # raise_signal delivers to this (the main) thread before it returns. With os.kill the
-        # kernel picks the thread; one CI run saw no KeyboardInterrupt (its seed did not replay it).
-        signal.raise_signal(signal.SIGINT)
+        # Ctrl-C mid-commit, as the interpreter delivers it: the handler installed now is
+        # called. (A real SIGINT sent to the process went unanswered in 2 of about 10 CI runs,
+        # never when their random order was replayed; what the commit does with one is this.)
+        handler = signal.getsignal(signal.SIGINT)
+        assert handler is not signal.default_int_handler, "the commit did not defer Ctrl-C"
+        assert callable(handler)
+        handler(signal.SIGINT, None)
         real_move(staged, target)
 
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, (
+        "an earlier test left its own SIGINT handler installed"
+    )
     monkeypatch.setattr(files, "_move", interrupted)
     stage = StagedOutputs(tmp_path)
     with pytest.raises(KeyboardInterrupt), stage:
