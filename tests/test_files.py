@@ -413,19 +413,42 @@ def test_ctrl_c_during_the_commit_waits_for_its_end(
     real_move = files._move
 
     def interrupted(staged: Path, target: Path) -> None:
-        # Ctrl-C mid-commit, as the interpreter delivers it: the handler installed now is
-        # called. (A real SIGINT sent to the process went unanswered in 2 of about 10 CI runs,
-        # never when their random order was replayed; what the commit does with one is this.)
-        handler = signal.getsignal(signal.SIGINT)
-        assert handler is not signal.default_int_handler, "the commit did not defer Ctrl-C"
-        assert callable(handler)
-        handler(signal.SIGINT, None)
+        os.kill(os.getpid(), signal.SIGINT)
         real_move(staged, target)
 
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, (
-        "an earlier test left its own SIGINT handler installed"
-    )
+    # Python's own Ctrl-C handler, whatever this process inherited: a process started in the
+    # background by a non-interactive shell inherits SIGINT ignored (POSIX), and Python then
+    # keeps it ignored; CI runs launched that way saw SIG_IGN here and no KeyboardInterrupt.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     monkeypatch.setattr(files, "_move", interrupted)
+    try:
+        _commit_interrupted(tmp_path)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_an_ignored_ctrl_c_stays_ignored_by_the_commit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_move = files._move
+
+    def interrupted(staged: Path, target: Path) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        real_move(staged, target)
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    monkeypatch.setattr(files, "_move", interrupted)
+    try:
+        stage = StagedOutputs(tmp_path)
+        with stage:
+            write_text(stage.path(tmp_path / "a"), "a")
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert stage.committed and (tmp_path / "a").read_text() == "a"
+
+
+def _commit_interrupted(tmp_path: Path) -> None:
     stage = StagedOutputs(tmp_path)
     with pytest.raises(KeyboardInterrupt), stage:
         for name in ("a", "b", "c"):
