@@ -229,6 +229,22 @@ def test_the_sweep_starts_its_own_local_ray_and_stops_it(tmp_path: Path, no_ray:
     assert (tmp_path / "out" / "sweep.json").is_file()
 
 
+def test_the_local_cells_run_at_the_callers_niceness(no_ray: None) -> None:
+    """Ray's default is 15: a cell then starves beside any other work on the machine."""
+    import ray
+
+    assert sw._start_ray(ray, None, 1)
+    try:
+
+        @ray.remote
+        def niceness() -> int:
+            return os.nice(0)
+
+        assert ray.get(niceness.remote()) == os.nice(0)
+    finally:
+        ray.shutdown()
+
+
 def test_on_a_two_node_cluster_the_cells_run_on_both_nodes(tmp_path: Path, no_ray: None) -> None:
     from ray.cluster_utils import Cluster
 

@@ -307,7 +307,12 @@ def _start_ray(ray: Any, address: str | None, workers: int | None) -> bool:
                 f"cannot connect to the Ray cluster at {address}: {first}"
             ) from None
     else:
-        ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, **common)
+        # Ray starts its workers at niceness 15, so on a shared machine a cell starved (4 s of
+        # CPU in its first 3 min 46 s); they run at the caller's. A cluster started by
+        # `ray start` keeps its own setting (RAY_worker_niceness there).
+        system = {"worker_niceness": os.nice(0)}
+        cpus = workers or os.cpu_count() or 1
+        ray.init(address="local", num_cpus=cpus, _system_config=system, **common)
     return True
 
 
