@@ -139,7 +139,8 @@ def _cell(folder: Path, seed: int, errors: dict[str, list[float]], wall: float) 
     cell = folder / f"seed={seed}"
     cell.mkdir(parents=True)
     (cell / "result.json").write_text(json.dumps(result))
-    curve = [{"timesteps": 500, "score": 2e-3}, {"timesteps": 1000, "score": 1e-3 * (1 + seed)}]
+    late = 1e-3 * (1 + seed)
+    curve = [{"timesteps": 500, "rms_error": 2e-3}, {"timesteps": 1000, "rms_error": late}]
     (cell / "evaluations.json").write_text(json.dumps(curve))
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-import dzarm.train  # noqa: F401  (registers dzarm/ResidualDeadZoneArm-v1)
+import dzarm.train  # registers dzarm/ResidualDeadZoneArm-v1
 from dzarm.controllers import DEFAULT_BOUNDS, make_controller
 from dzarm.envs import SCENARIOS, DeadZoneArmEnv, Range, Reference
 from dzarm.envs.batch import LOST_TRACKING, lost_tracking_reward
@@ -750,7 +750,7 @@ def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) 
         json.dumps(dataclasses.asdict(dataclasses.replace(SMOKE, out=str(smoke_run.parent))))
     )
     assert recipe["validation"]["diverged"] == 0
-    assert 0.0 < recipe["validation"]["score"] < 1e-2  # rad; hinf-proj on 'paper' is ~0.5 mrad
+    assert 0.0 < recipe["validation"]["rms_error"] < 1e-2  # rad; hinf-proj on 'paper': ~0.5 mrad
     config = _no_nan_json(smoke_run / "config.json")
     assert config["timesteps"] == 1024
     checkpoints = sorted(p.name for p in (smoke_run / "checkpoints").iterdir())
@@ -759,12 +759,24 @@ def test_train_writes_model_recipe_checkpoints_and_evaluations(smoke_run: Path) 
     evaluations = _no_nan_json(smoke_run / "evaluations.json")
     assert [e["timesteps"] for e in evaluations] == [512, 1024]
     for e in evaluations:
-        assert set(e) >= {"timesteps", "wall_time", "score", "per_scenario", "diverged"}
-        assert set(e["per_scenario"]) == {"paper"}
-        assert math.isfinite(e["score"]) and e["score"] > 0.0
+        # the validation error [rad], named for what it is: "score" is the 0-100 number
+        assert set(e) >= {"timesteps", "wall_time", "rms_error", "per_scenario", "diverged"}
+        assert "score" not in e and set(e["per_scenario"]) == {"paper"}
+        assert math.isfinite(e["rms_error"]) and e["rms_error"] > 0.0
     assert (smoke_run / "best_model.safetensors").is_file()
     best = _no_nan_json(smoke_run / "best_model.json")
-    assert best["validation"]["score"] == min(e["score"] for e in evaluations)
+    assert best["validation"]["rms_error"] == min(e["rms_error"] for e in evaluations)
+
+
+def test_a_validation_is_read_under_its_name_and_under_the_old_one() -> None:
+    """The shipped recipes and runs written before the rename call the error "score"."""
+    from dzarm.train.validation import validation_error
+
+    assert validation_error({"rms_error": 2e-4, "score": 9.0}) == 2e-4
+    assert validation_error({"score": 3e-4}) == 3e-4
+    assert validation_error({"timesteps": 512}) is None
+    shipped = json.loads((Path(dzarm.train.__file__).parent / "policies/residual.json").read_text())
+    assert 0.0 < validation_error(shipped["validation"]) < 1e-3
 
 
 def test_train_resume_continues_to_new_budget(

@@ -52,6 +52,7 @@ from dzarm.train.benchmark_protocol import (
 )
 from dzarm.train.benchmark_report import REPORT_FILES, write_report
 from dzarm.train.sweep_manifest import cells_dir, read_result
+from dzarm.train.validation import validation_error
 
 __all__ = [
     "DEFAULT_PROTOCOL",
@@ -209,8 +210,9 @@ def cell_numbers(
     path = folder / "evaluations.json"
     if path.is_file():
         for point in json.loads(path.read_text()):
-            if point.get("score") is not None:
-                curve.append((int(point["timesteps"]), float(point["score"])))
+            validation = validation_error(point)
+            if validation is not None:
+                curve.append((int(point["timesteps"]), validation))
     # The training's own clock counts every resumed part; the cell's timing only its last run
     # (and the evaluation), so it is the fallback.
     wall = (result.get("timing") or {}).get("wall_time_s")

@@ -28,6 +28,7 @@ from dzarm.train.sweep_manifest import (
     manifest_from_out,
     read_result,
 )
+from dzarm.train.validation import validation_error
 
 REPORT_VERSION = 1
 TEST_MEAN = "test (mean)"
@@ -150,7 +151,7 @@ def _curve(folders: list[Path]) -> tuple[dict[str, Any], list[float]]:
         return {"timesteps": [], "error": []}, []
     common = sorted(set.intersection(*({int(e["timesteps"]) for e in h} for h in histories)))
     by_steps = [{int(e["timesteps"]): e for e in h} for h in histories]
-    error = [mean_ci([h[t]["score"] for h in by_steps]) for t in common]
+    error = [mean_ci([validation_error(h[t]) for h in by_steps]) for t in common]
     walls = [float(np.mean([h[t]["wall_time"] for h in by_steps])) for t in common]
     return {"timesteps": common, "error": error}, walls
 

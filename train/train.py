@@ -64,6 +64,7 @@ from dzarm.train.state import (
     with_replay,
 )
 from dzarm.train.track import TrackController
+from dzarm.train.validation import RMS_ERROR, validation_error
 
 CHECKPOINT = "checkpoint_{steps}.safetensors"
 RESUME_MAY_CHANGE = ("timesteps", "resume", "overwrite", "tensorboard", "out", "run_name")
@@ -86,8 +87,9 @@ RUN_FILES = (
 def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
     """Harness metrics of ``model`` on the validation scenarios and seeds.
 
-    Returns the mean steady-state RMS joint error over joints, seeds and scenarios [rad] (the
-    score, lower is better), per scenario, and the number of diverged episodes.
+    Returns the mean steady-state RMS joint error over joints, seeds and scenarios [rad]
+    (:data:`dzarm.train.validation.RMS_ERROR`, lower is better), per scenario, and the number
+    of diverged episodes.
     """
     from dzarm.eval.harness import run_batch
 
@@ -102,7 +104,8 @@ def validation_score(model: Any, config: TrainConfig) -> dict[str, Any]:
         errors = [float(np.mean(r.metrics.rms_error)) for r in results]
         finite = [e for e in errors if not np.isnan(e)]  # NaN: it ended before steady state
         per[scenario] = float(np.mean(finite)) if finite else float("nan")
-    return {"score": float(np.mean(list(per.values()))), "per_scenario": per, "diverged": diverged}
+    error = float(np.mean(list(per.values())))
+    return {RMS_ERROR: error, "per_scenario": per, "diverged": diverged}
 
 
 def policy_controller(model: Any, config: TrainConfig) -> ResidualController | TrackController:
@@ -359,7 +362,8 @@ class TrainingRun:
     @property
     def best_score(self) -> float:
         """The best validation score so far (inf if none)."""
-        return min((e["score"] for e in self.evaluations), default=np.inf)
+        errors = (validation_error(e) for e in self.evaluations)
+        return min((e for e in errors if e is not None), default=np.inf)
 
 
 class PeriodicCallback(BaseCallback):
@@ -445,9 +449,9 @@ class PeriodicCallback(BaseCallback):
             **validation_score(self.model, config),
         }
         self.run.add_evaluation(result)
-        self.logger.record("validation/rms_error", result["score"])
-        if result["score"] < self.schedule["best"] and result["diverged"] == 0:
-            self.schedule["best"] = result["score"]
+        self.logger.record("validation/rms_error", result[RMS_ERROR])
+        if result[RMS_ERROR] < self.schedule["best"] and result["diverged"] == 0:
+            self.schedule["best"] = result[RMS_ERROR]
             save_model(
                 self.model,
                 self.run.folder / "best_model.safetensors",
@@ -455,7 +459,7 @@ class PeriodicCallback(BaseCallback):
                 {"validation": result},
             )
         if self.bar is not None:
-            self.bar.set_postfix(val_rms_mrad=f"{1e3 * result['score']:.3f}")
+            self.bar.set_postfix(val_rms_mrad=f"{1e3 * result[RMS_ERROR]:.3f}")
 
     def _on_training_end(self) -> None:
         self.snapshot()  # learn() returns at a rollout boundary
