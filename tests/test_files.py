@@ -17,7 +17,9 @@ import sys
 import textwrap
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rerun as rr
@@ -407,53 +409,47 @@ def test_leftover_staging_is_removed_unless_its_process_runs(tmp_path: Path) -> 
     assert (tmp_path / "results.json").read_text() == "new"
 
 
-def test_ctrl_c_during_the_commit_waits_for_its_end(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+@contextmanager
+def _ctrl_c_mid_commit(monkeypatch: pytest.MonkeyPatch, handler: Any) -> Iterator[None]:
+    """Within the block SIGINT's handler is ``handler``, and each move of a commit first sends
+    the process a SIGINT; the inherited handler is put back at the block's end."""
     real_move = files._move
 
     def interrupted(staged: Path, target: Path) -> None:
         os.kill(os.getpid(), signal.SIGINT)
         real_move(staged, target)
 
+    previous = signal.signal(signal.SIGINT, handler)
+    monkeypatch.setattr(files, "_move", interrupted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_during_the_commit_waits_for_its_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # Python's own Ctrl-C handler, whatever this process inherited: a process started in the
     # background by a non-interactive shell inherits SIGINT ignored (POSIX), and Python then
     # keeps it ignored; CI runs launched that way saw SIG_IGN here and no KeyboardInterrupt.
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    monkeypatch.setattr(files, "_move", interrupted)
-    try:
-        _commit_interrupted(tmp_path)
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    with _ctrl_c_mid_commit(monkeypatch, signal.default_int_handler):
+        stage = StagedOutputs(tmp_path)
+        with pytest.raises(KeyboardInterrupt), stage:
+            for name in ("a", "b", "c"):
+                write_text(stage.path(tmp_path / name), name)
+    assert stage.committed and sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
+    assert stage.interrupted("dzarm x") == (
+        f"dzarm x: interrupted after its outputs in {tmp_path} were complete"
+    )
 
 
 def test_an_ignored_ctrl_c_stays_ignored_by_the_commit(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real_move = files._move
-
-    def interrupted(staged: Path, target: Path) -> None:
-        os.kill(os.getpid(), signal.SIGINT)
-        real_move(staged, target)
-
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    monkeypatch.setattr(files, "_move", interrupted)
-    try:
+    with _ctrl_c_mid_commit(monkeypatch, signal.SIG_IGN):
         stage = StagedOutputs(tmp_path)
         with stage:
             write_text(stage.path(tmp_path / "a"), "a")
         assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
-    finally:
-        signal.signal(signal.SIGINT, previous)
     assert stage.committed and (tmp_path / "a").read_text() == "a"
-
-
-def _commit_interrupted(tmp_path: Path) -> None:
-    stage = StagedOutputs(tmp_path)
-    with pytest.raises(KeyboardInterrupt), stage:
-        for name in ("a", "b", "c"):
-            write_text(stage.path(tmp_path / name), name)
-    assert stage.committed and sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
-    assert stage.interrupted("dzarm x") == (
-        f"dzarm x: interrupted after its outputs in {tmp_path} were complete"
-    )
